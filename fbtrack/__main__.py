@@ -1,0 +1,5 @@
+import sys
+
+from fbtrack.cli import main
+
+sys.exit(main())

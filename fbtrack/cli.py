@@ -1,0 +1,165 @@
+"""The ``fbtrack`` command line: thin wrappers over public functions a notebook can call.
+
+Each subcommand imports its stage lazily (so ``fbtrack --help`` is fast) and turns
+:class:`fbtrack.errors.FbtrackError` into one clear line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from fbtrack.errors import FbtrackError
+
+
+def _length(text: str) -> float:
+    """Parse a length such as ``25mm``, ``2.5cm``, ``0.025`` (m) into metres."""
+    t = text.strip().lower()
+    for suffix, factor in (("mm", 1e-3), ("cm", 1e-2), ("m", 1.0)):
+        if t.endswith(suffix):
+            return float(t[: -len(suffix)]) * factor
+    return float(t)
+
+
+def _cmd_synth(a: argparse.Namespace) -> None:
+    from fbtrack.synth.experiment import synthesize
+
+    out = synthesize(a.out_dir, preset=a.preset, seconds=a.seconds, scale=a.scale, seed=a.seed,
+                     trajectory=a.trajectory, progress=not a.quiet)
+    print(out / "experiment.toml")
+
+
+def _cmd_demo(a: argparse.Namespace) -> None:
+    from fbtrack.demo import run_demo
+
+    run_demo(a.out_dir, seconds=a.seconds, scale=a.scale, seed=a.seed, progress=not a.quiet)
+
+
+def _cmd_calibrate(a: argparse.Namespace) -> None:
+    from fbtrack.calibrate import calibrate_experiment, calibrate_folder
+
+    if a.images is not None:
+        if a.out is None:
+            raise FbtrackError("calibrate --images needs --out FILE.json")
+        cols, rows = (int(x) for x in a.board.lower().split("x"))
+        print(calibrate_folder(a.images, pattern=(cols, rows), square=_length(a.square),
+                               out=a.out))
+    elif a.experiment is not None:
+        print(calibrate_experiment(a.experiment, progress=not a.quiet))
+    else:
+        raise FbtrackError("calibrate needs an EXPERIMENT file or --images DIR")
+
+
+def _cmd_sync(a: argparse.Namespace) -> None:
+    from fbtrack.sync import sync_experiment
+
+    print(sync_experiment(a.experiment, progress=not a.quiet))
+
+
+def _cmd_detect(a: argparse.Namespace) -> None:
+    from fbtrack.detect import detect_experiment
+
+    print(detect_experiment(a.experiment, backend=a.backend, progress=not a.quiet))
+
+
+def _cmd_fit(a: argparse.Namespace) -> None:
+    from fbtrack.estimate import fit_experiment
+
+    print(fit_experiment(a.experiment, detections=a.detections, calibration=a.calibration,
+                         model=a.model, mcmc=not a.no_mcmc, out_dir=a.out,
+                         progress=not a.quiet))
+
+
+def _cmd_report(a: argparse.Namespace) -> None:
+    from fbtrack.report import make_report
+
+    print(make_report(a.experiment))
+
+
+def _cmd_run(a: argparse.Namespace) -> None:
+    from fbtrack.pipeline import run_pipeline
+
+    print(run_pipeline(a.experiment, progress=not a.quiet))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser (exposed for the docs and the tests)."""
+    p = argparse.ArgumentParser(prog="fbtrack", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version="fbtrack 0.1.0")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("synth", help="render a synthetic twin experiment with ground truth")
+    s.add_argument("out_dir", type=Path)
+    s.add_argument("--preset", default="standard",
+                   help="easy, standard, hard or reference (a non-burning sphere)")
+    s.add_argument("--seconds", type=float, default=20.0, help="flight duration after insertion")
+    s.add_argument("--scale", type=float, default=1.0, help="image scale (0.5 = half resolution)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--trajectory", type=Path, default=None,
+                   help="CSV (time, x, y, z) of a 3D path to render instead of simulating one")
+    s.set_defaults(func=_cmd_synth)
+
+    d = sub.add_parser("demo", help="render a short scene and run the whole pipeline on it")
+    d.add_argument("out_dir", type=Path, nargs="?", default=Path("fbtrack-demo"))
+    d.add_argument("--seconds", type=float, default=12.0)
+    d.add_argument("--scale", type=float, default=0.5)
+    d.add_argument("--seed", type=int, default=1)
+    d.set_defaults(func=_cmd_demo)
+
+    c = sub.add_parser("calibrate", help="intrinsics and extrinsics from chequerboard images")
+    c.add_argument("experiment", type=Path, nargs="?", default=None)
+    c.add_argument("--images", type=Path, default=None, help="calibrate one camera from a folder")
+    c.add_argument("--board", default="9x6", help="inner corners, columns x rows (with --images)")
+    c.add_argument("--square", default="25mm", help="square size, e.g. 25mm (with --images)")
+    c.add_argument("--out", type=Path, default=None, help="output JSON (with --images)")
+    c.set_defaults(func=_cmd_calibrate)
+
+    y = sub.add_parser("sync", help="synchronise the cameras on the lights-off event")
+    y.add_argument("experiment", type=Path)
+    y.set_defaults(func=_cmd_sync)
+
+    t = sub.add_parser("detect", help="2D detections and combustion phase per camera and frame")
+    t.add_argument("experiment", type=Path)
+    t.add_argument("--backend", default="opencv", choices=["opencv", "kornia"])
+    t.set_defaults(func=_cmd_detect)
+
+    f = sub.add_parser("fit", help="3D path, velocities and terminal velocity with uncertainty")
+    f.add_argument("experiment", type=Path, nargs="?", default=None)
+    f.add_argument("--detections", type=Path, default=None,
+                   help="a detections table (CSV/Parquet) instead of the experiment's")
+    f.add_argument("--calibration", type=Path, default=None, help="a calibration JSON")
+    f.add_argument("--model", default="drag", choices=["drag", "kinematic", "ballistic"])
+    f.add_argument("--no-mcmc", action="store_true", help="Laplace intervals only (faster)")
+    f.add_argument("--out", type=Path, default=None, help="output folder (default: results/)")
+    f.set_defaults(func=_cmd_fit)
+
+    r = sub.add_parser("report", help="tables and figures of a fitted experiment")
+    r.add_argument("experiment", type=Path)
+    r.set_defaults(func=_cmd_report)
+
+    a = sub.add_parser("run", help="calibrate, sync, detect, fit and report in one go")
+    a.add_argument("experiment", type=Path)
+    a.set_defaults(func=_cmd_run)
+
+    for sp in (s, d, c, y, t, f, r, a):
+        sp.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``fbtrack`` command; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except FbtrackError as exc:
+        print(f"fbtrack: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fbtrack: interrupted; finished chunks are kept, rerun to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

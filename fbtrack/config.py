@@ -1,0 +1,162 @@
+"""The experiment file (``experiment.toml``): the one input every fbtrack command takes.
+
+It ties together the model descriptions, the videos, the calibration images, the logs and the
+annotations of one run, plus the per-stage settings and manual overrides. Paths are relative to
+the experiment file's folder. The format is documented in ``docs/experiment-file.md``.
+
+Stage sections (``[sync]``, ``[detect]``, ``[estimate]``, ...) are kept as plain tables here; each
+stage validates its own settings against its parameter dataclass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from fbtrack.errors import InputError
+from fbtrack.geometry.tunnel import Tunnel
+from fbtrack.models import (
+    CAMERA_NAMES,
+    Rig,
+    Sample,
+    load_rig,
+    load_sample,
+    load_tunnel,
+    read_toml,
+)
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """A chequerboard: ``columns`` x ``rows`` squares of ``square`` m (inner corners one fewer)."""
+
+    columns: int = 10
+    rows: int = 7
+    square: float = 0.025
+
+    @property
+    def inner_corners(self) -> tuple[int, int]:
+        """OpenCV's pattern size (corners per row, corners per column)."""
+        return self.columns - 1, self.rows - 1
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A loaded experiment file. Paths are absolute; missing optional files are ``None``."""
+
+    path: Path
+    name: str
+    tunnel: Tunnel
+    rig: Rig
+    sample: Sample | None
+    videos: dict[str, Path]
+    board: BoardSpec
+    board_images: dict[str, list[Path]]
+    survey_images: dict[str, Path]
+    survey_board_pose: dict[str, Any]
+    fan_log: Path | None
+    environment_log: Path | None
+    annotations: dict[str, Path]
+    truth_dir: Path | None
+    sections: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def folder(self) -> Path:
+        return self.path.parent
+
+    @property
+    def results_dir(self) -> Path:
+        """Where stage outputs go (``results/`` beside the experiment file)."""
+        return self.folder / "results"
+
+    def section(self, name: str) -> dict[str, Any]:
+        """A stage's settings table (empty if absent)."""
+        return dict(self.sections.get(name, {}))
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        return tuple(self.videos) if self.videos else self.rig.names
+
+
+_STAGE_SECTIONS = ("calibrate", "sync", "detect", "estimate", "analyse", "report")
+
+
+def _resolve(folder: Path, value: Any, key: str, path: Path) -> Path:
+    if not isinstance(value, str):
+        raise InputError(f"'{key}' must be a path string, got {value!r}", path)
+    p = Path(value)
+    return p if p.is_absolute() else (folder / p).resolve()
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Load and validate an experiment file; errors name the file and the key."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "experiment.toml"
+    path = path.resolve()
+    data = read_toml(path)
+    folder = path.parent
+    exp = data.get("experiment", {})
+    if not isinstance(exp, dict):
+        raise InputError("[experiment] must be a table", path)
+    models = data.get("models", {})
+    tunnel = load_tunnel(_resolve(folder, models["tunnel"], "models.tunnel", path)
+                         if "tunnel" in models else None)
+    rig = load_rig(_resolve(folder, models["rig"], "models.rig", path) if "rig" in models else None)
+    sample = None
+    if "sample" in models:
+        sample = load_sample(_resolve(folder, models["sample"], "models.sample", path),
+                             str(models.get("sample_id")) if "sample_id" in models else None)
+
+    videos = {}
+    for cam, value in data.get("videos", {}).items():
+        if cam not in CAMERA_NAMES:
+            raise InputError(f"videos.{cam}: camera names must be one of {CAMERA_NAMES}", path)
+        videos[cam] = _resolve(folder, value, f"videos.{cam}", path)
+
+    cal = data.get("calibration", {})
+    b = cal.get("board", {})
+    try:
+        board = BoardSpec(int(b.get("columns", 10)), int(b.get("rows", 7)),
+                          float(b.get("square", 0.025)))
+    except (TypeError, ValueError):
+        raise InputError(f"calibration.board is malformed: {b!r}", path) from None
+    if board.columns < 3 or board.rows < 3 or board.square <= 0:
+        raise InputError(f"calibration.board: need >= 3 x 3 squares and square > 0, got {b!r}",
+                         path)
+    board_images: dict[str, list[Path]] = {}
+    for cam, pattern in cal.get("images", {}).items():
+        if not isinstance(pattern, str):
+            raise InputError(f"calibration.images.{cam} must be a glob string", path)
+        board_images[cam] = sorted(folder.glob(pattern))
+    survey_images = {cam: _resolve(folder, v, f"calibration.survey.{cam}", path)
+                     for cam, v in cal.get("survey", {}).items()}
+    survey_pose = dict(cal.get("survey_board_pose", {}))
+
+    logs = data.get("logs", {})
+    fan_log = _resolve(folder, logs["fan"], "logs.fan", path) if "fan" in logs else None
+    env_log = (_resolve(folder, logs["environment"], "logs.environment", path)
+               if "environment" in logs else None)
+    annotations = {cam: _resolve(folder, v, f"annotations.{cam}", path)
+                   for cam, v in data.get("annotations", {}).items()}
+    truth_dir = (_resolve(folder, data["truth"]["dir"], "truth.dir", path)
+                 if "truth" in data else None)
+    sections = {name: dict(data.get(name, {})) for name in _STAGE_SECTIONS if name in data}
+    return Experiment(
+        path=path,
+        name=str(exp.get("name", folder.name)),
+        tunnel=tunnel,
+        rig=rig,
+        sample=sample,
+        videos=videos,
+        board=board,
+        board_images=board_images,
+        survey_images=survey_images,
+        survey_board_pose=survey_pose,
+        fan_log=fan_log,
+        environment_log=env_log,
+        annotations=annotations,
+        truth_dir=truth_dir,
+        sections=sections,
+    )
