@@ -119,11 +119,11 @@ def load_tunnel(path: str | Path | None = None) -> Tunnel:
     path = Path(path) if path is not None else builtin_model("tunnels/csiro_vwt.toml")
     r = _Reader(read_toml(path), path)
     section = r.table("section")
-    windows = r.table("windows")
-    air = r.table("air")
     length = section.number("length", positive=True)
     side_base = section.number("side_base", positive=True)
     side_exit = section.number("side_exit", positive=True)
+    windows = r.table("windows")
+    air = r.table("air")
     if side_exit < side_base:
         raise InputError("section.side_exit must be >= section.side_base (a diverging section)",
                          path)

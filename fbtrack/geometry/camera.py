@@ -94,14 +94,9 @@ class Camera:
         import cv2
 
         uv = np.asarray(uv, float).reshape(-1, 1, 2)
-        out = cv2.undistortPointsIter(
-            uv,
-            self.K,
-            self.dist,
-            None,
-            self.K,
-            (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10),
-        )
+        # OpenCV runs a fixed 5 iterations unless told to converge (see its docs).
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+        out = cv2.undistortPoints(uv, self.K, self.dist, R=None, P=self.K, criteria=criteria)
         return out.reshape(-1, 2)
 
     def ray(self, uv: np.ndarray) -> np.ndarray:
