@@ -26,7 +26,8 @@ def _cmd_synth(a: argparse.Namespace) -> None:
     from fbtrack.synth.experiment import synthesize
 
     out = synthesize(a.out_dir, preset=a.preset, seconds=a.seconds, scale=a.scale, seed=a.seed,
-                     trajectory=a.trajectory, progress=not a.quiet)
+                     trajectory=a.trajectory, progress=not a.quiet, overwrite=a.overwrite,
+                     tunnel_file=a.tunnel, rig_file=a.rig)
     print(out / "experiment.toml")
 
 
@@ -98,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--trajectory", type=Path, default=None,
                    help="CSV (time, x, y, z) of a 3D path to render instead of simulating one")
+    s.add_argument("--tunnel", type=Path, default=None, help="tunnel description (TOML)")
+    s.add_argument("--rig", type=Path, default=None, help="camera-rig description (TOML)")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR")
     s.set_defaults(func=_cmd_synth)
 
     d = sub.add_parser("demo", help="render a short scene and run the whole pipeline on it")

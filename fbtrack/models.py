@@ -164,6 +164,7 @@ def load_tunnel(path: str | Path | None = None) -> Tunnel:
         occluders=tuple(occluders),
         leds=tuple(r.data.get("leds", [])),
         air=mapping,
+        source=str(path),
     )
 
 

@@ -112,6 +112,7 @@ class Tunnel:
     occluders: tuple[Box, ...] = ()
     leds: tuple[dict, ...] = ()
     air: AirMapping = field(default_factory=AirMapping)
+    source: str | None = None  # the file it was loaded from, if any
 
     # -- shape -------------------------------------------------------------------------------
     @property

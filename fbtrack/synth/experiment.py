@@ -280,7 +280,8 @@ def experiment_toml(name: str, cameras: tuple[str, ...], survey_poses: dict[str,
 
 def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 20.0,
                scale: float = 1.0, seed: int = 0, trajectory: str | Path | None = None,
-               progress: bool = True, overwrite: bool = False) -> Path:
+               progress: bool = True, overwrite: bool = False,
+               tunnel_file: str | Path | None = None, rig_file: str | Path | None = None) -> Path:
     """Render a synthetic experiment into ``out_dir`` and return its path.
 
     Parameters
@@ -292,19 +293,22 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
     seed: the run's random seed (sample, cameras, air mapping, physics, appearance).
     trajectory: optional CSV with columns ``time, x, y, z`` (s, m) to render instead of a
         simulated flight.
+    tunnel_file, rig_file: tunnel and rig descriptions to render (default: the built-in CSIRO
+        VWT and its three-camera rig).
     """
-    from fbtrack.io.atomic import atomic_output_dir
-    from fbtrack.synth.physics import flight_from_path, preset_settings, simulate_flight
-
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     if not np.isfinite(seconds) or seconds <= 0:
         raise InputError(f"--seconds must be a positive duration, got {seconds}")
     if not (0.05 <= scale <= 1.0):
         raise InputError(f"--scale must be in [0.05, 1], got {scale}")
+    tunnel = load_tunnel(tunnel_file)
+    rig_design = load_rig(rig_file)
+
+    from fbtrack.io.atomic import atomic_output_dir
+    from fbtrack.synth.physics import flight_from_path, preset_settings, simulate_flight
+
     settings = preset_settings(preset, seconds)
-    tunnel = load_tunnel()
-    rig_design = load_rig()
     path_data = None
     if trajectory is not None:
         trajectory = Path(trajectory)
@@ -363,7 +367,8 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
     rng = np.random.default_rng([seed, 7002])
 
     # Models: the tunnel as described, the nominal rig, the sample.
-    (out / "models" / "tunnel.toml").write_text(builtin_model("tunnels/csiro_vwt.toml").read_text())
+    (out / "models" / "tunnel.toml").write_text(
+        Path(tunnel.source or builtin_model("tunnels/csiro_vwt.toml")).read_text())
     _, nominal_text = nominal_rig(rig_truth, scale)
     (out / "models" / "rig.toml").write_text(nominal_text)
     (out / "sample.toml").write_text(sample_to_toml(sample))
