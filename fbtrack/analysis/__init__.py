@@ -1,0 +1,1 @@
+"""Analysis of fitted flights: segments, velocities, phases, sample tables and validation."""
