@@ -1,0 +1,331 @@
+"""From the pipeline's inputs (detections table, calibration, tunnel, fan log) to the arrays of a
+:class:`fbtrack.estimate.model.Problem`, with validation and a starting guess.
+
+Frames: the union of the table's frames for one run, trimmed to the first and last frame with a
+detection; ``time`` is the synchronised time of each frame (s since insertion). Rows with
+``occluded`` True or a NaN ``u_raw``/``v_raw`` give no term. The distorted pixels ``u_raw, v_raw``
+are fitted with the full distortion model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fbtrack.errors import EstimationError, InputError
+from fbtrack.estimate.dynamics import G0, STATE_DIM, lagged_fan
+from fbtrack.geometry.tunnel import Tunnel
+from fbtrack.io.calibration import Calibration
+
+__all__ = ["FanSchedule", "as_fan_schedule", "PreparedRun", "prepare_run", "triangulate",
+           "build_problem", "initial_states"]
+
+REQUIRED_COLUMNS = ("camera", "frame", "time", "u_raw", "v_raw")
+
+
+@dataclass(frozen=True)
+class FanSchedule:
+    """A step log of the fan setting: ``times`` (N,) s and ``settings`` (N,) %."""
+
+    times: np.ndarray
+    settings: np.ndarray
+    source: str = "fan log"
+
+    def effective(self, times: np.ndarray, lag: float) -> np.ndarray:
+        """Effective (lagged) setting at ``times`` (see :func:`.dynamics.lagged_fan`)."""
+        return lagged_fan(times, self.times, self.settings, lag)
+
+
+def as_fan_schedule(fan_log: Any) -> FanSchedule | None:
+    """Accept a FanLog-like object (``times``, ``settings``), a DataFrame ``time, fan``, a CSV
+    path, a constant number, or None."""
+    if fan_log is None:
+        return None
+    if isinstance(fan_log, FanSchedule):
+        return fan_log
+    if isinstance(fan_log, int | float):
+        return FanSchedule(np.array([-1e9]), np.array([float(fan_log)]), "constant setting")
+    source = "fan log"
+    if isinstance(fan_log, str | Path):
+        path = Path(fan_log)
+        try:
+            from fbtrack.io.fanlog import read_fan_log  # written by the logs engineer
+
+            fan_log = read_fan_log(path)
+        except ImportError:
+            if not path.is_file():
+                raise InputError("fan log not found", path) from None
+            try:
+                fan_log = pd.read_csv(path)
+            except (OSError, pd.errors.ParserError) as exc:
+                raise InputError(f"cannot read fan log: {exc}", path) from None
+        source = str(path)
+    if isinstance(fan_log, pd.DataFrame):
+        if not {"time", "fan"} <= set(fan_log.columns):
+            raise InputError("fan log needs columns 'time' and 'fan'", source)
+        times, settings = fan_log["time"].to_numpy(float), fan_log["fan"].to_numpy(float)
+    else:
+        times = np.asarray(fan_log.times, float)
+        settings = np.asarray(fan_log.settings, float)
+    if len(times) == 0 or not (np.all(np.isfinite(times)) and np.all(np.isfinite(settings))):
+        raise InputError("fan log is empty or has non-finite entries", source)
+    order = np.argsort(times, kind="stable")
+    return FanSchedule(times[order], settings[order], source)
+
+
+@dataclass
+class PreparedRun:
+    """One run's observations on its frame grid.
+
+    ``frames`` (T,) frame numbers, ``times`` (T,) s, ``uv`` (T, C, 2) distorted px (NaN where
+    missing), ``mask`` (T, C) bool, ``fan`` (T,) effective fan %, ``cameras`` names in order.
+    """
+
+    name: str
+    frames: np.ndarray
+    times: np.ndarray
+    uv: np.ndarray
+    mask: np.ndarray
+    fan: np.ndarray
+    cameras: tuple[str, ...]
+    calibration: Calibration
+    known_v_T: tuple[float, float] | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel,
+                fan_log: Any, model: str, name: str = "run",
+                known_v_T: tuple[float, float] | None = None,
+                source: str | Path | None = None) -> PreparedRun:
+    """Validate one run's inputs and put them on a frame grid (raises InputError /
+    EstimationError with the file and the problem)."""
+    src = source or "detections table"
+    if not isinstance(detections, pd.DataFrame):
+        raise InputError("detections must be a pandas DataFrame", src)
+    missing = [c for c in REQUIRED_COLUMNS if c not in detections.columns]
+    if missing:
+        raise InputError(f"detections table lacks columns {missing}", src)
+    if len(detections) == 0:
+        raise InputError("detections table is empty", src)
+    cams = tuple(c for c in calibration.names if c in set(detections["camera"]))
+    unknown = sorted(set(detections["camera"]) - set(calibration.names))
+    if unknown:
+        raise InputError(f"detections name cameras {unknown} that the calibration lacks", src)
+    if not cams:
+        raise InputError("no camera of the detections is in the calibration", src)
+    for cname in cams:
+        cam = calibration.cameras[cname]
+        for label, arr in (("K", cam.K), ("R_cam_tunnel", cam.R_cam_tunnel),
+                           ("pose_cov", calibration.pose_cov[cname])):
+            if not np.all(np.isfinite(arr)):
+                raise InputError(f"calibration of camera {cname!r}: {label} is not finite")
+        if abs(np.linalg.det(cam.K)) < 1e-9 or abs(np.linalg.det(cam.R_cam_tunnel) - 1) > 1e-6:
+            raise InputError(f"calibration of camera {cname!r} is singular (K or R)")
+        ev = np.linalg.eigvalsh(0.5 * (calibration.pose_cov[cname] + calibration.pose_cov[cname].T))
+        if ev.min() <= 0:
+            raise InputError(f"calibration of camera {cname!r}: pose_cov is not positive "
+                             "definite (a singular calibration)")
+    df = detections.copy()
+    if df["frame"].isna().any():
+        raise InputError("detections table has rows without a frame number", src)
+    frames = np.unique(df["frame"].to_numpy(int))
+    times_by_frame = df.groupby("frame")["time"].first().reindex(frames).to_numpy(float)
+    if not np.all(np.isfinite(times_by_frame)):
+        raise InputError("some frames have no finite 'time'", src)
+    T, C = len(frames), len(cams)
+    uv = np.full((T, C, 2), np.nan)
+    pos = {f: i for i, f in enumerate(frames)}
+    for c, cname in enumerate(cams):
+        sub = df[df["camera"] == cname]
+        idx = np.array([pos[f] for f in sub["frame"].to_numpy(int)], int)
+        vals = sub[["u_raw", "v_raw"]].to_numpy(float).copy()
+        if "occluded" in sub.columns:
+            vals[sub["occluded"].fillna(False).to_numpy(bool)] = np.nan
+        uv[idx, c] = vals
+    mask = np.all(np.isfinite(uv), axis=2)
+    notes = []
+    n_nan = int((~mask).sum() - (T * C - len(df)))
+    views = mask.sum(axis=1)
+    if not np.any(views >= 2):
+        raise EstimationError(f"{src}: no frame is seen by two or more cameras, so no 3D "
+                              "position can be estimated")
+    seen = np.flatnonzero(views > 0)
+    lo, hi = seen[0], seen[-1] + 1
+    if lo > 0 or hi < T:
+        notes.append(f"trimmed {lo} leading and {T - hi} trailing frames without detections")
+    frames, times, uv, mask = frames[lo:hi], times_by_frame[lo:hi], uv[lo:hi], mask[lo:hi]
+    if np.any(np.diff(times) <= 0):
+        raise InputError("frame times are not strictly increasing", src)
+    if n_nan > 0:
+        notes.append(f"{n_nan} detections are NaN or occluded and give no term")
+    fan = np.zeros(len(times))
+    if model == "drag":
+        sched = as_fan_schedule(fan_log)
+        if sched is None:
+            raise InputError("the drag model needs a fan log (time, fan) or a constant setting")
+        if sched.times[0] > times[0] + 1e-6:
+            raise InputError(f"fan log starts at {sched.times[0]:.3f} s, after the run's first "
+                             f"frame at {times[0]:.3f} s: it does not cover the run",
+                             sched.source)
+        fan = sched.effective(times, tunnel.air.flow_lag)
+    return PreparedRun(name, frames, times, uv, mask, fan, cams, calibration, known_v_T, notes)
+
+
+def triangulate(run: PreparedRun) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame least-squares ray intersection (the simple triangulation baseline).
+
+    Returns positions (T, 3) m (NaN where fewer than two views) and the number of views (T,).
+    """
+    T, C = run.mask.shape
+    Asum = np.zeros((T, 3, 3))
+    bsum = np.zeros((T, 3))
+    for c, cname in enumerate(run.cameras):
+        cam = run.calibration.cameras[cname]
+        ok = run.mask[:, c]
+        if not ok.any():
+            continue
+        d = cam.ray(run.uv[ok, c])
+        P = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
+        Asum[ok] += P
+        bsum[ok] += P @ cam.centre
+    views = run.mask.sum(axis=1)
+    out = np.full((T, 3), np.nan)
+    good = views >= 2
+    out[good] = np.linalg.solve(Asum[good], bsum[good][..., None])[..., 0]
+    return out, views
+
+
+def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    ok = np.all(np.isfinite(x), axis=1)
+    return np.stack([np.interp(t, t[ok], x[ok, k]) for k in range(x.shape[1])], axis=1)
+
+
+def initial_states(run: PreparedRun, tunnel: Tunnel, model: str) -> np.ndarray:
+    """Starting states (T, d) from triangulation: median-filtered, interpolated over gaps,
+    Savitzky-Golay smoothed; velocities from its derivative; log v_T from the drag balance."""
+    from scipy.ndimage import median_filter, uniform_filter1d
+    from scipy.signal import savgol_filter
+
+    p, views = triangulate(run)
+    t = run.times
+    p = _fill(t, p)
+    T = len(t)
+    dt = float(np.median(np.diff(t))) if T > 1 else 1 / 30
+    if T >= 9:
+        p = median_filter(p, size=(9, 1), mode="nearest")
+    win = min(31, T if T % 2 else T - 1)
+    if win >= 5:
+        ps = savgol_filter(p, win, 2, axis=0, mode="interp")
+        v = savgol_filter(p, win, 2, deriv=1, delta=dt, axis=0, mode="interp")
+        a = savgol_filter(p, win, 2, deriv=2, delta=dt, axis=0, mode="interp")
+    else:
+        ps, v, a = p, np.gradient(p, t, axis=0) if T > 1 else np.zeros_like(p), np.zeros_like(p)
+    x = np.concatenate([ps, v], axis=1)
+    if STATE_DIM[model] == 7:
+        u = np.asarray(tunnel.air_speed(ps[:, 2], run.fan))
+        vt = np.abs(u - v[:, 2]) / np.sqrt(np.clip(1.0 + a[:, 2] / G0, 0.2, 5.0))
+        vt = uniform_filter1d(np.clip(vt, 0.5, 30.0), size=min(T, 61), mode="nearest")
+        if run.known_v_T is not None:
+            vt[:] = run.known_v_T[0]
+        x = np.concatenate([x, np.log(vt)[:, None]], axis=1)
+    return x
+
+
+def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunnel, model: str,
+                  settings, sigma: np.ndarray | None = None, q: np.ndarray | None = None,
+                  qs: float | None = None):
+    """Stack one or more prepared runs into a padded :class:`~.model.Problem` and its starting
+    ``y0``; returns (problem, y0, index) where ``index`` (T_real,) are the rows of the real
+    frames (runs one after the other)."""
+    import jax.numpy as jnp
+
+    from fbtrack.estimate.model import Problem, n_globals
+
+    d = STATE_DIM[model]
+    cams = runs[0].cameras
+    for r in runs:
+        if r.cameras != cams:
+            raise InputError(f"run {r.name!r} has cameras {r.cameras}, expected {cams}")
+    R, C = len(runs), len(cams)
+    T_real = sum(len(r.times) for r in runs)
+    pad = max(int(settings.pad_multiple), 1)
+    T = int(np.ceil(max(T_real, 3) / pad) * pad)
+    uv = np.zeros((T, C, 2))
+    mask = np.zeros((T, C))
+    run_idx = np.zeros(T, int)
+    times = np.zeros(T)
+    fan = np.zeros(T)
+    proc_w = np.zeros(T - 1)
+    qs_arr = np.full(T - 1, qs if qs is not None else settings.q_log_vt)
+    prior_mean = np.zeros((T, d))
+    prior_w = np.zeros((T, d))
+    traj0 = np.zeros((T, d))
+    k = 0
+    for i, (r, x0) in enumerate(zip(runs, init, strict=True)):
+        n = len(r.times)
+        sl = slice(k, k + n)
+        uv[sl] = np.nan_to_num(r.uv)
+        mask[sl] = r.mask
+        run_idx[sl] = i
+        times[sl] = r.times
+        fan[sl] = r.fan
+        proc_w[k:k + n - 1] = 1.0
+        traj0[sl] = x0
+        # Weak prior on each run's first state keeps H positive definite whatever the data.
+        prior_mean[k] = x0[0]
+        prior_w[k, :3] = 1.0  # 1 m
+        prior_w[k, 3:6] = 0.2  # 5 m/s
+        if d == 7:
+            prior_w[k, 6] = 1.0
+            if r.known_v_T is not None:
+                vt, sd = r.known_v_T
+                prior_mean[k, 6] = np.log(vt)
+                prior_w[k, 6] = vt / sd
+                qs_arr[k:k + n - 1] = 1e-10  # a non-burning reference: constant v_T
+        k += n
+    # Padding: pinned copies of the last real state, no coupling to the real frames.
+    last = traj0[k - 1]
+    traj0[k:] = last
+    prior_mean[k:] = last
+    prior_w[k:] = 1.0
+    times[k:] = times[k - 1] + np.arange(1, T - k + 1) / 30.0
+    run_idx[k:] = R - 1
+    dt = np.diff(times)
+    dt[proc_w == 0] = np.where(dt[proc_w == 0] > 0, dt[proc_w == 0], 1 / 30.0)
+
+    K = np.zeros((R, C, 3, 3))
+    dist = np.zeros((R, C, 5))
+    R0 = np.zeros((R, C, 3, 3))
+    t0 = np.zeros((R, C, 3))
+    Lcam = np.zeros((R, C, 6, 6))
+    for i, r in enumerate(runs):
+        for c, cname in enumerate(cams):
+            cam = r.calibration.cameras[cname]
+            K[i, c], dist[i, c] = cam.K, cam.dist
+            R0[i, c], t0[i, c] = cam.R_cam_tunnel, cam.t_cam_tunnel
+            cov = 0.5 * (r.calibration.pose_cov[cname] + r.calibration.pose_cov[cname].T)
+            Lcam[i, c] = np.linalg.cholesky(cov) if settings.refine_cameras else 0.0
+    if sigma is None:
+        sigma = np.full((R, C), settings.pixel_sigma)
+    if q is None:
+        q = {"drag": [settings.q_lateral, settings.q_lateral, settings.q_vertical],
+             "kinematic": [settings.q_kinematic] * 3,
+             "ballistic": [settings.q_ballistic] * 3}[model]
+    air = tunnel.air
+    air_mean = np.array([air.fan_gain, air.fan_offset, air.core_factor, air.core_slope])
+    air_sd = np.array([air.fan_gain_sd, air.fan_offset_sd, air.core_factor_sd, air.core_slope_sd])
+    consts = np.array([tunnel.side_base, 2.0 * tunnel.tan_theta, air.z_ref])
+    f = jnp.asarray
+    pb = Problem(K=f(K), dist=f(dist), R0=f(R0), t0=f(t0), Lcam=f(Lcam), sigma=f(sigma),
+                 uv=f(uv), mask=f(mask), run=f(run_idx), dt=f(dt), fan=f(fan),
+                 proc_w=f(proc_w), q=f(np.asarray(q, float)), qs=f(qs_arr),
+                 prior_mean=f(prior_mean), prior_w=f(prior_w), air_mean=f(air_mean),
+                 air_sd=f(air_sd), g_prior=f(np.asarray(settings.g_prior, float)),
+                 consts=f(consts), huber_k=f(float(settings.huber_k)), model=model)
+    G = n_globals(model, R, C)
+    y0 = {"traj": f(traj0), "glob": jnp.zeros(G)}
+    return pb, y0, np.arange(T_real)

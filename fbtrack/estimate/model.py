@@ -1,0 +1,183 @@
+"""Parameter layout, whitened residuals, priors and gauge of the smoother.
+
+Unknowns are the pytree ``{"traj": (T, d), "glob": (G,)}`` (see :mod:`.dynamics` for the state).
+``glob`` is stored *whitened* by its prior, so every global has a unit-scale prior residual (LM's
+damping is lambda I, so this keeps the unknowns on comparable scales):
+
+- camera pose refinements, per run and camera: ``delta = L_c z`` with ``L_c L_c^T`` the
+  calibration's ``pose_cov`` and delta = (d_omega rad, d_t m), ``R = Exp(d_omega) R0``,
+  ``t = t0 + d_t``; layout ``z[(r * C + c) * 6 : ... + 6]``;
+- ``drag``: the air mapping (fan_gain, fan_offset, core_factor, core_slope) = prior mean +
+  prior sd * z (4 entries, shared by all runs of a campaign);
+- ``ballistic``: g = g_mean + g_sd * z (1 entry).
+
+Gauge: the tunnel frame is the calibration's (the surveyed board poses); the camera priors pin
+it, gravity in the dynamics fixes scale and the vertical. Residuals (all whitened, unit
+variance): reprojection of the distorted detections (Huber-robust, masked where missing),
+process residuals between neighbouring frames (masked across run boundaries and padding),
+per-frame state priors (weak ones on each run's first frame; known v_T of reference runs) and the
+global priors. Every residual couples at most two neighbouring frames, so ``J^T J`` is
+block-arrow (:mod:`.blocksolve`).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from fbtrack.estimate.camera_jax import pixels_from_camera_frame, so3_exp
+from fbtrack.estimate.dynamics import STATE_DIM, process_residual
+
+jax.config.update("jax_enable_x64", True)
+
+AIR_NAMES = ("fan_gain", "fan_offset", "core_factor", "core_slope")
+
+__all__ = ["AIR_NAMES", "Problem", "residuals", "camera_poses", "physical_globals",
+           "n_globals", "glob_slices", "state_dim"]
+
+
+def state_dim(model: str) -> int:
+    """State dimension d of a process model."""
+    return STATE_DIM[model]
+
+
+def n_globals(model: str, n_runs: int, n_cams: int) -> int:
+    """Number G of global unknowns."""
+    return n_runs * n_cams * 6 + {"drag": 4, "ballistic": 1, "kinematic": 0}[model]
+
+
+def glob_slices(model: str, n_runs: int, n_cams: int) -> dict[str, slice]:
+    """Where each group of globals lives in ``glob``: ``cameras``, ``air`` or ``g``."""
+    nc = n_runs * n_cams * 6
+    out = {"cameras": slice(0, nc)}
+    if model == "drag":
+        out["air"] = slice(nc, nc + 4)
+    elif model == "ballistic":
+        out["g"] = slice(nc, nc + 1)
+    return out
+
+
+class Problem(eqx.Module):
+    """Everything the residuals need, as arrays (one compiled function serves every problem of
+    the same shapes). T frames (padded), C cameras, R runs.
+
+    Cameras: ``K`` (R, C, 3, 3), ``dist`` (R, C, 5), ``R0`` (R, C, 3, 3), ``t0`` (R, C, 3),
+    ``Lcam`` (R, C, 6, 6) Cholesky factor of the pose covariance, ``sigma`` (R, C) px.
+    Observations: ``uv`` (T, C, 2) distorted px (0 where missing), ``mask`` (T, C) 0/1,
+    ``run`` (T,) run index. Dynamics: ``dt`` (T-1,) s, ``fan`` (T,) effective fan setting %,
+    ``proc_w`` (T-1,) 0/1 (0 across runs and padding), ``q`` (3,) m^2/s^3, ``qs`` (T-1,) 1/s.
+    Priors: ``prior_mean``, ``prior_w`` (T, d) (whitening weight, 0 = none), ``air_mean``,
+    ``air_sd`` (4,), ``g_prior`` (2,) = (mean, sd). ``consts`` (3,) tunnel shape (see
+    :func:`fbtrack.estimate.dynamics.air_speed`), ``huber_k`` the Huber threshold in sigma.
+    """
+
+    K: jnp.ndarray
+    dist: jnp.ndarray
+    R0: jnp.ndarray
+    t0: jnp.ndarray
+    Lcam: jnp.ndarray
+    sigma: jnp.ndarray
+    uv: jnp.ndarray
+    mask: jnp.ndarray
+    run: jnp.ndarray
+    dt: jnp.ndarray
+    fan: jnp.ndarray
+    proc_w: jnp.ndarray
+    q: jnp.ndarray
+    qs: jnp.ndarray
+    prior_mean: jnp.ndarray
+    prior_w: jnp.ndarray
+    air_mean: jnp.ndarray
+    air_sd: jnp.ndarray
+    g_prior: jnp.ndarray
+    consts: jnp.ndarray
+    huber_k: jnp.ndarray
+    model: str = eqx.field(static=True)
+
+    @property
+    def T(self) -> int:
+        return self.uv.shape[0]
+
+    @property
+    def n_cams(self) -> int:
+        return self.uv.shape[1]
+
+    @property
+    def n_runs(self) -> int:
+        return self.K.shape[0]
+
+    @property
+    def d(self) -> int:
+        return state_dim(self.model)
+
+    @property
+    def G(self) -> int:
+        return n_globals(self.model, self.n_runs, self.n_cams)
+
+    @property
+    def slices(self) -> dict[str, slice]:
+        return glob_slices(self.model, self.n_runs, self.n_cams)
+
+
+def camera_poses(glob: jnp.ndarray, pb: Problem) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Refined poses: (R (R, C, 3, 3), t (R, C, 3), delta (R, C, 6)) from whitened ``glob``."""
+    z = glob[pb.slices["cameras"]].reshape(pb.n_runs, pb.n_cams, 6)
+    delta = jnp.einsum("rcij,rcj->rci", pb.Lcam, z)
+    dR = jax.vmap(jax.vmap(so3_exp))(delta[..., :3])
+    return dR @ pb.R0, pb.t0 + delta[..., 3:], delta
+
+
+def physical_globals(glob: jnp.ndarray, pb: Problem) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(air coefficients (4,), g) in physical units from whitened ``glob``."""
+    sl = pb.slices
+    coef = pb.air_mean + pb.air_sd * glob[sl["air"]] if "air" in sl else pb.air_mean
+    g = pb.g_prior[0] + pb.g_prior[1] * glob[sl["g"]][0] if "g" in sl else pb.g_prior[0]
+    return coef, g
+
+
+def predicted_pixels(traj: jnp.ndarray, glob: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """Distorted pixels (T, C, 2) of the path through the refined cameras."""
+    R, t, _ = camera_poses(glob, pb)
+    Rf, tf = R[pb.run], t[pb.run]  # (T, C, 3, 3), (T, C, 3)
+    pc = jnp.einsum("tcij,tj->tci", Rf, traj[:, :3]) + tf
+    return pixels_from_camera_frame(pc, pb.K[pb.run], pb.dist[pb.run])
+
+
+def whitened_reprojection(traj: jnp.ndarray, glob: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """Reprojection errors divided by each camera's sigma (T, C, 2), not robustified, not
+    masked (meaningless where ``mask`` is 0)."""
+    pred = predicted_pixels(traj, glob, pb)
+    return (pred - pb.uv) / pb.sigma[pb.run][..., None]
+
+
+def huber_scale(s: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
+    """``sqrt(rho(s) / s)`` for Huber's rho on the squared whitened norm s: scaling a residual
+    vector by it turns its squared norm into ``rho``; 1 inside the threshold."""
+    k2 = k * k
+    safe = jnp.maximum(s, k2)
+    return jnp.where(s <= k2, 1.0, jnp.sqrt((2.0 * k * jnp.sqrt(safe) - k2) / safe))
+
+
+def residuals(y: dict[str, jnp.ndarray], pb: Problem) -> dict[str, jnp.ndarray]:
+    """All whitened residuals of the model as a pytree (the least-squares function)."""
+    traj, glob = y["traj"], y["glob"]
+    e = whitened_reprojection(traj, glob, pb)
+    e = jnp.where(pb.mask[..., None] > 0, e, 0.0)  # no term (and no gradient) where missing
+    scale = huber_scale(jnp.sum(e * e, axis=-1), pb.huber_k)
+    obs = e * (scale * pb.mask)[..., None]
+
+    coef, g = physical_globals(glob, pb)
+    proc = jax.vmap(
+        lambda x0, x1, dt, f0, f1, qs: process_residual(
+            pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, pb.q, qs)
+    )(traj[:-1], traj[1:], pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs)
+    proc = proc * pb.proc_w[:, None]
+    state_prior = (traj - pb.prior_mean) * pb.prior_w
+    return {"obs": obs, "proc": proc, "state_prior": state_prior, "glob_prior": glob}
+
+
+def cost(y: dict[str, jnp.ndarray], pb: Problem) -> jnp.ndarray:
+    """Half the sum of squared whitened residuals."""
+    r = residuals(y, pb)
+    return 0.5 * sum(jnp.sum(v * v) for v in jax.tree_util.tree_leaves(r))
