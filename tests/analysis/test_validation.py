@@ -136,3 +136,37 @@ def test_reference_from_truth(tmp_path):
     empty.mkdir()
     with pytest.raises(InputError, match="no camera truth files"):
         reference_from_truth(empty)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_noisy_cvat_annotations_round_trip_to_known_error(tmp_path, seed):
+    """Truth -> human-like CVAT keyframes (each corner off by N(0, sigma)) -> XML -> reference:
+    against the truth centre, the keyframe centre error is Rayleigh with per-axis sigma/sqrt(2)
+    (mean of two corners), so its median is sigma * sqrt(ln 2), and unbiased (no half-pixel
+    slip between the CVAT and fbtrack pixel conventions)."""
+    from fbtrack.io.annotations import read_cvat_video_xml, write_cvat_video_xml
+
+    rng = np.random.default_rng(seed)
+    n, every, sigma = 20000, 10, 1.5
+    frames = np.arange(n)
+    u = 1300 + 600 * np.sin(frames / 400.0)
+    v = 700 + 300 * np.cos(frames / 300.0)
+    half = np.array([-20.0, -12.0, 20.0, 12.0])
+    truth_boxes = np.column_stack([u, v, u, v]) + half
+    keys = frames[::every]
+    noisy = truth_boxes[keys] + rng.normal(0.0, sigma, (keys.size, 4))
+    track = BoxTrack("front", keys, noisy, np.zeros(keys.size, bool), "bark")
+    p = write_cvat_video_xml(tmp_path / "front.xml", [track], (2688, 1520), n, "twin front")
+    ref = reference_from_tracks(read_cvat_video_xml(p))
+    # Dense from the first keyframe; the writer closed the track after the last one.
+    assert ref["frame"].tolist() == list(range(keys[-1] + 2))
+    assert ref["visible"].tolist() == [True] * (keys[-1] + 1) + [False]
+    truth_as_detections = pd.DataFrame({"camera": "front", "frame": frames, "u_raw": u,
+                                        "v_raw": v})
+    hand = ref[ref["keyframe"] & ref["visible"]]
+    row = compare_detections(truth_as_detections, hand, 40.0).loc["front"]
+    assert row.n_reference == keys.size and row.n_false == 0
+    assert row.error_median_px == pytest.approx(sigma * np.sqrt(np.log(2)), rel=0.08)
+    k = hand
+    assert abs((k["u"].to_numpy() - u[keys]).mean()) < 0.1
+    assert abs((k["v"].to_numpy() - v[keys]).mean()) < 0.1
