@@ -346,7 +346,7 @@ def write_cvat_video_xml(path: str | Path, tracks: list[BoxTrack], image_size: t
                          frame_count: int, task_name: str, start_frame: int = 0,
                          source: str | None = None,
                          pixel_offset: float = CVAT_PIXEL_OFFSET,
-                         close_tracks: bool = True) -> Path:
+                         close_tracks: bool = True, dumped: datetime | None = None) -> Path:
     """Write box tracks as a CVAT for video 1.1 export that CVAT can import.
 
     Parameters
@@ -371,6 +371,8 @@ def write_cvat_video_xml(path: str | Path, tracks: list[BoxTrack], image_size: t
         If a track's last entry is in view and before the task's last frame, add an
         ``outside="1"`` keyframe on the next frame (as CVAT does for single boxes), so that CVAT
         does not hold the box to the end of the video.
+    dumped:
+        The export time written in the meta (default: now); pass one for byte-identical files.
 
     The entries of a track are written as they are (in-betweens with ``keyframe="0"``), with
     CVAT's track meaning: a frame gap after an in-view keyframe is interpolated by CVAT, a gap
@@ -384,7 +386,7 @@ def write_cvat_video_xml(path: str | Path, tracks: list[BoxTrack], image_size: t
     stop = start_frame + frame_count - 1
     w, h = (int(v) for v in image_size)
     labels = sorted({t.label for t in tracks}) or ["firebrand"]
-    now = datetime.now(UTC).isoformat(timespec="seconds")
+    now = (dumped or datetime.now(UTC)).isoformat(timespec="seconds")
     out = io.StringIO()
     out.write('<?xml version="1.0" encoding="utf-8"?>\n<annotations>\n  <version>1.1</version>\n')
     out.write("  <meta>\n    <task>\n      <id>0</id>\n")

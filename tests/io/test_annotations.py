@@ -125,6 +125,16 @@ def test_cvat_round_trip(tmp_path, seed):
         assert got.frames[-1] == track.frames[-1] + 1 and got.outside[-1]
 
 
+def test_writer_is_deterministic_with_a_fixed_dump_time(tmp_path):
+    from datetime import datetime
+
+    track = _random_track(np.random.default_rng(7))
+    when = datetime(2026, 3, 2, 10, 0, 0)
+    a = write_cvat_video_xml(tmp_path / "a.xml", [track], (2688, 1520), 300, "t", dumped=when)
+    b = write_cvat_video_xml(tmp_path / "b.xml", [track], (2688, 1520), 300, "t", dumped=when)
+    assert a.read_bytes() == b.read_bytes()
+
+
 def test_writer_refuses_mixed_cameras(tmp_path):
     rng = np.random.default_rng(0)
     with pytest.raises(ValueError, match="several cameras"):
