@@ -1,0 +1,436 @@
+"""2D detection: per camera and frame, where the sample is in the image, and its combustion phase.
+
+``detect_experiment(experiment)`` reads the experiment's videos, ``results/sync.json`` (insertion
+frame per camera) and ``results/calibration.json`` (the rig description when there is none), runs
+the paper's detector made robust (:mod:`fbtrack.detect.tracker`) on each camera -- the side views
+first, then the top view with the side views' 3D estimate for its reflection filter -- marks frames
+where the geometry says the camera cannot see the sample as occluded, undistorts the detections,
+classifies the combustion phase (:mod:`fbtrack.detect.phase`) and writes ``results/detections.csv``
+and ``results/detections.parquet`` atomically.
+
+Columns (one row per camera and frame from insertion to the end of that camera's video):
+``camera, frame, time, u, v, u_raw, v_raw, xmin, ymin, xmax, ymax, n_pixels, quality, occluded,
+phase, score_flaming, score_glowing, score_burnout`` then ``xmin_raw, ymin_raw, xmax_raw,
+ymax_raw``. ``time``: s since insertion on the synchronised clock (from the container timestamps);
+``u, v`` and the box: undistorted px; ``*_raw``: as recorded (distorted) px; NaN when there is no
+detection; ``quality`` 0..1; ``occluded``: the camera cannot see the sample there.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import warnings
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fbtrack.detect.backends import (
+    BACKENDS,
+    Backend,
+    Frame,
+    KorniaBackend,
+    OpenCVBackend,
+    array_frames,
+    make_backend,
+    probe_video,
+    video_frames,
+)
+from fbtrack.detect.difference import luma_threshold
+from fbtrack.detect.occlusion import VisibilityMap, occluded_points, visibility_map
+from fbtrack.detect.tracker import (
+    CameraTracker,
+    DetectParams,
+    TrackState,
+    build_background,
+    coarse_factor_for,
+    track_camera,
+)
+from fbtrack.errors import InputError
+from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.tunnel import Tunnel
+
+__all__ = [
+    "BACKENDS", "Backend", "CameraTracker", "DETECTION_COLUMNS", "DetectParams", "Frame",
+    "KorniaBackend", "OpenCVBackend", "TrackState", "VisibilityMap", "array_frames",
+    "detect_camera", "detect_experiment", "make_backend", "occluded_points", "probe_video",
+    "triangulate", "undistort_rows", "video_frames", "visibility_map",
+]
+
+log = logging.getLogger(__name__)
+
+DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmin", "ymin",
+                     "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
+                     "score_glowing", "score_burnout", "xmin_raw", "ymin_raw", "xmax_raw",
+                     "ymax_raw")
+SIDE_FIRST = ("front", "left", "top")
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry helpers
+# ---------------------------------------------------------------------------------------------
+def camera_at_size(camera: Camera, size: tuple[int, int]) -> Camera:
+    """The camera with intrinsics rescaled to an image ``size`` (w, h) (pixel centres kept)."""
+    w, h = camera.image_size
+    if (w, h) == tuple(size):
+        return camera
+    K = camera.K.copy()
+    sx, sy = size[0] / w, size[1] / h
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return replace(camera, K=K, image_size=(int(size[0]), int(size[1])))
+
+
+def triangulate(cameras: list[Camera], uv: list[np.ndarray]) -> np.ndarray:
+    """Linear (DLT) triangulation of undistorted pixels.
+
+    ``uv[i]`` (N, 2) are undistorted px in ``cameras[i]`` (NaN where unseen); returns (N, 3) m,
+    NaN where fewer than two cameras see the point.
+    """
+    n = len(uv[0])
+    rows = np.zeros((n, 2 * len(cameras), 4))
+    seen = np.zeros((n, len(cameras)), bool)
+    for i, (cam, q) in enumerate(zip(cameras, uv, strict=True)):
+        P = cam.K @ np.c_[cam.R_cam_tunnel, cam.t_cam_tunnel]
+        q = np.asarray(q, float)
+        ok = np.all(np.isfinite(q), axis=1)
+        seen[:, i] = ok
+        qq = np.where(ok[:, None], q, 0.0)
+        rows[:, 2 * i] = (qq[:, 0:1] * P[2][None, :] - P[0][None, :]) * ok[:, None]
+        rows[:, 2 * i + 1] = (qq[:, 1:2] * P[2][None, :] - P[1][None, :]) * ok[:, None]
+    out = np.full((n, 3), np.nan)
+    good = seen.sum(axis=1) >= 2
+    if good.any():
+        _, _, vt = np.linalg.svd(rows[good])
+        X = vt[:, -1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out[good] = X[:, :3] / X[:, 3:4]
+    return out
+
+
+def undistort_rows(df: pd.DataFrame, camera: Camera) -> pd.DataFrame:
+    """Add undistorted ``u, v, xmin, ymin, xmax, ymax`` to rows with raw (distorted) columns.
+
+    The box is the extent of its undistorted corners and edge midpoints.
+    """
+    df = df.copy()
+    n = len(df)
+    for col in ("u", "v", "xmin", "ymin", "xmax", "ymax"):
+        df[col] = np.nan
+    ok = np.isfinite(df["u_raw"].to_numpy(float)) if n else np.zeros(0, bool)
+    if ok.any():
+        sub = df.loc[ok]
+        q = camera.undistort_pixels(sub[["u_raw", "v_raw"]].to_numpy(float))
+        df.loc[ok, "u"], df.loc[ok, "v"] = q[:, 0], q[:, 1]
+        x0, y0 = sub["xmin_raw"].to_numpy(float), sub["ymin_raw"].to_numpy(float)
+        x1, y1 = sub["xmax_raw"].to_numpy(float), sub["ymax_raw"].to_numpy(float)
+        xm, ym = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+        pts = np.stack([np.c_[x0, y0], np.c_[xm, y0], np.c_[x1, y0], np.c_[x1, ym],
+                        np.c_[x1, y1], np.c_[xm, y1], np.c_[x0, y1], np.c_[x0, ym]], axis=1)
+        und = camera.undistort_pixels(pts.reshape(-1, 2)).reshape(-1, 8, 2)
+        df.loc[ok, "xmin"], df.loc[ok, "ymin"] = und[:, :, 0].min(1), und[:, :, 1].min(1)
+        df.loc[ok, "xmax"], df.loc[ok, "ymax"] = und[:, :, 0].max(1), und[:, :, 1].max(1)
+    return df
+
+
+# ---------------------------------------------------------------------------------------------
+# Experiment inputs
+# ---------------------------------------------------------------------------------------------
+def _read_sync(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise InputError("synchronisation file not found (run 'fbtrack sync' first)", path)
+    try:
+        data = json.loads(path.read_text())
+        cams = data["cameras"]
+        for cam, c in cams.items():
+            int(c["insertion_frame"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"malformed sync file ({exc})", path) from None
+    return data
+
+
+def _load_cameras(exp: Any) -> dict[str, Camera]:
+    path = exp.results_dir / "calibration.json"
+    if path.is_file():
+        from fbtrack.io.calibration import read_calibration
+
+        return dict(read_calibration(path).cameras)
+    warnings.warn(f"{path}: no calibration file, using the rig description's cameras",
+                  stacklevel=3)
+    return dict(exp.rig.cameras)
+
+
+def _face_areas(exp: Any, params: DetectParams) -> tuple[float, float, float]:
+    """(size, smallest face area, largest face area) of the sample, m and m^2."""
+    if params.sample_size is not None:
+        s = params.sample_size
+        return s, 0.2 * s * s, 0.5 * s * s
+    if exp.sample is None:
+        raise InputError("no sample in [models] and no detect.sample_size: the detector needs "
+                         "the sample size", exp.path)
+    a = exp.sample.face_areas
+    return exp.sample.size, min(a), max(a)
+
+
+def _phase_functions(params: DetectParams, path: Path) -> tuple[Any, Any, Any]:
+    """(colour_features, classify_phases, phase params) from :mod:`fbtrack.detect.phase`, or
+    Nones when that module is not available."""
+    try:
+        from fbtrack.detect import phase as phase_mod
+    except ImportError:
+        warnings.warn("fbtrack.detect.phase is not available: no combustion phase", stacklevel=3)
+        return None, None, None
+    features = getattr(phase_mod, "colour_features", None)
+    classify = getattr(phase_mod, "classify_phases", None)
+    pp = None
+    cls = getattr(phase_mod, "PhaseParams", None)
+    if cls is not None:
+        try:
+            pp = cls.from_dict(params.phase) if hasattr(cls, "from_dict") else cls(**params.phase)
+        except InputError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"[detect.phase]: {exc}", path) from None
+    return features, classify, pp
+
+
+# ---------------------------------------------------------------------------------------------
+# One camera
+# ---------------------------------------------------------------------------------------------
+def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims: tuple[
+        float, float, float], params: DetectParams, insertion_frame: int,
+        chunk_dir: str | Path, backend: str = "opencv", lit_first: int | None = None,
+        predictor: Any = None, features: Any = None, progress: bool = True,
+        n_frames: int | None = None) -> pd.DataFrame:
+    """Detections of one camera from ``insertion_frame`` to the end of its video.
+
+    Returns rows with ``camera, frame, pts`` and the raw (distorted) detection columns plus
+    colour features (``feat_*``) when ``features`` is given. ``sample_dims`` = (size, smallest
+    face, largest face) (m, m^2). ``lit_first``: first lit frame after the lights-off event (the
+    background is built from the lit frames before insertion).
+    """
+    meta = probe_video(video)
+    stop = meta.n_frames if n_frames is None else n_frames
+    if not 0 <= insertion_frame < stop:
+        raise InputError(f"insertion frame {insertion_frame} outside the video's {stop} frames",
+                         video)
+    camera = camera_at_size(camera, meta.size)
+    size, small, large = sample_dims
+    vis = visibility_map(camera, tunnel)
+    centre = np.array([[0.0, 0.0, 1.0]])
+    size_px = size * camera.pixels_per_metre(centre[0])
+    factor = params.coarse_factor or coarse_factor_for(size_px)
+    thr = luma_threshold(params.threshold, meta.limited_range)
+    bthr = luma_threshold(params.background_threshold, meta.limited_range)
+    background = noise = None
+    if params.use_background or params.noise_fraction < 1:
+        b0 = max(insertion_frame - params.background_frames,
+                 (lit_first + 2) if lit_first is not None else 0)
+        if insertion_frame - b0 >= 5:
+            background, noise = build_background(
+                video_frames(video, b0, insertion_frame, params.threads), thr,
+                params.noise_fraction)
+    if not params.use_background:
+        background = None
+    be = make_backend(backend, thr, bthr, factor, background, params.batch_size)
+    fingerprint = "|".join([params.fingerprint(), str(meta.n_frames), str(meta.size),
+                            str(os.path.getsize(video)), str(insertion_frame),
+                            np.array2string(np.r_[camera.K.ravel(), camera.dist,
+                                                  camera.t_cam_tunnel], precision=6)])
+
+    def factory(state: TrackState | None) -> CameraTracker:
+        return CameraTracker(camera, tunnel, size, small, large, params, be, vis, noise,
+                             predictor=predictor, features=features, state=state)
+
+    rows = track_camera(video, factory, insertion_frame, stop, Path(chunk_dir) / camera.name,
+                        fingerprint, params, be, progress=progress)
+    rows["time"] = rows["pts"].to_numpy(float) - float(meta.pts[insertion_frame])
+    bad = ~np.isfinite(rows["time"].to_numpy(float))
+    if bad.any():
+        rows.loc[bad, "time"] = (rows.loc[bad, "frame"] - insertion_frame) / (meta.fps or 30.0)
+    return undistort_rows(rows, camera)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cross-view steps
+# ---------------------------------------------------------------------------------------------
+def _scene_key(time: np.ndarray, fps: float) -> np.ndarray:
+    return np.round(np.asarray(time, float) * fps).astype(np.int64)
+
+
+def _points_by_key(tables: dict[str, pd.DataFrame], cams: dict[str, Camera], use: list[str],
+                   fps: float, max_gap: int = 5) -> dict[int, np.ndarray]:
+    """3D points by scene frame from the cameras ``use`` (two or more), gaps of up to
+    ``max_gap`` frames filled by linear interpolation."""
+    keys = sorted(set().union(*[set(_scene_key(tables[c]["time"], fps)) for c in use]))
+    if not keys:
+        return {}
+    idx = {k: i for i, k in enumerate(keys)}
+    uvs = []
+    for c in use:
+        q = np.full((len(keys), 2), np.nan)
+        t = tables[c]
+        kk = _scene_key(t["time"], fps)
+        q[[idx[k] for k in kk]] = t[["u", "v"]].to_numpy(float)
+        uvs.append(q)
+    X = triangulate([cams[c] for c in use], uvs)
+    arr = np.asarray(keys)
+    ok = np.all(np.isfinite(X), axis=1)
+    out: dict[int, np.ndarray] = {int(k): X[i] for i, k in enumerate(arr) if ok[i]}
+    if ok.sum() >= 2:
+        good = np.nonzero(ok)[0]
+        for a, b in zip(good[:-1], good[1:], strict=True):
+            if 1 < arr[b] - arr[a] <= max_gap + 1:
+                for k in range(arr[a] + 1, arr[b]):
+                    w = (k - arr[a]) / (arr[b] - arr[a])
+                    out[int(k)] = (1 - w) * X[a] + w * X[b]
+    return out
+
+
+def _occlusion_pass(tables: dict[str, pd.DataFrame], cams: dict[str, Camera], tunnel: Tunnel,
+                    fps: float) -> None:
+    """Where a camera has no detection but the other views give a 3D position, set ``occluded``
+    from the geometry (the sample is hidden from, or outside the image of, that camera)."""
+    for c, t in tables.items():
+        others = [o for o in tables if o != c]
+        if len(others) < 2:
+            continue
+        pts = _points_by_key(tables, cams, others, fps, max_gap=0)
+        if not pts:
+            continue
+        miss = ~np.isfinite(t["u"].to_numpy(float))
+        keys = _scene_key(t["time"], fps)
+        sel = [i for i in np.nonzero(miss)[0] if int(keys[i]) in pts]
+        if not sel:
+            continue
+        P = np.stack([pts[int(keys[i])] for i in sel])
+        hidden = occluded_points(cams[c], tunnel, P)
+        col = t["occluded"].to_numpy(bool).copy()
+        col[sel] = hidden
+        t["occluded"] = col
+
+
+def _merge_phase(df: pd.DataFrame, classify: Any, phase_params: Any, fps: float) -> pd.DataFrame:
+    feat_cols = [c for c in df.columns if c.startswith("feat_")]
+    df = df.copy()
+    df["phase"] = None
+    for s in ("score_flaming", "score_glowing", "score_burnout"):
+        df[s] = np.nan
+    if classify is None or not feat_cols:
+        return df
+    feats = df[["camera", "frame", "time"] + feat_cols].rename(
+        columns={c: c[len("feat_"):] for c in feat_cols})
+    try:
+        phases = classify(feats, fps, phase_params)
+    except InputError:
+        raise
+    except Exception as exc:  # a classifier problem leaves the detections usable
+        warnings.warn(f"phase classification failed: {exc}", stacklevel=3)
+        return df
+    if phases is None or len(phases) == 0:
+        return df
+    ph = phases.copy()
+    ph["_key"] = _scene_key(ph["time"], fps)
+    ph = ph.drop_duplicates("_key").set_index("_key")
+    keys = _scene_key(df["time"], fps)
+    for col in ("phase", "score_flaming", "score_glowing", "score_burnout"):
+        if col in ph.columns:
+            df[col] = ph[col].reindex(keys).to_numpy()
+    return df
+
+
+def _atomic_table(df: pd.DataFrame, csv_path: Path, parquet_path: Path) -> None:
+    tmp_csv = csv_path.with_name(csv_path.name + ".tmp")
+    tmp_pq = parquet_path.with_name(parquet_path.name + ".tmp")
+    df.to_csv(tmp_csv, index=False)
+    df.to_parquet(tmp_pq, index=False)
+    os.replace(tmp_pq, parquet_path)
+    os.replace(tmp_csv, csv_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# The experiment
+# ---------------------------------------------------------------------------------------------
+def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
+                      progress: bool = True) -> Path:
+    """Detect the sample in every camera of an experiment; returns ``results/detections.csv``.
+
+    Needs ``results/sync.json`` (``fbtrack sync``); uses ``results/calibration.json`` when it
+    exists (else the rig description). Finished chunks in ``results/.detect_chunks/`` make a
+    killed run resumable. Bad input (missing or corrupt video, a video shorter than the others,
+    malformed settings) raises :class:`InputError` naming the file; nothing is half-written.
+    """
+    from fbtrack.config import load_experiment
+
+    if backend not in BACKENDS:
+        raise InputError(f"unknown detection backend {backend!r} (choose from {BACKENDS})")
+    exp = load_experiment(experiment_path)
+    params = DetectParams.from_dict(exp.section("detect"), exp.path)
+    if not exp.videos:
+        raise InputError("no [videos] in the experiment file", exp.path)
+    results = exp.results_dir
+    sync = _read_sync(results / "sync.json")
+    cams = _load_cameras(exp)
+    dims = _face_areas(exp, params)
+    metas = {}
+    for cam, video in exp.videos.items():
+        if cam not in sync["cameras"]:
+            raise InputError(f"camera {cam!r} is not in the sync file", results / "sync.json")
+        if cam not in cams:
+            raise InputError(f"camera {cam!r} has no calibration", results / "calibration.json")
+        metas[cam] = probe_video(video)
+        expected = sync["cameras"][cam].get("n_frames")
+        if expected is not None and metas[cam].n_frames < int(expected):
+            raise InputError(f"video has {metas[cam].n_frames} frames but sync.json recorded "
+                             f"{int(expected)} (truncated file?)", video)
+    fps = float(sync.get("fps") or next(iter(metas.values())).fps or 30.0)
+    post = {c: metas[c].n_frames - int(sync["cameras"][c]["insertion_frame"]) for c in metas}
+    longest = max(post.values())
+    for c, n in post.items():
+        if longest - n > params.max_length_mismatch * fps:
+            raise InputError(f"video is shorter than the others: {n} frames after insertion, "
+                             f"the longest has {longest}", exp.videos[c])
+    features, classify, phase_params = _phase_functions(params, exp.path)
+    results.mkdir(parents=True, exist_ok=True)
+    chunk_dir = results / ".detect_chunks"
+    tables: dict[str, pd.DataFrame] = {}
+    sized = {c: camera_at_size(cams[c], metas[c].size) for c in metas}
+    order = [c for c in SIDE_FIRST if c in exp.videos] + [c for c in exp.videos
+                                                           if c not in SIDE_FIRST]
+    for cam in order:
+        s = sync["cameras"][cam]
+        predictor = None
+        sides = [c for c in tables if c != cam]
+        if cam in params.reflection_cameras and len(sides) >= 2:
+            pts = _points_by_key(tables, sized, sides, fps)
+            ins = int(s["insertion_frame"])
+            t0 = float(metas[cam].pts[ins])
+            frame_pts = metas[cam].pts
+
+            def predictor(k: int, pts: dict = pts, t0: float = t0, frame_pts: Any = frame_pts
+                          ) -> np.ndarray | None:
+                if k >= len(frame_pts):
+                    return None
+                return pts.get(int(np.round((frame_pts[k] - t0) * fps)))
+
+        lit = s.get("lit_first")
+        tables[cam] = detect_camera(
+            exp.videos[cam], sized[cam], exp.tunnel, dims, params, int(s["insertion_frame"]),
+            chunk_dir, backend=backend, lit_first=int(lit) if lit is not None else None,
+            predictor=predictor, features=features, progress=progress,
+            n_frames=metas[cam].n_frames)
+    _occlusion_pass(tables, sized, exp.tunnel, fps)
+    df = pd.concat([tables[c] for c in order], ignore_index=True)
+    df = _merge_phase(df, classify, phase_params, fps)
+    df["occluded"] = df["occluded"].astype(bool)
+    df["n_pixels"] = df["n_pixels"].astype(int)
+    df = df[list(DETECTION_COLUMNS)]
+    csv_path = results / "detections.csv"
+    _atomic_table(df, csv_path, results / "detections.parquet")
+    return csv_path

@@ -1,0 +1,376 @@
+"""Frame sources and the two image-processing backends of the detector.
+
+Frames are streamed (memory independent of the video length) as :class:`Frame` objects holding the
+8-bit luma plane (H, W) ``uint8`` and a way to get colour for a small region. From a video, the
+luma is the decoder's Y plane, used as it is (no conversion, no copy), and colour is converted
+only for the region asked for (YUV 4:2:0 -> BGR with OpenCV), so decoding dominates the cost.
+
+Backends compute the pixel-wise steps (frame difference and threshold, difference from the
+background, the coarse block-averaged difference for the global search):
+
+- ``opencv`` (default, CPU): on demand, on the region of interest only.
+- ``kornia`` (torch; a GPU when there is one): eagerly on whole frames in batches of
+  ``batch_size``, on the device; the tracker then reads crops. Integer-exact operations only, so
+  both give identical masks and therefore identical detections.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from fbtrack.detect.difference import block_mean
+from fbtrack.errors import InputError
+
+Roi = tuple[int, int, int, int]  # x0, y0, x1, y1 (exclusive), px
+
+
+@dataclass
+class Frame:
+    """One decoded frame.
+
+    ``index``: frame index in the video; ``pts``: container timestamp (s); ``luma``: (H, W) uint8;
+    ``colour``: callable giving the BGR crop (h, w, 3) uint8 of a ROI; ``cache``: per-backend
+    precomputed masks.
+    """
+
+    index: int
+    pts: float
+    luma: np.ndarray
+    colour: Callable[[Roi], np.ndarray]
+    cache: dict[str, Any] = field(default_factory=dict)
+
+    def bgr(self, roi: Roi) -> np.ndarray:
+        """BGR crop (h, w, 3) uint8 of ``roi`` = (x0, y0, x1, y1)."""
+        return self.colour(roi)
+
+
+# ---------------------------------------------------------------------------------------------
+# Frame sources
+# ---------------------------------------------------------------------------------------------
+def _plane_array(plane: Any, width: int, height: int) -> np.ndarray:
+    """A zero-copy (height, width) uint8 view of a PyAV plane (line padding removed)."""
+    buf = np.frombuffer(plane, np.uint8)
+    return buf.reshape(-1, plane.line_size)[:height, :width]
+
+
+def _yuv420_colour(frame: Any, y: np.ndarray) -> Callable[[Roi], np.ndarray]:
+    w, h = frame.width, frame.height
+    u_plane = _plane_array(frame.planes[1], (w + 1) // 2, (h + 1) // 2)
+    v_plane = _plane_array(frame.planes[2], (w + 1) // 2, (h + 1) // 2)
+    if frame.format.name.startswith("yuvj"):
+        # OpenCV's I420 conversion assumes limited range: let swscale convert full-range frames.
+        cache: list[np.ndarray] = []
+
+        def full(roi: Roi) -> np.ndarray:
+            if not cache:
+                cache.append(frame.to_ndarray(format="bgr24"))
+            return cache[0][roi[1]:roi[3], roi[0]:roi[2]]
+
+        return full
+
+    def colour(roi: Roi) -> np.ndarray:
+        x0, y0, x1, y1 = roi
+        # I420 needs even origin and a height divisible by 4 (the chroma rows pack by 4).
+        x0, y0 = x0 - x0 % 2, y0 - y0 % 4
+        x1 = min(x1 + (x1 - x0) % 2, w - w % 2)
+        y1 = min(y1 + (-(y1 - y0)) % 4, h - h % 4)
+        if x1 - x0 < 2 or y1 - y0 < 4:
+            return np.zeros((max(roi[3] - roi[1], 0), max(roi[2] - roi[0], 0), 3), np.uint8)
+        hh, ww = y1 - y0, x1 - x0
+        yy = y[y0:y1, x0:x1]
+        uu = u_plane[y0 // 2:y1 // 2, x0 // 2:x1 // 2]
+        vv = v_plane[y0 // 2:y1 // 2, x0 // 2:x1 // 2]
+        i420 = np.concatenate([yy.ravel(), uu.ravel(), vv.ravel()]).reshape(hh * 3 // 2, ww)
+        bgr = cv2.cvtColor(i420, cv2.COLOR_YUV2BGR_I420)
+        oy, ox = roi[1] - y0, roi[0] - x0
+        return bgr[oy:oy + roi[3] - roi[1], ox:ox + roi[2] - roi[0]]
+
+    return colour
+
+
+@dataclass(frozen=True)
+class VideoMeta:
+    """What the detector needs to know about a video: ``n_frames`` (from the packets), ``fps``,
+    ``size`` (w, h), per-frame ``pts`` (N,) s and whether luma is limited range."""
+
+    path: Path
+    n_frames: int
+    fps: float
+    size: tuple[int, int]
+    pts: np.ndarray
+    limited_range: bool
+
+
+def probe_video(path: str | Path) -> VideoMeta:
+    """Open a video, read its packet timestamps (no decoding) and its format.
+
+    Missing, unreadable, corrupt or empty files raise :class:`InputError` naming the file.
+    """
+    import av
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("video file not found", path)
+    try:
+        container = av.open(str(path))
+    except Exception as exc:  # PyAV raises several error types for bad files
+        raise InputError(f"cannot open video: {exc}", path) from None
+    try:
+        if not container.streams.video:
+            raise InputError("file has no video stream", path)
+        stream = container.streams.video[0]
+        tb = stream.time_base
+        pts = []
+        try:
+            for packet in container.demux(stream):
+                if packet.pts is not None and packet.size > 0:
+                    pts.append(float(packet.pts * tb))
+        except av.error.FFmpegError as exc:
+            raise InputError(f"video is corrupt: {exc}", path) from None
+        if not pts:
+            raise InputError("video has no frames", path)
+        cc = stream.codec_context
+        rate = stream.average_rate or stream.guessed_rate
+        pix = str(cc.pix_fmt or "")
+        limited = not (pix.startswith("yuvj") or int(getattr(cc, "color_range", 0) or 0) == 2)
+        return VideoMeta(path, len(pts), float(rate) if rate else 0.0,
+                         (int(cc.width), int(cc.height)), np.sort(np.asarray(pts)), limited)
+    finally:
+        container.close()
+
+
+def video_frames(path: str | Path, start: int = 0, stop: int | None = None,
+                 threads: int = 0) -> Iterator[Frame]:
+    """Stream frames ``start <= index < stop`` of a video as :class:`Frame` (luma = Y plane).
+
+    Frames before ``start`` are decoded and dropped (exact for every codec). ``threads`` is the
+    decoder's thread count (0: FFmpeg's choice). Decoding errors raise :class:`InputError`.
+    """
+    import av
+
+    path = Path(path)
+    try:
+        container = av.open(str(path))
+    except Exception as exc:
+        raise InputError(f"cannot open video: {exc}", path) from None
+    index = -1
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        if threads:
+            stream.codec_context.thread_count = int(threads)
+        for frame in container.decode(stream):
+            index += 1
+            if index < start:
+                continue
+            if stop is not None and index >= stop:
+                break
+            ts = float(frame.pts * frame.time_base) if frame.pts is not None else float("nan")
+            fmt = frame.format.name
+            if fmt in ("yuv420p", "yuvj420p"):
+                y = _plane_array(frame.planes[0], frame.width, frame.height)
+                yield Frame(index, ts, y, _yuv420_colour(frame, y))
+            else:  # uncommon formats: convert once (slower, still correct)
+                bgr = frame.to_ndarray(format="bgr24")
+                grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+                yield Frame(index, ts, grey, _array_colour(bgr))
+    except av.error.FFmpegError as exc:
+        raise InputError(f"video is corrupt or truncated after frame {index}: {exc}",
+                         path) from None
+    finally:
+        container.close()
+
+
+def _array_colour(bgr: np.ndarray) -> Callable[[Roi], np.ndarray]:
+    def colour(roi: Roi) -> np.ndarray:
+        x0, y0, x1, y1 = roi
+        return bgr[y0:y1, x0:x1]
+
+    return colour
+
+
+def array_frames(images: Iterable[np.ndarray], start: int = 0,
+                 fps: float = 30.0) -> Iterator[Frame]:
+    """Frames from BGR images (H, W, 3) uint8 (tests, in-memory scenes); luma = full-range grey."""
+    for k, img in enumerate(images):
+        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+        bgr = img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        yield Frame(start + k, (start + k) / fps, grey, _array_colour(bgr))
+
+
+# ---------------------------------------------------------------------------------------------
+# Backends
+# ---------------------------------------------------------------------------------------------
+class Backend:
+    """Pixel-wise steps for the tracker. ``threshold`` and ``background_threshold`` are in the
+    frames' luma levels; ``coarse_factor`` is the block size of the global search (power of two).
+    """
+
+    name = "base"
+
+    def __init__(self, threshold: float, background_threshold: float, coarse_factor: int,
+                 background: np.ndarray | None = None) -> None:
+        self.threshold = float(threshold)
+        self.background_threshold = float(background_threshold)
+        self.coarse_factor = int(coarse_factor)
+        self.background = background
+
+    def stream(self, frames: Iterator[Frame]) -> Iterator[Frame]:
+        """Pass frames through (a batched backend precomputes here)."""
+        yield from frames
+
+    def diff_roi(self, prev: Frame, curr: Frame, roi: Roi) -> np.ndarray:
+        """``|curr - prev| > threshold`` on ``roi``, (h, w) bool."""
+        raise NotImplementedError
+
+    def background_roi(self, curr: Frame, roi: Roi) -> np.ndarray | None:
+        """``|curr - background| > background_threshold`` on ``roi`` (h, w) bool, or None."""
+        raise NotImplementedError
+
+    def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
+        """Difference of the block means > threshold, (H // f, W // f) bool, and the same mask
+        dilated by a 3 x 3 square (to join the sample's fragments into one blob)."""
+        raise NotImplementedError
+
+
+class OpenCVBackend(Backend):
+    """The CPU default: OpenCV on the region of interest, on demand."""
+
+    name = "opencv"
+
+    def diff_roi(self, prev: Frame, curr: Frame, roi: Roi) -> np.ndarray:
+        x0, y0, x1, y1 = roi
+        return cv2.absdiff(curr.luma[y0:y1, x0:x1], prev.luma[y0:y1, x0:x1]) > self.threshold
+
+    def background_roi(self, curr: Frame, roi: Roi) -> np.ndarray | None:
+        if self.background is None:
+            return None
+        x0, y0, x1, y1 = roi
+        return cv2.absdiff(curr.luma[y0:y1, x0:x1],
+                           self.background[y0:y1, x0:x1]) > self.background_threshold
+
+    def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
+        f = self.coarse_factor
+        a = curr.cache.get("coarse_mean")
+        if a is None:
+            a = curr.cache["coarse_mean"] = block_mean(curr.luma, f)
+        b = prev.cache.get("coarse_mean")
+        if b is None:
+            b = prev.cache["coarse_mean"] = block_mean(prev.luma, f)
+        mask = np.abs(a - b) > self.threshold
+        return mask, cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+
+
+class KorniaBackend(Backend):
+    """Torch/kornia on whole frames in batches (CUDA when available, else CPU).
+
+    Frame differences, background differences and block means are computed for ``batch_size``
+    frames at a time on the device; the tracker reads ROI crops of the resulting masks.
+    """
+
+    name = "kornia"
+
+    def __init__(self, threshold: float, background_threshold: float, coarse_factor: int,
+                 background: np.ndarray | None = None, batch_size: int = 16,
+                 device: str | None = None) -> None:
+        super().__init__(threshold, background_threshold, coarse_factor, background)
+        try:
+            import kornia  # noqa: F401  (imported to fail early with a clear message)
+            import torch
+        except ImportError:
+            raise InputError("backend 'kornia' needs torch and kornia "
+                             "(pip install torch kornia)") from None
+        self._torch = torch
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.batch_size = max(1, int(batch_size))
+        self._bg = (torch.from_numpy(np.ascontiguousarray(background)).to(self.device)
+                    .to(torch.int16) if background is not None else None)
+        self._last: Any = None
+
+    def stream(self, frames: Iterator[Frame]) -> Iterator[Frame]:
+        batch: list[Frame] = []
+        for frame in frames:
+            batch.append(frame)
+            if len(batch) == self.batch_size:
+                self._compute(batch)
+                yield from batch
+                batch = []
+        if batch:
+            self._compute(batch)
+            yield from batch
+
+    def _compute(self, batch: list[Frame]) -> None:
+        import kornia
+        import torch.nn.functional as F
+
+        torch = self._torch
+        stack = np.stack([f.luma for f in batch])
+        cur = torch.from_numpy(stack).to(self.device).to(torch.int16)  # (B, H, W)
+        prev = torch.cat([self._last[None] if self._last is not None else cur[:1], cur[:-1]])
+        diff = (cur - prev).abs() > self.threshold
+        bgm = ((cur - self._bg).abs() > self.background_threshold
+               if self._bg is not None else None)
+        f = self.coarse_factor
+        h, w = cur.shape[1:]
+        hc, wc = (h // f) * f, (w // f) * f
+        means = F.avg_pool2d(cur[:, None, :hc, :wc].to(torch.float32), f)[:, 0]
+        # Block means of the frame before the batch, for the first coarse difference.
+        first_prev = (F.avg_pool2d(self._last[None, None, :hc, :wc].to(torch.float32), f)[0]
+                      if self._last is not None else means[:1])
+        prev_means = torch.cat([first_prev, means[:-1]])
+        coarse = (means - prev_means).abs() > self.threshold
+        # kornia's grey morphology on the coarse masks: a 3x3 closing joins the sample's
+        # fragments for the global search (the OpenCV path does the same in find_blobs).
+        kernel = torch.ones(3, 3, device=self.device)
+        coarse_joined = kornia.morphology.dilation(coarse[:, None].to(torch.float32),
+                                                   kernel)[:, 0] > 0.5
+        for i, frame in enumerate(batch):
+            frame.cache["k_diff"] = diff[i]
+            frame.cache["k_prev_index"] = batch[i - 1].index if i else (
+                self._last_index if self._last is not None else None)
+            frame.cache["k_coarse"] = coarse[i]
+            frame.cache["k_coarse_joined"] = coarse_joined[i]
+            if bgm is not None:
+                frame.cache["k_bg"] = bgm[i]
+        self._last = cur[-1]
+        self._last_index = batch[-1].index
+
+    def diff_roi(self, prev: Frame, curr: Frame, roi: Roi) -> np.ndarray:
+        x0, y0, x1, y1 = roi
+        if "k_diff" not in curr.cache or curr.cache.get("k_prev_index") != prev.index:
+            return cv2.absdiff(curr.luma[y0:y1, x0:x1], prev.luma[y0:y1, x0:x1]) > self.threshold
+        return curr.cache["k_diff"][y0:y1, x0:x1].cpu().numpy()
+
+    def background_roi(self, curr: Frame, roi: Roi) -> np.ndarray | None:
+        if self.background is None:
+            return None
+        x0, y0, x1, y1 = roi
+        return curr.cache["k_bg"][y0:y1, x0:x1].cpu().numpy()
+
+    def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
+        if "k_coarse" not in curr.cache or curr.cache.get("k_prev_index") != prev.index:
+            f = self.coarse_factor
+            mask = np.abs(block_mean(curr.luma, f) - block_mean(prev.luma, f)) > self.threshold
+            return mask, cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        return (curr.cache["k_coarse"].cpu().numpy(),
+                curr.cache["k_coarse_joined"].cpu().numpy())
+
+
+BACKENDS = ("opencv", "kornia")
+
+
+def make_backend(name: str, threshold: float, background_threshold: float, coarse_factor: int,
+                 background: np.ndarray | None = None, batch_size: int = 16) -> Backend:
+    """The backend called ``name`` (``opencv`` or ``kornia``)."""
+    if name == "opencv":
+        return OpenCVBackend(threshold, background_threshold, coarse_factor, background)
+    if name == "kornia":
+        return KorniaBackend(threshold, background_threshold, coarse_factor, background,
+                             batch_size=batch_size)
+    raise InputError(f"unknown detection backend {name!r} (choose from {BACKENDS})")

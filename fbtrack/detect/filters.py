@@ -1,0 +1,199 @@
+"""The paper's filtering steps on the pixels of interest, plus blob-level scoring.
+
+Paper (Abdelaziz & Sullivan, "Bark tracking procedure"): candidate pixels are kept within a radius
+of the previous centroid (about twice the sample size), all candidates are kept if none are near,
+distant points are removed iteratively while re-centring, and the bounding box of what is left is
+stored; the region of interest (ROI) follows the sample. Beyond the paper, candidates are grouped
+into blobs (connected components after a small closing) so that small independent bright blobs
+(embers) and isolated flicker can be rejected as a whole, and each blob is scored against the
+sample's expected size and the predicted position.
+
+Coordinates are pixels ``(u, v)`` = (column, row) of the image as recorded (distorted), origin at
+the centre of the top-left pixel. Point arrays are (N, 2) float64.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from fbtrack.geometry.camera import Camera
+
+
+def sample_size_pixels(camera: Camera, point: np.ndarray, size: float) -> float:
+    """Image size (px) of a length ``size`` (m) at tunnel-frame ``point`` (3,)."""
+    return float(size) * camera.pixels_per_metre(np.asarray(point, float))
+
+
+def mask_points(mask: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Pixel coordinates (N, 2) ``(u, v)`` of the set pixels of a mask (h, w) whose top-left pixel
+    is at ``origin`` = (u0, v0) of the full image."""
+    rows, cols = np.nonzero(mask)
+    return np.column_stack([cols + origin[0], rows + origin[1]]).astype(float)
+
+
+def proximity_filter(points: np.ndarray, centre: np.ndarray,
+                     radius: float) -> tuple[np.ndarray, bool]:
+    """The paper's proximity step: points (N, 2) within ``radius`` px of ``centre`` (2,).
+
+    Returns ``(kept, near)``; if no point is near, all points are kept and ``near`` is False.
+    """
+    if len(points) == 0:
+        return points, False
+    d2 = np.sum((points - np.asarray(centre, float)[None, :]) ** 2, axis=1)
+    near = d2 <= radius * radius
+    if not near.any():
+        return points, False
+    return points[near], True
+
+
+def iterative_centroid(points: np.ndarray, start: np.ndarray | None, radius: float,
+                       min_radius: float, k_sigma: float = 2.5, max_iter: int = 20,
+                       tol: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's refinement: remove distant points and re-centre until the centroid settles.
+
+    Each pass keeps the points within ``r = clip(k_sigma * rms_distance, min_radius, radius)`` of
+    the current centre and moves the centre to their mean; it stops when the centre moves less
+    than ``tol`` px.
+
+    Parameters
+    ----------
+    points: (N, 2) candidate pixels, N >= 1.
+    start: (2,) first centre (the prediction), or None for the mean of the points.
+    radius: largest distance (px) a kept point may have.
+    min_radius: the gate never shrinks below this (px; about half the sample size).
+
+    Returns
+    -------
+    centre (2,) and the boolean mask (N,) of the kept points.
+    """
+    pts = np.asarray(points, float)
+    keep = np.ones(len(pts), bool)
+    centre = pts.mean(axis=0) if start is None else np.asarray(start, float)
+    r = float(radius)
+    for _ in range(max_iter):
+        d = np.sqrt(np.sum((pts - centre) ** 2, axis=1))
+        new_keep = d <= r
+        if not new_keep.any():
+            break
+        keep = new_keep
+        new_centre = pts[keep].mean(axis=0)
+        rms = float(np.sqrt(np.mean(np.sum((pts[keep] - new_centre) ** 2, axis=1))))
+        r = float(np.clip(k_sigma * rms, min_radius, radius))
+        moved = float(np.hypot(*(new_centre - centre)))
+        centre = new_centre
+        if moved < tol:
+            break
+    d = np.sqrt(np.sum((pts - centre) ** 2, axis=1))
+    final = d <= r
+    if final.any():
+        keep = final
+    return centre, keep
+
+
+def bounding_box(points: np.ndarray) -> tuple[float, float, float, float]:
+    """``(xmin, ymin, xmax, ymax)`` px of points (N, 2), pixel centres (inclusive)."""
+    lo = points.min(axis=0)
+    hi = points.max(axis=0)
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def dynamic_roi(centre: np.ndarray, half_size: float, image_size: tuple[int, int],
+                align: int = 4) -> tuple[int, int, int, int] | None:
+    """The region of interest ``(x0, y0, x1, y1)`` (x1, y1 exclusive) of half size ``half_size`` px
+    around ``centre`` (2,), clipped to the image (width, height) and aligned to ``align`` px (for
+    4:2:0 chroma). None when it lies wholly outside the image."""
+    w, h = image_size
+    cu, cv = float(centre[0]), float(centre[1])
+    if not (np.isfinite(cu) and np.isfinite(cv)):
+        return None
+    x0 = int(np.floor((cu - half_size) / align)) * align
+    y0 = int(np.floor((cv - half_size) / align)) * align
+    x1 = int(np.ceil((cu + half_size + 1) / align)) * align
+    y1 = int(np.ceil((cv + half_size + 1) / align)) * align
+    x0, y0 = max(x0, 0), max(y0, 0)
+    x1, y1 = min(x1, (w // align) * align), min(y1, (h // align) * align)
+    if x1 - x0 < align or y1 - y0 < align:
+        return None
+    return x0, y0, x1, y1
+
+
+@dataclass
+class Blob:
+    """A connected group of candidate pixels.
+
+    ``u, v``: centroid (px); ``box``: (xmin, ymin, xmax, ymax) px; ``n_pixels``: candidate pixels
+    in it; ``level``: mean grey level of the current frame over those pixels (0..255 luma);
+    ``points``: its pixels (N, 2).
+    """
+
+    u: float
+    v: float
+    box: tuple[float, float, float, float]
+    n_pixels: int
+    level: float
+    points: np.ndarray
+
+    @property
+    def centre(self) -> np.ndarray:
+        return np.array([self.u, self.v])
+
+
+def find_blobs(mask: np.ndarray, origin: tuple[int, int] = (0, 0), join: int = 1,
+               min_pixels: int = 1, image: np.ndarray | None = None,
+               grouped: np.ndarray | None = None) -> list[Blob]:
+    """Group the set pixels of ``mask`` (h, w) into blobs.
+
+    Pixels closer than about ``join`` px are grouped (connected components of the mask dilated by
+    a ``join`` x ``join`` square, or of ``grouped`` (h, w) if given); pixel counts and centroids
+    use the undilated pixels. Blobs with fewer than ``min_pixels`` pixels are dropped. ``image``
+    (h, w) gives each blob's mean level.
+    """
+    m = mask.astype(np.uint8)
+    if not m.any():
+        return []
+    if grouped is None:
+        grouped = cv2.dilate(m, np.ones((join, join), np.uint8)) if join > 1 else m
+    n, labels = cv2.connectedComponents(grouped.astype(np.uint8), connectivity=8)
+    rows, cols = np.nonzero(m)
+    lab = labels[rows, cols]
+    blobs = []
+    order = np.argsort(lab, kind="stable")
+    lab_sorted = lab[order]
+    bounds = np.searchsorted(lab_sorted, np.arange(1, n + 1))
+    for i in range(1, n):
+        idx = order[bounds[i - 1]:bounds[i]]
+        if len(idx) < min_pixels:
+            continue
+        pts = np.column_stack([cols[idx] + origin[0], rows[idx] + origin[1]]).astype(float)
+        c = pts.mean(axis=0)
+        level = float(image[rows[idx], cols[idx]].mean()) if image is not None else 0.0
+        blobs.append(Blob(float(c[0]), float(c[1]), bounding_box(pts), len(idx), level, pts))
+    return blobs
+
+
+def blob_score(blob: Blob, predicted: np.ndarray | None, radius: float,
+               expected_pixels: float) -> float:
+    """Score (higher is better, 0..1) of a blob as the sample.
+
+    Product of a size term (1 at ``expected_pixels``, falling off in log-ratio, so embers and
+    large flicker patches both score low) and, with a prediction, a distance term
+    ``exp(-(d / radius)^2)``.
+    """
+    ratio = max(blob.n_pixels, 1) / max(expected_pixels, 1.0)
+    size_term = float(np.exp(-0.5 * (np.log(ratio) / np.log(4.0)) ** 2))
+    if predicted is None or not np.all(np.isfinite(predicted)):
+        return size_term
+    d = float(np.hypot(blob.u - predicted[0], blob.v - predicted[1]))
+    return size_term * float(np.exp(-((d / max(radius, 1.0)) ** 2)))
+
+
+def reject_embers(blobs: list[Blob], main: Blob, ember_fraction: float) -> list[Blob]:
+    """Keep the main blob and the blobs not smaller than ``ember_fraction`` of it (px count).
+
+    Small blobs beside the sample are shed embers or flicker; they are rejected as a whole
+    instead of dragging the centroid.
+    """
+    return [b for b in blobs if b is main or b.n_pixels >= ember_fraction * main.n_pixels]

@@ -1,0 +1,668 @@
+"""The per-camera detection loop: the paper's steps frame by frame, made robust, chunked, resumable.
+
+For each frame after insertion (:meth:`CameraTracker.step`):
+
+1. Predict the sample's position: the projection of a 3D estimate when one is given (the top view
+   uses the side views), else the last detection moved at constant velocity (coasting a few
+   frames), else none (global search).
+2. Frame difference and threshold on the dynamic ROI around the prediction (paper); candidates
+   within ``radius_factor`` sample sizes of it (paper: twice the sample size); grouped into blobs
+   so that embers (small independent blobs) and flicker are rejected as a whole, reflections are
+   rejected at their predicted ghost positions, and the best-scoring blob (size consistent with
+   the sample, near the prediction) is kept with the blobs of comparable size around it.
+3. Iterative removal of distant points and re-centring (paper), bounding box (paper).
+4. Beyond the paper: the whole body is taken from the difference to a static background (built
+   from the lit frames before insertion) around that box, removing the lag and edge bias of a
+   consecutive-difference centroid; a body that barely moves is still found this way.
+5. Occlusion: when the prediction lies where the camera cannot see the section, or the blob is cut
+   by a window mount, the beam or the image edge, the frame is marked occluded and no detection is
+   invented.
+
+Without a prediction (first frames, or after the track is lost), a global search runs on block
+means of the difference image; a new track is accepted only after it has been seen consistently on
+``confirm_frames`` frames (the "largest consistent moving bright region"), unless the experiment
+file gives the first position (``[detect.init] <cam> = [u, v]``).
+
+:func:`track_camera` runs the loop over a video in chunks of ``chunk_frames`` frames, writing
+each finished chunk and the tracker state to ``chunk_dir``, so a killed run continues from its
+last finished chunk and gives the same table as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from fbtrack.detect.backends import Backend, Frame, Roi, video_frames
+from fbtrack.detect.difference import luma_threshold
+from fbtrack.detect.filters import (
+    Blob,
+    blob_score,
+    bounding_box,
+    dynamic_roi,
+    find_blobs,
+    iterative_centroid,
+    reject_embers,
+)
+from fbtrack.detect.occlusion import VISIBLE, VisibilityMap, occluded_points, ray_midpoints
+from fbtrack.detect.reflections import ghost_positions, inside_footprint, lift_to_height, \
+    reject_ghosts
+from fbtrack.errors import InputError
+from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.tunnel import Tunnel
+
+#: Columns of the per-camera rows the tracker produces (pixel columns are distorted, raw px).
+RAW_COLUMNS = ("camera", "frame", "pts", "u_raw", "v_raw", "xmin_raw", "ymin_raw", "xmax_raw",
+               "ymax_raw", "n_pixels", "quality", "occluded")
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DetectParams:
+    """Settings of the detector; the experiment file's ``[detect]`` table overrides any of them.
+
+    Attributes
+    ----------
+    threshold: binary threshold on 8-bit grey of the frame difference (paper: 20).
+    background_threshold: threshold on the difference to the static background (grey levels).
+    radius_factor: candidates are kept within this many sample sizes of the prediction (paper: 2).
+    radius_px: fixed search radius in px instead (None: from the sample size and camera model).
+    min_radius_factor: the iterative outlier gate never shrinks below this many sample sizes.
+    k_sigma: iterative outlier gate, in RMS distances of the kept points.
+    join_factor: pixels closer than this many sample sizes belong to one blob.
+    ember_fraction: blobs smaller than this fraction of the main blob are embers/flicker.
+    min_blob_fraction: smallest accepted blob, as a fraction of the sample's smallest face (px^2).
+    max_blob_factor: a search candidate larger than this many times the largest face is rejected.
+    coast_frames: frames a lost track is extrapolated at constant velocity.
+    lost_frames: frames without a detection before the global search takes over.
+    confirm_frames: frames a new (automatic) track must be seen consistently before it is used.
+    coarse_factor: block size (power of two) of the global search; 0 picks it from the sample size.
+    chunk_frames: frames per resumable chunk.
+    use_background: use the static background (lit frames before insertion) to find the body.
+    background_frames: frames before insertion used for the background (consecutive).
+    noise_fraction: a pixel whose difference exceeds the threshold in more than this fraction of
+        the background frames (flickering LEDs, hot pixels) is ignored.
+    reflection_cameras: cameras whose window reflections are predicted and rejected.
+    velocity_gain: weight of the newest displacement in the velocity estimate (0..1).
+    batch_size: frames per batch of the kornia backend.
+    threads: decoder threads (0: FFmpeg's choice).
+    max_length_mismatch: s; a video whose part after insertion is shorter than the longest by more
+        than this is an input error.
+    sample_size: m, overrides the sample file's size (longest dimension).
+    init: first positions per camera, distorted px ``{cam: (u, v)}`` (``[detect.init]``).
+    phase: the ``[detect.phase]`` table, passed to the phase classifier.
+    """
+
+    threshold: float = 20.0
+    background_threshold: float = 20.0
+    radius_factor: float = 2.0
+    radius_px: float | None = None
+    min_radius_factor: float = 0.5
+    k_sigma: float = 2.5
+    join_factor: float = 0.08
+    ember_fraction: float = 0.15
+    min_blob_fraction: float = 0.05
+    max_blob_factor: float = 6.0
+    coast_frames: int = 8
+    lost_frames: int = 20
+    confirm_frames: int = 3
+    coarse_factor: int = 0
+    chunk_frames: int = 300
+    use_background: bool = True
+    background_frames: int = 30
+    noise_fraction: float = 0.1
+    reflection_cameras: tuple[str, ...] = ("top",)
+    velocity_gain: float = 0.5
+    batch_size: int = 16
+    threads: int = 0
+    max_length_mismatch: float = 0.5
+    sample_size: float | None = None
+    init: dict[str, tuple[float, float]] = field(default_factory=dict)
+    phase: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any] | None, path: str | Path | None = None
+                  ) -> DetectParams:
+        """Validated parameters from a ``[detect]`` table; errors name the file and the key."""
+        data = dict(data or {})
+        known = {f.name: f for f in fields(cls)}
+        out: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in known:
+                raise InputError(f"detect.{key}: unknown setting (known: {sorted(known)})", path)
+            default = getattr(cls(), key) if key not in ("init", "phase") else None
+            if key == "init":
+                if not isinstance(value, dict):
+                    raise InputError("[detect.init] must be a table of camera = [u, v]", path)
+                init = {}
+                for cam, uv in value.items():
+                    arr = np.asarray(uv, float) if isinstance(uv, list | tuple) else None
+                    if arr is None or arr.shape != (2,) or not np.all(np.isfinite(arr)):
+                        raise InputError(f"detect.init.{cam} must be [u, v] (px), got {uv!r}",
+                                         path)
+                    init[str(cam)] = (float(arr[0]), float(arr[1]))
+                out[key] = init
+            elif key == "phase":
+                if not isinstance(value, dict):
+                    raise InputError("[detect.phase] must be a table", path)
+                out[key] = dict(value)
+            elif key == "reflection_cameras":
+                if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+                    raise InputError("detect.reflection_cameras must be a list of camera names",
+                                     path)
+                out[key] = tuple(value)
+            elif isinstance(default, bool):
+                if not isinstance(value, bool):
+                    raise InputError(f"detect.{key} must be true or false, got {value!r}", path)
+                out[key] = value
+            elif isinstance(default, int):
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise InputError(f"detect.{key} must be an integer >= 0, got {value!r}", path)
+                out[key] = value
+            else:  # floats, some optional
+                if isinstance(value, bool) or not isinstance(value, int | float) or not \
+                        np.isfinite(value) or value < 0:
+                    raise InputError(f"detect.{key} must be a number >= 0, got {value!r}", path)
+                out[key] = float(value)
+        params = cls(**out)
+        if not 0 <= params.threshold <= 255 or not 0 <= params.background_threshold <= 255:
+            raise InputError("detect.threshold and detect.background_threshold must be in "
+                             "0..255 (8-bit grey levels)", path)
+        if params.radius_factor <= 0 or params.chunk_frames < 1 or params.confirm_frames < 1:
+            raise InputError("detect.radius_factor, chunk_frames and confirm_frames must be > 0",
+                             path)
+        if params.coarse_factor and params.coarse_factor & (params.coarse_factor - 1):
+            raise InputError("detect.coarse_factor must be a power of two (or 0 for auto)", path)
+        if not 0 < params.velocity_gain <= 1:
+            raise InputError("detect.velocity_gain must be in (0, 1]", path)
+        return params
+
+    def fingerprint(self) -> str:
+        """A short hash of the settings that change the detections (for resuming)."""
+        d = asdict(self)
+        for key in ("batch_size", "threads", "phase", "max_length_mismatch"):
+            d.pop(key)
+        return hashlib.sha1(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+
+# ---------------------------------------------------------------------------------------------
+# Tracker state
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class TrackState:
+    """What the tracker carries from frame to frame (JSON-serialisable for resuming).
+
+    ``mode``: "track" or "search"; ``uv`` last detection (px) and ``vel`` (px/frame);
+    ``last_frame``: index of the last detection; ``misses``: frames since; ``chains``: candidate
+    tracks of the global search, each ``{"frames": [...], "uv": [[u, v], ...]}``; ``last_pred``:
+    the last prediction (px) for the occlusion flag while searching.
+    """
+
+    mode: str = "search"
+    uv: list[float] | None = None
+    vel: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    last_frame: int = -1
+    misses: int = 0
+    chains: list[dict[str, Any]] = field(default_factory=list)
+    last_pred: list[float] | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> TrackState:
+        return cls(**data)
+
+
+@dataclass
+class _Found:
+    centre: np.ndarray
+    box: tuple[float, float, float, float]
+    n_pixels: int
+    quality: float
+    points: np.ndarray
+
+
+# ---------------------------------------------------------------------------------------------
+# The tracker
+# ---------------------------------------------------------------------------------------------
+class CameraTracker:
+    """Frame-by-frame detection for one camera.
+
+    Parameters
+    ----------
+    camera: the calibrated camera at the video's resolution.
+    tunnel: the tunnel model (occlusion, reflections, footprint).
+    sample_size: sample's characteristic size (longest dimension), m.
+    small_face / large_face: the sample's smallest / largest face area, m^2 (blob size range).
+    params: detector settings.
+    backend: pixel-wise operations (:mod:`fbtrack.detect.backends`).
+    vis: visibility map of this camera.
+    limited_range: whether frame luma is limited range (thresholds converted accordingly).
+    noise_mask: (H, W) bool pixels to ignore (flickering LEDs), or None.
+    predictor: frame index -> 3D estimate (3,) m or None (the top view uses the side views).
+    features: ``colour_features(bgr_crop, mask) -> dict`` called on each detection's box.
+    state: a state to resume from.
+    """
+
+    def __init__(self, camera: Camera, tunnel: Tunnel, sample_size: float, small_face: float,
+                 large_face: float, params: DetectParams, backend: Backend, vis: VisibilityMap,
+                 noise_mask: np.ndarray | None = None,
+                 predictor: Callable[[int], np.ndarray | None] | None = None,
+                 features: Callable[[np.ndarray, np.ndarray], dict[str, float]] | None = None,
+                 state: TrackState | None = None) -> None:
+        self.camera, self.tunnel, self.params = camera, tunnel, params
+        self.sample_size, self.small_face, self.large_face = sample_size, small_face, large_face
+        self.backend, self.vis, self.noise_mask = backend, vis, noise_mask
+        self.predictor, self.features = predictor, features
+        self.state = state or TrackState()
+        self.reflections = camera.name in params.reflection_cameras
+        self._z_guess = 1.0
+        self._ppm_cache: dict[tuple[int, int], float] = {}
+        init = params.init.get(camera.name)
+        if init is not None and state is None:
+            self.state = TrackState(mode="track", uv=[init[0], init[1]], last_frame=-1)
+
+    # -- geometry helpers ----------------------------------------------------------------------
+    def _ppm(self, uv: np.ndarray, point: np.ndarray | None) -> float:
+        """px per m at a pixel (cached on a 32 px grid) or at a 3D point."""
+        if point is not None:
+            return self.camera.pixels_per_metre(point)
+        key = (int(uv[0] // 32), int(uv[1] // 32))
+        if key not in self._ppm_cache:
+            if self.camera.name == "top":
+                p = lift_to_height(self.camera, uv, self._z_guess)
+            else:
+                p = ray_midpoints(self.camera, self.tunnel, uv[None, :])[0]
+            if not np.all(np.isfinite(p)):
+                p = np.array([0.0, 0.0, self._z_guess])
+            self._ppm_cache[key] = self.camera.pixels_per_metre(p)
+        return self._ppm_cache[key]
+
+    def _point_for_ghosts(self, uv: np.ndarray, point: np.ndarray | None) -> np.ndarray | None:
+        if point is not None:
+            return point
+        p = lift_to_height(self.camera, uv, self._z_guess)
+        return p if np.all(np.isfinite(p)) and self.tunnel.contains(p[None, :])[0] else None
+
+    # -- one frame -----------------------------------------------------------------------------
+    def step(self, prev: Frame, curr: Frame) -> dict[str, Any]:
+        """Process frame ``curr`` (``prev`` is the frame before it) and return its row."""
+        st, p = self.state, self.params
+        k = curr.index
+        point = self.predictor(k) if self.predictor is not None else None
+        if point is not None and not np.all(np.isfinite(point)):
+            point = None
+        pred: np.ndarray | None = None
+        if point is not None:
+            pred = self.camera.project(point[None, :])[0]
+            if not np.all(np.isfinite(pred)):
+                pred, point = None, None
+        if pred is None and st.mode == "track" and st.uv is not None:
+            gap = min(k - st.last_frame, p.coast_frames) if st.last_frame >= 0 else 0
+            pred = np.asarray(st.uv) + np.asarray(st.vel) * gap
+        found: _Found | None = None
+        cut = False
+        if pred is not None:
+            st.last_pred = [float(pred[0]), float(pred[1])]
+            found, cut = self._track(prev, curr, pred, point)
+        else:
+            found, cut = self._search(prev, curr)
+        row = self._row(curr, found, cut, pred, point)
+        self._update(k, found, pred)
+        return row
+
+    def _sizes(self, uv: np.ndarray, point: np.ndarray | None) -> tuple[float, float, float, int]:
+        """(size px, search radius px, min blob px, join px) at a pixel."""
+        ppm = self._ppm(uv, point)
+        size = self.sample_size * ppm
+        radius = self.params.radius_px or self.params.radius_factor * size
+        min_pix = max(3.0, self.params.min_blob_fraction * self.small_face * ppm * ppm)
+        join = max(3, int(round(self.params.join_factor * size)) | 1)
+        return size, radius, min_pix, join
+
+    def _candidate_blobs(self, mask: np.ndarray, roi: Roi, curr: Frame, pred: np.ndarray,
+                         radius: float, join: int, min_pix: float,
+                         ghosts: list | None) -> list[Blob]:
+        x0, y0, x1, y1 = roi
+        if self.noise_mask is not None:
+            mask = mask & ~self.noise_mask[y0:y1, x0:x1]
+        yy, xx = np.ogrid[y0:y1, x0:x1]
+        disk = (xx - pred[0]) ** 2 + (yy - pred[1]) ** 2 <= radius * radius
+        blobs = find_blobs(mask & disk, (x0, y0), join=join, image=curr.luma[y0:y1, x0:x1])
+        blobs = [b for b in blobs if b.n_pixels >= min_pix]
+        blobs = inside_footprint(blobs, self.vis)
+        if ghosts:
+            blobs = reject_ghosts(blobs, ghosts, pred, radius=0.75 * radius,
+                                  merge_distance=0.5 * radius)
+        return blobs
+
+    def _track(self, prev: Frame, curr: Frame, pred: np.ndarray,
+               point: np.ndarray | None) -> tuple[_Found | None, bool]:
+        p = self.params
+        size, radius, min_pix, join = self._sizes(pred, point)
+        roi = dynamic_roi(pred, radius + join, self.camera.image_size)
+        if roi is None:
+            return None, True
+        ghosts = None
+        if self.reflections:
+            gp = self._point_for_ghosts(pred, point)
+            ghosts = ghost_positions(gp, self.tunnel, self.camera) if gp is not None else []
+        diff = self.backend.diff_roi(prev, curr, roi)
+        blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts)
+        bg = self.backend.background_roi(curr, roi) if p.use_background else None
+        from_background = False
+        if not blobs and bg is not None:
+            # A body that barely moved: it still differs from the background.
+            blobs = self._candidate_blobs(bg, roi, curr, pred, radius, join, 4 * min_pix, ghosts)
+            from_background = True
+        if not blobs:
+            return None, False
+        expected = self.large_face * self._ppm(pred, point) ** 2
+        scores = [blob_score(b, pred, radius, expected) for b in blobs]
+        main = blobs[int(np.argmax(scores))]
+        kept = reject_embers(blobs, main, p.ember_fraction)
+        pts = np.concatenate([b.points for b in kept])
+        centre, keep = iterative_centroid(pts, main.centre, radius, p.min_radius_factor * size,
+                                          p.k_sigma)
+        pts = pts[keep]
+        box = bounding_box(pts)
+        if bg is not None and not from_background:
+            refined = self._refine(bg, roi, curr, box, centre, radius, join, min_pix, ghosts, pred)
+            if refined is not None:
+                pts = refined
+                centre = pts.mean(axis=0)
+                box = bounding_box(pts)
+        quality = float(np.clip(max(scores) * (0.7 if from_background else 1.0), 0.0, 1.0))
+        cut = not self.vis.box_visible(box, pad=self.vis.step + 1)
+        if cut:
+            return None, True
+        return _Found(centre, box, len(pts), quality, pts), False
+
+    def _refine(self, bg: np.ndarray, roi: Roi, curr: Frame, box: tuple[float, ...],
+                centre: np.ndarray, radius: float, join: int, min_pix: float,
+                ghosts: list | None, pred: np.ndarray) -> np.ndarray | None:
+        """Pixels of the body from the background difference: the blobs that overlap the
+        frame-difference box (grown by ``join``), minus embers and ghosts."""
+        blobs = self._candidate_blobs(bg, roi, curr, centre, radius, join, min_pix, ghosts)
+        xmin, ymin, xmax, ymax = box
+        g = join + 1
+        over = [b for b in blobs if b.box[0] <= xmax + g and b.box[2] >= xmin - g
+                and b.box[1] <= ymax + g and b.box[3] >= ymin - g]
+        if not over:
+            return None
+        main = max(over, key=lambda b: b.n_pixels)
+        over = reject_embers(over, main, self.params.ember_fraction)
+        return np.concatenate([b.points for b in over])
+
+    def _search(self, prev: Frame, curr: Frame) -> tuple[_Found | None, bool]:
+        """Global search on block means; a chain of consistent candidates starts a track."""
+        st, p = self.state, self.params
+        f = self.backend.coarse_factor
+        mask, joined = self.backend.coarse_diff(prev, curr)
+        allowed = self._coarse_allowed(mask.shape)
+        mask, joined = mask & allowed, joined & allowed
+        centre_img = np.array([self.camera.image_size[0] / 2, self.camera.image_size[1] / 2])
+        size, radius, min_pix, _ = self._sizes(centre_img, None)
+        cells = (size / f) ** 2
+        blobs = find_blobs(mask, grouped=joined)
+        cands = []
+        for b in blobs:
+            n_full = b.n_pixels * f * f
+            if n_full < 4 * min_pix or n_full > self.params.max_blob_factor * self.large_face * \
+                    self._ppm(centre_img, None) ** 2 * 1.0:
+                continue
+            uv = (np.array([b.u, b.v]) + 0.5) * f - 0.5
+            cands.append((uv, blob_score(b, None, 1.0, cells * 0.5)))
+        if self.reflections and cands and st.last_pred is not None:
+            gp = self._point_for_ghosts(np.asarray(st.last_pred), None)
+            ghosts = ghost_positions(gp, self.tunnel, self.camera) if gp is not None else []
+            if ghosts:
+                keep = []
+                for uv, s in cands:
+                    if min(float(np.hypot(*(uv - g.uv))) for g in ghosts) > 0.75 * radius:
+                        keep.append((uv, s))
+                cands = keep
+        # Extend chains (gap of at most one frame), start new ones, drop stale ones.
+        k = curr.index
+        chains = [c for c in st.chains if k - c["frames"][-1] <= 2]
+        used = set()
+        for c in chains:
+            last = np.asarray(c["uv"][-1])
+            best, best_d = None, np.inf
+            for i, (uv, _) in enumerate(cands):
+                d = float(np.hypot(*(uv - last)))
+                if i not in used and d < radius and d < best_d:
+                    best, best_d = i, d
+            if best is not None:
+                used.add(best)
+                c["frames"].append(k)
+                c["uv"].append([float(cands[best][0][0]), float(cands[best][0][1])])
+                c["score"] = c.get("score", 0.0) + cands[best][1]
+        for i, (uv, s) in enumerate(cands):
+            if i not in used:
+                chains.append({"frames": [k], "uv": [[float(uv[0]), float(uv[1])]], "score": s})
+        st.chains = chains
+        ready = [c for c in chains if len(c["frames"]) >= p.confirm_frames and c["frames"][-1] == k]
+        if not ready:
+            return None, False
+        best = max(ready, key=lambda c: c["score"])
+        uv = np.asarray(best["uv"][-1])
+        found, cut = self._track(prev, curr, uv, None)
+        if found is not None:
+            n = len(best["frames"])
+            first = np.asarray(best["uv"][0])
+            st.vel = list(map(float, (uv - first) / max(best["frames"][-1] - best["frames"][0],
+                                                           1))) if n > 1 else [0.0, 0.0]
+            st.chains = []
+        return found, cut
+
+    def _coarse_allowed(self, shape: tuple[int, int]) -> np.ndarray:
+        if getattr(self, "_allowed", None) is None or self._allowed.shape != shape:
+            allowed = self.vis.resampled(self.backend.coarse_factor, shape)
+            if self.noise_mask is not None:
+                f = self.backend.coarse_factor
+                h, w = shape[0] * f, shape[1] * f
+                noisy = self.noise_mask[:h, :w].reshape(shape[0], f, shape[1], f).any(axis=(1, 3))
+                allowed &= ~noisy
+            self._allowed = allowed
+        return self._allowed
+
+    def _update(self, k: int, found: _Found | None, pred: np.ndarray | None) -> None:
+        st, p = self.state, self.params
+        if found is not None:
+            if st.mode == "track" and st.uv is not None and st.last_frame >= 0:
+                gap = max(k - st.last_frame, 1)
+                step = (found.centre - np.asarray(st.uv)) / gap
+                vel = p.velocity_gain * step + (1 - p.velocity_gain) * np.asarray(st.vel)
+                st.vel = [float(vel[0]), float(vel[1])]
+            st.mode, st.uv, st.last_frame, st.misses = "track", [float(found.centre[0]), float(
+                found.centre[1])], k, 0
+            return
+        st.misses += 1
+        if st.mode == "track":
+            hidden = pred is not None and self.vis.code_at(pred[None, :])[0] != VISIBLE
+            if st.misses >= p.lost_frames or (hidden and st.misses >= 2):
+                st.mode, st.chains = "search", []
+
+    def _row(self, curr: Frame, found: _Found | None, cut: bool, pred: np.ndarray | None,
+             point: np.ndarray | None) -> dict[str, Any]:
+        row: dict[str, Any] = {"camera": self.camera.name, "frame": curr.index, "pts": curr.pts}
+        if found is None:
+            if point is not None:
+                occluded = bool(occluded_points(self.camera, self.tunnel, point[None, :])[0])
+            else:
+                ref = pred if pred is not None else (
+                    np.asarray(self.state.last_pred) if self.state.last_pred else None)
+                occluded = bool(ref is not None and self.vis.code_at(ref[None, :])[0] != VISIBLE)
+            row.update(u_raw=np.nan, v_raw=np.nan, xmin_raw=np.nan, ymin_raw=np.nan,
+                       xmax_raw=np.nan, ymax_raw=np.nan, n_pixels=0, quality=0.0,
+                       occluded=bool(occluded or cut))
+            return row
+        xmin, ymin, xmax, ymax = found.box
+        row.update(u_raw=float(found.centre[0]), v_raw=float(found.centre[1]), xmin_raw=xmin,
+                   ymin_raw=ymin, xmax_raw=xmax, ymax_raw=ymax, n_pixels=int(found.n_pixels),
+                   quality=found.quality, occluded=False)
+        if self.features is not None:
+            row.update(self._colour_features(curr, found))
+        return row
+
+    def _colour_features(self, curr: Frame, found: _Found) -> dict[str, float]:
+        w, h = self.camera.image_size
+        xmin, ymin, xmax, ymax = found.box
+        x0, y0 = max(int(xmin), 0), max(int(ymin), 0)
+        x1, y1 = min(int(xmax) + 1, w), min(int(ymax) + 1, h)
+        crop = curr.bgr((x0, y0, x1, y1))
+        mask = np.zeros(crop.shape[:2], bool)
+        pu = found.points[:, 0].astype(int) - x0
+        pv = found.points[:, 1].astype(int) - y0
+        ok = (pu >= 0) & (pv >= 0) & (pu < mask.shape[1]) & (pv < mask.shape[0])
+        mask[pv[ok], pu[ok]] = True
+        try:
+            feats = self.features(crop, mask)  # type: ignore[misc]
+        except Exception:  # a feature failure must not stop tracking; the phase is then unknown
+            return {}
+        return {f"feat_{k}": float(v) for k, v in feats.items()}
+
+
+# ---------------------------------------------------------------------------------------------
+# Background and flicker from the lit frames before insertion
+# ---------------------------------------------------------------------------------------------
+def build_background(frames: Iterator[Frame], threshold: float, noise_fraction: float
+                     ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Static background (H, W) uint8 (per-pixel median of every other frame) and the mask
+    (H, W) bool of pixels whose consecutive difference exceeds ``threshold`` (luma levels) in
+    more than ``noise_fraction`` of the frames. Returns (None, None) with fewer than 5 frames."""
+    keep: list[np.ndarray] = []
+    count: np.ndarray | None = None
+    prev = None
+    n = 0
+    for i, fr in enumerate(frames):
+        if prev is not None:
+            over = np.abs(fr.luma.astype(np.int16) - prev.astype(np.int16)) > threshold
+            count = over.astype(np.uint16) if count is None else count + over
+            n += 1
+        prev = fr.luma
+        if i % 2 == 0:
+            keep.append(fr.luma.copy())
+    if len(keep) < 3 or n < 4 or count is None:
+        return None, None
+    background = np.median(np.stack(keep), axis=0).astype(np.uint8)
+    import cv2
+
+    noise = (count > noise_fraction * n).astype(np.uint8)
+    noise = cv2.dilate(noise, np.ones((5, 5), np.uint8)) > 0
+    return background, noise
+
+
+# ---------------------------------------------------------------------------------------------
+# The chunked, resumable loop over one video
+# ---------------------------------------------------------------------------------------------
+def coarse_factor_for(size_px: float) -> int:
+    """Block size (power of two) giving the sample about 8 blocks across, between 1 and 16."""
+    f = 1
+    while f * 2 <= size_px / 8 and f < 16:
+        f *= 2
+    return f
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def _write_chunk(chunk_dir: Path, start: int, rows: list[dict[str, Any]], state: TrackState,
+                 fingerprint: str) -> None:
+    df = pd.DataFrame(rows)
+    tmp = chunk_dir / f"chunk_{start:07d}.parquet.tmp"
+    df.to_parquet(tmp, index=False)
+    os.replace(tmp, chunk_dir / f"chunk_{start:07d}.parquet")
+    # The state file is written last: its presence marks the chunk as finished.
+    _atomic_write_bytes(chunk_dir / f"chunk_{start:07d}.json", json.dumps(
+        {"fingerprint": fingerprint, "start": start, "n_rows": len(rows),
+         "state": state.to_json()}).encode())
+
+
+def _finished_chunks(chunk_dir: Path, first: int, stop: int, size: int,
+                     fingerprint: str) -> tuple[list[pd.DataFrame], int, TrackState | None]:
+    """The finished chunks from ``first`` on, the frame to continue from and the saved state."""
+    parts, state = [], None
+    start = first
+    while start < stop:
+        meta_path = chunk_dir / f"chunk_{start:07d}.json"
+        data_path = chunk_dir / f"chunk_{start:07d}.parquet"
+        if not (meta_path.is_file() and data_path.is_file()):
+            break
+        try:
+            meta = json.loads(meta_path.read_text())
+            part = pd.read_parquet(data_path)
+        except (OSError, ValueError):
+            break
+        if meta.get("fingerprint") != fingerprint or len(part) != meta.get("n_rows"):
+            break
+        parts.append(part)
+        state = TrackState.from_json(meta["state"])
+        start = min(start + size, stop)
+    return parts, start, state
+
+
+def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None],
+                 CameraTracker], start: int, stop: int, chunk_dir: str | Path,
+                 fingerprint: str, params: DetectParams, backend: Backend,
+                 progress: bool = True) -> pd.DataFrame:
+    """Detect in frames ``start <= index < stop`` of ``video``, resumably.
+
+    ``tracker_factory(state)`` builds the camera's tracker (from a saved state when resuming).
+    Finished chunks of ``params.chunk_frames`` frames are kept in ``chunk_dir`` (with the
+    settings' ``fingerprint``); a later call continues after the last finished chunk.
+    Returns the rows (one per frame, :data:`RAW_COLUMNS` + colour features).
+    """
+    from tqdm.auto import tqdm
+
+    chunk_dir = Path(chunk_dir)
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    size = params.chunk_frames
+    parts, resume_at, state = _finished_chunks(chunk_dir, start, stop, size, fingerprint)
+    tracker = tracker_factory(state)
+    name = tracker.camera.name
+    bar = tqdm(total=stop - start, initial=resume_at - start, desc=f"detect {name}",
+               unit="frame", disable=not progress, leave=False)
+    rows: list[dict[str, Any]] = []
+    chunk_start = resume_at
+    if resume_at < stop:
+        source = backend.stream(video_frames(video, max(resume_at - 1, 0), stop, params.threads))
+        prev: Frame | None = None
+        last_index = resume_at - 1
+        for frame in source:
+            if frame.index < resume_at:
+                prev = frame
+                continue
+            if prev is None:
+                prev = frame  # no frame before the first: the difference is empty
+            rows.append(tracker.step(prev, frame))
+            prev = frame
+            last_index = frame.index
+            bar.update(1)
+            if frame.index + 1 - chunk_start >= size or frame.index + 1 == stop:
+                _write_chunk(chunk_dir, chunk_start, rows, tracker.state, fingerprint)
+                parts.append(pd.DataFrame(rows))
+                rows = []
+                chunk_start = frame.index + 1
+        if last_index + 1 < stop:
+            raise InputError(f"video ended at frame {last_index + 1}, expected {stop} frames "
+                             "(truncated file?)", video)
+    bar.close()
+    if not parts:
+        return pd.DataFrame(columns=list(RAW_COLUMNS))
+    return pd.concat(parts, ignore_index=True)
