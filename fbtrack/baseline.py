@@ -158,12 +158,14 @@ def reconstruct_baseline(detections: pd.DataFrame, cameras: dict[str, Camera],
         raise InputError("detections table needs columns u, v (or u_raw, v_raw)")
     det = detections.reset_index(drop=True)
     cams = det["camera"].astype(str).to_numpy()
-    key = np.round(pd.to_numeric(det["time"], errors="coerce").to_numpy(float), 6)
-    if not np.all(np.isfinite(key)):
+    raw_t = pd.to_numeric(det["time"], errors="coerce").to_numpy(float)
+    if not np.all(np.isfinite(raw_t)):
         raise InputError("detections table has rows with a missing or non-numeric time")
-    times = np.unique(key)
-    T = len(times)
-    index = np.searchsorted(times, key)
+    # Rows of one scene frame share a time up to rounding (CSV round trips): group on a
+    # microsecond key, but keep the recorded times (rounding them would bias velocities).
+    keys, index = np.unique(np.round(raw_t, 6), return_inverse=True)
+    T = len(keys)
+    times = np.bincount(index, weights=raw_t, minlength=T) / np.bincount(index, minlength=T)
     valid = detection_valid(det)
     uv = _undistorted(det, cameras)
     valid &= np.all(np.isfinite(uv), axis=1)

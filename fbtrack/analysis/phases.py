@@ -195,11 +195,14 @@ def phase_series_from_detections(detections: pd.DataFrame,
     if "phase" not in detections:
         return pd.DataFrame(columns=["time", "phase"])
     d = detections[["camera", "time", "phase"]].copy()
-    d["time"] = np.round(d["time"].astype(float), 6)
+    d["t"] = d["time"].astype(float)
+    d["time"] = np.round(d["t"], 6)  # group key; the recorded time is reported
+    times = d.groupby("time")["t"].mean()
     d["phase"] = _clean_labels(d["phase"].to_numpy(object))
     d = d.dropna(subset=["phase"])
     pref = d[d["camera"].astype(str) == prefer].drop_duplicates("time").set_index("time")["phase"]
     other = (d[d["camera"].astype(str) != prefer].groupby("time")["phase"]
              .agg(lambda s: s.value_counts().index[0]))
     merged = pd.concat([pref, other[~other.index.isin(pref.index)]]).sort_index()
-    return pd.DataFrame({"time": merged.index.to_numpy(float), "phase": merged.to_numpy(object)})
+    return pd.DataFrame({"time": times.reindex(merged.index).to_numpy(float),
+                         "phase": merged.to_numpy(object)})

@@ -125,12 +125,16 @@ def visibility_from_detections(detections: pd.DataFrame) -> pd.DataFrame:
     if missing:
         raise InputError(f"detections table lacks columns {sorted(missing)}")
     valid = detection_valid(detections)
-    key = np.round(detections["time"].to_numpy(float), 6)
-    frame = pd.DataFrame({"time": key, "camera": detections["camera"].astype(str).to_numpy(),
+    raw_t = pd.to_numeric(detections["time"], errors="coerce").to_numpy(float)
+    # Group rows of one scene frame on a microsecond key; report the recorded time.
+    key = np.round(raw_t, 6)
+    frame = pd.DataFrame({"key": key, "t": raw_t,
+                          "camera": detections["camera"].astype(str).to_numpy(),
                           "valid": valid})
-    table = frame.pivot_table(index="time", columns="camera", values="valid", aggfunc="max",
-                              fill_value=False)
-    table = table.astype(bool).reset_index()
+    table = frame.pivot_table(index="key", columns="camera", values="valid", aggfunc="max",
+                              fill_value=False).astype(bool)
+    table.insert(0, "time", frame.groupby("key")["t"].mean().reindex(table.index).to_numpy())
+    table = table.reset_index(drop=True)
     table.columns.name = None
     for cam in ("front", "left", "top"):
         if cam not in table:

@@ -262,7 +262,7 @@ def write_trajectory(out_dir: str | Path, time: np.ndarray,
     q = _check(csv_path, time, quantiles)
     table = trajectory_frame(time, q)
     ds = trajectory_dataset(time, q, globals_summary, attrs)
-    _atomic(csv_path, lambda tmp: table.to_csv(tmp, index=False, float_format="%.12g"))
+    _atomic(csv_path, lambda tmp: table.to_csv(tmp, index=False))
     _atomic(nc_path, lambda tmp: ds.to_netcdf(tmp, engine=netcdf_engine()))
     return csv_path, nc_path
 

@@ -1,0 +1,433 @@
+"""``fbtrack report``: one self-contained HTML page of a fitted experiment.
+
+Reads what the stages left in the experiment's ``results/``:
+
+- ``trajectory.csv`` (``fbtrack fit``), required;
+- ``detections.csv`` or ``detections.parquet`` (``fbtrack detect``), required;
+- ``calibration.json`` (``fbtrack calibrate``), required (the baseline needs the cameras);
+- ``sync.json`` (``fbtrack sync``), optional (a fit made from a detections table and a
+  calibration alone has none; the page says so);
+- the fan log and the sample of the experiment file, and ``truth/`` when the experiment has one
+  (the synthetic twin's ``truth/frames.csv``).
+
+It reconstructs the paper's baseline from the detections, analyses both (segments, phases,
+velocities, v_T per phase, the sample table), writes the figures to ``results/figures/`` and the
+tables to ``results/tables/`` (CSV, and Markdown for the sample table), and writes
+``results/report.html`` with the figures embedded as base64 PNG. All files are written
+atomically.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fbtrack.analysis.phases import (
+    PHASES,
+    phase_durations,
+    phase_runs,
+    phase_series_from_detections,
+    phase_transitions,
+)
+from fbtrack.analysis.sample_table import measured_columns, sample_table, write_sample_table
+from fbtrack.analysis.segments import segments_from_detections
+from fbtrack.analysis.velocity import (
+    ALBINI_SLOPE,
+    terminal_velocity_by_phase,
+    velocity_statistics,
+    velocity_time_distributions,
+)
+from fbtrack.baseline import baseline_errors, match_truth, reconstruct_baseline
+from fbtrack.config import Experiment, load_experiment
+from fbtrack.errors import InputError
+from fbtrack.io.calibration import read_calibration
+from fbtrack.io.results import read_trajectory
+
+#: Required inputs in results/: file names and the command that makes each.
+REQUIRED = (("trajectory.csv", "fbtrack fit"), ("calibration.json", "fbtrack calibrate"))
+DETECTIONS = ("detections.csv", "detections.parquet")
+
+
+@dataclass
+class ReportData:
+    """Everything the page shows, computed from the results folder (tables are DataFrames)."""
+
+    experiment: Experiment
+    trajectory: pd.DataFrame
+    detections: pd.DataFrame
+    baseline: pd.DataFrame
+    segments: pd.DataFrame
+    phase_runs: pd.DataFrame
+    transitions: pd.DataFrame
+    durations: dict
+    vt_by_phase: pd.DataFrame
+    velocity_stats: pd.DataFrame
+    distributions: pd.DataFrame
+    samples: pd.DataFrame | None
+    fan: pd.DataFrame | None
+    sync: dict | None
+    calibration: pd.DataFrame
+    truth: pd.DataFrame | None = None
+    truth_runs: pd.DataFrame | None = None
+    errors: pd.DataFrame | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+def _need(path: Path, command: str, experiment: Path) -> Path:
+    if not path.is_file():
+        raise InputError(f"missing {path.name}: run '{command} {experiment}' first", path)
+    return path
+
+
+def _read_detections(results: Path, experiment: Path) -> pd.DataFrame:
+    for name in DETECTIONS:
+        path = results / name
+        if path.is_file():
+            try:
+                from fbtrack.io.tables import read_table
+            except ImportError:  # the shared table reader is optional here
+                read_table = None
+            if read_table is not None:
+                return read_table(path, columns=["camera", "time"])
+            return pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
+    raise InputError(f"missing detections.csv: run 'fbtrack detect {experiment}' first",
+                     results / DETECTIONS[0])
+
+
+def _read_fan(exp: Experiment) -> pd.DataFrame | None:
+    if exp.fan_log is None or not exp.fan_log.is_file():
+        return None
+    try:
+        from fbtrack.io.fanlog import read_fan_log
+
+        log = read_fan_log(exp.fan_log)
+        return pd.DataFrame({"time": log.times, "fan": log.settings})
+    except ImportError:
+        return pd.read_csv(exp.fan_log)[["time", "fan"]]
+
+
+def _truth_dir(exp: Experiment) -> Path | None:
+    for d in (exp.truth_dir, exp.folder / "truth"):
+        if d is not None and (d / "frames.csv").is_file():
+            return d
+    return None
+
+
+def _phase_at(times: np.ndarray, series: pd.DataFrame) -> np.ndarray:
+    """Phase label at each time (nearest labelled frame within one frame interval)."""
+    if len(series) == 0:
+        return np.full(len(times), None, dtype=object)
+    m = match_truth(pd.DataFrame({"time": times}), series)
+    return m["phase_truth"].to_numpy(object)
+
+
+def _coverage(trajectory: pd.DataFrame, truth: pd.DataFrame, names: tuple[str, ...]
+              ) -> dict[str, float]:
+    m = match_truth(trajectory, truth[["time", *[n for n in names if n in truth]]])
+    out = {}
+    for n in names:
+        if f"{n}_truth" in m and f"{n}_lo90" in m:
+            lo, hi, tr = (m[c].to_numpy(float) for c in (f"{n}_lo90", f"{n}_hi90", f"{n}_truth"))
+            ok = np.isfinite(lo) & np.isfinite(hi) & np.isfinite(tr)
+            out[n] = float(np.mean((tr[ok] >= lo[ok]) & (tr[ok] <= hi[ok]))) if ok.any() \
+                else float("nan")
+    return out
+
+
+def collect(experiment: str | Path | Experiment) -> ReportData:
+    """Read the results folder and compute every table of the report."""
+    exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
+    res = exp.results_dir
+    traj_path = _need(res / REQUIRED[0][0], REQUIRED[0][1], exp.path)
+    cal_path = _need(res / REQUIRED[1][0], REQUIRED[1][1], exp.path)
+    detections = _read_detections(res, exp.path)
+    trajectory = read_trajectory(traj_path)
+    calibration = read_calibration(cal_path)
+    settings = exp.section("analyse")
+    min_phase = float(settings.get("min_phase_duration", 0.5))
+    top_z = float(settings.get("top_reference_z", 1.0))
+    notes: list[str] = []
+
+    baseline = reconstruct_baseline(detections, calibration.cameras, top_reference_z=top_z)
+    segments = segments_from_detections(detections)
+    series = phase_series_from_detections(detections)
+    runs = phase_runs(series["time"].to_numpy(float), series["phase"].to_numpy(object),
+                      min_phase)
+    if len(series) == 0:
+        notes.append("The detections carry no combustion phase; phase tables are empty.")
+    t = trajectory["time"].to_numpy(float)
+    phase_t = _phase_at(t, series)
+    vt_by_phase = terminal_velocity_by_phase(
+        t, trajectory["v_T"].to_numpy(float), phase_t, trajectory["v_T_lo90"].to_numpy(float),
+        trajectory["v_T_hi90"].to_numpy(float))
+    if not np.isfinite(trajectory["v_T"].to_numpy(float)).any():
+        notes.append("trajectory.csv has no terminal velocity (a kinematic or ballistic fit).")
+
+    stats = pd.concat([velocity_statistics(trajectory).assign(method="estimate"),
+                       velocity_statistics(baseline).assign(method="baseline")],
+                      ignore_index=True)
+    both = match_truth(trajectory[["time"]], baseline[["time", "both_sides"]])
+    both_t = both["both_sides_truth"].fillna(False).to_numpy(bool)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0 / 30.0
+    distributions = velocity_time_distributions(
+        {"estimate": trajectory.assign(_both=both_t),
+         "baseline": baseline.assign(_both=baseline["both_sides"].to_numpy(bool))},
+        dt, mask_column="_both")
+
+    durations = phase_durations(runs)
+    samples = None
+    if exp.sample is not None:
+        samples = sample_table({exp.sample.id: exp.sample},
+                               {exp.sample.id: measured_columns(durations, vt_by_phase)})
+
+    sync = None
+    sync_path = res / "sync.json"
+    if sync_path.is_file():
+        try:
+            sync = json.loads(sync_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"cannot read sync JSON: {exc}", sync_path) from None
+    else:
+        notes.append(f"No sync.json in {res} (run 'fbtrack sync {exp.path}'); the detections "
+                     "are taken as synchronised.")
+
+    cal_rows = []
+    for name, cam in calibration.cameras.items():
+        d = calibration.diagnostics.get(name, {})
+        sd = np.sqrt(np.diag(calibration.pose_cov[name]))
+        cal_rows.append({"camera": name, "fx (px)": cam.K[0, 0], "fy (px)": cam.K[1, 1],
+                         "cx (px)": cam.K[0, 2], "cy (px)": cam.K[1, 2],
+                         "k1": cam.dist[0], "rms (px)": d.get("rms", np.nan),
+                         "centre x (m)": cam.centre[0], "centre y (m)": cam.centre[1],
+                         "centre z (m)": cam.centre[2],
+                         "rotation sd (deg)": float(np.degrees(sd[:3].max())),
+                         "translation sd (mm)": float(1e3 * sd[3:].max())})
+
+    data = ReportData(exp, trajectory, detections, baseline, segments, runs,
+                      phase_transitions(runs), durations, vt_by_phase, stats, distributions,
+                      samples, _read_fan(exp), sync, pd.DataFrame(cal_rows), notes=notes)
+
+    tdir = _truth_dir(exp)
+    if tdir is not None:
+        truth = pd.read_csv(tdir / "frames.csv")
+        if "speed" not in truth and {"vx", "vy", "vz"} <= set(truth.columns):
+            truth["speed"] = np.linalg.norm(truth[["vx", "vy", "vz"]].to_numpy(float), axis=1)
+        data.truth = truth
+        if "phase" in truth:
+            data.truth_runs = phase_runs(truth["time"].to_numpy(float),
+                                         truth["phase"].to_numpy(object), min_phase)
+        est = baseline_errors(trajectory, truth).assign(method="estimate")
+        base = baseline_errors(baseline, truth).assign(method="baseline")
+        cov = _coverage(trajectory, truth, ("x", "y", "z", "vx", "vy", "vz", "v_T"))
+        est["coverage90"] = est["quantity"].map(cov)
+        base["coverage90"] = np.nan
+        errors = pd.concat([base, est], ignore_index=True)
+        vt_err = _vt_errors(trajectory, truth)
+        if vt_err is not None:
+            errors = pd.concat([errors, vt_err], ignore_index=True)
+        first = ["method", "quantity"]
+        data.errors = errors[first + [c for c in errors.columns if c not in first]]
+    return data
+
+
+def _vt_errors(trajectory: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame | None:
+    if "v_T" not in truth or not np.isfinite(trajectory["v_T"].to_numpy(float)).any():
+        return None
+    m = match_truth(trajectory[["time", "v_T", "v_T_lo90", "v_T_hi90"]], truth[["time", "v_T"]])
+    err = (m["v_T"] - m["v_T_truth"]).to_numpy(float)
+    rel = err / m["v_T_truth"].to_numpy(float)
+    ok = np.isfinite(err)
+    if not ok.any():
+        return None
+    lo, hi, tr = (m[c].to_numpy(float) for c in ("v_T_lo90", "v_T_hi90", "v_T_truth"))
+    inside = (tr >= lo) & (tr <= hi)
+    return pd.DataFrame([{
+        "quantity": "v_T", "n": int(ok.sum()), "bias": float(err[ok].mean()),
+        "rms": float(np.sqrt(np.mean(err[ok] ** 2))), "mean_abs": float(np.mean(np.abs(err[ok]))),
+        "max_abs": float(np.max(np.abs(err[ok]))), "method": "estimate",
+        "coverage90": float(np.mean(inside[ok])),
+        "rms_relative": float(np.sqrt(np.mean(rel[ok] ** 2))),
+    }])
+
+
+def _figures(data: ReportData, folder: Path) -> dict[str, Path]:
+    from fbtrack import plots
+
+    exp = data.experiment
+    tunnel = exp.tunnel
+    truth = data.truth
+    figs: dict[str, Path] = {}
+    figs["Trajectory in the side views (paper's Fig. 5; baseline)"] = plots.plot_views_2d(
+        data.baseline, tunnel, folder / "views_2d.png", title=exp.name)
+    figs["3D trajectory, one-second segments (Fig. 6; estimate)"] = plots.plot_trajectory_3d(
+        data.trajectory, tunnel, folder / "trajectory_3d.png")
+    figs["Velocity components with 90 % intervals (Fig. 7)"] = plots.plot_velocity_components(
+        data.trajectory, folder / "velocity_components.png", truth, data.baseline)
+    figs["Velocity distribution (Fig. 8)"] = plots.plot_velocity_boxplot(
+        {"estimate": data.trajectory, "baseline": data.baseline}, folder / "velocity_box.png")
+    figs["Velocity-time distribution (Fig. 9)"] = plots.plot_velocity_time_distributions(
+        data.distributions, folder / "velocity_time.png")
+    runs = {"detected": data.phase_runs}
+    if data.truth_runs is not None:
+        runs["truth"] = data.truth_runs
+    figs["Combustion phases"] = plots.plot_phase_timeline(runs, folder / "phases.png")
+    if len(data.phase_runs):
+        series = phase_series_from_detections(data.detections)
+        st, sp = series["time"].to_numpy(float), series["phase"].to_numpy(object)
+        frame_times = {p: st[sp == p] for p in PHASES if np.any(sp == p)}
+        summary = pd.DataFrame([{"run": exp.name, **data.durations}])
+        figs["Phase durations and times (Fig. 10)"] = plots.plot_phase_durations(
+            summary, folder / "phase_durations.png", frame_times)
+    figs["Terminal velocity, air speed and fan"] = plots.plot_terminal_velocity(
+        data.trajectory, folder / "terminal_velocity.png", truth, data.fan, data.phase_runs,
+        data.vt_by_phase)
+    if truth is not None:
+        figs["Position error: baseline vs estimator"] = plots.plot_position_errors(
+            truth, folder / "position_errors.png", data.trajectory, data.baseline)
+        figs["Velocity error: baseline vs estimator"] = plots.plot_position_errors(
+            truth, folder / "velocity_errors.png", data.trajectory, data.baseline,
+            quantities=("vx", "vy", "vz"))
+    return figs
+
+
+def _write_tables(data: ReportData, folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    tables = {"segments.csv": data.segments, "phase_runs.csv": data.phase_runs,
+              "vt_by_phase.csv": data.vt_by_phase, "velocity_stats.csv": data.velocity_stats,
+              "velocity_time.csv": data.distributions,
+              "baseline.csv": data.baseline}
+    if data.errors is not None:
+        tables["errors_vs_truth.csv"] = data.errors
+    for name, table in tables.items():
+        path = folder / name
+        tmp = path.with_name(f".{name}.tmp{os.getpid()}")
+        table.to_csv(tmp, index=False)
+        os.replace(tmp, path)
+    if data.samples is not None:
+        write_sample_table(data.samples, folder / "sample_table.csv")
+
+
+_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;
+max-width:1100px;color:#222;line-height:1.4;padding:0 1em}
+h1{margin-bottom:0.1em} h2{border-bottom:1px solid #ccc;padding-bottom:0.2em;margin-top:1.6em}
+table{border-collapse:collapse;font-size:0.85em;margin:0.6em 0}
+th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}
+th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
+figure{margin:1em 0} figure img{max-width:100%;border:1px solid #eee}
+figcaption{font-size:0.9em;color:#555} .note{background:#fff8e1;padding:0.5em 0.8em;
+border-left:4px solid #f0b400;font-size:0.9em} .meta{color:#666;font-size:0.9em}
+"""
+
+
+def _table(df: pd.DataFrame | None, digits: int = 3, drop: tuple[str, ...] = ()) -> str:
+    if df is None or len(df) == 0:
+        return "<p class='meta'>(none)</p>"
+    d = df.drop(columns=[c for c in drop if c in df.columns])
+    return d.to_html(index=False, float_format=lambda v: f"{v:.{digits}g}" if abs(v) >= 1e4
+                     else f"{v:.{digits}f}", na_rep="", border=0, escape=True)
+
+
+def _img(path: Path, caption: str) -> str:
+    b64 = base64.b64encode(path.read_bytes()).decode("ascii")
+    return (f"<figure><img alt='{html.escape(caption)}' src='data:image/png;base64,{b64}'>"
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
+def render_html(data: ReportData, figures: dict[str, Path]) -> str:
+    """The report page (one string, figures embedded)."""
+    exp = data.experiment
+    e = html.escape
+    traj = data.trajectory
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>fbtrack report: "
+             f"{e(exp.name)}</title><style>{_CSS}</style></head><body>",
+             f"<h1>fbtrack report: {e(exp.name)}</h1>",
+             f"<p class='meta'>Experiment file {e(str(exp.path))}; generated "
+             f"{datetime.now(UTC).isoformat(timespec='seconds')}. Time is seconds since "
+             "insertion (hatch closure); positions in the tunnel frame (origin at the centre of "
+             "the screen, z up).</p>"]
+    for note in data.notes:
+        parts.append(f"<p class='note'>{e(note)}</p>")
+
+    t = traj["time"].to_numpy(float)
+    vt = traj["v_T"].to_numpy(float)
+    summary = [{"quantity": "frames in trajectory", "value": len(traj)},
+               {"quantity": "time span (s)", "value": f"{t[0]:.2f} to {t[-1]:.2f}"},
+               {"quantity": "baseline frames with a 3D point",
+                "value": int(np.isfinite(data.baseline["x"]).sum())},
+               {"quantity": "frames seen by both side views",
+                "value": int(data.baseline["both_sides"].sum())}]
+    if np.isfinite(vt).any():
+        summary.append({"quantity": "median v_T (m/s) [median 90 % interval]",
+                        "value": f"{np.nanmedian(vt):.3f} [{np.nanmedian(traj['v_T_lo90']):.3f},"
+                                 f" {np.nanmedian(traj['v_T_hi90']):.3f}]"})
+    gs = traj.attrs.get("globals_summary")
+    parts += ["<h2>Summary</h2>", _table(pd.DataFrame(summary))]
+    if gs:
+        parts.append(f"<p class='meta'>Global parameters: {e(json.dumps(gs))}</p>")
+
+    if data.errors is not None:
+        parts += ["<h2>Baseline vs estimator against truth</h2>",
+                  "<p>Errors (estimate minus truth) in m and m/s; <code>coverage90</code> is "
+                  "the fraction of frames whose truth lies inside the estimator's 90 % "
+                  "interval (calibrated: about 0.9). The baseline is the paper's method on the "
+                  "same detections.</p>", _table(data.errors, 4)]
+
+    parts += ["<h2>Figures</h2>"] + [_img(p, c) for c, p in figures.items()]
+
+    parts += ["<h2>Visibility segments</h2>",
+              "<p>A segment (the paper's rule) runs from the first to the last frame seen by "
+              "both side views; runs seen by one side view only, or none, between them.</p>",
+              _table(data.segments)]
+    parts += ["<h2>Combustion phases</h2>", _table(data.phase_runs),
+              "<h3>Totals</h3>", _table(pd.DataFrame([data.durations]))]
+    if data.truth_runs is not None:
+        parts += ["<h3>Truth</h3>", _table(pd.DataFrame([phase_durations(data.truth_runs)]))]
+    parts += ["<h3>Transitions</h3>", _table(data.transitions)]
+    parts += ["<h2>Terminal velocity per phase</h2>",
+              f"<p>Median v_T over each phase's frames, the spread of v_T within the phase (5 to "
+              f"95 %), the median per-frame 90 % bounds, and the least-squares slope of v_T(t) "
+              f"with its standard error (corrected for autocorrelation) against the "
+              f"Tarifa/Albini burning law's {ALBINI_SLOPE:.3f} m/s<sup>2</sup>.</p>",
+              _table(data.vt_by_phase, 4)]
+    parts += ["<h2>Velocity statistics</h2>", _table(data.velocity_stats, 3,
+                                                     drop=("outliers",))]
+    if data.samples is not None:
+        parts += ["<h2>Sample (Table 1) with measured columns</h2>", _table(data.samples, 3)]
+    parts += ["<h2>Calibration</h2>", _table(data.calibration, 4)]
+    if data.sync is not None:
+        rows = []
+        for cam, c in data.sync.get("cameras", {}).items():
+            rows.append({"camera": cam, **{k: (len(v) if isinstance(v, list) else v)
+                                           for k, v in c.items()
+                                           if isinstance(v, int | float | str | list)}})
+        parts += ["<h2>Synchronisation</h2>",
+                  f"<p class='meta'>reference camera {e(str(data.sync.get('reference', '')))}, "
+                  f"residual {e(str(data.sync.get('residual_frames', '')))} frames</p>",
+                  _table(pd.DataFrame(rows))]
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def make_report(experiment: str | Path | Experiment) -> Path:
+    """Write ``results/report.html`` (with ``results/figures/`` and ``results/tables/``) for an
+    experiment; returns the page's path. Missing inputs raise InputError naming the file and the
+    command that makes it."""
+    data = collect(experiment)
+    res = data.experiment.results_dir
+    figures = _figures(data, res / "figures")
+    _write_tables(data, res / "tables")
+    page = render_html(data, figures)
+    out = res / "report.html"
+    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
+    tmp.write_text(page, encoding="utf-8")
+    os.replace(tmp, out)
+    return out
