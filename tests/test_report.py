@@ -126,6 +126,20 @@ def test_report_without_truth_or_sync(tmp_path):
     assert "No sync.json" in text and "fbtrack sync" in text
 
 
+def test_report_kinematic_fit_without_phases(tmp_path):
+    # A kinematic fit written by another tool: positions and velocities only, no phase column.
+    folder = _build(tmp_path / "run", truth_dir=False, seed=2)
+    res = folder / "results"
+    traj = pd.read_csv(res / "trajectory.csv")
+    traj[[c for c in traj.columns if c == "time" or c[:2] in ("x", "y", "z", "vx", "vy", "vz")
+          and not c.startswith("v_T")]].to_csv(res / "trajectory.csv", index=False)
+    pd.read_csv(res / "detections.csv").drop(columns="phase").to_csv(res / "detections.csv",
+                                                                     index=False)
+    text = make_report(folder).read_text()
+    assert "no terminal velocity" in text and "no combustion phase" in text
+    assert len(pd.read_csv(res / "tables" / "phase_runs.csv")) == 0
+
+
 @pytest.mark.parametrize("missing, command", [
     ("trajectory.csv", "fbtrack fit"),
     ("detections.csv", "fbtrack detect"),

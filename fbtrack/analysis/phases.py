@@ -62,7 +62,7 @@ def phase_runs(times: np.ndarray, phases: np.ndarray, min_duration: float = 0.0,
         t, lab = t[order], lab[order]
     if frame_interval is None:
         frame_interval = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    known = np.array([p is not None for p in lab])
+    known = np.array([p is not None for p in lab], dtype=bool)
     t, lab = t[known], lab[known]
     runs: list[dict] = []
     for i in range(len(t)):

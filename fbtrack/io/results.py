@@ -288,7 +288,13 @@ def read_trajectory(path: str | Path) -> pd.DataFrame:
     t = table["time"].to_numpy(float)
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise InputError("trajectory CSV: 'time' must be finite and strictly increasing", path)
-    return table
+    # A writer that left out quantities it does not estimate: add them as NaN columns, so
+    # readers can rely on the documented column set (extra columns are kept, after it).
+    cols = trajectory_columns()
+    for c in cols:
+        if c not in table:
+            table[c] = np.nan
+    return table[cols + [c for c in table.columns if c not in cols]]
 
 
 def _read_nc(path: Path) -> pd.DataFrame:
