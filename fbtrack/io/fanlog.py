@@ -72,7 +72,8 @@ class FanLog:
         object.__setattr__(self, "times", times)
         object.__setattr__(self, "settings", settings)
         if self.wallclock is not None:
-            wc = np.asarray(pd.to_datetime(np.asarray(self.wallclock), format="ISO8601"), dtype="datetime64[ns]")
+            stamps = pd.to_datetime(np.asarray(self.wallclock), format="ISO8601")
+            wc = np.asarray(stamps, dtype="datetime64[ns]")
             if wc.shape != times.shape:
                 raise ValueError(f"wallclock has {wc.size} entries, expected {times.size}")
             object.__setattr__(self, "wallclock", wc)
