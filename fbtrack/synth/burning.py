@@ -279,26 +279,52 @@ def glow_intensity(schedule: BurnSchedule, t: np.ndarray, settings: BurningSetti
 
     Rises from 0.2 to 0.8 as char forms during flaming, then dims with the char left
     (``0.05 + 0.75 q^0.7``, ``q`` the fraction of oxidisable char remaining), with a slow (~1 s)
-    fluctuation and no flicker; exactly 0 in burnout.
+    fluctuation and no flicker (no power in 4-12 Hz); exactly 0 in burnout.
     """
     t = np.asarray(t, float)
     if not schedule.burning:
         return np.zeros(t.shape)
     m = schedule.mass(t)
-    progress = np.clip((schedule.m0 - m) / (schedule.m0 - schedule.m_char), 0.0, 1.0)
-    q = np.clip((m - schedule.m_ash) / (schedule.m_char - schedule.m_ash), 0.0, 1.0)
+    tiny = 1e-30  # a path held in one phase has m0 == m_char
+    progress = np.clip((schedule.m0 - m) / max(schedule.m0 - schedule.m_char, tiny), 0.0, 1.0)
+    q = np.clip((m - schedule.m_ash) / max(schedule.m_char - schedule.m_ash, tiny), 0.0, 1.0)
     glow = np.where(t < schedule.t_flame_out, 0.2 + 0.6 * progress, 0.05 + 0.75 * q**0.7)
-    # Slow fluctuation: AR(1) with a 1 s correlation time.
+    # Slow fluctuation: two cascaded AR(1) stages (0.5 s each), so that its spectrum falls as
+    # f^-4 and leaves the 4-12 Hz flicker band to flames only; scaled to unit variance.
     dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
-    a = np.exp(-dt / 1.0)
-    noise = _ar1(rng.standard_normal(len(t)), a)
+    a = np.exp(-dt / 0.5)
+    noise = ar1(ar1(rng.standard_normal(len(t)), a), a) / np.sqrt((1 + a * a) / (1 - a * a))
     glow = glow * (1.0 + settings.glow_fluctuation * noise)
     return np.where(t >= schedule.t_burnout, 0.0, np.clip(glow, 0.0, 1.0))
 
 
-def _ar1(white: np.ndarray, a: float) -> np.ndarray:
-    """Stationary unit-variance AR(1) series ``x_k = a x_{k-1} + sqrt(1-a^2) w_k``, x_0 = w_0."""
-    from scipy.signal import lfilter
+def ar1(white: np.ndarray, a: float) -> np.ndarray:
+    """Stationary unit-variance AR(1) series along axis 0 of ``white`` (M, ...):
+    ``x_0 = w_0``, ``x_k = a x_{k-1} + sqrt(1 - a^2) w_k``.
 
-    x, _ = lfilter([np.sqrt(1.0 - a * a)], [1.0, -a], white[1:], zi=[a * white[0]])
-    return np.concatenate([white[:1], x])
+    Exact and vectorised without scipy.signal (whose import costs ~2 s): in blocks short enough
+    that ``a^-B`` stays below e^20, ``x_i = a^i (x_0 + c sum_j a^-j w_j)`` by cumulative sums.
+    """
+    white = np.asarray(white, float)
+    out = np.empty_like(white)
+    if len(white) == 0:
+        return out
+    c = np.sqrt(max(1.0 - a * a, 0.0))
+    out[0] = white[0]
+    if a <= 0.0:
+        out[1:] = c * white[1:]
+        return out
+    block = max(1, int(20.0 / max(-np.log(a), 1e-300)))
+    block = min(block, len(white))
+    powers = a ** np.arange(1, block + 1, dtype=float)
+    shape = (-1,) + (1,) * (white.ndim - 1)
+    k = 1
+    state = out[0]
+    while k < len(white):
+        n = min(block, len(white) - k)
+        p = powers[:n].reshape(shape)
+        acc = np.cumsum(white[k:k + n] / p, axis=0)
+        out[k:k + n] = p * (state + c * acc)
+        state = out[k + n - 1]
+        k += n
+    return out

@@ -9,8 +9,10 @@ the experiment were recorded." The model:
   ``z_target``, ``e ~ N(0, initial_error)``, computed with the operator's belief of the fan law
   (the tunnel's prior mapping, not the run's true one), rounded to ``resolution`` %.
 * Every ``check_interval`` s the operator looks at the brand (height seen with
-  ``perception_noise``), extrapolates it ``lookahead`` s ahead with its vertical speed and, when
-  the prediction leaves ``band``, decides a step proportional to the error
+  ``perception_noise``), extrapolates it ``lookahead`` s ahead with its vertical speed as seen
+  over the last ``speed_window`` s (a person judges the drift, not the instantaneous speed) and,
+  when the prediction leaves ``band`` (the wider ``settle_band`` while the brand settles in the
+  first ``settle_time`` s), decides a step proportional to the error
   (``-gain * setting * (z_pred - z_target)``, i.e. lower the fan when the brand is too high),
   quantised to ``step_quantum`` and limited to ``[step_min, step_max]`` %.
 * The change reaches the fan ``reaction_delay`` (+/- ``delay_jitter``) s after the decision and is
@@ -58,6 +60,11 @@ class OperatorSettings:
         How often the operator looks, s.
     perception_noise:
         1-sigma error of the height the operator sees, m.
+    speed_window:
+        s, the operator judges the vertical speed from the height change over this window.
+    settle_time, settle_band:
+        For ``settle_time`` s after insertion the operator lets the brand settle and acts only if
+        its predicted height leaves the wider ``settle_band`` (m).
     resolution:
         Resolution of the initial setting, %.
     fan_limits:
@@ -79,6 +86,9 @@ class OperatorSettings:
     min_interval: tuple[float, float] = (2.0, 3.0)
     check_interval: float = 0.25
     perception_noise: float = 0.03
+    speed_window: float = 1.0
+    settle_time: float = 2.5
+    settle_band: tuple[float, float] = (0.15, 1.8)
     resolution: float = 0.1
     fan_limits: tuple[float, float] = (0.0, 100.0)
 
@@ -110,6 +120,7 @@ class FanOperator:
         self.pending: tuple[float, float] | None = None
         self._next_allowed = 0.0
         self._next_check = 0.0
+        self._seen: list[tuple[float, float]] = []
 
     @property
     def setting(self) -> float:
@@ -136,20 +147,27 @@ class FanOperator:
         """The operator looks at the brand at time t (height z m, vertical speed vz m/s).
 
         Returns the change it schedules now, (time it reaches the fan s, new setting %), or
-        None. The change is appended to :attr:`events` at once (the log is written when the fan
-        changes, which the caller applies at that time).
+        None. ``vz`` is used until ``speed_window`` s of heights have been seen, then the speed
+        is judged from the heights seen. The change is appended to :attr:`events` at once (the
+        log is written when the fan changes, which the caller applies at that time).
         """
         s = self.settings
         if not s.enabled or t + 1e-12 < self._next_check:
             return None
         self._next_check = t + s.check_interval
+        z_seen = z + s.perception_noise * self.rng.standard_normal()
+        self._seen.append((t, z_seen))
+        while len(self._seen) > 2 and self._seen[1][0] <= t - s.speed_window:
+            self._seen.pop(0)
         if self.pending is not None and t >= self.pending[0]:
             self.pending = None
         if self.pending is not None or t + s.reaction_delay < self._next_allowed:
             return None
-        z_seen = z + s.perception_noise * self.rng.standard_normal()
+        t_old, z_old = self._seen[0]
+        if s.speed_window > 0 and t - t_old >= s.speed_window - 1e-9:
+            vz = (z_seen - z_old) / (t - t_old)
         z_pred = z_seen + vz * s.lookahead
-        lo, hi = s.band
+        lo, hi = s.settle_band if t < s.settle_time else s.band
         if lo <= z_pred <= hi:
             return None
         current = self.setting
@@ -160,7 +178,8 @@ class FanOperator:
         if new == current:
             return None
         delay = s.reaction_delay + self.rng.uniform(-s.delay_jitter, s.delay_jitter)
-        when = t + max(delay, 0.0)
+        # The jitter never brings a change closer than the minimum interval to the last one.
+        when = max(t + max(delay, 0.0), self._next_allowed)
         if self.time_quantum > 0:
             when = round(when / self.time_quantum) * self.time_quantum
         self.pending = (when, new)

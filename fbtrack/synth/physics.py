@@ -33,6 +33,7 @@ from fbtrack.synth.burning import (
     GLOWING,
     PHASES,
     BurnSchedule,
+    ar1,
     draw_schedule,
     flame_intensity,
     glow_intensity,
@@ -167,15 +168,9 @@ def _ou(rng: np.random.Generator, n: int, dt: float, tau: float, sd: float,
         dims: int = 1) -> np.ndarray:
     """Stationary Ornstein-Uhlenbeck samples (n, dims) at step dt: correlation time tau (s),
     standard deviation sd (exact AR(1) discretisation)."""
-    from scipy.signal import lfilter
-
     if sd == 0.0 or n == 0:
         return np.zeros((n, dims))
-    a = math.exp(-dt / tau)
-    white = rng.standard_normal((n, dims))
-    x, _ = lfilter([math.sqrt(1 - a * a)], [1.0, -a], white[1:], axis=0,
-                   zi=a * white[:1])
-    return sd * np.concatenate([white[:1], x], axis=0)
+    return sd * ar1(rng.standard_normal((n, dims)), math.exp(-dt / tau))
 
 
 def _tumble(rng: np.random.Generator, n: int, dt: float, spin_sd: tuple[float, float, float],
