@@ -1,0 +1,682 @@
+"""How the firebrand and the camera look in the twin's videos.
+
+- **Body**: a slab (L x W x D along body x, y, z) whose visible faces are projected with the full
+  camera model (edges densified, so lens distortion bends them as it would) and filled in a
+  supersampled region of interest (ROI); its projected shape changes as it tumbles. A sphere
+  (the non-burning reference) is drawn from its exact silhouette circle.
+- **Combustion**: flaming = dark charring body under a bright yellow-orange plume that extends
+  up, with the flow, and flickers (clipped core, orange edges); glowing = dark body with red-orange
+  patches fixed on its faces, dimming with ``glow``; burnout = dark grey/black. Shed embers are
+  small bright dots that streak with motion blur.
+- **Ghosts**: reflections of the body and its flame in the side windows, drawn at the mirror
+  images (:meth:`Tunnel.mirror`) where the camera's ray meets a window from inside, weighted by the
+  Fresnel reflectance of that ray (:class:`~fbtrack.synth.scene.CameraScene`).
+- **Camera**: motion blur (sub-frame renders averaged over the exposure), LED flicker (mains
+  ripple averaged over the exposure plus a slow dimmer drift), lights-off frames, sensor noise from
+  a pre-generated bank read at random offsets (cheap at full resolution).
+
+Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+
+from fbtrack.errors import InputError
+from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.tunnel import FACES, Tunnel
+from fbtrack.synth.scene import CameraScene, led_irradiance
+
+__all__ = [
+    "PRESETS",
+    "AppearanceSettings",
+    "BodyRenderer",
+    "NoiseBank",
+    "appearance_for_preset",
+    "in_interval",
+    "led_gain",
+    "quaternion_matrix",
+]
+
+
+@dataclass(frozen=True)
+class AppearanceSettings:
+    """Strength of every visual effect of the twin (one set per preset).
+
+    Attributes
+    ----------
+    noise_sigma: sensor noise, 1-sigma, DN (8-bit).
+    noise_chroma: fraction (0..1) of the noise that is independent per channel.
+    led_flicker_amplitude: relative amplitude of the LEDs' mains ripple.
+    led_flicker_freq: ripple frequency, Hz (100 Hz: rectified 50 Hz mains; at 30 fps and a
+        1/60 s exposure it aliases to a 10 Hz, 3-frame pattern of reduced amplitude).
+    led_drift_amplitude, led_drift_freq: slow relative drift of the LED dimmer, -, Hz.
+    exposure: exposure time, s (motion blur and flicker averaging).
+    blur_samples: sub-frame renders averaged over the exposure.
+    supersample: ROI supersampling factor for anti-aliased edges.
+    ghost_gain: multiplies the windows' Fresnel reflectance (0 disables ghosts).
+    flame_height: plume height at ``flame = 1``, m.
+    flame_width: plume base width relative to the body's mean of L and W.
+    flame_gain: flame brightness.
+    flame_wobble: lateral wobble of the plume tip relative to its height.
+    glow_gain: brightness of the glowing patches.
+    glow_patches: number of glowing patches on the body.
+    ember_gain: brightness of shed embers.
+    body_albedo: RGB albedo of an inert, painted body (the reference sphere); ``None`` = bark.
+    crf, encoder_preset: x264 quality and speed.
+    """
+
+    noise_sigma: float = 2.5
+    noise_chroma: float = 0.5
+    led_flicker_amplitude: float = 0.03
+    led_flicker_freq: float = 100.0
+    led_drift_amplitude: float = 0.02
+    led_drift_freq: float = 0.13
+    exposure: float = 1.0 / 60.0
+    blur_samples: int = 6
+    supersample: int = 4
+    ghost_gain: float = 1.0
+    flame_height: float = 0.12
+    flame_width: float = 1.0
+    flame_gain: float = 1.0
+    flame_wobble: float = 0.2
+    glow_gain: float = 1.0
+    glow_patches: int = 10
+    ember_gain: float = 1.0
+    body_albedo: tuple[float, float, float] | None = None
+    crf: int = 20
+    encoder_preset: str = "veryfast"
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, int | float) and not isinstance(value, bool) and value < 0:
+                raise InputError(f"appearance setting {f.name} must be >= 0, got {value!r}")
+        if self.blur_samples < 1 or self.supersample < 1:
+            raise InputError("appearance settings blur_samples and supersample must be >= 1")
+
+
+PRESETS: dict[str, AppearanceSettings] = {
+    "easy": AppearanceSettings(noise_sigma=1.0, led_flicker_amplitude=0.0,
+                               led_drift_amplitude=0.0, ghost_gain=0.4, flame_height=0.08,
+                               flame_wobble=0.1, ember_gain=0.5, blur_samples=4),
+    "standard": AppearanceSettings(),
+    "hard": AppearanceSettings(noise_sigma=5.0, led_flicker_amplitude=0.08,
+                               led_drift_amplitude=0.05, ghost_gain=1.5, flame_height=0.18,
+                               flame_width=1.3, flame_wobble=0.35, ember_gain=2.0, blur_samples=8,
+                               crf=24),
+    # A non-burning, painted sphere: the geometry and velocity reference.
+    "reference": AppearanceSettings(body_albedo=(0.85, 0.83, 0.78), glow_patches=0),
+}
+
+
+def appearance_for_preset(preset: str) -> AppearanceSettings:
+    """The appearance settings of a preset: ``easy``, ``standard``, ``hard`` or ``reference``."""
+    try:
+        return PRESETS[preset]
+    except KeyError:
+        raise InputError(f"unknown preset {preset!r} (have {sorted(PRESETS)})") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Lighting and noise
+# ---------------------------------------------------------------------------------------------
+def led_gain(times: np.ndarray, settings: AppearanceSettings,
+             lights_off: tuple[float, float] | None, seed: int = 0,
+             fps: float = 30.0) -> np.ndarray:
+    """LED brightness (N,) seen by frames exposed at ``times`` (N,) s (exposure centres).
+
+    Frames are whole: the switch-off and switch-on fall on frame boundaries, so the frame exposed
+    at ``lights_off[0]`` is the first dark one and the frame exposed at ``lights_off[1]`` the first
+    lit one (decided half a frame early, so rounding of the times cannot move them). The mains
+    ripple is averaged over the exposure (its amplitude times ``sinc(f * exposure)``).
+    """
+    t = np.asarray(times, float)
+    rng = np.random.default_rng(seed + 101)
+    phi, psi = rng.uniform(0, 2 * np.pi, 2)
+    s = settings
+    ripple = s.led_flicker_amplitude * np.sinc(s.led_flicker_freq * s.exposure) * np.cos(
+        2 * np.pi * s.led_flicker_freq * t + phi)
+    drift = s.led_drift_amplitude * np.sin(2 * np.pi * s.led_drift_freq * t + psi)
+    gain = 1.0 + ripple + drift
+    if lights_off is not None:
+        gain = np.where(in_interval(t, lights_off, fps), 0.0, gain)
+    return gain
+
+
+def in_interval(times: np.ndarray, interval: tuple[float, float], fps: float) -> np.ndarray:
+    """Whether frames exposed at ``times`` (N,) lie in ``[interval[0], interval[1])`` with the
+    edges moved half a frame early (whole frames, robust to rounding of frame times)."""
+    t = np.asarray(times, float)
+    half = 0.5 / fps
+    return (t >= interval[0] - half) & (t < interval[1] - half)
+
+
+class NoiseBank:
+    """Sensor noise for frames (H, W, 3): a bank of Gaussian noise read at random offsets.
+
+    The bank holds the positive and negative parts as ``uint8`` so that adding noise is two
+    saturating OpenCV operations (no float conversion of the whole frame).
+    """
+
+    def __init__(self, size: tuple[int, int], sigma: float, chroma: float = 0.5,
+                 seed: int = 0, pad: int = 61) -> None:
+        w, h = size
+        self.size, self.sigma, self.pad = (w, h), float(sigma), pad
+        self.rng = np.random.default_rng(seed + 31337)
+        if sigma <= 0:
+            self.pos = self.neg = None
+            return
+        shape = (h + pad, w + pad)
+        common = self.rng.standard_normal(shape, dtype=np.float32)[:, :, None]
+        own = self.rng.standard_normal((*shape, 3), dtype=np.float32)
+        noise = sigma * (np.sqrt(1 - chroma**2) * common + chroma * own)
+        noise = np.rint(noise)
+        self.pos = np.clip(noise, 0, 255).astype(np.uint8)
+        self.neg = np.clip(-noise, 0, 255).astype(np.uint8)
+
+    def apply(self, frame: np.ndarray) -> np.ndarray:
+        """Add noise to ``frame`` (H, W, 3) uint8 in place (and return it)."""
+        import cv2
+
+        if self.pos is None:
+            return frame
+        w, h = self.size
+        dy, dx = self.rng.integers(0, self.pad + 1, 2)
+        cv2.add(frame, self.pos[dy:dy + h, dx:dx + w], dst=frame)
+        dy, dx = self.rng.integers(0, self.pad + 1, 2)
+        cv2.subtract(frame, self.neg[dy:dy + h, dx:dx + w], dst=frame)
+        return frame
+
+
+# ---------------------------------------------------------------------------------------------
+# Body geometry
+# ---------------------------------------------------------------------------------------------
+def quaternion_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) body -> tunnel of unit quaternions (N, 4) (w, x, y, z)."""
+    q = np.atleast_2d(np.asarray(q, float))
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=1)
+
+
+# Face k of the unit cube: (axis, sign) of its normal and its 4 corners (counter-clockwise).
+_FACE_AXES = [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0)]
+
+
+def _unit_faces() -> np.ndarray:
+    faces = []
+    for axis, sign in _FACE_AXES:
+        a, b = [i for i in range(3) if i != axis]
+        quad = []
+        for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+            c = np.zeros(3)
+            c[axis], c[a], c[b] = sign, sa, sb
+            quad.append(c)
+        faces.append(quad)
+    return 0.5 * np.array(faces)          # (6, 4, 3), half-extents of a unit cube
+
+
+_UNIT_FACES = _unit_faces()
+_EDGE_T = np.linspace(0.0, 1.0, 5)[:-1]   # densify edges: lens distortion bends them
+
+
+def _densify(quads: np.ndarray) -> np.ndarray:
+    """Points (..., 16, 3) along the edges of quads (..., 4, 3)."""
+    nxt = np.roll(quads, -1, axis=-2)
+    pts = quads[..., :, None, :] + _EDGE_T[:, None] * (nxt - quads)[..., :, None, :]
+    return pts.reshape(*quads.shape[:-2], 4 * len(_EDGE_T), 3)
+
+
+def slab_corners(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """Face corner points (6, 4, 3) in the tunnel frame of a slab at ``position`` (3,)."""
+    return position + (_UNIT_FACES * dims) @ R.T
+
+
+def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, shape: str,
+                      camera_centre: np.ndarray) -> np.ndarray:
+    """3-D points (N, 3) whose projections' convex hull is the body's silhouette."""
+    if shape == "sphere":
+        return _sphere_rim(position, 0.5 * float(np.max(dims)), camera_centre)
+    return _densify(slab_corners(position, R, dims)).reshape(-1, 3)
+
+
+def _sphere_rim(centre: np.ndarray, radius: float, eye: np.ndarray, n: int = 40) -> np.ndarray:
+    """Points (n, 3) of the circle where the viewing cone from ``eye`` touches a sphere."""
+    v = centre - eye
+    dist = float(np.linalg.norm(v))
+    v = v / dist
+    r = min(radius, 0.999 * dist)
+    c = centre - v * r * r / dist
+    rho = r * np.sqrt(1 - (r / dist) ** 2)
+    a = np.cross(v, [0.0, 0.0, 1.0] if abs(v[2]) < 0.9 else [1.0, 0.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(v, a)
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return c + rho * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b)
+
+
+# ---------------------------------------------------------------------------------------------
+# The ROI renderer
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class _Layer:
+    """What one sub-frame contributes: opaque polygons and emitting circles, in pixels."""
+
+    polys: list[tuple[np.ndarray, np.ndarray]]        # (points (K, 2), albedo-lit RGB (3,))
+    spots: list[tuple[np.ndarray, float, np.ndarray]]  # (centre (2,), radius px, RGB (3,))
+    flame: list[tuple[np.ndarray, float, float]]       # (centre (2,), radius px, intensity)
+
+
+def _bbox(layers: list[_Layer]) -> tuple[float, float, float, float] | None:
+    """Pixel box (x0, y0, x1, y1) of everything the layers draw (glows with a 2.5 r margin)."""
+    xs, ys = [], []
+    for layer in layers:
+        for pts, _ in layer.polys:
+            xs += [pts[:, 0].min(), pts[:, 0].max()]
+            ys += [pts[:, 1].min(), pts[:, 1].max()]
+        for c, r, *_ in layer.spots + layer.flame:
+            if c is not None:
+                xs += [c[0] - 2.5 * r, c[0] + 2.5 * r]
+                ys += [c[1] - 2.5 * r, c[1] + 2.5 * r]
+    if not xs:
+        return None
+    return min(xs), min(ys), max(xs), max(ys)
+
+
+def _flame_rgb(intensity: np.ndarray) -> np.ndarray:
+    """Flame light (..., 3) BGR of intensity (...): orange edges, clipped yellow-white core."""
+    return intensity[..., None] * np.array([0.45, 1.25, 2.3], np.float32) * 255.0
+
+
+def composite_layers(frame: np.ndarray, layers: list[_Layer], mask: np.ndarray,
+                     weight: np.ndarray | None, gain: float, ss: int, flame_sigma: float) -> None:
+    """Render sub-frame layers in a supersampled ROI and composite their mean onto ``frame``.
+
+    ``mask`` (H, W) bool limits where the light reaches the camera (the aperture, or a window
+    for ghosts); ``gain`` times ``weight`` (H, W) (``None``: 1) scales the whole contribution
+    (reflectance for ghosts: ``out = out * (1 - w a) + w (C + E)``). Polygons are opaque
+    (coverage ``a``, colour ``C``); spots (glow patches, on the body only) and the flame emit
+    (``E``). ``ss`` is the largest supersampling factor (smaller for large ROIs, whose edges
+    need less of it); ``flame_sigma`` px softens the flame.
+    """
+    import cv2
+
+    box = _bbox(layers)
+    if box is None:
+        return
+    h, w = frame.shape[:2]
+    pad = int(np.ceil(3 * flame_sigma)) + 2
+    x0, y0 = max(0, int(np.floor(box[0])) - pad), max(0, int(np.floor(box[1])) - pad)
+    x1, y1 = min(w, int(np.ceil(box[2])) + pad + 1), min(h, int(np.ceil(box[3])) + pad + 1)
+    if x1 <= x0 or y1 <= y0:
+        return
+    m = mask[y0:y1, x0:x1]
+    if not np.any(m):
+        return
+    rw, rh = x1 - x0, y1 - y0
+    ss = int(max(2, min(ss, 160 // max(rw, rh, 1))))
+    W, H = rw * ss, rh * ss
+    has_spots = any(layer.spots for layer in layers)
+    has_flame = any(layer.flame for layer in layers)
+    alpha = np.zeros((H, W), np.float32)
+    colour = np.zeros((H, W, 3), np.float32)
+    # Per-layer scratch canvases: only the part a layer touches is cleared and used.
+    a_i = np.empty((H, W), np.float32)
+    c_i = np.empty((H, W, 3), np.float32)
+    if has_spots:
+        spots = np.zeros((H, W, 3), np.float32)
+        s_i = np.empty((H, W, 3), np.float32)
+    if has_flame:
+        flame = np.zeros((H, W), np.float32)
+        f_i = np.empty((H, W), np.float32)
+    shift = 4
+    one = 1 << shift
+    scale = ss * one
+    # Pixel (u, v) covers [u - 0.5, u + 0.5]; supersampled pixel j covers [j, j + 1] / ss of the
+    # ROI that starts at x0 - 0.5. Coordinates are fixed-point with ``shift`` fractional bits.
+    off = np.array([x0 - 0.5, y0 - 0.5])
+
+    def fixed(pts: np.ndarray) -> np.ndarray:
+        return np.rint((pts - off) * scale - 0.5 * one).astype(np.int32)
+
+    def sub_box(pts: np.ndarray, margin: float) -> tuple[slice, slice, np.ndarray]:
+        """Rows, cols of the canvas the fixed-point points touch, and the points' shift."""
+        lo = np.floor(pts.min(axis=0) / one - margin).astype(int)
+        hi = np.ceil(pts.max(axis=0) / one + margin).astype(int) + 1
+        lo = np.maximum(lo, 0)
+        hi = np.minimum(hi, [W, H])
+        return slice(lo[1], hi[1]), slice(lo[0], hi[0]), lo * one
+
+    any_spots = any_flame = False
+    for layer in layers:
+        if layer.polys:
+            fixed_polys = [cv2.convexHull(fixed(pts)).reshape(-1, 2) for pts, _ in layer.polys]
+            rows, cols, o = sub_box(np.concatenate(fixed_polys), 1)
+            if rows.stop > rows.start and cols.stop > cols.start:
+                a_v, c_v = a_i[rows, cols], c_i[rows, cols]
+                a_v.fill(0)
+                c_v.fill(0)
+                for hull, (_, rgb) in zip(fixed_polys, layer.polys, strict=True):
+                    hull = (hull - o).astype(np.int32)
+                    cv2.fillConvexPoly(a_v, hull, 1.0, cv2.LINE_8, shift)
+                    cv2.fillConvexPoly(c_v, hull, tuple(float(x) for x in rgb), cv2.LINE_8,
+                                       shift)
+                alpha[rows, cols] += a_v
+                colour[rows, cols] += c_v
+                if layer.spots:
+                    any_spots = True
+                    s_v = s_i[rows, cols]
+                    s_v.fill(0)
+                    for c, r, rgb in layer.spots:
+                        col = tuple(float(x) for x in rgb)
+                        if c is None:          # glow of the whole visible surface
+                            s_v += np.asarray(col, np.float32)
+                            continue
+                        cc = fixed(c[None])[0] - o
+                        cv2.circle(s_v, (int(cc[0]), int(cc[1])), max(1, int(r * scale)), col,
+                                   -1, cv2.LINE_8, shift)
+                    # Glowing patches lie on the body's surface.
+                    spots[rows, cols] += s_v * a_v[:, :, None]
+        if layer.flame:
+            any_flame = True
+            cen = fixed(np.array([c for c, _, _ in layer.flame]))
+            rad = np.array([max(1, int(r * scale)) for _, r, _ in layer.flame])
+            rows, cols, o = sub_box(np.concatenate([cen - rad[:, None], cen + rad[:, None]]), 1)
+            if rows.stop > rows.start and cols.stop > cols.start:
+                f_v = f_i[rows, cols]
+                f_v.fill(0)
+                # Tip (dimmer) circles come first, so the bright base overwrites them.
+                for cc, r, (_, _, inten) in zip(cen - o, rad, layer.flame, strict=True):
+                    cv2.circle(f_v, (int(cc[0]), int(cc[1])), int(r), float(inten), -1,
+                               cv2.LINE_8, shift)
+                flame[rows, cols] += f_v
+    n = float(len(layers))
+    inter = cv2.INTER_AREA
+    a = cv2.resize(alpha, (rw, rh), interpolation=inter) / n
+    c = cv2.resize(colour, (rw, rh), interpolation=inter) / n
+    e = np.zeros((rh, rw, 3), np.float32)
+    if any_spots:
+        sp = cv2.resize(spots, (rw, rh), interpolation=inter) / n
+        e += cv2.GaussianBlur(sp, (0, 0), 0.6)
+    if any_flame:
+        fl = cv2.resize(flame, (rw, rh), interpolation=inter) / n
+        e += _flame_rgb(cv2.GaussianBlur(fl, (0, 0), max(0.5, flame_sigma)))
+    mw = m.astype(np.float32) * np.float32(gain)
+    if weight is not None:
+        mw *= weight[y0:y1, x0:x1]
+    roi = frame[y0:y1, x0:x1].astype(np.float32)
+    aw = (a * mw)[:, :, None]
+    out = roi * (1.0 - aw) + (c + e) * mw[:, :, None]
+    frame[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+# ---------------------------------------------------------------------------------------------
+# The body renderer
+# ---------------------------------------------------------------------------------------------
+_ALBEDO = {
+    "flaming": np.array([0.16, 0.11, 0.07]),     # charring bark (RGB)
+    "glowing": np.array([0.09, 0.08, 0.075]),    # char
+    "burnout": np.array([0.10, 0.10, 0.10]),     # ash-grey, nearly black
+}
+_GLOW_RGB = np.array([1.0, 0.2, 0.05]) * 0.9 * 255.0   # red-orange char glow (RGB)
+_EMBER_RGB = np.array([1.0, 0.55, 0.12]) * 255.0
+
+
+class BodyRenderer:
+    """Draws the firebrand (body, glow, flame, ghosts) and its embers into frames of one camera.
+
+    The random details (glow patch layout, flame wobble phases) are fixed by ``seed`` and attached
+    to the body frame, so they move with the body.
+    """
+
+    def __init__(self, camera: Camera, tunnel: Tunnel, scene: CameraScene,
+                 settings: AppearanceSettings, shape: str = "slab", seed: int = 0) -> None:
+        if shape not in ("slab", "sphere"):
+            raise InputError(f"unknown body shape {shape!r} (slab or sphere)")
+        self.camera, self.tunnel, self.scene, self.s, self.shape = (
+            camera, tunnel, scene, settings, shape)
+        self.eye = camera.centre
+        self.f_px = float(np.sqrt(camera.K[0, 0] * camera.K[1, 1]))
+        # Each camera has its own sensor, but the body is the same object: the layout depends on
+        # the seed only, not on the camera.
+        rng = np.random.default_rng(seed + 4242)
+        k = settings.glow_patches
+        self.patch_face = rng.integers(0, 6, k)
+        self.patch_uv = rng.uniform(-0.4, 0.4, (k, 2))
+        self.patch_size = rng.uniform(0.12, 0.3, k)
+        self.patch_strength = rng.uniform(0.5, 1.0, k)
+        self.patch_phase = rng.uniform(0, 2 * np.pi, k)
+        self.patch_freq = rng.uniform(0.15, 0.6, k)
+        self.wobble_freq = rng.uniform(5.0, 11.0, (2, 3))
+        self.wobble_phase = rng.uniform(0, 2 * np.pi, (2, 3))
+        self.led_segments = [(np.asarray(led.get("corner", (1, 1)), float),
+                              np.asarray(led.get("z_range", (0.0, 2.0)), float))
+                             for led in tunnel.leds]
+        # Side windows that can show reflections in this camera, with the pixels where they do.
+        self.mirrors = {}
+        self.window_masks = {}
+        for face in tunnel.window_faces:
+            k = FACES.index(face)
+            win = scene.window_face == k
+            if win.any():
+                n, d = tunnel.face_plane(face)
+                self.mirrors[face] = (n, d, k)
+                self.window_masks[face] = win
+
+    # -- geometry per sub-frame ----------------------------------------------------------------
+    def _led_dirs(self, p: np.ndarray) -> np.ndarray:
+        """Unit directions (K, 3) from point p (3,) to the nearest point of each LED strip."""
+        dirs = []
+        for corner, (z0, z1) in self.led_segments:
+            z = float(np.clip(p[2], z0, z1))
+            h = float(self.tunnel.half_width(z))
+            q = np.array([corner[0] * h, corner[1] * h, z])
+            v = q - p
+            dirs.append(v / max(float(np.linalg.norm(v)), 1e-9))
+        return np.array(dirs) if dirs else np.zeros((0, 3))
+
+    def _mirror(self, pts: np.ndarray, face: str | None) -> np.ndarray:
+        if face is None:
+            return pts
+        n, d, _ = self.mirrors[face]
+        flat = pts.reshape(-1, 3)
+        return (flat - 2.0 * (flat @ n - d)[:, None] * n[None, :]).reshape(pts.shape)
+
+    def _mirror_vec(self, v: np.ndarray, face: str | None) -> np.ndarray:
+        if face is None:
+            return v
+        n = self.mirrors[face][0]
+        return v - 2.0 * (v @ n)[..., None] * n
+
+    def layers(self, states: list[dict], times: np.ndarray, light: float,
+               face: str | None = None) -> list[_Layer]:
+        """The primitives of each sub-frame (one :class:`_Layer` per state).
+
+        Each state holds position (3,), R (3, 3), dims (3,), flame, glow (floats) and phase (str)
+        at the matching time in ``times``; ``light`` is the LED gain; ``face`` renders the mirror
+        image in that window (a ghost). All points of all sub-frames are projected in one call.
+        """
+        cam = self.camera
+        mid = states[len(states) // 2]
+        p_mid = mid["position"]
+        albedo = (np.asarray(self.s.body_albedo, float) if self.s.body_albedo is not None
+                  else _ALBEDO.get(str(mid["phase"]), _ALBEDO["glowing"]))
+        # Lighting changes slowly: evaluate it once per frame, at the exposure centre.
+        irr = float(led_irradiance(self.tunnel, p_mid[None])[0]) * light + 0.03
+        dirs = self._led_dirs(p_mid)
+        inert = self.s.body_albedo is not None
+        pts: list[np.ndarray] = []
+        plans = []
+        for st, t in zip(states, times, strict=True):
+            p, R, dims = st["position"], st["R"], st["dims"]
+            plan: dict = {"start": sum(len(x) for x in pts)}
+            if self.shape == "sphere":
+                rim = _sphere_rim(self._mirror(p, face), 0.5 * float(np.max(dims)), self.eye)
+                plan["rim"] = len(rim)
+                pts.append(rim)
+            else:
+                quads = slab_corners(p, R, dims)                       # (6, 4, 3)
+                normals = np.array([R[:, ax] * sg for ax, sg in _FACE_AXES])
+                facing = np.einsum("ij,ij->i", self._mirror_vec(normals, face),
+                                   self.eye - self._mirror(quads.mean(axis=1), face)) > 0
+                lam = (np.clip(normals @ dirs.T, 0.0, None).mean(axis=1) if len(dirs)
+                       else np.full(6, 0.5))
+                plan.update(facing=facing, shade=0.3 + 0.9 * lam)
+                pts.append(self._mirror(_densify(quads), face).reshape(-1, 3))
+                glow = float(st["glow"]) * self.s.glow_gain
+                if glow > 1e-3 and self.s.glow_patches and not inert:
+                    local = np.zeros((self.s.glow_patches, 3))
+                    sizes = np.zeros(self.s.glow_patches)
+                    for j in range(self.s.glow_patches):
+                        axis, sign = _FACE_AXES[int(self.patch_face[j])]
+                        u_ax, v_ax = [i for i in range(3) if i != axis]
+                        local[j, axis] = 0.5 * sign * dims[axis]
+                        local[j, u_ax] = self.patch_uv[j, 0] * dims[u_ax]
+                        local[j, v_ax] = self.patch_uv[j, 1] * dims[v_ax]
+                        sizes[j] = self.patch_size[j] * min(dims[u_ax], dims[v_ax])
+                    pulse = 0.8 + 0.2 * np.sin(2 * np.pi * self.patch_freq * t + self.patch_phase)
+                    plan.update(glow=glow, patch_size=sizes,
+                                patch_int=glow * self.patch_strength * pulse)
+                    pts.append(self._mirror(p + local @ R.T, face))
+            fl = float(st["flame"]) * self.s.flame_gain
+            if fl > 1e-3 and self.s.flame_height > 0 and not inert:
+                n_c = 8
+                f = np.arange(n_c - 1, -1, -1) / (n_c - 1)     # tip first: the base overwrites
+                height = self.s.flame_height * fl
+                r0 = 0.25 * self.s.flame_width * (dims[0] + dims[1]) * (0.7 + 0.3 * fl)
+                sway = np.array([
+                    np.sin(2 * np.pi * self.wobble_freq[0] * t + self.wobble_phase[0]).mean(),
+                    np.sin(2 * np.pi * self.wobble_freq[1] * t + self.wobble_phase[1]).mean(),
+                    0.0])
+                centres = (p + np.outer(height * f, [0.0, 0.0, 1.0])
+                           + np.outer(self.s.flame_wobble * height * f**1.5, sway))
+                plan.update(flame_r=r0 * (1 - 0.85 * f**1.2), flame_int=fl * (1.0 - 0.6 * f))
+                pts.append(self._mirror(centres, face))
+            plans.append(plan)
+        if not pts:
+            return []
+        allp = np.concatenate(pts)
+        uv_all = cam.project(allp)
+        depth_all = cam.depth(allp)
+        out = []
+        for plan in plans:
+            i = plan["start"]
+            polys, spots, flame = [], [], []
+            if "rim" in plan:
+                uv = uv_all[i:i + plan["rim"]]
+                i += plan["rim"]
+                if np.all(np.isfinite(uv)):
+                    polys.append((uv, (albedo * 0.8 * irr * 255.0)[::-1]))
+            elif "facing" in plan:
+                n_e = 4 * len(_EDGE_T)
+                uv6 = uv_all[i:i + 6 * n_e].reshape(6, n_e, 2)
+                i += 6 * n_e
+                for k in np.nonzero(plan["facing"])[0]:
+                    if np.all(np.isfinite(uv6[k])):
+                        polys.append((uv6[k], (albedo * plan["shade"][k] * irr * 255.0)[::-1]))
+                if "glow" in plan:
+                    n_p = len(plan["patch_size"])
+                    uv, dep = uv_all[i:i + n_p], depth_all[i:i + n_p]
+                    i += n_p
+                    # A dim glow of the whole charred surface, and brighter patches.
+                    spots.append((None, 0.0, (_GLOW_RGB * 0.2 * plan["glow"])[::-1]))
+                    for j in range(n_p):
+                        if dep[j] > 0 and np.all(np.isfinite(uv[j])):
+                            r_px = plan["patch_size"][j] * self.f_px / dep[j]
+                            spots.append((uv[j], max(r_px, 0.5),
+                                          (_GLOW_RGB * plan["patch_int"][j])[::-1]))
+            if "flame_r" in plan:
+                n_f = len(plan["flame_r"])
+                uv, dep = uv_all[i:i + n_f], depth_all[i:i + n_f]
+                for j in range(n_f):
+                    if dep[j] > 0 and np.all(np.isfinite(uv[j])):
+                        flame.append((uv[j], max(plan["flame_r"][j] * self.f_px / dep[j], 0.5),
+                                      float(plan["flame_int"][j])))
+            out.append(_Layer(polys, spots, flame))
+        return out
+
+    def flame_sigma(self, state: dict) -> float:
+        """Softness (px) of the flame's edges for the body at ``state``."""
+        depth = float(self.camera.depth(np.asarray(state["position"])[None])[0])
+        r0 = 0.25 * self.s.flame_width * (state["dims"][0] + state["dims"][1])
+        return 0.35 * r0 * self.f_px / max(depth, 1e-3)
+
+    # -- drawing -------------------------------------------------------------------------------
+    def draw(self, frame: np.ndarray, states: list[dict], times: np.ndarray, light: float,
+             ghosts: bool = True) -> None:
+        """Draw the body (ghosts first, then body and flame) averaged over sub-frame ``states``
+        at ``times`` (one per sub-frame) into ``frame`` (H, W, 3) uint8, in place."""
+        ss = self.s.supersample
+        sigma = self.flame_sigma(states[len(states) // 2])
+        if ghosts and self.s.ghost_gain > 0:
+            for face in self.mirrors:
+                composite_layers(frame, self.layers(states, times, light, face),
+                                 self.window_masks[face], self.scene.reflectance,
+                                 self.s.ghost_gain, ss, sigma)
+        composite_layers(frame, self.layers(states, times, light), self.scene.aperture, None,
+                         1.0, ss, sigma)
+
+    def draw_embers(self, frame: np.ndarray, embers: list, times: np.ndarray) -> None:
+        """Draw the shed embers alive at sub-frame ``times`` (n,) into ``frame``, in place."""
+        if self.s.ember_gain <= 0:
+            return
+        cam = self.camera
+        for ember in embers:
+            et = np.asarray(ember.times, float)
+            if len(et) == 0 or times[-1] < et[0] or times[0] > et[-1]:
+                continue
+            layers = []
+            for t in times:
+                if t < et[0] or t > et[-1]:
+                    layers.append(_Layer([], [], []))
+                    continue
+                pos = np.array([np.interp(t, et, ember.positions[:, i]) for i in range(3)])
+                bright = float(np.interp(t, et, ember.brightness)) * self.s.ember_gain
+                uv = cam.project(pos[None])[0]
+                depth = float(cam.depth(pos[None])[0])
+                if depth <= 0 or not np.all(np.isfinite(uv)) or bright <= 0:
+                    layers.append(_Layer([], [], []))
+                    continue
+                r_px = max(0.5 * float(ember.size) * self.f_px / depth, 0.6)
+                layers.append(_Layer([], [(uv, r_px, (_EMBER_RGB * bright)[::-1])], []))
+            composite_embers(frame, layers, self.scene.aperture, self.s.supersample)
+
+
+def composite_embers(frame: np.ndarray, layers: list[_Layer], mask: np.ndarray, ss: int) -> None:
+    """Additive composite of emitting dots (embers) averaged over sub-frames."""
+    import cv2
+
+    box = _bbox(layers)
+    if box is None:
+        return
+    h, w = frame.shape[:2]
+    x0, y0 = max(0, int(np.floor(box[0])) - 2), max(0, int(np.floor(box[1])) - 2)
+    x1, y1 = min(w, int(np.ceil(box[2])) + 3), min(h, int(np.ceil(box[3])) + 3)
+    if x1 <= x0 or y1 <= y0 or not np.any(mask[y0:y1, x0:x1]):
+        return
+    rw, rh = x1 - x0, y1 - y0
+    acc = np.zeros((rh * ss, rw * ss, 3), np.float32)
+    shift = 4
+    scale = ss * (1 << shift)
+    off = np.array([x0 - 0.5, y0 - 0.5])
+    for layer in layers:
+        for c, r, rgb in layer.spots:
+            cc = np.rint((c - off) * scale - 0.5 * (1 << shift)).astype(np.int32)
+            cv2.circle(acc, (int(cc[0]), int(cc[1])), max(1, int(r * scale)),
+                       tuple(float(x) for x in rgb), -1, cv2.LINE_8, shift)
+    e = cv2.resize(acc, (rw, rh), interpolation=cv2.INTER_AREA) / float(len(layers))
+    roi = frame[y0:y1, x0:x1].astype(np.float32)
+    roi += e * mask[y0:y1, x0:x1, None]
+    frame[y0:y1, x0:x1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
+
+
+def with_overrides(settings: AppearanceSettings, **changes: object) -> AppearanceSettings:
+    """A copy of ``settings`` with some fields changed (validated)."""
+    return replace(settings, **changes)
