@@ -10,10 +10,12 @@ and ``results/detections.parquet`` atomically.
 
 Columns (one row per camera and frame from insertion to the end of that camera's video):
 ``camera, frame, time, u, v, u_raw, v_raw, xmin, ymin, xmax, ymax, n_pixels, quality, occluded,
-phase, score_flaming, score_glowing, score_burnout`` then ``xmin_raw, ymin_raw, xmax_raw,
-ymax_raw``. ``time``: s since insertion on the synchronised clock (from the container timestamps);
-``u, v`` and the box: undistorted px; ``*_raw``: as recorded (distorted) px; NaN when there is no
-detection; ``quality`` 0..1; ``occluded``: the camera cannot see the sample there.
+phase, score_flaming, score_glowing, score_burnout`` then ``xmin_und, ymin_und, xmax_und,
+ymax_und`` (docs/formats.md). ``time``: s since insertion on the synchronised clock (from the
+container timestamps); ``u, v``: undistorted centre (px); ``u_raw, v_raw`` and ``xmin..ymax``: as
+recorded (distorted) px; ``*_und``: the box undistorted (extent of its undistorted corners and edge
+midpoints); NaN when there is no detection; ``quality`` 0..1; ``occluded``: the camera cannot see
+the sample there (no detection is invented).
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ from fbtrack.geometry.tunnel import Tunnel
 __all__ = [
     "BACKENDS", "Backend", "CameraTracker", "DETECTION_COLUMNS", "DetectParams", "Frame",
     "KorniaBackend", "OpenCVBackend", "TrackState", "VisibilityMap", "array_frames",
+    "camera_at_size",
     "detect_camera", "detect_experiment", "make_backend", "occluded_points", "probe_video",
     "triangulate", "undistort_rows", "video_frames", "visibility_map",
 ]
@@ -65,8 +68,8 @@ log = logging.getLogger(__name__)
 
 DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmin", "ymin",
                      "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
-                     "score_glowing", "score_burnout", "xmin_raw", "ymin_raw", "xmax_raw",
-                     "ymax_raw")
+                     "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
+                     "ymax_und")
 SIDE_FIRST = ("front", "left", "top")
 
 
@@ -115,27 +118,28 @@ def triangulate(cameras: list[Camera], uv: list[np.ndarray]) -> np.ndarray:
 
 
 def undistort_rows(df: pd.DataFrame, camera: Camera) -> pd.DataFrame:
-    """Add undistorted ``u, v, xmin, ymin, xmax, ymax`` to rows with raw (distorted) columns.
+    """Add the undistorted centre ``u, v`` and box ``xmin_und .. ymax_und`` (px) to rows with
+    distorted ``u_raw, v_raw, xmin, ymin, xmax, ymax``.
 
-    The box is the extent of its undistorted corners and edge midpoints.
+    The undistorted box is the extent of the undistorted corners and edge midpoints.
     """
     df = df.copy()
     n = len(df)
-    for col in ("u", "v", "xmin", "ymin", "xmax", "ymax"):
+    for col in ("u", "v", "xmin_und", "ymin_und", "xmax_und", "ymax_und"):
         df[col] = np.nan
     ok = np.isfinite(df["u_raw"].to_numpy(float)) if n else np.zeros(0, bool)
     if ok.any():
         sub = df.loc[ok]
         q = camera.undistort_pixels(sub[["u_raw", "v_raw"]].to_numpy(float))
         df.loc[ok, "u"], df.loc[ok, "v"] = q[:, 0], q[:, 1]
-        x0, y0 = sub["xmin_raw"].to_numpy(float), sub["ymin_raw"].to_numpy(float)
-        x1, y1 = sub["xmax_raw"].to_numpy(float), sub["ymax_raw"].to_numpy(float)
+        x0, y0 = sub["xmin"].to_numpy(float), sub["ymin"].to_numpy(float)
+        x1, y1 = sub["xmax"].to_numpy(float), sub["ymax"].to_numpy(float)
         xm, ym = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
         pts = np.stack([np.c_[x0, y0], np.c_[xm, y0], np.c_[x1, y0], np.c_[x1, ym],
                         np.c_[x1, y1], np.c_[xm, y1], np.c_[x0, y1], np.c_[x0, ym]], axis=1)
         und = camera.undistort_pixels(pts.reshape(-1, 2)).reshape(-1, 8, 2)
-        df.loc[ok, "xmin"], df.loc[ok, "ymin"] = und[:, :, 0].min(1), und[:, :, 1].min(1)
-        df.loc[ok, "xmax"], df.loc[ok, "ymax"] = und[:, :, 0].max(1), und[:, :, 1].max(1)
+        df.loc[ok, "xmin_und"], df.loc[ok, "ymin_und"] = und[:, :, 0].min(1), und[:, :, 1].min(1)
+        df.loc[ok, "xmax_und"], df.loc[ok, "ymax_und"] = und[:, :, 0].max(1), und[:, :, 1].max(1)
     return df
 
 
@@ -148,7 +152,7 @@ def _read_sync(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text())
         cams = data["cameras"]
-        for cam, c in cams.items():
+        for c in cams.values():
             int(c["insertion_frame"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"malformed sync file ({exc})", path) from None

@@ -225,6 +225,19 @@ class Backend:
         """Pass frames through (a batched backend precomputes here)."""
         yield from frames
 
+    def coarse_background(self, curr: Frame) -> tuple[np.ndarray, np.ndarray] | None:
+        """Block means of ``curr`` differing from the background's by more than the background
+        threshold, (H // f, W // f) bool, and its 3 x 3 dilation; None without a background.
+        Computed the same way (on the CPU) by every backend: the global search needs it rarely.
+        """
+        if self.background is None:
+            return None
+        if getattr(self, "_bg_means", None) is None:
+            self._bg_means = block_mean(self.background, self.coarse_factor)
+        mask = np.abs(block_mean(curr.luma, self.coarse_factor) - self._bg_means) > \
+            self.background_threshold
+        return mask, cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+
     def diff_roi(self, prev: Frame, curr: Frame, roi: Roi) -> np.ndarray:
         """``|curr - prev| > threshold`` on ``roi``, (h, w) bool."""
         raise NotImplementedError

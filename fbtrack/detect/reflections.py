@@ -1,4 +1,4 @@
-"""Ghosts of the sample reflected by the acrylic windows (mainly in the top view) and their rejection.
+"""Ghosts of the sample reflected by the acrylic windows (mainly the top view), and their rejection.
 
 The inner surface of a window acts as a (weak) plane mirror. A camera sees the mirror image
 ``Tunnel.mirror(p, face)`` of the sample at ``p`` where its line of sight to that virtual point

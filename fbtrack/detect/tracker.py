@@ -42,7 +42,6 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.detect.backends import Backend, Frame, Roi, video_frames
-from fbtrack.detect.difference import luma_threshold
 from fbtrack.detect.filters import (
     Blob,
     blob_score,
@@ -53,15 +52,19 @@ from fbtrack.detect.filters import (
     reject_embers,
 )
 from fbtrack.detect.occlusion import VISIBLE, VisibilityMap, occluded_points, ray_midpoints
-from fbtrack.detect.reflections import ghost_positions, inside_footprint, lift_to_height, \
-    reject_ghosts
+from fbtrack.detect.reflections import (
+    ghost_positions,
+    inside_footprint,
+    lift_to_height,
+    reject_ghosts,
+)
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import Tunnel
 
 #: Columns of the per-camera rows the tracker produces (pixel columns are distorted, raw px).
-RAW_COLUMNS = ("camera", "frame", "pts", "u_raw", "v_raw", "xmin_raw", "ymin_raw", "xmax_raw",
-               "ymax_raw", "n_pixels", "quality", "occluded")
+RAW_COLUMNS = ("camera", "frame", "pts", "u_raw", "v_raw", "xmin", "ymin", "xmax", "ymax",
+               "n_pixels", "quality", "occluded")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -410,29 +413,35 @@ class CameraTracker:
         st, p = self.state, self.params
         f = self.backend.coarse_factor
         mask, joined = self.backend.coarse_diff(prev, curr)
+        if self.params.use_background:
+            # A sample that barely moves still stands out from the background.
+            still = self.backend.coarse_background(curr)
+            if still is not None:
+                mask, joined = mask | still[0], joined | still[1]
         allowed = self._coarse_allowed(mask.shape)
         mask, joined = mask & allowed, joined & allowed
         centre_img = np.array([self.camera.image_size[0] / 2, self.camera.image_size[1] / 2])
         size, radius, min_pix, _ = self._sizes(centre_img, None)
         cells = (size / f) ** 2
         blobs = find_blobs(mask, grouped=joined)
+        luma = curr.luma
         cands = []
         for b in blobs:
             n_full = b.n_pixels * f * f
             if n_full < 4 * min_pix or n_full > self.params.max_blob_factor * self.large_face * \
-                    self._ppm(centre_img, None) ** 2 * 1.0:
+                    self._ppm(centre_img, None) ** 2:
                 continue
             uv = (np.array([b.u, b.v]) + 0.5) * f - 0.5
-            cands.append((uv, blob_score(b, None, 1.0, cells * 0.5)))
-        if self.reflections and cands and st.last_pred is not None:
-            gp = self._point_for_ghosts(np.asarray(st.last_pred), None)
-            ghosts = ghost_positions(gp, self.tunnel, self.camera) if gp is not None else []
-            if ghosts:
-                keep = []
-                for uv, s in cands:
-                    if min(float(np.hypot(*(uv - g.uv))) for g in ghosts) > 0.75 * radius:
-                        keep.append((uv, s))
-                cands = keep
+            cells_uv = (b.points * f + f // 2).astype(int)
+            level = float(luma[np.minimum(cells_uv[:, 1], luma.shape[0] - 1),
+                               np.minimum(cells_uv[:, 0], luma.shape[1] - 1)].mean())
+            cands.append((uv, blob_score(b, None, 1.0, cells * 0.5), level))
+        if cands:
+            # "Bright": a reflection or a dim patch scores below the brightest candidate.
+            top_level = max(c[2] for c in cands)
+            cands = [(uv, s * (lv / max(top_level, 1.0)) ** 2, lv) for uv, s, lv in cands]
+        if self.reflections and len(cands) > 1:
+            cands = self._drop_ghost_candidates(cands, radius)
         # Extend chains (gap of at most one frame), start new ones, drop stale ones.
         k = curr.index
         chains = [c for c in st.chains if k - c["frames"][-1] <= 2]
@@ -440,7 +449,7 @@ class CameraTracker:
         for c in chains:
             last = np.asarray(c["uv"][-1])
             best, best_d = None, np.inf
-            for i, (uv, _) in enumerate(cands):
+            for i, (uv, _, _) in enumerate(cands):
                 d = float(np.hypot(*(uv - last)))
                 if i not in used and d < radius and d < best_d:
                     best, best_d = i, d
@@ -449,7 +458,7 @@ class CameraTracker:
                 c["frames"].append(k)
                 c["uv"].append([float(cands[best][0][0]), float(cands[best][0][1])])
                 c["score"] = c.get("score", 0.0) + cands[best][1]
-        for i, (uv, s) in enumerate(cands):
+        for i, (uv, s, _) in enumerate(cands):
             if i not in used:
                 chains.append({"frames": [k], "uv": [[float(uv[0]), float(uv[1])]], "score": s})
         st.chains = chains
@@ -466,6 +475,26 @@ class CameraTracker:
                                                            1))) if n > 1 else [0.0, 0.0]
             st.chains = []
         return found, cut
+
+    def _drop_ghost_candidates(self, cands: list[tuple[np.ndarray, float, float]],
+                               radius: float) -> list[tuple[np.ndarray, float, float]]:
+        """Remove candidates that sit where another, brighter candidate's reflection would be
+        (its depth unknown: tried at several heights)."""
+        ghost_of = set()
+        order = sorted(range(len(cands)), key=lambda i: -cands[i][2])
+        for i in order:
+            if i in ghost_of:
+                continue
+            for z in (0.4, 0.8, 1.2, 1.6, 2.0):
+                p3 = lift_to_height(self.camera, cands[i][0], z)
+                if not (np.all(np.isfinite(p3)) and self.tunnel.contains(p3[None, :])[0]):
+                    continue
+                for g in ghost_positions(p3, self.tunnel, self.camera):
+                    for j in order:
+                        if j != i and cands[j][2] < cands[i][2] and float(
+                                np.hypot(*(cands[j][0] - g.uv))) < 0.75 * radius:
+                            ghost_of.add(j)
+        return [c for i, c in enumerate(cands) if i not in ghost_of]
 
     def _coarse_allowed(self, shape: tuple[int, int]) -> np.ndarray:
         if getattr(self, "_allowed", None) is None or self._allowed.shape != shape:
@@ -505,13 +534,13 @@ class CameraTracker:
                 ref = pred if pred is not None else (
                     np.asarray(self.state.last_pred) if self.state.last_pred else None)
                 occluded = bool(ref is not None and self.vis.code_at(ref[None, :])[0] != VISIBLE)
-            row.update(u_raw=np.nan, v_raw=np.nan, xmin_raw=np.nan, ymin_raw=np.nan,
-                       xmax_raw=np.nan, ymax_raw=np.nan, n_pixels=0, quality=0.0,
+            row.update(u_raw=np.nan, v_raw=np.nan, xmin=np.nan, ymin=np.nan,
+                       xmax=np.nan, ymax=np.nan, n_pixels=0, quality=0.0,
                        occluded=bool(occluded or cut))
             return row
         xmin, ymin, xmax, ymax = found.box
-        row.update(u_raw=float(found.centre[0]), v_raw=float(found.centre[1]), xmin_raw=xmin,
-                   ymin_raw=ymin, xmax_raw=xmax, ymax_raw=ymax, n_pixels=int(found.n_pixels),
+        row.update(u_raw=float(found.centre[0]), v_raw=float(found.centre[1]), xmin=xmin,
+                   ymin=ymin, xmax=xmax, ymax=ymax, n_pixels=int(found.n_pixels),
                    quality=found.quality, occluded=False)
         if self.features is not None:
             row.update(self._colour_features(curr, found))
