@@ -91,11 +91,12 @@ def test_small_displacement_matches_linearised_theory(v_T, z_eq):
 
     fit = least_squares(resid, [omega_theory * 1.2, zeta_theory * 0.8 + 0.05])
     omega_fit, zeta_fit = fit.x
-    assert omega_fit == pytest.approx(omega_theory, rel=0.02)
-    assert zeta_fit == pytest.approx(zeta_theory, rel=0.02)
-    # ... and the theory curve itself describes the flight to a few % of the displacement.
+    # physics.md 2.3 asks for a few %; the simulation agrees to < 0.1 % at this amplitude.
+    assert omega_fit == pytest.approx(omega_theory, rel=0.005)
+    assert zeta_fit == pytest.approx(zeta_theory, rel=0.005)
+    # ... and the theory curve itself describes the flight to 1 % of the displacement.
     err = np.abs(_linear_response(f.times, delta, omega_theory, zeta_theory) - dz).max()
-    assert err < 0.03 * delta
+    assert err < 0.01 * delta
 
 
 def test_free_fall_with_air_off_gives_g():
@@ -329,3 +330,18 @@ def test_flight_from_path_rejects_bad_paths():
             flight_from_path(tt, pp)
     with pytest.raises(InputError):
         flight_from_path(t, ok, phase="smouldering")
+
+
+def test_presets_reject_bad_input():
+    for bad in ("", "Standard", "medium", None, 3):
+        with pytest.raises(InputError, match="easy, standard, hard, reference"):
+            preset_settings(bad, 20.0)
+    for secs in (0.0, -5.0, float("nan"), float("inf"), "twenty"):
+        with pytest.raises(InputError, match="seconds"):
+            preset_settings("standard", secs)
+    st = preset_settings("easy", 3.0)
+    assert st.duration == 3.0 and st.preset == "easy" and st.dt_sim == pytest.approx(1 / 1200)
+    with pytest.raises(InputError, match="shape"):
+        simulate_flight(TUNNEL, SAMPLE, replace(st, shape="cube"))
+    with pytest.raises(InputError, match="v_T0"):
+        simulate_flight(TUNNEL, SAMPLE, replace(st, v_T0=-1.0))
