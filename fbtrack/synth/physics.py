@@ -223,7 +223,8 @@ class Flight:
     (N,) 0..1. ``fan_events`` is the operator's log [(time s, setting %)], first at t = 0.
 
     Extra truth: ``fan_effective`` (N,) % the setting the air follows (through the lag);
-    ``rho_air`` kg/m^3; ``wall_hits`` [(time s, "front"|"back"|"left"|"right"|"screen"|"exit")];
+    ``rho_air`` kg/m^3; ``wall_hits`` [(time s, "front"|"back"|"left"|"right"|"screen"|"exit")]
+    (impacts, one per face per 0.2 s);
     ``burn`` the drawn :class:`~fbtrack.synth.burning.BurnSchedule` (None for a given path with
     a fixed phase); ``seed``.
     """
@@ -488,6 +489,15 @@ def _integrate(tunnel: Tunnel, air: AirMapping, settings: FlightSettings, op: Fa
     vel = np.empty((n_store, 3))
     acc = np.empty((n_store, 3))
     hits: list[tuple[float, str]] = []
+    last_hit: dict[str, float] = {}
+
+    def hit(t: float, face: str) -> None:
+        # One contact per face per 0.2 s: a brand resting or chattering on a surface (its extent
+        # changes as it tumbles) counts once.
+        if t - last_hit.get(face, -1.0) > 0.2:
+            hits.append((t, face))
+        last_hit[face] = t
+
     f_set, f_e0, t_e = fan0, fan0, 0.0
     pending: list[tuple[int, float]] = []
     i = 0
@@ -547,25 +557,25 @@ def _integrate(tunnel: Tunnel, air: AirMapping, settings: FlightSettings, op: Fa
                 x = side * (lim - e * (abs(x) - lim))
                 if vx * side > 0:
                     vx = -e * vx
-                    hits.append((i * h, "right" if side > 0 else "left"))
+                    hit(i * h, "right" if side > 0 else "left")
             lim = 0.5 * (s0 + tt2 * z) - eyl[j]
             if abs(y) > lim:
                 side = copysign(1.0, y)
                 y = side * (lim - e * (abs(y) - lim))
                 if vy * side > 0:
                     vy = -e * vy
-                    hits.append((i * h, "back" if side > 0 else "front"))
+                    hit(i * h, "back" if side > 0 else "front")
             lim = ezl[j]
             if z < lim:
                 z = lim + e * (lim - z)
                 if vz < 0:
                     vz = -e * vz
-                    hits.append((i * h, "screen"))
+                    hit(i * h, "screen")
             elif z > length - lim:
                 z = length - lim - e * (z - length + lim)
                 if vz > 0:
                     vz = -e * vz
-                    hits.append((i * h, "exit"))
+                    hit(i * h, "exit")
     # Acceleration at the last stored time.
     n_last = n_store - 1
     t_last = n_last * sub * h

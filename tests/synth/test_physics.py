@@ -294,6 +294,12 @@ def test_flight_from_path_differentiates_an_analytic_path():
     assert np.abs(f.velocity - true_v)[inner].max() < 1e-4
     assert np.abs(f.acceleration - true_a)[inner].max() < 1e-3
     assert set(f.phase) == {"flaming"} and f.flame.max() > 0 and f.fan_events[0][0] == 0.0
+    np.testing.assert_array_equal(f.mass, SAMPLE.wet_mass)
+    # phase=None: the burning schedule of the settings (all three phases, mass falling).
+    g = flight_from_path(t, pos, SAMPLE, phase=None, seed=0)
+    assert [p for p, _, _ in g.phase_intervals()] == ["flaming", "glowing", "burnout"]
+    assert g.mass[-1] < 0.1 * g.mass[0]
+    np.testing.assert_array_equal(g.position, f.position)
     # v_T is the one the drag law needs on this path.
     w = f.air_speed - f.velocity[:, 2]
     np.testing.assert_allclose(G * (w * np.abs(w) / f.v_T**2 - 1), f.acceleration[:, 2],
