@@ -92,6 +92,9 @@ class DetectParams:
     coarse_factor: block size (power of two) of the global search; 0 picks it from the sample size.
     chunk_frames: frames per resumable chunk.
     use_background: use the static background (lit frames before insertion) to find the body.
+    search_background: let the global search also use the background difference, so a sample
+        that never moves is found (off by default: static scene changes such as LED strips whose
+        level drifts from the background then compete with the sample).
     background_frames: frames before insertion used for the background (consecutive).
     noise_fraction: a pixel whose difference exceeds the threshold in more than this fraction of
         the background frames (flickering LEDs, hot pixels) is ignored.
@@ -122,6 +125,7 @@ class DetectParams:
     coarse_factor: int = 0
     chunk_frames: int = 300
     use_background: bool = True
+    search_background: bool = False
     background_frames: int = 30
     noise_fraction: float = 0.1
     reflection_cameras: tuple[str, ...] = ("top",)
@@ -413,7 +417,7 @@ class CameraTracker:
         st, p = self.state, self.params
         f = self.backend.coarse_factor
         mask, joined = self.backend.coarse_diff(prev, curr)
-        if self.params.use_background:
+        if self.params.use_background and self.params.search_background:
             # A sample that barely moves still stands out from the background.
             still = self.backend.coarse_background(curr)
             if still is not None:

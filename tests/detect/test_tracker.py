@@ -106,7 +106,7 @@ def test_occlusion_behind_the_mount_and_reacquisition():
 def test_stationary_sample_is_found_from_the_background():
     path = np.tile([[0.02, 0.0, 1.0]], (40, 1))
     scene = make_scene("left", n_frames=40, seed=4, path=path, embers=False, flicker=False)
-    rows = run_tracker(scene)
+    rows = run_tracker(scene, DetectParams(search_background=True))
     err, _ = centre_errors(rows, scene.truth)
     assert len(err) >= 30 and np.median(err) < 1.5
 
