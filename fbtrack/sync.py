@@ -53,6 +53,7 @@ __all__ = [
     "VideoScanner",
     "consensus_insertion",
     "dark_event_from_brightness",
+    "lights_signal",
     "estimate_offsets",
     "find_dark_event",
     "find_insertion",
@@ -230,6 +231,7 @@ class VideoScanner:
     path: the video file.
     timestamps: (N,) s, container timestamps of every frame (from packets).
     brightness: (n,) mean grey level (0-255) of each scanned frame.
+    tiles: (n, 64) mean grey levels of each scanned frame's 8 x 8 tiles.
     repeated: frame indices whose packet repeats the previous one byte for byte.
     """
 
@@ -251,6 +253,7 @@ class VideoScanner:
         self._stream.thread_type = "AUTO"   # frame + slice threads: the cheapest full decode
         self._decoder = self._container.decode(self._stream)
         self._brightness: list[float] = []
+        self._tiles: list[np.ndarray] = []
         self._thumbs: list[np.ndarray | None] = []
         self.done = False
         self._bar = None
@@ -286,6 +289,12 @@ class VideoScanner:
     @property
     def brightness(self) -> np.ndarray:
         return np.asarray(self._brightness, float)
+
+    @property
+    def tiles(self) -> np.ndarray:
+        """(n, 64) mean grey level of each frame's 8 x 8 tiles: the lights-off search uses the
+        tiles the LEDs light (a window may be a small part of the view)."""
+        return np.asarray(self._tiles, np.float32).reshape(len(self._tiles), -1)
 
     @property
     def period(self) -> float:
@@ -344,6 +353,8 @@ class VideoScanner:
             thumb = y.copy() if tw == w else cv2.resize(y, (tw, th), interpolation=cv2.INTER_AREA)
             self._thumbs.append(thumb)
             self._brightness.append(float(thumb.mean()))
+            self._tiles.append(cv2.resize(thumb, (8, 8), interpolation=cv2.INTER_AREA)
+                               .astype(np.float32).ravel())
             if self._bar is not None:
                 self._bar.update(1)
         if self.done and self.n_scanned < self.n_frames:
@@ -424,16 +435,43 @@ class _Levels:
     threshold: float
 
 
+def lights_signal(tiles: np.ndarray, min_dark_frames: int = 3) -> np.ndarray:
+    """Brightness (n,) of the tiles the working-section LEDs light, from tile means (n, m).
+
+    A tile's response is its median level minus its ``min_dark_frames``-th lowest level (a dark
+    spell lasts at least that long, so single dark glitches do not count); the tiles
+    responding at least half as strongly as the strongest are averaged. The sample, bright, only
+    raises levels and does not select tiles; where the window is a small part of the view, the
+    unlit lab around it no longer dilutes the drop.
+    """
+    x = np.asarray(tiles, float)
+    if x.ndim == 1:
+        return x
+    n = x.shape[0]
+    if n <= min_dark_frames:
+        return x.mean(axis=1)
+    k = min(n - 1, max(0, min_dark_frames - 1))
+    low = np.partition(x, k, axis=0)[k]
+    response = np.median(x, axis=0) - low
+    top = float(response.max())
+    if top <= 0:
+        return x.mean(axis=1)
+    return x[:, response >= 0.5 * top].mean(axis=1)
+
+
 def dark_event_from_brightness(brightness: np.ndarray, min_dark_frames: int = 3,
                                min_drop: float = 0.35) -> _Levels | None:
-    """Find the lights-off spell in a brightness series (n,), grey levels; None if there is none.
+    """Find the lights-off spell in a brightness series; None if there is none.
 
+    ``brightness`` is (n,) grey levels, or (n, m) tile levels reduced by :func:`lights_signal`.
     The lit level is the median brightness, the dark level the median of the frames below the
     mid-point between the lit level and the minimum; frames below half-way between the two
     levels are dark, and the longest dark run of at least ``min_dark_frames`` is the event.
-    The thresholds are relative to the video's own levels: no absolute brightness is assumed.
+    The drop must be at least ``min_drop`` of the lit level and ten times the lit frames'
+    frame-to-frame jitter (LED flicker, noise). The thresholds are relative to the video's own
+    levels: no absolute brightness is assumed.
     """
-    b = np.asarray(brightness, float)
+    b = lights_signal(brightness, min_dark_frames)
     n = len(b)
     if n < min_dark_frames + 1:
         return None
@@ -444,6 +482,11 @@ def dark_event_from_brightness(brightness: np.ndarray, min_dark_frames: int = 3,
     dark = float(np.median(b[b < 0.5 * (lit + lo)]))
     threshold = 0.5 * (lit + dark)
     is_dark = b < threshold
+    lit_b = b[~is_dark]
+    jitter = (1.4826 * float(np.median(np.abs(np.diff(lit_b) - np.median(np.diff(lit_b)))))
+              if len(lit_b) > 3 else 0.0)
+    if lit - dark < 10.0 * jitter:
+        return None
     # runs of dark frames
     edges = np.diff(np.concatenate([[0], is_dark.astype(np.int8), [0]]))
     starts = np.nonzero(edges == 1)[0]
@@ -482,7 +525,7 @@ def _scan_for_dark_event(scanner: VideoScanner, params: SyncParams,
     levels = None
     while True:
         n = scanner.extend_to(min(n + chunk, n_search))
-        levels = dark_event_from_brightness(scanner.brightness, params.min_dark_frames,
+        levels = dark_event_from_brightness(scanner.tiles, params.min_dark_frames,
                                             params.min_drop)
         complete = (levels is not None and levels.first_lit is not None
                     and n - levels.first_lit >= settle)
@@ -493,7 +536,7 @@ def _scan_for_dark_event(scanner: VideoScanner, params: SyncParams,
     while (levels is not None and levels.first_lit is None and not scanner.done
            and scanner.n_scanned < min(scanner.n_frames, 2 * n_search)):
         scanner.extend_to(scanner.n_scanned + chunk)
-        levels = dark_event_from_brightness(scanner.brightness, params.min_dark_frames,
+        levels = dark_event_from_brightness(scanner.tiles, params.min_dark_frames,
                                             params.min_drop)
     n = scanner.n_scanned
     searched_seconds = float(scanner.timestamps[n - 1] - scanner.timestamps[0]) if n else 0.0
@@ -517,11 +560,11 @@ def _scan_for_dark_event(scanner: VideoScanner, params: SyncParams,
 
 
 def _no_dark_event_error(scanner: VideoScanner, cam: str | None) -> InputError:
-    b = scanner.brightness
     n = scanner.n_scanned
+    b = lights_signal(scanner.tiles) if n else np.zeros(0)
     secs = float(scanner.timestamps[n - 1] - scanner.timestamps[0]) if n else 0.0
-    levels = (f"brightness {b.min():.1f}-{b.max():.1f} (median {np.median(b):.1f})"
-              if n else "no frames")
+    levels = (f"brightness of the most responsive tiles {b.min():.1f}-{b.max():.1f} "
+              f"(median {np.median(b):.1f})" if n else "no frames")
     key = cam or "<camera>"
     return InputError(
         f"no lights-off dark event found in frames 0-{max(n - 1, 0)} (0-{secs:.1f} s; "

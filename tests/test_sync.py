@@ -378,3 +378,29 @@ def test_load_sync_errors(tmp_path: Path) -> None:
     (tmp_path / "s.json").write_text('{"reference": "front"}')
     with pytest.raises(InputError, match="malformed sync file"):
         load_sync(tmp_path / "s.json")
+
+
+# ---------------------------------------------------------------------- the twin's videos
+
+def test_twin_videos(tmp_path: Path, seed: int = 0) -> None:
+    """On the twin's rendered videos: dark spell, offsets and insertion exactly as its truth.
+
+    One short scene keeps the suite fast; docs/sync-and-phase.md reports ten more (standard and
+    hard presets), all exact."""
+    experiment = pytest.importorskip("fbtrack.synth.experiment")
+    try:
+        out = experiment.synthesize(tmp_path / "twin", preset="standard", seconds=1.0,
+                                    scale=0.25, seed=seed, progress=False)
+    except ImportError as exc:           # the renderer is not installed in this checkout
+        pytest.skip(f"twin renderer unavailable: {exc}")
+    truth = json.loads((out / "truth" / "sync.json").read_text())["cameras"]
+    data = json.loads(sync_experiment(out / "experiment.toml", progress=False).read_text())
+    ref = data["reference"]
+    for cam, t in truth.items():
+        c = data["cameras"][cam]
+        assert c["dark_first"] == t["dark_first_frame"]
+        assert c["lit_first"] == t["lit_first_frame"]
+        assert c["insertion_frame"] == t["insertion_frame"]
+        assert c["offset_frames"] == t["insertion_frame"] - truth[ref]["insertion_frame"]
+        assert c["n_frames"] == t["n_frames"]
+    assert data["residual_frames"] == 0
