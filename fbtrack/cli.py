@@ -106,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("demo", help="render a short scene and run the whole pipeline on it")
     d.add_argument("out_dir", type=Path, nargs="?", default=Path("fbtrack-demo"))
-    d.add_argument("--seconds", type=float, default=12.0)
+    d.add_argument("--seconds", type=float, default=20.0)
     d.add_argument("--scale", type=float, default=0.5)
     d.add_argument("--seed", type=int, default=1)
     d.set_defaults(func=_cmd_demo)

@@ -38,7 +38,7 @@ def summarise(folder: Path) -> str:
     return "\n".join(lines)
 
 
-def run_demo(out_dir: str | Path = "fbtrack-demo", seconds: float = 12.0, scale: float = 0.5,
+def run_demo(out_dir: str | Path = "fbtrack-demo", seconds: float = 20.0, scale: float = 0.5,
              seed: int = 1, progress: bool = True) -> Path:
     """Render (or reuse) a standard twin run in ``out_dir``, run every stage, print a summary.
 

@@ -215,31 +215,44 @@ def environment_log(path: Path, start: datetime, seconds: float, rng: np.random.
 
 
 def human_annotations(truth: pd.DataFrame, camera: str, rng: np.random.Generator,
-                      every: int = 10):
-    """A human-like CVAT track of the sample: keyframes every ``every`` frames on stretches of
-    visible frames, each corner a few px off, occasionally loose; ``outside`` where occluded."""
+                      every: int = 10, stretch: int = 100):
+    """A human-like CVAT track of the sample.
+
+    The annotator labels some stretches of ``stretch`` frames (70 %), with a keyframe every
+    ``every`` frames; each corner is a few px off (more for larger boxes), 3 % are loose; an
+    ``outside`` keyframe closes every stretch (so CVAT does not interpolate across the gap) and
+    marks the frames where the sample is hidden.
+    """
     from fbtrack.io.annotations import BoxTrack
 
+    n = len(truth)
     vis = truth["visible"].to_numpy(bool)
     frames = truth["frame"].to_numpy(int)
     boxes = truth[["xmin", "ymin", "xmax", "ymax"]].to_numpy(float)
-    keep = np.zeros(len(truth), bool)
-    keep[::every] = True
-    # An annotator labels stretches, not every key frame of the run.
-    stretch = rng.random(len(truth) // (every * 10) + 1) < 0.7
-    keep &= np.repeat(stretch, every * 10)[: len(truth)]
-    sel = keep & (vis | np.roll(vis, 1))
+    # Annotators start at insertion; stretches count from there.
+    first = int(np.argmax(truth["time"].to_numpy() >= 0))
+    m = n - first
+    chosen = rng.random(m // stretch + 1) < 0.7
+    if not chosen.any():  # an annotator labels at least the stretch with most of the sample
+        chosen[np.argmax(np.add.reduceat(vis[first:].astype(int), np.arange(0, m, stretch)))] = True
+    labelled = np.zeros(n, bool)
+    labelled[first:] = np.repeat(chosen, stretch)[:m]
+    key = labelled & ((np.arange(n) - first) % every == 0)
     size = np.maximum(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
     spread = np.maximum(1.5, 0.06 * np.nan_to_num(size))[:, None]  # px, grows with the box
-    noise = rng.normal(0.0, 1.0, (len(truth), 4)) * spread
-    loose = rng.random(len(truth)) < 0.03
-    noise[loose] += rng.normal(0.0, 1.0, (loose.sum(), 4)) * 8.0
+    noise = rng.normal(0.0, 1.0, (n, 4)) * spread
+    loose = rng.random(n) < 0.03
+    noise[loose] += rng.normal(0.0, 1.0, (int(loose.sum()), 4)) * 8.0
     noisy = np.round(boxes + noise, 1)
     noisy[:, [0, 2]] = np.sort(noisy[:, [0, 2]], axis=1)
     noisy[:, [1, 3]] = np.sort(noisy[:, [1, 3]], axis=1)
-    outside = ~vis[sel]
-    noisy_sel = np.where(np.isfinite(noisy[sel]), noisy[sel], 0.0)
-    return BoxTrack(camera=camera, frames=frames[sel], boxes=noisy_sel, outside=outside,
+    # Close each labelled stretch with an outside keyframe on the first unlabelled frame.
+    closing = np.zeros(n, bool)
+    closing[1:] = labelled[:-1] & ~labelled[1:]
+    sel = key | closing
+    outside = closing[sel] | ~vis[sel]
+    boxes_sel = np.where(np.isfinite(noisy[sel]), noisy[sel], 0.0)
+    return BoxTrack(camera=camera, frames=frames[sel], boxes=boxes_sel, outside=outside,
                     label="bark")
 
 
@@ -332,8 +345,8 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
     fps = rig_truth.fps
 
     if path_data is not None:
-        flight = flight_from_path(tpath[:, 0], tpath[:, 1:], sample=sample, settings=settings,
-                                  tunnel=tunnel, air=air_truth, seed=seed)
+        flight = flight_from_path(tpath[:, 0], tpath[:, 1:], sample=sample, phase=None,
+                                  settings=settings, tunnel=tunnel, air=air_truth, seed=seed)
         seconds = float(tpath[-1, 0])
     else:
         flight = simulate_flight(tunnel, sample if preset != "reference" else None, settings,
