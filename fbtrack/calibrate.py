@@ -1,0 +1,895 @@
+"""Camera calibration from chequerboard photographs (``fbtrack calibrate``).
+
+Intrinsics (per camera): corners by ``cv2.findChessboardCornersSB`` (refined by
+``cv2.cornerSubPix``), ``cv2.calibrateCameraExtended`` with the 5-term OpenCV distortion
+(k1, k2, p1, p2, k3), automatic rejection of outlier photographs (the worst view whose RMS is far
+above the median is dropped and the fit repeated, the reason recorded), the full 9 x 9 covariance
+of (fx, fy, cx, cy, k1, k2, p1, p2, k3) from the calibration Jacobian (its diagonal agrees with
+OpenCV's standard deviations), warnings when the boards cover too little of the image or show too
+few orientations, and which distortion terms are poorly determined.
+
+Extrinsics (per camera): the board at a surveyed pose in the tunnel, ``cv2.solvePnP`` (IPPE then
+Levenberg-Marquardt) composed with the surveyed pose, and the pose covariance from the PnP
+Jacobian times the corner noise, plus the propagated intrinsics and survey uncertainty, in the
+convention of :mod:`fbtrack.io.calibration` (``R = Exp(d_omega) @ R0``, ``t = t0 + d_t``).
+
+Frames and names follow ``docs/conventions.md``; the board frame is documented in
+:mod:`fbtrack.synth.boards` and ``docs/calibration.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from fbtrack.config import BoardSpec, load_experiment
+from fbtrack.errors import InputError
+from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.rotation import rodrigues, rotation_vector
+
+#: Names of the intrinsic parameters, in the order of :attr:`IntrinsicResult.cov`.
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+MIN_VIEWS = 3
+
+_CAL_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
+
+
+# ---------------------------------------------------------------------------------------------
+# Corner detection
+# ---------------------------------------------------------------------------------------------
+def object_points(pattern: tuple[int, int], square: float) -> np.ndarray:
+    """Board-frame inner corners (N, 3), m, in OpenCV's order (row by row, x fastest)."""
+    nx, ny = pattern
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny))
+    return np.stack([i.ravel(), j.ravel(), np.zeros(i.size)], axis=1) * float(square)
+
+
+def _mean_grey(gray: np.ndarray, uv: np.ndarray, radius: int) -> float:
+    h, w = gray.shape
+    u, v = int(round(uv[0])), int(round(uv[1]))
+    if not (0 <= u < w and 0 <= v < h):
+        return float("nan")
+    patch = gray[max(v - radius, 0):v + radius + 1, max(u - radius, 0):u + radius + 1]
+    return float(patch.mean())
+
+
+def canonical_corner_order(gray: np.ndarray, corners: np.ndarray,
+                           pattern: tuple[int, int]) -> tuple[np.ndarray, bool]:
+    """Reorder detected corners (N, 2) to the board frame of :mod:`fbtrack.synth.boards`.
+
+    Two rules fix the order: the board frame is right-handed as seen on its printed face (image
+    cross product of the x and y grid directions positive), and the square diagonally outside
+    corner 0 is white. Returns the corners and whether the order is unambiguous (a pattern with
+    ``nx + ny`` even is 180-degree symmetric and only the first rule applies).
+    """
+    nx, ny = pattern
+    grid = np.asarray(corners, float).reshape(ny, nx, 2)
+
+    def handed(g: np.ndarray) -> float:
+        a = g[0, -1] - g[0, 0]
+        b = g[-1, 0] - g[0, 0]
+        return float(a[0] * b[1] - a[1] * b[0])
+
+    if handed(grid) < 0:
+        grid = grid[:, ::-1]  # mirror the columns: the other handedness
+    if (nx + ny) % 2 == 0:
+        return grid.reshape(-1, 2), False
+    step = 0.5 * float(np.linalg.norm(grid[0, 1] - grid[0, 0]) + np.linalg.norm(
+        grid[1, 0] - grid[0, 0]))
+    radius = max(1, int(step / 6))
+
+    def outside(g: np.ndarray) -> np.ndarray:
+        return g[0, 0] + 0.5 * ((g[0, 0] - g[0, 1]) + (g[0, 0] - g[1, 0]))
+
+    here = _mean_grey(gray, outside(grid), radius)
+    there = _mean_grey(gray, outside(grid[::-1, ::-1]), radius)
+    if np.isfinite(here) and np.isfinite(there) and there > here:
+        grid = grid[::-1, ::-1]
+    return grid.reshape(-1, 2), True
+
+
+def _detect_sb(gray: np.ndarray, pattern: tuple[int, int]) -> np.ndarray | None:
+    """SB corners (N, 2) at about pixel accuracy, trying the cheap searches first.
+
+    On a half-size copy of a large image (> 2000 px wide) first: 5x faster than at full size and,
+    after ``cornerSubPix`` at full size, exactly as accurate (measured on the twin's boards). Then
+    at full size: plain, with histogram normalisation, exhaustive, and exhaustive with
+    ``CALIB_CB_ACCURACY``. Neither normalisation nor ``CALIB_CB_ACCURACY`` is the default: each
+    misses boards that plain SB finds, and ACCURACY is 5x slower and less accurate than
+    ``cornerSubPix`` refinement on the twin's boards.
+    """
+    norm, exh = cv2.CALIB_CB_NORMALIZE_IMAGE, cv2.CALIB_CB_EXHAUSTIVE
+    if max(gray.shape) > 2000:
+        small = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+        for flags in (0, norm):
+            ok, c = cv2.findChessboardCornersSB(small, pattern, flags=flags)
+            if ok and c is not None:
+                return (c.reshape(-1, 2).astype(np.float64) + 0.5) * 2.0 - 0.5
+    for flags in (0, norm, exh, exh | norm | cv2.CALIB_CB_ACCURACY):
+        ok, c = cv2.findChessboardCornersSB(gray, pattern, flags=flags)
+        if ok and c is not None:
+            return c.reshape(-1, 2).astype(np.float64)
+    return None
+
+
+def find_board(gray: np.ndarray, pattern: tuple[int, int], *,
+               refine: bool = True) -> np.ndarray | None:
+    """Inner corners (N, 2) of a chequerboard in a grey image (distorted px), or None.
+
+    ``findChessboardCornersSB`` (see :func:`_detect_sb`), put in the board frame's order
+    (:func:`canonical_corner_order`), then refined with ``cornerSubPix`` over a window of a third
+    of a square (on the twin's boards: 0.03 px RMS against truth, vs 0.05-0.1 px for SB alone).
+    """
+    c = _detect_sb(gray, pattern)
+    if c is None:
+        return None
+    c, _ = canonical_corner_order(gray, c, pattern)
+    if refine:
+        nx, ny = pattern
+        g = c.reshape(ny, nx, 2)
+        step = min(np.linalg.norm(np.diff(g, axis=1), axis=2).min(),
+                   np.linalg.norm(np.diff(g, axis=0), axis=2).min())
+        half = int(np.clip(step / 3.0, 2, 10))
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 60, 1e-4)
+        refined = cv2.cornerSubPix(gray, c.astype(np.float32).reshape(-1, 1, 2), (half, half),
+                                   (-1, -1), crit).reshape(-1, 2).astype(np.float64)
+        # Keep SB's corner where the refinement left its window (a glare spot, a crease).
+        moved = np.linalg.norm(refined - c, axis=1) > half
+        refined[moved] = c[moved]
+        c = refined
+    return c
+
+
+def _read_grey(path: Path) -> np.ndarray:
+    if not path.is_file():
+        raise InputError("image not found", path)
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError("cannot read image (not an image file, or corrupt)", path)
+    return img
+
+
+def _suggest_pattern(gray: np.ndarray, pattern: tuple[int, int]) -> tuple[int, int] | None:
+    """The inner-corner count the board in this image really has, among the usual mistakes."""
+    nx, ny = pattern
+    candidates = [(nx - 1, ny - 1), (nx + 1, ny + 1), (nx - 1, ny), (nx, ny - 1), (nx + 1, ny),
+                  (nx, ny + 1), (nx - 2, ny - 2)]
+    small = gray
+    scale = 1600.0 / max(gray.shape)
+    if scale < 1.0:  # a quick look is enough to name the size
+        small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    for cand in candidates:
+        if min(cand) < 2 or cand == (ny, nx):
+            continue
+        ok, _ = cv2.findChessboardCornersSB(small, cand, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if ok:
+            return cand
+    return None
+
+
+# ---------------------------------------------------------------------------------------------
+# Results
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class BoardView:
+    """One board photograph: where its corners were found and how well the model explains them.
+
+    ``corners`` (N, 2) distorted px or None if no board was found; ``residuals`` (N, 2) detected
+    minus reprojected, px; ``rvec``/``tvec`` the board pose in the camera frame (rad, m);
+    ``rms`` the RMS reprojection distance, px; ``used`` False when rejected, with ``reason``.
+    """
+
+    path: Path
+    corners: np.ndarray | None
+    used: bool = False
+    reason: str | None = None
+    rms: float = float("nan")
+    residuals: np.ndarray | None = None
+    rvec: np.ndarray | None = None
+    tvec: np.ndarray | None = None
+
+    @property
+    def found(self) -> bool:
+        return self.corners is not None
+
+
+@dataclass
+class IntrinsicResult:
+    """Intrinsic calibration of one camera.
+
+    Attributes
+    ----------
+    K: (3, 3) px. dist: (5,) (k1, k2, p1, p2, k3). rms: overall RMS reprojection distance, px.
+    image_size: (width, height) px. pattern: inner corners (nx, ny). square: m.
+    sd: 1-sigma of each of :data:`INTRINSIC_NAMES` (OpenCV's ``stdDeviationsIntrinsics``).
+    cov: (9, 9) covariance of (fx, fy, cx, cy, k1, k2, p1, p2, k3) from the Jacobian.
+    sigma_px: corner noise estimated from the residuals (per coordinate), px.
+    views: every photograph, used or not. warnings: human-readable problems.
+    distortion: per distortion term, its value, sd, relative sd, effect and 1-sigma effect at the
+        farthest image corner (px), and whether it is poorly determined; plus ``joint_sd_px``.
+    coverage: fraction of the image covered by the used boards.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    rms: float
+    image_size: tuple[int, int]
+    pattern: tuple[int, int]
+    square: float
+    sd: dict[str, float]
+    cov: np.ndarray
+    sigma_px: float
+    views: list[BoardView]
+    warnings: list[str] = field(default_factory=list)
+    distortion: dict[str, Any] = field(default_factory=dict)
+    coverage: float = float("nan")
+
+    @property
+    def used_views(self) -> list[BoardView]:
+        return [v for v in self.views if v.used]
+
+    @property
+    def rejected(self) -> list[dict[str, str]]:
+        """Photographs not used, with the reason."""
+        return [{"image": str(v.path), "reason": str(v.reason)} for v in self.views if not v.used]
+
+    @property
+    def per_image(self) -> list[dict[str, Any]]:
+        """Per photograph: its RMS reprojection error (px; NaN if no board) and whether used."""
+        return [{"image": str(v.path), "rms": _finite_or_none(v.rms), "used": v.used,
+                 "found": v.found} for v in self.views]
+
+    def camera(self, name: str, R_cam_tunnel: np.ndarray | None = None,
+               t_cam_tunnel: np.ndarray | None = None, fps: float = 30.0) -> Camera:
+        """A :class:`Camera` with these intrinsics (identity pose unless given)."""
+        return Camera(name, self.K.copy(), self.dist.copy(),
+                      np.eye(3) if R_cam_tunnel is None else np.asarray(R_cam_tunnel, float),
+                      np.zeros(3) if t_cam_tunnel is None else np.asarray(t_cam_tunnel, float),
+                      tuple(self.image_size), fps)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (the ``--images`` output and the calibration file's diagnostics)."""
+        return {
+            "image_size": list(self.image_size),
+            "pattern": list(self.pattern),
+            "square": self.square,
+            "K": self.K.tolist(),
+            "dist": self.dist.tolist(),
+            "rms": self.rms,
+            "sigma_px": self.sigma_px,
+            "intrinsics_sd": dict(self.sd),
+            "intrinsics_cov": self.cov.tolist(),
+            "intrinsics_cov_names": list(INTRINSIC_NAMES),
+            "coverage": self.coverage,
+            "distortion": self.distortion,
+            "per_image": self.per_image,
+            "rejected": self.rejected,
+            "warnings": list(self.warnings),
+        }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+# ---------------------------------------------------------------------------------------------
+# Intrinsics
+# ---------------------------------------------------------------------------------------------
+def _residuals(obj: np.ndarray, img: np.ndarray, rvec: np.ndarray, tvec: np.ndarray,
+               K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+    return img - proj.reshape(-1, 2)
+
+
+def intrinsics_covariance(obj: np.ndarray, views: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                          K: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, float]:
+    """Covariance (9, 9) of (fx, fy, cx, cy, k1, k2, p1, p2, k3) and the corner noise sigma (px).
+
+    ``views``: per view (corners (N, 2), rvec (3,), tvec (3,)). Gauss-Newton covariance
+    ``sigma^2 (J^T J)^-1`` of the joint fit, with the 6 pose parameters of each view eliminated by
+    the Schur complement; ``sigma^2 = sum(r^2) / (2 N_total - n_parameters)``.
+    """
+    S = np.zeros((9, 9))
+    ssr, n_obs = 0.0, 0
+    for img, rvec, tvec in views:
+        proj, jac = cv2.projectPoints(obj, rvec, tvec, K, dist)
+        r = img - proj.reshape(-1, 2)
+        ssr += float(np.sum(r * r))
+        n_obs += r.size
+        Jp, Ji = jac[:, :6], jac[:, 6:15]
+        A, B, C = Ji.T @ Ji, Ji.T @ Jp, Jp.T @ Jp
+        S += A - B @ np.linalg.solve(C, B.T)
+    dof = n_obs - 9 - 6 * len(views)
+    sigma2 = ssr / max(dof, 1)
+    return sigma2 * np.linalg.inv(S), float(np.sqrt(sigma2))
+
+
+def _coverage(views: list[BoardView], image_size: tuple[int, int], cells: int = 64
+              ) -> tuple[float, list[str]]:
+    """Fraction of the image inside the boards' corner hulls, and the image corners no board
+    reaches (within 15 % of the width and height)."""
+    w, h = image_size
+    gh = max(1, int(round(cells * h / w)))
+    mask = np.zeros((gh, cells), np.uint8)
+    pts_all = []
+    for v in views:
+        hull = cv2.convexHull((v.corners * [cells / w, gh / h]).astype(np.float32))
+        cv2.fillConvexPoly(mask, np.round(hull).astype(np.int32).reshape(-1, 2), 1)
+        pts_all.append(v.corners)
+    pts = np.concatenate(pts_all)
+    missing = []
+    for name, (cu, cv_) in {"top-left": (0, 0), "top-right": (w, 0), "bottom-left": (0, h),
+                            "bottom-right": (w, h)}.items():
+        near = (np.abs(pts[:, 0] - cu) < 0.15 * w) & (np.abs(pts[:, 1] - cv_) < 0.15 * h)
+        if not near.any():
+            missing.append(name)
+    return float(mask.mean()), missing
+
+
+def _orientations(views: list[BoardView]) -> tuple[int, int, float]:
+    """Number of views tilted > 15 deg, number of distinct orientations (normals > 10 deg apart),
+    and the spread of the tilt axes (deg, 0 when all tilts are about one axis)."""
+    normals = np.array([rodrigues(v.rvec)[:, 2] for v in views])
+    tilts = np.degrees(np.arccos(np.clip(np.abs(normals[:, 2]), 0.0, 1.0)))
+    clusters: list[np.ndarray] = []
+    for n in normals:
+        if all(np.degrees(np.arccos(np.clip(n @ c, -1.0, 1.0))) > 10.0 for c in clusters):
+            clusters.append(n)
+    tilted = tilts > 15.0
+    spread = 0.0
+    if tilted.sum() >= 2:
+        # Tilt axis direction (mod 180 deg): doubled angles so that opposite axes coincide.
+        ang = 2.0 * np.arctan2(normals[tilted, 1], normals[tilted, 0])
+        resultant = np.hypot(np.cos(ang).mean(), np.sin(ang).mean())
+        spread = float(np.degrees(np.sqrt(max(-2.0 * np.log(max(resultant, 1e-12)), 0.0))) / 2)
+    return int(tilted.sum()), len(clusters), spread
+
+
+def _distortion_report(K: np.ndarray, dist: np.ndarray, cov: np.ndarray,
+                       image_size: tuple[int, int]) -> tuple[dict[str, Any], list[str]]:
+    """Each distortion term's value, sd and pixel effect at the image corner farthest from the
+    principal point. A term is poorly determined when its sd exceeds half its value while that
+    sd alone moves the image corner by more than 0.2 px (consider fixing it); the joint 1-sigma
+    of all five at the corner is ``joint_sd_px``, warned about above 0.5 px."""
+    w, h = image_size
+    corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], float)
+    far = corners[np.argmax(np.linalg.norm(corners - K[:2, 2], axis=1))]
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+    xn = cv2.undistortPoints(far.reshape(1, 1, 2), K, dist, None, None, None, crit).reshape(2)
+    _, jac = cv2.projectPoints(np.array([[xn[0], xn[1], 1.0]]), np.zeros(3), np.zeros(3), K,
+                               dist)
+    Jd = jac[:, 10:15]  # d(u, v)/d(k1, k2, p1, p2, k3) at the far corner
+    cov_d = cov[4:9, 4:9]
+    report: dict[str, Any] = {"corner_px": far.tolist()}
+    warnings = []
+    for k, name in enumerate(DIST_NAMES):
+        value = float(dist[k])
+        sd = float(np.sqrt(max(cov_d[k, k], 0.0)))
+        effect = float(np.linalg.norm(Jd[:, k]) * abs(value))
+        effect_sd = float(np.linalg.norm(Jd[:, k]) * sd)
+        rel = sd / abs(value) if value != 0 else float("inf")
+        poor = rel > 0.5 and effect_sd > 0.2
+        report[name] = {"value": value, "sd": sd, "rel_sd": _finite_or_none(rel),
+                        "corner_effect_px": effect, "corner_sd_px": effect_sd,
+                        "poorly_determined": bool(poor)}
+        if poor:
+            warnings.append(
+                f"distortion term {name} is poorly determined: {value:+.4g} +- {sd:.2g} "
+                f"(1 sigma moves the image corner by {effect_sd:.2f} px on its own; consider "
+                "fixing it)")
+    joint = Jd @ cov_d @ Jd.T
+    report["joint_sd_px"] = float(np.sqrt(max(np.linalg.eigvalsh(joint).max(), 0.0)))
+    if report["joint_sd_px"] > 0.5:
+        warnings.append(
+            f"the lens distortion at the image corner is known only to "
+            f"{report['joint_sd_px']:.2f} px (1 sigma): add boards nearer the corners")
+    return report, warnings
+
+
+def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int] = (9, 6),
+                         square: float = 0.025, image_size: tuple[int, int] | None = None, *,
+                         refine: bool = True, reject_factor: float = 3.0,
+                         reject_floor_px: float = 0.3, progress: bool = False,
+                         label: str = "") -> IntrinsicResult:
+    """Intrinsics of one camera from photographs of a chequerboard.
+
+    Parameters
+    ----------
+    images: the photographs (any format OpenCV reads); all must have the same size.
+    pattern: inner corners (per row, per column), e.g. (9, 6) for a 10 x 7-square board.
+    square: square side, m.
+    image_size: (width, height) px the images must have (default: that of the first one).
+    refine: refine SB's corners with ``cornerSubPix``.
+    reject_factor, reject_floor_px: a view is rejected when its RMS exceeds
+        ``max(reject_factor * median RMS, reject_floor_px)``; the worst is dropped and the fit
+        repeated until none exceeds it (at least 3 views are kept).
+    progress: a progress bar on stderr. label: its name (the camera).
+
+    Raises InputError (naming the file or folder) for missing or unreadable images, images of
+    different sizes, a board not found in any image (with the pattern tried and a suggestion), or
+    found in fewer than 3.
+    """
+    from tqdm import tqdm
+
+    paths = [Path(p) for p in images]
+    if not paths:
+        raise InputError("no board images given")
+    pattern = (int(pattern[0]), int(pattern[1]))
+    if min(pattern) < 2 or square <= 0:
+        raise InputError(f"invalid board: pattern {pattern} inner corners, square {square} m")
+    folder = paths[0].parent if len({p.parent for p in paths}) == 1 else Path(
+        os.path.commonpath([str(p) for p in paths]))
+    views: list[BoardView] = []
+    first_gray = None
+    size = tuple(image_size) if image_size is not None else None
+    for p in tqdm(paths, desc=f"corners {label}".strip(), disable=not progress, leave=False):
+        gray = _read_grey(p)
+        this = (gray.shape[1], gray.shape[0])
+        if size is None:
+            size = this
+        elif this != size:
+            raise InputError(f"image is {this[0]}x{this[1]} px but the calibration expects "
+                             f"{size[0]}x{size[1]} px (all board photos must come from one "
+                             "camera at one resolution)", p)
+        if first_gray is None:
+            first_gray = gray
+        corners = find_board(gray, pattern, refine=refine)
+        views.append(BoardView(p, corners, reason=None if corners is not None else
+                               f"no {pattern[0]}x{pattern[1]} board found"))
+    found = [v for v in views if v.found]
+    if not found:
+        hint = _suggest_pattern(first_gray, pattern)
+        tip = (f"the first image shows a {hint[0]}x{hint[1]} board: use --board {hint[0]}x"
+               f"{hint[1]} (or calibration.board columns = {hint[0] + 1}, rows = {hint[1] + 1})"
+               if hint is not None else
+               "check the board size: --board counts INNER corners (10 x 7 squares -> 9x6)")
+        raise InputError(f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found in "
+                         f"any of the {len(views)} images; {tip}", folder)
+    if len(found) < MIN_VIEWS:
+        raise InputError(f"board found in only {len(found)} of {len(views)} images (need at "
+                         f"least {MIN_VIEWS}); take more photos with the whole board in view",
+                         folder)
+
+    obj = object_points(pattern, square).astype(np.float64)
+    active = list(found)
+    while True:
+        rms, K, dist, rvecs, tvecs, std_i, _, _ = cv2.calibrateCameraExtended(
+            [obj.astype(np.float32)] * len(active),
+            [v.corners.astype(np.float32).reshape(-1, 1, 2) for v in active],
+            size, None, None, flags=0, criteria=_CAL_CRITERIA)
+        dist = np.asarray(dist, float).reshape(-1)[:5]
+        for v, rv, tv in zip(active, rvecs, tvecs, strict=True):
+            v.rvec, v.tvec = np.asarray(rv, float).reshape(3), np.asarray(tv, float).reshape(3)
+            v.residuals = _residuals(obj, v.corners, v.rvec, v.tvec, K, dist)
+            v.rms = float(np.sqrt(np.mean(np.sum(v.residuals ** 2, axis=1))))
+        rms_all = np.array([v.rms for v in active])
+        median = float(np.median(rms_all))
+        limit = max(reject_factor * median, reject_floor_px)
+        worst = int(np.argmax(rms_all))
+        if rms_all[worst] > limit and len(active) > MIN_VIEWS:
+            bad = active.pop(worst)
+            bad.reason = (f"reprojection RMS {bad.rms:.2f} px > {limit:.2f} px "
+                          f"({reject_factor:g} x median {median:.2f} px)")
+            bad.used = False
+            continue
+        break
+    for v in active:
+        v.used, v.reason = True, None
+    # Views rejected earlier: report their RMS under the final model.
+    for v in found:
+        if not v.used:
+            ok, rv, tv = cv2.solvePnP(obj, v.corners, K, dist)
+            if ok:
+                v.rvec, v.tvec = rv.reshape(3), tv.reshape(3)
+                v.residuals = _residuals(obj, v.corners, v.rvec, v.tvec, K, dist)
+                v.rms = float(np.sqrt(np.mean(np.sum(v.residuals ** 2, axis=1))))
+
+    K = np.asarray(K, float)
+    cov, sigma = intrinsics_covariance(obj, [(v.corners, v.rvec, v.tvec) for v in active], K,
+                                       dist)
+    std_i = np.asarray(std_i, float).reshape(-1)
+    sd = {name: float(std_i[k]) for k, name in enumerate(INTRINSIC_NAMES)}
+
+    warnings: list[str] = []
+    n_rej = sum(1 for v in found if not v.used)
+    if n_rej:
+        warnings.append(f"{n_rej} outlier image(s) rejected (see 'rejected')")
+    n_missing = len(views) - len(found)
+    if n_missing:
+        warnings.append(f"no board found in {n_missing} of {len(views)} images")
+    coverage, uncovered = _coverage(active, size)
+    if coverage < 0.5:
+        warnings.append(f"the boards cover only {100 * coverage:.0f} % of the image: distortion "
+                        "towards the edges is extrapolated; add photos near the edges")
+    if uncovered:
+        warnings.append("no board near the " + ", ".join(uncovered) + " corner(s) of the image; "
+                        "distortion there is extrapolated")
+    n_tilted, n_orient, spread = _orientations(active)
+    if n_tilted < 3 or n_orient < 3:
+        warnings.append(f"too few board orientations ({n_tilted} views tilted > 15 deg, "
+                        f"{n_orient} distinct): focal length and principal point are poorly "
+                        "separated; tilt the board up to ~40 deg about different axes")
+    elif spread < 15.0:
+        warnings.append(f"all tilts are about nearly one axis (spread {spread:.0f} deg): tilt "
+                        "the board about different axes")
+    distortion, dist_warn = _distortion_report(K, dist, cov, size)
+    warnings += dist_warn
+    if rms > 1.0:
+        warnings.append(f"overall RMS {rms:.2f} px is high for a chequerboard: check focus, "
+                        "motion blur and board flatness")
+    return IntrinsicResult(K=K, dist=dist, rms=float(rms), image_size=(int(size[0]), int(size[1])),
+                           pattern=pattern, square=float(square), sd=sd, cov=cov, sigma_px=sigma,
+                           views=views, warnings=warnings, distortion=distortion,
+                           coverage=coverage)
+
+
+# ---------------------------------------------------------------------------------------------
+# Extrinsics
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class ExtrinsicResult:
+    """A camera's pose in the tunnel from one photograph of the board at a surveyed pose.
+
+    ``R_cam_tunnel`` (3, 3), ``t_cam_tunnel`` (3,) m; ``pose_cov`` (6, 6) covariance of
+    (d_omega (rad, camera frame), d_t (m)) with ``R = Exp(d_omega) @ R0``, ``t = t0 + d_t``, the
+    sum of ``pose_cov_parts`` (``corners``: PnP from the corner noise; ``intrinsics``: the
+    intrinsics' uncertainty; ``survey``: the board's survey). ``R_cam_board``/``t_cam_board``: the
+    PnP pose; ``corners``, ``residuals`` (N, 2) px; ``rms`` px; ``sigma_px`` the corner noise used.
+    """
+
+    R_cam_tunnel: np.ndarray
+    t_cam_tunnel: np.ndarray
+    pose_cov: np.ndarray
+    R_cam_board: np.ndarray
+    t_cam_board: np.ndarray
+    corners: np.ndarray
+    residuals: np.ndarray
+    rms: float
+    sigma_px: float
+    image: Path
+    image_size: tuple[int, int]
+    pose_cov_parts: dict[str, np.ndarray] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Camera centre in the tunnel frame (3,), m."""
+        return -self.R_cam_tunnel.T @ self.t_cam_tunnel
+
+    @property
+    def centre_cov(self) -> np.ndarray:
+        """Covariance (3, 3) of the camera centre, m^2 (first order in the pose perturbation)."""
+        R0, t0 = self.R_cam_tunnel, self.t_cam_tunnel
+        tx = np.array([[0, -t0[2], t0[1]], [t0[2], 0, -t0[0]], [-t0[1], t0[0], 0]])
+        J = np.hstack([-R0.T @ tx, -R0.T])
+        return J @ self.pose_cov @ J.T
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "image": str(self.image),
+            "rms": self.rms,
+            "sigma_px": self.sigma_px,
+            "n_corners": int(len(self.corners)),
+            "R_cam_board": self.R_cam_board.tolist(),
+            "t_cam_board": self.t_cam_board.tolist(),
+            "centre_sd": np.sqrt(np.diag(self.centre_cov)).tolist(),
+            "rotation_sd_deg": np.degrees(np.sqrt(np.diag(self.pose_cov)[:3])).tolist(),
+            "pose_cov_parts": {k: v.tolist() for k, v in self.pose_cov_parts.items()},
+            "warnings": list(self.warnings),
+        }
+
+
+def _compose(rvec_cb: np.ndarray, t_cb: np.ndarray, R_tb: np.ndarray,
+             t_tb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R_cam_tunnel, t_cam_tunnel) from the board's pose in the camera and in the tunnel."""
+    R = rodrigues(rvec_cb) @ R_tb.T
+    return R, np.asarray(t_cb, float) - R @ t_tb
+
+
+def _as3(value: float | np.ndarray, label: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise InputError(f"{label} must be a number or 3 numbers, got {value!r}") from None
+    arr = np.full(3, float(arr)) if arr.ndim == 0 else arr.reshape(-1)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise InputError(f"{label} must be a non-negative number or 3 of them, got {value!r}")
+    return arr
+
+
+def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray,
+                            board: BoardSpec, R_tunnel_board: np.ndarray,
+                            t_tunnel_board: np.ndarray, *, intrinsics_cov: np.ndarray | None = None,
+                            sigma_floor: float = 0.0, sd_rot: float | np.ndarray = 0.0,
+                            sd_t: float | np.ndarray = 0.0, image: Path | None = None,
+                            image_size: tuple[int, int] = (0, 0)) -> ExtrinsicResult:
+    """A camera's tunnel pose from the detected corners (N, 2) (distorted px, board-frame order) of
+    a board at a surveyed pose, with its covariance.
+
+    The corner noise sigma is estimated from the PnP residuals (``sum r^2 / (2N - 6)``), at least
+    ``sigma_floor`` px (the intrinsic fit's, which sees many more corners). ``intrinsics_cov``
+    (9, 9) of (fx, fy, cx, cy, k1, k2, p1, p2, k3) is propagated through the PnP sensitivity
+    ``-(Jp^T Jp)^-1 Jp^T Ji``. ``sd_rot`` (rad; scalar or per tunnel axis) and ``sd_t`` (m) are
+    the survey's 1-sigma, as ``R_tunnel_board = Exp(delta) @ R0`` (delta in the tunnel frame),
+    ``t_tunnel_board = t0 + delta_t``.
+    """
+    corners = np.asarray(corners, float).reshape(-1, 2)
+    pattern = board.inner_corners
+    obj = object_points(pattern, board.square)
+    if len(corners) != len(obj):
+        raise ValueError(f"{len(corners)} corners for a {pattern[0]}x{pattern[1]} pattern")
+    K, dist = np.asarray(K, float), np.asarray(dist, float).reshape(-1)
+    warnings = []
+    if sum(pattern) % 2 == 0:
+        warnings.append(f"a {pattern[0]}x{pattern[1]} pattern is 180-degree symmetric: the "
+                        "corner order, hence the pose, may be flipped; use an odd x even pattern")
+    ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, corners, K, dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok or len(rvecs) == 0:
+        raise InputError("solvePnP failed on the survey board", image)
+    best = None
+    for rv, tv in zip(rvecs, tvecs, strict=True):
+        rv, tv = cv2.solvePnPRefineLM(obj, corners, K, dist, rv.copy(), tv.copy(),
+                                      (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100,
+                                       1e-14))
+        r = _residuals(obj, corners, rv, tv, K, dist)
+        ssr = float(np.sum(r * r))
+        if best is None or ssr < best[0]:
+            best = (ssr, rv.reshape(3), tv.reshape(3), r)
+    ssr, rvec_cb, t_cb, res = best
+    n = len(obj)
+    rms = float(np.sqrt(ssr / n))
+    sigma = max(float(np.sqrt(ssr / max(2 * n - 6, 1))), float(sigma_floor))
+    if rms > 1.0:
+        warnings.append(f"survey board reprojection RMS {rms:.2f} px is high")
+
+    # PnP covariance of (rvec_cb, t_cb), and its sensitivity to the intrinsics.
+    _, jac = cv2.projectPoints(obj, rvec_cb, t_cb, K, dist)
+    Jp, Ji = jac[:, :6], jac[:, 6:15]
+    N_inv = np.linalg.inv(Jp.T @ Jp)
+    cov_pnp = sigma ** 2 * N_inv
+    cov_pnp_i = np.zeros((6, 6))
+    if intrinsics_cov is not None:
+        S = -N_inv @ Jp.T @ Ji
+        cov_pnp_i = S @ np.asarray(intrinsics_cov, float) @ S.T
+
+    R_tb = np.asarray(R_tunnel_board, float).reshape(3, 3)
+    t_tb = np.asarray(t_tunnel_board, float).reshape(3)
+    R0, t0 = _compose(rvec_cb, t_cb, R_tb, t_tb)
+
+    def delta(x: np.ndarray) -> np.ndarray:
+        """(d_omega, d_t) of the composed pose for perturbations x = (rvec_cb, t_cb, survey)."""
+        R, t = _compose(x[:3], x[3:6], rodrigues(x[6:9]) @ R_tb, t_tb + x[9:12])
+        return np.r_[rotation_vector(R @ R0.T), t - t0]
+
+    x0 = np.r_[rvec_cb, t_cb, np.zeros(6)]
+    J = np.zeros((6, 12))
+    h = 1e-6
+    for k in range(12):
+        e = np.zeros(12)
+        e[k] = h
+        J[:, k] = (delta(x0 + e) - delta(x0 - e)) / (2 * h)
+    A, B = J[:, :6], J[:, 6:]
+    cov_survey = np.diag(np.r_[_as3(sd_rot, "sd_rot") ** 2, _as3(sd_t, "sd_t") ** 2])
+    parts = {"corners": A @ cov_pnp @ A.T, "intrinsics": A @ cov_pnp_i @ A.T,
+             "survey": B @ cov_survey @ B.T}
+    pose_cov = parts["corners"] + parts["intrinsics"] + parts["survey"]
+    pose_cov = 0.5 * (pose_cov + pose_cov.T)
+    return ExtrinsicResult(R_cam_tunnel=R0, t_cam_tunnel=t0, pose_cov=pose_cov,
+                           R_cam_board=rodrigues(rvec_cb), t_cam_board=t_cb, corners=corners,
+                           residuals=res, rms=rms, sigma_px=sigma,
+                           image=Path(image) if image is not None else Path(""),
+                           image_size=tuple(image_size), pose_cov_parts=parts,
+                           warnings=warnings)
+
+
+def extrinsics_from_image(image: str | Path, camera_intrinsics: IntrinsicResult | Camera,
+                          board: BoardSpec, R_tunnel_board: np.ndarray,
+                          t_tunnel_board: np.ndarray, *, sd_rot: float | np.ndarray = 0.0,
+                          sd_t: float | np.ndarray = 0.0, refine: bool = True
+                          ) -> ExtrinsicResult:
+    """Everything :func:`calibrate_extrinsics` computes, with its diagnostics: the corners of the
+    board in ``image``, then :func:`extrinsics_from_corners`."""
+    image = Path(image)
+    gray = _read_grey(image)
+    size = (gray.shape[1], gray.shape[0])
+    if isinstance(camera_intrinsics, IntrinsicResult):
+        K, dist, cov_i = camera_intrinsics.K, camera_intrinsics.dist, camera_intrinsics.cov
+        sigma_floor = camera_intrinsics.sigma_px
+        expected = tuple(camera_intrinsics.image_size)
+    else:
+        K, dist = np.asarray(camera_intrinsics.K, float), np.asarray(camera_intrinsics.dist, float)
+        cov_i, sigma_floor, expected = None, 0.0, tuple(camera_intrinsics.image_size)
+    if size != expected:
+        raise InputError(f"survey image is {size[0]}x{size[1]} px but the camera's intrinsics "
+                         f"are for {expected[0]}x{expected[1]} px", image)
+    pattern = board.inner_corners
+    corners = find_board(gray, pattern, refine=refine)
+    if corners is None:
+        raise InputError(f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found in "
+                         "the survey image (check calibration.board and the photo)", image)
+    return extrinsics_from_corners(corners, K, dist, board, R_tunnel_board, t_tunnel_board,
+                                   intrinsics_cov=cov_i, sigma_floor=sigma_floor, sd_rot=sd_rot,
+                                   sd_t=sd_t, image=image, image_size=size)
+
+
+def calibrate_extrinsics(image: str | Path, camera_intrinsics: IntrinsicResult | Camera,
+                         board: BoardSpec, R_tunnel_board: np.ndarray,
+                         t_tunnel_board: np.ndarray, *, sd_rot: float | np.ndarray = 0.0,
+                         sd_t: float | np.ndarray = 0.0
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A camera's pose in the tunnel from its photograph of the board at a surveyed pose.
+
+    Parameters
+    ----------
+    image: the photograph. camera_intrinsics: the camera's intrinsics (an IntrinsicResult also
+        propagates their uncertainty into the pose; a Camera's are taken as exact).
+    board: the board's squares. R_tunnel_board (3, 3), t_tunnel_board (3,) m: its surveyed pose
+        (board frame: origin at the first inner corner, see :mod:`fbtrack.synth.boards`).
+    sd_rot (rad), sd_t (m): 1-sigma survey uncertainty, scalar or per tunnel axis.
+
+    Returns
+    -------
+    R_cam_tunnel (3, 3), t_cam_tunnel (3,) m, pose_cov (6, 6) of (d_omega rad, d_t m) in the
+    convention of :mod:`fbtrack.io.calibration`.
+    """
+    r = extrinsics_from_image(image, camera_intrinsics, board, R_tunnel_board, t_tunnel_board,
+                              sd_rot=sd_rot, sd_t=sd_t)
+    return r.R_cam_tunnel, r.t_cam_tunnel, r.pose_cov
+
+
+# ---------------------------------------------------------------------------------------------
+# Experiment and folder commands
+# ---------------------------------------------------------------------------------------------
+def _survey_pose(table: Any, cam: str, path: Path) -> tuple[np.ndarray, np.ndarray, Any, Any]:
+    key = f"calibration.survey_board_pose.{cam}"
+    if not isinstance(table, dict):
+        raise InputError(f"{key} must be a table with 'rvec' and 't'", path)
+    out = []
+    for name in ("rvec", "t"):
+        if name not in table:
+            raise InputError(f"{key}.{name} is missing (rvec: 3 numbers in rad, t: 3 in m)", path)
+        try:
+            arr = np.asarray(table[name], float).reshape(3)
+        except (TypeError, ValueError):
+            raise InputError(f"{key}.{name} must be 3 numbers, got {table[name]!r}",
+                             path) from None
+        if not np.all(np.isfinite(arr)):
+            raise InputError(f"{key}.{name} must be finite, got {table[name]!r}", path)
+        out.append(arr)
+    sds = []
+    for name in ("sd_rot", "sd_t"):
+        value = table.get(name, 0.0)
+        try:
+            sds.append(_as3(value, f"{key}.{name}"))
+        except InputError as exc:
+            raise InputError(exc.problem, path) from None
+    return rodrigues(out[0]), out[1], sds[0], sds[1]
+
+
+def _settings(section: dict[str, Any], path: Path) -> dict[str, Any]:
+    allowed = {"reject_factor": float, "reject_floor_px": float, "refine_corners": bool}
+    out = {}
+    for key, value in section.items():
+        if key not in allowed:
+            raise InputError(f"calibrate.{key}: unknown setting (known: {', '.join(allowed)})",
+                             path)
+        kind = allowed[key]
+        if kind is float and (isinstance(value, bool) or not isinstance(value, int | float)
+                              or value <= 0):
+            raise InputError(f"calibrate.{key} must be a positive number, got {value!r}", path)
+        if kind is bool and not isinstance(value, bool):
+            raise InputError(f"calibrate.{key} must be true or false, got {value!r}", path)
+        out[key] = kind(value)
+    return out
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+    return path
+
+
+def calibrate_experiment(experiment_path: str | Path, progress: bool = True) -> Path:
+    """Calibrate every camera of an experiment; write ``results/calibration.json`` and a picture
+    per camera ``results/calibration_<camera>.png``. Returns the calibration file's path.
+
+    Reads ``calibration.images.<camera>`` (board photos), ``calibration.survey.<camera>`` (the
+    photo of the board at its surveyed pose), ``calibration.survey_board_pose.<camera>`` (``rvec``
+    rad and ``t`` m of R_tunnel_board / t_tunnel_board, optional ``sd_rot`` rad and ``sd_t`` m)
+    and the optional ``[calibrate]`` settings ``reject_factor``, ``reject_floor_px``,
+    ``refine_corners``. Nothing is written unless every camera calibrates.
+    """
+    from fbtrack.io.calibration import Calibration, write_calibration
+    from fbtrack.plots.calibration import plot_calibration
+
+    exp = load_experiment(experiment_path)
+    settings = _settings(exp.section("calibrate"), exp.path)
+    refine = settings.pop("refine_corners", True)
+    cams = exp.cameras
+    # Check every input before the slow work, so a typo fails in a second, not after a camera.
+    for cam in cams:
+        if cam not in exp.board_images:
+            raise InputError(f"calibration.images.{cam} is missing: no board photos for camera "
+                             f"{cam!r}", exp.path)
+        if not exp.board_images[cam]:
+            raise InputError(f"calibration.images.{cam} matches no files", exp.path)
+        if cam not in exp.survey_images:
+            raise InputError(f"calibration.survey.{cam} is missing: no photo of the board at its "
+                             f"surveyed pose for camera {cam!r}", exp.path)
+        if not exp.survey_images[cam].is_file():
+            raise InputError(f"survey image for camera {cam!r} not found", exp.survey_images[cam])
+        if cam not in exp.survey_board_pose:
+            raise InputError(f"calibration.survey_board_pose.{cam} is missing (rvec, t of the "
+                             "surveyed board)", exp.path)
+        _survey_pose(exp.survey_board_pose[cam], cam, exp.path)
+
+    cameras, covs, sds, diags, results = {}, {}, {}, {}, {}
+    for cam in cams:
+        intr = calibrate_intrinsics(exp.board_images[cam], pattern=exp.board.inner_corners,
+                                    square=exp.board.square, refine=refine, progress=progress,
+                                    label=cam, **settings)
+        R_tb, t_tb, sd_rot, sd_t = _survey_pose(exp.survey_board_pose[cam], cam, exp.path)
+        ext = extrinsics_from_image(exp.survey_images[cam], intr, exp.board, R_tb, t_tb,
+                                    sd_rot=sd_rot, sd_t=sd_t, refine=refine)
+        fps = exp.rig[cam].fps if cam in exp.rig.cameras else exp.rig.fps
+        cameras[cam] = intr.camera(cam, ext.R_cam_tunnel, ext.t_cam_tunnel, fps)
+        covs[cam] = ext.pose_cov
+        sds[cam] = dict(intr.sd)
+        d = intr.to_dict()
+        for key in ("K", "dist", "image_size", "intrinsics_sd"):
+            d.pop(key)
+        d["warnings"] = intr.warnings + ext.warnings
+        d["survey"] = ext.to_dict()
+        diags[cam] = d
+        results[cam] = (intr, ext)
+    out = write_calibration(Calibration(cameras, covs, sds, diags),
+                            exp.results_dir / "calibration.json")
+    for cam, (intr, ext) in results.items():
+        plot_calibration(intr, exp.results_dir / f"calibration_{cam}.png", extrinsics=ext,
+                         title=f"{exp.name}: camera {cam}")
+    return out
+
+
+def _list_images(images_dir: Path) -> list[Path]:
+    if not images_dir.exists():
+        raise InputError("image folder not found", images_dir)
+    if not images_dir.is_dir():
+        raise InputError("not a folder (give the folder of board photos)", images_dir)
+    paths = sorted(p for p in images_dir.iterdir()
+                   if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    if not paths:
+        raise InputError(f"no images ({', '.join(IMAGE_SUFFIXES)}) in the folder", images_dir)
+    return paths
+
+
+def calibrate_folder(images_dir: str | Path, pattern: tuple[int, int] = (9, 6),
+                     square: float = 0.025, out: str | Path | None = None, *,
+                     plot: bool = True, progress: bool = False) -> Path:
+    """Calibrate one camera from a folder of board photos (``fbtrack calibrate --images DIR``).
+
+    Writes ``out`` (default ``<DIR>/calibration.json``): ``K`` (3x3), ``dist`` (k1, k2, p1, p2,
+    k3), ``rms`` (px), ``image_size``, ``per_image`` errors, ``rejected`` images with reasons,
+    ``intrinsics_sd``, ``intrinsics_cov``, ``distortion`` and ``warnings``; and, with ``plot``, a
+    picture beside it (same name, ``.png``). Returns the JSON's path.
+    """
+    images_dir = Path(images_dir)
+    paths = _list_images(images_dir)
+    result = calibrate_intrinsics(paths, pattern=pattern, square=square, progress=progress)
+    out = Path(out) if out is not None else images_dir / "calibration.json"
+    data = {"format": "fbtrack-intrinsics", "version": 1, **result.to_dict()}
+    _write_json(out, data)
+    if plot:
+        from fbtrack.plots.calibration import plot_calibration
+
+        plot_calibration(result, out.with_suffix(".png"), title=f"{images_dir.name}")
+    return out
