@@ -184,9 +184,9 @@ class NoiseBank:
         if self.pos is None:
             return frame
         w, h = self.size
+        # One offset for both parts: together they are the bank's Gaussian noise at that offset.
         dy, dx = self.rng.integers(0, self.pad + 1, 2)
         cv2.add(frame, self.pos[dy:dy + h, dx:dx + w], dst=frame)
-        dy, dx = self.rng.integers(0, self.pad + 1, 2)
         cv2.subtract(frame, self.neg[dy:dy + h, dx:dx + w], dst=frame)
         return frame
 
@@ -290,6 +290,31 @@ def _bbox(layers: list[_Layer]) -> tuple[float, float, float, float] | None:
     return min(xs), min(ys), max(xs), max(ys)
 
 
+def _inset(hull: np.ndarray, delta: float) -> np.ndarray:
+    """Convex polygon (K, 2) moved inwards by ``delta`` along every edge normal.
+
+    OpenCV's polygon fill includes every pixel its edges touch, which grows a polygon by about
+    half a pixel all round; insetting by that much makes the supersampled coverage unbiased
+    (the filled area equals the polygon's area; tested).
+    """
+    p = hull.astype(float)
+    if len(p) < 3:
+        return p
+    x, y = p[:, 0], p[:, 1]
+    area2 = float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    if abs(area2) < 1e-9:
+        return p
+    e = np.roll(p, -1, axis=0) - p                       # edge i: p[i] -> p[i + 1]
+    length = np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-12)
+    n = np.c_[e[:, 1], -e[:, 0]] / length                 # a normal of each edge
+    if area2 > 0:
+        n = -n                                            # make it point inwards
+    n_prev = np.roll(n, 1, axis=0)                        # edge i - 1 ends at p[i]
+    denom = 1.0 + np.sum(n * n_prev, axis=1, keepdims=True)
+    shift = delta * (n + n_prev) / np.maximum(denom, 0.2)  # clamp at very sharp corners
+    return p + shift
+
+
 def _flame_rgb(intensity: np.ndarray) -> np.ndarray:
     """Flame light (..., 3) BGR of intensity (...): orange edges, clipped yellow-white core."""
     return intensity[..., None] * np.array([0.45, 1.25, 2.3], np.float32) * 255.0
@@ -357,7 +382,8 @@ def composite_layers(frame: np.ndarray, layers: list[_Layer], mask: np.ndarray,
     any_spots = any_flame = False
     for layer in layers:
         if layer.polys:
-            fixed_polys = [cv2.convexHull(fixed(pts)).reshape(-1, 2) for pts, _ in layer.polys]
+            fixed_polys = [np.rint(_inset(cv2.convexHull(fixed(pts)).reshape(-1, 2), 0.5 * one))
+                           .astype(np.int32) for pts, _ in layer.polys]
             rows, cols, o = sub_box(np.concatenate(fixed_polys), 1)
             if rows.stop > rows.start and cols.stop > cols.start:
                 a_v, c_v = a_i[rows, cols], c_i[rows, cols]
@@ -426,7 +452,9 @@ _ALBEDO = {
     "burnout": np.array([0.10, 0.10, 0.10]),     # ash-grey, nearly black
 }
 _GLOW_RGB = np.array([1.0, 0.2, 0.05]) * 0.9 * 255.0   # red-orange char glow (RGB)
-_EMBER_RGB = np.array([1.0, 0.55, 0.12]) * 255.0
+# Embers are incandescent: far brighter per area than the lit walls, so that even a sub-pixel
+# ember saturates part of its pixel (radiance 2.5 x the 8-bit white level).
+_EMBER_RGB = np.array([1.0, 0.55, 0.12]) * 255.0 * 2.5
 
 
 class BodyRenderer:
