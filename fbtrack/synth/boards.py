@@ -367,8 +367,11 @@ def board_poses(camera: Camera, board: BoardSpec, n: int = 15,
     The first pose is nearly face-on in the middle of the image; the next eight go to the four
     image corners and the four edge midpoints (pushed out as far as the sheet stays in view, as a
     careful operator would), the rest to random places. The sheet spans 25-50 % of the image
-    width; tilts are 15-40 deg about axes spread round the board plane (golden angle), rolls up to
-    +-25 deg; every sheet is fully in view with a margin of 2 % of the width.
+    width; it is tilted 15-40 deg from facing the camera (from its line of sight, so that the
+    foreshortening stays moderate even in the image corners) about axes spread round the board
+    plane (golden angle) and rolled up to +-25 deg (+-5 deg in the image corners); every sheet
+    is fully in view with a margin of 2 % of the width, and no square is smaller than
+    max(8 px, 0.8 % of the width).
     """
     rng = np.random.default_rng() if rng is None else rng
     w, h = camera.image_size
@@ -383,12 +386,30 @@ def board_poses(camera: Camera, board: BoardSpec, n: int = 15,
 
     def pose(target: np.ndarray, frac: float, tilt: float, phi: float, roll: float
              ) -> tuple[np.ndarray, np.ndarray]:
-        R = _axis_rotation([np.cos(phi), np.sin(phi), 0.0], tilt) @ _axis_rotation(
-            [0.0, 0.0, 1.0], roll)
         uv = np.array([(0.5 + 0.5 * target[0]) * w - 0.5, (0.5 + 0.5 * target[1]) * h - 0.5])
         ray = np.r_[_undistort_normalised(uv[None], K, camera.dist)[0], 1.0]
+        # Face the line of sight, then tilt: the tilt is what the camera sees (foreshortening).
+        zb = ray / np.linalg.norm(ray)
+        xb = np.array([1.0, 0.0, 0.0]) - zb * zb[0]
+        xb /= np.linalg.norm(xb)
+        face = np.stack([xb, np.cross(zb, xb), zb], axis=1)
+        R = face @ _axis_rotation([np.cos(phi), np.sin(phi), 0.0], tilt) @ _axis_rotation(
+            [0.0, 0.0, 1.0], roll)
         centre = ray * (K[0, 0] * sheet_w / (frac * w))
         return R, centre - R @ local_centre
+
+    min_square = max(8.0, 0.008 * w)  # px: smaller squares defeat the detector
+
+    def problem(R: np.ndarray, t: np.ndarray) -> str:
+        """'' if the pose is usable, else 'view' (not fully in view) or 'small' (squares)."""
+        if not board_in_view(camera, board, R, t, margin=margin):
+            return "view"
+        uv, _ = cv2.projectPoints(board_corners(board), cv2.Rodrigues(R)[0], t, K, camera.dist)
+        nx, ny = board.inner_corners
+        g = uv.reshape(ny, nx, 2)
+        smallest = min(np.linalg.norm(np.diff(g, axis=1), axis=2).min(),
+                       np.linalg.norm(np.diff(g, axis=0), axis=2).min())
+        return "" if smallest >= min_square else "small"
 
     poses: list[tuple[np.ndarray, np.ndarray]] = []
     for k in range(n):
@@ -401,14 +422,18 @@ def board_poses(camera: Camera, board: BoardSpec, n: int = 15,
         frac = rng.uniform(0.25, 0.36) if corner else rng.uniform(0.3, 0.5)
         tilt = np.deg2rad(rng.uniform(0.0, 8.0) if k == 0 else rng.uniform(15.0, 40.0))
         phi = k * golden + rng.uniform(-0.3, 0.3)
-        roll = np.deg2rad(rng.uniform(-25.0, 25.0))
+        # Squared up to the image in its corners, so that the corners get covered.
+        roll = np.deg2rad(rng.uniform(-5.0, 5.0) if corner else rng.uniform(-25.0, 25.0))
         for _attempt in range(200):
             R, t = pose(target, frac, tilt, phi, roll)
-            if board_in_view(camera, board, R, t, margin=margin):
+            why = problem(R, t)
+            if not why:
                 break
-            # Shrink towards the middle and away from the camera until it fits.
-            target *= 0.96
-            frac *= 0.97
+            if why == "view":  # towards the middle and away from the camera until it fits
+                target *= 0.96
+                frac *= 0.97
+            else:  # nearer and less tilted until the squares are big enough
+                frac = min(frac * 1.03, 0.6)
             tilt *= 0.98
         else:  # pragma: no cover - only with absurd boards/cameras
             raise ValueError(f"cannot place a {board.columns}x{board.rows} board in view of "
@@ -422,7 +447,7 @@ def board_poses(camera: Camera, board: BoardSpec, n: int = 15,
                 for _step in range(60):
                     trial = target + 0.01 * direction
                     R2, t2 = pose(trial, frac, tilt, phi, roll)
-                    if not board_in_view(camera, board, R2, t2, margin=margin):
+                    if problem(R2, t2):
                         break
                     target, R, t = trial, R2, t2
         poses.append((R, t))
