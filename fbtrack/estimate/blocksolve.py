@@ -25,7 +25,8 @@ import lineax as lx
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["Blocks", "Factor", "extract_blocks", "factorize", "solve", "logdet", "dense_matrix",
+__all__ = ["Blocks", "Factor", "LocalJacobians", "local_jacobians", "blocks_from_local",
+           "apply_transpose", "extract_blocks", "factorize", "solve", "logdet", "dense_matrix",
            "BlockArrowNormal"]
 
 
@@ -88,6 +89,111 @@ def extract_blocks(normal_mv, T: int, d: int, G: int, dtype=jnp.float64) -> Bloc
     D = 0.5 * (D + jnp.swapaxes(D, 1, 2))
     C = 0.5 * (C + C.T)
     return Blocks(D, B, W, C)
+
+
+class LocalJacobians(NamedTuple):
+    """Per-frame pieces of a Jacobian, recovered from forward-mode products only.
+
+    Residual leaves are classified by their leading axis: length T (``frame`` leaves, row t
+    depends on frame t and the globals), length T-1 (``pair`` leaves, row t depends on frames
+    t, t+1 and the globals), anything else (``global`` leaves, the globals only). For each leaf
+    (in tree order): ``kind`` and arrays ``(Jx (T, m, d), Jg (T, m, G))`` (frame),
+    ``(J0, J1 (T-1, m, d), Jg (T-1, m, G))`` (pair) or ``(Jg (m, G),)`` (global).
+    """
+
+    kinds: tuple
+    parts: tuple
+    treedef: Any
+
+
+def local_jacobians(mv, T: int, d: int, G: int, dtype=jnp.float64) -> LocalJacobians:
+    """Local Jacobians of a linear map ``mv`` (``{"traj", "glob"}`` -> residual pytree) from
+    3 d + G vmapped forward products (frames coloured t mod 3: neighbouring frames never share a
+    colour, so each row sees at most one probed frame per colour)."""
+    if G >= T - 1:
+        raise ValueError(f"block-arrow layout needs fewer globals ({G}) than frames - 1 ({T - 1})")
+    probes = _probe_vectors(T, d, G, dtype)
+    out = jax.vmap(mv)(probes)
+    leaves, treedef = jax.tree_util.tree_flatten(out)
+    kinds, parts = [], []
+    t = jnp.arange(T)
+    k = jnp.arange(d)
+    for leaf in leaves:
+        n = leaf.shape[0]
+        L0 = leaf.shape[1] if leaf.ndim > 1 else 0
+        flat = leaf.reshape(n, L0, -1) if leaf.ndim > 2 else leaf.reshape(n, L0, 1)
+        if leaf.ndim >= 2 and L0 == T:
+            idx = (t % 3)[:, None] * d + k[None, :]  # (T, d)
+            Jx = jnp.transpose(flat[idx, t[:, None], :], (0, 2, 1))  # (T, m, d)
+            Jg = jnp.transpose(flat[3 * d:], (1, 2, 0))  # (T, m, G)
+            kinds.append("frame")
+            parts.append((Jx, Jg))
+        elif leaf.ndim >= 2 and L0 == T - 1:
+            s = t[:-1]
+            J0 = jnp.transpose(flat[(s % 3)[:, None] * d + k[None, :], s[:, None], :], (0, 2, 1))
+            J1 = jnp.transpose(flat[((s + 1) % 3)[:, None] * d + k[None, :], s[:, None], :],
+                               (0, 2, 1))
+            Jg = jnp.transpose(flat[3 * d:], (1, 2, 0))
+            kinds.append("pair")
+            parts.append((J0, J1, Jg))
+        else:
+            Jg = leaf[3 * d:].reshape(G, -1).T  # (m, G)
+            kinds.append("global")
+            parts.append((Jg,))
+    return LocalJacobians(tuple(kinds), tuple(parts), treedef)
+
+
+def blocks_from_local(lj: LocalJacobians, T: int, d: int, G: int, dtype=jnp.float64) -> Blocks:
+    """``J^T J`` in block-arrow form from local Jacobians."""
+    D = jnp.zeros((T, d, d), dtype)
+    B = jnp.zeros((T - 1, d, d), dtype)
+    W = jnp.zeros((T, d, G), dtype)
+    C = jnp.zeros((G, G), dtype)
+    for kind, p in zip(lj.kinds, lj.parts, strict=True):
+        if kind == "frame":
+            Jx, Jg = p
+            D = D + jnp.einsum("tmi,tmj->tij", Jx, Jx)
+            W = W + jnp.einsum("tmi,tmg->tig", Jx, Jg)
+            C = C + jnp.einsum("tmg,tmh->gh", Jg, Jg)
+        elif kind == "pair":
+            J0, J1, Jg = p
+            D = D.at[:-1].add(jnp.einsum("tmi,tmj->tij", J0, J0))
+            D = D.at[1:].add(jnp.einsum("tmi,tmj->tij", J1, J1))
+            B = B + jnp.einsum("tmi,tmj->tij", J0, J1)
+            W = W.at[:-1].add(jnp.einsum("tmi,tmg->tig", J0, Jg))
+            W = W.at[1:].add(jnp.einsum("tmi,tmg->tig", J1, Jg))
+            C = C + jnp.einsum("tmg,tmh->gh", Jg, Jg)
+        else:
+            (Jg,) = p
+            C = C + Jg.T @ Jg
+    return Blocks(D, B, W, C)
+
+
+def apply_transpose(lj: LocalJacobians, vector) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """``J^T b`` from local Jacobians: returns (traj part (T, d), glob part (G,))."""
+    leaves = jax.tree_util.tree_leaves(vector)
+    bt, bg = None, None
+    for kind, p, b in zip(lj.kinds, lj.parts, leaves, strict=True):
+        if kind == "frame":
+            Jx, Jg = p
+            bb = b.reshape(b.shape[0], -1)
+            xt = jnp.einsum("tmi,tm->ti", Jx, bb)
+            xg = jnp.einsum("tmg,tm->g", Jg, bb)
+        elif kind == "pair":
+            J0, J1, Jg = p
+            bb = b.reshape(b.shape[0], -1)
+            a0 = jnp.einsum("tmi,tm->ti", J0, bb)
+            a1 = jnp.einsum("tmi,tm->ti", J1, bb)
+            xt = jnp.concatenate([a0, a0[:1] * 0], 0) + jnp.concatenate([a1[:1] * 0, a1], 0)
+            xg = jnp.einsum("tmg,tm->g", Jg, bb)
+        else:
+            (Jg,) = p
+            xt = None
+            xg = Jg.T @ b.reshape(-1)
+        if xt is not None:
+            bt = xt if bt is None else bt + xt
+        bg = xg if bg is None else bg + xg
+    return bt, bg
 
 
 def _tri_solve(L, b, trans=False):
@@ -185,27 +291,24 @@ def _shapes(structure) -> tuple[int, int, int, Any]:
 class BlockArrowNormal(lx.AbstractLinearSolver):
     """Least-squares solver for operators ``A`` whose normal matrix ``A^T A`` is block-arrow.
 
-    The operator's input must be a ``{"traj": (T, d), "glob": (G,)}`` pytree; any output pytree
-    works (residuals, or optimistix's damped ``(J y, sqrt(lambda) y)``). ``init`` probes ``A^T A``
-    with 3 d + G vmapped products and factorizes it; ``compute`` returns ``(A^T A)^-1 A^T b``.
+    The operator's input must be a ``{"traj": (T, d), "glob": (G,)}`` pytree; its output leaves
+    follow the layout of :class:`LocalJacobians` (residuals, or optimistix's damped
+    ``(J y, sqrt(lambda) y)``, both do). ``init`` recovers the local Jacobians with 3 d + G
+    vmapped forward products (no transpose needed) and factorizes ``A^T A``; ``compute`` returns
+    ``(A^T A)^-1 A^T b``.
     A non-positive-definite normal matrix gives ``RESULTS.singular`` (never a silent NaN step).
     """
 
     def init(self, operator, options):
         T, d, G, dtype = _shapes(operator.in_structure())
-        lin = lx.linearise(operator)
-        lin_t = lin.transpose()
-
-        def normal_mv(y):
-            return lin_t.mv(lin.mv(y))
-
-        fac = factorize(extract_blocks(normal_mv, T, d, G, dtype))
-        return fac, lin_t
+        lj = local_jacobians(operator.mv, T, d, G, dtype)
+        fac = factorize(blocks_from_local(lj, T, d, G, dtype))
+        return fac, lj
 
     def compute(self, state, vector, options):
-        fac, lin_t = state
-        b = lin_t.mv(vector)
-        x, g = solve(fac, b["traj"], b["glob"])
+        fac, lj = state
+        bt, bg = apply_transpose(lj, vector)
+        x, g = solve(fac, bt, bg)
         ok = fac.ok & jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(g))
         result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.singular)
         x = jnp.where(ok, x, 0.0)

@@ -11,17 +11,27 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from fbtrack.estimate.blocksolve import Blocks, Factor, backward, extract_blocks, factorize, logdet
+from fbtrack.estimate.blocksolve import (
+    Blocks,
+    Factor,
+    LocalJacobians,
+    backward,
+    blocks_from_local,
+    factorize,
+    local_jacobians,
+    logdet,
+)
 from fbtrack.estimate.model import Problem, residuals
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["Marginals", "normal_blocks", "marginals", "laplace"]
+__all__ = ["Marginals", "Laplace", "normal_blocks", "marginals", "laplace", "frame_sd"]
 
 
 class Marginals(NamedTuple):
@@ -36,13 +46,13 @@ class Marginals(NamedTuple):
     logdet: jnp.ndarray
 
 
-def normal_blocks(y: dict, pb: Problem) -> tuple[Blocks, dict]:
-    """Blocks of ``J^T J`` at ``y`` and the residuals there."""
+def normal_blocks(y: dict, pb: Problem) -> tuple[Blocks, dict, LocalJacobians]:
+    """Blocks of ``J^T J`` at ``y``, the residuals there and the local Jacobians."""
     r, lin = jax.linearize(lambda yy: residuals(yy, pb), y)
-    lin_t = jax.linear_transpose(lin, y)
     T, d = y["traj"].shape
     G = y["glob"].shape[0]
-    return extract_blocks(lambda v: lin_t(lin(v))[0], T, d, G), r
+    lj = local_jacobians(lin, T, d, G)
+    return blocks_from_local(lj, T, d, G), r, lj
 
 
 def marginals(f: Factor) -> Marginals:
@@ -72,16 +82,27 @@ def marginals(f: Factor) -> Marginals:
     return Marginals(P, P_next, Sg, -VS, logdet(f))
 
 
-@jax.jit
+class Laplace(NamedTuple):
+    """The Gauss-Newton posterior at a point: ``factor``, ``marg`` (:class:`Marginals`),
+    ``blocks`` of ``J^T J``, ``local`` Jacobians, ``residuals``."""
+
+    factor: Factor
+    marg: Marginals
+    blocks: Blocks
+    local: LocalJacobians
+    residuals: dict
+
+
+@eqx.filter_jit
 def _laplace(y, pb):
-    blocks, r = normal_blocks(y, pb)
+    blocks, r, lj = normal_blocks(y, pb)
     f = factorize(blocks)
-    return f, marginals(f), blocks
+    return f, marginals(f), blocks, lj, r
 
 
-def laplace(y: dict, pb: Problem) -> tuple[Factor, Marginals, Blocks]:
-    """Factor, marginals and blocks of the Gauss-Newton posterior at ``y``."""
-    return _laplace(y, pb)
+def laplace(y: dict, pb: Problem) -> Laplace:
+    """Factor, marginals, blocks and local Jacobians of the Gauss-Newton posterior at ``y``."""
+    return Laplace(*_laplace(y, pb))
 
 
 def frame_sd(m: Marginals) -> np.ndarray:

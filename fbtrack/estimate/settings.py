@@ -23,9 +23,8 @@ class FitSettings:
     ``refine_cameras`` False holds the extrinsics at the calibration. Solver: ``solver`` ("lm"
     or "gn"), ``max_steps``, ``rtol``, ``atol``; ``pad_multiple`` pads T so that runs of similar
     length share one compilation. MCMC: ``walkers``, ``target_ess``, ``min_steps``,
-    ``max_steps_mcmc``, ``max_seconds``, ``chord_steps`` (inner Gauss-Newton steps with the
-    Hessian frozen at the MAP), ``n_propagate`` posterior samples propagated to the per-frame
-    quantities, ``seed``.
+    ``max_steps_mcmc``, ``max_seconds``, ``n_propagate`` posterior samples propagated to the
+    per-frame quantities, ``seed``.
     """
 
     pixel_sigma: float = 1.0
@@ -49,7 +48,6 @@ class FitSettings:
     min_steps: int = 300
     max_steps_mcmc: int = 6000
     max_seconds: float = 120.0
-    chord_steps: int = 2
     n_propagate: int = 200
     seed: int = 0
 

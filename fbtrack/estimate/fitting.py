@@ -1,0 +1,335 @@
+"""The fit: data -> MAP -> noise EM -> Laplace -> (emcee) -> per-frame intervals.
+
+:func:`fit` is one run; :func:`fit_runs` is the shared core that also serves campaigns (several
+runs stacked, each with its own path and camera refinements, the tunnel's air mapping shared).
+"""
+
+from __future__ import annotations
+
+import sys
+import time as _time
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from fbtrack.errors import EstimationError, InputError
+from fbtrack.estimate.data import PreparedRun, build_problem, initial_states, prepare_run
+from fbtrack.estimate.dynamics import MODELS
+from fbtrack.estimate.laplace import laplace
+from fbtrack.estimate.map import solve_map
+from fbtrack.estimate.mcmc import McmcResult, inner_model, propagate, run_emcee
+from fbtrack.estimate.model import (
+    AIR_NAMES,
+    camera_poses,
+    physical_globals,
+    whitened_reprojection,
+)
+from fbtrack.estimate.noise import em_update
+from fbtrack.estimate.quantities import laplace_table, sample_table
+from fbtrack.estimate.settings import FitSettings
+from fbtrack.geometry.tunnel import Tunnel
+from fbtrack.io.calibration import Calibration
+
+__all__ = ["FitResult", "RunFit", "fit", "fit_runs"]
+
+
+@dataclass
+class RunFit:
+    """Per-run part of a fit: ``name``, ``frames`` (T,), ``time`` (T,), ``trajectory`` (the
+    per-frame table with medians and 90/95 % bounds), ``laplace`` (the same from the Laplace
+    posterior alone), ``states`` (T, d) MAP, ``state_sd`` (T, d) Laplace sd, ``calibration``
+    (refined cameras with posterior pose covariances), ``residuals`` (per detection:
+    ``frame, camera, du, dv`` px, whitened ``e``, ``outlier``), ``sigma`` px per camera,
+    ``notes``."""
+
+    name: str
+    frames: np.ndarray
+    time: np.ndarray
+    trajectory: pd.DataFrame
+    laplace: pd.DataFrame
+    states: np.ndarray
+    state_sd: np.ndarray
+    calibration: Calibration
+    residuals: pd.DataFrame
+    sigma: dict[str, float]
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class FitResult:
+    """Everything a fit gives.
+
+    ``runs`` (one :class:`RunFit` per run; for :func:`fit` use the shortcuts ``time``,
+    ``trajectory``, ``calibration``, ``residuals``), ``model``, ``globals`` (DataFrame: name,
+    map, sd (Laplace), and with MCMC median, q05, q95, q025, q975), ``global_samples`` (dict of
+    physical-unit samples, MCMC or Laplace draws), ``mcmc`` (:class:`McmcResult` or None:
+    chain, acceptance, tau, ESS, converged), ``q`` process densities, ``map_info`` (steps,
+    cost, ok), ``timings`` s, ``notes``.
+    """
+
+    runs: list[RunFit]
+    model: str
+    globals: pd.DataFrame
+    global_samples: dict[str, np.ndarray]
+    mcmc: McmcResult | None
+    q: dict[str, float]
+    map_info: dict[str, Any]
+    timings: dict[str, float]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.runs[0].time
+
+    @property
+    def trajectory(self) -> pd.DataFrame:
+        return self.runs[0].trajectory
+
+    @property
+    def calibration(self) -> Calibration:
+        return self.runs[0].calibration
+
+    @property
+    def residuals(self) -> pd.DataFrame:
+        return self.runs[0].residuals
+
+    @property
+    def chain(self) -> np.ndarray | None:
+        return None if self.mcmc is None else self.mcmc.chain
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        if self.mcmc is None:
+            return {"mcmc": False}
+        m = self.mcmc
+        return {"mcmc": True, "acceptance": m.acceptance, "tau": m.tau.tolist(), "ess": m.ess,
+                "converged": m.converged, "steps": int(m.chain.shape[0]),
+                "walkers": int(m.chain.shape[1]), "seconds": m.seconds, "message": m.message}
+
+
+def _progress(progress: bool, msg: str) -> None:
+    if progress:
+        print(f"fbtrack fit: {msg}", file=sys.stderr, flush=True)
+
+
+def _global_names(pb) -> list[str]:
+    names = []
+    for r in range(pb.n_runs):
+        for c in range(pb.n_cams):
+            names += [f"cam{r}_{c}_{k}" for k in ("wx", "wy", "wz", "tx", "ty", "tz")]
+    sl = pb.slices
+    if "air" in sl:
+        names += list(AIR_NAMES)
+    if "g" in sl:
+        names += ["g"]
+    return names
+
+
+def _to_physical(pb, w: np.ndarray, names: list[str]) -> np.ndarray:
+    """Whitened values (..., k) of the sampled globals to physical units."""
+    if names == ["g"]:
+        return float(pb.g_prior[0]) + float(pb.g_prior[1]) * w
+    return np.asarray(pb.air_mean)[None] + np.asarray(pb.air_sd)[None] * w
+
+
+def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc: bool = True,
+             settings: FitSettings | None = None, progress: bool = True) -> FitResult:
+    """Fit prepared runs jointly (shared air mapping; per-run paths and camera refinements)."""
+    settings = settings or FitSettings()
+    if model not in MODELS:
+        raise InputError(f"unknown model {model!r}; choose one of {MODELS}")
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    t0 = _time.perf_counter()
+    init = [initial_states(r, tunnel, model) for r in runs]
+    pb, y0, _ = build_problem(runs, init, tunnel, model, settings)
+    timings["prepare"] = _time.perf_counter() - t0
+
+    _progress(progress, f"MAP over {pb.T} frames x {pb.n_cams} cameras, {pb.G} globals")
+    t1 = _time.perf_counter()
+    res = solve_map(pb, y0, settings.solver, settings.rtol, settings.atol, settings.max_steps)
+    total_steps = res.steps
+    if settings.estimate_noise:
+        for it in range(settings.noise_iterations):
+            sigma, q, qs = em_update(res.y, pb, laplace(res.y, pb).marg)
+            pb = eqx.tree_at(lambda p: (p.sigma, p.q, p.qs), pb,
+                             (jnp.asarray(sigma), jnp.asarray(q), jnp.asarray(qs)))
+            res = solve_map(pb, res.y, settings.solver, settings.rtol, settings.atol,
+                            settings.max_steps)
+            total_steps += res.steps
+            _progress(progress, f"noise EM {it + 1}: sigma {np.round(sigma, 2).tolist()} px")
+    timings["map"] = _time.perf_counter() - t1
+    if not res.ok:
+        notes.append("the MAP solver did not report convergence (result kept, check residuals)")
+    y = res.y
+    if not (np.all(np.isfinite(np.asarray(y["traj"]))) and np.isfinite(res.cost)):
+        raise EstimationError("the fit diverged (non-finite states); check the calibration and "
+                              "the detections")
+
+    t2 = _time.perf_counter()
+    lap = laplace(y, pb)
+    factor, mg = lap.factor, lap.marg
+    if not bool(factor.ok):
+        raise EstimationError("the posterior is singular (a degenerate camera geometry or "
+                              "calibration); no uncertainty can be given")
+    timings["laplace"] = _time.perf_counter() - t2
+
+    names = _global_names(pb)
+    glob = np.asarray(y["glob"])
+    P_glob = np.asarray(mg.P_glob)
+    sl = pb.slices
+    coef, g = (np.asarray(v) for v in physical_globals(y["glob"], pb))
+    theta_names: list[str] = []
+    theta_idx = np.zeros(0, int)
+    if "air" in sl:
+        theta_names, theta_idx = list(AIR_NAMES), np.arange(sl["air"].start, sl["air"].stop)
+    elif "g" in sl:
+        theta_names, theta_idx = ["g"], np.arange(sl["g"].start, sl["g"].stop)
+    gl_rows = []
+    for k, n in enumerate(theta_names):
+        i = theta_idx[k]
+        phys = _to_physical(pb, np.eye(len(theta_names))[k] * 0 + glob[theta_idx], theta_names)
+        sd_scale = float(pb.g_prior[1]) if n == "g" else float(pb.air_sd[k])
+        gl_rows.append({"name": n, "map": float(np.ravel(phys)[k]),
+                        "sd": float(np.sqrt(P_glob[i, i])) * sd_scale,
+                        "prior_mean": float(pb.g_prior[0]) if n == "g" else float(pb.air_mean[k]),
+                        "prior_sd": sd_scale})
+
+    mc: McmcResult | None = None
+    samples_phys: dict[str, np.ndarray] = {}
+    mix = None
+    if mcmc and len(theta_idx):
+        t3 = _time.perf_counter()
+        _progress(progress, f"emcee over {theta_names}")
+        inner = inner_model(pb, y, lap, theta_idx)
+        sd_w = np.sqrt(np.diag(P_glob)[theta_idx])
+        mc = run_emcee(inner, glob[theta_idx], sd_w, settings.walkers, settings.target_ess,
+                       settings.min_steps, settings.max_steps_mcmc, settings.max_seconds,
+                       settings.seed, progress)
+        timings["mcmc"] = _time.perf_counter() - t3
+        if not mc.converged:
+            notes.append(f"MCMC not converged: {mc.message} (tau {np.round(mc.tau, 1)}, "
+                         f"ESS {mc.ess:.0f})")
+        phys = np.atleast_2d(_to_physical(pb, mc.samples, theta_names))
+        if phys.shape[0] == 1 and mc.samples.shape[0] > 1:
+            phys = phys.T
+        for k, n in enumerate(theta_names):
+            s = phys[:, k]
+            samples_phys[n] = s
+            gl_rows[k].update({"median": float(np.median(s)), "q05": float(np.quantile(s, 0.05)),
+                               "q95": float(np.quantile(s, 0.95)),
+                               "q025": float(np.quantile(s, 0.025)),
+                               "q975": float(np.quantile(s, 0.975)),
+                               "mcmc_sd": float(np.std(s))})
+        t4 = _time.perf_counter()
+        rng = np.random.default_rng(settings.seed + 1)
+        n_s = min(settings.n_propagate, len(mc.samples))
+        pick = mc.samples[rng.choice(len(mc.samples), n_s, replace=False)]
+        trajs, globs = propagate(inner, pick, batch=max(settings.walkers, 2 * len(theta_idx) + 2
+                                                        ) // 2 * 1)
+        mix = (trajs, globs, inner.marg)
+        timings["propagate"] = _time.perf_counter() - t4
+    elif mcmc and not len(theta_idx):
+        notes.append(f"the {model} model has no physical globals to sample: Laplace intervals")
+
+    runs_out = _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names)
+    globals_df = pd.DataFrame(gl_rows)
+    qd = {"q_x": float(pb.q[0]), "q_y": float(pb.q[1]), "q_z": float(pb.q[2])}
+    if model == "drag":
+        qs = np.asarray(pb.qs)[np.asarray(pb.proc_w) > 0]
+        qd["q_log_vt"] = float(np.max(qs)) if len(qs) else float("nan")
+    timings["total"] = _time.perf_counter() - t0
+    return FitResult(runs_out, model, globals_df, samples_phys, mc, qd,
+                     {"steps": total_steps, "cost": res.cost, "ok": res.ok, "T_padded": pb.T,
+                      "G": pb.G, "coef": coef.tolist(), "g": float(g)}, timings, notes)
+
+
+def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit]:
+    traj = np.asarray(y["traj"])
+    P = np.asarray(mg.P)
+    cross = np.asarray(mg.cross)
+    P_glob = np.asarray(mg.P_glob)
+    sl = pb.slices
+    coef = np.asarray(physical_globals(y["glob"], pb)[0])
+    consts = np.asarray(pb.consts)
+    R, t, delta = (np.asarray(v) for v in camera_poses(y["glob"], pb))
+    e = np.asarray(whitened_reprojection(y["traj"], y["glob"], pb))
+    sigma = np.asarray(pb.sigma)
+    Lcam = np.asarray(pb.Lcam)
+    out = []
+    k = 0
+    for ri, run in enumerate(runs):
+        n = len(run.times)
+        rows = slice(k, k + n)
+        fan = np.asarray(pb.fan)[rows]
+        lap = laplace_table(run.times, traj[rows], P[rows], cross[rows], P_glob,
+                            sl.get("air"), np.asarray(pb.air_sd), fan, coef, consts, pb.model)
+        if mix is not None:
+            trajs, globs, marg = mix
+            if "air" in sl:
+                coefs = np.asarray(pb.air_mean)[None] + np.asarray(pb.air_sd)[None] * globs[
+                    :, sl["air"]]
+            else:
+                coefs = np.repeat(coef[None], len(globs), axis=0)
+            table = sample_table(run.times, trajs[:, rows], np.asarray(marg.P)[rows], fan, coefs,
+                                 consts, pb.model, seed=settings.seed + ri)
+        else:
+            table = lap
+        cams = {}
+        covs = {}
+        for c, cname in enumerate(run.cameras):
+            cam = run.calibration.cameras[cname]
+            cams[cname] = cam.with_pose(R[ri, c], t[ri, c])
+            gi = (ri * pb.n_cams + c) * 6
+            Lc = Lcam[ri, c]
+            covs[cname] = Lc @ P_glob[gi:gi + 6, gi:gi + 6] @ Lc.T
+        cal = Calibration(cams, covs, dict(run.calibration.intrinsics_sd),
+                          {n: {"refined_delta": delta[ri, c].tolist(),
+                               "sigma_px": float(sigma[ri, c])}
+                           for c, n in enumerate(run.cameras)})
+        res_rows = []
+        er = e[rows]
+        for c, cname in enumerate(run.cameras):
+            ok = run.mask[:, c]
+            ec = er[ok, c]
+            res_rows.append(pd.DataFrame({
+                "frame": run.frames[ok], "time": run.times[ok], "camera": cname,
+                "du": ec[:, 0] * sigma[ri, c], "dv": ec[:, 1] * sigma[ri, c],
+                "e": np.linalg.norm(ec, axis=1),
+                "outlier": np.linalg.norm(ec, axis=1) > float(pb.huber_k)}))
+        resid = pd.concat(res_rows, ignore_index=True) if res_rows else pd.DataFrame()
+        sd = np.sqrt(np.clip(np.diagonal(P[rows], axis1=1, axis2=2), 0, None))
+        rnotes = list(run.notes)
+        if pb.model != "drag":
+            rnotes.append(f"the {pb.model} model has no terminal velocity or air speed: "
+                          "v_T and air_speed columns are NaN by design")
+        out.append(RunFit(run.name, run.frames, run.times, table, lap, traj[rows], sd, cal,
+                          resid, {n: float(sigma[ri, c]) for c, n in enumerate(run.cameras)},
+                          rnotes))
+        k += n
+    return out
+
+
+def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel, fan_log: Any = None,
+        model: str = "drag", mcmc: bool = True, settings: FitSettings | None = None,
+        progress: bool = True, name: str = "run") -> FitResult:
+    """Fit one run: the 3D path, velocities, v_T(t) (drag model), refined cameras and the air
+    mapping, with Laplace and (``mcmc``) emcee uncertainty.
+
+    ``detections``: the pipeline's table (``camera, frame, time, u_raw, v_raw, ...``);
+    ``calibration``: cameras and pose covariances; ``tunnel``: geometry and the air-mapping
+    prior; ``fan_log``: FanLog, DataFrame ``time, fan``, CSV path or a constant setting (needed
+    by ``drag``). Raises InputError / EstimationError on input that cannot give a result.
+    """
+    settings = settings or FitSettings()
+    run = prepare_run(detections, calibration, tunnel, fan_log, model, name)
+    return fit_runs([run], tunnel, model, mcmc, settings, progress)
+
+
+def with_settings(settings: FitSettings | None, **kw) -> FitSettings:
+    """A copy of ``settings`` (or the defaults) with some fields changed."""
+    return replace(settings or FitSettings(), **kw)
