@@ -300,16 +300,16 @@ def _inset(hull: np.ndarray, delta: float) -> np.ndarray:
     p = hull.astype(float)
     if len(p) < 3:
         return p
-    x, y = p[:, 0], p[:, 1]
-    area2 = float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    nxt = np.concatenate([p[1:], p[:1]])
+    e = nxt - p                                           # edge i: p[i] -> p[i + 1]
+    area2 = float(np.sum(p[:, 0] * nxt[:, 1] - nxt[:, 0] * p[:, 1]))
     if abs(area2) < 1e-9:
         return p
-    e = np.roll(p, -1, axis=0) - p                       # edge i: p[i] -> p[i + 1]
-    length = np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-12)
-    n = np.c_[e[:, 1], -e[:, 0]] / length                 # a normal of each edge
+    length = np.maximum(np.sqrt(e[:, 0] ** 2 + e[:, 1] ** 2), 1e-12)[:, None]
+    n = np.stack([e[:, 1], -e[:, 0]], axis=1) / length    # a normal of each edge
     if area2 > 0:
         n = -n                                            # make it point inwards
-    n_prev = np.roll(n, 1, axis=0)                        # edge i - 1 ends at p[i]
+    n_prev = np.concatenate([n[-1:], n[:-1]])             # edge i - 1 ends at p[i]
     denom = 1.0 + np.sum(n * n_prev, axis=1, keepdims=True)
     shift = delta * (n + n_prev) / np.maximum(denom, 0.2)  # clamp at very sharp corners
     return p + shift

@@ -191,9 +191,11 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
     camera: the camera at render scale (its ``image_size`` is the video size).
     timing: exposure times of the frames; events: lights-off and hatch intervals.
     out_path: the mp4 to write (atomically). appearance: effect strengths (a preset's settings).
-    seed: fixes the sensor noise, LED phases, glow layout and lab clutter.
+    seed: the camera's seed: fixes its sensor noise. What belongs to the scene (LED flicker
+        phase, the body's glow layout and flame sway, the lab's clutter) follows the flight's own
+        ``seed`` (else ``seed``), so that all cameras see the same scene.
     progress: show a progress bar on stderr.
-    scene: a pre-built static view (else traced here).
+    scene: a pre-built static view (else traced here with the scene's seed).
 
     Returns
     -------
@@ -209,11 +211,10 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
 
     _validate(timing, events, camera)
     out_path = Path(out_path)
-    scene = scene or build_scene(tunnel, camera, seed=seed)
+    scene_seed = int(getattr(flight, "seed", seed))
+    scene = scene or build_scene(tunnel, camera, seed=scene_seed)
     shape = str(getattr(flight, "shape", "slab"))
-    # The body's surface details belong to the object, not the camera: same in every view.
-    body = BodyRenderer(camera, tunnel, scene, appearance, shape,
-                        int(getattr(flight, "seed", seed)))
+    body = BodyRenderer(camera, tunnel, scene, appearance, shape, scene_seed)
     # Each camera has its own sensor: its noise differs from the other cameras' for one seed.
     noise = NoiseBank(camera.image_size, appearance.noise_sigma, appearance.noise_chroma,
                       seed=seed + zlib.crc32(camera.name.encode()) % 10007)
@@ -221,7 +222,7 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
     t_first, t_last = float(f_times[0]), float(f_times[-1])
     embers = list(getattr(flight, "embers", []) or [])
     times = timing.times()
-    gains = led_gain(times, appearance, events.lights_off, seed, timing.fps)
+    gains = led_gain(times, appearance, events.lights_off, scene_seed, timing.fps)
     hatch = in_interval(times, events.hatch_open, timing.fps)
     n_sub = appearance.blur_samples
     offsets = appearance.exposure * ((np.arange(n_sub) + 0.5) / n_sub - 0.5)

@@ -719,8 +719,7 @@ def build_scene(tunnel: Tunnel, camera: Camera, *, seed: int = 0,
     window_face = np.full((h, w), -1, np.int8)
     reflectance = np.zeros((h, w), np.float32)
     hatch = np.zeros((h, w), bool)
-    hatch_amb = np.zeros((h, w, 3), np.float32)
-    hatch_led = np.zeros((h, w, 3), np.float32)
+    hatch_px: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (flat index, ambient, led)
     chunks = _row_chunks(camera, s.chunk)
     grid = _RayGrid(camera)
     for rows in tqdm(chunks, desc=f"scene {camera.name}", disable=not progress, leave=False):
@@ -741,19 +740,20 @@ def build_scene(tunnel: Tunnel, camera: Camera, *, seed: int = 0,
             g = tracer.section(d[idx])
             q = camera.centre + g["t_out"][:, None] * d[idx]
             la, ll = tracer.lab(q, d[idx], g["t_out"])
-            block_a = hatch_amb[rows].reshape(-1, 3)
-            block_l = hatch_led[rows].reshape(-1, 3)
-            block_a[idx], block_l[idx] = la, ll
-            hatch_amb[rows] = block_a.reshape(n_rows, w, 3)
-            hatch_led[rows] = block_l.reshape(n_rows, w, 3)
+            hatch_px.append((rows.start * w + idx, la, ll))
     amb8, led8 = _to_u8(ambient, s.psf_sigma), _to_u8(led, s.psf_sigma)
     if hatch.any():
         rr, cc = np.nonzero(hatch)
         box = (int(rr.min()), int(rr.max()) + 1, int(cc.min()), int(cc.max()) + 1)
         r0, r1, c0, c1 = box
         hm = hatch[r0:r1, c0:c1]
-        ha = _to_u8(np.where(hm[:, :, None], hatch_amb[r0:r1, c0:c1], ambient[r0:r1, c0:c1]), 0)
-        hl = _to_u8(np.where(hm[:, :, None], hatch_led[r0:r1, c0:c1], led[r0:r1, c0:c1]), 0)
+        flat = np.concatenate([f for f, _, _ in hatch_px])
+        pr, pc = flat // w - r0, flat % w - c0
+        ha_f = np.zeros((r1 - r0, c1 - c0, 3))
+        hl_f = np.zeros((r1 - r0, c1 - c0, 3))
+        ha_f[pr, pc] = np.concatenate([a for _, a, _ in hatch_px])
+        hl_f[pr, pc] = np.concatenate([b for _, _, b in hatch_px])
+        ha, hl = _to_u8(ha_f, 0), _to_u8(hl_f, 0)
     else:
         box = (0, 0, 0, 0)
         hm = np.zeros((0, 0), bool)

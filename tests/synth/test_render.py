@@ -352,6 +352,20 @@ def test_composite_conserves_area_and_blur_spreads_it():
         assert frame[:, :, 0].astype(float).sum() / 200.0 == pytest.approx(110.25, rel=0.02)
         cols = np.nonzero(frame[:, :, 0].max(axis=0) > 0)[0]
         assert cols.max() - cols.min() + 1 == pytest.approx(10.5 + 8 + 1, abs=1.5)
+    # Coverage is centred on the polygon: no half-pixel convention error.
+    errs = []
+    for _ in range(20):
+        c, ang = rng.uniform(20, 40, 2), rng.uniform(0, np.pi)
+        rot = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
+        rect = c + np.array([[-6.0, -3], [6, -3], [6, 3], [-6, 3]]) @ rot.T
+        frame = np.zeros((h, w, 3), np.uint8)
+        composite_layers(frame, [_Layer([(rect, np.array([250.0] * 3))], [], [])], mask, None,
+                         1.0, 4, 0.5)
+        a = frame[:, :, 0].astype(float)
+        yy, xx = np.mgrid[:h, :w]
+        errs.append([(a * xx).sum() / a.sum() - c[0], (a * yy).sum() / a.sum() - c[1]])
+    errs = np.array(errs)
+    assert np.abs(errs.mean(axis=0)).max() < 0.02 and np.abs(errs).max() < 0.15
     # Light outside the mask does not reach the image.
     frame = np.zeros((h, w, 3), np.uint8)
     half = np.zeros((h, w), bool)
