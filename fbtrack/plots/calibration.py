@@ -120,8 +120,8 @@ def plot_calibration(result: IntrinsicResult, path: str | Path,
         gu, gv = np.meshgrid(np.linspace(0, w - 1, 17), np.linspace(0, h - 1, 10))
         uv = np.stack([gu.ravel(), gv.ravel()], axis=1)
         crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-        und = cv2.undistortPoints(uv.reshape(-1, 1, 2), result.K, result.dist, None, result.K,
-                                  crit).reshape(-1, 2)
+        und = cv2.undistortPoints(uv.reshape(-1, 1, 2), result.K, result.dist, None, None,
+                                  result.K, crit).reshape(-1, 2)
         d = uv - und
         ax.quiver(und[:, 0], und[:, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy",
                   scale=1.0, width=0.003, color="tab:purple")

@@ -29,9 +29,11 @@ camera with ``cv2.undistortPoints`` iterated to convergence and cached), and is 
 the board plane. The pixel's footprint on the board follows from the analytic Jacobian of that
 mapping (inverse distortion Jacobian times the ray-plane homography's); the board's reflectance is
 then integrated *exactly* over an axis-aligned box of that footprint (the chequer is separable and
-its 1-D integral is a triangle wave), on ``supersample`` x ``supersample`` sub-pixels. This is
-anti-aliasing without blur bias: the box is centred on the sub-pixel, so edges and saddle points
-stay where the geometry puts them. Then: a lighting gradient across the board, lens vignetting,
+its 1-D integral is a triangle wave), on ``supersample`` x ``supersample`` (default 2 x 2)
+sub-pixels. This is area sampling without blur bias: each box is centred on its sub-pixel, so edges
+and saddle points stay where the geometry puts them; it agrees with a 12 x 12 supersampled exact
+ray trace to ~0.4 DN RMS (tests/synth/test_boards.py). Only the pixels in the
+sheet's bounding window are traced. Then: a lighting gradient across the board, lens vignetting,
 slight defocus (Gaussian), shot and read noise, 8-bit quantisation, BGR.
 """
 
@@ -193,6 +195,25 @@ def _background_image(rng: np.random.Generator, size: tuple[int, int], level: fl
 # ---------------------------------------------------------------------------------------------
 # Rendering
 # ---------------------------------------------------------------------------------------------
+def _board_window(camera: Camera, board: BoardSpec, R: np.ndarray, t: np.ndarray
+                  ) -> tuple[int, int, int, int]:
+    """Pixel window (u0, u1, v0, v1), end-exclusive, that holds the whole sheet: only these pixels
+    are traced (a 3-5x saving for a typical photo). The whole image when the sheet is partly behind
+    the camera or far outside the picture, where projecting its outline is not trustworthy."""
+    w, h = camera.image_size
+    outline = paper_outline(board, per_side=32) @ R.T + t
+    if np.any(outline[:, 2] <= 1e-3):
+        return 0, w, 0, h
+    uv, _ = cv2.projectPoints(outline, np.zeros(3), np.zeros(3), camera.K, camera.dist)
+    uv = uv.reshape(-1, 2)
+    if not np.all(np.isfinite(uv)) or np.any(np.abs(uv - [w / 2, h / 2]) > [w, h]):
+        return 0, w, 0, h
+    pad = 4  # px: the footprint half-width and the outline's sampling between points
+    u0, v0 = np.floor(uv.min(axis=0)).astype(int) - pad
+    u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + pad + 1
+    return max(u0, 0), min(u1, w), max(v0, 0), min(v1, h)
+
+
 def render_board_image(
     camera: Camera,
     board: BoardSpec,
@@ -220,7 +241,8 @@ def render_board_image(
     blur: defocus, Gaussian sigma in px (0 for none).
     background: None for a random smooth cluttered background, a float for a uniform grey level
         in [0, 1], or an image (H, W) or (H, W, 3) (uint8 or float in [0, 1]).
-    supersample: sub-pixels per side, each integrated exactly over its footprint.
+    supersample: sub-pixels per side, each integrated exactly over its own footprint (2 halves
+        the error of the box approximation where a small square's corner is seen obliquely).
     exposure: white paper under full light maps to ``255 * exposure * WHITE`` DN (random
         in [0.8, 1.05] if None).
     lighting: relative strength of the linear light gradient across the board.
@@ -264,9 +286,11 @@ def render_board_image(
     xg, yg = ray_grid(camera)
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
     n_sub = supersample * supersample
-    for r0 in range(0, h, _ROW_CHUNK):
-        x = xg[r0:r0 + _ROW_CHUNK]
-        y = yg[r0:r0 + _ROW_CHUNK]
+    u0, u1, v0, v1 = _board_window(camera, board, R, t)
+    for r0 in range(v0, v1, _ROW_CHUNK):
+        r_end = min(r0 + _ROW_CHUNK, v1)
+        x = xg[r0:r_end, u0:u1]
+        y = yg[r0:r_end, u0:u1]
         denom = nrm[0] * x + nrm[1] * y + nrm[2]  # n . d, d = (x, y, 1)
         with np.errstate(divide="ignore", invalid="ignore"):
             s = c_plane / denom
@@ -315,8 +339,8 @@ def render_board_image(
                 cov += paper
         acc *= np.float64(hit) / n_sub
         cov *= np.float64(hit) / n_sub
-        radiance[r0:r0 + _ROW_CHUNK] = acc
-        coverage[r0:r0 + _ROW_CHUNK] = cov
+        radiance[r0:r_end, u0:u1] = acc
+        coverage[r0:r_end, u0:u1] = cov
 
     # Lens vignetting (cos^4-like falloff, ~25 % at the corners).
     uu, vv = np.meshgrid(np.linspace(-1, 1, w, dtype=np.float32),
