@@ -8,8 +8,9 @@ Two steps, the first called by the detector on every frame's region of interest:
    - *flame*: yellow-orange (H 10-35, i.e. 20-70 deg), S >= 30, V >= 200 -- or V >= 243
      and S <= 60 whatever the hue, because a clipped flame core (R = G = B = 255) has S = 0
      (a saturated green or blue at full V is not a flame);
-   - *glow*: red-orange (H <= 15 or H >= 170), S >= 150, 60 <= V < 200 (char above the Draper
-     point, dull red to orange);
+   - *glow*: red-orange (H <= 15 or H >= 170), S >= 100, 30 <= V < 200 (char above the Draper
+     point, dull red to orange, dim at an exposure set for the lit tunnel), and a chroma above
+     the noise of the crop's border pixels;
    - *bright*: V >= 60; *luminous* = flame or glow.
 
 2. :func:`classify_phases` turns per-camera, per-frame feature rows into one phase per frame
@@ -58,7 +59,7 @@ PHASES = ("flaming", "glowing", "burnout")
 
 #: Keys of :func:`colour_features` (and feature columns :func:`classify_phases` reads).
 FEATURE_NAMES = ("flame_frac", "glow_frac", "mean_v", "max_v", "bright_area", "flame_area",
-                 "glow_area", "luminous_area", "n_pixels")
+                 "glow_area", "luminous_area", "red_excess", "n_pixels")
 
 
 @dataclass(frozen=True)
@@ -72,11 +73,22 @@ class PhaseParams:
     flame_v_min: least value of a flame pixel (200).
     clipped_v, clipped_s_max: a pixel with V >= clipped_v (243, 0.95 of full scale) and
         S <= clipped_s_max (60) is flame core whatever its hue (clipped pixels have S = 0).
-        White background (LED strips) would count too: pass a mask when the ROI has any.
+        Only clipped regions that are flame cores count: see ``core_contact``.
+    core_contact: least share (0.3) of a clipped region's outline (away from the crop border)
+        that must touch flame-coloured pixels for it to count as a flame core; a white wall or
+        LED strip behind the brand touches the flame along a small part only.
     glow_hue_max, glow_hue_wrap: red-orange glow hues are H <= glow_hue_max or H >= glow_hue_wrap
         (15 and 170).
-    glow_s_min: least saturation of a glow pixel (150).
-    glow_v_min, glow_v_max: value range of glow pixels (60 <= V < 200).
+    glow_s_min: least saturation of a glow pixel (100).
+    glow_v_min, glow_v_max: value range of glow pixels (30 <= V < 200).
+        physics.md proposes S >= 150 and V >= 60 as starting values to calibrate on labelled
+        frames; on the twin's labelled frames (seed 3, validated on other seeds) the dimming
+        char glows at S 100-165 and V 35-100 with the exposure fixed for the lit tunnel, and
+        S >= 100, V >= 30 catch it.
+    glow_chroma_min: least chroma (max - min of B, G, R; 12 levels) of a glow pixel. The limit
+        rises with the noise: a glow pixel's chroma must also exceed the median chroma of the
+        crop's border pixels (mostly background) by four robust sigmas, so sensor noise in dark
+        pixels (high S, low chroma) is not taken for a dim glow.
     bright_v: value from which a pixel counts as bright (60; below it is burnt out).
 
     Evidence per frame and camera (fractions of the crop, or of the mask)
@@ -87,7 +99,11 @@ class PhaseParams:
         pixels, mapped the same way (0.15, 0.40); the larger of the two evidences counts, the
         share only where there are at least ``min_area`` flame pixels. It does not depend on
         the ROI size.
-    glow_frac_lo, glow_frac_hi: same for the glow fraction (0.01, 0.05).
+    glow_frac_lo, glow_frac_hi: same for the glow fraction (0.003, 0.02): a few glowing
+        pixels in the ROI mean the brand still burns.
+    red_excess_lo, red_excess_hi: the ROI's redness (98th percentile of R - max(G, B)) above
+        its border's, mapped to glow evidence (4, 12 levels); the larger of the two
+        glow evidences counts. It sees a dim glow blended into the body at low resolution.
     flicker_lo_hz, flicker_hi_hz: flicker band (5-11 Hz).
     flicker_seconds: sliding window of the flicker spectrum (1.0 s).
     flicker_rel_lo, flicker_rel_hi: band RMS of the luminous area above the noise floor,
@@ -113,18 +129,22 @@ class PhaseParams:
     flame_v_min: float = 200.0
     clipped_v: float = 243.0
     clipped_s_max: float = 60.0
+    core_contact: float = 0.3
     glow_hue_max: float = 15.0
     glow_hue_wrap: float = 170.0
-    glow_s_min: float = 150.0
-    glow_v_min: float = 60.0
+    glow_s_min: float = 100.0
+    glow_v_min: float = 30.0
     glow_v_max: float = 200.0
+    glow_chroma_min: float = 12.0
     bright_v: float = 60.0
     flame_frac_lo: float = 0.02
     flame_frac_hi: float = 0.10
     flame_share_lo: float = 0.15
     flame_share_hi: float = 0.40
-    glow_frac_lo: float = 0.01
-    glow_frac_hi: float = 0.05
+    glow_frac_lo: float = 0.003
+    glow_frac_hi: float = 0.02
+    red_excess_lo: float = 4.0
+    red_excess_hi: float = 12.0
     flicker_lo_hz: float = 5.0
     flicker_hi_hz: float = 11.0
     flicker_seconds: float = 1.0
@@ -164,7 +184,7 @@ class PhaseParams:
         params = cls(**kwargs)
         pairs = (("flame_hue_min", "flame_hue_max"), ("glow_v_min", "glow_v_max"),
                  ("flame_frac_lo", "flame_frac_hi"), ("glow_frac_lo", "glow_frac_hi"),
-                 ("flame_share_lo", "flame_share_hi"),
+                 ("flame_share_lo", "flame_share_hi"), ("red_excess_lo", "red_excess_hi"),
                  ("flicker_lo_hz", "flicker_hi_hz"), ("flicker_rel_lo", "flicker_rel_hi"),
                  ("exit", "enter"))
         for lo, hi in pairs:
@@ -196,8 +216,10 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
     ``flame_frac``, ``glow_frac``: fractions (0-1) of the considered pixels that are flame- /
     glow-coloured; ``mean_v``, ``max_v``: value (0-255) statistics; ``bright_area``,
     ``flame_area``, ``glow_area``, ``luminous_area``: pixel counts (V >= ``bright_v``, flame,
-    glow, flame or glow); ``n_pixels``: pixels considered. With no pixels the fractions and
-    value statistics are NaN.
+    glow, flame or glow); ``red_excess``: 98th percentile of R - max(G, B) of the considered
+    pixels minus the same, robustly estimated, over the crop's border (grey levels; sensor
+    noise cancels); ``n_pixels``: pixels
+    considered. With no pixels the fractions and value statistics are NaN.
     """
     import cv2
 
@@ -209,18 +231,41 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
         return _empty_features()
     hsv = cv2.cvtColor(np.ascontiguousarray(crop), cv2.COLOR_BGR2HSV)
     h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
-    if mask is not None:
-        m = np.asarray(mask, bool)
-        if m.shape != crop.shape[:2]:
-            raise ValueError(f"mask shape {m.shape} does not match the crop {crop.shape[:2]}")
-        h, s, v = h[m], s[m], v[m]
-    n = int(v.size)
+    m = np.ones(crop.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    if m.shape != crop.shape[:2]:
+        raise ValueError(f"mask shape {m.shape} does not match the crop {crop.shape[:2]}")
+    n = int(np.count_nonzero(m))
     if n == 0:
         return _empty_features()
-    flame = (((h >= p.flame_hue_min) & (h <= p.flame_hue_max) & (s >= p.flame_s_min)
-              & (v >= p.flame_v_min)) | ((v >= p.clipped_v) & (s <= p.clipped_s_max)))
+    hue_flame = ((h >= p.flame_hue_min) & (h <= p.flame_hue_max) & (s >= p.flame_s_min)
+                 & (v >= p.flame_v_min))
+    clipped = (v >= p.clipped_v) & (s <= p.clipped_s_max)
+    flame = hue_flame | _flame_cores(clipped, hue_flame, p.core_contact)
+    # Chroma (max - min of B, G, R) of a dim glow is small, and sensor noise in dark pixels has
+    # a large saturation but a small chroma: the glow must stand out of the noise chroma of the
+    # crop's border (mostly background), not only pass fixed S and V limits.
+    chroma = v.astype(np.int32) * s.astype(np.int32) // 255
     glow = (((h <= p.glow_hue_max) | (h >= p.glow_hue_wrap)) & (s >= p.glow_s_min)
-            & (v >= p.glow_v_min) & (v < p.glow_v_max)) & ~flame
+            & (v >= p.glow_v_min) & (v < p.glow_v_max)
+            & (chroma >= _noise_chroma(chroma, p.glow_chroma_min))) & ~flame
+    flame &= m
+    glow &= m
+    # Redness of the brightest-red pixels above the background's: a region statistic that sees
+    # a dim, sub-pixel glow (blended with the dark body at low resolution) that no single pixel
+    # passes the glow rule for.
+    b, g, r = (crop[..., i].astype(np.int16) for i in range(3))
+    redness = r - np.maximum(g, b)
+    red_top = float(np.percentile(redness[m], 98))
+    if min(redness.shape) >= 5:
+        ring = np.concatenate([redness[0], redness[-1], redness[1:-1, 0], redness[1:-1, -1]])
+        # The border's own 98th percentile, from its median and robust sigma (a Gaussian's
+        # p98 is 2.05 sigma up), so that noise cancels and a few glowing border pixels do not
+        # raise it.
+        med = float(np.median(ring))
+        red_bg = med + 2.05 * 1.4826 * float(np.median(np.abs(ring - med)))
+    else:
+        red_bg = 0.0
+    v = v[m]
     n_flame = int(np.count_nonzero(flame))
     n_glow = int(np.count_nonzero(glow))
     return {
@@ -232,15 +277,60 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
         "flame_area": float(n_flame),
         "glow_area": float(n_glow),
         "luminous_area": float(n_flame + n_glow),
+        "red_excess": red_top - red_bg,
         "n_pixels": float(n),
     }
+
+
+def _noise_chroma(chroma: np.ndarray, floor: float) -> float:
+    """Least chroma of a glow pixel: ``floor``, or the border pixels' median chroma plus four
+    robust sigmas where noise is stronger (a few glowing pixels on the border do not move it)."""
+    if min(chroma.shape) < 5:
+        return floor
+    ring = np.concatenate([chroma[0], chroma[-1], chroma[1:-1, 0], chroma[1:-1, -1]])
+    med = float(np.median(ring))
+    mad = float(np.median(np.abs(ring - med)))
+    return max(floor, med + 4.0 * 1.4826 * mad)
+
+
+def _flame_cores(clipped: np.ndarray, hue_flame: np.ndarray, contact: float) -> np.ndarray:
+    """The clipped (white) regions that are flame cores: those whose outline, away from the crop
+    border, lies against flame-coloured pixels for at least ``contact`` of its length, and
+    which run along the crop border for no longer than inside it. A clipped region inside a
+    flame envelope passes; a white wall or LED strip behind the brand does not (it runs out of
+    the crop and only part of its outline touches the flame), nor does one with no flame
+    colour around it at all.
+    """
+    import cv2
+
+    if not clipped.any():
+        return clipped
+    n, labels = cv2.connectedComponents(clipped.astype(np.uint8), connectivity=8)
+    kernel = np.ones((3, 3), np.uint8)
+    inner = clipped & ~cv2.erode(clipped.astype(np.uint8), kernel,
+                                 borderType=cv2.BORDER_REPLICATE).astype(bool)
+    border = np.zeros_like(clipped)
+    border[[0, -1], :] = True
+    border[:, [0, -1]] = True
+    outline = inner & ~border
+    near_flame = cv2.dilate(hue_flame.astype(np.uint8), kernel).astype(bool)
+    total = np.bincount(labels[outline], minlength=n)
+    touching = np.bincount(labels[outline & near_flame], minlength=n)
+    on_border = np.bincount(labels[clipped & border], minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # Mostly against flame colour, and mostly inside the crop: a wall runs out of it.
+        keep = (touching / total >= contact) & (on_border <= total)
+    # A region that fills the crop to its border everywhere: a core if flame colour is present.
+    keep |= (total == 0) & bool(hue_flame.any())
+    keep[0] = False
+    return keep[labels]
 
 
 def _empty_features() -> dict[str, float]:
     nan = float("nan")
     return {"flame_frac": nan, "glow_frac": nan, "mean_v": nan, "max_v": nan,
             "bright_area": 0.0, "flame_area": 0.0, "glow_area": 0.0, "luminous_area": 0.0,
-            "n_pixels": 0.0}
+            "red_excess": nan, "n_pixels": 0.0}
 
 
 # --------------------------------------------------------------------------------------------
@@ -339,7 +429,11 @@ def _camera_evidence(df: pd.DataFrame, fps: float, p: PhaseParams) -> pd.DataFra
                             0.0)
         colour_f = np.fmax(colour_f, share_ev)
     colour_f = np.where(have, colour_f, np.nan)
-    colour_g = np.where(have, _ramp(df["glow_frac"], p.glow_frac_lo, p.glow_frac_hi), np.nan)
+    colour_g = _ramp(df["glow_frac"], p.glow_frac_lo, p.glow_frac_hi)
+    if "red_excess" in df:
+        red = np.nan_to_num(df["red_excess"].to_numpy(float), nan=0.0)
+        colour_g = np.fmax(colour_g, _ramp(red, p.red_excess_lo, p.red_excess_hi))
+    colour_g = np.where(have, colour_g, np.nan)
     if "luminous_area" in df:
         area = df["luminous_area"].to_numpy(float)
     else:

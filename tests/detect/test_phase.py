@@ -39,7 +39,7 @@ def test_colour_features_counts_pixel_classes() -> None:
     crop[0:2, :] = hsv_pixel(22, 200, 250)     # 40 flame (yellow-orange, 44 deg)
     crop[2, :10] = (255, 255, 255)             # 10 clipped core: S = 0 but flame
     crop[3:5, :] = hsv_pixel(5, 230, 150)      # 40 glow (red-orange, mid V)
-    crop[5, :5] = hsv_pixel(5, 230, 40)        # 5 too dark to glow
+    crop[5, :5] = hsv_pixel(5, 230, 25)        # 5 too dark to glow
     crop[6, :5] = hsv_pixel(60, 230, 250)      # 5 green: neither
     f = colour_features(crop)
     assert set(f) == set(FEATURE_NAMES)
@@ -72,6 +72,36 @@ def test_hue_boundaries_follow_params() -> None:
     assert f["flame_area"] == 1 and f["glow_area"] == 1
     f = colour_features(crop, params=PhaseParams(flame_hue_min=5.0))
     assert f["flame_area"] == 2
+
+
+def test_white_wall_is_not_flame_but_a_flame_core_is() -> None:
+    """Clipped white counts as flame only inside a flame envelope, not as a wall behind it."""
+    crop = np.full((40, 40, 3), 60, np.uint8)
+    crop[:, 30:] = 252                                    # a white wall / LED strip at the side
+    flame = np.zeros((40, 40), np.uint8)
+    cv2.circle(flame, (15, 20), 8, 1, -1)
+    crop[flame.astype(bool)] = hsv_pixel(20, 200, 240)    # yellow-orange envelope
+    core = np.zeros((40, 40), np.uint8)
+    cv2.circle(core, (15, 20), 4, 1, -1)
+    crop[core.astype(bool)] = 255                         # clipped core
+    f = colour_features(crop)
+    assert f["flame_area"] == np.count_nonzero(flame)     # envelope + core, not the wall
+    # The wall touching the flame still is not a core: most of its outline faces grey.
+    crop[:, 22:30] = 252
+    g = colour_features(crop)
+    assert g["flame_area"] < np.count_nonzero(flame)
+
+
+def test_dark_noise_is_not_glow_but_a_dim_glow_is() -> None:
+    rng = np.random.default_rng(0)
+    noise = np.clip(rng.normal(35, 7, (40, 40, 3)), 0, 255).astype(np.uint8)
+    f = colour_features(noise)
+    assert f["glow_frac"] < 0.003 and abs(f["red_excess"]) < 4.0
+    dim = noise.copy()
+    patch = (slice(16, 22), slice(16, 24))
+    dim[patch] = np.clip(dim[patch].astype(int) + np.array([-8, -8, 30]), 0, 255)
+    g = colour_features(dim)
+    assert g["red_excess"] > 12.0
 
 
 # ------------------------------------------------------------------------------ flicker
@@ -185,7 +215,9 @@ def render_crop(rng: np.random.Generator, phase: str, flame: float, glow_v: floa
     body = np.zeros((size, size), np.uint8)
     cv2.ellipse(body, (c, c + 2), (9, 5), angle, 0, 360, 1, -1)
     body = body.astype(bool)
-    crop[body] = (28, 32, 45)
+    # Char: brownish while burning; burnt out it is dark grey (neutral: a brown body this dark
+    # would pass for dim glow, as a dim glow is what it looks like pixel by pixel).
+    crop[body] = (31, 32, 35) if phase == "burnout" else (28, 32, 45)
     if phase in ("glowing", "flaming") and glow_v > 0:
         # Red-orange char patches, dimming; a few hot specks (clipped) now and then.
         patches = body & (rng.random((size, size)) < rng.uniform(0.3, 0.5))
