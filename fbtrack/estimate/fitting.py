@@ -178,7 +178,6 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
                               "calibration); no uncertainty can be given")
     timings["laplace"] = _time.perf_counter() - t2
 
-    names = _global_names(pb)
     glob = np.asarray(y["glob"])
     P_glob = np.asarray(mg.P_glob)
     sl = pb.slices
@@ -190,11 +189,11 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
     elif "g" in sl:
         theta_names, theta_idx = ["g"], np.arange(sl["g"].start, sl["g"].stop)
     gl_rows = []
+    phys_map = np.ravel(_to_physical(pb, glob[theta_idx], theta_names))
     for k, n in enumerate(theta_names):
         i = theta_idx[k]
-        phys = _to_physical(pb, np.eye(len(theta_names))[k] * 0 + glob[theta_idx], theta_names)
         sd_scale = float(pb.g_prior[1]) if n == "g" else float(pb.air_sd[k])
-        gl_rows.append({"name": n, "map": float(np.ravel(phys)[k]),
+        gl_rows.append({"name": n, "map": float(phys_map[k]),
                         "sd": float(np.sqrt(P_glob[i, i])) * sd_scale,
                         "prior_mean": float(pb.g_prior[0]) if n == "g" else float(pb.air_mean[k]),
                         "prior_sd": sd_scale})
@@ -214,9 +213,8 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
         if not mc.converged:
             notes.append(f"MCMC not converged: {mc.message} (tau {np.round(mc.tau, 1)}, "
                          f"ESS {mc.ess:.0f})")
-        phys = np.atleast_2d(_to_physical(pb, mc.samples, theta_names))
-        if phys.shape[0] == 1 and mc.samples.shape[0] > 1:
-            phys = phys.T
+        phys = np.asarray(_to_physical(pb, mc.samples, theta_names)).reshape(
+            len(mc.samples), len(theta_names))
         for k, n in enumerate(theta_names):
             s = phys[:, k]
             samples_phys[n] = s
@@ -229,8 +227,8 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
         rng = np.random.default_rng(settings.seed + 1)
         n_s = min(settings.n_propagate, len(mc.samples))
         pick = mc.samples[rng.choice(len(mc.samples), n_s, replace=False)]
-        trajs, globs = propagate(inner, pick, batch=max(settings.walkers, 2 * len(theta_idx) + 2
-                                                        ) // 2 * 1)
+        batch = mc.chain.shape[1] // 2  # the walker half-batch emcee used: no recompilation
+        trajs, globs = propagate(inner, pick, batch=batch)
         mix = (trajs, globs, inner.marg)
         timings["propagate"] = _time.perf_counter() - t4
     elif mcmc and not len(theta_idx):

@@ -1,15 +1,14 @@
 """emcee over the weakly identified physical globals with the path (and cameras) marginalised.
 
-Sampled: the air-mapping coefficients (``drag``) or g (``ballistic``), in prior-whitened units.
-For each proposal theta the rest of the unknowns (path, v_T(t), camera refinements) are moved to
-their conditional mode by one Gauss-Newton step from the MAP with the Jacobian frozen at the MAP
-(one block-arrow factorisation shared by every walker and step), and the log posterior is the
-Laplace approximation ``-cost(x*(theta), theta) - 1/2 log det H`` with ``log det H`` frozen too
-(it changes little over the posterior of theta; the data term carries the shape). Walkers are evaluated together (``vectorize=True`` with ``jax.vmap``).
-Diagnostics: acceptance fraction, integrated autocorrelation time (per parameter, from the
-walker-averaged autocorrelation), effective sample size, and ``converged`` = chain length at
-least 50 tau and ESS >= the target.
-"""
+Sampled: the air-mapping coefficients (``drag``) or g (``ballistic``), in prior-whitened units. For
+each proposal theta the rest of the unknowns (path, v_T(t), camera refinements) are moved to their
+conditional mode by one Gauss-Newton step from the MAP with the Jacobian frozen at the MAP (one
+block-arrow factorisation shared by every walker and step), and the log posterior is the Laplace
+approximation ``-cost(x*(theta), theta) - 1/2 log det H`` with ``log det H`` frozen too (it changes
+little over the posterior of theta; the data term carries the shape). Walkers are evaluated
+together (``vectorize=True`` with ``jax.vmap``). Diagnostics: acceptance fraction, integrated
+autocorrelation time (per parameter, from the walker-averaged autocorrelation), effective sample
+size, and ``converged`` = chain length at least 50 tau and ESS >= the target."""
 
 from __future__ import annotations
 

@@ -1,14 +1,13 @@
 """Noise scales by expectation-maximisation on the Gauss-Newton (Laplace) posterior.
 
 For a residual group whose whitening scale is ``sqrt(theta)`` (pixel variance of a camera, the
-white-noise acceleration density of an axis, the random-walk density of log v_T), the EM update
-is ``theta_new = theta_old * mean(E[r^2])`` with ``E[r^2] = r_MAP^2 + (J P J^T)_ii`` (r the
-currently whitened residuals, J their Jacobian in the states involved, P the posterior
-covariance of those states, jointly with the globals). EM moves slowly where components trade
-off (the log v_T random walk against the vertical model error), so by default the log v_T density
-keeps its setting and only the pixel sigmas and acceleration densities are updated. Gross outliers (beyond twice the Huber threshold) are left out of
-the pixel update.
-"""
+white-noise acceleration density of an axis, the random-walk density of log v_T), the EM update is
+``theta_new = theta_old * mean(E[r^2])`` with ``E[r^2] = r_MAP^2 + (J P J^T)_ii`` (r the currently
+whitened residuals, J their Jacobian in the states involved, P the posterior covariance of those
+states, jointly with the globals). EM moves slowly where components trade off (the log v_T random
+walk against the vertical model error), so by default the log v_T density keeps its setting and
+only the pixel sigmas and acceleration densities are updated. Gross outliers (beyond twice the
+Huber threshold) are left out of the pixel update."""
 
 from __future__ import annotations
 
@@ -16,9 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fbtrack.estimate.camera_jax import pixels_from_camera_frame
 from fbtrack.estimate.dynamics import process_residual
 from fbtrack.estimate.laplace import Marginals
-from fbtrack.estimate.camera_jax import pixels_from_camera_frame
 from fbtrack.estimate.model import (
     Problem,
     camera_poses,

@@ -20,7 +20,8 @@ from fbtrack.estimate.dynamics import G0, lagged_fan
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import AirMapping, Tunnel
 
-__all__ = ["SimFlight", "simulate_flight", "detections_from_flight", "perturb_cameras"]
+__all__ = ["SimFlight", "simulate_flight", "detections_from_flight", "perturb_cameras", "draw_air",
+           "calibration_with_errors", "pose_covariance"]
 
 
 @dataclass
@@ -192,3 +193,54 @@ def perturb_cameras(cameras: dict[str, Camera], rotation_deg: float, translation
         direction /= np.linalg.norm(direction)
         out[name] = cam.perturbed(np.deg2rad(rotation_deg) * axis, translation_m * direction)
     return out
+
+
+def draw_air(air: AirMapping, seed: int) -> AirMapping:
+    """A 'true' air mapping drawn from the prior stated by ``air`` (means and sds)."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(seed + 15485863)
+    z = rng.standard_normal(4)
+    return replace(air, fan_gain=air.fan_gain + air.fan_gain_sd * z[0],
+                   fan_offset=air.fan_offset + air.fan_offset_sd * z[1],
+                   core_factor=air.core_factor + air.core_factor_sd * z[2],
+                   core_slope=air.core_slope + air.core_slope_sd * z[3])
+
+
+def calibration_with_errors(cameras: dict[str, Camera], rotation_sd: float,
+                            translation_sd: float, seed: int):
+    """A :class:`~fbtrack.io.calibration.Calibration` whose poses err from the true ``cameras``
+    by draws from the covariance it states (``rotation_sd`` rad, ``translation_sd`` m per axis,
+    in the estimator's convention ``R = Exp(d_omega) R0``, ``t = t0 + d_t``)."""
+    from fbtrack.geometry.rotation import rodrigues
+    from fbtrack.io.calibration import Calibration
+
+    rng = np.random.default_rng(seed + 32452843)
+    cams, covs = {}, {}
+    cov = np.diag([rotation_sd ** 2] * 3 + [translation_sd ** 2] * 3)
+    for name, cam in cameras.items():
+        w = rng.normal(0, rotation_sd, 3)
+        dt = rng.normal(0, translation_sd, 3)
+        # The calibration reports R0 with truth = Exp(w) R0, t_true = t0 + dt.
+        R0 = rodrigues(-w) @ cam.R_cam_tunnel
+        cams[name] = cam.with_pose(R0, cam.t_cam_tunnel - dt)
+        covs[name] = cov.copy()
+    return Calibration(cams, covs)
+
+
+def pose_covariance(camera: Camera, rotation_sd: float, centre_sd: float) -> np.ndarray:
+    """Covariance (6, 6) of the estimator's pose refinement (d_omega rad, d_t m) for independent
+    errors of a camera's rotation (``rotation_sd`` rad per axis, camera frame) and of its centre
+    (``centre_sd`` m per axis, tunnel frame): ``d_t = [R c]_x d_omega - R d_c``."""
+    from fbtrack.estimate.camera_jax import hat
+
+    R = camera.R_cam_tunnel
+    a = np.asarray(hat(np.asarray(R @ camera.centre)))
+    Sw = np.eye(3) * rotation_sd ** 2
+    Sc = np.eye(3) * centre_sd ** 2
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = Sw
+    cov[3:, :3] = a @ Sw
+    cov[:3, 3:] = (a @ Sw).T
+    cov[3:, 3:] = a @ Sw @ a.T + R @ Sc @ R.T
+    return 0.5 * (cov + cov.T)
