@@ -82,7 +82,7 @@ class SceneSettings:
     screen_pitch: float = 0.012         # m, hole pitch of the perforated screen
     screen_hole: float = 0.0045         # m, hole radius
     psf_sigma: float = 0.6              # px, optical blur of the background
-    chunk: int = 1 << 18                # rays traced per batch (bounds memory at full res)
+    chunk: int = 1 << 17                # rays traced per batch (bounds memory at full res)
 
 
 @dataclass(frozen=True)
@@ -690,14 +690,9 @@ def aperture_mask(tunnel: Tunnel, camera: Camera, settings: SceneSettings | None
     return out
 
 
-def _to_u8(rgb: np.ndarray, sigma: float) -> np.ndarray:
-    """RGB light (H, W, 3) in units of 255 -> blurred 8-bit BGR."""
-    import cv2
-
-    img = (rgb[:, :, ::-1] * 255.0).astype(np.float32)
-    if sigma > 0:
-        img = cv2.GaussianBlur(img, (0, 0), sigma)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+def _to_u8(rgb: np.ndarray) -> np.ndarray:
+    """RGB light (..., 3) in units of 255 -> 8-bit BGR (saturating, as the sensor does)."""
+    return np.clip(np.rint(rgb[..., ::-1] * 255.0), 0, 255).astype(np.uint8)
 
 
 def build_scene(tunnel: Tunnel, camera: Camera, *, seed: int = 0,
@@ -712,8 +707,11 @@ def build_scene(tunnel: Tunnel, camera: Camera, *, seed: int = 0,
     s = settings or SceneSettings()
     tracer = _Tracer(tunnel, camera, s, seed)
     w, h = camera.image_size
-    ambient = np.zeros((h, w, 3), np.float32)
-    led = np.zeros((h, w, 3), np.float32)
+    # Ambient light in 8 bits from the start (memory at full resolution); the LED light keeps
+    # its range above white (float16) until the optical blur, so that thin, very bright strips
+    # stay saturated after it, as behind a real lens.
+    ambient = np.zeros((h, w, 3), np.uint8)
+    led = np.zeros((h, w, 3), np.float16)
     surface = np.zeros((h, w), np.uint8)
     aperture = np.zeros((h, w), bool)
     window_face = np.full((h, w), -1, np.int8)
@@ -726,8 +724,8 @@ def build_scene(tunnel: Tunnel, camera: Camera, *, seed: int = 0,
         d = grid.rays(rows)
         r = tracer.shade(d)
         n_rows = rows.stop - rows.start
-        ambient[rows] = r["ambient"].reshape(n_rows, w, 3)
-        led[rows] = r["led"].reshape(n_rows, w, 3)
+        ambient[rows] = _to_u8(r["ambient"]).reshape(n_rows, w, 3)
+        led[rows] = np.minimum(r["led"][:, ::-1] * 255.0, 6.0e4).reshape(n_rows, w, 3)
         surface[rows] = r["label"].reshape(n_rows, w)
         aperture[rows] = r["aperture"].reshape(n_rows, w)
         window_face[rows] = r["win_face"].reshape(n_rows, w)
@@ -741,7 +739,15 @@ def build_scene(tunnel: Tunnel, camera: Camera, *, seed: int = 0,
             q = camera.centre + g["t_out"][:, None] * d[idx]
             la, ll = tracer.lab(q, d[idx], g["t_out"])
             hatch_px.append((rows.start * w + idx, la, ll))
-    amb8, led8 = _to_u8(ambient, s.psf_sigma), _to_u8(led, s.psf_sigma)
+    led32 = led.astype(np.float32)
+    del led
+    if s.psf_sigma > 0:
+        import cv2
+
+        ambient = cv2.GaussianBlur(ambient, (0, 0), s.psf_sigma)
+        led32 = cv2.GaussianBlur(led32, (0, 0), s.psf_sigma)
+    led = np.clip(np.rint(led32), 0, 255).astype(np.uint8)
+    del led32
     if hatch.any():
         rr, cc = np.nonzero(hatch)
         box = (int(rr.min()), int(rr.max()) + 1, int(cc.min()), int(cc.max()) + 1)
@@ -753,11 +759,11 @@ def build_scene(tunnel: Tunnel, camera: Camera, *, seed: int = 0,
         hl_f = np.zeros((r1 - r0, c1 - c0, 3))
         ha_f[pr, pc] = np.concatenate([a for _, a, _ in hatch_px])
         hl_f[pr, pc] = np.concatenate([b for _, _, b in hatch_px])
-        ha, hl = _to_u8(ha_f, 0), _to_u8(hl_f, 0)
+        ha, hl = _to_u8(ha_f), _to_u8(hl_f)
     else:
         box = (0, 0, 0, 0)
         hm = np.zeros((0, 0), bool)
         ha = hl = np.zeros((0, 0, 3), np.uint8)
-    return CameraScene(camera=camera, ambient=amb8, led=led8, aperture=aperture, surface=surface,
+    return CameraScene(camera=camera, ambient=ambient, led=led, aperture=aperture, surface=surface,
                        window_face=window_face, reflectance=reflectance, hatch_box=box,
                        hatch_mask=hm, hatch_ambient=ha, hatch_led=hl, settings=s)

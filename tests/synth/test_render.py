@@ -180,23 +180,29 @@ def test_truth_centre_is_opencv_projection_inside_the_blob_and_box(run, name):
             & (vis.v >= vis.ymin) & (vis.v <= vis.ymax)).all()
     full = vis[vis["visible_fraction"] > 0.999]
     assert len(full) > 5
+    n_region = 0
     for k, row in full.iterrows():
         d = _diff(cam, k)
         c, r = int(round(row.u)), int(round(row.v))
         # The body (dark char, glowing or flaming) differs from the background at its centre.
         assert d[r - 1:r + 2, c - 1:c + 2].mean() > 8, (name, k)
-        if row.phase == "burnout":
+        contrast = d[r - 1:r + 2, c - 1:c + 2].mean()
+        if row.phase == "burnout" and contrast > 20:
             # Without flame or glow, what changed (by half the centre's change, isolated noise
             # pixels removed) lies in the box (plus blur and coding ringing), and fills it.
-            thr = max(6.0, 0.5 * d[r - 1:r + 2, c - 1:c + 2].mean())
+            # (Coding error on textured background reaches ~7: hence contrast > 20.)
+            thr = 0.5 * contrast
             changed = cv2.medianBlur(np.clip(d, 0, 255).astype(np.uint8), 3) > thr
-            x0, x1 = int(np.floor(row.xmin)) - 2, int(np.ceil(row.xmax)) + 3
-            y0, y1 = int(np.floor(row.ymin)) - 2, int(np.ceil(row.ymax)) + 3
+            # Margin: motion blur (< 1 px here), 4:2:0 chroma (2 px) and coding ringing.
+            x0, x1 = int(np.floor(row.xmin)) - 3, int(np.ceil(row.xmax)) + 4
+            y0, y1 = int(np.floor(row.ymin)) - 3, int(np.ceil(row.ymax)) + 4
             near = changed[max(0, y0 - 15):y1 + 15, max(0, x0 - 15):x1 + 15].sum()
             in_box = changed[max(0, y0):y1, max(0, x0):x1].sum()
             assert in_box >= 0.97 * near
             area = (row.xmax - row.xmin) * (row.ymax - row.ymin)
             assert in_box >= 0.3 * area
+            n_region += 1
+    assert n_region >= 2
 
 
 def test_occluded_body_is_not_drawn(run):
