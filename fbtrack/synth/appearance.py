@@ -20,7 +20,7 @@ Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -703,8 +703,3 @@ def composite_embers(frame: np.ndarray, layers: list[_Layer], mask: np.ndarray, 
     roi = frame[y0:y1, x0:x1].astype(np.float32)
     roi += e * mask[y0:y1, x0:x1, None]
     frame[y0:y1, x0:x1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
-
-
-def with_overrides(settings: AppearanceSettings, **changes: object) -> AppearanceSettings:
-    """A copy of ``settings`` with some fields changed (validated)."""
-    return replace(settings, **changes)

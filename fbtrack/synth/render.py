@@ -120,7 +120,7 @@ def ghost_pixels(tunnel: Tunnel, camera: Camera, scene: CameraScene, points: np.
 
 
 def _validate(timing: CameraTiming, events: SceneEvents, camera: Camera) -> None:
-    if timing.n_frames < 0 or not np.isfinite(timing.start_time):
+    if timing.n_frames < 1 or not np.isfinite(timing.start_time):
         raise InputError(f"camera {camera.name}: bad timing {timing!r}")
     if timing.fps <= 0:
         raise InputError(f"camera {camera.name}: fps must be > 0, got {timing.fps!r}")

@@ -159,6 +159,9 @@ class VideoWriter:
         """Flush the encoder, close the file and move it onto :attr:`path`. Returns the path."""
         if self._closed:
             return self.path
+        if self.frames_written == 0:
+            self.abort()
+            raise RuntimeError(f"{self.path}: no frames were written; a video needs at least one")
         try:
             for packet in self._stream.encode(None):
                 self._container.mux(packet)

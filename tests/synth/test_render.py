@@ -439,6 +439,10 @@ def test_bad_settings_raise_input_error(tunnel, rig, tmp_path):
         appearance_for_preset("blinding")
     with pytest.raises(InputError, match="noise_sigma"):
         AppearanceSettings(noise_sigma=-1.0)
+    with pytest.raises(InputError, match="bad timing"):
+        render_camera(FakeFlight(), tunnel, rig["front"], CameraTiming(-1.0, 0), EVENTS,
+                      tmp_path / "b.mp4", appearance_for_preset("easy"), progress=False)
+    assert not list(tmp_path.iterdir())
     with pytest.raises(InputError, match="lights_off"):
         render_camera(FakeFlight(), tunnel, rig["front"], CameraTiming(-1.0, 3),
                       SceneEvents((-0.2, -0.5), (-0.1, 0.0)), tmp_path / "a.mp4",
