@@ -175,6 +175,17 @@ def _suggest_pattern(gray: np.ndarray, pattern: tuple[int, int]) -> tuple[int, i
     return None
 
 
+def _wrong_pattern_message(pattern: tuple[int, int], hint: tuple[int, int] | None,
+                           which: str) -> str:
+    tip = (f"the first image shows a {hint[0]}x{hint[1]} board: use --board {hint[0]}x"
+           f"{hint[1]} (or calibration.board columns = {hint[0] + 1}, rows = {hint[1] + 1})"
+           if hint is not None else
+           "check the board size: --board counts INNER corners (10 x 7 squares -> 9x6)")
+    any_of = "any of the first 3" if which == "first 3" else f"any of the {which}"
+    return (f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found in {any_of} "
+            f"images; {tip}")
+
+
 # ---------------------------------------------------------------------------------------------
 # Results
 # ---------------------------------------------------------------------------------------------
@@ -444,15 +455,16 @@ def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int
         corners = find_board(gray, pattern, refine=refine)
         views.append(BoardView(p, corners, reason=None if corners is not None else
                                f"no {pattern[0]}x{pattern[1]} board found"))
+        if len(views) == 3 and not any(v.found for v in views) and len(paths) > 3:
+            # Three misses in a row: if the first photo shows another board size, say so now
+            # rather than after searching every photo exhaustively.
+            hint = _suggest_pattern(first_gray, pattern)
+            if hint is not None:
+                raise InputError(_wrong_pattern_message(pattern, hint, "first 3"), folder)
     found = [v for v in views if v.found]
     if not found:
         hint = _suggest_pattern(first_gray, pattern)
-        tip = (f"the first image shows a {hint[0]}x{hint[1]} board: use --board {hint[0]}x"
-               f"{hint[1]} (or calibration.board columns = {hint[0] + 1}, rows = {hint[1] + 1})"
-               if hint is not None else
-               "check the board size: --board counts INNER corners (10 x 7 squares -> 9x6)")
-        raise InputError(f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found in "
-                         f"any of the {len(views)} images; {tip}", folder)
+        raise InputError(_wrong_pattern_message(pattern, hint, f"{len(views)}"), folder)
     if len(found) < MIN_VIEWS:
         raise InputError(f"board found in only {len(found)} of {len(views)} images (need at "
                          f"least {MIN_VIEWS}); take more photos with the whole board in view",

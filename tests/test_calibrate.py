@@ -302,13 +302,16 @@ def test_calibrate_folder_writes_the_documented_json(twin, tmp_path):
 
 
 def test_wrong_board_size_is_named_with_a_suggestion(twin):
-    paths = twin["paths"]["front"][:2]
+    paths = twin["paths"]["front"]
     with pytest.raises(InputError) as err:
-        calibrate_intrinsics(paths, pattern=(10, 7))
+        calibrate_intrinsics(paths[:2], pattern=(10, 7))
     msg = str(err.value)
     assert "10x7 inner corners not found in any of the 2 images" in msg
     assert "--board 9x6" in msg
     assert err.value.path == paths[0].parent
+    # With many photos the user is told after the first three, not after searching them all.
+    with pytest.raises(InputError, match="not found in any of the first 3 images.*--board 9x6"):
+        calibrate_intrinsics(paths, pattern=(10, 7))
 
 
 def test_input_errors(twin, tmp_path):

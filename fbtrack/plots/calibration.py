@@ -93,7 +93,8 @@ def plot_calibration(result: IntrinsicResult, path: str | Path,
         med = float(np.nanmedian(rms[[v.used for v in views]]))
         ax.axhline(med, color="k", lw=0.8, ls=":", label=f"median {med:.3f} px")
         ax.legend(loc="upper right")
-    ax.set_xticks(x, [v.path.stem[-12:] for v in views], rotation=90, fontsize=6)
+    ax.set_xticks(x, [str(k) for k in x], fontsize=6)
+    ax.set_xlabel("image (in the order given; names in the calibration file)")
     ax.set_ylabel("RMS reprojection error (px)")
     ax.set_title("(c) per image (red: rejected, grey: board not found)")
 
@@ -113,8 +114,8 @@ def plot_calibration(result: IntrinsicResult, path: str | Path,
         ax.set_xlim(c[:, 0].min() - pad, c[:, 0].max() + pad)
         ax.set_ylim(c[:, 1].max() + pad, c[:, 1].min() - pad)
         sd_c = 1e3 * np.sqrt(np.diag(extrinsics.centre_cov))
-        ax.set_title(f"(d) survey board: RMS {extrinsics.rms:.3f} px, residuals x {mag:g}; "
-                     f"centre sd {sd_c[0]:.1f}/{sd_c[1]:.1f}/{sd_c[2]:.1f} mm")
+        ax.set_title(f"(d) survey board: RMS {extrinsics.rms:.3f} px, residuals x {mag:g}\n"
+                     f"camera centre 1-sigma x/y/z {sd_c[0]:.1f}/{sd_c[1]:.1f}/{sd_c[2]:.1f} mm")
     else:
         _image_axes(ax, size)
         gu, gv = np.meshgrid(np.linspace(0, w - 1, 17), np.linspace(0, h - 1, 10))
@@ -130,7 +131,7 @@ def plot_calibration(result: IntrinsicResult, path: str | Path,
     K, dist, sd = result.K, result.dist, result.sd
     text = (f"fx {K[0, 0]:.2f}±{sd['fx']:.2f}  fy {K[1, 1]:.2f}±{sd['fy']:.2f}  "
             f"cx {K[0, 2]:.2f}±{sd['cx']:.2f}  cy {K[1, 2]:.2f}±{sd['cy']:.2f} px   "
-            + "  ".join(f"{n} {dist[k]:+.4f}±{sd[n]:.4f}"
+            + "  ".join(f"{n} {dist[k]:+.4g}±{sd[n]:.2g}"
                         for k, n in enumerate(("k1", "k2", "p1", "p2", "k3"))))
     warnings = result.warnings + (extrinsics.warnings if extrinsics is not None else [])
     if warnings:
