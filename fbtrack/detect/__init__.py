@@ -47,6 +47,7 @@ from fbtrack.detect.occlusion import VisibilityMap, occluded_points, visibility_
 from fbtrack.detect.tracker import (
     CameraTracker,
     DetectParams,
+    RunningBackground,
     TrackState,
     build_background,
     coarse_factor_for,
@@ -58,8 +59,8 @@ from fbtrack.geometry.tunnel import Tunnel
 
 __all__ = [
     "BACKENDS", "Backend", "CameraTracker", "DETECTION_COLUMNS", "DetectParams", "Frame",
-    "KorniaBackend", "OpenCVBackend", "TrackState", "VisibilityMap", "array_frames",
-    "camera_at_size",
+    "KorniaBackend", "OpenCVBackend", "RunningBackground", "TrackState", "VisibilityMap",
+    "array_frames", "camera_at_size",
     "detect_camera", "detect_experiment", "make_backend", "occluded_points", "probe_video",
     "triangulate", "undistort_rows", "video_frames", "visibility_map",
 ]
@@ -249,8 +250,13 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
                                                   camera.t_cam_tunnel], precision=6)])
 
     def factory(state: TrackState | None) -> CameraTracker:
+        running = None
+        if background is not None:
+            be.set_background(background)
+            running = RunningBackground(background, params.background_every)
         return CameraTracker(camera, tunnel, size, small, large, params, be, vis, noise,
-                             predictor=predictor, features=features, state=state)
+                             predictor=predictor, features=features, state=state,
+                             background=running)
 
     rows = track_camera(video, factory, insertion_frame, stop, Path(chunk_dir) / camera.name,
                         fingerprint, params, be, progress=progress)
@@ -297,24 +303,93 @@ def _points_by_key(tables: dict[str, pd.DataFrame], cams: dict[str, Camera], use
     return out
 
 
+def _gap_track(keys: np.ndarray, X: np.ndarray, fps: float, max_extrapolate: float = 1.0
+               ) -> np.ndarray:
+    """3D positions (len(keys), 3) m at every scene frame ``keys`` (sorted ints) from the rows of
+    ``X`` (len(keys), 3) that are finite: gaps between known frames are filled by cubic Hermite
+    interpolation with the end velocities (finite differences over up to 3 frames), so a
+    sample that flies out of a view and back follows a plausible arc rather than a chord; after
+    the last (before the first) known frame the position is extrapolated at constant velocity
+    for up to ``max_extrapolate`` s, then held. NaN where nothing is known at all."""
+    out = X.copy()
+    ok = np.all(np.isfinite(X), axis=1)
+    idx = np.nonzero(ok)[0]
+    if len(idx) == 0:
+        return out
+    k = keys.astype(float)
+
+    def vel(i: int, side: int) -> np.ndarray:
+        # Velocity (m per frame) at known row i from the known rows on one side (up to 3 frames).
+        nb = [j for j in idx if 0 < side * (j - i) and abs(k[j] - k[i]) <= 3]
+        if not nb:
+            nb = [j for j in idx if 0 < -side * (j - i) and abs(k[j] - k[i]) <= 3]
+        if not nb:
+            return np.zeros(3)
+        j = nb[-1] if side > 0 else nb[0]
+        return (X[j] - X[i]) / (k[j] - k[i])
+
+    for a, b in zip(idx[:-1], idx[1:], strict=True):
+        if b - a <= 1:
+            continue
+        T = k[b] - k[a]
+        va, vb = vel(a, -1) * T, vel(b, 1) * T
+        for m in range(a + 1, b):
+            s = (k[m] - k[a]) / T
+            h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+            h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+            out[m] = h00 * X[a] + h10 * va + h01 * X[b] + h11 * vb
+    limit = max_extrapolate * fps
+    for end, side in ((idx[-1], 1), (idx[0], -1)):
+        v = vel(end, -side)
+        rng = range(end + 1, len(keys)) if side > 0 else range(end - 1, -1, -1)
+        for m in rng:
+            dt = float(np.clip(k[m] - k[end], -limit, limit))
+            out[m] = X[end] + v * dt
+    return out
+
+
 def _occlusion_pass(tables: dict[str, pd.DataFrame], cams: dict[str, Camera], tunnel: Tunnel,
                     fps: float) -> None:
-    """Where a camera has no detection but the other views give a 3D position, set ``occluded``
-    from the geometry (the sample is hidden from, or outside the image of, that camera)."""
+    """Where a camera has no detection, set ``occluded`` from the geometry: the sample's 3D
+    position (triangulated from the other views where two see it; else the 3D track through
+    the gap, :func:`_gap_track`, moved onto the ray of any one view that sees it) is hidden
+    from, or outside the image of, that camera. Frames with a detection stay unoccluded."""
+    names = list(tables)
+    if len(names) < 3:
+        return
+    keys = np.asarray(sorted(set().union(*[set(_scene_key(tables[c]["time"], fps))
+                                           for c in names])))
+    if not len(keys):
+        return
+    pos = {int(kk): i for i, kk in enumerate(keys)}
+    uvs = {}
+    for c in names:
+        q = np.full((len(keys), 2), np.nan)
+        t = tables[c]
+        q[[pos[int(kk)] for kk in _scene_key(t["time"], fps)]] = t[["u", "v"]].to_numpy(float)
+        uvs[c] = q
+    X_all = triangulate([cams[c] for c in names], [uvs[c] for c in names])
+    track = _gap_track(keys, X_all, fps)
     for c, t in tables.items():
-        others = [o for o in tables if o != c]
-        if len(others) < 2:
-            continue
-        pts = _points_by_key(tables, cams, others, fps, max_gap=0)
-        if not pts:
-            continue
+        others = [o for o in names if o != c]
+        X = triangulate([cams[o] for o in others], [uvs[o] for o in others])
+        est = np.where(np.all(np.isfinite(X), axis=1)[:, None], X, track)
+        # Where only one other view sees it, keep the track's height along that view's ray
+        # (top) or the track's depth along it (side views): the image position is measured.
+        for o in others:
+            single = ~np.all(np.isfinite(X), axis=1) & np.all(np.isfinite(uvs[o]), axis=1) \
+                & np.all(np.isfinite(track), axis=1)
+            for i in np.nonzero(single)[0]:
+                d = cams[o].ray(uvs[o][i][None, :])[0]
+                co = cams[o].centre
+                # The point on the ray nearest to the track's estimate.
+                est[i] = co + max(float((track[i] - co) @ d), 0.0) * d
         miss = ~np.isfinite(t["u"].to_numpy(float))
-        keys = _scene_key(t["time"], fps)
-        sel = [i for i in np.nonzero(miss)[0] if int(keys[i]) in pts]
-        if not sel:
+        rows = np.array([pos[int(kk)] for kk in _scene_key(t["time"], fps)], int)
+        sel = np.nonzero(miss & np.all(np.isfinite(est[rows]), axis=1))[0]
+        if not len(sel):
             continue
-        P = np.stack([pts[int(keys[i])] for i in sel])
-        hidden = occluded_points(cams[c], tunnel, P)
+        hidden = occluded_points(cams[c], tunnel, est[rows[sel]])
         col = t["occluded"].to_numpy(bool).copy()
         col[sel] = hidden
         t["occluded"] = col

@@ -12,6 +12,10 @@ background, the coarse block-averaged difference for the global search):
 - ``kornia`` (torch; a GPU when there is one): eagerly on whole frames in batches of
   ``batch_size``, on the device; the tracker then reads crops. Integer-exact operations only, so
   both give identical masks and therefore identical detections.
+
+The difference to the background is computed on the region of interest on the CPU by both
+backends: the background is a running estimate the tracker updates as the video goes
+(:class:`fbtrack.detect.tracker.RunningBackground`), compared at each frame's LED gain.
 """
 
 from __future__ import annotations
@@ -220,31 +224,52 @@ class Backend:
         self.background_threshold = float(background_threshold)
         self.coarse_factor = int(coarse_factor)
         self.background = background
+        self._bg_means: np.ndarray | None = None
+
+    def set_background(self, background: np.ndarray | None) -> None:
+        """Replace the background (H, W) uint8 (the running estimate moved on)."""
+        self.background = background
+        self._bg_means = None
 
     def stream(self, frames: Iterator[Frame]) -> Iterator[Frame]:
         """Pass frames through (a batched backend precomputes here)."""
         yield from frames
 
-    def coarse_background(self, curr: Frame) -> tuple[np.ndarray, np.ndarray] | None:
-        """Block means of ``curr`` differing from the background's by more than the background
-        threshold, (H // f, W // f) bool, and its 3 x 3 dilation; None without a background.
-        Computed the same way (on the CPU) by every backend: the global search needs it rarely.
+    def coarse_background(self, curr: Frame, gain: float = 1.0
+                          ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Block means of ``curr`` differing from ``gain`` times the background's by more than
+        the background threshold, (H // f, W // f) bool, and its 3 x 3 dilation; None without a
+        background. Computed the same way (on the CPU) by every backend: the global search needs
+        it rarely.
         """
         if self.background is None:
             return None
-        if getattr(self, "_bg_means", None) is None:
+        if self._bg_means is None:
             self._bg_means = block_mean(self.background, self.coarse_factor)
-        mask = np.abs(block_mean(curr.luma, self.coarse_factor) - self._bg_means) > \
-            self.background_threshold
+        means = curr.cache.get("coarse_mean")
+        if means is None:
+            means = curr.cache["coarse_mean"] = block_mean(curr.luma, self.coarse_factor)
+        mask = np.abs(means - np.float32(gain) * self._bg_means) > self.background_threshold
         return mask, cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
 
     def diff_roi(self, prev: Frame, curr: Frame, roi: Roi) -> np.ndarray:
         """``|curr - prev| > threshold`` on ``roi``, (h, w) bool."""
         raise NotImplementedError
 
-    def background_roi(self, curr: Frame, roi: Roi) -> np.ndarray | None:
-        """``|curr - background| > background_threshold`` on ``roi`` (h, w) bool, or None."""
-        raise NotImplementedError
+    def background_roi(self, curr: Frame, roi: Roi, gain: float = 1.0) -> np.ndarray | None:
+        """``|curr - gain * background| > background_threshold`` on ``roi`` (h, w) bool, or
+        None without a background. ``gain``: the frame's LED gain relative to the background
+        (:meth:`fbtrack.detect.tracker.RunningBackground.gain`), so flicker and dimmer drift of
+        the lit walls do not show up as differences."""
+        if self.background is None:
+            return None
+        x0, y0, x1, y1 = roi
+        c = curr.luma[y0:y1, x0:x1]
+        b = self.background[y0:y1, x0:x1]
+        if gain == 1.0:
+            return cv2.absdiff(c, b) > self.background_threshold
+        diff = cv2.absdiff(c.astype(np.float32), b.astype(np.float32) * np.float32(gain))
+        return diff > self.background_threshold
 
     def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
         """Difference of the block means > threshold, (H // f, W // f) bool, and the same mask
@@ -261,13 +286,6 @@ class OpenCVBackend(Backend):
         x0, y0, x1, y1 = roi
         return cv2.absdiff(curr.luma[y0:y1, x0:x1], prev.luma[y0:y1, x0:x1]) > self.threshold
 
-    def background_roi(self, curr: Frame, roi: Roi) -> np.ndarray | None:
-        if self.background is None:
-            return None
-        x0, y0, x1, y1 = roi
-        return cv2.absdiff(curr.luma[y0:y1, x0:x1],
-                           self.background[y0:y1, x0:x1]) > self.background_threshold
-
     def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
         f = self.coarse_factor
         a = curr.cache.get("coarse_mean")
@@ -283,8 +301,9 @@ class OpenCVBackend(Backend):
 class KorniaBackend(Backend):
     """Torch/kornia on whole frames in batches (CUDA when available, else CPU).
 
-    Frame differences, background differences and block means are computed for ``batch_size``
-    frames at a time on the device; the tracker reads ROI crops of the resulting masks.
+    Frame differences and block means are computed for ``batch_size`` frames at a time on the
+    device; the tracker reads ROI crops of the resulting masks. The background difference (a
+    running background, small ROIs) is the base class's CPU one.
     """
 
     name = "kornia"
@@ -302,8 +321,6 @@ class KorniaBackend(Backend):
         self._torch = torch
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.batch_size = max(1, int(batch_size))
-        self._bg = (torch.from_numpy(np.ascontiguousarray(background)).to(self.device)
-                    .to(torch.int16) if background is not None else None)
         self._last: Any = None
 
     def stream(self, frames: Iterator[Frame]) -> Iterator[Frame]:
@@ -327,8 +344,6 @@ class KorniaBackend(Backend):
         cur = torch.from_numpy(stack).to(self.device).to(torch.int16)  # (B, H, W)
         prev = torch.cat([self._last[None] if self._last is not None else cur[:1], cur[:-1]])
         diff = (cur - prev).abs() > self.threshold
-        bgm = ((cur - self._bg).abs() > self.background_threshold
-               if self._bg is not None else None)
         f = self.coarse_factor
         h, w = cur.shape[1:]
         hc, wc = (h // f) * f, (w // f) * f
@@ -349,8 +364,6 @@ class KorniaBackend(Backend):
                 self._last_index if self._last is not None else None)
             frame.cache["k_coarse"] = coarse[i]
             frame.cache["k_coarse_joined"] = coarse_joined[i]
-            if bgm is not None:
-                frame.cache["k_bg"] = bgm[i]
         self._last = cur[-1]
         self._last_index = batch[-1].index
 
@@ -359,12 +372,6 @@ class KorniaBackend(Backend):
         if "k_diff" not in curr.cache or curr.cache.get("k_prev_index") != prev.index:
             return cv2.absdiff(curr.luma[y0:y1, x0:x1], prev.luma[y0:y1, x0:x1]) > self.threshold
         return curr.cache["k_diff"][y0:y1, x0:x1].cpu().numpy()
-
-    def background_roi(self, curr: Frame, roi: Roi) -> np.ndarray | None:
-        if self.background is None:
-            return None
-        x0, y0, x1, y1 = roi
-        return curr.cache["k_bg"][y0:y1, x0:x1].cpu().numpy()
 
     def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
         if "k_coarse" not in curr.cache or curr.cache.get("k_prev_index") != prev.index:

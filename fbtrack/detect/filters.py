@@ -197,3 +197,50 @@ def reject_embers(blobs: list[Blob], main: Blob, ember_fraction: float) -> list[
     instead of dragging the centroid.
     """
     return [b for b in blobs if b is main or b.n_pixels >= ember_fraction * main.n_pixels]
+
+
+def body_centre(points: np.ndarray, up: np.ndarray, max_half: float | None = None,
+                waist_fraction: float = 0.9, smooth: int = 3) -> np.ndarray:
+    """Centre (2,) px of the burning body in a blob of points (N, 2) that includes its flame.
+
+    Beyond the paper, whose box centre includes the flame. The flame rises with the flow
+    (``up``, (2,) the image direction of the tunnel's +z at the sample, any length) from the
+    body, and is no wider than the body with the flame's base around it: the blob is the body and
+    that base (together about centrally symmetric about the body's centre) plus a plume on the
+    downstream side only. So the body's centre along ``up`` is at the blob's waist:
+    the rows (1 px slices across ``up``) whose pixel count is at least ``waist_fraction`` of the
+    widest, smoothed over ``smooth`` rows, averaged with weights above that level. Across
+    ``up``, the centre is the mean of the points of the part that is symmetric about the waist
+    (from the blob's upstream end to as far beyond the waist), which leaves out a plume that
+    sways. Without a flame (a glowing or burnt-out body) the waist is the middle of the body too.
+    ``max_half`` (px): the largest half-extent the body can have along ``up`` (half its diagonal);
+    the waist is looked for only that far from the upstream end.
+    """
+    pts = np.asarray(points, float)
+    if len(pts) < 8:
+        return pts.mean(axis=0)
+    a = np.asarray(up, float)
+    a = a / max(float(np.hypot(*a)), 1e-12)
+    b = np.array([-a[1], a[0]])
+    s = pts @ a
+    t = pts @ b
+    lo = float(np.floor(s.min()))
+    idx = np.floor(s - lo).astype(int)
+    raw = np.bincount(idx).astype(float)
+    at = np.bincount(idx, weights=s) / np.maximum(raw, 1.0)       # mean s of each slice
+    counts = raw
+    if smooth > 1 and len(counts) >= smooth:
+        counts = np.convolve(counts, np.ones(smooth) / smooth, mode="same")
+    if max_half is not None:
+        counts = counts[:max(int(np.ceil(max_half)) + 1, 1)]
+        raw, at = raw[:len(counts)], at[:len(counts)]
+    level = waist_fraction * counts.max()
+    wts = np.where(raw > 0, np.clip(counts - level, 0.0, None), 0.0)
+    if wts.sum() <= 0:
+        return pts.mean(axis=0)
+    s_c = float(np.sum(wts * at) / wts.sum())
+    # The symmetric part: from the upstream end (lowest s) to the mirror of that end.
+    s_min = float(s.min())
+    part = s <= 2.0 * s_c - s_min
+    t_c = float(t[part].mean()) if part.any() else float(t.mean())
+    return s_c * a + t_c * b

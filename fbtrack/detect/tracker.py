@@ -45,6 +45,7 @@ from fbtrack.detect.backends import Backend, Frame, Roi, video_frames
 from fbtrack.detect.filters import (
     Blob,
     blob_score,
+    body_centre,
     bounding_box,
     dynamic_roi,
     find_blobs,
@@ -91,11 +92,18 @@ class DetectParams:
     confirm_frames: frames a new (automatic) track must be seen consistently before it is used.
     coarse_factor: block size (power of two) of the global search; 0 picks it from the sample size.
     chunk_frames: frames per resumable chunk.
-    use_background: use the static background (lit frames before insertion) to find the body.
+    use_background: use the background (lit frames before insertion, then kept up to date) to
+        find the whole body.
     search_background: let the global search also use the background difference, so a sample
         that never moves is found (off by default: static scene changes such as LED strips whose
         level drifts from the background then compete with the sample).
-    background_frames: frames before insertion used for the background (consecutive).
+    background_frames: frames before insertion used for the first background (consecutive).
+    background_every: frames between updates of the running background (0: never update, the
+        static pre-insertion background as before); :class:`RunningBackground`.
+    gain_normalise: compare each frame with the background at the frame's measured LED gain.
+    flame_correction: where the flow direction is across the image (side views), take the
+        body's centre at the blob's waist instead of its centroid (:func:`~fbtrack.detect.
+        filters.body_centre`), so the flame rising above the body does not bias it.
     noise_fraction: a pixel whose difference exceeds the threshold in more than this fraction of
         the background frames (flickering LEDs, hot pixels) is ignored.
     reflection_cameras: cameras whose window reflections are predicted and rejected.
@@ -127,6 +135,9 @@ class DetectParams:
     use_background: bool = True
     search_background: bool = False
     background_frames: int = 30
+    background_every: int = 10
+    gain_normalise: bool = True
+    flame_correction: bool = True
     noise_fraction: float = 0.1
     reflection_cameras: tuple[str, ...] = ("top",)
     velocity_gain: float = 0.5
@@ -260,6 +271,8 @@ class CameraTracker:
     predictor: frame index -> 3D estimate (3,) m or None (the top view uses the side views).
     features: ``colour_features(bgr_crop, mask) -> dict`` called on each detection's box.
     state: a state to resume from.
+    background: the running background (its first estimate is the backend's background); the
+        tracker updates it after each frame and hands it to the backend.
     """
 
     def __init__(self, camera: Camera, tunnel: Tunnel, sample_size: float, small_face: float,
@@ -267,12 +280,20 @@ class CameraTracker:
                  noise_mask: np.ndarray | None = None,
                  predictor: Callable[[int], np.ndarray | None] | None = None,
                  features: Callable[[np.ndarray, np.ndarray], dict[str, float]] | None = None,
-                 state: TrackState | None = None) -> None:
+                 state: TrackState | None = None,
+                 background: RunningBackground | None = None) -> None:
         self.camera, self.tunnel, self.params = camera, tunnel, params
         self.sample_size, self.small_face, self.large_face = sample_size, small_face, large_face
         self.backend, self.vis, self.noise_mask = backend, vis, noise_mask
         self.predictor, self.features = predictor, features
         self.state = state or TrackState()
+        self.running = background
+        # The body's diagonal (m) bounds its extent in any direction: L = size, W = largest face
+        # / L, D = smallest face / W.
+        w_ = large_face / max(sample_size, 1e-9)
+        d_ = small_face / max(w_, 1e-9)
+        self.diagonal = float(np.sqrt(sample_size**2 + w_**2 + d_**2))
+        self._up_cache: dict[tuple[int, int], np.ndarray | None] = {}
         self.reflections = camera.name in params.reflection_cameras
         self._z_guess = 1.0
         self._ppm_cache: dict[tuple[int, int], float] = {}
@@ -287,6 +308,8 @@ class CameraTracker:
             return self.camera.pixels_per_metre(point)
         key = (int(uv[0] // 32), int(uv[1] // 32))
         if key not in self._ppm_cache:
+            # At the cell's centre, so the value does not depend on the history (resuming).
+            uv = (np.asarray(key, float) + 0.5) * 32
             if self.camera.name == "top":
                 p = lift_to_height(self.camera, uv, self._z_guess)
             else:
@@ -301,6 +324,27 @@ class CameraTracker:
             return point
         p = lift_to_height(self.camera, uv, self._z_guess)
         return p if np.all(np.isfinite(p)) and self.tunnel.contains(p[None, :])[0] else None
+
+    def _flow_direction(self, uv: np.ndarray, point: np.ndarray | None) -> np.ndarray | None:
+        """Image direction (2,) of the tunnel's +z at a pixel (cached on a 32 px grid), or None
+        where the flow is mostly along the line of sight (the top view: its flame lies over the
+        body, no correction is needed)."""
+        key = (int(uv[0] // 32), int(uv[1] // 32))
+        if point is None and key in self._up_cache:
+            return self._up_cache[key]
+        cell = (np.asarray(key, float) + 0.5) * 32
+        p3 = point if point is not None else ray_midpoints(self.camera, self.tunnel,
+                                                             cell[None, :])[0]
+        out = None
+        if np.all(np.isfinite(p3)):
+            dz = 0.01
+            q = self.camera.project(np.stack([p3, p3 + [0.0, 0.0, dz]]))
+            d = (q[1] - q[0]) / dz
+            if np.all(np.isfinite(d)) and np.hypot(*d) >= 0.5 * self.camera.pixels_per_metre(p3):
+                out = d
+        if point is None:
+            self._up_cache[key] = out
+        return out
 
     # -- one frame -----------------------------------------------------------------------------
     def step(self, prev: Frame, curr: Frame) -> dict[str, Any]:
@@ -327,7 +371,37 @@ class CameraTracker:
             found, cut = self._search(prev, curr)
         row = self._row(curr, found, cut, pred, point)
         self._update(k, found, pred)
+        self._update_background(curr, found, pred)
         return row
+
+    def _gain(self, curr: Frame) -> float:
+        if self.running is None or not self.params.gain_normalise:
+            return 1.0
+        return self.running.gain(curr)
+
+    def _update_background(self, curr: Frame, found: _Found | None,
+                           pred: np.ndarray | None) -> None:
+        """Fold the frame into the running background, keeping out where the sample is (or may
+        be: around the prediction, and the global search's candidates)."""
+        rb = self.running
+        if rb is None or not self.params.background_every or not rb.due(curr.index):
+            return
+        boxes = []
+        if found is not None:
+            # Half a sample size around the body's box: its motion until the next update and
+            # the flame's flicker, not so much that a nearby change (the hatch) is never learnt.
+            m = 0.5 * self._sizes(found.centre, None)[0]
+            x0, y0, x1, y1 = found.box
+            boxes.append((x0 - m, y0 - m, x1 + m, y1 + m))
+        k = curr.index
+        centres = [pred] if pred is not None else [
+            np.asarray(c["uv"][-1]) for c in self.state.chains if k - c["frames"][-1] <= 2]
+        for c in centres:
+            if np.all(np.isfinite(c)):
+                r = self._sizes(c, None)[0]
+                boxes.append((c[0] - r, c[1] - r, c[0] + r, c[1] + r))
+        if rb.update(curr, boxes):
+            self.backend.set_background(rb.background)
 
     def _sizes(self, uv: np.ndarray, point: np.ndarray | None) -> tuple[float, float, float, int]:
         """(size px, search radius px, min blob px, join px) at a pixel."""
@@ -367,7 +441,8 @@ class CameraTracker:
             ghosts = ghost_positions(gp, self.tunnel, self.camera) if gp is not None else []
         diff = self.backend.diff_roi(prev, curr, roi)
         blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts)
-        bg = self.backend.background_roi(curr, roi) if p.use_background else None
+        bg = self.backend.background_roi(curr, roi, self._gain(curr)) if p.use_background \
+            else None
         from_background = False
         if not blobs and bg is not None:
             # A body that barely moved: it still differs from the background.
@@ -384,12 +459,18 @@ class CameraTracker:
                                           p.k_sigma)
         pts = pts[keep]
         box = bounding_box(pts)
+        whole = from_background       # pts cover the whole body (and flame), not moving edges
         if bg is not None and not from_background:
             refined = self._refine(bg, roi, curr, box, centre, radius, join, min_pix, ghosts, pred)
             if refined is not None:
                 pts = refined
                 centre = pts.mean(axis=0)
                 box = bounding_box(pts)
+                whole = True
+        if whole and p.flame_correction:
+            up = self._flow_direction(centre, point)
+            if up is not None:
+                centre = body_centre(pts, up, max_half=0.5 * self.diagonal * np.hypot(*up))
         quality = float(np.clip(max(scores) * (0.7 if from_background else 1.0), 0.0, 1.0))
         cut = not self.vis.box_visible(box, pad=self.vis.step + 1)
         if cut:
@@ -419,7 +500,7 @@ class CameraTracker:
         mask, joined = self.backend.coarse_diff(prev, curr)
         if self.params.use_background and self.params.search_background:
             # A sample that barely moves still stands out from the background.
-            still = self.backend.coarse_background(curr)
+            still = self.backend.coarse_background(curr, self._gain(curr))
             if still is not None:
                 mask, joined = mask | still[0], joined | still[1]
         allowed = self._coarse_allowed(mask.shape)
@@ -598,6 +679,106 @@ def build_background(frames: Iterator[Frame], threshold: float, noise_fraction: 
     return background, noise
 
 
+class RunningBackground:
+    """The static scene as the video goes on: follows changes the pre-insertion frames cannot
+    know (the insertion hatch closing, LED dimmer drift, a wall that warms up) without learning
+    the sample, and measures each frame's LED gain.
+
+    Beyond the paper. The first estimate is :func:`build_background`'s (lit frames before
+    insertion). Every ``every`` frames the background ``B`` becomes the per-pixel median of
+    three: ``B``, the frame stored at the previous update and the current frame, both divided by
+    their gain. A change must persist over two updates to be learnt, a transient (an ember, a
+    flame tongue) never is; pixels in the sample's boxes (grown by a margin) at either frame keep
+    their old value, so a sample that barely moves is not absorbed.
+
+    ``gain(frame)`` = robust ratio ``frame / B`` over a fixed grid of mid-grey background pixels:
+    the LEDs' mains ripple and dimmer drift scale the lit scene, so the background difference is
+    ``|frame - gain * B|`` (:meth:`fbtrack.detect.backends.Backend.background_roi`).
+
+    Parameters
+    ----------
+    initial: (H, W) uint8 first background.
+    every: frames between updates (>= 1).
+    grid: spacing (px) of the gain-measurement grid (0: about 100 points across).
+    """
+
+    def __init__(self, initial: np.ndarray, every: int = 10, grid: int = 0) -> None:
+        self.background = np.ascontiguousarray(initial, dtype=np.uint8)
+        self.every = max(1, int(every))
+        h, w = self.background.shape
+        step = int(grid or max(4, w // 100))
+        self._grid = (slice(step // 2, h, step), slice(step // 2, w, step))
+        self.stored: np.ndarray | None = None        # normalised frame of the previous update
+        self.stored_boxes: list[tuple[int, int, int, int]] = []
+        self.last_update = -(10**9)
+
+    def gain(self, frame: Frame) -> float:
+        """The frame's LED gain relative to the background (1 when it cannot be measured)."""
+        g = frame.cache.get("gain")
+        if g is None:
+            b = self.background[self._grid].astype(np.float32)
+            f = frame.luma[self._grid].astype(np.float32)
+            ok = (b >= 32) & (b <= 224) & (f < 250)
+            g = 1.0
+            if ok.sum() >= 50:
+                # Ratio of sums over the pixels near the median ratio: robust to the sample and
+                # to local changes, and finer than the median of ratios of integers.
+                f, b = f[ok], b[ok]
+                r = f / b
+                near = np.abs(r - np.median(r)) < 0.15
+                g = float(f[near].sum() / b[near].sum()) if near.sum() >= 50 else 1.0
+            if not np.isfinite(g) or not 0.25 < g < 4.0:
+                g = 1.0
+            frame.cache["gain"] = g
+        return float(g)
+
+    def due(self, index: int) -> bool:
+        return index - self.last_update >= self.every
+
+    def update(self, frame: Frame, boxes: list[tuple[float, float, float, float]]) -> bool:
+        """Fold ``frame`` in (if an update is due) keeping the pixels of ``boxes`` (xmin, ymin,
+        xmax, ymax px, the sample's regions to exclude, already grown). True when ``B`` changed.
+        """
+        if not self.due(frame.index):
+            return False
+        import cv2
+
+        h, w = self.background.shape
+        ib = []
+        for x0, y0, x1, y1 in boxes:
+            a, b = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+            c, d = min(int(np.ceil(x1)) + 1, w), min(int(np.ceil(y1)) + 1, h)
+            if c > a and d > b:
+                ib.append((a, b, c, d))
+        g = self.gain(frame)
+        norm = cv2.convertScaleAbs(frame.luma, alpha=1.0 / g) if g != 1.0 else frame.luma.copy()
+        changed = False
+        if self.stored is not None:
+            old = self.background
+            new = cv2.max(cv2.min(old, self.stored), cv2.min(cv2.max(old, self.stored), norm))
+            for a, b, c, d in ib + self.stored_boxes:
+                new[b:d, a:c] = old[b:d, a:c]
+            self.background = new
+            changed = True
+        self.stored, self.stored_boxes = norm, ib
+        self.last_update = frame.index
+        return changed
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The state as arrays (for a resumable chunk)."""
+        out = {"background": self.background, "last_update": np.array([self.last_update]),
+               "stored_boxes": np.array(self.stored_boxes, np.int64).reshape(-1, 4)}
+        if self.stored is not None:
+            out["stored"] = self.stored
+        return out
+
+    def load_arrays(self, data: dict[str, np.ndarray]) -> None:
+        self.background = np.ascontiguousarray(data["background"], dtype=np.uint8)
+        self.last_update = int(np.asarray(data["last_update"]).ravel()[0])
+        self.stored = np.asarray(data["stored"], np.uint8) if "stored" in data else None
+        self.stored_boxes = [tuple(int(x) for x in r) for r in np.asarray(data["stored_boxes"])]
+
+
 # ---------------------------------------------------------------------------------------------
 # The chunked, resumable loop over one video
 # ---------------------------------------------------------------------------------------------
@@ -616,22 +797,33 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 def _write_chunk(chunk_dir: Path, start: int, rows: list[dict[str, Any]], state: TrackState,
-                 fingerprint: str) -> None:
+                 fingerprint: str, arrays: dict[str, np.ndarray] | None = None) -> None:
     df = pd.DataFrame(rows)
     tmp = chunk_dir / f"chunk_{start:07d}.parquet.tmp"
     df.to_parquet(tmp, index=False)
     os.replace(tmp, chunk_dir / f"chunk_{start:07d}.parquet")
+    if arrays is not None:
+        # The running background at the chunk's end; only the newest one is needed to resume.
+        with open(chunk_dir / f"chunk_{start:07d}.bg.npz.tmp", "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(chunk_dir / f"chunk_{start:07d}.bg.npz.tmp",
+                   chunk_dir / f"chunk_{start:07d}.bg.npz")
+        for old in chunk_dir.glob("chunk_*.bg.npz"):
+            if old.name != f"chunk_{start:07d}.bg.npz":
+                old.unlink(missing_ok=True)
     # The state file is written last: its presence marks the chunk as finished.
     _atomic_write_bytes(chunk_dir / f"chunk_{start:07d}.json", json.dumps(
         {"fingerprint": fingerprint, "start": start, "n_rows": len(rows),
          "state": state.to_json()}).encode())
 
 
-def _finished_chunks(chunk_dir: Path, first: int, stop: int, size: int,
-                     fingerprint: str) -> tuple[list[pd.DataFrame], int, TrackState | None]:
-    """The finished chunks from ``first`` on, the frame to continue from and the saved state."""
+def _finished_chunks(chunk_dir: Path, first: int, stop: int, size: int, fingerprint: str
+                     ) -> tuple[list[pd.DataFrame], int, TrackState | None, Path | None]:
+    """The finished chunks from ``first`` on, the frame to continue from, the saved state and
+    the last finished chunk's background arrays file (None if there is no finished chunk)."""
     parts, state = [], None
     start = first
+    last: Path | None = None
     while start < stop:
         meta_path = chunk_dir / f"chunk_{start:07d}.json"
         data_path = chunk_dir / f"chunk_{start:07d}.parquet"
@@ -646,8 +838,9 @@ def _finished_chunks(chunk_dir: Path, first: int, stop: int, size: int,
             break
         parts.append(part)
         state = TrackState.from_json(meta["state"])
+        last = chunk_dir / f"chunk_{start:07d}.bg.npz"
         start = min(start + size, stop)
-    return parts, start, state
+    return parts, start, state, last
 
 
 def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None],
@@ -666,8 +859,17 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
     chunk_dir = Path(chunk_dir)
     chunk_dir.mkdir(parents=True, exist_ok=True)
     size = params.chunk_frames
-    parts, resume_at, state = _finished_chunks(chunk_dir, start, stop, size, fingerprint)
+    parts, resume_at, state, arrays = _finished_chunks(chunk_dir, start, stop, size, fingerprint)
     tracker = tracker_factory(state)
+    if tracker.running is not None and state is not None:
+        try:
+            with np.load(arrays) as data:        # type: ignore[arg-type]
+                tracker.running.load_arrays(dict(data))
+            tracker.backend.set_background(tracker.running.background)
+        except (OSError, ValueError, KeyError, TypeError):
+            # No saved background: start again from the beginning (same result, slower).
+            parts, resume_at = [], start
+            tracker = tracker_factory(None)
     name = tracker.camera.name
     bar = tqdm(total=stop - start, initial=resume_at - start, desc=f"detect {name}",
                unit="frame", disable=not progress, leave=False)
@@ -688,7 +890,8 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
             last_index = frame.index
             bar.update(1)
             if frame.index + 1 - chunk_start >= size or frame.index + 1 == stop:
-                _write_chunk(chunk_dir, chunk_start, rows, tracker.state, fingerprint)
+                _write_chunk(chunk_dir, chunk_start, rows, tracker.state, fingerprint,
+                             tracker.running.to_arrays() if tracker.running is not None else None)
                 parts.append(pd.DataFrame(rows))
                 rows = []
                 chunk_start = frame.index + 1

@@ -68,7 +68,10 @@ def test_params_defaults_and_validation(tmp_path):
                                        ("top", 2)])
 def test_tracks_within_pixels_with_embers_and_flicker(name, seed):
     scene = make_scene(name, n_frames=70, seed=seed, embers=True, flicker=True)
-    err, merged = centre_errors(run_tracker(scene), scene.truth)
+    # These scenes' flame is a patch detached above the body (not anchored at it as the twin's
+    # plume is), which the waist estimate of the body centre does not model: centroid here.
+    err, merged = centre_errors(run_tracker(scene, DetectParams(flame_correction=False)),
+                                scene.truth)
     visible = int(merged["visible"].sum())
     assert len(err) >= 0.85 * visible
     assert np.median(err) < 1.6 and np.percentile(err, 95) < 4.0
@@ -168,7 +171,9 @@ def _experiment(tmp_path, n_frames=45, seed=0, short=None):
     (folder / "experiment.toml").write_text(
         '[models]\nsample = "sample.toml"\nsample_id = "01"\n'
         '[videos]\nfront = "videos/front.mp4"\nleft = "videos/left.mp4"\n'
-        'top = "videos/top.mp4"\n[detect]\nchunk_frames = 20\n')
+        'top = "videos/top.mp4"\n[detect]\nchunk_frames = 20\n'
+        # The scenes' flame patch is detached above the body (see the test above).
+        'flame_correction = false\n')
     from fbtrack.models import builtin_model
 
     shutil.copy(builtin_model("samples/messmate_table1.toml"), folder / "sample.toml")
