@@ -10,6 +10,7 @@ stage validates its own settings against its parameter dataclass.
 
 from __future__ import annotations
 
+import glob
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -129,7 +130,9 @@ def load_experiment(path: str | Path) -> Experiment:
     for cam, pattern in cal.get("images", {}).items():
         if not isinstance(pattern, str):
             raise InputError(f"calibration.images.{cam} must be a glob string", path)
-        board_images[cam] = sorted(folder.glob(pattern))
+        # Absolute patterns are allowed too (pathlib's glob takes relative ones only).
+        full = pattern if Path(pattern).is_absolute() else str(folder / pattern)
+        board_images[cam] = sorted(Path(p) for p in glob.glob(full))
     survey_images = {cam: _resolve(folder, v, f"calibration.survey.{cam}", path)
                      for cam, v in cal.get("survey", {}).items()}
     survey_pose = dict(cal.get("survey_board_pose", {}))

@@ -30,6 +30,8 @@ from fbtrack.models import Rig
 
 FORMAT = "fbtrack-calibration"
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+_CORE_KEYS = ("image_size", "fps", "K", "dist", "intrinsics_sd", "R_cam_tunnel", "t_cam_tunnel",
+              "centre", "pose_cov")
 
 
 @dataclass
@@ -124,8 +126,9 @@ def read_calibration(path: str | Path) -> Calibration:
         cameras[name] = Camera(name, K, dist, R, t, size, float(c.get("fps", 30.0)))
         covs[name] = cov
         sds[name] = {k: float(v) for k, v in c.get("intrinsics_sd", {}).items()}
-        diags[name] = {k: v for k, v in c.items() if k in ("rms", "per_image", "rejected",
-                                                           "warnings")}
+        # Everything beyond the camera model is a diagnostic (rms, per-image errors, rejected
+        # images, warnings, intrinsics covariance, survey details): keep it all.
+        diags[name] = {k: v for k, v in c.items() if k not in _CORE_KEYS}
     if not cameras:
         raise InputError("calibration file has no cameras", path)
     return Calibration(cameras, covs, sds, diags)

@@ -278,8 +278,10 @@ def glow_intensity(schedule: BurnSchedule, t: np.ndarray, settings: BurningSetti
     """Glow intensity (M,) 0..1 of the char at uniformly spaced times t.
 
     Rises from 0.2 to 0.8 as char forms during flaming, then dims with the char left
-    (``0.05 + 0.75 q^0.7``, ``q`` the fraction of oxidisable char remaining), with a slow (~1 s)
-    fluctuation and no flicker (no power in 4-12 Hz); exactly 0 in burnout.
+    (``0.25 + 0.55 q^0.7``, ``q`` the fraction of oxidisable char remaining), with a slow (~1 s)
+    fluctuation and no flicker (no power in 4-12 Hz); exactly 0 in burnout. The floor keeps the
+    last glow visible: burnout is the moment visible combustion ends (the paper's definition),
+    so a label of "glowing" must have a glow a camera can see.
     """
     t = np.asarray(t, float)
     if not schedule.burning:
@@ -288,7 +290,7 @@ def glow_intensity(schedule: BurnSchedule, t: np.ndarray, settings: BurningSetti
     tiny = 1e-30  # a path held in one phase has m0 == m_char
     progress = np.clip((schedule.m0 - m) / max(schedule.m0 - schedule.m_char, tiny), 0.0, 1.0)
     q = np.clip((m - schedule.m_ash) / max(schedule.m_char - schedule.m_ash, tiny), 0.0, 1.0)
-    glow = np.where(t < schedule.t_flame_out, 0.2 + 0.6 * progress, 0.05 + 0.75 * q**0.7)
+    glow = np.where(t < schedule.t_flame_out, 0.2 + 0.6 * progress, 0.25 + 0.55 * q**0.7)
     # Slow fluctuation: two cascaded AR(1) stages (0.5 s each), so that its spectrum falls as
     # f^-4 and leaves the 4-12 Hz flicker band to flames only; scaled to unit variance.
     dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
