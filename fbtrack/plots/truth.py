@@ -13,6 +13,7 @@ from fbtrack.plots.style import (
     add_time_colourbar,
     new_figure,
     save_figure,
+    time_colours,
     time_norm,
     tunnel_outline,
 )
@@ -50,7 +51,7 @@ def plot_truth(truth_dir: str | Path, out_path: str | Path, tunnel: Tunnel | Non
         shade_phases(a, runs)
     ax = axes[1, 1]
     norm = time_norm(t)
-    ax.scatter(df["x"], df["y"], c=t, cmap="coolwarm_r", norm=norm, s=4)
+    ax.scatter(df["x"], df["y"], c=time_colours(t, norm), s=4)
     tunnel_outline(ax, tunnel, "top")
     ax.set(xlabel="x (m)", ylabel="y (m)", title="path seen from above")
     add_time_colourbar(fig, ax, norm)
