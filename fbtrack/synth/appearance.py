@@ -169,13 +169,17 @@ class NoiseBank:
         if sigma <= 0:
             self.pos = self.neg = None
             return
-        shape = (h + pad, w + pad)
-        common = self.rng.standard_normal(shape, dtype=np.float32)[:, :, None]
-        own = self.rng.standard_normal((*shape, 3), dtype=np.float32)
-        noise = sigma * (np.sqrt(1 - chroma**2) * common + chroma * own)
-        noise = np.rint(noise)
-        self.pos = np.clip(noise, 0, 255).astype(np.uint8)
-        self.neg = np.clip(-noise, 0, 255).astype(np.uint8)
+        rows, cols = h + pad, w + pad
+        self.pos = np.empty((rows, cols, 3), np.uint8)
+        self.neg = np.empty((rows, cols, 3), np.uint8)
+        # In blocks of rows: the float temporaries stay small at full resolution.
+        for r0 in range(0, rows, 128):
+            n = min(128, rows - r0)
+            common = self.rng.standard_normal((n, cols, 1), dtype=np.float32)
+            own = self.rng.standard_normal((n, cols, 3), dtype=np.float32)
+            noise = np.rint(sigma * (np.sqrt(1 - chroma**2) * common + chroma * own))
+            self.pos[r0:r0 + n] = np.clip(noise, 0, 255)
+            self.neg[r0:r0 + n] = np.clip(-noise, 0, 255)
 
     def apply(self, frame: np.ndarray) -> np.ndarray:
         """Add noise to ``frame`` (H, W, 3) uint8 in place (and return it)."""
