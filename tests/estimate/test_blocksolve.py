@@ -44,11 +44,11 @@ def test_structured_equals_dense(T, d, G, seed):
     y0 = {"traj": jnp.zeros((T, d)), "glob": jnp.zeros(G)}
     r0, lin = jax.linearize(fn, y0)
     lin_t = jax.linear_transpose(lin, y0)
-    blocks = extract_blocks(lambda v: lin_t(lin(v))[0], T, d, G)
-    local = blocks_from_local(local_jacobians(lin, T, d, G), T, d, G)
+    blocks = jax.jit(lambda: extract_blocks(lambda v: lin_t(lin(v))[0], T, d, G))()
+    local = jax.jit(lambda: blocks_from_local(local_jacobians(lin, T, d, G), T, d, G))()
     for a, b in zip(blocks, local, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-11)
-    H = np.asarray(dense_matrix(blocks))
+    H = np.asarray(jax.jit(dense_matrix)(blocks))
     # Dense J^T J from the full Jacobian, unknowns ordered (traj frame by frame, then glob).
     def flat_fn(v):
         y = {"traj": v[:T * d].reshape(T, d), "glob": v[T * d:]}
@@ -56,16 +56,16 @@ def test_structured_equals_dense(T, d, G, seed):
 
     J = np.asarray(jax.jacfwd(flat_fn)(jnp.zeros(T * d + G)))
     np.testing.assert_allclose(H, J.T @ J, rtol=1e-12, atol=1e-11)
-    f = factorize(blocks)
+    f = jax.jit(factorize)(blocks)
     assert bool(f.ok)
     rng = np.random.default_rng(seed + 10)
     bt, bg = rng.normal(size=(T, d)), rng.normal(size=G)
-    x, g = solve(f, jnp.asarray(bt), jnp.asarray(bg))
+    x, g = jax.jit(solve)(f, jnp.asarray(bt), jnp.asarray(bg))
     ref = np.linalg.solve(J.T @ J, np.concatenate([bt.ravel(), bg]))
     np.testing.assert_allclose(np.concatenate([np.ravel(x), np.ravel(g)]), ref, rtol=1e-9,
                                atol=1e-10)
     np.testing.assert_allclose(float(logdet(f)), np.linalg.slogdet(J.T @ J)[1], rtol=1e-12)
-    m = marginals(f)
+    m = jax.jit(marginals)(f)
     Hinv = np.linalg.inv(J.T @ J)
     n = T * d
     for t in range(T):
@@ -87,14 +87,14 @@ def test_lineax_solver_matches_dense_least_squares():
     rng = np.random.default_rng(3)
     b = jax.tree_util.tree_map(lambda s: jnp.asarray(rng.normal(size=s.shape)),
                                jax.eval_shape(fn, y0))
-    sol = lx.linear_solve(op, b, BlockArrowNormal())
-    ref = lx.linear_solve(op, b, lx.Normal(lx.Cholesky()))
+    sol = jax.jit(lambda bb: lx.linear_solve(op, bb, BlockArrowNormal()).value)(b)
+    ref = jax.jit(lambda bb: lx.linear_solve(op, bb, lx.Normal(lx.Cholesky())).value)(b)
     for k in ("traj", "glob"):
-        np.testing.assert_allclose(sol.value[k], ref.value[k], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(sol[k], ref[k], rtol=1e-10, atol=1e-12)
 
 
 def test_singular_matrix_is_flagged_not_nan():
     T, d, G = 5, 2, 1
     D = jnp.tile(jnp.eye(d), (T, 1, 1)).at[2].set(jnp.zeros((d, d)))
     blocks = Blocks(D, jnp.zeros((T - 1, d, d)), jnp.zeros((T, d, G)), jnp.eye(G))
-    assert not bool(factorize(blocks).ok)
+    assert not bool(jax.jit(factorize)(blocks).ok)

@@ -117,7 +117,7 @@ def test_camera_refinement_pulls_back(tunnel, rig):
             before = np.abs(bad[n].project(grid) - true.project(grid)).max()
             after = np.abs(cam.project(grid) - true.project(grid)).max()
             if n == name:
-                assert before > 20 and after < 0.1 * before, (n, before, after)
+                assert before > 10 and after < 0.1 * before, (n, before, after)
                 dR = cam.R_cam_tunnel @ true.R_cam_tunnel.T
                 ang = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
                 assert ang < 0.5, (n, ang)

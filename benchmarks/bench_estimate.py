@@ -1,0 +1,102 @@
+"""Benchmark of the estimator (prints JSON): MAP time at 3000 and 6000 frames x 3 cameras
+(compile time separately), their ratio, Laplace marginals, emcee to the target ESS, peak memory.
+
+    python benchmarks/bench_estimate.py [--frames 3000] [--mcmc-seconds 20] [--ess 1000]
+
+Synthetic flights from :mod:`fbtrack.estimate.simulate` (drag model, 1 px noise, dropouts,
+occlusion gaps, outliers). Timings are wall-clock on whatever machine runs it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+
+import numpy as np
+
+
+def _case(frames: int, seed: int):
+    from fbtrack.estimate.simulate import (
+        calibration_with_errors,
+        detections_from_flight,
+        simulate_flight,
+    )
+    from fbtrack.models import load_rig, load_tunnel
+
+    tunnel, rig = load_tunnel(), load_rig()
+    flight = simulate_flight(tunnel, seconds=(frames - 1) / 30.0, seed=seed, substeps=4)
+    det = detections_from_flight(flight, rig.cameras, seed=seed, tunnel=tunnel)
+    cal = calibration_with_errors(rig.cameras, np.deg2rad(0.05), 0.001, seed)
+    return tunnel, flight, det, cal
+
+
+def _map_timing(frames: int, seed: int, settings) -> dict:
+    import jax
+
+    from fbtrack.estimate.data import build_problem, initial_states, prepare_run
+    from fbtrack.estimate.laplace import laplace
+    from fbtrack.estimate.map import solve_map
+
+    tunnel, flight, det, cal = _case(frames, seed)
+    run = prepare_run(det, cal, tunnel, flight.fan_log, "drag")
+    pb, y0, _ = build_problem([run], [initial_states(run, tunnel, "drag")], tunnel, "drag",
+                              settings)
+    t = time.perf_counter()
+    res = solve_map(pb, y0, settings.solver, settings.rtol, settings.atol)
+    first = time.perf_counter() - t
+    runs = []
+    for _ in range(3):
+        t = time.perf_counter()
+        res = solve_map(pb, y0, settings.solver, settings.rtol, settings.atol)
+        runs.append(time.perf_counter() - t)
+    t = time.perf_counter()
+    lap = laplace(res.y, pb)
+    jax.block_until_ready(lap.marg.P)
+    lap_first = time.perf_counter() - t
+    t = time.perf_counter()
+    lap = laplace(res.y, pb)
+    jax.block_until_ready(lap.marg.P)
+    lap_run = time.perf_counter() - t
+    T = len(run.times)
+    err = np.asarray(res.y["traj"])[:T, :3] - flight.position[run.frames]
+    return {"frames": T, "padded": pb.T, "steps": res.steps, "ok": res.ok,
+            "map_compile_plus_run_s": first, "map_s": float(np.median(runs)),
+            "laplace_compile_plus_run_s": lap_first, "laplace_s": lap_run,
+            "position_rms_mm": (1000 * np.sqrt((err ** 2).mean(0))).round(3).tolist()}
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=3000)
+    p.add_argument("--mcmc-frames", type=int, default=601, help="a 20 s standard flight")
+    p.add_argument("--ess", type=int, default=1000)
+    p.add_argument("--mcmc-seconds", type=float, default=120.0)
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    from fbtrack.estimate import FitSettings, fit
+
+    settings = FitSettings(pad_multiple=128)
+    out: dict = {"benchmark": "estimate", "solver": settings.solver}
+    m1 = _map_timing(a.frames, a.seed, settings)
+    m2 = _map_timing(2 * a.frames, a.seed + 1, settings)
+    out["map"] = {str(a.frames): m1, str(2 * a.frames): m2,
+                  "ratio_2x_frames": m2["map_s"] / m1["map_s"],
+                  "laplace_over_map": m1["laplace_s"] / m1["map_s"]}
+    tunnel, flight, det, cal = _case(a.mcmc_frames, a.seed + 2)
+    t = time.perf_counter()
+    res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
+              settings=FitSettings(target_ess=a.ess, max_seconds=a.mcmc_seconds))
+    out["fit_with_mcmc"] = {"frames": a.mcmc_frames, "total_s": time.perf_counter() - t,
+                            "timings_s": res.timings, "diagnostics": res.diagnostics,
+                            "evaluations": res.mcmc.evaluations,
+                            "ess_per_s": res.mcmc.ess / res.mcmc.seconds}
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    json.dump(out, sys.stdout, indent=1, default=float)
+    print()
+
+
+if __name__ == "__main__":
+    main()
