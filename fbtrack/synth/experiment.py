@@ -21,7 +21,7 @@ failure leaves no partial output folder.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from datetime import datetime, timedelta
 from pathlib import Path
 
@@ -92,6 +92,43 @@ def camera_timings(names: tuple[str, ...], seconds: float, fps: float,
             "lit_first_frame": insertion_frame + dark_start + dark_frames,
         }
     return timings, lights_off
+
+
+@dataclass
+class TwinRun:
+    """The hidden truth of one twin run, drawn from its seed (everything but the pictures)."""
+
+    preset: str
+    seed: int
+    settings: object          # fbtrack.synth.presets.FlightSettings
+    sample: Sample
+    air: AirMapping           # the run's true air mapping
+    rig: Rig                  # the run's true cameras (at the render scale)
+    flight: object | None     # fbtrack.synth.physics.Flight
+    rng: np.random.Generator  # the stream the rest of the run's draws continue from
+
+
+def draw_run(preset: str, seconds: float, seed: int, tunnel: Tunnel | None = None,
+             rig: Rig | None = None, scale: float = 1.0, simulate: bool = True) -> TwinRun:
+    """Draw a run's sample, true air mapping, true cameras and flight from its seed, exactly as
+    :func:`synthesize` does, so that studies without rendering see the same truth."""
+    from fbtrack.synth.physics import simulate_flight
+    from fbtrack.synth.presets import preset_settings
+
+    tunnel = tunnel or load_tunnel()
+    rig = rig or load_rig()
+    settings = preset_settings(preset, seconds)
+    rng = np.random.default_rng([seed, 7001])
+    sample = choose_sample(seed)
+    air = true_air_mapping(tunnel.air, rng)
+    rig_truth = true_rig(rig, rng)
+    if scale != 1.0:
+        rig_truth = rig_truth.scaled(scale)
+    flight = None
+    if simulate:
+        flight = simulate_flight(tunnel, sample if preset != "reference" else None, settings,
+                                 air=air, seed=seed)
+    return TwinRun(preset, seed, settings, sample, air, rig_truth, flight, rng)
 
 
 def choose_sample(seed: int) -> Sample:
@@ -319,9 +356,6 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
     rig_design = load_rig(rig_file)
 
     from fbtrack.io.atomic import atomic_output_dir
-    from fbtrack.synth.physics import flight_from_path, preset_settings, simulate_flight
-
-    settings = preset_settings(preset, seconds)
     path_data = None
     if trajectory is not None:
         trajectory = Path(trajectory)
@@ -337,20 +371,18 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
             raise InputError("trajectory has NaN values or times that do not increase",
                              trajectory)
 
-    rng = np.random.default_rng([seed, 7001])
-    sample = choose_sample(seed)
-    air_truth = true_air_mapping(tunnel.air, rng)
-    rig_truth_full = true_rig(rig_design, rng)
-    rig_truth = rig_truth_full.scaled(scale) if scale != 1.0 else rig_truth_full
-    fps = rig_truth.fps
-
     if path_data is not None:
-        flight = flight_from_path(tpath[:, 0], tpath[:, 1:], sample=sample, phase=None,
-                                  settings=settings, tunnel=tunnel, air=air_truth, seed=seed)
+        run = draw_run(preset, seconds, seed, tunnel, rig_design, scale, simulate=False)
+        from fbtrack.synth.physics import flight_from_path
+
+        flight = flight_from_path(tpath[:, 0], tpath[:, 1:], sample=run.sample, phase=None,
+                                  settings=run.settings, tunnel=tunnel, air=run.air, seed=seed)
         seconds = float(tpath[-1, 0])
     else:
-        flight = simulate_flight(tunnel, sample if preset != "reference" else None, settings,
-                                 air=air_truth, seed=seed)
+        run = draw_run(preset, seconds, seed, tunnel, rig_design, scale)
+        flight = run.flight
+    sample, air_truth, rig_truth, rng = run.sample, run.air, run.rig, run.rng
+    fps = rig_truth.fps
     timings, lights_off = camera_timings(rig_truth.names, seconds, fps, rng)
 
     out_dir = Path(out_dir)
