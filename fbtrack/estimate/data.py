@@ -130,12 +130,19 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
             raise InputError(f"calibration of camera {cname!r}: pose_cov is not positive "
                              "definite (a singular calibration)")
     df = detections.copy()
-    if df["frame"].isna().any():
-        raise InputError("detections table has rows without a frame number", src)
+    if not np.all(np.isfinite(df["time"].to_numpy(float))):
+        raise InputError("some rows have no finite 'time'", src)
+    # `frame` is each camera's own video index; the common grid is the synchronised clock:
+    # scene frame = round(time / dt), so the same instant lines up across cameras.
+    t_all = df["time"].to_numpy(float)
+    steps = np.diff(np.unique(np.round(t_all, 9)))
+    steps = steps[steps > 1e-6]
+    if len(steps) == 0:
+        raise InputError("detections cover a single instant; need a time series", src)
+    dt = float(np.median(steps))
+    df["frame"] = np.round(t_all / dt).astype(int)
     frames = np.unique(df["frame"].to_numpy(int))
-    times_by_frame = df.groupby("frame")["time"].first().reindex(frames).to_numpy(float)
-    if not np.all(np.isfinite(times_by_frame)):
-        raise InputError("some frames have no finite 'time'", src)
+    times_by_frame = df.groupby("frame")["time"].mean().reindex(frames).to_numpy(float)
     T, C = len(frames), len(cams)
     uv = np.full((T, C, 2), np.nan)
     pos = {f: i for i, f in enumerate(frames)}
