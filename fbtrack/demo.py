@@ -22,13 +22,21 @@ def summarise(folder: Path) -> str:
         traj = pd.read_csv(traj_path)
         merged = pd.merge_asof(traj.sort_values("time"), truth.sort_values("time"), on="time",
                                suffixes=("", "_true"), direction="nearest", tolerance=0.01)
-        ok = merged["x_true"].notna()
-        m = merged[ok]
+        m = merged[merged["x_true"].notna()]
+        det_path = folder / "results" / "detections.csv"
+        if det_path.is_file():
+            # Score where two or more cameras saw the sample; elsewhere the path is a prediction.
+            det = pd.read_csv(det_path)
+            views = det.assign(seen=np.isfinite(det["u_raw"])).groupby("time")["seen"].sum()
+            n_views = views.reindex(m["time"].to_numpy(), method="nearest").to_numpy()
+            lines.append(f"frames seen by >= 2 cameras: {np.mean(n_views >= 2):.0%} of "
+                         f"{len(m)}")
+            m = m[n_views >= 2]
         err = {a: 1000 * float(np.sqrt(np.mean((m[a] - m[f"{a}_true"]) ** 2))) for a in "xyz"}
         lines.append("position RMS error vs truth: " + ", ".join(f"{a} {e:.1f} mm"
                                                                    for a, e in err.items()))
         vt, lo, hi = m["v_T"].median(), m["v_T_lo90"].median(), m["v_T_hi90"].median()
-        lines.append(f"terminal velocity (median over the run): {vt:.3f} m/s, "
+        lines.append(f"terminal velocity (median over those frames): {vt:.3f} m/s, "
                      f"90 % interval [{lo:.3f}, {hi:.3f}]; truth {m['v_T_true'].median():.3f} m/s")
         cover = np.mean((m["v_T_lo90"] <= m["v_T_true"]) & (m["v_T_true"] <= m["v_T_hi90"]))
         lines.append(f"90 % intervals of v_T cover the truth on {100 * cover:.0f} % of frames")
