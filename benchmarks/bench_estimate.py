@@ -75,16 +75,24 @@ def main(argv=None) -> None:
     p.add_argument("--ess", type=int, default=1000)
     p.add_argument("--mcmc-seconds", type=float, default=120.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--solvers", default="lm,gn", help="comma-separated: lm, gn")
+    p.add_argument("--skip-mcmc", action="store_true")
     a = p.parse_args(argv)
     from fbtrack.estimate import FitSettings, fit
 
-    settings = FitSettings(pad_multiple=128)
-    out: dict = {"benchmark": "estimate", "solver": settings.solver}
-    m1 = _map_timing(a.frames, a.seed, settings)
-    m2 = _map_timing(2 * a.frames, a.seed + 1, settings)
-    out["map"] = {str(a.frames): m1, str(2 * a.frames): m2,
-                  "ratio_2x_frames": m2["map_s"] / m1["map_s"],
-                  "laplace_over_map": m1["laplace_s"] / m1["map_s"]}
+    out: dict = {"benchmark": "estimate"}
+    for solver in a.solvers.split(","):
+        settings = FitSettings(pad_multiple=128, solver=solver)
+        m1 = _map_timing(a.frames, a.seed, settings)
+        m2 = _map_timing(2 * a.frames, a.seed + 1, settings)
+        out[f"map_{solver}"] = {str(a.frames): m1, str(2 * a.frames): m2,
+                                "ratio_2x_frames": m2["map_s"] / m1["map_s"],
+                                "laplace_over_map": m1["laplace_s"] / m1["map_s"]}
+    if a.skip_mcmc:
+        out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        json.dump(out, sys.stdout, indent=1, default=float)
+        print()
+        return
     tunnel, flight, det, cal = _case(a.mcmc_frames, a.seed + 2)
     t = time.perf_counter()
     res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 
 from fbtrack.estimate.blocksolve import BlockArrowNormal
@@ -49,8 +50,18 @@ def _solve(y0, pb: Problem, solver: str, rtol: float, atol: float, max_steps: in
     return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"], c
 
 
-def solve_map(pb: Problem, y0: dict, solver: str = "lm", rtol: float = 1e-7,
+def solve_map(pb: Problem, y0: dict, solver: str = "auto", rtol: float = 1e-7,
               atol: float = 1e-7, max_steps: int = 200) -> MapResult:
-    """Minimise the whitened residuals of ``pb`` from ``y0``; compiled once per shape."""
+    """Minimise the whitened residuals of ``pb`` from ``y0``; compiled once per shape.
+
+    ``solver``: ``"gn"`` (Gauss-Newton: fewest steps), ``"lm"`` (Levenberg-Marquardt: a trust
+    region, robust from poor starts) or ``"auto"`` (Gauss-Newton, then Levenberg-Marquardt from
+    the same start if Gauss-Newton does not converge to a finite cost)."""
+    if solver == "auto":
+        res = solve_map(pb, y0, "gn", rtol, atol, max_steps)
+        if res.ok and np.isfinite(res.cost):
+            return res
+        lm = solve_map(pb, y0, "lm", rtol, atol, max_steps)
+        return lm._replace(steps=lm.steps + res.steps)
     y, ok, steps, c = _solve(y0, pb, solver, rtol, atol, max_steps)
     return MapResult(y, bool(ok), int(steps), float(c))

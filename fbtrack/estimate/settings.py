@@ -20,8 +20,9 @@ class FitSettings:
     the kinematic model), ``q_ballistic``; ``q_log_vt`` 1/s (random walk of log v_T);
     ``estimate_noise`` re-estimates the pixel sigmas and the process densities by EM
     (``noise_iterations`` rounds). ``g_prior`` (mean, sd) m/s^2 for the ballistic model.
-    ``refine_cameras`` False holds the extrinsics at the calibration. Solver: ``solver`` ("lm"
-    or "gn"), ``max_steps``, ``rtol``, ``atol``; ``pad_multiple`` pads T so that runs of similar
+    ``refine_cameras`` False holds the extrinsics at the calibration. Solver: ``solver`` ("auto":
+    Gauss-Newton with a Levenberg-Marquardt fallback, "gn" or "lm"), ``max_steps``, ``rtol``,
+    ``atol``; ``pad_multiple`` pads T so that runs of similar
     length share one compilation. MCMC: ``walkers``, ``target_ess``, ``min_steps``,
     ``max_steps_mcmc``, ``max_seconds``, ``n_propagate`` posterior samples propagated to the
     per-frame quantities, ``seed``.
@@ -38,7 +39,7 @@ class FitSettings:
     noise_iterations: int = 3
     g_prior: tuple[float, float] = (9.0, 3.0)
     refine_cameras: bool = True
-    solver: str = "lm"
+    solver: str = "auto"
     max_steps: int = 200
     rtol: float = 1e-7
     atol: float = 1e-7
@@ -64,8 +65,9 @@ class FitSettings:
         return cls(**kw)
 
     def __post_init__(self) -> None:
-        if self.solver not in ("lm", "gn"):
-            raise InputError(f"[estimate] solver must be 'lm' or 'gn', got {self.solver!r}")
+        if self.solver not in ("auto", "lm", "gn"):
+            raise InputError(f"[estimate] solver must be 'auto', 'lm' or 'gn', got "
+                             f"{self.solver!r}")
         for name in ("pixel_sigma", "huber_k", "q_lateral", "q_vertical", "q_kinematic",
                      "q_ballistic", "q_log_vt"):
             if not getattr(self, name) > 0:

@@ -148,3 +148,26 @@ def test_gauge_cannot_drift(tunnel, rig, nominal_fits):
     np.testing.assert_allclose(np.asarray(a.y["glob"]), np.asarray(b.y["glob"]), atol=1e-4)
     # Camera refinements stay within a few prior sigmas (whitened units).
     assert np.max(np.abs(np.asarray(a.y["glob"])[:18])) < 4.0
+
+
+def test_mcmc_intervals_and_diagnostics(nominal_fits, tunnel):
+    flight, det, cal, lap = nominal_fits[0]
+    res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
+              settings=FitSettings(noise_iterations=2, target_ess=150, min_steps=100,
+                                   max_seconds=20))
+    d = res.diagnostics
+    assert d["mcmc"] and 0.2 < d["acceptance"] < 0.9 and d["ess"] > 0
+    assert res.chain.shape[1:] == (16, 4)
+    assert d["converged"] == (d["steps"] >= 50 * max(d["tau"]) and d["ess"] >= 150)
+    tr = res.trajectory
+    assert tr.notna().all().all()
+    fr = res.runs[0].frames
+    truth = flight.v_T[fr]
+    assert np.mean((tr["v_T_lo90"] <= truth) & (truth <= tr["v_T_hi90"])) >= 0.85
+    # The air-mapping posterior (prior-dominated for one hovering run) matches the Laplace sd.
+    g = res.globals.set_index("name")
+    assert np.all(np.abs(g["mcmc_sd"] / g["sd"] - 1) < 0.35)
+    # Sampling only widens the Laplace intervals of the path a little, never collapses them.
+    w_mc = (tr["z_hi90"] - tr["z_lo90"]).median()
+    w_lap = (lap.trajectory["z_hi90"] - lap.trajectory["z_lo90"]).median()
+    assert 0.5 < w_mc / w_lap < 2.0
