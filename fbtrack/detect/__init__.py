@@ -243,7 +243,8 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
                 params.noise_fraction)
     if not params.use_background:
         background = None
-    be = make_backend(backend, thr, bthr, factor, background, params.batch_size)
+    be = make_backend(backend, thr, bthr, factor, background, params.batch_size,
+                      luma_scale=luma_threshold(1.0, meta.limited_range))
     fingerprint = "|".join([params.fingerprint(), str(meta.n_frames), str(meta.size),
                             str(os.path.getsize(video)), str(insertion_frame),
                             np.array2string(np.r_[camera.K.ravel(), camera.dist,

@@ -219,11 +219,14 @@ class Backend:
     name = "base"
 
     def __init__(self, threshold: float, background_threshold: float, coarse_factor: int,
-                 background: np.ndarray | None = None) -> None:
+                 background: np.ndarray | None = None, luma_scale: float = 1.0) -> None:
         self.threshold = float(threshold)
         self.background_threshold = float(background_threshold)
         self.coarse_factor = int(coarse_factor)
         self.background = background
+        #: Luma levels per 8-bit grey level of the frames (1, or 219 / 255 for limited range):
+        #: converts grey-level settings the tracker derives (noise-adaptive thresholds).
+        self.luma_scale = float(luma_scale)
         self._bg_means: np.ndarray | None = None
 
     def set_background(self, background: np.ndarray | None) -> None:
@@ -256,20 +259,30 @@ class Backend:
         """``|curr - prev| > threshold`` on ``roi``, (h, w) bool."""
         raise NotImplementedError
 
-    def background_roi(self, curr: Frame, roi: Roi, gain: float = 1.0) -> np.ndarray | None:
-        """``|curr - gain * background| > background_threshold`` on ``roi`` (h, w) bool, or
-        None without a background. ``gain``: the frame's LED gain relative to the background
-        (:meth:`fbtrack.detect.tracker.RunningBackground.gain`), so flicker and dimmer drift of
-        the lit walls do not show up as differences."""
+    def background_difference(self, curr: Frame, roi: Roi, gain: float = 1.0
+                              ) -> np.ndarray | None:
+        """``|curr - gain * background|`` on ``roi``, (h, w) uint8 (gain 1) or float32 luma
+        levels, or None without a background. ``gain``: the frame's LED gain relative to the
+        background (:meth:`fbtrack.detect.tracker.RunningBackground.gain`), so flicker and
+        dimmer drift of the lit walls do not show up as differences."""
         if self.background is None:
             return None
         x0, y0, x1, y1 = roi
         c = curr.luma[y0:y1, x0:x1]
         b = self.background[y0:y1, x0:x1]
         if gain == 1.0:
-            return cv2.absdiff(c, b) > self.background_threshold
-        diff = cv2.absdiff(c.astype(np.float32), b.astype(np.float32) * np.float32(gain))
-        return diff > self.background_threshold
+            return cv2.absdiff(c, b)
+        return cv2.absdiff(c.astype(np.float32), b.astype(np.float32) * np.float32(gain))
+
+    def background_roi(self, curr: Frame, roi: Roi, gain: float = 1.0,
+                       threshold: float | None = None) -> np.ndarray | None:
+        """``|curr - gain * background| > threshold`` on ``roi`` (h, w) bool, or None without a
+        background; ``threshold`` (luma levels) defaults to ``background_threshold``
+        (:meth:`background_difference`)."""
+        diff = self.background_difference(curr, roi, gain)
+        if diff is None:
+            return None
+        return diff > (self.background_threshold if threshold is None else float(threshold))
 
     def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
         """Difference of the block means > threshold, (H // f, W // f) bool, and the same mask
@@ -310,8 +323,8 @@ class KorniaBackend(Backend):
 
     def __init__(self, threshold: float, background_threshold: float, coarse_factor: int,
                  background: np.ndarray | None = None, batch_size: int = 16,
-                 device: str | None = None) -> None:
-        super().__init__(threshold, background_threshold, coarse_factor, background)
+                 device: str | None = None, luma_scale: float = 1.0) -> None:
+        super().__init__(threshold, background_threshold, coarse_factor, background, luma_scale)
         try:
             import kornia  # noqa: F401  (imported to fail early with a clear message)
             import torch
@@ -386,11 +399,14 @@ BACKENDS = ("opencv", "kornia")
 
 
 def make_backend(name: str, threshold: float, background_threshold: float, coarse_factor: int,
-                 background: np.ndarray | None = None, batch_size: int = 16) -> Backend:
-    """The backend called ``name`` (``opencv`` or ``kornia``)."""
+                 background: np.ndarray | None = None, batch_size: int = 16,
+                 luma_scale: float = 1.0) -> Backend:
+    """The backend called ``name`` (``opencv`` or ``kornia``); thresholds in luma levels,
+    ``luma_scale`` luma levels per grey level (:attr:`Backend.luma_scale`)."""
     if name == "opencv":
-        return OpenCVBackend(threshold, background_threshold, coarse_factor, background)
+        return OpenCVBackend(threshold, background_threshold, coarse_factor, background,
+                             luma_scale)
     if name == "kornia":
         return KorniaBackend(threshold, background_threshold, coarse_factor, background,
-                             batch_size=batch_size)
+                             batch_size=batch_size, luma_scale=luma_scale)
     raise InputError(f"unknown detection backend {name!r} (choose from {BACKENDS})")

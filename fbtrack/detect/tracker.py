@@ -78,7 +78,13 @@ class DetectParams:
     Attributes
     ----------
     threshold: binary threshold on 8-bit grey of the frame difference (paper: 20).
-    background_threshold: threshold on the difference to the static background (grey levels).
+    background_threshold: threshold on the difference to the background (grey levels); with
+        ``background_noise_k`` it is the ceiling of the noise-adaptive threshold.
+    background_noise_k: the background threshold adapts to the image noise: this many robust
+        standard deviations of the region's background difference (a dark glowing or burnt-out
+        body on a dark screen differs by only 10-20 grey levels, the noise there by ~2), kept
+        between ``background_min_threshold`` and ``background_threshold`` (0: fixed threshold).
+    background_min_threshold: floor of the noise-adaptive background threshold (grey levels).
     radius_factor: candidates are kept within this many sample sizes of the prediction (paper: 2).
     radius_px: fixed search radius in px instead (None: from the sample size and camera model).
     min_radius_factor: the iterative outlier gate never shrinks below this many sample sizes.
@@ -89,6 +95,17 @@ class DetectParams:
     max_blob_factor: a search candidate larger than this many times the largest face is rejected.
     coast_frames: frames a lost track is extrapolated at constant velocity.
     lost_frames: frames without a detection before the global search takes over.
+    reacquire_frames: frames after a loss during which the sample is also looked for around its
+        last position (coasting at its last velocity) in the difference to the running
+        background, which excludes the sample: a slow dark sample the frame difference cannot
+        see is found again there (0: off, only the global search).
+    search_growth: the radius of that local search grows by this many sample sizes per missed
+        frame, up to ``max_search_factor`` sample sizes.
+    max_search_factor: largest radius of the local re-acquisition search, in sample sizes.
+    partial_fraction: a body cut by a mount, the beam or the image edge is still a detection
+        (its centre completed from the recent whole body's extent) when at least this fraction
+        of its usual pixel count is seen and the completed centre is visible (0: every cut
+        body is marked occluded, as the paper's method would lose it).
     confirm_frames: frames a new (automatic) track must be seen consistently before it is used.
     coarse_factor: block size (power of two) of the global search; 0 picks it from the sample size.
     chunk_frames: frames per resumable chunk.
@@ -119,6 +136,8 @@ class DetectParams:
 
     threshold: float = 20.0
     background_threshold: float = 20.0
+    background_noise_k: float = 5.0
+    background_min_threshold: float = 6.0
     radius_factor: float = 2.0
     radius_px: float | None = None
     min_radius_factor: float = 0.5
@@ -129,6 +148,10 @@ class DetectParams:
     max_blob_factor: float = 6.0
     coast_frames: int = 8
     lost_frames: int = 20
+    reacquire_frames: int = 90
+    search_growth: float = 0.1
+    max_search_factor: float = 5.0
+    partial_fraction: float = 0.4
     confirm_frames: int = 3
     coarse_factor: int = 0
     chunk_frames: int = 300
@@ -223,7 +246,9 @@ class TrackState:
     ``mode``: "track" or "search"; ``uv`` last detection (px) and ``vel`` (px/frame);
     ``last_frame``: index of the last detection; ``misses``: frames since; ``chains``: candidate
     tracks of the global search, each ``{"frames": [...], "uv": [[u, v], ...]}``; ``last_pred``:
-    the last prediction (px) for the occlusion flag while searching.
+    the last prediction (px) for the occlusion flag while searching; ``ref``: the running
+    average ``[width, height, n_pixels]`` (px) of the whole (uncut) detections, to complete a
+    body cut by a mount or the image edge.
     """
 
     mode: str = "search"
@@ -233,6 +258,7 @@ class TrackState:
     misses: int = 0
     chains: list[dict[str, Any]] = field(default_factory=list)
     last_pred: list[float] | None = None
+    ref: list[float] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -249,6 +275,21 @@ class _Found:
     n_pixels: int
     quality: float
     points: np.ndarray
+    partial: bool = False        # cut by a mount, the beam or the image edge; centre inferred
+
+
+def _overlap(a: tuple[float, ...], b: tuple[float, ...], grow: float) -> bool:
+    """Whether boxes ``a`` and ``b`` (xmin, ymin, xmax, ymax) overlap once ``b`` is grown by
+    ``grow`` px on every side."""
+    return a[0] <= b[2] + grow and a[2] >= b[0] - grow and a[1] <= b[3] + grow and \
+        a[3] >= b[1] - grow
+
+
+def _core_pixels(blob: Blob, mask: np.ndarray, roi: Roi) -> int:
+    """How many of a blob's pixels are set in ``mask`` (h, w) of region ``roi``."""
+    u = blob.points[:, 0].astype(int) - roi[0]
+    v = blob.points[:, 1].astype(int) - roi[1]
+    return int(mask[v, u].sum())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -297,6 +338,10 @@ class CameraTracker:
         self.reflections = camera.name in params.reflection_cameras
         self._z_guess = 1.0
         self._ppm_cache: dict[tuple[int, int], float] = {}
+        # This frame's local search radius (px) and the region kept out of the background.
+        self._radius: float | None = None
+        self._keep_out: np.ndarray | None = None
+        self._ghost_uv: list[np.ndarray] = []
         init = params.init.get(camera.name)
         if init is not None and state is None:
             self.state = TrackState(mode="track", uv=[init[0], init[1]], last_frame=-1)
@@ -364,15 +409,59 @@ class CameraTracker:
             pred = np.asarray(st.uv) + np.asarray(st.vel) * gap
         found: _Found | None = None
         cut = False
+        self._radius = None
+        self._keep_out = None
+        self._ghost_uv = []
         if pred is not None:
             st.last_pred = [float(pred[0]), float(pred[1])]
-            found, cut = self._track(prev, curr, pred, point)
+            radius = self._search_radius(pred, point) if st.misses else None
+            found, cut = self._track(prev, curr, pred, point, radius)
         else:
-            found, cut = self._search(prev, curr)
+            local, coasted = self._reacquire_at()
+            if local is not None:
+                # Lost: look around where it was first (a slow, dark sample stays near), then
+                # everywhere (a fast one reappears elsewhere).
+                st.last_pred = [float(coasted[0]), float(coasted[1])]
+                found, cut = self._track(prev, curr, local, None,
+                                         self._search_radius(local, None))
+                if found is not None:
+                    st.chains = []
+                    pred = local
+            if found is None:
+                found, cut = self._search(prev, curr)
+                if found is None and local is not None:
+                    # The occlusion flag follows the coasted position (behind a mount, out of
+                    # the image), the background is kept out around the searched region.
+                    pred, cut = coasted, False
+                    self._keep_out = local
         row = self._row(curr, found, cut, pred, point)
         self._update(k, found, pred)
         self._update_background(curr, found, pred)
         return row
+
+    def _search_radius(self, uv: np.ndarray, point: np.ndarray | None) -> float:
+        """Search radius (px) after ``misses`` frames without a detection: grows with the time
+        since the last detection (the sample's motion is less known), capped."""
+        p = self.params
+        size, radius, _, _ = self._sizes(uv, point)
+        grown = radius + p.search_growth * size * self.state.misses
+        self._radius = float(min(max(grown, radius), max(p.max_search_factor * size, radius)))
+        return self._radius
+
+    def _reacquire_at(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Where to look locally for a lost sample and where it would be by now: its last
+        position coasted at its last velocity for ``coast_frames``, searched from the last
+        position itself when that lies where the camera cannot see. (None, None) when it was
+        never tracked or is lost for ``reacquire_frames``."""
+        st, p = self.state, self.params
+        if st.mode != "search" or st.uv is None or st.last_frame < 0 or \
+                st.misses >= p.reacquire_frames or not p.reacquire_frames:
+            return None, None
+        coasted = np.asarray(st.uv) + np.asarray(st.vel) * p.coast_frames
+        uv = coasted
+        if self.vis.code_at(uv[None, :])[0] != VISIBLE:
+            uv = np.asarray(st.uv)
+        return uv, coasted
 
     def _gain(self, curr: Frame) -> float:
         if self.running is None or not self.params.gain_normalise:
@@ -393,12 +482,22 @@ class CameraTracker:
             m = 0.5 * self._sizes(found.centre, None)[0]
             x0, y0, x1, y1 = found.box
             boxes.append((x0 - m, y0 - m, x1 + m, y1 + m))
+        for g in self._ghost_uv:
+            # A reflection that lingers (the sample hovering) must not be learnt either: the
+            # screen would differ from the background where it was, once it moves on.
+            r = self._sizes(g, None)[0]
+            boxes.append((g[0] - r, g[1] - r, g[0] + r, g[1] + r))
         k = curr.index
-        centres = [pred] if pred is not None else [
-            np.asarray(c["uv"][-1]) for c in self.state.chains if k - c["frames"][-1] <= 2]
+        centres = [c for c in (pred, self._keep_out) if c is not None]
+        centres += [np.asarray(c["uv"][-1]) for c in self.state.chains
+                    if k - c["frames"][-1] <= 2]
         for c in centres:
             if np.all(np.isfinite(c)):
+                # Where the sample may be: while it is lost, the whole local search region,
+                # so a sample the tracker cannot see is not learnt as background.
                 r = self._sizes(c, None)[0]
+                if found is None and self._radius:
+                    r = max(r, self._radius)
                 boxes.append((c[0] - r, c[1] - r, c[0] + r, c[1] + r))
         if rb.update(curr, boxes):
             self.backend.set_background(rb.background)
@@ -428,10 +527,79 @@ class CameraTracker:
                                   merge_distance=0.5 * radius)
         return blobs
 
-    def _track(self, prev: Frame, curr: Frame, pred: np.ndarray,
-               point: np.ndarray | None) -> tuple[_Found | None, bool]:
+    def _background_mask(self, curr: Frame, roi: Roi
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+        """Pixels of ``roi`` that differ from the running background: ``(low, high)`` (h, w) bool
+        at a threshold and at twice it (hysteresis: a blob counts only with a core above the
+        high one), or None without a background.
+
+        The difference ``curr - gain * B`` is first freed of the region's median (the frame's
+        global LED gain leaves a local offset of a few grey levels on walls lit differently),
+        then thresholded at ``background_noise_k`` robust sigmas of what is left (its median
+        absolute value / 0.6745; the sample covers a few per cent of the region), kept between
+        ``background_min_threshold`` and ``background_threshold``: a dark glowing or burnt-out
+        body on a dark screen differs by only 10-20 grey levels, the noise there by ~2.
+        """
         p = self.params
-        size, radius, min_pix, join = self._sizes(pred, point)
+        ceiling = self.backend.background_threshold
+        if p.background_noise_k <= 0:
+            mask = self.backend.background_roi(curr, roi, self._gain(curr))
+            return None if mask is None else (mask, mask)
+        bg = self.backend.background
+        if bg is None:
+            return None
+        x0, y0, x1, y1 = roi
+        g = np.float32(self._gain(curr))
+        r = curr.luma[y0:y1, x0:x1].astype(np.float32) - g * bg[y0:y1, x0:x1].astype(np.float32)
+        sub = r[::2, ::2]
+        r -= np.float32(np.median(sub))
+        a = np.abs(r)
+        sigma = float(np.median(a[::2, ::2])) / 0.6745
+        floor = min(p.background_min_threshold * self.backend.luma_scale, ceiling)
+        thr = float(np.clip(p.background_noise_k * sigma, floor, ceiling))
+        return a > thr, a > 2.0 * thr
+
+    def _drop_phantoms(self, blobs: list[Blob], curr: Frame, roi: Roi) -> list[Blob]:
+        """Background-difference blobs that are not phantoms, and the phantoms unlearnt.
+
+        A phantom is where the running background learnt a transient (a reflection or the
+        flame's light on the screen while the sample hovered) and the scene has since gone
+        back to what it was before insertion: the frame differs from the running background
+        there but not from the first one. The sample differs from both. The phantom's pixels
+        of the running background are reset to the frame, so it cannot hold the track."""
+        rb = self.running
+        if rb is None or rb.initial is None:
+            return blobs
+        x0, y0, x1, y1 = roi
+        g = np.float32(self._gain(curr))
+        r = curr.luma[y0:y1, x0:x1].astype(np.float32) - g * rb.initial[y0:y1, x0:x1].astype(
+            np.float32)
+        r -= np.float32(np.median(r[::2, ::2]))
+        a = np.abs(r)
+        sigma = float(np.median(a[::2, ::2])) / 0.6745
+        p = self.params
+        floor = min(p.background_min_threshold * self.backend.luma_scale,
+                    self.backend.background_threshold)
+        thr = float(np.clip(p.background_noise_k * max(sigma, 0.0), floor,
+                            self.backend.background_threshold))
+        changed = a > thr
+        kept = []
+        for b in blobs:
+            if _core_pixels(b, changed, roi) >= 0.3 * b.n_pixels:
+                kept.append(b)
+                continue
+            u = b.points[:, 0].astype(int)
+            v = b.points[:, 1].astype(int)
+            rb.forget(curr, u, v, float(g))
+            self.backend.set_background(rb.background)
+        return kept
+
+    def _track(self, prev: Frame, curr: Frame, pred: np.ndarray,
+               point: np.ndarray | None, radius: float | None = None
+               ) -> tuple[_Found | None, bool]:
+        p = self.params
+        size, radius0, min_pix, join = self._sizes(pred, point)
+        radius = radius0 if radius is None else float(radius)
         roi = dynamic_roi(pred, radius + join, self.camera.image_size)
         if roi is None:
             return None, True
@@ -439,19 +607,38 @@ class CameraTracker:
         if self.reflections:
             gp = self._point_for_ghosts(pred, point)
             ghosts = ghost_positions(gp, self.tunnel, self.camera) if gp is not None else []
+            self._ghost_uv = [g.uv for g in ghosts]
         diff = self.backend.diff_roi(prev, curr, roi)
         blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts)
-        bg = self.backend.background_roi(curr, roi, self._gain(curr)) if p.use_background \
-            else None
+        masks = self._background_mask(curr, roi) if p.use_background else None
+        bg = masks[0] if masks is not None else None
+        expected = self.large_face * self._ppm(pred, point) ** 2
+        bg_blobs: list[Blob] = []
+        if masks is not None:
+            # The whole body (the running background never learns the sample): a body that
+            # barely moves, or a dark one whose frame difference is only noise, still shows.
+            bg_blobs = self._candidate_blobs(masks[0], roi, curr, pred, radius, join,
+                                             4 * min_pix, ghosts)
+            high = masks[1]
+            bg_blobs = [b for b in bg_blobs if _core_pixels(b, high, roi) >= max(
+                3, 0.1 * b.n_pixels)]
+            if bg_blobs:
+                bg_blobs = self._drop_phantoms(bg_blobs, curr, roi)
         from_background = False
-        if not blobs and bg is not None:
-            # A body that barely moved: it still differs from the background.
-            blobs = self._candidate_blobs(bg, roi, curr, pred, radius, join, 4 * min_pix, ghosts)
-            from_background = True
+        if blobs:
+            scores = [blob_score(b, pred, radius, expected) for b in blobs]
+            main = blobs[int(np.argmax(scores))]
+            if bg_blobs:
+                bg_scores = [blob_score(b, pred, radius, expected) for b in bg_blobs]
+                best_bg = bg_blobs[int(np.argmax(bg_scores))]
+                if max(bg_scores) > max(scores) and not _overlap(best_bg.box, main.box, join + 1):
+                    # The frame difference's best is noise or an ember beside the body.
+                    blobs, scores, from_background = bg_blobs, bg_scores, True
+        elif bg_blobs:
+            blobs, from_background = bg_blobs, True
+            scores = [blob_score(b, pred, radius, expected) for b in blobs]
         if not blobs:
             return None, False
-        expected = self.large_face * self._ppm(pred, point) ** 2
-        scores = [blob_score(b, pred, radius, expected) for b in blobs]
         main = blobs[int(np.argmax(scores))]
         kept = reject_embers(blobs, main, p.ember_fraction)
         pts = np.concatenate([b.points for b in kept])
@@ -461,7 +648,7 @@ class CameraTracker:
         box = bounding_box(pts)
         whole = from_background       # pts cover the whole body (and flame), not moving edges
         if bg is not None and not from_background:
-            refined = self._refine(bg, roi, curr, box, centre, radius, join, min_pix, ghosts, pred)
+            refined = self._refine(bg_blobs, box, join)
             if refined is not None:
                 pts = refined
                 centre = pts.mean(axis=0)
@@ -472,21 +659,51 @@ class CameraTracker:
             if up is not None:
                 centre = body_centre(pts, up, max_half=0.5 * self.diagonal * np.hypot(*up))
         quality = float(np.clip(max(scores) * (0.7 if from_background else 1.0), 0.0, 1.0))
-        cut = not self.vis.box_visible(box, pad=self.vis.step + 1)
-        if cut:
-            return None, True
-        return _Found(centre, box, len(pts), quality, pts), False
+        if self.vis.box_visible(box, pad=self.vis.step + 1):
+            return _Found(centre, box, len(pts), quality, pts), False
+        return self._partial(centre, box, pts, quality)
 
-    def _refine(self, bg: np.ndarray, roi: Roi, curr: Frame, box: tuple[float, ...],
-                centre: np.ndarray, radius: float, join: int, min_pix: float,
-                ghosts: list | None, pred: np.ndarray) -> np.ndarray | None:
-        """Pixels of the body from the background difference: the blobs that overlap the
-        frame-difference box (grown by ``join``), minus embers and ghosts."""
-        blobs = self._candidate_blobs(bg, roi, curr, centre, radius, join, min_pix, ghosts)
+    def _partial(self, centre: np.ndarray, box: tuple[float, float, float, float],
+                 pts: np.ndarray, quality: float) -> tuple[_Found | None, bool]:
+        """A blob cut by a mount, the beam or the image edge: the body goes on behind. Where
+        the recent whole body's extent (:attr:`TrackState.ref`) exceeds what is seen on an axis
+        cut on one side, the centre moves that way by half the missing extent. If that centre is
+        where the camera sees the section and at least ``partial_fraction`` of the body's usual
+        pixel count is seen, the frame is a (lower-quality) detection; else it is occluded."""
+        ref = self.state.ref
+        frac = self.params.partial_fraction
+        if ref is None or not frac:
+            return None, True
+        pad = self.vis.step + 1
         xmin, ymin, xmax, ymax = box
-        g = join + 1
-        over = [b for b in blobs if b.box[0] <= xmax + g and b.box[2] >= xmin - g
-                and b.box[1] <= ymax + g and b.box[3] >= ymin - g]
+        shift = np.zeros(2)
+        for axis, (lo, hi) in enumerate(((xmin, xmax), (ymin, ymax))):
+            if axis == 0:
+                low_cut = not self.vis.box_visible((lo - pad, ymin, lo, ymax))
+                high_cut = not self.vis.box_visible((hi, ymin, hi + pad, ymax))
+            else:
+                low_cut = not self.vis.box_visible((xmin, lo - pad, xmax, lo))
+                high_cut = not self.vis.box_visible((xmin, hi, xmax, hi + pad))
+            missing = max(ref[axis] - (hi - lo + 1), 0.0)
+            if low_cut and high_cut and missing > 0:
+                return None, True            # cut on both sides: the centre is unknown
+            if low_cut:
+                shift[axis] = -0.5 * missing
+            elif high_cut:
+                shift[axis] = 0.5 * missing
+        seen = len(pts) / max(ref[2], 1.0)
+        centre = centre + shift
+        if seen < frac or self.vis.code_at(centre[None, :])[0] != VISIBLE:
+            return None, True
+        return _Found(centre, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
+                      partial=True), False
+
+    def _refine(self, bg_blobs: list[Blob], box: tuple[float, ...], join: int
+                ) -> np.ndarray | None:
+        """Pixels of the body from the background difference: the blobs (``bg_blobs``, embers
+        and ghosts already removed) that overlap the frame-difference box (grown by ``join``),
+        minus embers."""
+        over = [b for b in bg_blobs if _overlap(b.box, box, join + 1)]
         if not over:
             return None
         main = max(over, key=lambda b: b.n_pixels)
@@ -600,6 +817,11 @@ class CameraTracker:
                 step = (found.centre - np.asarray(st.uv)) / gap
                 vel = p.velocity_gain * step + (1 - p.velocity_gain) * np.asarray(st.vel)
                 st.vel = [float(vel[0]), float(vel[1])]
+            if not found.partial:
+                x0, y0, x1, y1 = found.box
+                obs = [x1 - x0 + 1, y1 - y0 + 1, float(found.n_pixels)]
+                st.ref = obs if st.ref is None else [
+                    0.7 * a + 0.3 * b for a, b in zip(st.ref, obs, strict=True)]
             st.mode, st.uv, st.last_frame, st.misses = "track", [float(found.centre[0]), float(
                 found.centre[1])], k, 0
             return
@@ -704,6 +926,8 @@ class RunningBackground:
 
     def __init__(self, initial: np.ndarray, every: int = 10, grid: int = 0) -> None:
         self.background = np.ascontiguousarray(initial, dtype=np.uint8)
+        #: The first estimate (the scene before insertion), kept to recognise phantoms.
+        self.initial: np.ndarray | None = self.background.copy()
         self.every = max(1, int(every))
         h, w = self.background.shape
         step = int(grid or max(4, w // 100))
@@ -763,6 +987,13 @@ class RunningBackground:
         self.stored, self.stored_boxes = norm, ib
         self.last_update = frame.index
         return changed
+
+    def forget(self, frame: Frame, u: np.ndarray, v: np.ndarray, gain: float) -> None:
+        """Reset the background at pixels ``(u, v)`` (N,) int to ``frame`` divided by its
+        ``gain``: what was learnt there was a transient (a phantom)."""
+        vals = frame.luma[v, u].astype(np.float32) / np.float32(max(gain, 1e-3))
+        self.background = self.background.copy()
+        self.background[v, u] = np.clip(np.rint(vals), 0, 255).astype(np.uint8)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The state as arrays (for a resumable chunk)."""
