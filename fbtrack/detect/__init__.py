@@ -392,7 +392,11 @@ def _occlusion_pass(tables: dict[str, pd.DataFrame], cams: dict[str, Camera], tu
             continue
         hidden = occluded_points(cams[c], tunnel, est[rows[sel]])
         col = t["occluded"].to_numpy(bool).copy()
-        col[sel] = hidden
+        # Two other views measure the point: their answer stands. Else the estimate is a
+        # guess through a gap, and the tracker's own flag (its prediction went where the
+        # camera cannot see) is kept as well.
+        measured = np.all(np.isfinite(X[rows[sel]]), axis=1)
+        col[sel] = np.where(measured, hidden, hidden | col[sel])
         t["occluded"] = col
 
 

@@ -85,6 +85,8 @@ class DetectParams:
         body on a dark screen differs by only 10-20 grey levels, the noise there by ~2), kept
         between ``background_min_threshold`` and ``background_threshold`` (0: fixed threshold).
     background_min_threshold: floor of the noise-adaptive background threshold (grey levels).
+    background_relative: the background threshold is at least this fraction of the
+        background's level at the pixel (bright walls near saturation are noisier).
     radius_factor: candidates are kept within this many sample sizes of the prediction (paper: 2).
     radius_px: fixed search radius in px instead (None: from the sample size and camera model).
     min_radius_factor: the iterative outlier gate never shrinks below this many sample sizes.
@@ -138,6 +140,7 @@ class DetectParams:
     background_threshold: float = 20.0
     background_noise_k: float = 5.0
     background_min_threshold: float = 6.0
+    background_relative: float = 0.05
     radius_factor: float = 2.0
     radius_px: float | None = None
     min_radius_factor: float = 0.5
@@ -148,10 +151,10 @@ class DetectParams:
     max_blob_factor: float = 6.0
     coast_frames: int = 8
     lost_frames: int = 20
-    reacquire_frames: int = 90
+    reacquire_frames: int = 300
     search_growth: float = 0.1
     max_search_factor: float = 5.0
-    partial_fraction: float = 0.4
+    partial_fraction: float = 0.25
     confirm_frames: int = 3
     coarse_factor: int = 0
     chunk_frames: int = 300
@@ -248,7 +251,8 @@ class TrackState:
     tracks of the global search, each ``{"frames": [...], "uv": [[u, v], ...]}``; ``last_pred``:
     the last prediction (px) for the occlusion flag while searching; ``ref``: the running
     average ``[width, height, n_pixels]`` (px) of the whole (uncut) detections, to complete a
-    body cut by a mount or the image edge.
+    body cut by a mount or the image edge; ``pending``: ``[frame, u, v]`` of the local
+    re-acquisition's unconfirmed finds.
     """
 
     mode: str = "search"
@@ -259,6 +263,7 @@ class TrackState:
     chains: list[dict[str, Any]] = field(default_factory=list)
     last_pred: list[float] | None = None
     ref: list[float] | None = None
+    pending: list[list[float]] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -424,8 +429,10 @@ class CameraTracker:
                 st.last_pred = [float(coasted[0]), float(coasted[1])]
                 found, cut = self._track(prev, curr, local, None,
                                          self._search_radius(local, None))
+                if found is not None and not self._confirmed(k, found.centre, local):
+                    found = None         # wait for it on the next frames (a stray blob)
                 if found is not None:
-                    st.chains = []
+                    st.chains, st.pending = [], []
                     pred = local
             if found is None:
                 found, cut = self._search(prev, curr)
@@ -447,6 +454,20 @@ class CameraTracker:
         grown = radius + p.search_growth * size * self.state.misses
         self._radius = float(min(max(grown, radius), max(p.max_search_factor * size, radius)))
         return self._radius
+
+    def _confirmed(self, k: int, uv: np.ndarray, near: np.ndarray) -> bool:
+        """Whether a local re-acquisition at ``uv`` (px, frame ``k``) is confirmed: found on
+        ``confirm_frames`` frames in a row (gaps of one frame allowed), each within the normal
+        search radius of the one before, as a new track of the global search must be."""
+        st = self.state
+        radius = self._sizes(near, None)[1]
+        last = st.pending[-1] if st.pending else None
+        if last is not None and k - last[0] <= 2 and np.hypot(uv[0] - last[1],
+                                                                 uv[1] - last[2]) < radius:
+            st.pending.append([float(k), float(uv[0]), float(uv[1])])
+        else:
+            st.pending = [[float(k), float(uv[0]), float(uv[1])]]
+        return len(st.pending) >= self.params.confirm_frames
 
     def _reacquire_at(self) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Where to look locally for a lost sample and where it would be by now: its last
@@ -530,8 +551,9 @@ class CameraTracker:
     def _background_mask(self, curr: Frame, roi: Roi
                          ) -> tuple[np.ndarray, np.ndarray] | None:
         """Pixels of ``roi`` that differ from the running background: ``(low, high)`` (h, w) bool
-        at a threshold and at twice it (hysteresis: a blob counts only with a core above the
-        high one), or None without a background.
+        at a threshold and at 1.5 times it (hysteresis: a blob counts only with a core above the
+        high one, which a local offset of the background just above the threshold lacks), or
+        None without a background.
 
         The difference ``curr - gain * B`` is first freed of the region's median (the frame's
         global LED gain leaves a local offset of a few grey levels on walls lit differently),
@@ -549,50 +571,19 @@ class CameraTracker:
         if bg is None:
             return None
         x0, y0, x1, y1 = roi
-        g = np.float32(self._gain(curr))
-        r = curr.luma[y0:y1, x0:x1].astype(np.float32) - g * bg[y0:y1, x0:x1].astype(np.float32)
-        sub = r[::2, ::2]
-        r -= np.float32(np.median(sub))
+        b = np.float32(self._gain(curr)) * bg[y0:y1, x0:x1].astype(np.float32)
+        r = curr.luma[y0:y1, x0:x1].astype(np.float32) - b
+        r -= np.float32(np.median(r[::2, ::2]))
         a = np.abs(r)
         sigma = float(np.median(a[::2, ::2])) / 0.6745
         floor = min(p.background_min_threshold * self.backend.luma_scale, ceiling)
         thr = float(np.clip(p.background_noise_k * sigma, floor, ceiling))
-        return a > thr, a > 2.0 * thr
-
-    def _drop_phantoms(self, blobs: list[Blob], curr: Frame, roi: Roi) -> list[Blob]:
-        """Background-difference blobs that are not phantoms, and the phantoms unlearnt.
-
-        A phantom is where the running background learnt a transient (a reflection or the
-        flame's light on the screen while the sample hovered) and the scene has since gone
-        back to what it was before insertion: the frame differs from the running background
-        there but not from the first one. The sample differs from both. The phantom's pixels
-        of the running background are reset to the frame, so it cannot hold the track."""
-        rb = self.running
-        if rb is None or rb.initial is None:
-            return blobs
-        x0, y0, x1, y1 = roi
-        g = np.float32(self._gain(curr))
-        r = curr.luma[y0:y1, x0:x1].astype(np.float32) - g * rb.initial[y0:y1, x0:x1].astype(
-            np.float32)
-        r -= np.float32(np.median(r[::2, ::2]))
-        a = np.abs(r)
-        sigma = float(np.median(a[::2, ::2])) / 0.6745
-        p = self.params
-        floor = min(p.background_min_threshold * self.backend.luma_scale,
-                    self.backend.background_threshold)
-        thr = float(np.clip(p.background_noise_k * max(sigma, 0.0), floor,
-                            self.backend.background_threshold))
-        changed = a > thr
-        kept = []
-        for b in blobs:
-            if _core_pixels(b, changed, roi) >= 0.3 * b.n_pixels:
-                kept.append(b)
-                continue
-            u = b.points[:, 0].astype(int)
-            v = b.points[:, 1].astype(int)
-            rb.forget(curr, u, v, float(g))
-            self.backend.set_background(rb.background)
-        return kept
+        # Bright walls: the LED gain's error and the encoder's noise grow with the level, so
+        # a relative term (a dark body differs from a bright wall by far more) is added.
+        if p.background_relative > 0:
+            thr_map = np.maximum(np.float32(thr), np.float32(p.background_relative) * b)
+            return a > thr_map, a > 1.5 * thr_map
+        return a > thr, a > 1.5 * thr
 
     def _track(self, prev: Frame, curr: Frame, pred: np.ndarray,
                point: np.ndarray | None, radius: float | None = None
@@ -622,8 +613,6 @@ class CameraTracker:
             high = masks[1]
             bg_blobs = [b for b in bg_blobs if _core_pixels(b, high, roi) >= max(
                 3, 0.1 * b.n_pixels)]
-            if bg_blobs:
-                bg_blobs = self._drop_phantoms(bg_blobs, curr, roi)
         from_background = False
         if blobs:
             scores = [blob_score(b, pred, radius, expected) for b in blobs]
@@ -677,13 +666,19 @@ class CameraTracker:
         pad = self.vis.step + 1
         xmin, ymin, xmax, ymax = box
         shift = np.zeros(2)
+        def inner(a: float, b: float) -> tuple[float, float]:
+            # The side's span without its corners (they belong to the sides across).
+            m = 0.5 * (a + b)
+            return (a + pad, b - pad) if b - a > 2 * pad else (m, m)
+
+        ix, iy = inner(xmin, xmax), inner(ymin, ymax)
         for axis, (lo, hi) in enumerate(((xmin, xmax), (ymin, ymax))):
             if axis == 0:
-                low_cut = not self.vis.box_visible((lo - pad, ymin, lo, ymax))
-                high_cut = not self.vis.box_visible((hi, ymin, hi + pad, ymax))
+                low_cut = not self.vis.box_visible((lo - pad, iy[0], lo, iy[1]))
+                high_cut = not self.vis.box_visible((hi, iy[0], hi + pad, iy[1]))
             else:
-                low_cut = not self.vis.box_visible((xmin, lo - pad, xmax, lo))
-                high_cut = not self.vis.box_visible((xmin, hi, xmax, hi + pad))
+                low_cut = not self.vis.box_visible((ix[0], lo - pad, ix[1], lo))
+                high_cut = not self.vis.box_visible((ix[0], hi, ix[1], hi + pad))
             missing = max(ref[axis] - (hi - lo + 1), 0.0)
             if low_cut and high_cut and missing > 0:
                 return None, True            # cut on both sides: the centre is unknown
@@ -692,9 +687,12 @@ class CameraTracker:
             elif high_cut:
                 shift[axis] = 0.5 * missing
         seen = len(pts) / max(ref[2], 1.0)
-        centre = centre + shift
-        if seen < frac or self.vis.code_at(centre[None, :])[0] != VISIBLE:
+        completed = centre + shift
+        if seen < frac:
             return None, True
+        if self.vis.code_at(completed[None, :])[0] != VISIBLE:
+            return None, True
+        centre = completed
         return _Found(centre, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
                       partial=True), False
 
@@ -926,8 +924,6 @@ class RunningBackground:
 
     def __init__(self, initial: np.ndarray, every: int = 10, grid: int = 0) -> None:
         self.background = np.ascontiguousarray(initial, dtype=np.uint8)
-        #: The first estimate (the scene before insertion), kept to recognise phantoms.
-        self.initial: np.ndarray | None = self.background.copy()
         self.every = max(1, int(every))
         h, w = self.background.shape
         step = int(grid or max(4, w // 100))
@@ -987,13 +983,6 @@ class RunningBackground:
         self.stored, self.stored_boxes = norm, ib
         self.last_update = frame.index
         return changed
-
-    def forget(self, frame: Frame, u: np.ndarray, v: np.ndarray, gain: float) -> None:
-        """Reset the background at pixels ``(u, v)`` (N,) int to ``frame`` divided by its
-        ``gain``: what was learnt there was a transient (a phantom)."""
-        vals = frame.luma[v, u].astype(np.float32) / np.float32(max(gain, 1e-3))
-        self.background = self.background.copy()
-        self.background[v, u] = np.clip(np.rint(vals), 0, 255).astype(np.uint8)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The state as arrays (for a resumable chunk)."""
