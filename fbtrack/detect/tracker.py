@@ -252,7 +252,8 @@ class TrackState:
     the last prediction (px) for the occlusion flag while searching; ``ref``: the running
     average ``[width, height, n_pixels]`` (px) of the whole (uncut) detections, to complete a
     body cut by a mount or the image edge; ``pending``: ``[frame, u, v]`` of the local
-    re-acquisition's unconfirmed finds.
+    re-acquisition's unconfirmed finds; ``hidden_loss``: the track was lost where the camera
+    cannot see (behind a mount, out of the image), so the search's frames are occluded.
     """
 
     mode: str = "search"
@@ -264,6 +265,7 @@ class TrackState:
     last_pred: list[float] | None = None
     ref: list[float] | None = None
     pending: list[list[float]] = field(default_factory=list)
+    hidden_loss: bool = False
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -442,7 +444,7 @@ class CameraTracker:
                     pred, cut = coasted, False
                     self._keep_out = local
         row = self._row(curr, found, cut, pred, point)
-        self._update(k, found, pred)
+        self._update(k, found, pred, cut)
         self._update_background(curr, found, pred)
         return row
 
@@ -690,7 +692,12 @@ class CameraTracker:
         completed = centre + shift
         if seen < frac:
             return None, True
-        if self.vis.code_at(completed[None, :])[0] != VISIBLE:
+        # The completion is rough (blur, flame, the body turning): its centre must be visible
+        # with a margin of a quarter of the sample's size towards the cut.
+        norm = float(np.hypot(*shift))
+        margin = 0.25 * self._sizes(centre, None)[0]
+        probe = completed + (shift / norm * margin if norm > 0 else 0.0)
+        if self.vis.code_at(np.stack([completed, probe]))[0:2].min() != VISIBLE:
             return None, True
         centre = completed
         return _Found(centre, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
@@ -807,7 +814,8 @@ class CameraTracker:
             self._allowed = allowed
         return self._allowed
 
-    def _update(self, k: int, found: _Found | None, pred: np.ndarray | None) -> None:
+    def _update(self, k: int, found: _Found | None, pred: np.ndarray | None,
+                cut: bool = False) -> None:
         st, p = self.state, self.params
         if found is not None:
             if st.mode == "track" and st.uv is not None and st.last_frame >= 0:
@@ -820,14 +828,16 @@ class CameraTracker:
                 obs = [x1 - x0 + 1, y1 - y0 + 1, float(found.n_pixels)]
                 st.ref = obs if st.ref is None else [
                     0.7 * a + 0.3 * b for a, b in zip(st.ref, obs, strict=True)]
+            st.hidden_loss = False
             st.mode, st.uv, st.last_frame, st.misses = "track", [float(found.centre[0]), float(
                 found.centre[1])], k, 0
             return
         st.misses += 1
         if st.mode == "track":
             hidden = pred is not None and self.vis.code_at(pred[None, :])[0] != VISIBLE
-            if st.misses >= p.lost_frames or (hidden and st.misses >= 2):
+            if st.misses >= p.lost_frames or ((hidden or cut) and st.misses >= 2):
                 st.mode, st.chains = "search", []
+                st.hidden_loss = bool(hidden or cut)
 
     def _row(self, curr: Frame, found: _Found | None, cut: bool, pred: np.ndarray | None,
              point: np.ndarray | None) -> dict[str, Any]:
@@ -839,6 +849,7 @@ class CameraTracker:
                 ref = pred if pred is not None else (
                     np.asarray(self.state.last_pred) if self.state.last_pred else None)
                 occluded = bool(ref is not None and self.vis.code_at(ref[None, :])[0] != VISIBLE)
+                occluded |= self.state.mode == "search" and self.state.hidden_loss
             row.update(u_raw=np.nan, v_raw=np.nan, xmin=np.nan, ymin=np.nan,
                        xmax=np.nan, ymax=np.nan, n_pixels=0, quality=0.0,
                        occluded=bool(occluded or cut))

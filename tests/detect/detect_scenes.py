@@ -67,8 +67,14 @@ def make_scene(camera_name: str = "front", n_frames: int = 90, seed: int = 0,
                scale: float = 0.25, pre_frames: int = 12, embers: bool = True,
                flicker: bool = True, ghost: bool = False, led_flicker: float = 0.03,
                noise: float = 2.0, path: np.ndarray | None = None,
-               body_level: tuple[int, int, int] = (40, 150, 250)) -> Scene:
-    """Render ``pre_frames`` lit frames without the sample, then ``n_frames`` with it."""
+               body_level: tuple[int, int, int] = (40, 150, 250),
+               dark_from: int | None = None,
+               dark_level: tuple[int, int, int] = (35, 40, 75)) -> Scene:
+    """Render ``pre_frames`` lit frames without the sample, then ``n_frames`` with it.
+
+    ``dark_from``: from this frame after insertion on, the body is drawn in ``dark_level`` (BGR:
+    a glowing body, darker than the section behind it) without a flame, as after the flaming
+    phase."""
     rng = np.random.default_rng(seed)
     rig = load_rig().scaled(scale)
     tunnel = load_tunnel()
@@ -127,8 +133,10 @@ def make_scene(camera_name: str = "front", n_frames: int = 90, seed: int = 0,
             for g in ghost_positions(p, tunnel, cam):
                 draw(img, cam.project(g.point[None, :] + corners @ R.T),
                      np.array(body_level, float), 0.45)
-        draw(img, cam.project(p[None, :] + corners @ R.T), np.array(body_level, float), 1.0)
-        if flicker:
+        dark = dark_from is not None and i >= dark_from
+        level = dark_level if dark else body_level
+        draw(img, cam.project(p[None, :] + corners @ R.T), np.array(level, float), 1.0)
+        if flicker and not dark:
             # A flickering flame patch hugging the body (the plume rises with the flow).
             c = cam.project(p[None, :])[0]
             r = 0.4 * DIMS[0] * cam.pixels_per_metre(p)
