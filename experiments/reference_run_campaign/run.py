@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from fbtrack.errors import FbtrackError
 from fbtrack.estimate import FitSettings, RunData, fit_campaign
 from fbtrack.estimate.model import AIR_NAMES
 from fbtrack.estimate.simulate import calibration_with_errors
@@ -131,14 +132,20 @@ def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_
     rows = []
     for with_ref in (True, False):
         t0 = time.perf_counter()
-        res = fit_campaign([b, r] if with_ref else [b], believed, mcmc=mcmc, settings=settings,
-                           progress=False)
-        row = {"seed": seed, "reference": with_ref, "gain_error_pct": 100 * sign * gain_error,
-               "brand_v_T_mean": float(np.mean(truth["v_T"])), "reference_v_T": vt_ref,
-               "brand_fan_mean": float(np.mean(truth["fan"])),
-               "reference_fan_mean": float(np.mean(ref.flight.fan)),
-               **score_globals(res, true_air, mcmc), **score_brand(res, b, truth),
-               "fit_s": time.perf_counter() - t0}
+        row = {"seed": seed, "reference": with_ref, "gain_error_pct": 100 * sign * gain_error}
+        try:
+            res = fit_campaign([b, r] if with_ref else [b], believed, mcmc=mcmc,
+                               settings=settings, progress=False)
+        except FbtrackError as exc:  # a failed fit is a result of the study: record it
+            rows.append(row | {"error": f"{type(exc).__name__}: {exc}",
+                               "fit_s": time.perf_counter() - t0})
+            continue
+        row |= {
+                "brand_v_T_mean": float(np.mean(truth["v_T"])), "reference_v_T": vt_ref,
+                "brand_fan_mean": float(np.mean(truth["fan"])),
+                "reference_fan_mean": float(np.mean(ref.flight.fan)),
+                **score_globals(res, true_air, mcmc), **score_brand(res, b, truth),
+                "fit_s": time.perf_counter() - t0}
         if res.mcmc is not None:
             row["mcmc_converged"] = bool(res.mcmc.converged)
             row["mcmc_ess"] = float(res.mcmc.ess)
@@ -147,8 +154,14 @@ def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_
 
 
 def summarise(df: pd.DataFrame) -> dict:
-    """Over seeds, for each campaign kind."""
-    out = {}
+    """Over seeds, for each campaign kind (failed fits listed, not scored)."""
+    out = {"failed_fits": df[df["error"].notna()][["seed", "reference", "error"]].to_dict(
+        "records") if "error" in df else []}
+    if "error" in df:
+        ok = df.groupby("seed")["error"].transform(lambda e: e.isna().all())
+        df = df[ok]  # a seed is compared only where both campaigns were fitted
+    if df.empty:
+        return out
     for with_ref, g in df.groupby("reference"):
         key = "with_reference" if with_ref else "without_reference"
         s = {f"{n}_covered": float(g[f"{n}_covered"].mean()) for n in AIR_NAMES}
@@ -244,8 +257,9 @@ def main() -> None:
                             args.reference_sd, args.mcmc, settings):
             rows.append(row)
             brief = {k: row[k] for k in ("seed", "reference", "v_T_rms_pct", "v_T_width95_pct",
-                                         "v_T_cover95", "fit_s")}
-            brief |= {f"{n}_covered": row[f"{n}_covered"] for n in AIR_NAMES}
+                                         "v_T_cover95", "fit_s", "error") if k in row}
+            brief |= {f"{n}_covered": row[f"{n}_covered"] for n in AIR_NAMES
+                      if f"{n}_covered" in row}
             print(json.dumps(brief), file=sys.stderr, flush=True)
     df = pd.DataFrame(rows)
     df.to_csv(args.out / "per_seed.csv", index=False)
@@ -258,7 +272,11 @@ def main() -> None:
     tmp.write_text(json.dumps(summary, indent=1))
     tmp.replace(args.out / "summary.json")
     print(json.dumps(summary, indent=1))
-    plot(df, args.out / "campaign.png",
+    scored = df[df["error"].isna()] if "error" in df else df
+    if scored.empty or scored["reference"].nunique() < 2:
+        return
+    both = scored.groupby("seed")["reference"].transform("nunique") == 2
+    plot(scored[both], args.out / "campaign.png",
          f"Air mapping with a {100 * args.gain_error:g} % wrong prior fan gain "
          f"(prior sd {100 * args.prior_sd:g} %), {args.seeds} seeds x {args.seconds:g} s")
 
