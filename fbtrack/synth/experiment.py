@@ -288,7 +288,10 @@ def human_annotations(truth: pd.DataFrame, camera: str, rng: np.random.Generator
     closing[1:] = labelled[:-1] & ~labelled[1:]
     sel = key | closing
     outside = closing[sel] | ~vis[sel]
-    boxes_sel = np.where(np.isfinite(noisy[sel]), noisy[sel], 0.0)
+    # Outside keyframes carry the last labelled box, as CVAT's UI writes them.
+    filled = pd.DataFrame(np.where(key[:, None], noisy, np.nan)).ffill().to_numpy()
+    boxes_sel = np.where(np.isfinite(noisy[sel]) & ~outside[:, None], noisy[sel],
+                         np.nan_to_num(filled[sel]))
     return BoxTrack(camera=camera, frames=frames[sel], boxes=boxes_sel, outside=outside,
                     label="bark")
 
