@@ -63,6 +63,9 @@ from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import Tunnel
 
+#: Heights (m) at which a top-view pixel's reflections are predicted when its depth is unknown.
+GHOST_HEIGHTS = (0.4, 0.7, 1.0, 1.3, 1.6, 2.0)
+
 #: Columns of the per-camera rows the tracker produces (pixel columns are distorted, raw px).
 RAW_COLUMNS = ("camera", "frame", "pts", "u_raw", "v_raw", "xmin", "ymin", "xmax", "ymax",
                "n_pixels", "quality", "occluded")
@@ -104,6 +107,8 @@ class DetectParams:
     search_growth: the radius of that local search grows by this many sample sizes per missed
         frame, up to ``max_search_factor`` sample sizes.
     max_search_factor: largest radius of the local re-acquisition search, in sample sizes.
+    reacquire_coast: a sample lost where the camera cannot see is also looked for (every other
+        frame) where its last velocity takes it, for up to this many frames of motion.
     partial_fraction: a body cut by a mount, the beam or the image edge is still a detection
         (its centre completed from the recent whole body's extent) when at least this fraction
         of its usual pixel count is seen and the completed centre is visible (0: every cut
@@ -154,6 +159,7 @@ class DetectParams:
     reacquire_frames: int = 300
     search_growth: float = 0.1
     max_search_factor: float = 5.0
+    reacquire_coast: int = 30
     partial_fraction: float = 0.25
     confirm_frames: int = 3
     coarse_factor: int = 0
@@ -371,11 +377,18 @@ class CameraTracker:
             self._ppm_cache[key] = self.camera.pixels_per_metre(p)
         return self._ppm_cache[key]
 
-    def _point_for_ghosts(self, uv: np.ndarray, point: np.ndarray | None) -> np.ndarray | None:
+    def _ghosts_at(self, uv: np.ndarray, point: np.ndarray | None) -> list:
+        """Predicted reflections of a sample seen at pixel ``uv``: of the 3D estimate when there
+        is one, else of the points of the pixel's ray at heights across the section (its depth
+        unknown, the reflection lies somewhere on a curve of candidates)."""
         if point is not None:
-            return point
-        p = lift_to_height(self.camera, uv, self._z_guess)
-        return p if np.all(np.isfinite(p)) and self.tunnel.contains(p[None, :])[0] else None
+            return ghost_positions(point, self.tunnel, self.camera)
+        out = []
+        for z in GHOST_HEIGHTS:
+            p = lift_to_height(self.camera, uv, z)
+            if np.all(np.isfinite(p)) and self.tunnel.contains(p[None, :])[0]:
+                out += ghost_positions(p, self.tunnel, self.camera)
+        return out
 
     def _flow_direction(self, uv: np.ndarray, point: np.ndarray | None) -> np.ndarray | None:
         """Image direction (2,) of the tunnel's +z at a pixel (cached on a 32 px grid), or None
@@ -424,7 +437,7 @@ class CameraTracker:
             radius = self._search_radius(pred, point) if st.misses else None
             found, cut = self._track(prev, curr, pred, point, radius)
         else:
-            local, coasted = self._reacquire_at()
+            local, coasted = self._reacquire_at(k)
             if local is not None:
                 # Lost: look around where it was first (a slow, dark sample stays near), then
                 # everywhere (a fast one reappears elsewhere).
@@ -471,7 +484,7 @@ class CameraTracker:
             st.pending = [[float(k), float(uv[0]), float(uv[1])]]
         return len(st.pending) >= self.params.confirm_frames
 
-    def _reacquire_at(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _reacquire_at(self, k: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Where to look locally for a lost sample and where it would be by now: its last
         position coasted at its last velocity for ``coast_frames``, searched from the last
         position itself when that lies where the camera cannot see. (None, None) when it was
@@ -484,6 +497,12 @@ class CameraTracker:
         uv = coasted
         if self.vis.code_at(uv[None, :])[0] != VISIBLE:
             uv = np.asarray(st.uv)
+        # On odd frames, where it would be after moving on at its last velocity for as long as
+        # it has been lost (up to ``reacquire_coast`` frames): a sample that crossed behind a
+        # mount comes out on the other side, far from where it went in.
+        far = np.asarray(st.uv) + np.asarray(st.vel) * min(st.misses, p.reacquire_coast)
+        if st.hidden_loss and k % 2 and self.camera.in_image(far[None, :])[0]:
+            uv = far
         return uv, coasted
 
     def _gain(self, curr: Frame) -> float:
@@ -598,8 +617,7 @@ class CameraTracker:
             return None, True
         ghosts = None
         if self.reflections:
-            gp = self._point_for_ghosts(pred, point)
-            ghosts = ghost_positions(gp, self.tunnel, self.camera) if gp is not None else []
+            ghosts = self._ghosts_at(pred, point)
             self._ghost_uv = [g.uv for g in ghosts]
         diff = self.backend.diff_roi(prev, curr, roi)
         blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts)
@@ -693,9 +711,9 @@ class CameraTracker:
         if seen < frac:
             return None, True
         # The completion is rough (blur, flame, the body turning): its centre must be visible
-        # with a margin of a quarter of the sample's size towards the cut.
+        # with a margin of a tenth of the sample's size towards the cut.
         norm = float(np.hypot(*shift))
-        margin = 0.25 * self._sizes(centre, None)[0]
+        margin = 0.1 * self._sizes(centre, None)[0]
         probe = completed + (shift / norm * margin if norm > 0 else 0.0)
         if self.vis.code_at(np.stack([completed, probe]))[0:2].min() != VISIBLE:
             return None, True
@@ -835,9 +853,10 @@ class CameraTracker:
         st.misses += 1
         if st.mode == "track":
             hidden = pred is not None and self.vis.code_at(pred[None, :])[0] != VISIBLE
-            if st.misses >= p.lost_frames or ((hidden or cut) and st.misses >= 2):
+            # Why the latest frame was missed, kept into the search when the track is dropped.
+            st.hidden_loss = bool(hidden or cut)
+            if st.misses >= p.lost_frames or (hidden and st.misses >= 2):
                 st.mode, st.chains = "search", []
-                st.hidden_loss = bool(hidden or cut)
 
     def _row(self, curr: Frame, found: _Found | None, cut: bool, pred: np.ndarray | None,
              point: np.ndarray | None) -> dict[str, Any]:
