@@ -396,8 +396,32 @@ def _occlusion_pass(tables: dict[str, pd.DataFrame], cams: dict[str, Camera], tu
         # guess through a gap, and the tracker's own flag (its prediction went where the
         # camera cannot see) is kept as well.
         measured = np.all(np.isfinite(X[rows[sel]]), axis=1)
-        col[sel] = np.where(measured, hidden, hidden | col[sel])
+        # A measured point just outside the section (within 5 cm: a flame-biased centre by the
+        # wall, triangulated) says little about this camera's view: the tracker's flag stands
+        # there. Farther out (the sample has left the section) it is hidden.
+        pts = est[rows[sel]]
+        inside = tunnel.contains(pts)
+        near = ~inside & _near_section(tunnel, pts, 0.05)
+        guess = np.where(measured, hidden, hidden | col[sel])
+        if abs(float(cams[c].R_cam_tunnel[2, 2])) > 0.7:
+            # A camera looking along the flow (the top view) sees the whole section: a guessed
+            # position outside it is a poor extrapolation, not a reason to be hidden.
+            guess = np.where(~measured & ~inside, col[sel], guess)
+        col[sel] = np.where(near, col[sel], guess)
         t["occluded"] = col
+
+
+def _near_section(tunnel: Tunnel, points: np.ndarray, margin: float) -> np.ndarray:
+    """Whether points (N, 3) m lie within ``margin`` m of the section (moved that far towards
+    its axis and into its length, they are inside)."""
+    p = np.array(points, float)
+    r = np.hypot(p[:, 0], p[:, 1])
+    scale = np.clip(1.0 - margin / np.maximum(r, 1e-9), 0.0, 1.0)
+    p[:, 0] *= scale
+    p[:, 1] *= scale
+    p[:, 2] = np.clip(p[:, 2], np.minimum(margin, p[:, 2] + margin),
+                      np.maximum(tunnel.length - margin, p[:, 2] - margin))
+    return tunnel.contains(p)
 
 
 def _merge_phase(df: pd.DataFrame, classify: Any, phase_params: Any, fps: float) -> pd.DataFrame:

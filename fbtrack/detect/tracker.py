@@ -52,7 +52,13 @@ from fbtrack.detect.filters import (
     iterative_centroid,
     reject_embers,
 )
-from fbtrack.detect.occlusion import VISIBLE, VisibilityMap, occluded_points, ray_midpoints
+from fbtrack.detect.occlusion import (
+    OUTSIDE,
+    VISIBLE,
+    VisibilityMap,
+    occluded_points,
+    ray_midpoints,
+)
 from fbtrack.detect.reflections import (
     ghost_positions,
     inside_footprint,
@@ -351,6 +357,8 @@ class CameraTracker:
         self.reflections = camera.name in params.reflection_cameras
         self._z_guess = 1.0
         self._ppm_cache: dict[tuple[int, int], float] = {}
+        w, h = camera.image_size
+        self._along_flow = self._flow_direction(np.array([0.5 * w, 0.5 * h]), None) is None
         # This frame's local search radius (px) and the region kept out of the background.
         self._radius: float | None = None
         self._keep_out: np.ndarray | None = None
@@ -832,6 +840,19 @@ class CameraTracker:
             self._allowed = allowed
         return self._allowed
 
+    def _unseen(self, uv: np.ndarray) -> bool:
+        """Whether a predicted pixel lies where the camera cannot see the sample: hidden (a
+        mount, the beam) or off the image; for a camera looking along the flow (the top view,
+        which sees the whole section) a prediction outside the section's footprint is a poor
+        extrapolation, not an occlusion."""
+        code = self.vis.code_at(np.asarray(uv, float)[None, :])[0]
+        if code == VISIBLE:
+            return False
+        if code == OUTSIDE and self._along_flow and self.camera.in_image(
+                np.asarray(uv, float)[None, :])[0]:
+            return False
+        return True
+
     def _update(self, k: int, found: _Found | None, pred: np.ndarray | None,
                 cut: bool = False) -> None:
         st, p = self.state, self.params
@@ -852,9 +873,12 @@ class CameraTracker:
             return
         st.misses += 1
         if st.mode == "track":
-            hidden = pred is not None and self.vis.code_at(pred[None, :])[0] != VISIBLE
-            # Why the latest frame was missed, kept into the search when the track is dropped.
-            st.hidden_loss = bool(hidden or cut)
+            hidden = pred is not None and self._unseen(pred)
+            # Whether the latest miss was where the camera cannot see (kept into the search when
+            # the track is dropped). A cut body alone does not say so: the top view's sample
+            # crossing the beam is seen again at once.
+            st.hidden_loss = bool(hidden or (cut and st.uv is not None and self._unseen(
+                np.asarray(st.uv) + np.asarray(st.vel) * p.coast_frames)))
             if st.misses >= p.lost_frames or (hidden and st.misses >= 2):
                 st.mode, st.chains = "search", []
 
@@ -867,7 +891,7 @@ class CameraTracker:
             else:
                 ref = pred if pred is not None else (
                     np.asarray(self.state.last_pred) if self.state.last_pred else None)
-                occluded = bool(ref is not None and self.vis.code_at(ref[None, :])[0] != VISIBLE)
+                occluded = bool(ref is not None and self._unseen(ref))
                 occluded |= self.state.mode == "search" and self.state.hidden_loss
             row.update(u_raw=np.nan, v_raw=np.nan, xmin=np.nan, ymin=np.nan,
                        xmax=np.nan, ymax=np.nan, n_pixels=0, quality=0.0,
