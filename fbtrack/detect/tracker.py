@@ -363,6 +363,7 @@ class CameraTracker:
         self._radius: float | None = None
         self._keep_out: np.ndarray | None = None
         self._ghost_uv: list[np.ndarray] = []
+        self._cut_hidden = False         # this frame's cut body has its centre out of sight
         init = params.init.get(camera.name)
         if init is not None and state is None:
             self.state = TrackState(mode="track", uv=[init[0], init[1]], last_frame=-1)
@@ -440,6 +441,7 @@ class CameraTracker:
         self._radius = None
         self._keep_out = None
         self._ghost_uv = []
+        self._cut_hidden = False
         if pred is not None:
             st.last_pred = [float(pred[0]), float(pred[1])]
             radius = self._search_radius(pred, point) if st.misses else None
@@ -724,6 +726,7 @@ class CameraTracker:
         margin = 0.1 * self._sizes(centre, None)[0]
         probe = completed + (shift / norm * margin if norm > 0 else 0.0)
         if self.vis.code_at(np.stack([completed, probe]))[0:2].min() != VISIBLE:
+            self._cut_hidden = self._unseen(completed) or self._unseen(probe)
             return None, True
         centre = completed
         return _Found(centre, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
@@ -877,8 +880,9 @@ class CameraTracker:
             # Whether the latest miss was where the camera cannot see (kept into the search when
             # the track is dropped). A cut body alone does not say so: the top view's sample
             # crossing the beam is seen again at once.
-            st.hidden_loss = bool(hidden or (cut and st.uv is not None and self._unseen(
-                np.asarray(st.uv) + np.asarray(st.vel) * p.coast_frames)))
+            st.hidden_loss = bool(hidden or (cut and (self._cut_hidden or (
+                st.uv is not None and self._unseen(
+                    np.asarray(st.uv) + np.asarray(st.vel) * p.coast_frames)))))
             if st.misses >= p.lost_frames or (hidden and st.misses >= 2):
                 st.mode, st.chains = "search", []
 
