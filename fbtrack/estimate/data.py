@@ -17,12 +17,21 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.errors import EstimationError, InputError
-from fbtrack.estimate.dynamics import G0, STATE_DIM, lagged_fan
+from fbtrack.estimate.dynamics import (
+    ACCEL,
+    G0,
+    LOG_VT,
+    RATE,
+    STATE_DIM,
+    drag_whitening,
+    lagged_fan,
+    singer_matrices,
+)
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.io.calibration import Calibration
 
 __all__ = ["FanSchedule", "as_fan_schedule", "PreparedRun", "prepare_run", "triangulate",
-           "build_problem", "initial_states"]
+           "build_problem", "initial_states", "with_drag_noise", "with_accel_time"]
 
 REQUIRED_COLUMNS = ("camera", "frame", "time", "u_raw", "v_raw")
 
@@ -232,19 +241,23 @@ def initial_states(run: PreparedRun, tunnel: Tunnel, model: str) -> np.ndarray:
     else:
         ps, v, a = p, np.gradient(p, t, axis=0) if T > 1 else np.zeros_like(p), np.zeros_like(p)
     x = np.concatenate([ps, v], axis=1)
-    if STATE_DIM[model] == 7:
+    if model == "drag":
         u = np.asarray(tunnel.air_speed(ps[:, 2], run.fan))
         vt = np.abs(u - v[:, 2]) / np.sqrt(np.clip(1.0 + a[:, 2] / G0, 0.2, 5.0))
         vt = uniform_filter1d(np.clip(vt, 0.5, 30.0), size=min(T, 61), mode="nearest")
         if run.known_v_T is not None:
             vt[:] = run.known_v_T[0]
-        x = np.concatenate([x, np.log(vt)[:, None]], axis=1)
+        # log v_T, the random acceleration b (zero: GN finds it in one step), the rate of log v_T.
+        rate = np.gradient(np.log(vt), t) if T > 1 else np.zeros(T)
+        if run.known_v_T is not None:
+            rate[:] = 0.0
+        x = np.concatenate([x, np.log(vt)[:, None], np.zeros((T, 3)), rate[:, None]], axis=1)
     return x
 
 
 def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunnel, model: str,
                   settings, sigma: np.ndarray | None = None, q: np.ndarray | None = None,
-                  qs: float | None = None):
+                  qs: tuple[float, float] | None = None):
     """Stack one or more prepared runs into a padded :class:`~.model.Problem` and its starting
     ``y0``; returns (problem, y0, index) where ``index`` (T_real,) are the rows of the real
     frames (runs one after the other)."""
@@ -267,7 +280,8 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     times = np.zeros(T)
     fan = np.zeros(T)
     proc_w = np.zeros(T - 1)
-    qs_arr = np.full(T - 1, qs if qs is not None else settings.q_log_vt)
+    qs_arr = np.tile(np.asarray(qs if qs is not None else
+                                [settings.q_log_vt, settings.q_log_vt_rate], float), (T - 1, 1))
     prior_mean = np.zeros((T, d))
     prior_w = np.zeros((T, d))
     traj0 = np.zeros((T, d))
@@ -286,13 +300,16 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
         prior_mean[k] = x0[0]
         prior_w[k, :3] = 1.0  # 1 m
         prior_w[k, 3:6] = 0.2  # 5 m/s
-        if d == 7:
-            prior_w[k, 6] = 1.0
+        if d == STATE_DIM["drag"]:
+            prior_w[k, LOG_VT] = 1.0
+            prior_w[k, ACCEL] = 0.5  # 2 m/s^2: any release transient
+            prior_w[k, RATE] = 2.0  # 0.5 /s
             if r.known_v_T is not None:
                 vt, sd = r.known_v_T
-                prior_mean[k, 6] = np.log(vt)
-                prior_w[k, 6] = vt / sd
+                prior_mean[k, LOG_VT] = np.log(vt)
+                prior_w[k, LOG_VT] = vt / sd
                 qs_arr[k:k + n - 1] = 1e-10  # a non-burning reference: constant v_T
+                prior_w[k, RATE] = 1e4
         k += n
     # Padding: pinned copies of the last real state, no coupling to the real frames.
     last = traj0[k - 1]
@@ -318,10 +335,22 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
             Lcam[i, c] = np.linalg.cholesky(cov) if settings.refine_cameras else 0.0
     if sigma is None:
         sigma = np.full((R, C), settings.pixel_sigma)
+    lat, ver = settings.accel_sd
+    tau = np.full(3, float(settings.accel_time[0]))
     if q is None:
-        q = {"drag": [settings.q_lateral, settings.q_lateral, settings.q_vertical],
+        # Singer density from the stationary sd: sd^2 = q tau / 2.
+        q = {"drag": 2.0 * np.array([lat, lat, ver]) ** 2 / tau,
              "kinematic": [settings.q_kinematic] * 3,
              "ballistic": [settings.q_ballistic] * 3}[model]
+    # The white part (if any) starts at a tenth of the smooth part's velocity diffusion q tau^2.
+    qw = np.full(3, 1e-12)
+    if model == "drag" and settings.accel_white:
+        qw = 0.1 * np.asarray(q, float) * tau ** 2
+    if model == "drag":
+        proc_F, _ = singer_matrices(dt, tau)
+        proc_Linv = drag_whitening(dt, tau, q, qw)
+    else:
+        proc_F = proc_Linv = np.zeros((T - 1, 3, 3, 3))
     air = tunnel.air
     air_mean = np.array([air.fan_gain, air.fan_offset, air.core_factor, air.core_slope])
     air_sd = np.array([air.fan_gain_sd, air.fan_offset_sd, air.core_factor_sd, air.core_slope_sd])
@@ -330,9 +359,37 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     pb = Problem(K=f(K), dist=f(dist), R0=f(R0), t0=f(t0), Lcam=f(Lcam), sigma=f(sigma),
                  uv=f(uv), mask=f(mask), run=f(run_idx), dt=f(dt), fan=f(fan),
                  proc_w=f(proc_w), q=f(np.asarray(q, float)), qs=f(qs_arr),
+                 proc_F=f(proc_F), proc_Linv=f(proc_Linv), qw=f(qw), tau=f(tau),
                  prior_mean=f(prior_mean), prior_w=f(prior_w), air_mean=f(air_mean),
                  air_sd=f(air_sd), g_prior=f(np.asarray(settings.g_prior, float)),
-                 consts=f(consts), huber_k=f(float(settings.huber_k)), model=model)
+                 consts=f(consts),
+                 walls=f(np.array([tunnel.length, settings.wall_softness,
+                                   1.0 if settings.walls else 0.0])),
+                 huber_k=f(float(settings.huber_k)), robust=f(0.0), model=model)
     G = n_globals(model, R, C)
     y0 = {"traj": f(traj0), "glob": jnp.zeros(G)}
     return pb, y0, np.arange(T_real)
+
+
+def with_drag_noise(pb, q: np.ndarray, qw: np.ndarray, tau: np.ndarray | None = None):
+    """The drag problem ``pb`` with new random-acceleration densities ``q`` (smooth, m^2/s^5),
+    ``qw`` (white, m^2/s^3) and optionally correlation times ``tau`` (3,) s: the Singer
+    transitions and the whitening are recomputed (numpy, O(T))."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    tau = np.asarray(pb.tau, float) if tau is None else np.asarray(tau, float)
+    dt = np.asarray(pb.dt)
+    F, _ = singer_matrices(dt, tau)
+    Linv = drag_whitening(dt, tau, q, qw)
+    return eqx.tree_at(lambda p: (p.proc_F, p.proc_Linv, p.q, p.qw, p.tau), pb,
+                       (jnp.asarray(F), jnp.asarray(Linv), jnp.asarray(q, dtype=float),
+                        jnp.asarray(qw, dtype=float), jnp.asarray(tau)))
+
+
+def with_accel_time(pb, tau_new: float):
+    """The drag problem ``pb`` with the smooth forcing's correlation time set to ``tau_new`` s,
+    its density rescaled so that its velocity diffusion ``q tau^2`` is kept."""
+    tau = np.asarray(pb.tau, float)
+    q = np.asarray(pb.q) * (tau / tau_new) ** 2
+    return with_drag_noise(pb, q, np.asarray(pb.qw), np.full(3, float(tau_new)))

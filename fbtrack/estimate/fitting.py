@@ -17,7 +17,13 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.errors import EstimationError, InputError
-from fbtrack.estimate.data import PreparedRun, build_problem, initial_states, prepare_run
+from fbtrack.estimate.data import (
+    PreparedRun,
+    build_problem,
+    initial_states,
+    prepare_run,
+    with_accel_time,
+)
 from fbtrack.estimate.dynamics import MODELS
 from fbtrack.estimate.laplace import laplace
 from fbtrack.estimate.map import solve_map
@@ -28,7 +34,7 @@ from fbtrack.estimate.model import (
     physical_globals,
     whitened_reprojection,
 )
-from fbtrack.estimate.noise import em_update
+from fbtrack.estimate.noise import estimate_noise, log_marginal
 from fbtrack.estimate.quantities import laplace_table, sample_table
 from fbtrack.estimate.settings import FitSettings
 from fbtrack.geometry.tunnel import Tunnel
@@ -151,17 +157,48 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
 
     _progress(progress, f"MAP over {pb.T} frames x {pb.n_cams} cameras, {pb.G} globals")
     t1 = _time.perf_counter()
-    res = solve_map(pb, y0, settings.solver, settings.rtol, settings.atol, settings.max_steps)
+
+    def solve(p, y_start):
+        return solve_map(p, y_start, settings.solver, settings.rtol, settings.atol,
+                         settings.max_steps)
+
+    def solve_em(p, y_start):  # inside EM the mode need not be polished to the last digit
+        return solve_map(p, y_start, settings.solver, 100 * settings.rtol,
+                         100 * settings.atol, settings.max_steps)
+
+    res = solve(pb, y0)
     total_steps = res.steps
-    if settings.estimate_noise:
-        for it in range(settings.noise_iterations):
-            sigma, q, qs = em_update(res.y, pb, laplace(res.y, pb).marg)
-            pb = eqx.tree_at(lambda p: (p.sigma, p.q, p.qs), pb,
-                             (jnp.asarray(sigma), jnp.asarray(q), jnp.asarray(qs)))
-            res = solve_map(pb, res.y, settings.solver, settings.rtol, settings.atol,
-                            settings.max_steps)
-            total_steps += res.steps
-            _progress(progress, f"noise EM {it + 1}: sigma {np.round(sigma, 2).tolist()} px")
+    if settings.robust == "cauchy":
+        # Huber's convex loss first (a safe start), then the redescending loss from there.
+        pb = eqx.tree_at(lambda p: p.robust, pb, jnp.asarray(1.0))
+        res = solve(pb, res.y)
+        total_steps += res.steps
+    noise_info: dict[str, Any] = {}
+    tau = float(settings.accel_time[0])
+    if settings.estimate_noise and settings.noise_iterations >= 2:
+        # Noise scales by EM for each candidate correlation time of the random acceleration;
+        # keep the candidate with the highest Laplace marginal likelihood.
+        best = None
+        for cand in settings.accel_time if model == "drag" else (tau,):
+            p0 = with_accel_time(pb, float(cand)) if model == "drag" else pb
+            nf = estimate_noise(p0, res.y, solve_em, settings.noise_iterations,
+                                update_log_vt=settings.estimate_log_vt_walk,
+                                progress=lambda m: _progress(progress, m))
+            lml = log_marginal(nf.pb, laplace(nf.res.y, nf.pb))
+            total_steps += nf.map_steps
+            noise_info[f"log_marginal_tau_{cand:g}"] = lml
+            if best is None or lml > best[0]:
+                best = (lml, float(cand), nf)
+        lml, tau, nf = best
+        pb = nf.pb
+        res = solve(pb, nf.res.y)
+        total_steps += res.steps
+        noise_info.update({"em_steps": nf.em_steps, "converged": nf.converged,
+                           "log_marginal": lml, "accel_time": tau})
+        if not nf.converged:
+            notes.append(f"noise scales not converged after {nf.em_steps} EM steps")
+        _progress(progress, f"noise: sigma {np.round(np.asarray(pb.sigma), 2).tolist()} px, "
+                            f"acceleration correlation time {tau:g} s")
     timings["map"] = _time.perf_counter() - t1
     if not res.ok:
         notes.append("the MAP solver did not report convergence (result kept, check residuals)")
@@ -238,12 +275,18 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
     globals_df = pd.DataFrame(gl_rows)
     qd = {"q_x": float(pb.q[0]), "q_y": float(pb.q[1]), "q_z": float(pb.q[2])}
     if model == "drag":
+        qd["accel_time"] = tau
+        for a, n in enumerate("xyz"):
+            qd[f"accel_sd_{n}"] = float(np.sqrt(pb.q[a] * tau / 2.0))
+            qd[f"q_white_{n}"] = float(pb.qw[a])
         qs = np.asarray(pb.qs)[np.asarray(pb.proc_w) > 0]
-        qd["q_log_vt"] = float(np.max(qs)) if len(qs) else float("nan")
+        qd["q_log_vt"] = float(np.max(qs[:, 0])) if len(qs) else float("nan")
+        qd["q_log_vt_rate"] = float(np.max(qs[:, 1])) if len(qs) else float("nan")
     timings["total"] = _time.perf_counter() - t0
     return FitResult(runs_out, model, globals_df, samples_phys, mc, qd,
                      {"steps": total_steps, "cost": res.cost, "ok": res.ok, "T_padded": pb.T,
-                      "G": pb.G, "coef": coef.tolist(), "g": float(g)}, timings, notes)
+                      "G": pb.G, "coef": coef.tolist(), "g": float(g), "noise": noise_info},
+                     timings, notes)
 
 
 def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit]:

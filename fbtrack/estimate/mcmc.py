@@ -22,9 +22,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from fbtrack.estimate.blocksolve import Blocks, apply_transpose, factorize, solve
-from fbtrack.estimate.dynamics import process_residual
 from fbtrack.estimate.laplace import Laplace, Marginals, marginals
-from fbtrack.estimate.model import Problem, physical_globals
+from fbtrack.estimate.model import Problem, physical_globals, process_residuals
 
 jax.config.update("jax_enable_x64", True)
 
@@ -95,10 +94,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray) -> In
     def one(theta):
         glob = y["glob"].at[ti].set(theta)
         coef, g = physical_globals(glob, pb)
-        proc = jax.vmap(
-            lambda x0, x1, dt, f0, f1, qs: process_residual(
-                pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, pb.q, qs)
-        )(traj[:-1], traj[1:], pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs) * pb.proc_w[:, None]
+        proc = process_residuals(traj, coef, g, pb)
         delta = dict(zeros, proc=proc - r_map["proc"])
         gt, gg = apply_transpose(lj, delta)
         dx, dg = solve(f_in, gt, gg[kp])

@@ -13,11 +13,15 @@ damping is lambda I, so this keeps the unknowns on comparable scales):
 
 Gauge: the tunnel frame is the calibration's (the surveyed board poses); the camera priors pin
 it, gravity in the dynamics fixes scale and the vertical. Residuals (all whitened, unit
-variance): reprojection of the distorted detections (Huber-robust, masked where missing),
+variance): reprojection of the distorted detections (robust, masked where missing: Huber, or
+the redescending Cauchy loss ``k^2 log(1 + s / k^2)`` that gives a gross error almost no pull),
 process residuals between neighbouring frames (masked across run boundaries and padding),
-per-frame state priors (weak ones on each run's first frame; known v_T of reference runs) and the
-global priors. Every residual couples at most two neighbouring frames, so ``J^T J`` is
-block-arrow (:mod:`.blocksolve`).
+per-frame state priors (weak ones on each run's first frame; known v_T of reference runs), the
+walls of the working section (what the experimenter knows: the brand's centre is inside,
+``|x|, |y| <= s(z)/2`` and ``0 <= z <= length``; a one-sided hinge ``max(0, d) / softness`` on
+the distance d outside, zero inside, so it only acts where the data would put the brand through
+a wall) and the global priors. Every residual couples at most two neighbouring frames, so
+``J^T J`` is block-arrow (:mod:`.blocksolve`).
 """
 
 from __future__ import annotations
@@ -33,8 +37,9 @@ jax.config.update("jax_enable_x64", True)
 
 AIR_NAMES = ("fan_gain", "fan_offset", "core_factor", "core_slope")
 
-__all__ = ["AIR_NAMES", "Problem", "residuals", "camera_poses", "physical_globals",
-           "n_globals", "glob_slices", "state_dim"]
+__all__ = ["AIR_NAMES", "Problem", "residuals", "process_residuals", "wall_residuals",
+           "robust_scale", "camera_poses",
+           "physical_globals", "n_globals", "glob_slices", "state_dim"]
 
 
 def state_dim(model: str) -> int:
@@ -66,10 +71,16 @@ class Problem(eqx.Module):
     ``Lcam`` (R, C, 6, 6) Cholesky factor of the pose covariance, ``sigma`` (R, C) px.
     Observations: ``uv`` (T, C, 2) distorted px (0 where missing), ``mask`` (T, C) 0/1,
     ``run`` (T,) run index. Dynamics: ``dt`` (T-1,) s, ``fan`` (T,) effective fan setting %,
-    ``proc_w`` (T-1,) 0/1 (0 across runs and padding), ``q`` (3,) m^2/s^3, ``qs`` (T-1,) 1/s.
+    ``proc_w`` (T-1,) 0/1 (0 across runs and padding), ``q`` (3,) process densities per axis
+    (m^2/s^5 for the drag model's random acceleration, m^2/s^3 for white-noise acceleration),
+    ``qs`` (T-1, 2) densities of the log v_T walk (1/s) and of its rate (1/s^3), ``proc_F``,
+    ``proc_Linv`` (T-1, 3, 3, 3) the drag model's Singer transitions and error whitening per
+    frame pair (:func:`fbtrack.estimate.dynamics.drag_whitening`, densities ``q`` and the white
+    part ``qw`` (3,) m^2/s^3 folded in, correlation times ``tau`` (3,) s; zeros otherwise).
     Priors: ``prior_mean``, ``prior_w`` (T, d) (whitening weight, 0 = none), ``air_mean``,
     ``air_sd`` (4,), ``g_prior`` (2,) = (mean, sd). ``consts`` (3,) tunnel shape (see
-    :func:`fbtrack.estimate.dynamics.air_speed`), ``huber_k`` the Huber threshold in sigma.
+    :func:`fbtrack.estimate.dynamics.air_speed`), ``walls`` (3,) = (length m, softness m, on
+    1/0), ``huber_k`` the robust threshold in sigma, ``robust`` 0 (Huber) or 1 (Cauchy).
     """
 
     K: jnp.ndarray
@@ -86,13 +97,19 @@ class Problem(eqx.Module):
     proc_w: jnp.ndarray
     q: jnp.ndarray
     qs: jnp.ndarray
+    proc_F: jnp.ndarray
+    proc_Linv: jnp.ndarray
+    qw: jnp.ndarray
+    tau: jnp.ndarray
     prior_mean: jnp.ndarray
     prior_w: jnp.ndarray
     air_mean: jnp.ndarray
     air_sd: jnp.ndarray
     g_prior: jnp.ndarray
     consts: jnp.ndarray
+    walls: jnp.ndarray
     huber_k: jnp.ndarray
+    robust: jnp.ndarray
     model: str = eqx.field(static=True)
 
     @property
@@ -159,22 +176,54 @@ def huber_scale(s: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(s <= k2, 1.0, jnp.sqrt((2.0 * k * jnp.sqrt(safe) - k2) / safe))
 
 
+def cauchy_scale(s: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
+    """``sqrt(rho(s) / s)`` for the Cauchy (Lorentzian) ``rho(s) = k^2 log(1 + s / k^2)``: ~1 for
+    inliers, and the pull of a residual falls off as ``1 / |e|`` beyond k sigma."""
+    k2 = k * k
+    safe = jnp.maximum(s, 1e-12)
+    return jnp.where(s < 1e-8, 1.0 - 0.25 * s / k2, jnp.sqrt(k2 * jnp.log1p(safe / k2) / safe))
+
+
+def robust_scale(s: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """The robust loss of the problem (``pb.robust``: 0 Huber, 1 Cauchy) as a residual scale."""
+    return jnp.where(pb.robust > 0, cauchy_scale(s, pb.huber_k), huber_scale(s, pb.huber_k))
+
+
+def wall_residuals(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """Hinge residuals (T, 4) of the working section's walls: how far (in units of the softness)
+    the centre is beyond the side walls in x and y, below the screen and above the exit."""
+    s0, tan2 = pb.consts[0], pb.consts[1]
+    length, soft, on = pb.walls[0], pb.walls[1], pb.walls[2]
+    x, y, z = traj[:, 0], traj[:, 1], traj[:, 2]
+    hw = 0.5 * (s0 + tan2 * z)
+    d = jnp.stack([jnp.abs(x) - hw, jnp.abs(y) - hw, -z, z - length], axis=1)
+    return on * jnp.maximum(d, 0.0) / soft
+
+
 def residuals(y: dict[str, jnp.ndarray], pb: Problem) -> dict[str, jnp.ndarray]:
     """All whitened residuals of the model as a pytree (the least-squares function)."""
     traj, glob = y["traj"], y["glob"]
     e = whitened_reprojection(traj, glob, pb)
     e = jnp.where(pb.mask[..., None] > 0, e, 0.0)  # no term (and no gradient) where missing
-    scale = huber_scale(jnp.sum(e * e, axis=-1), pb.huber_k)
+    scale = robust_scale(jnp.sum(e * e, axis=-1), pb)
     obs = e * (scale * pb.mask)[..., None]
 
     coef, g = physical_globals(glob, pb)
-    proc = jax.vmap(
-        lambda x0, x1, dt, f0, f1, qs: process_residual(
-            pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, pb.q, qs)
-    )(traj[:-1], traj[1:], pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs)
-    proc = proc * pb.proc_w[:, None]
+    proc = process_residuals(traj, coef, g, pb)
     state_prior = (traj - pb.prior_mean) * pb.prior_w
-    return {"obs": obs, "proc": proc, "state_prior": state_prior, "glob_prior": glob}
+    return {"obs": obs, "proc": proc, "state_prior": state_prior,
+            "walls": wall_residuals(traj, pb), "glob_prior": glob}
+
+
+def process_residuals(traj: jnp.ndarray, coef: jnp.ndarray, g: jnp.ndarray, pb: Problem,
+                      q: jnp.ndarray | None = None) -> jnp.ndarray:
+    """Whitened process residuals (T-1, m) of a path, zero across runs and padding."""
+    q = pb.q if q is None else q
+    proc = jax.vmap(
+        lambda x0, x1, dt, f0, f1, qs, F, Li: process_residual(
+            pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, q, qs, F, Li)
+    )(traj[:-1], traj[1:], pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs, pb.proc_F, pb.proc_Linv)
+    return proc * pb.proc_w[:, None]
 
 
 def cost(y: dict[str, jnp.ndarray], pb: Problem) -> jnp.ndarray:

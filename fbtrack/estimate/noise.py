@@ -1,23 +1,35 @@
-"""Noise scales by expectation-maximisation on the Gauss-Newton (Laplace) posterior.
+"""Noise scales at the maximum of the Laplace marginal likelihood, by accelerated EM.
 
 For a residual group whose whitening scale is ``sqrt(theta)`` (pixel variance of a camera, the
-white-noise acceleration density of an axis, the random-walk density of log v_T), the EM update is
-``theta_new = theta_old * mean(E[r^2])`` with ``E[r^2] = r_MAP^2 + (J P J^T)_ii`` (r the currently
-whitened residuals, J their Jacobian in the states involved, P the posterior covariance of those
-states, jointly with the globals). EM moves slowly where components trade off (the log v_T random
-walk against the vertical model error), so by default the log v_T density keeps its setting and
-only the pixel sigmas and acceleration densities are updated. Gross outliers (beyond twice the
-Huber threshold) are left out of the pixel update."""
+white-noise acceleration density of an axis, the densities of log v_T's trend), the EM update
+is ``theta_new = theta_old * mean(E[r^2])`` with ``E[r^2] = r_MAP^2 + (J P J^T)_ii`` (r the
+currently whitened residuals, J their Jacobian in the states involved, P the posterior covariance
+of those states, jointly with the globals). With ``accel_white`` the drag model's random
+acceleration per axis has two densities (smooth Singer forcing and white forcing) in one 3 x 3
+covariance; their
+M-step maximises the expected Gaussian log density of the unwhitened errors (two parameters per
+axis, Nelder-Mead); without it (the default, ``qw`` negligible) the Singer density is a plain
+scale. The fixed point is where the gradient of the Laplace log
+marginal likelihood in ``log theta``, ``(sum E[r^2] - n) / 2``, vanishes. Plain EM crawls where
+groups trade off (the log v_T walk against the vertical acceleration, both explain a slow
+vertical drift), so :func:`estimate_noise` accelerates it with SQUAREM (Varadhan & Roland 2008)
+in ``log theta``, each extrapolation accepted only if it raises the marginal likelihood
+(:func:`log_marginal`). Gross outliers (beyond twice the Huber threshold) are left out of the
+pixel update."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from fbtrack.estimate.camera_jax import pixels_from_camera_frame
 from fbtrack.estimate.dynamics import process_residual
-from fbtrack.estimate.laplace import Marginals
+from fbtrack.estimate.laplace import Laplace, Marginals, laplace
 from fbtrack.estimate.model import (
     Problem,
     camera_poses,
@@ -27,7 +39,10 @@ from fbtrack.estimate.model import (
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["em_update"]
+__all__ = ["em_update", "log_marginal", "estimate_noise", "NoiseFit", "WHITE_OFF"]
+
+#: White-acceleration densities below this (m^2/s^3) mean "no white part": held, not estimated.
+WHITE_OFF = 1e-9
 
 
 @jax.jit
@@ -53,12 +68,14 @@ def _expected_squares(y, pb: Problem, P, P_next, cross, P_glob):
     tr_obs = jnp.einsum("tcki,tij,tckj->tc", Jx, Pj, Jx)
     e2 = jnp.sum(e * e, axis=-1) + tr_obs
 
-    def proc(x0, x1, gl, dt, f0, f1, qs):
+    def proc(x0, x1, gl, dt, f0, f1, qs, F, Li):
         coef, g = physical_globals(gl, pb)
-        return process_residual(pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, pb.q, qs)
+        return process_residual(pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, pb.q, qs,
+                                F, Li)
 
-    args = (traj[:-1], traj[1:], glob, pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs)
-    ax = (0, 0, None, 0, 0, 0, 0)
+    args = (traj[:-1], traj[1:], glob, pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs, pb.proc_F,
+            pb.proc_Linv)
+    ax = (0, 0, None, 0, 0, 0, 0, 0, 0)
     r = jax.vmap(proc, in_axes=ax)(*args)
     J0, J1, J2 = jax.vmap(jax.jacfwd(proc, argnums=(0, 1, 2)), in_axes=ax)(*args)
     J = jnp.concatenate([J0, J1, J2], axis=2)
@@ -68,15 +85,56 @@ def _expected_squares(y, pb: Problem, P, P_next, cross, P_glob):
     row2 = jnp.concatenate([jnp.swapaxes(cross[:-1], 1, 2), jnp.swapaxes(cross[1:], 1, 2),
                             jnp.broadcast_to(P_glob, (T - 1, G, G))], axis=2)
     Pj = jnp.concatenate([row0, row1, row2], axis=1)  # (T-1, 2d+G, 2d+G)
+    # Full second moments E[w w^T] of the 9 random-acceleration components (drag) per pair;
+    # for the other models (6 white-noise components) the same layout.
+    na = 9 if pb.model == "drag" else 6
+    Ja = J[:, :na]
+    W2 = r[:, :na, None] * r[:, None, :na] + jnp.einsum("tki,tij,tlj->tkl", Ja, Pj, Ja)
     r2 = r * r + jnp.einsum("tki,tij,tkj->tk", J, Pj, J)
-    return e, e2, r2
+    return e, e2, r2, W2
+
+
+def _drag_m_step(S: np.ndarray, dt: np.ndarray, tau: float, q0: float, qw0: float
+                 ) -> tuple[float, float]:
+    """Densities (q, qw) of one axis maximising ``sum_t -1/2 (log det Q_t + tr(Q_t^-1 S_t))``
+    with ``Q_t = q Q_singer(dt_t) + qw Q_white(dt_t)``; ``S`` (n, 3, 3) the expected outer
+    products of the unwhitened (p, v, b) errors, ``dt`` (n,)."""
+    from scipy.optimize import minimize
+
+    from fbtrack.estimate.dynamics import singer_matrices, white_covariance
+
+    key = np.round(dt, 9)
+    groups = []
+    for h in np.unique(key):
+        sel = key == h
+        _, Qs = singer_matrices(np.array([h]), np.full(3, tau))
+        groups.append((int(sel.sum()), S[sel].mean(0), Qs[0, 0], white_covariance([h])[0]))
+
+    def f(z):
+        a, b = np.exp(z)
+        out = 0.0
+        for n, Sg, Q1, Q2 in groups:
+            Q = a * Q1 + b * Q2
+            sign, ld = np.linalg.slogdet(Q)
+            if sign <= 0:
+                return 1e30
+            out += n * (ld + np.trace(np.linalg.solve(Q, Sg)))
+        return out
+
+    z0 = np.log([max(q0, 1e-8), max(qw0, 1e-10)])
+    sol = minimize(f, z0, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-6,
+                                                          "maxiter": 400})
+    a, b = np.exp(np.clip(sol.x, np.log([1e-8, 1e-10]), None))
+    return float(a), float(b)
 
 
 def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
-              update_log_vt: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One EM step: new (sigma (R, C) px, q (3,), qs (T-1,)) for ``pb`` at the MAP ``y``."""
-    e, e2, r2 = _expected_squares(y, pb, m.P, m.P_next, m.cross, m.P_glob)
-    e, e2, r2 = np.asarray(e), np.asarray(e2), np.asarray(r2)
+              update_log_vt: bool = False
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One EM step: new (sigma (R, C) px, q (3,), qs (T-1, 2), qw (3,)) for ``pb`` at the MAP
+    ``y`` (``qw`` the drag model's white-acceleration densities; zeros otherwise)."""
+    e, e2, r2, W2 = _expected_squares(y, pb, m.P, m.P_next, m.cross, m.P_glob)
+    e, e2, r2, W2 = np.asarray(e), np.asarray(e2), np.asarray(r2), np.asarray(W2)
     mask = np.asarray(pb.mask) > 0
     run = np.asarray(pb.run)
     k = float(pb.huber_k)
@@ -91,12 +149,155 @@ def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
                     sigma[r, c] *= np.sqrt(np.mean(e2[sel, c]) / 2.0)
     w = np.asarray(pb.proc_w) > 0
     q = np.array(pb.q, float)
-    for a in range(3):
-        if w.sum() >= 10:
-            q[a] *= 0.5 * (np.mean(r2[w, a]) + np.mean(r2[w, 3 + a]))
+    qw = np.array(pb.qw, float)
+    if w.sum() >= 10:
+        if pb.model == "drag" and np.all(qw < WHITE_OFF):
+            for a in range(3):  # a pure scale of the whitened (p, v, b) errors
+                q[a] *= np.mean([np.mean(r2[w, 3 * c + a]) for c in range(3)])
+        elif pb.model == "drag":
+            # Unwhiten the expected moments per axis, then the two densities of each axis.
+            L = np.linalg.inv(np.asarray(pb.proc_Linv)[w])  # (n, 3 axes, 3, 3)
+            tau = np.asarray(pb.tau, float)
+            for a in range(3):
+                idx = [a, 3 + a, 6 + a]
+                Wa = W2[w][:, idx][:, :, idx]
+                S = np.einsum("nij,njk,nlk->nil", L[:, a], Wa, L[:, a])
+                q[a], qw[a] = _drag_m_step(S, np.asarray(pb.dt)[w], float(tau[a]), q[a],
+                                           qw[a])
+        else:
+            for a in range(3):
+                q[a] *= 0.5 * (np.mean(r2[w, a]) + np.mean(r2[w, 3 + a]))
     qs = np.array(pb.qs, float)
-    if update_log_vt and r2.shape[1] == 7:
-        free = w & (qs > 1e-9)  # reference runs keep their constant v_T
+    if update_log_vt and pb.model == "drag":
+        free = w & (qs[:, 0] > 1e-9)  # reference runs keep their constant v_T
         if free.sum() >= 10:
-            qs[free] *= np.mean(r2[free, 6])
-    return sigma, q, qs
+            qs[free, 0] *= np.mean(r2[free, -2])
+            qs[free, 1] *= np.mean(r2[free, -1])
+        qs[free] = np.maximum(qs[free], 1e-9)  # a scale EM drives to zero stays representable
+    return sigma, q, qs, qw
+
+
+def log_marginal(pb: Problem, lap: Laplace) -> float:
+    """Laplace log marginal likelihood of the noise scales (up to a constant that does not depend
+    on them): ``-cost - 1/2 log det H - sum log(whitening scales)`` at the MAP of ``lap``."""
+    cost = 0.5 * sum(float(jnp.sum(v * v)) for v in jax.tree_util.tree_leaves(lap.residuals))
+    w = np.asarray(pb.proc_w) > 0
+    n_obs = np.asarray(pb.mask) > 0
+    run = np.asarray(pb.run)
+    log_sig = np.log(np.asarray(pb.sigma))[run]  # (T, C)
+    norm = -2.0 * float(np.sum(log_sig[n_obs]))
+    if pb.model != "drag":  # the drag model's densities are folded into proc_Linv
+        norm -= float(w.sum()) * float(np.sum(np.log(np.asarray(pb.q))))
+    if pb.model == "drag":
+        Li = np.asarray(pb.proc_Linv)[w]
+        norm += float(np.sum(np.log(np.abs(np.diagonal(Li, axis1=-2, axis2=-1)))))
+        norm -= 0.5 * float(np.sum(np.log(np.asarray(pb.qs)[w] * np.asarray(pb.dt)[w, None])))
+    return -cost - 0.5 * float(lap.marg.logdet) + norm
+
+
+class NoiseFit(NamedTuple):
+    """Result of :func:`estimate_noise`: the problem with the estimated scales, the MAP there
+    (a :class:`~fbtrack.estimate.map.MapResult`), EM steps taken, whether the scales converged,
+    the log marginal likelihood history and the total MAP solver steps."""
+
+    pb: Problem
+    res: object
+    em_steps: int
+    converged: bool
+    history: list
+    map_steps: int
+
+
+def _pack(pb: Problem, free: np.ndarray, update_log_vt: bool) -> np.ndarray:
+    parts = [np.log(np.asarray(pb.sigma, float)).ravel(), np.log(np.asarray(pb.q, float))]
+    if pb.model == "drag" and np.any(np.asarray(pb.qw) >= WHITE_OFF):
+        parts.append(np.log(np.asarray(pb.qw, float)))
+    if update_log_vt and free.any():
+        parts.append(np.log(np.asarray(pb.qs, float)[free][0]))
+    return np.concatenate(parts)
+
+
+def _unpack(pb: Problem, theta: np.ndarray, free: np.ndarray, update_log_vt: bool) -> Problem:
+    from fbtrack.estimate.data import with_drag_noise
+
+    ns = pb.sigma.size
+    sigma = np.exp(theta[:ns]).reshape(pb.sigma.shape)
+    q = np.exp(theta[ns:ns + 3])
+    k = ns + 3
+    if pb.model == "drag" and np.any(np.asarray(pb.qw) >= WHITE_OFF):
+        pb = with_drag_noise(pb, q, np.exp(theta[k:k + 3]))
+        k += 3
+    elif pb.model == "drag":
+        pb = with_drag_noise(pb, q, np.asarray(pb.qw))
+    qs = np.array(pb.qs, float)
+    if update_log_vt and free.any():
+        qs[free] = np.exp(theta[k:k + 2])
+    return eqx.tree_at(lambda p: (p.sigma, p.q, p.qs), pb,
+                       (jnp.asarray(sigma), jnp.asarray(q), jnp.asarray(qs)))
+
+
+def estimate_noise(pb: Problem, y: dict, solve: Callable, max_em: int = 30,
+                   update_log_vt: bool = True, tol: float = 0.01,
+                   progress: Callable[[str], None] | None = None) -> NoiseFit:
+    """Pixel sigmas, acceleration densities and (``update_log_vt``, drag) the log v_T density at
+    the maximum of the Laplace marginal likelihood.
+
+    ``solve(pb, y0) -> MapResult`` re-solves the MAP for new scales (warm-started). SQUAREM
+    cycles of two EM steps plus an extrapolation, until no scale changes by more than ``tol``
+    (relative) in an EM step or ``max_em`` EM steps are spent. Returns the problem at the final
+    scales and its MAP.
+    """
+    update_log_vt = update_log_vt and pb.model == "drag"
+    free = (np.asarray(pb.proc_w) > 0) & (np.asarray(pb.qs)[:, 0] > 1e-9)
+    history: list[float] = []
+    steps = [0, 0]  # EM steps, MAP solver steps
+
+    def em(theta, y0):
+        p = _unpack(pb, theta, free, update_log_vt)
+        r = solve(p, y0)
+        steps[0] += 1
+        steps[1] += r.steps
+        lap = laplace(r.y, p)
+        lml = log_marginal(p, lap)
+        sigma, q, qs, qw = em_update(r.y, p, lap.marg, update_log_vt=update_log_vt)
+        new = eqx.tree_at(lambda pp: (pp.sigma, pp.q, pp.qs, pp.qw), p,
+                          (jnp.asarray(sigma), jnp.asarray(q), jnp.asarray(qs),
+                           jnp.asarray(qw)))
+        return _pack(new, free, update_log_vt), r, lml
+
+    theta0 = _pack(pb, free, update_log_vt)
+    converged = False
+    while steps[0] + 2 <= max_em:
+        theta1, r0, l0 = em(theta0, y)
+        history.append(l0)
+        y = r0.y
+        if np.max(np.abs(theta1 - theta0)) < tol:
+            theta0, converged = theta1, True
+            break
+        theta2, r1, l1 = em(theta1, y)
+        y = r1.y
+        rr = theta1 - theta0
+        vv = theta2 - theta1 - rr
+        nv = float(np.linalg.norm(vv))
+        alpha = -float(np.linalg.norm(rr)) / nv if nv > 0 else -1.0
+        alpha = min(alpha, -1.0)
+        theta_x = theta0 - 2.0 * alpha * rr + alpha * alpha * vv
+        # Keep extrapolations in a sane range (a factor e^3 per cycle at most).
+        theta_x = theta1 + np.clip(theta_x - theta1, -3.0, 3.0)
+        if steps[0] + 1 > max_em:
+            theta0 = theta2
+            break
+        theta3, rx, lx = em(theta_x, y)
+        if np.isfinite(lx) and lx >= l1:
+            theta0, y = theta3, rx.y
+        else:
+            theta0 = theta2
+        if progress is not None:
+            progress(f"noise EM: {steps[0]} steps, log marginal likelihood {max(l1, lx):.1f}")
+        if np.max(np.abs(theta2 - theta1)) < tol:
+            converged = True
+            break
+    pb_out = _unpack(pb, theta0, free, update_log_vt)
+    res = solve(pb_out, y)
+    steps[1] += res.steps
+    return NoiseFit(pb_out, res, steps[0], converged, history, steps[1])

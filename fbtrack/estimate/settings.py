@@ -15,11 +15,24 @@ class FitSettings:
     """Tunable parts of :func:`fbtrack.estimate.fit`; defaults are physical, not tuned to a seed.
 
     Noise: ``pixel_sigma`` px (starting value; re-estimated per camera when
-    ``estimate_noise``), ``huber_k`` (robust threshold, in sigma). Process densities
-    (m^2/s^3): ``q_lateral``, ``q_vertical`` (drag model error), ``q_kinematic`` (every axis of
-    the kinematic model), ``q_ballistic``; ``q_log_vt`` 1/s (random walk of log v_T);
-    ``estimate_noise`` re-estimates the pixel sigmas and the process densities by EM
-    (``noise_iterations`` rounds). ``g_prior`` (mean, sd) m/s^2 for the ballistic model.
+    ``estimate_noise``), ``huber_k`` (robust threshold, in sigma), ``robust`` "huber" or
+    "cauchy" (the final loss: the fit starts with Huber, which is convex, then switches to the
+    redescending Cauchy loss, under which a gross error has almost no pull). ``walls``: keep the
+    brand inside the working section (a hinge of ``wall_softness`` m on the distance beyond a
+    wall, the screen or the exit; positions are reported inside). Drag model: the random
+    acceleration (what the drag law does not explain) is an Ornstein-Uhlenbeck process per axis
+    with starting sd ``accel_sd`` = (lateral, vertical) m/s^2 and a correlation time chosen
+    among ``accel_time`` (s, shared by the axes) by the Laplace marginal likelihood (a short
+    time is white-noise acceleration: rough forcing; a long one smooth forcing); ``accel_white``
+    adds an estimated white-noise acceleration on top (rough forcing; see docs). White-noise
+    acceleration densities (m^2/s^3):
+    ``q_kinematic`` (every axis of the kinematic model), ``q_ballistic``; ``q_log_vt`` 1/s and
+    ``q_log_vt_rate`` 1/s^3 (starting densities of log v_T's local linear trend: its own random
+    walk and that of its rate; ``estimate_log_vt_walk`` False holds them). ``estimate_noise``
+    estimates the pixel sigmas, the acceleration densities and the log v_T densities at the
+    maximum of the Laplace marginal likelihood (accelerated EM, at most ``noise_iterations`` EM
+    steps).
+    ``g_prior`` (mean, sd) m/s^2 for the ballistic model.
     ``refine_cameras`` False holds the extrinsics at the calibration. Solver: ``solver`` ("auto":
     Gauss-Newton with a Levenberg-Marquardt fallback, "gn" or "lm"), ``max_steps``, ``rtol``,
     ``atol``; ``pad_multiple`` pads T so that runs of similar
@@ -30,13 +43,19 @@ class FitSettings:
 
     pixel_sigma: float = 1.0
     huber_k: float = 3.0
-    q_lateral: float = 0.02
-    q_vertical: float = 0.02
+    robust: str = "cauchy"
+    walls: bool = True
+    wall_softness: float = 0.005
+    accel_sd: tuple[float, float] = (0.1, 0.1)
+    accel_time: tuple[float, ...] = (0.5,)
+    accel_white: bool = False
     q_kinematic: float = 0.5
     q_ballistic: float = 1e-4
-    q_log_vt: float = 2e-4
+    q_log_vt: float = 1e-4
+    q_log_vt_rate: float = 1e-4
     estimate_noise: bool = True
-    noise_iterations: int = 3
+    estimate_log_vt_walk: bool = True
+    noise_iterations: int = 30
     g_prior: tuple[float, float] = (9.0, 3.0)
     refine_cameras: bool = True
     solver: str = "auto"
@@ -60,15 +79,25 @@ class FitSettings:
         if bad:
             raise InputError(f"[estimate]: unknown settings {bad}", path)
         kw = dict(data)
-        if "g_prior" in kw:
-            kw["g_prior"] = tuple(kw["g_prior"])
+        for name in ("g_prior", "accel_sd", "accel_time"):
+            if name in kw:
+                kw[name] = tuple(kw[name])
         return cls(**kw)
 
     def __post_init__(self) -> None:
+        if self.robust not in ("huber", "cauchy"):
+            raise InputError(f"[estimate] robust must be 'huber' or 'cauchy', got "
+                             f"{self.robust!r}")
+        if not self.wall_softness > 0:
+            raise InputError("[estimate] wall_softness must be > 0")
         if self.solver not in ("auto", "lm", "gn"):
             raise InputError(f"[estimate] solver must be 'auto', 'lm' or 'gn', got "
                              f"{self.solver!r}")
-        for name in ("pixel_sigma", "huber_k", "q_lateral", "q_vertical", "q_kinematic",
-                     "q_ballistic", "q_log_vt"):
+        for name in ("pixel_sigma", "huber_k", "q_kinematic", "q_ballistic", "q_log_vt",
+                     "q_log_vt_rate"):
             if not getattr(self, name) > 0:
                 raise InputError(f"[estimate] {name} must be > 0")
+        if len(self.accel_sd) != 2 or not all(x > 0 for x in self.accel_sd):
+            raise InputError("[estimate] accel_sd must be two numbers > 0 (lateral, vertical)")
+        if len(self.accel_time) < 1 or not all(x > 0 for x in self.accel_time):
+            raise InputError("[estimate] accel_time must be one or more times > 0 s")

@@ -15,7 +15,7 @@ from fbtrack.io.calibration import Calibration
 
 from .conftest import make_case
 
-FAST = FitSettings(noise_iterations=2)
+FAST = FitSettings()
 
 
 def _rms(a):
@@ -79,20 +79,46 @@ def test_noise_scales_estimated(nominal_fits):
             assert 0.85 < s < 1.15  # truth 1 px
 
 
-def test_intervals_cover_truth(tunnel, rig):
-    """Truth air and calibration errors drawn from the priors; pooled over seeds and frames."""
-    hits = {"v_T": [], "vz": []}
-    for seed in range(20, 28):
-        flight, det, cal = make_case(tunnel, rig, seed, honest=True)
-        res = fit(det, cal, tunnel, flight.fan_log, mcmc=False, settings=FAST, progress=False)
-        tr = res.trajectory
-        fr = res.runs[0].frames
-        for n, truth in (("v_T", flight.v_T[fr]), ("vz", flight.velocity[fr, 2])):
-            hits[n].append((tr[n + "_lo90"] <= truth) & (truth <= tr[n + "_hi90"]))
-    cov = {n: float(np.mean(np.concatenate(v))) for n, v in hits.items()}
-    # Not over-confident; the upper bound catches intervals that say nothing.
-    assert 0.85 <= cov["vz"] <= 0.995, cov
-    assert cov["v_T"] >= 0.85, cov
+def _twin_case(seed, seconds=10.0):
+    """A twin run without rendering (the estimator study's bench): truth-derived detections
+    (1 px, dropouts, 0.5 % gross outliers, hidden where the tunnel hides), a calibration off by
+    0.05 deg / 2 mm that says so, the tunnel's air-mapping prior (the true air drawn from it)."""
+    from fbtrack.estimate.simulate import calibration_with_errors
+    from fbtrack.io.fanlog import FanLog
+    from fbtrack.models import load_rig, load_tunnel
+    from fbtrack.synth.detections import detections_from_truth, truth_table
+    from fbtrack.synth.experiment import draw_run
+
+    tunnel = load_tunnel()
+    run = draw_run("standard", seconds, seed, tunnel, load_rig())
+    det = detections_from_truth(run.flight, run.rig, tunnel, seconds, seed=seed)
+    truth = truth_table(run.flight, run.rig.fps, seconds).set_index("time")
+    cal = calibration_with_errors(dict(run.rig.cameras), np.deg2rad(0.05), 0.002, seed)
+    return tunnel, det, truth, cal, FanLog.from_events(run.flight.fan_events)
+
+
+def test_intervals_calibrated_on_twin_runs():
+    """90 % intervals of v_z on twin runs (smooth forcing, a fast-falling v_T): pooled over
+    seeds and frames seen by two cameras they cover 85-95 %, so neither over- nor
+    under-confident (white-noise acceleration gave 99-100 %; a model that ignored the noise
+    scales' uncertainty would fall below). v_T's coverage is set per run by the air-mapping
+    level (prior-dominated, 3.4 %), so a few seeds can only check that it is not vacuous."""
+    hits, widths = [], []
+    for seed in (201, 202, 203):
+        tunnel, det, truth, cal, fan = _twin_case(seed)
+        res = fit(det, cal, tunnel, fan, mcmc=False, settings=FAST, progress=False)
+        tr = res.trajectory.set_index(np.round(res.trajectory["time"], 6))
+        tt = truth.reindex(np.round(tr.index.to_numpy(), 6), method="nearest")
+        views = det.assign(s=np.isfinite(det["u_raw"])).groupby("time")["s"].sum()
+        two = views.reindex(tt.index.to_numpy(), method="nearest").to_numpy() >= 2
+        t = tt["vz"].to_numpy()[two]
+        hits.append((tr["vz_lo90"].to_numpy()[two] <= t) & (t <= tr["vz_hi90"].to_numpy()[two]))
+        widths.append(np.median(np.log(tr["v_T_hi90"] / tr["v_T_lo90"])) / 3.29)
+    cov = float(np.mean(np.concatenate(hits)))
+    # 3 short runs: ~90 effectively independent frames, so +-0.03 of sampling noise around the
+    # 85-95 % target (the 20-seed study in docs/estimation.md is the full check).
+    assert 0.82 <= cov <= 0.97, cov
+    assert all(w < 0.06 for w in widths), widths  # not vacuous (the prior level: 3.4 %)
 
 
 def test_camera_refinement_pulls_back(tunnel, rig):
