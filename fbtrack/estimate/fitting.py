@@ -35,7 +35,7 @@ from fbtrack.estimate.model import (
     whitened_reprojection,
 )
 from fbtrack.estimate.noise import estimate_noise, log_marginal
-from fbtrack.estimate.quantities import laplace_table, sample_table
+from fbtrack.estimate.quantities import laplace_table, sample_table, widen_unobserved
 from fbtrack.estimate.settings import FitSettings
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.io.calibration import Calibration
@@ -320,6 +320,12 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
                                  consts, pb.model, seed=settings.seed + ri)
         else:
             table = lap
+        if settings.walls:
+            views, ray = _views_and_rays(run, rows, traj, e, R, t, pb, ri)
+            args = (traj[rows], views, ray, run.times, consts, float(tunnel.length), fan, coef,
+                    pb.model)
+            table = widen_unobserved(table, *args)
+            lap = widen_unobserved(lap, *args)
         cams = {}
         covs = {}
         for c, cname in enumerate(run.cameras):
@@ -353,6 +359,21 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
                           rnotes))
         k += n
     return out
+
+
+def _views_and_rays(run, rows, traj, e, R, t, pb, ri):
+    """Cameras that really see each frame (detections within twice the robust threshold) and,
+    for frames seen by one, the unit direction of its ray through the mode (T, 3)."""
+    er = e[rows]
+    ok = run.mask & (np.linalg.norm(er, axis=-1) <= 2.0 * float(pb.huber_k))
+    views = ok.sum(axis=1)
+    ray = np.zeros((len(run.times), 3))
+    for c in range(len(run.cameras)):
+        centre = -R[ri, c].T @ t[ri, c]
+        sel = ok[:, c] & (views == 1)
+        d = traj[rows][sel, :3] - centre
+        ray[sel] = d / np.linalg.norm(d, axis=1, keepdims=True)
+    return views, ray
 
 
 def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel, fan_log: Any = None,

@@ -21,7 +21,8 @@ jax.config.update("jax_enable_x64", True)
 QUANTITIES = ("x", "y", "z", "vx", "vy", "vz", "speed", "v_T", "air_speed")
 LEVELS = {"": 0.5, "_lo90": 0.05, "_hi90": 0.95, "_lo95": 0.025, "_hi95": 0.975}
 
-__all__ = ["QUANTITIES", "LEVELS", "laplace_table", "sample_table", "derived"]
+__all__ = ["QUANTITIES", "LEVELS", "laplace_table", "sample_table", "derived",
+           "widen_unobserved"]
 
 
 def derived(x: np.ndarray, fan: np.ndarray, coef: np.ndarray, consts: np.ndarray,
@@ -115,3 +116,82 @@ def sample_table(time: np.ndarray, means: np.ndarray, P: np.ndarray, fans: np.nd
     out = {"time": time}
     out.update({k: np.concatenate(v) for k, v in cols.items()})
     return pd.DataFrame(out)
+
+
+def widen_unobserved(table: pd.DataFrame, x: np.ndarray, views: np.ndarray,
+                     ray: np.ndarray, times: np.ndarray, consts: np.ndarray, length: float,
+                     fan: np.ndarray, coef: np.ndarray, model: str, n_grid: int = 41
+                     ) -> pd.DataFrame:
+    """Conservative position intervals where fewer than two cameras see the brand.
+
+    Seen by one camera, the brand lies on that camera's ray at a depth only the dynamics
+    constrain; seen by none, anywhere it can have got to. The Laplace posterior there is a
+    Gaussian at a mode that the prior can pull along the ray, and it can be narrow and wrong
+    (a smooth-looking path pressed against a wall). So in such frames each position interval is
+    widened to cover every point on the ray (one view) or in the box (no view) within
+    ``R = v_bound * (time to the nearest frame seen by two cameras)`` of the mode and inside the
+    working section; ``v_bound`` is 1.5 x the largest speed of the frames seen by two cameras
+    (at least 0.3 m/s). v_T and the air speed (drag model) are widened by the range of
+    ``u(z')/u(z)`` over that z range (the fitted v_T follows the air speed at the assumed
+    height). A stated envelope, not a probability: never narrower than the Laplace interval.
+
+    ``table`` the per-frame table (changed copy returned), ``x`` (T, d) modes, ``views`` (T,)
+    cameras seeing each frame (outliers not counted), ``ray`` (T, 3) unit direction of the one
+    camera's ray (where ``views == 1``), ``times`` (T,) s, ``consts`` the tunnel shape (see
+    :func:`fbtrack.estimate.dynamics.air_speed`), ``length`` m, ``fan`` (T,), ``coef`` (4,).
+    """
+    out = table.copy()
+    good = views >= 2
+    bad = np.flatnonzero(~good)
+    if not good.any() or len(bad) == 0:
+        return out
+    tg = times[good]
+    i = np.searchsorted(tg, times[bad])
+    dt = np.minimum(np.abs(times[bad] - tg[np.clip(i - 1, 0, len(tg) - 1)]),
+                    np.abs(tg[np.clip(i, 0, len(tg) - 1)] - times[bad]))
+    speed = np.linalg.norm(x[good, 3:6], axis=1)
+    v_bound = max(0.3, 1.5 * float(np.max(speed)))
+    R = v_bound * dt  # (n,)
+    lam = np.linspace(-1.0, 1.0, n_grid)
+    p0 = x[bad, :3]
+    one = views[bad] == 1
+    pts = np.empty((len(bad), 3 * n_grid, 3))
+    # One view: along the ray; no view: along each axis (the box's projections per axis).
+    along = p0[:, None, :] + (R[:, None] * lam[None, :])[..., None] * ray[bad][:, None, :]
+    box = np.repeat(p0[:, None, :], 3 * n_grid, axis=1)
+    for a in range(3):
+        box[:, a * n_grid:(a + 1) * n_grid, a] += R[:, None] * lam[None, :]
+    pts[one] = np.concatenate([along, along, along], axis=1)[one]
+    pts[~one] = box[~one]
+    hw = 0.5 * (consts[0] + consts[1] * np.clip(pts[..., 2], 0.0, length))
+    inside = ((np.abs(pts[..., 0]) <= hw) & (np.abs(pts[..., 1]) <= hw)
+              & (pts[..., 2] >= 0.0) & (pts[..., 2] <= length))
+    inside[:, n_grid // 2] = True  # the mode itself (inside: the walls keep it there)
+    big = np.where(inside[..., None], pts, np.nan)
+    lo_env, hi_env = np.nanmin(big, axis=1), np.nanmax(big, axis=1)
+    for a, n in enumerate(("x", "y", "z")):
+        for suffix, fn, env in (("_lo90", np.minimum, lo_env), ("_lo95", np.minimum, lo_env),
+                                ("_hi90", np.maximum, hi_env), ("_hi95", np.maximum, hi_env)):
+            col = out[n + suffix].to_numpy().copy()
+            col[bad] = fn(col[bad], env[:, a])
+            out[n + suffix] = col
+    if model == "drag":
+        z = x[bad, 2]
+        u0 = np.asarray(air_speed(jnp.asarray(z), jnp.asarray(fan[bad]), jnp.asarray(coef),
+                                  jnp.asarray(consts)))
+        ulo = np.asarray(air_speed(jnp.asarray(lo_env[:, 2]), jnp.asarray(fan[bad]),
+                                   jnp.asarray(coef), jnp.asarray(consts)))
+        uhi = np.asarray(air_speed(jnp.asarray(hi_env[:, 2]), jnp.asarray(fan[bad]),
+                                   jnp.asarray(coef), jnp.asarray(consts)))
+        rmin = np.minimum(ulo, uhi) / u0
+        rmax = np.maximum(ulo, uhi) / u0
+        for n in ("v_T", "air_speed"):
+            for suffix in ("_lo90", "_lo95"):
+                col = out[n + suffix].to_numpy().copy()
+                col[bad] = np.minimum(col[bad], col[bad] * rmin)
+                out[n + suffix] = col
+            for suffix in ("_hi90", "_hi95"):
+                col = out[n + suffix].to_numpy().copy()
+                col[bad] = np.maximum(col[bad], col[bad] * rmax)
+                out[n + suffix] = col
+    return out

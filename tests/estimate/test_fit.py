@@ -113,7 +113,8 @@ def test_intervals_calibrated_on_twin_runs():
         two = views.reindex(tt.index.to_numpy(), method="nearest").to_numpy() >= 2
         t = tt["vz"].to_numpy()[two]
         hits.append((tr["vz_lo90"].to_numpy()[two] <= t) & (t <= tr["vz_hi90"].to_numpy()[two]))
-        widths.append(np.median(np.log(tr["v_T_hi90"] / tr["v_T_lo90"])) / 3.29)
+        ratio = (tr["v_T_hi90"] / tr["v_T_lo90"]).to_numpy()[two]
+        widths.append(np.median(np.log(ratio)) / 3.29)
     cov = float(np.mean(np.concatenate(hits)))
     # 3 short runs: ~90 effectively independent frames, so +-0.03 of sampling noise around the
     # 85-95 % target (the 20-seed study in docs/estimation.md is the full check).
@@ -197,3 +198,36 @@ def test_mcmc_intervals_and_diagnostics(nominal_fits, tunnel):
     w_mc = (tr["z_hi90"] - tr["z_lo90"]).median()
     w_lap = (lap.trajectory["z_hi90"] - lap.trajectory["z_lo90"]).median()
     assert 0.5 < w_mc / w_lap < 2.0
+
+
+def test_single_view_stretch_stays_inside_and_is_honest(tunnel, rig):
+    """3 s seen by the left camera alone (its depth is x), with a burst of 8 false top-camera
+    detections 150-300 px off inside it: the path stays in the working section, y and z (which
+    the left camera sees) are not dragged by the burst, and the single-view intervals are wide
+    where depth is unknown (not confident nonsense) while covering the truth. (In x the burst
+    is the only measurement, so nothing can tell it from a real one but the dynamics.)"""
+    flight = simulate_flight(tunnel, seconds=10, seed=16)
+    det = detections_from_flight(flight, rig.cameras, seed=16, tunnel=tunnel, gap_seconds=0.0)
+    cal = Calibration.from_rig(rig, rotation_sd=np.deg2rad(0.02), translation_sd=5e-4)
+    t = det["time"].to_numpy()
+    window = (t >= 4.0) & (t < 7.0)
+    det.loc[window & (det["camera"] != "left").to_numpy(), ["u_raw", "v_raw"]] = np.nan
+    burst = (det["camera"] == "top").to_numpy() & (t >= 5.0) & (t < 5.0 + 8 / 30 - 1e-6)
+    truth_px = rig.cameras["top"].project(flight.position[np.round(t[burst] * 30).astype(int)])
+    det.loc[burst, ["u_raw", "v_raw"]] = truth_px + np.linspace(150, 300, burst.sum())[:, None]
+    res = fit(det, cal, tunnel, flight.fan_log, mcmc=False, settings=FAST, progress=False)
+    tr = res.trajectory
+    fr = res.runs[0].frames
+    p = tr[["x", "y", "z"]].to_numpy()
+    assert tunnel.contains(p, margin=-0.002).all()
+    err = np.abs(p - flight.position[fr])
+    tt = tr["time"].to_numpy()
+    inside = (tt >= 4.0) & (tt < 7.0)
+    assert err[~inside].max() < 0.006, err[~inside].max(axis=0)
+    assert err[inside, 1:].max() < 0.02, err[inside].max(axis=0)  # not dragged in y, z
+    width_x = (tr["x_hi90"] - tr["x_lo90"]).to_numpy()
+    mid = (tt >= 5.0) & (tt < 6.0)
+    assert np.median(width_x[mid]) > 0.1  # depth of a single view: wide
+    assert np.median(width_x[~inside]) < 0.005  # seen by two or more: sharp
+    xt = flight.position[fr, 0]
+    assert np.mean((tr["x_lo90"] <= xt) & (xt <= tr["x_hi90"])) > 0.9
