@@ -58,16 +58,17 @@ class Factor(NamedTuple):
     ok: jnp.ndarray
 
 
-def _probe_vectors(T: int, d: int, G: int, dtype) -> dict[str, jnp.ndarray]:
-    """3 d colour probes of the frames (frame t, component k, colour t mod 3) then G unit probes
-    of the globals, stacked on a leading axis of length 3 d + G."""
+def _probe_vectors(T: int, d: int, G: int, dtype, colours: int = 3) -> dict[str, jnp.ndarray]:
+    """``colours`` d colour probes of the frames (frame t, component k, colour t mod colours)
+    then G unit probes of the globals, stacked on a leading axis of length colours d + G."""
     t = jnp.arange(T)
-    colour = (t[None, :] % 3) == jnp.arange(3)[:, None]  # (3, T)
+    colour = (t[None, :] % colours) == jnp.arange(colours)[:, None]  # (colours, T)
     eye_d = jnp.eye(d, dtype=dtype)
-    traj = colour[:, None, :, None].astype(dtype) * eye_d[None, :, None, :]  # (3, d, T, d)
-    traj = traj.reshape(3 * d, T, d)
+    traj = colour[:, None, :, None].astype(dtype) * eye_d[None, :, None, :]
+    traj = traj.reshape(colours * d, T, d)
     traj = jnp.concatenate([traj, jnp.zeros((G, T, d), dtype)], axis=0)
-    glob = jnp.concatenate([jnp.zeros((3 * d, G), dtype), jnp.eye(G, dtype=dtype)], axis=0)
+    glob = jnp.concatenate([jnp.zeros((colours * d, G), dtype), jnp.eye(G, dtype=dtype)],
+                           axis=0)
     return {"traj": traj, "glob": glob}
 
 
@@ -108,11 +109,13 @@ class LocalJacobians(NamedTuple):
 
 def local_jacobians(mv, T: int, d: int, G: int, dtype=jnp.float64) -> LocalJacobians:
     """Local Jacobians of a linear map ``mv`` (``{"traj", "glob"}`` -> residual pytree) from
-    3 d + G vmapped forward products (frames coloured t mod 3: neighbouring frames never share a
-    colour, so each row sees at most one probed frame per colour)."""
+    2 d + G vmapped forward products (frames coloured t mod 2: a row couples frames t and t + 1
+    at most, which never share a colour, so each row sees at most one probed frame per
+    colour; the normal matrix's blocks in :func:`extract_blocks` need 3 colours, J does not)."""
     if G >= T - 1:
         raise ValueError(f"block-arrow layout needs fewer globals ({G}) than frames - 1 ({T - 1})")
-    probes = _probe_vectors(T, d, G, dtype)
+    nc = 2
+    probes = _probe_vectors(T, d, G, dtype, colours=nc)
     out = jax.vmap(mv)(probes)
     leaves, treedef = jax.tree_util.tree_flatten(out)
     kinds, parts = [], []
@@ -123,21 +126,22 @@ def local_jacobians(mv, T: int, d: int, G: int, dtype=jnp.float64) -> LocalJacob
         L0 = leaf.shape[1] if leaf.ndim > 1 else 0
         flat = leaf.reshape(n, L0, -1) if leaf.ndim > 2 else leaf.reshape(n, L0, 1)
         if leaf.ndim >= 2 and L0 == T:
-            idx = (t % 3)[:, None] * d + k[None, :]  # (T, d)
+            idx = (t % nc)[:, None] * d + k[None, :]  # (T, d)
             Jx = jnp.transpose(flat[idx, t[:, None], :], (0, 2, 1))  # (T, m, d)
-            Jg = jnp.transpose(flat[3 * d:], (1, 2, 0))  # (T, m, G)
+            Jg = jnp.transpose(flat[nc * d:], (1, 2, 0))  # (T, m, G)
             kinds.append("frame")
             parts.append((Jx, Jg))
         elif leaf.ndim >= 2 and L0 == T - 1:
             s = t[:-1]
-            J0 = jnp.transpose(flat[(s % 3)[:, None] * d + k[None, :], s[:, None], :], (0, 2, 1))
-            J1 = jnp.transpose(flat[((s + 1) % 3)[:, None] * d + k[None, :], s[:, None], :],
+            J0 = jnp.transpose(flat[(s % nc)[:, None] * d + k[None, :], s[:, None], :],
                                (0, 2, 1))
-            Jg = jnp.transpose(flat[3 * d:], (1, 2, 0))
+            J1 = jnp.transpose(flat[((s + 1) % nc)[:, None] * d + k[None, :], s[:, None], :],
+                               (0, 2, 1))
+            Jg = jnp.transpose(flat[nc * d:], (1, 2, 0))
             kinds.append("pair")
             parts.append((J0, J1, Jg))
         else:
-            Jg = leaf[3 * d:].reshape(G, -1).T  # (m, G)
+            Jg = leaf[nc * d:].reshape(G, -1).T  # (m, G)
             kinds.append("global")
             parts.append((Jg,))
     return LocalJacobians(tuple(kinds), tuple(parts), treedef)

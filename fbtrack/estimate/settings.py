@@ -60,8 +60,8 @@ class FitSettings:
     refine_cameras: bool = True
     solver: str = "auto"
     max_steps: int = 200
-    rtol: float = 1e-7
-    atol: float = 1e-7
+    rtol: float = 1e-6
+    atol: float = 1e-6
     pad_multiple: int = 128
     walkers: int = 16
     target_ess: int = 1000
