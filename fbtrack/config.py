@@ -11,7 +11,9 @@ stage validates its own settings against its parameter dataclass.
 from __future__ import annotations
 
 import glob
-from dataclasses import dataclass, field
+import math
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -163,3 +165,100 @@ def load_experiment(path: str | Path) -> Experiment:
         truth_dir=truth_dir,
         sections=sections,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Stage settings tables
+# --------------------------------------------------------------------------------------------
+
+def settings_from_table(cls: type, table: Mapping[str, Any] | None, section: str,
+                        path: str | Path | None = None, *,
+                        custom: Mapping[str, Callable[[Any], Any]] | None = None,
+                        positive: Iterable[str] = (),
+                        signed: Iterable[str] = ()) -> dict[str, Any]:
+    """Check a stage's settings table against its parameter dataclass ``cls``.
+
+    One loop for every stage (``[sync]``, ``[detect]``, ``[detect.phase]``, ``[estimate]``):
+    each key must be a field of ``cls``, and its value must have the type of the field's
+    default -- ``bool`` a TOML boolean, ``int`` an integer >= 0, ``float`` (or ``None``) a
+    finite number >= 0, ``str`` a string, ``tuple`` a list of finite numbers.
+
+    Parameters
+    ----------
+    cls: a dataclass whose fields all have defaults.
+    table: the TOML table (``None``: empty).
+    section: its name for messages, e.g. ``"sync"`` gives ``[sync] min_drop must be ...``.
+    path: the experiment file, named in errors.
+    custom: per-key converters for the fields the generic rules do not cover (camera tables,
+        choices); each takes the raw value and returns the converted one, raising ``ValueError``
+        or ``TypeError`` with the reason, which becomes ``[section] key: reason``.
+    positive: numeric keys that must be > 0 rather than >= 0.
+    signed: numeric keys that may be negative.
+
+    Returns
+    -------
+    The converted keyword arguments for ``cls(**kwargs)`` (only the keys present).
+
+    Raises
+    ------
+    InputError
+        On an unknown key or a value of the wrong type or range, naming the section, the key
+        and the file.
+    """
+    custom = dict(custom or {})
+    positive, signed = set(positive), set(signed)
+    defaults: dict[str, Any] = {}
+    for f in fields(cls):
+        if f.default is not MISSING:
+            defaults[f.name] = f.default
+        elif f.default_factory is not MISSING:
+            defaults[f.name] = f.default_factory()
+        else:
+            defaults[f.name] = None
+    out: dict[str, Any] = {}
+    for key, value in dict(table or {}).items():
+        if key not in defaults:
+            raise InputError(f"[{section}] unknown key '{key}' (known: "
+                             f"{', '.join(defaults)})", path)
+        if key in custom:
+            try:
+                out[key] = custom[key](value)
+            except (TypeError, ValueError) as exc:
+                raise InputError(f"[{section}] {key}: {exc}", path) from None
+            continue
+        out[key] = _check_value(defaults[key], value, f"[{section}] {key}", path,
+                                positive=key in positive, signed=key in signed)
+    return out
+
+
+def _check_value(default: Any, value: Any, name: str, path: str | Path | None, *,
+                 positive: bool, signed: bool) -> Any:
+    """``value`` converted to the type of ``default``, or an InputError naming ``name``."""
+    def number(v: Any) -> float:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise InputError(f"{name} must be a finite number, got {v!r}", path)
+        if not signed and (v < 0 or (positive and v == 0)):
+            raise InputError(f"{name} must be {'> 0' if positive else '>= 0'}, got {v!r}", path)
+        return v
+
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise InputError(f"{name} must be true or false, got {value!r}", path)
+        return value
+    if isinstance(default, int):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(f"{name} must be an integer, got {value!r}", path)
+        return int(number(value))
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise InputError(f"{name} must be a string, got {value!r}", path)
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, list | tuple):
+            raise InputError(f"{name} must be a list of numbers, got {value!r}", path)
+        return tuple(float(number(v)) for v in value)
+    if default is None or isinstance(default, float):
+        return float(number(value))
+    raise InputError(f"{name}: cannot be set from the experiment file", path)

@@ -34,13 +34,14 @@ import json
 import logging
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from fbtrack.config import settings_from_table
 from fbtrack.errors import InputError
 from fbtrack.io.video import VideoReader, frame_timing_report
 
@@ -138,41 +139,35 @@ class SyncParams:
     def from_dict(cls, table: Mapping[str, Any], path: str | Path | None = None,
                   cameras: tuple[str, ...] | None = None) -> SyncParams:
         """Validate a ``[sync]`` table; unknown keys and bad values raise :class:`InputError`."""
-        known = {f.name: f for f in fields(cls)}
-        kwargs: dict[str, Any] = {}
-        for key, value in table.items():
-            if key not in known:
-                raise InputError(f"[sync] unknown key '{key}' (known: {', '.join(known)})", path)
-            default = getattr(cls, key, None) if key not in ("insertion_frame",
-                                                             "offset_frames") else {}
-            if key in ("insertion_frame", "offset_frames"):
+        def per_camera(key: str) -> Callable[[Any], dict[str, int]]:
+            def convert(value: Any) -> dict[str, int]:
                 if not isinstance(value, dict):
-                    raise InputError(f"[sync] {key} must be a table of camera = frame, e.g. "
-                                     f"{key}.front = 120", path)
-                per_cam = {}
+                    raise ValueError(f"must be a table of camera = frame, e.g. {key}.front = 120")
+                out = {}
                 for cam, v in value.items():
                     if cameras is not None and cam not in cameras:
-                        raise InputError(f"[sync] {key}.{cam}: no video for camera '{cam}' "
-                                         f"(cameras: {', '.join(cameras)})", path)
+                        raise ValueError(f"{cam}: no video for camera '{cam}' (cameras: "
+                                         f"{', '.join(cameras)})")
                     if isinstance(v, bool) or not isinstance(v, int):
-                        raise InputError(f"[sync] {key}.{cam} must be an integer frame, got "
-                                         f"{v!r}", path)
+                        raise ValueError(f"{cam} must be an integer frame, got {v!r}")
                     if key == "insertion_frame" and v < 0:
-                        raise InputError(f"[sync] {key}.{cam} must be >= 0, got {v}", path)
-                    per_cam[cam] = int(v)
-                kwargs[key] = per_cam
-            elif key == "reference":
-                if not isinstance(value, str) or (cameras is not None and value not in cameras):
-                    raise InputError(f"[sync] reference must be one of {cameras}, got {value!r}",
-                                     path)
-                kwargs[key] = value
-            else:
-                if isinstance(value, bool) or not isinstance(value, int | float):
-                    raise InputError(f"[sync] {key} must be a number, got {value!r}", path)
-                if not np.isfinite(value) or value < 0 or (value == 0 and key not in (
-                        "min_contrast", "noise_sigmas")):
-                    raise InputError(f"[sync] {key} must be positive, got {value!r}", path)
-                kwargs[key] = type(default)(value) if isinstance(default, int) else float(value)
+                        raise ValueError(f"{cam} must be >= 0, got {v}")
+                    out[cam] = int(v)
+                return out
+            return convert
+
+        def reference(value: Any) -> str:
+            if not isinstance(value, str) or (cameras is not None and value not in cameras):
+                raise ValueError(f"must be one of {cameras}, got {value!r}")
+            return value
+
+        # Every number is a length, a count or a fraction: > 0, except the two contrast floors.
+        numeric = [f.name for f in fields(cls) if f.name not in (
+            "reference", "insertion_frame", "offset_frames", "min_contrast", "noise_sigmas")]
+        kwargs = settings_from_table(
+            cls, table, "sync", path, positive=numeric,
+            custom={"insertion_frame": per_camera("insertion_frame"),
+                    "offset_frames": per_camera("offset_frames"), "reference": reference})
         return cls(**kwargs)
 
     def override_lines(self) -> list[str]:

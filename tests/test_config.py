@@ -40,3 +40,49 @@ def test_bad_experiment_files_name_the_problem(tmp_path, text, fragment):
 def test_missing_experiment_file(tmp_path):
     with pytest.raises(InputError, match="file not found"):
         load_experiment(tmp_path / "nope.toml")
+
+
+def test_settings_from_table_checks_every_key() -> None:
+    from dataclasses import dataclass
+
+    from fbtrack.config import settings_from_table
+
+    @dataclass(frozen=True)
+    class Params:
+        on: bool = True
+        count: int = 3
+        rate: float = 0.5
+        offset: float = 0.0
+        name: str = "a"
+        pair: tuple[float, ...] = (1.0, 2.0)
+        optional: float | None = None
+
+    got = settings_from_table(Params, {"on": False, "count": 4.0, "rate": 2, "offset": -1.5,
+                                       "pair": [3, 4], "optional": 7}, "stage", "e.toml",
+                              positive=["rate"], signed=["offset"])
+    assert got == {"on": False, "count": 4, "rate": 2.0, "offset": -1.5, "pair": (3.0, 4.0),
+                   "optional": 7.0}
+    assert isinstance(got["count"], int) and isinstance(got["rate"], float)
+    cases = [({"cont": 1}, r"\[stage\] unknown key 'cont' \(known: on, count"),
+             ({"on": 1}, "on must be true or false"),
+             ({"count": 2.5}, "count must be an integer"),
+             ({"count": -1}, "count must be >= 0"),
+             ({"rate": 0}, "rate must be > 0"),
+             ({"rate": float("nan")}, "rate must be a finite number"),
+             ({"name": 3}, "name must be a string"),
+             ({"pair": "1,2"}, "pair must be a list of numbers"),
+             ({"optional": "x"}, "optional must be a finite number")]
+    for table, message in cases:
+        with pytest.raises(InputError, match=message) as err:
+            settings_from_table(Params, table, "stage", "e.toml", positive=["rate"])
+        assert "e.toml" in str(err.value)
+
+    def upper(value):
+        if not isinstance(value, str):
+            raise ValueError("must be text")
+        return value.upper()
+
+    assert settings_from_table(Params, {"name": "b"}, "s", custom={"name": upper}) == \
+        {"name": "B"}
+    with pytest.raises(InputError, match=r"\[s\] name: must be text"):
+        settings_from_table(Params, {"name": 1}, "s", custom={"name": upper})

@@ -36,13 +36,14 @@ Two steps, the first called by the detector on every frame's region of interest:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from fbtrack.config import settings_from_table
 from fbtrack.errors import InputError
 
 __all__ = [
@@ -164,24 +165,7 @@ class PhaseParams:
     @classmethod
     def from_dict(cls, table: Mapping[str, Any], path: str | Path | None = None) -> PhaseParams:
         """Validate a ``[detect.phase]`` table; unknown keys and bad values raise InputError."""
-        known = {f.name: f for f in fields(cls)}
-        kwargs: dict[str, Any] = {}
-        for key, value in table.items():
-            if key not in known:
-                raise InputError(f"[detect.phase] unknown key '{key}' (known: "
-                                 f"{', '.join(known)})", path)
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not np.isfinite(value) or value < 0:
-                raise InputError(f"[detect.phase] {key} must be a non-negative number, got "
-                                 f"{value!r}", path)
-            default = getattr(cls, key)
-            if isinstance(default, int):
-                if int(value) != value:
-                    raise InputError(f"[detect.phase] {key} must be an integer, got {value!r}",
-                                     path)
-                value = int(value)
-            kwargs[key] = type(default)(value)
-        params = cls(**kwargs)
+        params = cls(**settings_from_table(cls, table, "detect.phase", path))
         pairs = (("flame_hue_min", "flame_hue_max"), ("glow_v_min", "glow_v_max"),
                  ("flame_frac_lo", "flame_frac_hi"), ("glow_frac_lo", "glow_frac_hi"),
                  ("flame_share_lo", "flame_share_hi"), ("red_excess_lo", "red_excess_hi"),

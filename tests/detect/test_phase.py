@@ -185,7 +185,7 @@ def test_phase_params_from_dict() -> None:
         PhaseParams.from_dict({"enter": 0.3})
     with pytest.raises(InputError, match="integer"):
         PhaseParams.from_dict({"enter_frames": 2.5})
-    with pytest.raises(InputError, match="non-negative number"):
+    with pytest.raises(InputError, match="must be a finite number"):
         PhaseParams.from_dict({"side_weight": "high"})
 
 
