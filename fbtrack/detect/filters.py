@@ -14,6 +14,7 @@ the centre of the top-left pixel. Point arrays are (N, 2) float64.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -244,3 +245,86 @@ def body_centre(points: np.ndarray, up: np.ndarray, max_half: float | None = Non
     part = s <= 2.0 * s_c - s_min
     t_c = float(t[part].mean()) if part.any() else float(t.mean())
     return s_c * a + t_c * b
+
+
+def flame_free_centre(points: np.ndarray, origin: tuple[int, int], luma: np.ndarray,
+                      background: np.ndarray,
+                      blue: np.ndarray | Callable[[], np.ndarray] | None, up: np.ndarray,
+                      max_half: float | None = None, min_body_pixels: float = 8.0,
+                      luma_offset: float = 0.0, luma_scale: float = 1.0,
+                      bright_level: float = 100.0, dark_margin: float = 15.0,
+                      emission: float = 30.0, flame_fraction: float = 0.35
+                      ) -> tuple[np.ndarray, str]:
+    """Centre (2,) px of the body in a blob that may include its flame, and how it was found.
+
+    Beyond the paper. A flame is light added to the scene (it is translucent), strongest in red
+    and weakest in blue; the body is opaque and dark (char). So:
+
+    1. ``"opaque"``: where the background behind the blob is bright (median grey level at least
+       ``bright_level``), the body is where the blob *hides* it: the blue channel is darker than
+       the background (whose blue level is the background's luma times the ratio measured on the
+       crop's pixels outside the blob, which absorbs tinted walls and the video's luma range)
+       by ``dark_margin`` grey levels. The flame over a bright wall only brightens it, so its
+       pixels never qualify. The body is convex: the centre is the centroid of the convex hull
+       of those pixels (specks removed), used when the hull covers at least
+       ``min_body_pixels`` px (about half the smallest face: a body partly behind its flame's
+       core still shows its outline).
+    2. ``"waist"``: else, when at least ``flame_fraction`` of the blob emits (luma above the
+       background by ``emission`` grey levels: a flame; a glowing or burnt-out body emits far
+       less), the waist of :func:`body_centre` along ``up``. On a dark wall the flame's core
+       hides the body's outline, so step 1 cannot be used there.
+    3. ``"mean"``: else (no flame) the blob's centroid: a symmetric body needs no correction,
+       and the waist of a tilted one is noisier than its mean.
+
+    Parameters
+    ----------
+    points: (N, 2) the blob's pixels (u, v), full-image px.
+    origin: (u0, v0) full-image px of the crops' top-left pixel.
+    luma: (h, w) uint8 frame luma of the crop; ``background``: (h, w) the background luma at the
+        frame's gain (same levels); ``blue``: (h, w) uint8 full-range blue channel of the crop
+        (or a function returning it, called only when step 1 needs it), or None (no colour:
+        step 1 is skipped).
+    up: (2,) image direction of the flow (tunnel +z) at the blob, any length.
+    max_half: px, the body's largest half-extent along ``up`` (:func:`body_centre`).
+    min_body_pixels: px^2, the smallest convex hull of the opaque pixels that is the body.
+    luma_offset, luma_scale: the frames' luma = ``luma_offset + luma_scale * grey`` (0 and 1 for
+        full range; 16 and 219 / 255 for limited range): grey-level settings are converted.
+    """
+    pts = np.asarray(points, float)
+    if len(pts) < 8:
+        return pts.mean(axis=0), "mean"
+    h, w = luma.shape
+    pu = pts[:, 0].astype(int) - origin[0]
+    pv = pts[:, 1].astype(int) - origin[1]
+    ok = (pu >= 0) & (pv >= 0) & (pu < w) & (pv < h)
+    if ok.sum() < 8:
+        return pts.mean(axis=0), "mean"
+    pts, pu, pv = pts[ok], pu[ok], pv[ok]
+    bg = np.asarray(background, np.float32)
+    grey_bg = (bg[pv, pu] - luma_offset) / luma_scale
+    if blue is not None and float(np.median(grey_bg)) >= bright_level:
+        inside = np.zeros((h, w), np.uint8)
+        inside[pv, pu] = 1
+        ring = cv2.dilate(inside, np.ones((5, 5), np.uint8)) == 0
+        ring &= bg > luma_offset + luma_scale * 0.25 * bright_level
+        if ring.sum() >= 20:
+            b = np.asarray(blue() if callable(blue) else blue, np.float32)
+            if b.shape == (h, w):
+                ratio = float(np.median(b[ring] / np.maximum(bg[ring], 1.0)))
+                dark = np.zeros((h, w), np.uint8)
+                sel = b[pv, pu] < ratio * bg[pv, pu] - dark_margin
+                dark[pv[sel], pu[sel]] = 1
+                # Specks (noise, a dark pixel of the wall's texture) would stretch the hull.
+                dark = cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+                rows, cols = np.nonzero(dark)
+                if len(rows) >= 8:
+                    hull = cv2.convexHull(np.column_stack([cols, rows]).astype(np.int32))
+                    mom = cv2.moments(hull)
+                    if mom["m00"] >= max(min_body_pixels, 8.0):
+                        return np.array([mom["m10"] / mom["m00"] + origin[0],
+                                         mom["m01"] / mom["m00"] + origin[1]]), "opaque"
+    lum = luma[pv, pu].astype(np.float32)
+    emitting = lum - bg[pv, pu] > emission * luma_scale
+    if emitting.mean() >= flame_fraction:
+        return body_centre(pts, up, max_half=max_half), "waist"
+    return pts.mean(axis=0), "mean"

@@ -49,6 +49,7 @@ from fbtrack.detect.filters import (
     bounding_box,
     dynamic_roi,
     find_blobs,
+    flame_free_centre,
     iterative_centroid,
     reject_embers,
 )
@@ -676,11 +677,33 @@ class CameraTracker:
         if whole and p.flame_correction:
             up = self._flow_direction(centre, point)
             if up is not None:
-                centre = body_centre(pts, up, max_half=0.5 * self.diagonal * np.hypot(*up))
+                centre = self._body_centre(curr, pts, up)
         quality = float(np.clip(max(scores) * (0.7 if from_background else 1.0), 0.0, 1.0))
         if self.vis.box_visible(box, pad=self.vis.step + 1):
             return _Found(centre, box, len(pts), quality, pts), False
         return self._partial(centre, box, pts, quality)
+
+    def _body_centre(self, curr: Frame, pts: np.ndarray, up: np.ndarray) -> np.ndarray:
+        """The body's centre (2,) px in a whole blob ``pts`` (N, 2) that may include its flame
+        (:func:`~fbtrack.detect.filters.flame_free_centre`: the pixels hiding a bright
+        background, the blob's waist when it emits, else its mean)."""
+        max_half = 0.5 * self.diagonal * float(np.hypot(*up))
+        bg = self.backend.background
+        if bg is None:
+            return body_centre(pts, up, max_half=max_half)
+        w, h = self.camera.image_size
+        m = 6                                 # a ring of background around the blob
+        x0, y0 = max(int(pts[:, 0].min()) - m, 0), max(int(pts[:, 1].min()) - m, 0)
+        x1, y1 = min(int(pts[:, 0].max()) + m + 1, w), min(int(pts[:, 1].max()) + m + 1, h)
+        roi = (x0, y0, x1, y1)
+        b = bg[y0:y1, x0:x1].astype(np.float32) * np.float32(self._gain(curr))
+        scale = self.backend.luma_scale
+        centre, _ = flame_free_centre(
+            pts, (x0, y0), curr.luma[y0:y1, x0:x1], b, lambda: curr.bgr(roi)[:, :, 0], up,
+            max_half=max_half, min_body_pixels=0.5 * self.small_face * self._ppm(
+                pts.mean(axis=0), None) ** 2,
+            luma_offset=16.0 if scale < 1.0 else 0.0, luma_scale=scale)
+        return centre
 
     def _partial(self, centre: np.ndarray, box: tuple[float, float, float, float],
                  pts: np.ndarray, quality: float) -> tuple[_Found | None, bool]:
