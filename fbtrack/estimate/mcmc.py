@@ -21,13 +21,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fbtrack.estimate.blocksolve import Blocks, apply_transpose, factorize, solve
+from fbtrack.estimate.blocksolve import Blocks, apply_transpose, factorize, logdet, solve
 from fbtrack.estimate.laplace import Laplace, Marginals, marginals
-from fbtrack.estimate.model import Problem, physical_globals, process_residuals
+from fbtrack.estimate.model import (
+    Problem,
+    physical_globals,
+    process_residuals,
+    whitened_reprojection,
+)
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["McmcResult", "InnerModel", "inner_model", "run_emcee", "propagate"]
+__all__ = ["McmcResult", "InnerModel", "NoiseScales", "PROCESS_GROUPS", "noise_scales",
+           "inner_model", "run_emcee", "propagate"]
 
 
 @dataclass
@@ -54,7 +60,8 @@ class McmcResult:
 class InnerModel:
     """The frozen inner problem: ``theta_idx`` (k,) the sampled globals, ``keep`` the other
     globals, the MAP ``y``, the factor of the inner Gauss-Newton matrix and its marginals
-    (covariances conditional on theta)."""
+    (covariances conditional on theta at the MAP noise scales), and the sampled noise scales
+    ``noise`` (:class:`NoiseScales`, or None)."""
 
     pb: Problem
     y: dict
@@ -63,11 +70,101 @@ class InnerModel:
     factor: object
     marg: Marginals
     fn: object
+    noise: NoiseScales | None = None
 
 
-def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray) -> InnerModel:
+@dataclass
+class NoiseScales:
+    """The noise scales sampled beside the physical globals, each as a whitened log-factor
+    ``u`` (the last E entries of a walker's position): ``labels`` (E,) tuples
+    ``("pixel_sigma", run, camera)`` or ``("process_scale", group)`` with group ``lateral``,
+    ``vertical`` or ``log_vt``; ``map_value`` (E,) the MAP (EM) value (px for pixel sigmas,
+    1 for the process scales, which multiply the fitted process noise sd); ``step`` (E,) the log
+    scale of one unit of ``u`` (about the posterior sd of the log, 1/sqrt(2n)); ``counts`` (E,)
+    the scalar residuals each scale whitens. Physical value = ``map_value * exp(step * u)``."""
+
+    labels: list[tuple]
+    map_value: np.ndarray
+    step: np.ndarray
+    counts: np.ndarray
+
+    def physical(self, u: np.ndarray) -> np.ndarray:
+        """Scales (S, E) from whitened samples ``u`` (S, E)."""
+        return self.map_value[None, :] * np.exp(self.step[None, :] * np.asarray(u))
+
+
+#: Process-residual rows of each noise group: the drag model's 11 rows are the whitened
+#: (p, v, b) components, component-major over (x, y, z), then log v_T and its rate; the
+#: kinematic and ballistic models' 6 rows are p then v over (x, y, z).
+PROCESS_GROUPS = {"drag": {"lateral": [0, 1, 3, 4, 6, 7], "vertical": [2, 5, 8],
+                           "log_vt": [9, 10]},
+                  "kinematic": {"lateral": [0, 1, 3, 4], "vertical": [2, 5]},
+                  "ballistic": {"lateral": [0, 1, 3, 4], "vertical": [2, 5]}}
+
+
+def inlier_rows(pb: Problem, y: dict) -> jnp.ndarray:
+    """(T, C) bool: observed frames whose whitened error at ``y`` is within 2k sigma (k the
+    robust threshold), the rows the pixel sigmas are estimated from (as in the noise EM); the
+    others are outliers, whose robust loss is held fixed when a sigma is sampled."""
+    e = whitened_reprojection(y["traj"], y["glob"], pb)
+    s = jnp.sum(e * e, axis=-1)
+    return (pb.mask > 0) & (s <= (2.0 * pb.huber_k) ** 2)
+
+
+def noise_scales(pb: Problem, y: dict) -> NoiseScales:
+    """The pixel sigma of every (run, camera) with observations and one multiplier per
+    process-noise group (:data:`PROCESS_GROUPS`) with active rows, at the MAP ``y``."""
+    mask = np.asarray(inlier_rows(pb, y))
+    run = np.asarray(pb.run)
+    sigma = np.asarray(pb.sigma, float)
+    labels, values, counts = [], [], []
+    for r in range(pb.n_runs):
+        for c in range(pb.n_cams):
+            n = 2 * int(np.sum(mask[run == r, c]))
+            if n:
+                labels.append(("pixel_sigma", r, c))
+                values.append(sigma[r, c])
+                counts.append(n)
+    n_pairs = int(np.sum(np.asarray(pb.proc_w) > 0))
+    for group, rows in PROCESS_GROUPS[pb.model].items():
+        if n_pairs:
+            labels.append(("process_scale", group))
+            values.append(1.0)
+            counts.append(n_pairs * len(rows))
+    counts_a = np.asarray(counts, float)
+    return NoiseScales(labels, np.asarray(values, float), 1.0 / np.sqrt(2.0 * counts_a),
+                       counts_a)
+
+
+def _leaf_index(lj) -> dict[str, int]:
+    """Position of each residual group among the local Jacobians' leaves."""
+    return jax.tree_util.tree_unflatten(lj.treedef, list(range(len(lj.kinds))))
+
+
+def _reweighted_blocks(base: Blocks, lj, leaf: dict[str, int], w_obs: jnp.ndarray,
+                       w_proc: jnp.ndarray) -> Blocks:
+    """``base`` plus the Gauss-Newton blocks of the observation rows times ``w_obs`` (T, m_o)
+    and of the process rows times ``w_proc`` (m_p,): the change of ``J^T J`` when those rows'
+    whitening is scaled by ``sqrt(1 + w)``."""
+    D, B, W, C = base
+    Jx, Jg = lj.parts[leaf["obs"]]
+    D = D + jnp.einsum("tmi,tm,tmj->tij", Jx, w_obs, Jx)
+    W = W + jnp.einsum("tmi,tm,tmg->tig", Jx, w_obs, Jg)
+    C = C + jnp.einsum("tmg,tm,tmh->gh", Jg, w_obs, Jg)
+    J0, J1, Jp = lj.parts[leaf["proc"]]
+    D = D.at[:-1].add(jnp.einsum("tmi,m,tmj->tij", J0, w_proc, J0))
+    D = D.at[1:].add(jnp.einsum("tmi,m,tmj->tij", J1, w_proc, J1))
+    B = B + jnp.einsum("tmi,m,tmj->tij", J0, w_proc, J1)
+    W = W.at[:-1].add(jnp.einsum("tmi,m,tmg->tig", J0, w_proc, Jp))
+    W = W.at[1:].add(jnp.einsum("tmi,m,tmg->tig", J1, w_proc, Jp))
+    C = C + jnp.einsum("tmg,m,tmh->gh", Jp, w_proc, Jp)
+    return Blocks(D, B, W, C)
+
+
+def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
+                sample_noise: bool = False) -> InnerModel:
     """Factorise the Gauss-Newton matrix without the sampled globals and compile the batched
-    conditional-mode function ``fn(thetas (n, k)) -> (log_post (n,), traj (n, T, d),
+    conditional-mode function ``fn(thetas (n, k [+ E])) -> (log_post (n,), traj (n, T, d),
     glob (n, G))``.
 
     With the Jacobian frozen at the MAP, the conditional minimum over the other unknowns is one
@@ -75,6 +172,13 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray) -> In
     ``g = J^T r(x_map, theta)``. Only the process residuals and the prior of theta depend on
     theta, and ``J^T r(x_map, theta_map) = 0`` at the MAP, so ``g = J_proc^T (r_proc(theta) -
     r_proc(theta_map))``: one cheap residual evaluation and one O(T) solve per walker.
+
+    ``sample_noise``: the last E entries of theta are the noise scales (:func:`noise_scales`:
+    pixel sigma per run and camera, process-noise multipliers). A scale s whitens its rows by
+    1/s, so the rows' Jacobian and residuals scale by ``a = s_map / s``; ``H(theta)`` is
+    refactorised per walker (O(T)), and the log posterior gains the Gaussian normalisation
+    ``n log a`` of its n rows and ``-1/2 log det H(theta)`` (no longer constant). Pixel sigmas
+    scale the inlier rows only (:func:`inlier_rows`); outliers keep their MAP robust loss.
     """
     G = pb.G
     theta_idx = np.asarray(theta_idx, int)
@@ -84,27 +188,76 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray) -> In
     f_in = factorize(sub)
     marg = marginals(f_in)
     ti, kp = jnp.asarray(theta_idx), jnp.asarray(keep)
+    k = len(theta_idx)
     r_map = lap.residuals
     traj = y["traj"]
-    c_rest = 0.5 * sum(jnp.sum(v * v) for k, v in r_map.items() if k != "proc")
+    c_rest = 0.5 * sum(jnp.sum(v * v) for kk, v in r_map.items() if kk not in ("proc", "obs"))
     c_rest = c_rest - 0.5 * jnp.sum(y["glob"][ti] ** 2)
     lj = lap.local
-    zeros = {k: jnp.zeros_like(v) for k, v in r_map.items()}
+    zeros = {kk: jnp.zeros_like(v) for kk, v in r_map.items()}
+    r_obs = r_map["obs"]
+    T, C = r_obs.shape[:2]
+    noise = noise_scales(pb, y) if sample_noise else None
+    if noise is not None:
+        leaf = _leaf_index(lj)
+        obs_r = np.array([lab[1] for lab in noise.labels if lab[0] == "pixel_sigma"], int)
+        obs_c = np.array([lab[2] for lab in noise.labels if lab[0] == "pixel_sigma"], int)
+        n_obs = len(obs_r)
+        m_p = r_map["proc"].shape[1]
+        # (E_proc, m_p) 0/1: which process rows each group's multiplier scales.
+        groups = [lab[1] for lab in noise.labels if lab[0] == "process_scale"]
+        proc_sel = np.zeros((len(groups), m_p))
+        for j, g_name in enumerate(groups):
+            proc_sel[j, PROCESS_GROUPS[pb.model][g_name]] = 1.0
+        proc_sel_j = jnp.asarray(proc_sel)
+        step = jnp.asarray(noise.step)
+        counts = jnp.asarray(noise.counts)
+        base = Blocks(sub.D, sub.B, sub.W, sub.C)
+        lj_keep = lj._replace(parts=tuple(
+            tuple(p[:-1]) + (p[-1][..., keep],) for p in lj.parts))
+        run = jnp.asarray(pb.run)
+        obs_r_j, obs_c_j = jnp.asarray(obs_r), jnp.asarray(obs_c)
+        # Inliers' rows scale with a pixel-sigma factor a (residual and Jacobian); outliers
+        # keep their robust loss: the sigmas describe the inliers, as in the noise EM (under
+        # Huber's loss taken as a density, a few gross outliers would inflate them).
+        inlier = inlier_rows(pb, y)
 
     def one(theta):
-        glob = y["glob"].at[ti].set(theta)
+        glob = y["glob"].at[ti].set(theta[:k])
         coef, g = physical_globals(glob, pb)
         proc = process_residuals(traj, coef, g, pb)
-        delta = dict(zeros, proc=proc - r_map["proc"])
+        if noise is None:
+            delta = dict(zeros, proc=proc - r_map["proc"])
+            gt, gg = apply_transpose(lj, delta)
+            dx, dg = solve(f_in, gt, gg[kp])
+            c = (c_rest + 0.5 * jnp.sum(theta ** 2) + 0.5 * jnp.sum(proc ** 2)
+                 + 0.5 * jnp.sum(r_obs ** 2)
+                 - 0.5 * (jnp.sum(gt * dx) + jnp.sum(gg[kp] * dg)))
+            valid = jnp.isfinite(c) & (coef[0] > 0) & (coef[2] > 0) & (g > 0)
+            return (jnp.where(valid, -c, -jnp.inf), traj - dx, glob.at[kp].add(-dg))
+        u = theta[k:]
+        a = jnp.exp(-step * u)                      # s_map / s per scale
+        a_obs = jnp.ones((pb.n_runs, C)).at[obs_r_j, obs_c_j].set(a[:n_obs])[run]  # (T, C)
+        omega = jnp.where(inlier, a_obs, 1.0)  # each frame's factor on its residual and Jacobian
+        a2_rows = jnp.repeat(omega ** 2, 2, axis=1)                # (T, 2C), rows (c, xy)
+        b2_rows = jnp.ones(m_p) + proc_sel_j.T @ (a[n_obs:] ** 2 - 1.0)   # (m_p,)
+        blocks = _reweighted_blocks(base, lj_keep, leaf, a2_rows - 1.0, b2_rows - 1.0)
+        f = factorize(blocks)
+        r_obs_flat = r_obs.reshape(T, -1)
+        delta = dict(zeros, obs=((a2_rows - 1.0) * r_obs_flat).reshape(r_obs.shape),
+                     proc=b2_rows * proc - r_map["proc"])
         gt, gg = apply_transpose(lj, delta)
-        dx, dg = solve(f_in, gt, gg[kp])
-        c = (c_rest + 0.5 * jnp.sum(theta ** 2) + 0.5 * jnp.sum(proc ** 2)
+        dx, dg = solve(f, gt, gg[kp])
+        c = (c_rest + 0.5 * jnp.sum(theta[:k] ** 2) + 0.5 * jnp.sum(b2_rows * proc ** 2)
+             + 0.5 * jnp.sum(a2_rows * r_obs_flat ** 2)
              - 0.5 * (jnp.sum(gt * dx) + jnp.sum(gg[kp] * dg)))
-        valid = jnp.isfinite(c) & (coef[0] > 0) & (coef[2] > 0) & (g > 0)
-        return (jnp.where(valid, -c, -jnp.inf), traj - dx, glob.at[kp].add(-dg))
+        log_norm = jnp.sum(counts * jnp.log(a))      # sum of n log(s_map / s)
+        lp = -c + log_norm - 0.5 * logdet(f)
+        valid = jnp.isfinite(lp) & f.ok & (coef[0] > 0) & (coef[2] > 0) & (g > 0)
+        return (jnp.where(valid, lp, -jnp.inf), traj - dx, glob.at[kp].add(-dg))
 
     fn = jax.jit(jax.vmap(one))
-    return InnerModel(pb, y, theta_idx, keep, f_in, marg, fn)
+    return InnerModel(pb, y, theta_idx, keep, f_in, marg, fn, noise)
 
 
 def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walkers: int = 16,
