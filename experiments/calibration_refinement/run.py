@@ -21,8 +21,9 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.estimate import FitSettings, fit
-from fbtrack.estimate.simulate import calibration_with_errors, perturb_cameras, pose_covariance
+from fbtrack.estimate.simulate import perturb_cameras, pose_covariance
 from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.rotation import rodrigues
 from fbtrack.io.calibration import Calibration
 from fbtrack.io.fanlog import FanLog
 from fbtrack.models import load_rig, load_tunnel
@@ -58,10 +59,30 @@ def path_rms(res, det: pd.DataFrame, truth: pd.DataFrame) -> dict[str, float]:
     return {a: 1000 * float(np.sqrt(np.mean((m[a] - m[f"{a}_true"]) ** 2))) for a in "xyz"}
 
 
+def calibration_about_centres(cameras: dict[str, Camera], rotation_sd: float, centre_sd: float,
+                              seed: int) -> Calibration:
+    """A calibration whose cameras err from the true ``cameras`` the way a chequerboard
+    calibration does: each turned about its own centre by a draw of ``rotation_sd`` rad per axis
+    and its centre moved by a draw of ``centre_sd`` m per axis, stating exactly that covariance
+    (:func:`pose_covariance`, in the estimator's ``R = Exp(dw) R0, t = t0 + dt`` convention)."""
+    rng = np.random.default_rng(seed + 32452843)
+    cams, covs = {}, {}
+    for name, cam in cameras.items():
+        w = rng.normal(0, rotation_sd, 3)
+        dc = rng.normal(0, centre_sd, 3)
+        R0 = rodrigues(-w) @ cam.R_cam_tunnel          # truth = Exp(w) R0
+        centre0 = cam.centre - dc
+        cams[name] = cam.with_pose(R0, -R0 @ centre0)
+        covs[name] = pose_covariance(cams[name], rotation_sd, centre_sd)
+    return Calibration(cams, covs)
+
+
 def one_seed(seed: int, seconds: float, rot_deg: float, shift_m: float, targets: list[str],
-             settings: FitSettings, exact_rest: bool = False) -> list[dict]:
-    """Every (target, condition) of one seed; one row per camera of each fit. ``exact_rest``:
-    the cameras with the tight prior are the true ones (else 0.05 deg / 1 mm off)."""
+             settings: FitSettings, rest_deg: float = 0.02, rest_mm: float = 0.5,
+             exact_rest: bool = False) -> list[dict]:
+    """Every (target, condition) of one seed; one row per camera of each fit. The cameras with
+    the tight prior are ``rest_deg`` / ``rest_mm`` off the truth (drawn per axis, about their
+    centres, and stating it), or exactly true with ``exact_rest`` (still stating it)."""
     tunnel = load_tunnel()
     run = draw_run("standard", seconds, seed, tunnel, load_rig())
     truth_cams = dict(run.rig.cameras)
@@ -72,11 +93,12 @@ def one_seed(seed: int, seconds: float, rot_deg: float, shift_m: float, targets:
     truth = truth_table(run.flight, run.rig.fps, seconds)
     fan = FanLog.from_events(run.flight.fan_events)
     visited = truth[["x", "y", "z"]].to_numpy()  # the volume the brand explored
-    if exact_rest:  # the rest of the rig exactly right, still stating 0.05 deg / 1 mm
-        good = Calibration(truth_cams, {n: pose_covariance(c, np.deg2rad(0.05), 0.001)
+    if exact_rest:  # the rest of the rig exactly right, still stating its uncertainty
+        good = Calibration(truth_cams, {n: pose_covariance(c, np.deg2rad(rest_deg),
+                                                           rest_mm / 1000)
                                         for n, c in truth_cams.items()})
     else:
-        good = calibration_with_errors(truth_cams, np.deg2rad(0.05), 0.001, seed)
+        good = calibration_about_centres(truth_cams, np.deg2rad(rest_deg), rest_mm / 1000, seed)
     no_refine = replace(settings, refine_cameras=False)
 
     def fit_rows(cal: Calibration, target: str, condition: str, fit_settings: FitSettings,
@@ -219,6 +241,10 @@ def main() -> None:
     ap.add_argument("--shift-mm", type=float, default=10.0)
     ap.add_argument("--targets", default="front,left,top,all",
                     help="cameras given the loose prior, in turn ('all': the three together)")
+    ap.add_argument("--rest-deg", type=float, default=0.02,
+                    help="rotation error sd of the well calibrated cameras (deg per axis)")
+    ap.add_argument("--rest-mm", type=float, default=0.5,
+                    help="centre error sd of the well calibrated cameras (mm per axis)")
     ap.add_argument("--exact-rest", action="store_true",
                     help="the tightly calibrated cameras are exact (isolates the refinement)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "output")
@@ -233,14 +259,15 @@ def main() -> None:
     t0 = time.perf_counter()
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         rows += one_seed(seed, args.seconds, args.rotation_deg, args.shift_mm / 1000, targets,
-                         settings, args.exact_rest)
+                         settings, args.rest_deg, args.rest_mm, args.exact_rest)
         print(json.dumps({"seed": seed, "elapsed_s": time.perf_counter() - t0}),
               file=sys.stderr, flush=True)
     df = pd.DataFrame(rows)
     df.to_csv(args.out / "per_camera.csv", index=False)
     summary = {"seeds": args.seeds, "first_seed": args.first_seed, "seconds": args.seconds,
                "rotation_deg": args.rotation_deg, "shift_mm": args.shift_mm,
-               "targets": targets, "exact_rest": args.exact_rest, **summarise(df),
+               "targets": targets, "rest_deg": args.rest_deg, "rest_mm": args.rest_mm,
+               "exact_rest": args.exact_rest, **summarise(df),
                "runtime_s": time.perf_counter() - t0}
     tmp = args.out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1))
@@ -249,7 +276,8 @@ def main() -> None:
     plot(df, args.out / "refinement.png",
          f"Extrinsic refinement: {args.rotation_deg:g} deg / {args.shift_mm:g} mm, "
          f"{args.seeds} seeds x {args.seconds:g} s"
-         + (", rest of the rig exact" if args.exact_rest else ", rest 0.05 deg / 1 mm off"))
+         + (", rest of the rig exact" if args.exact_rest
+            else f", rest {args.rest_deg:g} deg / {args.rest_mm:g} mm (sd) off"))
 
 
 if __name__ == "__main__":

@@ -112,7 +112,7 @@ def score_globals(res, true_air, mcmc: bool) -> dict[str, float]:
 
 
 def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_sd: float,
-             mcmc: bool, settings: FitSettings) -> list[dict]:
+             mcmc: bool, settings: FitSettings, nominal_prior: bool = False) -> list[dict]:
     """Both campaigns of one seed; one row each (``reference`` True / False)."""
     tunnel, design = load_tunnel(), load_rig()
     brand = draw_run("standard", seconds, seed, tunnel, design, simulate=False)
@@ -120,7 +120,10 @@ def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_
                    simulate=False)
     true_air = brand.air  # the campaign's tunnel: drawn from the tunnel model's prior
     sign = 1.0 if seed % 2 == 0 else -1.0
-    believed = believed_tunnel(tunnel, true_air, gain_error, prior_sd, sign)
+    # nominal_prior: the experimenter believes the tunnel file as it stands (the truth is a
+    # draw from its prior); else the fan gain is deliberately off the truth.
+    believed = tunnel if nominal_prior else believed_tunnel(tunnel, true_air, gain_error,
+                                                            prior_sd, sign)
     brand = simulate(brand, believed, true_air, seed)
     ref = simulate(ref, believed, true_air, seed + REFERENCE_SEED_OFFSET)
     vt_ref = sphere_v_T(ref.settings)
@@ -132,7 +135,8 @@ def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_
     rows = []
     for with_ref in (True, False):
         t0 = time.perf_counter()
-        row = {"seed": seed, "reference": with_ref, "gain_error_pct": 100 * sign * gain_error}
+        row = {"seed": seed, "reference": with_ref,
+               "gain_error_pct": 100 * (believed.air.fan_gain / true_air.fan_gain - 1)}
         try:
             res = fit_campaign([b, r] if with_ref else [b], believed, mcmc=mcmc,
                                settings=settings, progress=False)
@@ -245,6 +249,9 @@ def main() -> None:
                     help="1-sigma of the prior fan gain, fraction (0.05: an honest prior)")
     ap.add_argument("--reference-sd", type=float, default=0.01,
                     help="stated 1-sigma of the reference sphere's v_T, fraction")
+    ap.add_argument("--nominal-prior", action="store_true",
+                    help="believe the tunnel file's prior as it stands (the truth a draw from "
+                         "it) instead of a deliberately wrong fan gain")
     ap.add_argument("--mcmc", action="store_true", help="emcee intervals (slower)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "output")
     args = ap.parse_args()
@@ -254,7 +261,7 @@ def main() -> None:
     t0 = time.perf_counter()
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         for row in one_seed(seed, args.seconds, args.gain_error, args.prior_sd,
-                            args.reference_sd, args.mcmc, settings):
+                            args.reference_sd, args.mcmc, settings, args.nominal_prior):
             rows.append(row)
             brief = {k: row[k] for k in ("seed", "reference", "v_T_rms_pct", "v_T_width95_pct",
                                          "v_T_cover95", "fit_s", "error") if k in row}
@@ -265,7 +272,8 @@ def main() -> None:
     df.to_csv(args.out / "per_seed.csv", index=False)
     summary = {"seeds": args.seeds, "first_seed": args.first_seed, "seconds": args.seconds,
                "gain_error": args.gain_error, "prior_sd": args.prior_sd,
-               "reference_sd": args.reference_sd, "mcmc": args.mcmc,
+               "reference_sd": args.reference_sd, "nominal_prior": args.nominal_prior,
+               "mcmc": args.mcmc,
                "intervals": "emcee 2.5-97.5 %" if args.mcmc else "Laplace MAP +- 1.96 sd",
                **summarise(df), "runtime_s": time.perf_counter() - t0}
     tmp = args.out / "summary.json.tmp"
@@ -276,9 +284,11 @@ def main() -> None:
     if scored.empty or scored["reference"].nunique() < 2:
         return
     both = scored.groupby("seed")["reference"].transform("nunique") == 2
+    prior = ("the tunnel file's prior (truth drawn from it)" if args.nominal_prior else
+             f"a {100 * args.gain_error:g} % wrong prior fan gain (prior sd "
+             f"{100 * args.prior_sd:g} %)")
     plot(scored[both], args.out / "campaign.png",
-         f"Air mapping with a {100 * args.gain_error:g} % wrong prior fan gain "
-         f"(prior sd {100 * args.prior_sd:g} %), {args.seeds} seeds x {args.seconds:g} s")
+         f"Air mapping with {prior}, {args.seeds} seeds x {args.seconds:g} s")
 
 
 if __name__ == "__main__":
