@@ -24,7 +24,7 @@ import json
 import logging
 import os
 import warnings
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +62,7 @@ __all__ = [
     "KorniaBackend", "OpenCVBackend", "RunningBackground", "TrackState", "VisibilityMap",
     "array_frames", "camera_at_size",
     "detect_camera", "detect_experiment", "make_backend", "occluded_points", "probe_video",
+    "refill_camera",
     "triangulate", "undistort_rows", "video_frames", "visibility_map",
 ]
 
@@ -208,6 +209,62 @@ def _phase_functions(params: DetectParams, path: Path) -> tuple[Any, Any, Any]:
 # ---------------------------------------------------------------------------------------------
 # One camera
 # ---------------------------------------------------------------------------------------------
+@dataclass
+class _CameraSetup:
+    """What detecting in one camera's video needs: its metadata, the camera at the video's
+    size, the visibility map, the backend (with the first background), the first background and
+    the noise mask (or None), and the fingerprint of the settings for resuming."""
+
+    meta: Any
+    camera: Camera
+    vis: VisibilityMap
+    backend: Backend
+    background: np.ndarray | None
+    noise: np.ndarray | None
+    fingerprint: str
+
+
+def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float,
+                  params: DetectParams, insertion_frame: int, backend: str,
+                  lit_first: int | None, stop: int | None = None) -> _CameraSetup:
+    meta = probe_video(video)
+    stop = meta.n_frames if stop is None else stop
+    if not 0 <= insertion_frame < stop:
+        raise InputError(f"insertion frame {insertion_frame} outside the video's {stop} frames",
+                         video)
+    camera = camera_at_size(camera, meta.size)
+    vis = visibility_map(camera, tunnel)
+    size_px = size * camera.pixels_per_metre(np.array([0.0, 0.0, 1.0]))
+    factor = params.coarse_factor or coarse_factor_for(size_px)
+    thr = luma_threshold(params.threshold, meta.limited_range)
+    bthr = luma_threshold(params.background_threshold, meta.limited_range)
+    background = noise = None
+    if params.use_background or params.noise_fraction < 1:
+        b0 = max(insertion_frame - params.background_frames,
+                 (lit_first + 2) if lit_first is not None else 0)
+        if insertion_frame - b0 >= 5:
+            background, noise = build_background(
+                video_frames(video, b0, insertion_frame, params.threads, pts=meta.pts), thr,
+                params.noise_fraction)
+    if not params.use_background:
+        background = None
+    be = make_backend(backend, thr, bthr, factor, background, params.batch_size,
+                      luma_scale=luma_threshold(1.0, meta.limited_range))
+    fingerprint = "|".join([params.fingerprint(), str(meta.n_frames), str(meta.size),
+                            str(os.path.getsize(video)), str(insertion_frame),
+                            np.array2string(np.r_[camera.K.ravel(), camera.dist,
+                                                  camera.t_cam_tunnel], precision=6)])
+    return _CameraSetup(meta, camera, vis, be, background, noise, fingerprint)
+
+
+def _with_time(rows: pd.DataFrame, meta: Any, insertion_frame: int) -> pd.DataFrame:
+    rows["time"] = rows["pts"].to_numpy(float) - float(meta.pts[insertion_frame])
+    bad = ~np.isfinite(rows["time"].to_numpy(float))
+    if bad.any():
+        rows.loc[bad, "time"] = (rows.loc[bad, "frame"] - insertion_frame) / (meta.fps or 30.0)
+    return rows
+
+
 def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims: tuple[
         float, float, float], params: DetectParams, insertion_frame: int,
         chunk_dir: str | Path, backend: str = "opencv", lit_first: int | None = None,
@@ -220,52 +277,142 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
     face, largest face) (m, m^2). ``lit_first``: first lit frame after the lights-off event (the
     background is built from the lit frames before insertion).
     """
-    meta = probe_video(video)
-    stop = meta.n_frames if n_frames is None else n_frames
-    if not 0 <= insertion_frame < stop:
-        raise InputError(f"insertion frame {insertion_frame} outside the video's {stop} frames",
-                         video)
-    camera = camera_at_size(camera, meta.size)
     size, small, large = sample_dims
-    vis = visibility_map(camera, tunnel)
-    centre = np.array([[0.0, 0.0, 1.0]])
-    size_px = size * camera.pixels_per_metre(centre[0])
-    factor = params.coarse_factor or coarse_factor_for(size_px)
-    thr = luma_threshold(params.threshold, meta.limited_range)
-    bthr = luma_threshold(params.background_threshold, meta.limited_range)
-    background = noise = None
-    if params.use_background or params.noise_fraction < 1:
-        b0 = max(insertion_frame - params.background_frames,
-                 (lit_first + 2) if lit_first is not None else 0)
-        if insertion_frame - b0 >= 5:
-            background, noise = build_background(
-                video_frames(video, b0, insertion_frame, params.threads), thr,
-                params.noise_fraction)
-    if not params.use_background:
-        background = None
-    be = make_backend(backend, thr, bthr, factor, background, params.batch_size,
-                      luma_scale=luma_threshold(1.0, meta.limited_range))
-    fingerprint = "|".join([params.fingerprint(), str(meta.n_frames), str(meta.size),
-                            str(os.path.getsize(video)), str(insertion_frame),
-                            np.array2string(np.r_[camera.K.ravel(), camera.dist,
-                                                  camera.t_cam_tunnel], precision=6)])
+    job = _setup_camera(video, camera, tunnel, size, params, insertion_frame, backend, lit_first,
+                        n_frames)
+    stop = job.meta.n_frames if n_frames is None else n_frames
+    be, background = job.backend, job.background
 
     def factory(state: TrackState | None) -> CameraTracker:
         running = None
         if background is not None:
             be.set_background(background)
             running = RunningBackground(background, params.background_every)
-        return CameraTracker(camera, tunnel, size, small, large, params, be, vis, noise,
-                             predictor=predictor, features=features, state=state,
+        return CameraTracker(job.camera, tunnel, size, small, large, params, be, job.vis,
+                             job.noise, predictor=predictor, features=features, state=state,
                              background=running)
 
-    rows = track_camera(video, factory, insertion_frame, stop, Path(chunk_dir) / camera.name,
-                        fingerprint, params, be, progress=progress)
-    rows["time"] = rows["pts"].to_numpy(float) - float(meta.pts[insertion_frame])
-    bad = ~np.isfinite(rows["time"].to_numpy(float))
-    if bad.any():
-        rows.loc[bad, "time"] = (rows.loc[bad, "frame"] - insertion_frame) / (meta.fps or 30.0)
-    return undistort_rows(rows, camera)
+    rows = track_camera(video, factory, insertion_frame, stop,
+                        Path(chunk_dir) / job.camera.name, job.fingerprint, params, be,
+                        progress=progress, pts=job.meta.pts)
+    return undistort_rows(_with_time(rows, job.meta, insertion_frame), job.camera)
+
+
+def _frame_predictor(points: dict[int, np.ndarray], frame_pts: np.ndarray, insertion_frame: int,
+                     fps: float) -> Any:
+    """Frame index -> 3D point (3,) m from ``points`` by scene frame (None where unknown)."""
+    t0 = float(frame_pts[insertion_frame])
+
+    def predictor(k: int) -> np.ndarray | None:
+        if k >= len(frame_pts):
+            return None
+        return points.get(int(np.round((frame_pts[k] - t0) * fps)))
+
+    return predictor
+
+
+def _runs(frames: np.ndarray, join: int) -> list[tuple[int, int]]:
+    """Runs ``[first, last]`` of sorted frame indices, joined across gaps of up to ``join``."""
+    if not len(frames):
+        return []
+    cut = np.nonzero(np.diff(frames) > join + 1)[0]
+    firsts = np.r_[frames[0], frames[cut + 1]]
+    lasts = np.r_[frames[cut], frames[-1]]
+    return [(int(a), int(b)) for a, b in zip(firsts, lasts, strict=True)]
+
+
+def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
+                  sample_dims: tuple[float, float, float], params: DetectParams,
+                  insertion_frame: int, rows: pd.DataFrame, points: dict[int, np.ndarray],
+                  fps: float, chunk_dir: str | Path, backend: str = "opencv",
+                  lit_first: int | None = None, features: Any = None) -> pd.DataFrame:
+    """Look again, with the other views' help, where one camera lost the sample.
+
+    Beyond the paper. After a window mount or the beam hid the sample, a side view finds it
+    again only once a new track is confirmed over several frames (a dark glowing sample on a
+    dark wall: many frames). ``points`` (scene frame -> (3,) m) is the 3D position the *other*
+    two views measure; where this camera (``rows``: its table from :func:`detect_camera`) has no
+    detection but that position is in its view (:func:`occluded_points`), the frames are
+    processed again by a tracker predicting from ``points`` (as the top view's), which searches
+    right there and accepts the body at once. A detection farther than one sample size from the
+    prediction is not taken. The running background is the one the first pass ended with (its
+    chunk in ``chunk_dir``). Returns ``rows`` with the new detections in place (same columns).
+    """
+    if not points or not len(rows):
+        return rows
+    size, small, large = sample_dims
+    job = _setup_camera(video, camera, tunnel, size, params, insertion_frame, backend, lit_first)
+    cam = job.camera
+    keys = _scene_key(rows["time"].to_numpy(float), fps)
+    X = np.array([points.get(int(k), (np.nan,) * 3) for k in keys], float)
+    miss = ~np.isfinite(rows["u_raw"].to_numpy(float))
+    known = np.all(np.isfinite(X), axis=1)
+    cand = np.zeros(len(rows), bool)
+    idx = np.nonzero(miss & known)[0]
+    if len(idx):
+        cand[idx] = ~occluded_points(cam, tunnel, X[idx], margin_px=0.5 * size * float(
+            cam.pixels_per_metre(np.nanmean(X[idx], axis=0))))
+    frames = rows["frame"].to_numpy(int)
+    runs = _runs(frames[cand], join=2)
+    if not runs:
+        return rows
+    running = None
+    if job.background is not None:
+        running = RunningBackground(job.background, params.background_every)
+        saved = sorted((Path(chunk_dir) / cam.name).glob("chunk_*.bg.npz"))
+        if saved:
+            try:
+                with np.load(saved[-1]) as data:
+                    running.load_arrays(dict(data))
+            except (OSError, ValueError, KeyError, TypeError):
+                running = RunningBackground(job.background, params.background_every)
+        job.backend.set_background(running.background)
+    predictor = _frame_predictor(points, job.meta.pts, insertion_frame, fps)
+    by_frame = {int(f): i for i, f in enumerate(frames)}
+    found = np.isfinite(rows["u_raw"].to_numpy(float))
+    new_rows: list[dict[str, Any]] = []
+    for a, b in runs:
+        # The body's usual extent (to complete a body cut by a mount) from the detections
+        # just before the gap.
+        before = rows.iloc[:by_frame[a]]
+        before = before[found[:by_frame[a]]].tail(5)
+        ref = None
+        if len(before):
+            ref = [float((before["xmax"] - before["xmin"] + 1).median()),
+                   float((before["ymax"] - before["ymin"] + 1).median()),
+                   float(before["n_pixels"].median())]
+        tracker = CameraTracker(cam, tunnel, size, small, large, params, job.backend, job.vis,
+                                job.noise, predictor=predictor, features=features,
+                                state=TrackState(ref=ref), background=running)
+        prev: Frame | None = None
+        for frame in job.backend.stream(video_frames(video, max(a - 1, 0), b + 1,
+                                                     params.threads, pts=job.meta.pts)):
+            if prev is None and frame.index < a:
+                prev = frame
+                continue
+            row = tracker.step(prev if prev is not None else frame, frame)
+            prev = frame
+            if not np.isfinite(row["u_raw"]) or frame.index not in by_frame:
+                continue
+            X_k = predictor(frame.index)
+            q = cam.project(np.asarray(X_k)[None, :])[0] if X_k is not None else None
+            px = size * cam.pixels_per_metre(np.asarray(X_k)) if X_k is not None else 0.0
+            if q is None or np.hypot(row["u_raw"] - q[0], row["v_raw"] - q[1]) > px:
+                continue
+            new_rows.append(row)
+    if not new_rows:
+        return rows
+    new = pd.DataFrame(new_rows)
+    new = undistort_rows(_with_time(new, job.meta, insertion_frame), cam)
+    out = rows.copy()
+    where = np.array([by_frame[int(f)] for f in new["frame"]], int)
+    for col in new.columns:
+        if col not in out.columns:
+            out[col] = np.nan
+        out.iloc[where, out.columns.get_loc(col)] = new[col].to_numpy()
+    # A new detection is a visible frame.
+    out.iloc[where, out.columns.get_loc("occluded")] = False
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -516,16 +663,8 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
         predictor = None
         sides = [c for c in tables if c != cam]
         if cam in params.reflection_cameras and len(sides) >= 2:
-            pts = _points_by_key(tables, sized, sides, fps)
-            ins = int(s["insertion_frame"])
-            t0 = float(metas[cam].pts[ins])
-            frame_pts = metas[cam].pts
-
-            def predictor(k: int, pts: dict = pts, t0: float = t0, frame_pts: Any = frame_pts
-                          ) -> np.ndarray | None:
-                if k >= len(frame_pts):
-                    return None
-                return pts.get(int(np.round((frame_pts[k] - t0) * fps)))
+            predictor = _frame_predictor(_points_by_key(tables, sized, sides, fps),
+                                         metas[cam].pts, int(s["insertion_frame"]), fps)
 
         lit = s.get("lit_first")
         tables[cam] = detect_camera(
@@ -533,6 +672,20 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
             chunk_dir, backend=backend, lit_first=int(lit) if lit is not None else None,
             predictor=predictor, features=features, progress=progress,
             n_frames=metas[cam].n_frames)
+    if params.refill and len(tables) >= 3:
+        # The views the others did not guide (the side views): look again where they lost
+        # the sample while the other two saw it.
+        for cam in order:
+            if cam in params.reflection_cameras:
+                continue
+            others = [c for c in order if c != cam]
+            s = sync["cameras"][cam]
+            lit = s.get("lit_first")
+            tables[cam] = refill_camera(
+                exp.videos[cam], sized[cam], exp.tunnel, dims, params, int(s["insertion_frame"]),
+                tables[cam], _points_by_key(tables, sized, others, fps), fps, chunk_dir,
+                backend=backend, lit_first=int(lit) if lit is not None else None,
+                features=features)
     _occlusion_pass(tables, sized, exp.tunnel, fps)
     df = pd.concat([tables[c] for c in order], ignore_index=True)
     df = _merge_phase(df, classify, phase_params, fps)

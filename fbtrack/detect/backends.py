@@ -150,40 +150,100 @@ def probe_video(path: str | Path) -> VideoMeta:
 
 
 def video_frames(path: str | Path, start: int = 0, stop: int | None = None,
-                 threads: int = 0) -> Iterator[Frame]:
+                 threads: int = 0, pts: np.ndarray | None = None) -> Iterator[Frame]:
     """Stream frames ``start <= index < stop`` of a video as :class:`Frame` (luma = Y plane).
 
-    Frames before ``start`` are decoded and dropped (exact for every codec). ``threads`` is the
-    decoder's thread count (0: FFmpeg's choice). Decoding errors raise :class:`InputError`.
+    Without ``pts``, frames before ``start`` are decoded and dropped (exact for every codec).
+    With ``pts`` (N,) s, the sorted presentation times of every frame
+    (:attr:`VideoMeta.pts`), the reader seeks to the key frame at or before ``start`` and
+    numbers the frames by their timestamps, so a late start costs at most one group of
+    pictures of decoding; if the timestamps do not match, it falls back to decoding from the
+    first frame. ``threads`` is the decoder's thread count (0: FFmpeg's choice). Decoding
+    errors raise :class:`InputError`.
     """
+    if pts is not None and start > 0 and len(pts) > start:
+        pts = np.asarray(pts, float)
+        end = len(pts) if stop is None else min(stop, len(pts))
+        last = start - 1
+        for frame in _seek_frames(Path(path), start, stop, threads, pts):
+            last = frame.index
+            yield frame
+        if last + 1 >= end:
+            return
+        start = last + 1         # the timestamps stopped matching: decode the rest from 0
+    yield from _decode_frames(Path(path), start, stop, threads)
+
+
+def _open_stream(path: Path, threads: int) -> tuple[Any, Any]:
     import av
 
-    path = Path(path)
     try:
         container = av.open(str(path))
     except Exception as exc:
         raise InputError(f"cannot open video: {exc}", path) from None
+    stream = container.streams.video[0]
+    stream.thread_type = "AUTO"
+    if threads:
+        stream.codec_context.thread_count = int(threads)
+    return container, stream
+
+
+def _to_frame(frame: Any, index: int) -> Frame:
+    ts = float(frame.pts * frame.time_base) if frame.pts is not None else float("nan")
+    fmt = frame.format.name
+    if fmt in ("yuv420p", "yuvj420p"):
+        y = _plane_array(frame.planes[0], frame.width, frame.height)
+        return Frame(index, ts, y, _yuv420_colour(frame, y))
+    bgr = frame.to_ndarray(format="bgr24")     # uncommon formats: convert once (slower)
+    return Frame(index, ts, cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), _array_colour(bgr))
+
+
+def _seek_frames(path: Path, start: int, stop: int | None, threads: int,
+                 pts: np.ndarray) -> Iterator[Frame]:
+    """Frames ``start <= index < stop`` after seeking to the key frame before ``start``; yields
+    nothing when a decoded timestamp is not one of ``pts`` (the caller then decodes from 0)."""
+    import av
+
+    container, stream = _open_stream(path, threads)
+    half = 0.5 * float(np.min(np.diff(pts))) if len(pts) > 1 else 1e-3
+    try:
+        tb = stream.time_base
+        container.seek(int(np.floor(pts[start] / float(tb))), stream=stream, backward=True,
+                       any_frame=False)
+        first = True
+        for frame in container.decode(stream):
+            if frame.pts is None:
+                return
+            t = float(frame.pts * frame.time_base)
+            index = int(np.searchsorted(pts, t - half))
+            if index >= len(pts) or abs(pts[index] - t) > half or (first and index > start):
+                return                   # not numbered by the timestamps: decode from 0
+            first = False
+            if index < start:
+                continue
+            if stop is not None and index >= stop:
+                break
+            yield _to_frame(frame, index)
+    except av.error.FFmpegError as exc:
+        raise InputError(f"video is corrupt or truncated near frame {start}: {exc}",
+                         path) from None
+    finally:
+        container.close()
+
+
+def _decode_frames(path: Path, start: int, stop: int | None, threads: int) -> Iterator[Frame]:
+    import av
+
+    container, stream = _open_stream(path, threads)
     index = -1
     try:
-        stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
-        if threads:
-            stream.codec_context.thread_count = int(threads)
         for frame in container.decode(stream):
             index += 1
             if index < start:
                 continue
             if stop is not None and index >= stop:
                 break
-            ts = float(frame.pts * frame.time_base) if frame.pts is not None else float("nan")
-            fmt = frame.format.name
-            if fmt in ("yuv420p", "yuvj420p"):
-                y = _plane_array(frame.planes[0], frame.width, frame.height)
-                yield Frame(index, ts, y, _yuv420_colour(frame, y))
-            else:  # uncommon formats: convert once (slower, still correct)
-                bgr = frame.to_ndarray(format="bgr24")
-                grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-                yield Frame(index, ts, grey, _array_colour(bgr))
+            yield _to_frame(frame, index)
     except av.error.FFmpegError as exc:
         raise InputError(f"video is corrupt or truncated after frame {index}: {exc}",
                          path) from None

@@ -120,20 +120,10 @@ class VisibilityMap:
         return (codes == VISIBLE).reshape(rows, cols)
 
 
-def visibility_map(camera: Camera, tunnel: Tunnel, step: int | None = None) -> VisibilityMap:
-    """Visibility of the section per pixel cell of ``step`` px (default: about 336 cells across).
-
-    Each cell's centre pixel is cast into the tunnel (through the lens model), the midpoint of its
-    segment inside the section is tested with ``tunnel.visible_from``; a ray that misses the
-    section is OUTSIDE.
-    """
-    w, h = camera.image_size
-    step = int(step or max(1, round(w / 336)))
-    cols, rows = int(np.ceil(w / step)), int(np.ceil(h / step))
-    u = np.minimum(np.arange(cols) * step + 0.5 * (step - 1), w - 1)
-    v = np.minimum(np.arange(rows) * step + 0.5 * (step - 1), h - 1)
-    uu, vv = np.meshgrid(u, v)
-    uv = np.column_stack([uu.ravel(), vv.ravel()])
+def _pixel_codes(camera: Camera, tunnel: Tunnel, uv: np.ndarray) -> np.ndarray:
+    """Visibility codes (N,) uint8 of pixels (N, 2): each ray is cast into the tunnel (through
+    the lens model) and the midpoint of its segment inside the section is tested with
+    ``tunnel.visible_from``; a ray that misses the section is OUTSIDE."""
     d = camera.ray(uv)
     t_in, t_out = section_segments(tunnel, camera.centre, d)
     hits = (t_out > t_in) & (t_out > 0)
@@ -143,7 +133,58 @@ def visibility_map(camera: Camera, tunnel: Tunnel, step: int | None = None) -> V
         mid = camera.centre[None, :] + (0.5 * (t_in[hits] + t_far))[:, None] * d[hits]
         seen = tunnel.visible_from(mid, camera.centre)
         codes[np.nonzero(hits)[0]] = np.where(seen, VISIBLE, HIDDEN)
-    return VisibilityMap(camera.name, step, codes.reshape(rows, cols), (w, h))
+    return codes
+
+
+def _grid_codes(camera: Camera, tunnel: Tunnel, step: int, rows: int, cols: int,
+                i: np.ndarray | None = None, j: np.ndarray | None = None) -> np.ndarray:
+    """Codes of the cells (i, j) of a ``step`` px grid (all (rows, cols) when i, j are None),
+    each the code of its centre pixel."""
+    w, h = camera.image_size
+    if i is None or j is None:
+        jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
+        i, j = ii.ravel(), jj.ravel()
+    u = np.minimum(j * step + 0.5 * (step - 1), w - 1)
+    v = np.minimum(i * step + 0.5 * (step - 1), h - 1)
+    return _pixel_codes(camera, tunnel, np.column_stack([u, v]).astype(float))
+
+
+def visibility_map(camera: Camera, tunnel: Tunnel, step: int | None = None,
+                   refine: int = 4) -> VisibilityMap:
+    """Visibility of the section per pixel cell of ``step`` px (default: about 336 cells across),
+    refined ``refine`` times finer where the visibility changes.
+
+    Each cell's centre pixel is cast into the tunnel (:func:`_pixel_codes`). The cells next to
+    a change of code (the edges of window mounts, the beam, the section's outline) are then
+    split into ``refine`` x ``refine`` cells, each cast again: the map's ``step`` is
+    ``step // refine``, so a mount's edge is known to a couple of pixels at full resolution
+    (a body right beside a mount is not taken as cut by it) for the cost of the edges alone.
+    """
+    w, h = camera.image_size
+    step = int(step or max(1, round(w / 336)))
+    cols, rows = int(np.ceil(w / step)), int(np.ceil(h / step))
+    coarse = _grid_codes(camera, tunnel, step, rows, cols).reshape(rows, cols)
+    k = max(1, min(int(refine), step))
+    while step % k:
+        k -= 1
+    if k == 1:
+        return VisibilityMap(camera.name, step, coarse, (w, h))
+    import cv2
+
+    fine_step = step // k
+    f_cols, f_rows = int(np.ceil(w / fine_step)), int(np.ceil(h / fine_step))
+    codes = np.repeat(np.repeat(coarse, k, axis=0), k, axis=1)[:f_rows, :f_cols].copy()
+    kernel = np.ones((3, 3), np.uint8)
+    edge = cv2.dilate(coarse, kernel) != cv2.erode(coarse, kernel)
+    ei, ej = np.nonzero(edge)
+    if len(ei):
+        di, dj = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+        fi = (ei[:, None] * k + di.ravel()[None, :]).ravel()
+        fj = (ej[:, None] * k + dj.ravel()[None, :]).ravel()
+        ok = (fi < f_rows) & (fj < f_cols)
+        fi, fj = fi[ok], fj[ok]
+        codes[fi, fj] = _grid_codes(camera, tunnel, fine_step, f_rows, f_cols, fi, fj)
+    return VisibilityMap(camera.name, fine_step, codes, (w, h))
 
 
 def occluded_points(camera: Camera, tunnel: Tunnel, points: np.ndarray,

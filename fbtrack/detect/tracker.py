@@ -120,7 +120,13 @@ class DetectParams:
         (its centre completed from the recent whole body's extent) when at least this fraction
         of its usual pixel count is seen and the completed centre is visible (0: every cut
         body is marked occluded, as the paper's method would lose it).
+    partial_margin: the completed centre of a cut body must be visible this many sample sizes
+        further towards the cut (the completion is rough; a body half behind a mount is
+        hidden).
     confirm_frames: frames a new (automatic) track must be seen consistently before it is used.
+    refill: after the first pass, look again where a side view lost the sample while the other
+        two views saw it, predicting from their 3D position (:func:`fbtrack.detect.
+        refill_camera`): the frames after a window mount are found at once.
     coarse_factor: block size (power of two) of the global search; 0 picks it from the sample size.
     chunk_frames: frames per resumable chunk.
     use_background: use the background (lit frames before insertion, then kept up to date) to
@@ -168,7 +174,9 @@ class DetectParams:
     max_search_factor: float = 5.0
     reacquire_coast: int = 30
     partial_fraction: float = 0.25
+    partial_margin: float = 0.25
     confirm_frames: int = 3
+    refill: bool = True
     coarse_factor: int = 0
     chunk_frames: int = 300
     use_background: bool = True
@@ -681,7 +689,7 @@ class CameraTracker:
         quality = float(np.clip(max(scores) * (0.7 if from_background else 1.0), 0.0, 1.0))
         if self.vis.box_visible(box, pad=self.vis.step + 1):
             return _Found(centre, box, len(pts), quality, pts), False
-        return self._partial(centre, box, pts, quality)
+        return self._partial(centre, box, pts, quality, point)
 
     def _body_centre(self, curr: Frame, pts: np.ndarray, up: np.ndarray) -> np.ndarray:
         """The body's centre (2,) px in a whole blob ``pts`` (N, 2) that may include its flame
@@ -706,12 +714,15 @@ class CameraTracker:
         return centre
 
     def _partial(self, centre: np.ndarray, box: tuple[float, float, float, float],
-                 pts: np.ndarray, quality: float) -> tuple[_Found | None, bool]:
+                 pts: np.ndarray, quality: float, point: np.ndarray | None = None
+                 ) -> tuple[_Found | None, bool]:
         """A blob cut by a mount, the beam or the image edge: the body goes on behind. Where
         the recent whole body's extent (:attr:`TrackState.ref`) exceeds what is seen on an axis
         cut on one side, the centre moves that way by half the missing extent. If that centre is
         where the camera sees the section and at least ``partial_fraction`` of the body's usual
-        pixel count is seen, the frame is a (lower-quality) detection; else it is occluded."""
+        pixel count is seen, the frame is a (lower-quality) detection; else it is occluded.
+        With a 3D estimate ``point`` measured by other views, the frame is occluded exactly
+        when that point is hidden from this camera (no margin is needed)."""
         ref = self.state.ref
         frac = self.params.partial_fraction
         if ref is None or not frac:
@@ -744,9 +755,16 @@ class CameraTracker:
         if seen < frac:
             return None, True
         # The completion is rough (blur, flame, the body turning): its centre must be visible
-        # with a margin of a tenth of the sample's size towards the cut.
+        # with a margin (``partial_margin`` sample sizes) towards the cut.
         norm = float(np.hypot(*shift))
-        margin = 0.1 * self._sizes(centre, None)[0]
+        if point is not None:
+            # Other views measured the body: it is hidden exactly when that point is.
+            if occluded_points(self.camera, self.tunnel, point[None, :])[0]:
+                self._cut_hidden = True
+                return None, True
+            return _Found(completed, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
+                          partial=True), False
+        margin = self.params.partial_margin * self._sizes(centre, None)[0]
         probe = completed + (shift / norm * margin if norm > 0 else 0.0)
         if self.vis.code_at(np.stack([completed, probe]))[0:2].min() != VISIBLE:
             self._cut_hidden = self._unseen(completed) or self._unseen(probe)
@@ -1147,13 +1165,15 @@ def _finished_chunks(chunk_dir: Path, first: int, stop: int, size: int, fingerpr
 def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None],
                  CameraTracker], start: int, stop: int, chunk_dir: str | Path,
                  fingerprint: str, params: DetectParams, backend: Backend,
-                 progress: bool = True) -> pd.DataFrame:
+                 progress: bool = True, pts: np.ndarray | None = None) -> pd.DataFrame:
     """Detect in frames ``start <= index < stop`` of ``video``, resumably.
 
     ``tracker_factory(state)`` builds the camera's tracker (from a saved state when resuming).
     Finished chunks of ``params.chunk_frames`` frames are kept in ``chunk_dir`` (with the
     settings' ``fingerprint``); a later call continues after the last finished chunk.
-    Returns the rows (one per frame, :data:`RAW_COLUMNS` + colour features).
+    Returns the rows (one per frame, :data:`RAW_COLUMNS` + colour features). ``pts``: the
+    video's frame timestamps (:attr:`~fbtrack.detect.backends.VideoMeta.pts`), to seek to the
+    first frame instead of decoding the frames before it.
     """
     from tqdm.auto import tqdm
 
@@ -1177,7 +1197,8 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
     rows: list[dict[str, Any]] = []
     chunk_start = resume_at
     if resume_at < stop:
-        source = backend.stream(video_frames(video, max(resume_at - 1, 0), stop, params.threads))
+        source = backend.stream(video_frames(video, max(resume_at - 1, 0), stop, params.threads,
+                                             pts=pts))
         prev: Frame | None = None
         last_index = resume_at - 1
         for frame in source:

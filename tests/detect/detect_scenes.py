@@ -170,15 +170,16 @@ def sample_dims() -> tuple[float, float, float]:
     return s.size, min(s.face_areas), max(s.face_areas)
 
 
-def write_video(frames: list[np.ndarray], path: Path, fps: int = 30) -> Path:
-    """H.264 (yuv420p) mp4 with pts k / fps, via PyAV."""
+def write_video(frames: list[np.ndarray], path: Path, fps: int = 30, gop: int = 30) -> Path:
+    """H.264 (yuv420p) mp4 with pts k / fps and a key frame every ``gop`` frames, via PyAV."""
     import av
 
     h, w = frames[0].shape[:2]
     with av.open(str(path), "w") as c:
         s = c.add_stream("libx264", rate=fps)
         s.width, s.height, s.pix_fmt = w, h, "yuv420p"
-        s.options = {"crf": "12", "preset": "veryfast", "g": "30"}
+        s.options = {"crf": "12", "preset": "veryfast", "g": str(gop),
+                     "x264-params": f"keyint={gop}:min-keyint={gop}:scenecut=0:bframes=0"}
         for img in frames:
             for pkt in s.encode(av.VideoFrame.from_ndarray(img, format="bgr24")):
                 c.mux(pkt)
