@@ -25,6 +25,9 @@ import lineax as lx
 
 jax.config.update("jax_enable_x64", True)
 
+#: Frames per iteration of the O(T) scans (unrolling amortises the loop overhead on CPU).
+UNROLL = 2
+
 __all__ = ["Blocks", "Factor", "LocalJacobians", "local_jacobians", "blocks_from_local",
            "apply_transpose", "extract_blocks", "factorize", "solve", "logdet", "dense_matrix",
            "BlockArrowNormal"]
@@ -218,7 +221,7 @@ def factorize(blocks: Blocks) -> Factor:
         Yt = _tri_solve(Lt, Wt - Lo @ Yp)
         return (Lt, Yt), (Lt, Lo, Yt)
 
-    _, (Ls_, Lo, Ys) = jax.lax.scan(step, (L0, Y0), (D[1:], B, W[1:]))
+    _, (Ls_, Lo, Ys) = jax.lax.scan(step, (L0, Y0), (D[1:], B, W[1:]), unroll=UNROLL)
     Ld = jnp.concatenate([L0[None], Ls_], axis=0)
     Y = jnp.concatenate([Y0[None], Ys], axis=0)
     S = C - jnp.einsum("tdg,tdh->gh", Y, Y)
@@ -237,7 +240,7 @@ def forward(f: Factor, b: jnp.ndarray) -> jnp.ndarray:
         zt = _tri_solve(Lt, bt - Lo @ zp)
         return zt, zt
 
-    _, zs = jax.lax.scan(step, z0, (f.Ld[1:], f.Lo, b[1:]))
+    _, zs = jax.lax.scan(step, z0, (f.Ld[1:], f.Lo, b[1:]), unroll=UNROLL)
     return jnp.concatenate([z0[None], zs], axis=0)
 
 
@@ -250,7 +253,8 @@ def backward(f: Factor, w: jnp.ndarray) -> jnp.ndarray:
         xt = _tri_solve(Lt, wt - Lo.T @ xn, trans=True)
         return xt, xt
 
-    _, xs = jax.lax.scan(step, xl, (f.Ld[:-1], f.Lo, w[:-1]), reverse=True)
+    _, xs = jax.lax.scan(step, xl, (f.Ld[:-1], f.Lo, w[:-1]), reverse=True,
+                         unroll=UNROLL)
     return jnp.concatenate([xs, xl[None]], axis=0)
 
 

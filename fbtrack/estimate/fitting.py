@@ -160,11 +160,11 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
 
     def solve(p, y_start):
         return solve_map(p, y_start, settings.solver, settings.rtol, settings.atol,
-                         settings.max_steps)
+                         settings.max_steps, settings.gn_tol)
 
     def solve_em(p, y_start):  # inside EM the mode need not be polished to the last digit
         return solve_map(p, y_start, settings.solver, 100 * settings.rtol,
-                         100 * settings.atol, settings.max_steps)
+                         100 * settings.atol, settings.max_steps, 10 * settings.gn_tol)
 
     res = solve(pb, y0)
     total_steps = res.steps

@@ -95,7 +95,11 @@ class Laplace(NamedTuple):
 
 @eqx.filter_jit
 def _laplace(y, pb):
-    blocks, r, lj = normal_blocks(y, pb)
+    # The structured Jacobian (no probes); ``normal_blocks`` (generic probes) gives the same.
+    from fbtrack.estimate.jacobian import direct_local_jacobians, direct_normal
+
+    r, blocks, _, _ = direct_normal(y, pb)
+    _, lj = direct_local_jacobians(y, pb)
     f = factorize(blocks)
     return f, marginals(f), blocks, lj, r
 

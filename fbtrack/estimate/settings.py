@@ -34,8 +34,10 @@ class FitSettings:
     steps).
     ``g_prior`` (mean, sd) m/s^2 for the ballistic model.
     ``refine_cameras`` False holds the extrinsics at the calibration. Solver: ``solver`` ("auto":
-    Gauss-Newton with a Levenberg-Marquardt fallback, "gn" or "lm"), ``max_steps``, ``rtol``,
-    ``atol``; ``pad_multiple`` pads T so that runs of similar
+    Gauss-Newton with a Levenberg-Marquardt fallback, "gn" or "lm"), ``max_steps``,
+    ``gn_tol`` (Gauss-Newton stops when the RMS of its step in posterior-sd units is below it;
+    10x looser inside the noise EM), ``rtol``, ``atol`` (Levenberg-Marquardt's Cauchy test);
+    ``pad_multiple`` pads T so that runs of similar
     length share one compilation. MCMC: ``walkers``, ``target_ess``, ``min_steps``,
     ``max_steps_mcmc``, ``max_seconds``, ``n_propagate`` posterior samples propagated to the
     per-frame quantities, ``seed``.
@@ -60,6 +62,7 @@ class FitSettings:
     refine_cameras: bool = True
     solver: str = "auto"
     max_steps: int = 200
+    gn_tol: float = 1e-4
     rtol: float = 1e-6
     atol: float = 1e-6
     pad_multiple: int = 128
@@ -93,7 +96,7 @@ class FitSettings:
         if self.solver not in ("auto", "lm", "gn"):
             raise InputError(f"[estimate] solver must be 'auto', 'lm' or 'gn', got "
                              f"{self.solver!r}")
-        for name in ("pixel_sigma", "huber_k", "q_kinematic", "q_ballistic", "q_log_vt",
+        for name in ("gn_tol", "pixel_sigma", "huber_k", "q_kinematic", "q_ballistic", "q_log_vt",
                      "q_log_vt_rate"):
             if not getattr(self, name) > 0:
                 raise InputError(f"[estimate] {name} must be > 0")

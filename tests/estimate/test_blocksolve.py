@@ -9,6 +9,7 @@ import pytest
 from fbtrack.estimate.blocksolve import (
     BlockArrowNormal,
     Blocks,
+    apply_transpose,
     blocks_from_local,
     dense_matrix,
     extract_blocks,
@@ -48,7 +49,7 @@ def test_structured_equals_dense(T, d, G, seed):
     local = jax.jit(lambda: blocks_from_local(local_jacobians(lin, T, d, G), T, d, G))()
     for a, b in zip(blocks, local, strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-11)
-    H = np.asarray(jax.jit(dense_matrix)(blocks))
+    H = np.asarray(dense_matrix(jax.tree_util.tree_map(np.asarray, blocks)))
     # Dense J^T J from the full Jacobian, unknowns ordered (traj frame by frame, then glob).
     def flat_fn(v):
         y = {"traj": v[:T * d].reshape(T, d), "glob": v[T * d:]}
@@ -98,3 +99,78 @@ def test_singular_matrix_is_flagged_not_nan():
     D = jnp.tile(jnp.eye(d), (T, 1, 1)).at[2].set(jnp.zeros((d, d)))
     blocks = Blocks(D, jnp.zeros((T - 1, d, d)), jnp.zeros((T, d, G)), jnp.eye(G))
     assert not bool(jax.jit(factorize)(blocks).ok)
+
+
+def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16):
+    """A short simulated flight (one or two runs) as a Problem at a perturbed point."""
+    import equinox as eqx
+
+    from fbtrack.estimate import FitSettings
+    from fbtrack.estimate.data import build_problem, initial_states, prepare_run
+    from fbtrack.estimate.simulate import detections_from_flight, simulate_flight
+    from fbtrack.io.calibration import Calibration
+
+    cal = Calibration.from_rig(rig, rotation_sd=np.deg2rad(0.05), translation_sd=1e-3)
+    runs = []
+    for k in range(n_runs):
+        flight = simulate_flight(tunnel, seconds=seconds, seed=7 + k,
+                                 model="ballistic" if model == "ballistic" else "drag")
+        det = detections_from_flight(flight, rig.cameras, seed=7 + k, tunnel=tunnel,
+                                     gap_seconds=0.0)
+        runs.append(prepare_run(det, cal, tunnel, flight.fan_log, model))
+    pb, y0, _ = build_problem(runs, [initial_states(r, tunnel, model) for r in runs], tunnel,
+                              model, FitSettings(pad_multiple=pad))
+    pb = eqx.tree_at(lambda p: p.robust, pb, jnp.asarray(1.0))  # Cauchy: the scale matters
+    rng = np.random.default_rng(3)
+    y = {"traj": y0["traj"] + 1e-3 * rng.standard_normal(y0["traj"].shape),
+         "glob": jnp.asarray(0.5 * rng.standard_normal(y0["glob"].shape))}
+    return pb, y
+
+
+@pytest.mark.parametrize("model,n_runs", [("drag", 2), ("kinematic", 1), ("ballistic", 1)])
+def test_direct_jacobians_equal_the_probes(tunnel, rig, model, n_runs):
+    """The structured Jacobian (no probes) equals the generic probes, and its normal equations
+    the generic blocks, to rounding: every model, two runs (per-run cameras), Cauchy loss."""
+    import equinox as eqx
+
+    from fbtrack.estimate.jacobian import direct_local_jacobians, direct_normal
+    from fbtrack.estimate.laplace import normal_blocks
+
+    pb, y = _real_problem(tunnel, rig, model, n_runs)
+
+    @eqx.filter_jit
+    def both(y, pb):
+        return normal_blocks(y, pb), direct_local_jacobians(y, pb)[1], direct_normal(y, pb)
+
+    (blocks, r, lj), lj2, (_, b3, bt, bg) = both(y, pb)
+    assert lj.kinds == lj2.kinds
+    for p1, p2 in zip(lj.parts, lj2.parts, strict=True):
+        for a, b in zip(p1, p2, strict=True):
+            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(a))))
+    for a, b in zip(blocks, b3, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(a))))
+    gt, gg = apply_transpose(lj, r)
+    np.testing.assert_allclose(bt, gt, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(gt))))
+    np.testing.assert_allclose(bg, gg, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(gg))))
+
+
+def test_block_gauss_newton_reaches_the_same_map(tunnel, rig):
+    """The structured Gauss-Newton (Anderson-accelerated, stopping at an RMS step of 1e-4
+    posterior sd) lands within 1e-3 posterior sd of the converged MAP (tolerance 1e-10) on every
+    unknown, from a perturbed start, with a Cauchy loss."""
+    from fbtrack.estimate.laplace import frame_sd, laplace
+    from fbtrack.estimate.map import solve_map
+
+    # 10 s padded to 384 frames: the shapes of test_fit's fits, so the compilations are shared.
+    pb, y = _real_problem(tunnel, rig, "drag", 1, seconds=10.0, pad=128)
+    gn = solve_map(pb, y, "gn")
+    tight = solve_map(pb, y, "gn", tol=1e-10, max_steps=100)
+    assert gn.ok and 2 <= gn.steps < tight.steps
+    lap = laplace(tight.y, pb)
+    sd = frame_sd(lap.marg)
+    err = np.abs(np.asarray(gn.y["traj"]) - np.asarray(tight.y["traj"])) / sd
+    assert err.max() < 1e-3, err.max()
+    sdg = np.sqrt(np.diag(np.asarray(lap.marg.P_glob)))
+    assert np.max(np.abs(np.asarray(gn.y["glob"]) - np.asarray(tight.y["glob"])) / sdg) < 1e-3
+    # The tight solve is a stationary point: the gradient is ~0 in posterior-sd units.
+    assert abs(gn.cost - tight.cost) <= 1e-8 * tight.cost + 1e-6

@@ -1,0 +1,192 @@
+"""Local Jacobians of the smoother's residuals computed directly, frame by frame (O(T)).
+
+:func:`fbtrack.estimate.blocksolve.local_jacobians` recovers the per-frame Jacobian pieces of any
+linear map from ``2 d + G`` vmapped forward products; that is generic (it also serves
+optimistix's damped operator) but each probe pushes a full (T, d) tangent through the whole
+residual function. Here the structure of :func:`fbtrack.estimate.model.residuals` is used
+instead: a reprojection residual depends on its frame's position (3 of the d states) and on its
+own camera's 6 pose globals, a process residual on two neighbouring states and the physical
+globals (air mapping or g), a wall hinge on one position, a state prior on one state, so each is
+differentiated with ``jax.jacfwd`` on its few inputs (vmapped over frames). The result has the
+same :class:`~fbtrack.estimate.blocksolve.LocalJacobians` layout (leaves in the residual tree's
+order), so ``blocks_from_local``, ``apply_transpose`` and the MCMC inner model use it unchanged;
+``tests/estimate/test_blocksolve.py`` checks it against the probes to rounding.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from fbtrack.estimate.blocksolve import Blocks, LocalJacobians
+from fbtrack.estimate.camera_jax import pixels_from_camera_frame, so3_exp
+from fbtrack.estimate.dynamics import process_residual
+from fbtrack.estimate.model import (
+    Problem,
+    cauchy_scale,
+    huber_scale,
+    physical_globals,
+    residuals,
+    wall_residuals,
+)
+
+jax.config.update("jax_enable_x64", True)
+
+__all__ = ["direct_local_jacobians", "direct_normal"]
+
+
+def _obs_pc(pc, K, dist, uv, m, sig, k, robust):
+    """Whitened, robustified reprojection residual (2,) of a camera-frame point ``pc`` (as in
+    :func:`fbtrack.estimate.model.residuals`)."""
+    e = (pixels_from_camera_frame(pc, K, dist) - uv) / sig
+    e = jnp.where(m > 0, e, 0.0)
+    s = jnp.sum(e * e)
+    scale = jnp.where(robust > 0, cauchy_scale(s, k), huber_scale(s, k))
+    return e * (scale * m)
+
+
+def _pose(zc, R0, t0, Lc):
+    delta = Lc @ zc
+    return so3_exp(delta[:3]) @ R0, t0 + delta[3:]
+
+
+def _pieces(y: dict, pb: Problem):
+    """Residuals and the structured (nonzero) Jacobian pieces: ``Jp`` (T, C, 2, 3) obs by
+    position, ``Jz`` (T, C, 2, 6) obs by the frame's camera globals, ``J0, J1`` (T-1, m, d)
+    and ``Jgs`` (T-1, m, G - 6 R C) process residuals by the two states and the physical
+    globals (masked), ``Jw`` (T, 4, d) walls."""
+    traj, glob = y["traj"], y["glob"]
+    C, R = pb.n_cams, pb.n_runs
+    nc = R * C * 6
+    dtype = traj.dtype
+    r = residuals(y, pb)
+    # Reprojection: the pose (R, t) of each run's camera and its derivative in the camera's 6
+    # whitened globals once; per frame only d residual / d camera-frame point (3 inputs).
+    zc = glob[:nc].reshape(R, C, 6)
+    Rc, tc = jax.vmap(jax.vmap(_pose))(zc, pb.R0, pb.t0, pb.Lcam)
+    dR, dt_ = jax.vmap(jax.vmap(jax.jacfwd(_pose)))(zc, pb.R0, pb.t0, pb.Lcam)
+    run = pb.run
+    Rf, tf = Rc[run], tc[run]  # (T, C, 3, 3), (T, C, 3)
+    p = traj[:, :3]
+    pc = jnp.einsum("tcij,tj->tci", Rf, p) + tf
+    dpc = jnp.einsum("tcijk,tj->tcik", dR[run], p) + dt_[run]  # (T, C, 3, 6)
+    Jpc = jax.vmap(jax.vmap(jax.jacfwd(_obs_pc), in_axes=(0, 0, 0, 0, 0, 0, None, None)),
+                   in_axes=(0, 0, 0, 0, 0, 0, None, None))(
+        pc, pb.K[run], pb.dist[run], pb.uv, pb.mask, pb.sigma[run], pb.huber_k, pb.robust)
+    Jp = jnp.einsum("tcki,tcij->tckj", Jpc, Rf)  # (T, C, 2, 3)
+    Jz = jnp.einsum("tcki,tcij->tckj", Jpc, dpc)  # (T, C, 2, 6)
+
+    # Process residuals: d/d (x_t, x_t+1, physical globals).
+    def proc_one(x0, x1, gsub, dt, f0, f1, qs, F, Li):
+        gl = jnp.concatenate([jnp.zeros(nc, dtype), gsub])
+        coef, g = physical_globals(gl, pb)
+        return process_residual(pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, pb.q, qs,
+                                F, Li)
+
+    ax = (0, 0, None, 0, 0, 0, 0, 0, 0)
+    J0, J1, Jgs = jax.vmap(jax.jacfwd(proc_one, argnums=(0, 1, 2)), in_axes=ax)(
+        traj[:-1], traj[1:], glob[nc:], pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs, pb.proc_F,
+        pb.proc_Linv)
+    w = pb.proc_w[:, None, None]
+    Jw = jax.vmap(jax.jacfwd(lambda x: wall_residuals(x[None], pb)[0]))(traj)  # (T, 4, d)
+    return r, Jp, Jz, J0 * w, J1 * w, Jgs * w, Jw
+
+
+def _btm(a, b):
+    """``a^T b`` per frame: (n, m, i), (n, m, j) -> (n, i, j)."""
+    return jnp.matmul(jnp.swapaxes(a, -1, -2), b)
+
+
+def direct_normal(y: dict, pb: Problem):
+    """The Gauss-Newton system at ``y`` from the structured pieces, without dense local
+    Jacobians: returns ``(r, blocks, bt, bg)`` with ``blocks`` of ``J^T J`` (as
+    :func:`~fbtrack.estimate.blocksolve.blocks_from_local` gives) and ``(bt (T, d), bg (G,))``
+    = ``J^T r``. Only nonzero pieces are multiplied: positions (3 of d) for the pixels, each
+    camera's 6 globals for its own pixels, the physical globals for the process residuals."""
+    traj, glob = y["traj"], y["glob"]
+    T, d = traj.shape
+    G = glob.shape[0]
+    C, R = pb.n_cams, pb.n_runs
+    nc = R * C * 6
+    ng = G - nc
+    dtype = traj.dtype
+    r, Jp, Jz, J0, J1, Jgs, Jw = _pieces(y, pb)
+    ro = r["obs"]  # (T, C, 2)
+    rp = r["proc"]  # (T-1, m)
+    pw2 = pb.prior_w ** 2
+    # Diagonal blocks.
+    Dp = _btm(Jp.reshape(T, C * 2, 3), Jp.reshape(T, C * 2, 3)) + _btm(Jw[:, :, :3],
+                                                                     Jw[:, :, :3])
+    D = jnp.zeros((T, d, d), dtype).at[:, :3, :3].add(Dp)
+    D = D + pw2[:, :, None] * jnp.eye(d, dtype=dtype)[None]
+    z = jnp.zeros((1, d, d), dtype)
+    D = D + jnp.concatenate([_btm(J0, J0), z]) + jnp.concatenate([z, _btm(J1, J1)])
+    B = _btm(J0, J1)
+    # Border: each frame's camera block, then the physical globals from the process.
+    onehot = (pb.run[:, None] == jnp.arange(R)[None, :]).astype(dtype)  # (T, R)
+    Wc = _btm(Jp, Jz)  # (T, C, 3, 6)
+    Wcam = onehot[:, :, None, None, None] * Wc[:, None]  # (T, R, C, 3, 6)
+    Wcam = jnp.moveaxis(Wcam, 3, 1).reshape(T, 3, nc)
+    zg = jnp.zeros((1, d, ng), dtype)
+    Wphys = jnp.concatenate([_btm(J0, Jgs), zg]) + jnp.concatenate([zg, _btm(J1, Jgs)])
+    W = jnp.concatenate([jnp.zeros((T, d, nc), dtype).at[:, :3, :].set(Wcam), Wphys], axis=2)
+    # Global block: camera blocks (per run and camera), physical globals, the unit prior.
+    Cz = jnp.einsum("tr,tckj,tckl->rcjl", onehot, Jz, Jz)  # (R, C, 6, 6)
+    Cm = jnp.zeros((G, G), dtype)
+    for i in range(R):
+        for c in range(C):
+            k = (i * C + c) * 6
+            Cm = Cm.at[k:k + 6, k:k + 6].add(Cz[i, c])
+    Cm = Cm.at[nc:, nc:].add(jnp.einsum("tmg,tmh->gh", Jgs, Jgs)) + jnp.eye(G, dtype=dtype)
+    # Gradient J^T r.
+    bt = jnp.zeros((T, d), dtype).at[:, :3].add(jnp.einsum("tcki,tck->ti", Jp, ro))
+    bt = bt.at[:, :3].add(jnp.einsum("tki,tk->ti", Jw[:, :, :3], r["walls"]))
+    bt = bt + pb.prior_w * r["state_prior"]
+    zt = jnp.zeros((1, d), dtype)
+    bt = bt + jnp.concatenate([jnp.einsum("tki,tk->ti", J0, rp), zt]) + jnp.concatenate(
+        [zt, jnp.einsum("tki,tk->ti", J1, rp)])
+    gz = jnp.einsum("tr,tckj,tck->rcj", onehot, Jz, ro).reshape(nc)
+    bg = r["glob_prior"] + jnp.concatenate([gz, jnp.einsum("tmg,tm->g", Jgs, rp)])
+    return r, Blocks(D, B, W, Cm), bt, bg
+
+
+def direct_local_jacobians(y: dict, pb: Problem) -> tuple[dict, LocalJacobians]:
+    """Residuals at ``y`` and their local Jacobians, frame by frame.
+
+    Returns ``(r, lj)``: ``r`` the residual pytree of :func:`~fbtrack.estimate.model.residuals`
+    and ``lj`` its :class:`~fbtrack.estimate.blocksolve.LocalJacobians` (``obs``: frame leaf,
+    m = 2 C; ``proc``: pair leaf; ``state_prior``, ``walls``: frame leaves; ``glob_prior``:
+    global leaf), equal to what the probes of ``local_jacobians`` give.
+    """
+    traj, glob = y["traj"], y["glob"]
+    T, d = traj.shape
+    G = glob.shape[0]
+    C, R = pb.n_cams, pb.n_runs
+    nc = R * C * 6
+    dtype = traj.dtype
+    run = pb.run
+    r, Jp, Jz, J0, J1, Jgs, Jw = _pieces(y, pb)
+    Jx_obs = jnp.concatenate([Jp.reshape(T, C * 2, 3), jnp.zeros((T, C * 2, d - 3), dtype)],
+                             axis=2)
+    onehot = (run[:, None] == jnp.arange(R)[None, :]).astype(dtype)  # (T, R)
+    sel = onehot[:, None, None, :, None, None] * jnp.eye(C, dtype=dtype)[None, :, None, None, :,
+                                                                          None]
+    Jg_cam = (sel * Jz[:, :, :, None, None, :]).reshape(T, C * 2, nc)
+    Jg_obs = jnp.concatenate([Jg_cam, jnp.zeros((T, C * 2, G - nc), dtype)], axis=2)
+
+    m_p = J0.shape[1]
+    Jg_proc = jnp.concatenate([jnp.zeros((T - 1, m_p, nc), dtype), Jgs], axis=2)
+    Jx_prior = pb.prior_w[:, :, None] * jnp.eye(d, dtype=dtype)[None]
+
+    parts = {
+        "glob_prior": ("global", (jnp.eye(G, dtype=dtype),)),
+        "obs": ("frame", (Jx_obs, Jg_obs)),
+        "proc": ("pair", (J0, J1, Jg_proc)),
+        "state_prior": ("frame", (Jx_prior, jnp.zeros((T, d, G), dtype))),
+        "walls": ("frame", (Jw, jnp.zeros((T, Jw.shape[1], G), dtype))),
+    }
+    leaves, treedef = jax.tree_util.tree_flatten(r)
+    keys = sorted(r)  # dict leaves flatten in sorted key order
+    assert len(keys) == len(leaves) and set(keys) == set(parts)
+    kinds = tuple(parts[k][0] for k in keys)
+    return r, LocalJacobians(kinds, tuple(parts[k][1] for k in keys), treedef)
