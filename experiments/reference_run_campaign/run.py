@@ -112,7 +112,8 @@ def score_globals(res, true_air, mcmc: bool) -> dict[str, float]:
 
 
 def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_sd: float,
-             mcmc: bool, settings: FitSettings, nominal_prior: bool = False) -> list[dict]:
+             mcmc: bool, settings: FitSettings, nominal_prior: bool = False,
+             air_level: str = "joint") -> list[dict]:
     """Both campaigns of one seed; one row each (``reference`` True / False)."""
     tunnel, design = load_tunnel(), load_rig()
     brand = draw_run("standard", seconds, seed, tunnel, design, simulate=False)
@@ -139,7 +140,7 @@ def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_
                "gain_error_pct": 100 * (believed.air.fan_gain / true_air.fan_gain - 1)}
         try:
             res = fit_campaign([b, r] if with_ref else [b], believed, mcmc=mcmc,
-                               settings=settings, progress=False)
+                               settings=settings, progress=False, air_level=air_level)
         except FbtrackError as exc:  # a failed fit is a result of the study: record it
             rows.append(row | {"error": f"{type(exc).__name__}: {exc}",
                                "fit_s": time.perf_counter() - t0})
@@ -252,6 +253,9 @@ def main() -> None:
     ap.add_argument("--nominal-prior", action="store_true",
                     help="believe the tunnel file's prior as it stands (the truth a draw from "
                          "it) instead of a deliberately wrong fan gain")
+    ap.add_argument("--air-level", choices=("joint", "cut"), default="joint",
+                    help="joint: the brand informs the air mapping too; cut: only the prior "
+                         "and the reference run do (fbtrack.estimate.fit_campaign)")
     ap.add_argument("--mcmc", action="store_true", help="emcee intervals (slower)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "output")
     args = ap.parse_args()
@@ -261,7 +265,8 @@ def main() -> None:
     t0 = time.perf_counter()
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         for row in one_seed(seed, args.seconds, args.gain_error, args.prior_sd,
-                            args.reference_sd, args.mcmc, settings, args.nominal_prior):
+                            args.reference_sd, args.mcmc, settings, args.nominal_prior,
+                            args.air_level):
             rows.append(row)
             brief = {k: row[k] for k in ("seed", "reference", "v_T_rms_pct", "v_T_width95_pct",
                                          "v_T_cover95", "fit_s", "error") if k in row}
@@ -273,6 +278,7 @@ def main() -> None:
     summary = {"seeds": args.seeds, "first_seed": args.first_seed, "seconds": args.seconds,
                "gain_error": args.gain_error, "prior_sd": args.prior_sd,
                "reference_sd": args.reference_sd, "nominal_prior": args.nominal_prior,
+               "air_level": args.air_level,
                "mcmc": args.mcmc,
                "intervals": "emcee 2.5-97.5 %" if args.mcmc else "Laplace MAP +- 1.96 sd",
                **summarise(df), "runtime_s": time.perf_counter() - t0}
