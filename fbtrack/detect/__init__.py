@@ -39,6 +39,7 @@ from fbtrack.detect.backends import (
     OpenCVBackend,
     array_frames,
     make_backend,
+    prefetched,
     probe_video,
     video_frames,
 )
@@ -269,17 +270,18 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
         float, float, float], params: DetectParams, insertion_frame: int,
         chunk_dir: str | Path, backend: str = "opencv", lit_first: int | None = None,
         predictor: Any = None, features: Any = None, progress: bool = True,
-        n_frames: int | None = None) -> pd.DataFrame:
+        n_frames: int | None = None, setup: _CameraSetup | None = None) -> pd.DataFrame:
     """Detections of one camera from ``insertion_frame`` to the end of its video.
 
     Returns rows with ``camera, frame, pts`` and the raw (distorted) detection columns plus
     colour features (``feat_*``) when ``features`` is given. ``sample_dims`` = (size, smallest
     face, largest face) (m, m^2). ``lit_first``: first lit frame after the lights-off event (the
-    background is built from the lit frames before insertion).
+    background is built from the lit frames before insertion). ``setup``: the camera's prepared
+    state (:func:`_setup_camera`), when the caller already has it.
     """
     size, small, large = sample_dims
-    job = _setup_camera(video, camera, tunnel, size, params, insertion_frame, backend, lit_first,
-                        n_frames)
+    job = setup or _setup_camera(video, camera, tunnel, size, params, insertion_frame, backend,
+                                 lit_first, n_frames)
     stop = job.meta.n_frames if n_frames is None else n_frames
     be, background = job.backend, job.background
 
@@ -325,7 +327,8 @@ def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
                   sample_dims: tuple[float, float, float], params: DetectParams,
                   insertion_frame: int, rows: pd.DataFrame, points: dict[int, np.ndarray],
                   fps: float, chunk_dir: str | Path, backend: str = "opencv",
-                  lit_first: int | None = None, features: Any = None) -> pd.DataFrame:
+                  lit_first: int | None = None, features: Any = None,
+                  setup: _CameraSetup | None = None) -> pd.DataFrame:
     """Look again, with the other views' help, where one camera lost the sample.
 
     Beyond the paper. After a window mount or the beam hid the sample, a side view finds it
@@ -337,11 +340,13 @@ def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
     right there and accepts the body at once. A detection farther than one sample size from the
     prediction is not taken. The running background is the one the first pass ended with (its
     chunk in ``chunk_dir``). Returns ``rows`` with the new detections in place (same columns).
+    ``setup``: the camera's prepared state from the first pass (:func:`_setup_camera`).
     """
     if not points or not len(rows):
         return rows
     size, small, large = sample_dims
-    job = _setup_camera(video, camera, tunnel, size, params, insertion_frame, backend, lit_first)
+    job = setup or _setup_camera(video, camera, tunnel, size, params, insertion_frame, backend,
+                                 lit_first)
     cam = job.camera
     keys = _scene_key(rows["time"].to_numpy(float), fps)
     X = np.array([points.get(int(k), (np.nan,) * 3) for k in keys], float)
@@ -385,8 +390,8 @@ def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
                                 job.noise, predictor=predictor, features=features,
                                 state=TrackState(ref=ref), background=running)
         prev: Frame | None = None
-        for frame in job.backend.stream(video_frames(video, max(a - 1, 0), b + 1,
-                                                     params.threads, pts=job.meta.pts)):
+        for frame in job.backend.stream(prefetched(video_frames(
+                video, max(a - 1, 0), b + 1, params.threads, pts=job.meta.pts), params.prefetch)):
             if prev is None and frame.index < a:
                 prev = frame
                 continue
@@ -613,8 +618,10 @@ def _atomic_table(df: pd.DataFrame, csv_path: Path, parquet_path: Path) -> None:
 # The experiment
 # ---------------------------------------------------------------------------------------------
 def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
-                      progress: bool = True) -> Path:
+                      progress: bool = True, settings: dict[str, Any] | None = None) -> Path:
     """Detect the sample in every camera of an experiment; returns ``results/detections.csv``.
+
+    ``settings``: ``[detect]`` keys that override the experiment file's (benchmarks, tests).
 
     Needs ``results/sync.json`` (``fbtrack sync``); uses ``results/calibration.json`` when it
     exists (else the rig description). Finished chunks in ``results/.detect_chunks/`` make a
@@ -626,7 +633,8 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
     if backend not in BACKENDS:
         raise InputError(f"unknown detection backend {backend!r} (choose from {BACKENDS})")
     exp = load_experiment(experiment_path)
-    params = DetectParams.from_dict(exp.section("detect"), exp.path)
+    params = DetectParams.from_dict({**(exp.section("detect") or {}), **(settings or {})},
+                                    exp.path)
     if not exp.videos:
         raise InputError("no [videos] in the experiment file", exp.path)
     results = exp.results_dir
@@ -655,6 +663,7 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
     results.mkdir(parents=True, exist_ok=True)
     chunk_dir = results / ".detect_chunks"
     tables: dict[str, pd.DataFrame] = {}
+    setups: dict[str, _CameraSetup] = {}
     sized = {c: camera_at_size(cams[c], metas[c].size) for c in metas}
     order = [c for c in SIDE_FIRST if c in exp.videos] + [c for c in exp.videos
                                                            if c not in SIDE_FIRST]
@@ -667,11 +676,19 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
                                          metas[cam].pts, int(s["insertion_frame"]), fps)
 
         lit = s.get("lit_first")
+        setups[cam] = _setup_camera(exp.videos[cam], sized[cam], exp.tunnel, dims[0], params,
+                                    int(s["insertion_frame"]), backend,
+                                    int(lit) if lit is not None else None)
+        cam_params = params
+        if params.refill and len(exp.videos) >= 3 and predictor is None and \
+                "search_every" not in (exp.section("detect") or {}) | (settings or {}):
+            cam_params = replace(params, search_every=2)
         tables[cam] = detect_camera(
-            exp.videos[cam], sized[cam], exp.tunnel, dims, params, int(s["insertion_frame"]),
+            exp.videos[cam], sized[cam], exp.tunnel, dims, cam_params,
+            int(s["insertion_frame"]),
             chunk_dir, backend=backend, lit_first=int(lit) if lit is not None else None,
             predictor=predictor, features=features, progress=progress,
-            n_frames=metas[cam].n_frames)
+            n_frames=metas[cam].n_frames, setup=setups[cam])
     if params.refill and len(tables) >= 3:
         # The views the others did not guide (the side views): look again where they lost
         # the sample while the other two saw it.
@@ -685,7 +702,7 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
                 exp.videos[cam], sized[cam], exp.tunnel, dims, params, int(s["insertion_frame"]),
                 tables[cam], _points_by_key(tables, sized, others, fps), fps, chunk_dir,
                 backend=backend, lit_first=int(lit) if lit is not None else None,
-                features=features)
+                features=features, setup=setups[cam])
     _occlusion_pass(tables, sized, exp.tunnel, fps)
     df = pd.concat([tables[c] for c in order], ignore_index=True)
     df = _merge_phase(df, classify, phase_params, fps)

@@ -149,6 +149,64 @@ def probe_video(path: str | Path) -> VideoMeta:
         container.close()
 
 
+def prefetched(frames: Iterator[Frame], depth: int) -> Iterator[Frame]:
+    """The same frames, decoded ahead by a background thread into a queue of ``depth`` frames.
+
+    PyAV releases the GIL while it decodes, so the decoder works on the next frames while the
+    tracker (Python, NumPy, OpenCV) works on this one: with a core to spare, detection then
+    costs little more than decoding. Errors of the source are raised here, in order; closing
+    this generator stops the thread. ``depth`` < 1: no thread.
+    """
+    if depth < 1:
+        yield from frames
+        return
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(maxsize=int(depth))
+    stop = threading.Event()
+    end = object()
+
+    def run() -> None:
+        try:
+            for fr in frames:
+                while not stop.is_set():
+                    try:
+                        q.put(fr, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    break
+        except BaseException as exc:           # handed to the consumer, raised there
+            q.put(exc)
+            return
+        finally:
+            close = getattr(frames, "close", None)
+            if close is not None and stop.is_set():
+                close()
+        q.put(end)
+
+    worker = threading.Thread(target=run, name="fbtrack-decode", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = q.get()
+            if item is end:
+                break
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        while worker.is_alive():               # unblock a producer waiting on a full queue
+            try:
+                q.get_nowait()
+            except queue.Empty:
+                worker.join(timeout=0.05)
+        worker.join()
+
+
 def video_frames(path: str | Path, start: int = 0, stop: int | None = None,
                  threads: int = 0, pts: np.ndarray | None = None) -> Iterator[Frame]:
     """Stream frames ``start <= index < stop`` of a video as :class:`Frame` (luma = Y plane).

@@ -64,9 +64,15 @@ def block_mean(image: np.ndarray, factor: int) -> np.ndarray:
     of at most 255 * f^2 in steps of 1 / f^2 with f a power of two fits float32's mantissa).
     """
     h, w = image.shape[:2]
-    hc, wc = (h // factor) * factor, (w // factor) * factor
+    f = int(factor)
+    hc, wc = (h // f) * f, (w // f) * f
+    if image.dtype == np.uint8 and f > 1:
+        # Block sums from the integral image (exact integers; faster than a float resize).
+        s = cv2.integral(image[:hc, :wc], sdepth=cv2.CV_32S)
+        sums = s[f::f, f::f] - s[:-f:f, f::f] - s[f::f, :-f:f] + s[:-f:f, :-f:f]
+        return sums.astype(np.float32) * np.float32(1.0 / (f * f))
     img = np.ascontiguousarray(image[:hc, :wc], dtype=np.float32)
-    return cv2.resize(img, (wc // factor, hc // factor), interpolation=cv2.INTER_AREA)
+    return cv2.resize(img, (wc // f, hc // f), interpolation=cv2.INTER_AREA)
 
 
 def coarse_difference_mask(prev: np.ndarray, curr: np.ndarray, factor: int,

@@ -164,10 +164,10 @@ def find_blobs(mask: np.ndarray, origin: tuple[int, int] = (0, 0), join: int = 1
     order = np.argsort(lab, kind="stable")
     lab_sorted = lab[order]
     bounds = np.searchsorted(lab_sorted, np.arange(1, n + 1))
-    for i in range(1, n):
+    counts = np.diff(bounds)
+    # Only the groups big enough are built (noise makes many tiny ones).
+    for i in (np.nonzero(counts >= min_pixels)[0] + 1).tolist():
         idx = order[bounds[i - 1]:bounds[i]]
-        if len(idx) < min_pixels:
-            continue
         pts = np.column_stack([cols[idx] + origin[0], rows[idx] + origin[1]]).astype(float)
         c = pts.mean(axis=0)
         level = float(image[rows[idx], cols[idx]].mean()) if image is not None else 0.0

@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from fbtrack.detect.backends import Backend, Frame, Roi, video_frames
+from fbtrack.detect.backends import Backend, Frame, Roi, prefetched, video_frames
 from fbtrack.detect.filters import (
     Blob,
     blob_score,
@@ -124,6 +124,9 @@ class DetectParams:
         further towards the cut (the completion is rough; a body half behind a mount is
         hidden).
     confirm_frames: frames a new (automatic) track must be seen consistently before it is used.
+    search_every: once the track is lost for ``lost_frames``, the global search runs on every
+        n-th frame only (the experiment's side views use 2 when ``refill`` is on: their frames
+        between are looked at again with the other views' help).
     refill: after the first pass, look again where a side view lost the sample while the other
         two views saw it, predicting from their 3D position (:func:`fbtrack.detect.
         refill_camera`): the frames after a window mount are found at once.
@@ -147,6 +150,7 @@ class DetectParams:
     velocity_gain: weight of the newest displacement in the velocity estimate (0..1).
     batch_size: frames per batch of the kornia backend.
     threads: decoder threads (0: FFmpeg's choice).
+    prefetch: frames decoded ahead by a background thread while the tracker works (0: none).
     max_length_mismatch: s; a video whose part after insertion is shorter than the longest by more
         than this is an input error.
     sample_size: m, overrides the sample file's size (longest dimension).
@@ -176,6 +180,7 @@ class DetectParams:
     partial_fraction: float = 0.25
     partial_margin: float = 0.25
     confirm_frames: int = 3
+    search_every: int = 1
     refill: bool = True
     coarse_factor: int = 0
     chunk_frames: int = 300
@@ -190,6 +195,7 @@ class DetectParams:
     velocity_gain: float = 0.5
     batch_size: int = 16
     threads: int = 0
+    prefetch: int = 4
     max_length_mismatch: float = 0.5
     sample_size: float | None = None
     init: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -255,7 +261,7 @@ class DetectParams:
     def fingerprint(self) -> str:
         """A short hash of the settings that change the detections (for resuming)."""
         d = asdict(self)
-        for key in ("batch_size", "threads", "phase", "max_length_mismatch"):
+        for key in ("batch_size", "threads", "prefetch", "phase", "max_length_mismatch"):
             d.pop(key)
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
@@ -468,9 +474,12 @@ class CameraTracker:
                 if found is not None:
                     st.chains, st.pending = [], []
                     pred = local
-            if found is None:
+            # Long lost (out of view), the global search may run on every n-th frame only: the
+            # cross-view pass (refill) recovers the frames between.
+            if found is None and (st.misses < p.lost_frames or k % max(p.search_every, 1) == 0):
                 found, cut = self._search(prev, curr)
-                if found is None and local is not None:
+            if found is None:
+                if local is not None:
                     # The occlusion flag follows the coasted position (behind a mount, out of
                     # the image), the background is kept out around the searched region.
                     pred, cut = coasted, False
@@ -580,8 +589,8 @@ class CameraTracker:
             mask = mask & ~self.noise_mask[y0:y1, x0:x1]
         yy, xx = np.ogrid[y0:y1, x0:x1]
         disk = (xx - pred[0]) ** 2 + (yy - pred[1]) ** 2 <= radius * radius
-        blobs = find_blobs(mask & disk, (x0, y0), join=join, image=curr.luma[y0:y1, x0:x1])
-        blobs = [b for b in blobs if b.n_pixels >= min_pix]
+        blobs = find_blobs(mask & disk, (x0, y0), join=join, image=curr.luma[y0:y1, x0:x1],
+                           min_pixels=int(np.ceil(min_pix)))
         blobs = inside_footprint(blobs, self.vis)
         if ghosts:
             blobs = reject_ghosts(blobs, ghosts, pred, radius=0.75 * radius,
@@ -613,9 +622,11 @@ class CameraTracker:
         x0, y0, x1, y1 = roi
         b = np.float32(self._gain(curr)) * bg[y0:y1, x0:x1].astype(np.float32)
         r = curr.luma[y0:y1, x0:x1].astype(np.float32) - b
-        r -= np.float32(np.median(r[::2, ::2]))
+        # Robust level and spread from a sparse sample (the region is ~10^4-10^5 px; a few
+        # thousand are plenty for two medians).
+        r -= np.float32(np.median(r[::3, ::3]))
         a = np.abs(r)
-        sigma = float(np.median(a[::2, ::2])) / 0.6745
+        sigma = float(np.median(a[::3, ::3])) / 0.6745
         floor = min(p.background_min_threshold * self.backend.luma_scale, ceiling)
         thr = float(np.clip(p.background_noise_k * sigma, floor, ceiling))
         # Bright walls: the LED gain's error and the encoder's noise grow with the level, so
@@ -976,13 +987,15 @@ def build_background(frames: Iterator[Frame], threshold: float, noise_fraction: 
     """Static background (H, W) uint8 (per-pixel median of every other frame) and the mask
     (H, W) bool of pixels whose consecutive difference exceeds ``threshold`` (luma levels) in
     more than ``noise_fraction`` of the frames. Returns (None, None) with fewer than 5 frames."""
+    import cv2
+
     keep: list[np.ndarray] = []
     count: np.ndarray | None = None
     prev = None
     n = 0
     for i, fr in enumerate(frames):
         if prev is not None:
-            over = np.abs(fr.luma.astype(np.int16) - prev.astype(np.int16)) > threshold
+            over = cv2.absdiff(fr.luma, prev) > threshold
             count = over.astype(np.uint16) if count is None else count + over
             n += 1
         prev = fr.luma
@@ -990,8 +1003,15 @@ def build_background(frames: Iterator[Frame], threshold: float, noise_fraction: 
             keep.append(fr.luma.copy())
     if len(keep) < 3 or n < 4 or count is None:
         return None, None
-    background = np.median(np.stack(keep), axis=0).astype(np.uint8)
-    import cv2
+    stack = np.stack(keep)
+    k = len(keep) // 2
+    if len(keep) % 2:
+        # The median of an odd count is one of the values: partition the uint8 stack in place
+        # (no float copy of the whole stack).
+        background = np.partition(stack, k, axis=0)[k]
+    else:
+        part = np.partition(stack, (k - 1, k), axis=0)
+        background = ((part[k - 1].astype(np.uint16) + part[k] + 1) // 2).astype(np.uint8)
 
     noise = (count > noise_fraction * n).astype(np.uint8)
     noise = cv2.dilate(noise, np.ones((5, 5), np.uint8)) > 0
@@ -1197,8 +1217,9 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
     rows: list[dict[str, Any]] = []
     chunk_start = resume_at
     if resume_at < stop:
-        source = backend.stream(video_frames(video, max(resume_at - 1, 0), stop, params.threads,
-                                             pts=pts))
+        source = backend.stream(prefetched(video_frames(video, max(resume_at - 1, 0), stop,
+                                                        params.threads, pts=pts),
+                                           params.prefetch))
         prev: Frame | None = None
         last_index = resume_at - 1
         for frame in source:

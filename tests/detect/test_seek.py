@@ -40,3 +40,30 @@ def test_the_reader_really_seeks(clip):
     meta = probe_video(clip)
     got = [f.index for f in _seek_frames(clip, 37, 45, 0, meta.pts)]
     assert got == list(range(37, 45))
+
+
+def test_prefetched_frames_are_the_same_and_errors_come_through(clip):
+    import threading
+
+    from fbtrack.detect.backends import prefetched
+    from fbtrack.errors import InputError
+
+    direct = [(f.index, f.luma.copy()) for f in video_frames(clip, 5, 25)]
+    ahead = [(f.index, f.luma.copy()) for f in prefetched(video_frames(clip, 5, 25), 3)]
+    assert [a[0] for a in ahead] == [d[0] for d in direct]
+    assert all(np.array_equal(a[1], d[1]) for a, d in zip(ahead, direct, strict=True))
+
+    def broken():
+        yield from video_frames(clip, 0, 3)
+        raise InputError("video is corrupt", clip)
+
+    got = []
+    with pytest.raises(InputError, match="corrupt"):
+        for f in prefetched(broken(), 2):
+            got.append(f.index)
+    assert got == [0, 1, 2]
+    # A consumer that stops early leaves no decoding thread behind.
+    gen = prefetched(video_frames(clip, 0, None), 2)
+    next(gen)
+    gen.close()
+    assert not any(t.name == "fbtrack-decode" and t.is_alive() for t in threading.enumerate())
