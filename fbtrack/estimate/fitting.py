@@ -241,17 +241,22 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
     if mcmc and len(theta_idx):
         t3 = _time.perf_counter()
         _progress(progress, f"emcee over {theta_names}")
-        inner = inner_model(pb, y, lap, theta_idx)
+        inner = inner_model(pb, y, lap, theta_idx, sample_noise=settings.mcmc_noise)
         sd_w = np.sqrt(np.diag(P_glob)[theta_idx])
-        mc = run_emcee(inner, glob[theta_idx], sd_w, settings.walkers, settings.target_ess,
+        theta0, sd0 = glob[theta_idx], sd_w
+        if inner.noise is not None:
+            theta0 = np.concatenate([theta0, np.zeros(len(inner.noise.labels))])
+            sd0 = np.concatenate([sd_w, _noise_start_sd(inner, theta0, settings.walkers)])
+        mc = run_emcee(inner, theta0, sd0, settings.walkers, settings.target_ess,
                        settings.min_steps, settings.max_steps_mcmc, settings.max_seconds,
                        settings.seed, progress)
         timings["mcmc"] = _time.perf_counter() - t3
         if not mc.converged:
             notes.append(f"MCMC not converged: {mc.message} (tau {np.round(mc.tau, 1)}, "
                          f"ESS {mc.ess:.0f})")
-        phys = np.asarray(_to_physical(pb, mc.samples, theta_names)).reshape(
-            len(mc.samples), len(theta_names))
+        k_th = len(theta_names)
+        phys = np.asarray(_to_physical(pb, mc.samples[:, :k_th], theta_names)).reshape(
+            len(mc.samples), k_th)
         for k, n in enumerate(theta_names):
             s = phys[:, k]
             samples_phys[n] = s
@@ -260,6 +265,20 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
                                "q025": float(np.quantile(s, 0.025)),
                                "q975": float(np.quantile(s, 0.975)),
                                "mcmc_sd": float(np.std(s))})
+        if inner.noise is not None:
+            scales = inner.noise.physical(mc.samples[:, k_th:])
+            for j, lab in enumerate(inner.noise.labels):
+                name = _noise_name(lab, runs)
+                s = scales[:, j]
+                samples_phys[name] = s
+                gl_rows.append({"name": name, "map": float(inner.noise.map_value[j]),
+                                "sd": float("nan"), "prior_mean": float("nan"),
+                                "prior_sd": float("nan"), "median": float(np.median(s)),
+                                "q05": float(np.quantile(s, 0.05)),
+                                "q95": float(np.quantile(s, 0.95)),
+                                "q025": float(np.quantile(s, 0.025)),
+                                "q975": float(np.quantile(s, 0.975)),
+                                "mcmc_sd": float(np.std(s))})
         t4 = _time.perf_counter()
         rng = np.random.default_rng(settings.seed + 1)
         n_s = min(settings.n_propagate, len(mc.samples))
@@ -287,6 +306,44 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
                      {"steps": total_steps, "cost": res.cost, "ok": res.ok, "T_padded": pb.T,
                       "G": pb.G, "coef": coef.tolist(), "g": float(g), "noise": noise_info},
                      timings, notes)
+
+
+def _noise_name(label: tuple, runs: list[PreparedRun]) -> str:
+    """Row name of a sampled noise scale: ``pixel_sigma_<camera>`` (px; with several runs
+    ``pixel_sigma_<run>_<camera>``) or ``process_scale_<group>`` (a multiplier of the fitted
+    process-noise sd)."""
+    if label[0] == "pixel_sigma":
+        run, cam = runs[label[1]], runs[label[1]].cameras[label[2]]
+        return f"pixel_sigma_{cam}" if len(runs) == 1 else f"pixel_sigma_{run.name}_{cam}"
+    return f"process_scale_{label[1]}"
+
+
+def _noise_start_sd(inner, theta0: np.ndarray, walkers: int) -> np.ndarray:
+    """Starting spread of the walkers along each sampled noise scale: the posterior sd from the
+    log posterior's curvature one unit either side of the MAP (the process scales are much
+    less determined than their residual count suggests), in whitened units, within [0.3, 30]."""
+    k = len(theta0) - len(inner.noise.labels)
+    E = len(inner.noise.labels)
+    pts = [theta0]
+    for j in range(E):
+        for h in (-1.0, 1.0):
+            p = theta0.copy()
+            p[k + j] += h
+            pts.append(p)
+    pts = np.asarray(pts)
+    # Evaluate in emcee's half-batch size so the compiled function is shared.
+    n_walk = max(walkers, 2 * len(theta0) + 2)
+    batch = (n_walk + n_walk % 2) // 2
+    lp = []
+    for a in range(0, len(pts), batch):
+        chunk = pts[a:a + batch]
+        pad = batch - len(chunk)
+        full = np.concatenate([chunk, np.repeat(chunk[-1:], pad, axis=0)]) if pad else chunk
+        lp.append(np.asarray(inner.fn(jnp.asarray(full))[0])[:len(chunk)])
+    lp = np.concatenate(lp)
+    curv = -(lp[1::2] + lp[2::2] - 2.0 * lp[0])
+    curv = np.where(np.isfinite(curv), curv, 1.0)
+    return np.clip(1.0 / np.sqrt(np.clip(curv, 1e-6, None)), 0.3, 30.0)
 
 
 def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit]:

@@ -39,7 +39,9 @@ class FitSettings:
     10x looser inside the noise EM), ``rtol``, ``atol`` (Levenberg-Marquardt's Cauchy test);
     ``pad_multiple`` pads T so that runs of similar
     length share one compilation. MCMC: ``walkers``, ``target_ess``, ``min_steps``,
-    ``max_steps_mcmc``, ``max_seconds``, ``n_propagate`` posterior samples propagated to the
+    ``max_steps_mcmc``, ``max_seconds``, ``mcmc_noise`` (also sample the pixel sigmas and the
+    process-noise scales, the inner matrix refactorised per walker: slower), ``n_propagate``
+    posterior samples propagated to the
     per-frame quantities, ``seed``.
     """
 
@@ -72,6 +74,7 @@ class FitSettings:
     max_steps_mcmc: int = 6000
     max_seconds: float = 120.0
     n_propagate: int = 200
+    mcmc_noise: bool = False
     seed: int = 0
 
     @classmethod

@@ -112,3 +112,24 @@ def test_outliers_do_not_inflate_the_sampled_pixel_sigma(tunnel, rig):
             lp.append(float(new.fn(jnp.asarray(np.concatenate([g0, uv])[None]))[0][0]))
         # Peaked at the EM sigma (inliers only), not pushed up by the 1 % gross outliers.
         assert lp[1] > lp[0] + 2.5 and lp[1] > lp[2] + 2.5, (lab, lp)
+
+
+def test_fit_samples_the_noise_scales_on_request(tunnel, rig):
+    from fbtrack.estimate import fit
+
+    seed = 6
+    flight = simulate_flight(tunnel, seconds=10.0, seed=seed, air=draw_air(tunnel.air, seed))
+    det = detections_from_flight(flight, rig.cameras, seed=seed, tunnel=tunnel)
+    cal = calibration_with_errors(rig.cameras, np.deg2rad(0.05), 0.001, seed)
+    res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
+              settings=FitSettings(mcmc_noise=True, target_ess=50, min_steps=60,
+                                   max_seconds=15))
+    g = res.globals.set_index("name")
+    for cam in ("front", "left", "top"):
+        # The twin's pixel noise is 1 px: the sampled sigma's 90 % interval is near it.
+        row = g.loc[f"pixel_sigma_{cam}"]
+        assert 0.85 < row["q05"] < row["median"] < row["q95"] < 1.2, (cam, row)
+    assert {"process_scale_lateral", "process_scale_vertical", "process_scale_log_vt"} <= \
+        set(g.index)
+    assert res.mcmc.chain.shape[2] == 4 + 6
+    assert np.isfinite(res.trajectory["v_T_lo90"]).all()
