@@ -62,7 +62,7 @@ CampaignResult = FitResult  # one FitResult with one RunFit per run and the shar
 
 def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc: bool = True,
                  settings: FitSettings | None = None, progress: bool = True,
-                 air_level: str = "joint", n_air_samples: int = 400) -> CampaignResult:
+                 air_level: str | None = None, n_air_samples: int = 400) -> CampaignResult:
     """Fit the runs with shared tunnel (air-mapping) parameters.
 
     Parameters
@@ -72,7 +72,8 @@ def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc:
     model: process model (the cut needs ``"drag"``).
     mcmc: emcee over the coefficients (joint: of the whole campaign; cut: of the reference runs,
         which always use it when there are any, so the coefficients' correlations are kept).
-    air_level: ``"joint"`` or ``"cut"`` (see the module docstring).
+    air_level: ``"joint"`` or ``"cut"`` (see the module docstring); default
+        ``settings.air_level``.
     n_air_samples: cut only, draws of the coefficients propagated to each brand.
 
     Returns
@@ -85,6 +86,8 @@ def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc:
     names = [r.name for r in runs]
     if len(set(names)) != len(names):
         raise InputError(f"campaign run names must be unique, got {names}")
+    if air_level is None:
+        air_level = settings.air_level if settings is not None else "joint"
     if air_level not in AIR_LEVELS:
         raise InputError(f"air_level must be one of {AIR_LEVELS}, got {air_level!r}")
     prepared = [prepare_run(r.detections, r.calibration, tunnel, r.fan_log, model, r.name,
@@ -94,7 +97,9 @@ def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc:
     if model != "drag":
         raise InputError(f"air_level='cut' needs the drag model (got {model!r}): the other "
                          "models have no air mapping")
-    return _fit_cut(prepared, tunnel, settings, progress, n_air_samples,
+    # The conditional brand fits and the reference fit are ordinary joint fits.
+    inner = replace(settings, air_level="joint") if settings is not None else None
+    return _fit_cut(prepared, tunnel, inner, progress, n_air_samples,
                     settings.seed if settings else 0)
 
 

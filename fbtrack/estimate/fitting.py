@@ -443,8 +443,15 @@ def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel, fan_
     ``calibration``: cameras and pose covariances; ``tunnel``: geometry and the air-mapping
     prior; ``fan_log``: FanLog, DataFrame ``time, fan``, CSV path or a constant setting (needed
     by ``drag``). Raises InputError / EstimationError on input that cannot give a result.
+    With ``settings.air_level == "cut"`` the air mapping is the tunnel prior, propagated to v_T
+    (:func:`fbtrack.estimate.campaign.fit_campaign`).
     """
     settings = settings or FitSettings()
+    if settings.air_level == "cut":
+        from fbtrack.estimate.campaign import RunData, fit_campaign
+
+        return fit_campaign([RunData(detections, calibration, fan_log, name)], tunnel, model,
+                            mcmc, settings, progress)
     run = prepare_run(detections, calibration, tunnel, fan_log, model, name)
     return fit_runs([run], tunnel, model, mcmc, settings, progress)
 

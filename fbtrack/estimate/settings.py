@@ -39,7 +39,9 @@ class FitSettings:
     10x looser inside the noise EM), ``rtol``, ``atol`` (Levenberg-Marquardt's Cauchy test);
     ``pad_multiple`` pads T so that runs of similar
     length share one compilation. MCMC: ``walkers``, ``target_ess``, ``min_steps``,
-    ``max_steps_mcmc``, ``max_seconds``, ``mcmc_noise`` (also sample the pixel sigmas and the
+    ``max_steps_mcmc``, ``max_seconds``, ``air_level`` (``"joint"``: the brand's
+    dynamics inform the air mapping too; ``"cut"``: only the prior and reference runs do, see
+    :mod:`fbtrack.estimate.campaign`), ``mcmc_noise`` (also sample the pixel sigmas and the
     process-noise scales, the inner matrix refactorised per walker: slower), ``n_propagate``
     posterior samples propagated to the
     per-frame quantities, ``seed``.
@@ -75,6 +77,7 @@ class FitSettings:
     max_seconds: float = 120.0
     n_propagate: int = 200
     mcmc_noise: bool = False
+    air_level: str = "joint"
     seed: int = 0
 
     @classmethod
@@ -96,6 +99,9 @@ class FitSettings:
                              f"{self.robust!r}")
         if not self.wall_softness > 0:
             raise InputError("[estimate] wall_softness must be > 0")
+        if self.air_level not in ("joint", "cut"):
+            raise InputError(f"[estimate] air_level must be 'joint' or 'cut', got "
+                             f"{self.air_level!r}")
         if self.solver not in ("auto", "lm", "gn"):
             raise InputError(f"[estimate] solver must be 'auto', 'lm' or 'gn', got "
                              f"{self.solver!r}")

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from fbtrack.errors import InputError
-from fbtrack.estimate import FitSettings, RunData, fit_campaign
+from fbtrack.estimate import FitSettings, RunData, fit, fit_campaign
 from fbtrack.estimate.campaign import propagate_air_uncertainty
 from fbtrack.estimate.simulate import detections_from_flight, simulate_flight
 from fbtrack.io.calibration import Calibration
@@ -79,3 +79,10 @@ def test_cut_campaign_covers_with_and_without_the_reference(tunnel, rig):
     assert widths[1] > 2.0 * widths[2] and 0.12 < widths[1] < 0.30, widths
     with pytest.raises(InputError, match="air_level"):
         fit_campaign([b], believed, mcmc=False, progress=False, air_level="half")
+    with pytest.raises(InputError, match="air_level"):
+        FitSettings(air_level="half")
+    # A single run fitted with [estimate] air_level = "cut" is the brand-alone campaign.
+    one = fit(b.detections, cal, believed, brand.fan_log, mcmc=False, progress=False,
+              settings=replace(st, air_level="cut"))
+    alone = res.runs[0].trajectory
+    assert np.allclose(one.trajectory["v_T_hi95"], alone["v_T_hi95"], rtol=0.02)
