@@ -78,6 +78,15 @@ def _cmd_report(a: argparse.Namespace) -> None:
     print(make_report(a.experiment))
 
 
+def _cmd_compare(a: argparse.Namespace) -> None:
+    from fbtrack.analysis.model_comparison import compare_model_file
+
+    path = compare_model_file(a.fitted, a.model, out_dir=a.out, offset=a.offset,
+                              fit_offset=a.fit_offset)
+    print(Path(path).read_text().rstrip())
+    print(path)
+
+
 def _cmd_run(a: argparse.Namespace) -> None:
     from fbtrack.pipeline import run_pipeline
 
@@ -141,6 +150,19 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("report", help="tables and figures of a fitted experiment")
     r.add_argument("experiment", type=Path)
     r.set_defaults(func=_cmd_report)
+
+    m = sub.add_parser("compare", help="score a flight model's trajectory (6-DOF, 3-DOF) "
+                                       "against the fitted flight and its intervals")
+    m.add_argument("fitted", type=Path, help="experiment file or a trajectory table")
+    m.add_argument("--model", type=Path, required=True,
+                   help="the model's trajectory: CSV/Parquet with time and x, y, z, vx, vy, "
+                        "vz, speed or v_T (SI, tunnel frame)")
+    m.add_argument("--offset", type=float, default=0.0,
+                   help="seconds added to the model's time (default 0: t = 0 at insertion)")
+    m.add_argument("--fit-offset", action="store_true",
+                   help="find the time offset (within +-2 s of --offset) that fits best")
+    m.add_argument("--out", type=Path, default=None, help="output folder (default: results/)")
+    m.set_defaults(func=_cmd_compare)
 
     a = sub.add_parser("run", help="calibrate, sync, detect, fit and report in one go")
     a.add_argument("experiment", type=Path)
