@@ -178,7 +178,7 @@ class DetectParams:
     max_search_factor: float = 5.0
     reacquire_coast: int = 30
     partial_fraction: float = 0.25
-    partial_margin: float = 0.25
+    partial_margin: float = 0.2
     confirm_frames: int = 3
     search_every: int = 1
     refill: bool = True
@@ -732,8 +732,9 @@ class CameraTracker:
         cut on one side, the centre moves that way by half the missing extent. If that centre is
         where the camera sees the section and at least ``partial_fraction`` of the body's usual
         pixel count is seen, the frame is a (lower-quality) detection; else it is occluded.
-        With a 3D estimate ``point`` measured by other views, the frame is occluded exactly
-        when that point is hidden from this camera (no margin is needed)."""
+        With a 3D estimate ``point`` measured by other views, the frame is occluded when that
+        point, or one a tenth of the sample size from it along an axis, is hidden from this
+        camera."""
         ref = self.state.ref
         frac = self.params.partial_fraction
         if ref is None or not frac:
@@ -769,8 +770,11 @@ class CameraTracker:
         # with a margin (``partial_margin`` sample sizes) towards the cut.
         norm = float(np.hypot(*shift))
         if point is not None:
-            # Other views measured the body: it is hidden exactly when that point is.
-            if occluded_points(self.camera, self.tunnel, point[None, :])[0]:
+            # Other views measured the body: it is hidden when that point is, or a tenth of
+            # the sample's size from it along any axis (their measurement is not exact).
+            probes = point[None, :] + 0.1 * self.sample_size * np.vstack(
+                [np.zeros(3), np.eye(3), -np.eye(3)])
+            if occluded_points(self.camera, self.tunnel, probes).any():
                 self._cut_hidden = True
                 return None, True
             return _Found(completed, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
