@@ -1007,15 +1007,19 @@ def build_background(frames: Iterator[Frame], threshold: float, noise_fraction: 
             keep.append(fr.luma.copy())
     if len(keep) < 3 or n < 4 or count is None:
         return None, None
+    n_keep = len(keep)
     stack = np.stack(keep)
-    k = len(keep) // 2
-    if len(keep) % 2:
-        # The median of an odd count is one of the values: partition the uint8 stack in place
-        # (no float copy of the whole stack).
-        background = np.partition(stack, k, axis=0)[k]
+    keep.clear()                               # the frames now live in the stack only
+    k = n_keep // 2
+    # The median of the uint8 stack by partitioning it in place (no float copy of the whole
+    # stack); the result is copied out so the stack is freed.
+    if n_keep % 2:
+        stack.partition(k, axis=0)
+        background = stack[k].copy()
     else:
-        part = np.partition(stack, (k - 1, k), axis=0)
-        background = ((part[k - 1].astype(np.uint16) + part[k] + 1) // 2).astype(np.uint8)
+        stack.partition((k - 1, k), axis=0)
+        background = ((stack[k - 1].astype(np.uint16) + stack[k]) // 2).astype(np.uint8)
+    del stack
 
     noise = (count > noise_fraction * n).astype(np.uint8)
     noise = cv2.dilate(noise, np.ones((5, 5), np.uint8)) > 0

@@ -149,3 +149,13 @@ def test_occlusion_flags_for_a_view_that_lost_the_sample_first():
     assert flag[f_hid].mean() > 0.95
     assert flag[lost].mean() < 0.5
     assert tables["left"]["occluded"].to_numpy(bool)[hidden["left"]].mean() > 0.95
+
+
+@pytest.mark.parametrize("n", [12, 13])
+def test_background_is_the_per_pixel_median_of_every_other_frame(n):
+    """The in-place uint8 partition gives exactly the median (odd and even counts)."""
+    rng = np.random.default_rng(n)
+    imgs = [rng.integers(0, 255, (40, 60), dtype=np.uint8) for _ in range(n)]
+    bg, noise = build_background(array_frames(imgs), 20, 0.1)
+    assert bg.dtype == np.uint8 and noise.shape == bg.shape
+    assert np.array_equal(bg, np.median(np.stack(imgs[::2]), axis=0).astype(np.uint8))
