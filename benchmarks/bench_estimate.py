@@ -1,5 +1,6 @@
 """Benchmark of the estimator (prints JSON): MAP time at 3000 and 6000 frames x 3 cameras
-(compile time separately), their ratio, Laplace marginals, emcee to the target ESS, peak memory.
+(compile time separately; median and min of ``--repeats`` solves, the two sizes interleaved),
+their ratios, Laplace marginals, emcee to the target ESS, peak memory.
 
     python benchmarks/bench_estimate.py [--frames 3000] [--mcmc-seconds 20] [--ess 1000]
 
@@ -33,11 +34,9 @@ def _case(frames: int, seed: int):
     return tunnel, flight, det, cal
 
 
-def _map_timing(frames: int, seed: int, settings) -> dict:
-    import jax
-
+def _map_setup(frames: int, seed: int, settings) -> dict:
+    """Build one flight's problem and compile (first solve, timed with its compilation)."""
     from fbtrack.estimate.data import build_problem, initial_states, prepare_run
-    from fbtrack.estimate.laplace import laplace
     from fbtrack.estimate.map import solve_map
 
     tunnel, flight, det, cal = _case(frames, seed)
@@ -46,12 +45,25 @@ def _map_timing(frames: int, seed: int, settings) -> dict:
                               settings)
     t = time.perf_counter()
     res = solve_map(pb, y0, settings.solver, settings.rtol, settings.atol)
-    first = time.perf_counter() - t
-    runs = []
-    for _ in range(3):
-        t = time.perf_counter()
-        res = solve_map(pb, y0, settings.solver, settings.rtol, settings.atol)
-        runs.append(time.perf_counter() - t)
+    return {"run": run, "flight": flight, "pb": pb, "y0": y0, "res": res,
+            "first": time.perf_counter() - t, "times": []}
+
+
+def _time_once(case: dict, settings) -> None:
+    from fbtrack.estimate.map import solve_map
+
+    t = time.perf_counter()
+    case["res"] = solve_map(case["pb"], case["y0"], settings.solver, settings.rtol,
+                            settings.atol)
+    case["times"].append(time.perf_counter() - t)
+
+
+def _map_report(case: dict) -> dict:
+    import jax
+
+    from fbtrack.estimate.laplace import laplace
+
+    res, pb, run, flight = case["res"], case["pb"], case["run"], case["flight"]
     t = time.perf_counter()
     lap = laplace(res.y, pb)
     jax.block_until_ready(lap.marg.P)
@@ -62,8 +74,10 @@ def _map_timing(frames: int, seed: int, settings) -> dict:
     lap_run = time.perf_counter() - t
     T = len(run.times)
     err = np.asarray(res.y["traj"])[:T, :3] - flight.position[run.frames]
+    runs = case["times"]
     return {"frames": T, "padded": pb.T, "steps": res.steps, "ok": res.ok,
-            "map_compile_plus_run_s": first, "map_s": float(np.median(runs)),
+            "map_compile_plus_run_s": case["first"], "map_s": float(np.median(runs)),
+            "map_min_s": float(np.min(runs)), "map_runs_s": [round(x, 4) for x in runs],
             "laplace_compile_plus_run_s": lap_first, "laplace_s": lap_run,
             "position_rms_mm": (1000 * np.sqrt((err ** 2).mean(0))).round(3).tolist()}
 
@@ -77,16 +91,25 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--solvers", default="lm,gn", help="comma-separated: lm, gn")
     p.add_argument("--skip-mcmc", action="store_true")
+    p.add_argument("--repeats", type=int, default=5, help="timed MAP solves per size")
     a = p.parse_args(argv)
     from fbtrack.estimate import FitSettings, fit
 
     out: dict = {"benchmark": "estimate"}
     for solver in a.solvers.split(","):
         settings = FitSettings(pad_multiple=128, solver=solver)
-        m1 = _map_timing(a.frames, a.seed, settings)
-        m2 = _map_timing(2 * a.frames, a.seed + 1, settings)
+        c1 = _map_setup(a.frames, a.seed, settings)
+        c2 = _map_setup(2 * a.frames, a.seed + 1, settings)
+        # Interleaved, so that both sizes see the same load on a shared machine.
+        for _ in range(a.repeats):
+            _time_once(c1, settings)
+            _time_once(c2, settings)
+        m1, m2 = _map_report(c1), _map_report(c2)
+        pair = np.array(c2["times"]) / np.array(c1["times"])
         out[f"map_{solver}"] = {str(a.frames): m1, str(2 * a.frames): m2,
                                 "ratio_2x_frames": m2["map_s"] / m1["map_s"],
+                                "ratio_2x_frames_min": m2["map_min_s"] / m1["map_min_s"],
+                                "ratio_2x_frames_median_of_pairs": float(np.median(pair)),
                                 "laplace_over_map": m1["laplace_s"] / m1["map_s"]}
     if a.skip_mcmc:
         out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

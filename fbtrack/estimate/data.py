@@ -31,7 +31,8 @@ from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.io.calibration import Calibration
 
 __all__ = ["FanSchedule", "as_fan_schedule", "PreparedRun", "prepare_run", "triangulate",
-           "build_problem", "initial_states", "with_drag_noise", "with_accel_time"]
+           "build_problem", "initial_states", "consistent_start", "with_drag_noise",
+           "with_accel_time"]
 
 REQUIRED_COLUMNS = ("camera", "frame", "time", "u_raw", "v_raw")
 
@@ -255,12 +256,150 @@ def initial_states(run: PreparedRun, tunnel: Tunnel, model: str) -> np.ndarray:
     return x
 
 
+def _chain_smoother(P: np.ndarray, N: np.ndarray, c: np.ndarray, meas: np.ndarray,
+                    meas_w: np.ndarray) -> np.ndarray:
+    """Least squares over a chain of states x_t (T, k): minimise
+    ``sum_t |P_t x_{t+1} + N_t x_t - c_t|^2 + sum_t meas_w_t (x_t[0] - meas_t)^2``.
+
+    ``P``, ``N`` (T-1, k, k), ``c`` (T-1, k), ``meas``, ``meas_w`` (T,) (weight 0: no
+    measurement). The normal matrix is block-tridiagonal, i.e. banded with 2k - 1 off-diagonals,
+    so this is one O(T k^3) banded Cholesky (a linear RTS smoother)."""
+    from scipy.linalg import solveh_banded
+
+    T, k = len(meas), P.shape[-1]
+    D = np.zeros((T, k, k))
+    D[:-1] += np.einsum("tji,tjl->til", N, N)
+    D[1:] += np.einsum("tji,tjl->til", P, P)
+    D[:, 0, 0] += meas_w
+    O = np.einsum("tji,tjl->til", P, N)  # block (t+1, t)
+    rhs = np.zeros((T, k))
+    rhs[:-1] += np.einsum("tji,tj->ti", N, c)
+    rhs[1:] += np.einsum("tji,tj->ti", P, c)
+    rhs[:, 0] += meas_w * np.nan_to_num(meas)
+    # A tiny ridge, relative to the diagonal, keeps a chain without measurements solvable.
+    D += np.eye(k) * 1e-12 * np.maximum(np.abs(np.einsum("tii->t", D)), 1.0)[:, None, None]
+    u = 2 * k - 1
+    ab = np.zeros((u + 1, T * k))
+    base = np.arange(T) * k
+    for a in range(k):
+        for b in range(a, k):
+            ab[u + a - b, base + b] = D[:, a, b]
+        for b in range(k):  # upper entries of block (t, t+1): rows t k + a, columns (t+1) k + b
+            ab[u + a - k - b, base[1:] + b] = O[:, b, a]
+    return solveh_banded(ab, rhs.reshape(-1)).reshape(T, k)
+
+
+def _robust_chain(P, N, c, meas, sig) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_chain_smoother` on position measurements of sd ``sig`` m, twice: the second time
+    without the measurements more than 5 robust sd (or 5 ``sig``) off the first smooth path
+    (a wrong detection makes a wrong triangulation). Returns (states (T, k), used (T,))."""
+    ok = np.isfinite(meas)
+    w = np.where(ok, 1.0 / sig ** 2, 0.0)
+    x = _chain_smoother(P, N, c, meas, w)
+    d = np.where(ok, meas - x[:, 0], 0.0)
+    if ok.sum() > 10:
+        scale = max(1.4826 * float(np.median(np.abs(d[ok]))), sig)
+        keep = ok & (np.abs(d) < 5.0 * scale)
+        if keep.sum() >= 2 and not keep[ok].all():
+            x = _chain_smoother(P, N, c, meas, np.where(keep, 1.0 / sig ** 2, 0.0))
+            ok = keep
+    return x, ok
+
+
+def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel, model: str,
+                     proc_F: np.ndarray, proc_Linv: np.ndarray, q: np.ndarray,
+                     g: float, pixel_sigma: float) -> np.ndarray:
+    """A starting path (T, d) consistent with the process model, from the triangulated one.
+
+    A local polynomial fit of the triangulated path (:func:`initial_states`) has velocities and
+    accelerations that the process model, whose whitened residuals have sd of micrometres per
+    frame, does not believe (a whitened cost ~1e8 at 3000 frames): Gauss-Newton then spends its
+    first steps making them consistent, and a longer flight needs more of them. Here, per axis,
+    the linear smoother of the same process model (the Singer transition ``proc_F`` (T-1, 3, 3,
+    3) and whitening ``proc_Linv`` of the drag model; white-noise acceleration of density ``q``
+    (3,) m^2/s^3 for the others) is run on the triangulated positions (sd ``pixel_sigma`` x
+    depth / focal length; wrong triangulations rejected and the smoother rerun): one banded
+    solve. Drag model: log v_T from the drag balance of that path (smoothed over 2 s; the known
+    v_T for a reference run, rate 0), the air mapping at its prior; then the vertical axis is
+    re-smoothed with that drag acceleration as the deterministic part, so that b is only what it
+    does not explain. ``g`` m/s^2 is the ballistic model's prior g. The camera and air globals
+    start at 0 (their priors)."""
+    from scipy.ndimage import uniform_filter1d
+
+    T = len(run.times)
+    if T < 3:
+        return x0
+    p_tri, views = triangulate(run)
+    good = np.all(np.isfinite(p_tri), axis=1)
+    if good.sum() < 2:
+        return x0
+    p_tri = np.where(good[:, None], p_tri, np.nan)
+    # Position sd of a triangulated point: a pixel at the brand's depth.
+    f = np.median([run.calibration.cameras[c].K[0, 0] for c in run.cameras])
+    depth = np.median([np.linalg.norm(p_tri[good] - run.calibration.cameras[c].centre, axis=1)
+                       for c in run.cameras])
+    sig = max(float(pixel_sigma) * float(depth) / float(f), 1e-4)
+    dt = np.diff(run.times)
+    x = np.array(x0, float, copy=True)
+    if model == "drag":
+        def pieces(a):
+            Li, F = proc_Linv[:, a], proc_F[:, a]
+            return Li, -np.einsum("tij,tjk->tik", Li, F)
+
+        def det_c(a_det):
+            det = np.stack([dt * dt * (a_det[:-1] / 3.0 + a_det[1:] / 6.0),
+                            0.5 * dt * (a_det[:-1] + a_det[1:]), np.zeros_like(dt)], axis=1)
+            return np.einsum("tij,tj->ti", proc_Linv[:, 2], det)
+
+        for a in range(3):
+            P, N = pieces(a)
+            s, _ = _robust_chain(P, N, np.zeros((T - 1, 3)), p_tri[:, a], sig)
+            x[:, a], x[:, 3 + a], x[:, 7 + a] = s[:, 0], s[:, 1], s[:, 2]
+        if run.known_v_T is not None:
+            vt = np.full(T, float(run.known_v_T[0]))
+            rate = np.zeros(T)
+        else:
+            u = np.asarray(tunnel.air_speed(x[:, 2], run.fan), float)
+            # Drag balance of the smoothed path: b_z is (so far) the whole vertical acceleration.
+            vt = np.abs(u - x[:, 5]) / np.sqrt(np.clip(1.0 + x[:, 9] / G0, 0.2, 5.0))
+            vt = uniform_filter1d(np.clip(vt, 0.5, 30.0), size=min(T, 61), mode="nearest")
+            rate = np.gradient(np.log(vt), run.times)
+        x[:, LOG_VT], x[:, RATE] = np.log(vt), rate
+        P, N = pieces(2)
+        for _ in range(2):  # a_det depends on v_z, which the re-smoothing moves a little
+            u = np.asarray(tunnel.air_speed(x[:, 2], run.fan), float)
+            rel = u - x[:, 5]
+            a_det = G0 * (rel * np.abs(rel) / vt ** 2 - 1.0)
+            s, _ = _robust_chain(P, N, det_c(a_det), p_tri[:, 2], sig)
+            x[:, 2], x[:, 5], x[:, 9] = s[:, 0], s[:, 1], s[:, 2]
+        return x
+    # Kinematic / ballistic: white-noise acceleration, the whitening of process_residual.
+    l11, l21, l22 = np.sqrt(dt ** 3 / 3.0), 0.5 * np.sqrt(3.0 * dt), 0.5 * np.sqrt(dt)
+    for a in range(3):
+        W = np.zeros((T - 1, 2, 2))
+        W[:, 0, 0] = 1.0 / l11
+        W[:, 1, 0] = -l21 / (l11 * l22)
+        W[:, 1, 1] = 1.0 / l22
+        W /= np.sqrt(float(q[a]))
+        F = np.zeros((T - 1, 2, 2))
+        F[:, 0, 0] = F[:, 1, 1] = 1.0
+        F[:, 0, 1] = dt
+        acc = -g if (model == "ballistic" and a == 2) else 0.0
+        det = np.stack([0.5 * acc * dt * dt, acc * dt], axis=1)
+        s, _ = _robust_chain(W, -np.einsum("tij,tjk->tik", W, F),
+                             np.einsum("tij,tj->ti", W, det), p_tri[:, a], sig)
+        x[:, a], x[:, 3 + a] = s[:, 0], s[:, 1]
+    return x
+
+
 def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunnel, model: str,
                   settings, sigma: np.ndarray | None = None, q: np.ndarray | None = None,
-                  qs: tuple[float, float] | None = None):
+                  qs: tuple[float, float] | None = None, refine_start: bool = True):
     """Stack one or more prepared runs into a padded :class:`~.model.Problem` and its starting
     ``y0``; returns (problem, y0, index) where ``index`` (T_real,) are the rows of the real
-    frames (runs one after the other)."""
+    frames (runs one after the other). ``refine_start``: replace each run's path ``init`` (from
+    :func:`initial_states`) by :func:`consistent_start` in ``y0`` (fewer Gauss-Newton steps;
+    the problem itself is the same either way)."""
     import jax.numpy as jnp
 
     from fbtrack.estimate.model import Problem, n_globals
@@ -351,6 +490,19 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
         proc_Linv = drag_whitening(dt, tau, q, qw)
     else:
         proc_F = proc_Linv = np.zeros((T - 1, 3, 3, 3))
+    if refine_start:
+        # The start, made consistent with the process model (the first-state prior keeps the
+        # unrefined x0[0], so the MAP does not depend on this).
+        k = 0
+        for i, r in enumerate(runs):
+            n = len(r.times)
+            traj0[k:k + n] = consistent_start(
+                r, traj0[k:k + n], tunnel, model, proc_F[k:k + n - 1],
+                proc_Linv[k:k + n - 1], np.asarray(q, float), float(settings.g_prior[0]),
+                float(np.min(np.asarray(sigma)[i])))
+            k += n
+        traj0[k:] = traj0[k - 1]
+        prior_mean[k:] = traj0[k - 1]
     air = tunnel.air
     air_mean = np.array([air.fan_gain, air.fan_offset, air.core_factor, air.core_slope])
     air_sd = np.array([air.fan_gain_sd, air.fan_offset_sd, air.core_factor_sd, air.core_slope_sd])

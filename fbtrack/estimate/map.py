@@ -12,7 +12,11 @@ takes the max over every residual and unknown, so its step count grows with T). 
 and the air mapping trade off along a curved valley where plain Gauss-Newton converges only
 linearly (measured rate 0.3 per step at 3000 frames, 0.57 at 6000); a type-II Anderson
 extrapolation (depth 1, weighted by diag H) of the last two steps removes that mode, accepted
-only when it lowers the cost. ``"lm"`` is optimistix's Levenberg-Marquardt with the generic
+only when it lowers the cost. It is tried from the second step on once the step is below 10
+posterior sd (from a start consistent with the process model, :func:`.data.consistent_start`,
+the first step is < 1 sd but the second travels along that valley: with the old threshold of
+1 sd the 6000-frame benchmark flight needed 8 steps, now 6 like the 3000-frame one).
+``"lm"`` is optimistix's Levenberg-Marquardt with the generic
 :class:`.blocksolve.BlockArrowNormal` (a trust region, robust from poor starts).
 """
 
@@ -69,8 +73,9 @@ class BlockGaussNewton(optx.AbstractLeastSquaresSolver):
     """Gauss-Newton on the block-arrow structure of :mod:`.model` (see the module docstring).
 
     ``tol``: stop when the RMS of the step in posterior-sd units (the Newton decrement per
-    unknown) is below it; ``anderson_below``: extrapolate (Anderson, depth 1) once that RMS is
-    below this. ``args`` must be the :class:`~.model.Problem` (``fn`` is not differentiated:
+    unknown) is below it; ``anderson_below``: try the Anderson extrapolation (depth 1, kept
+    only where it lowers the cost) once that RMS is below this.
+    ``args`` must be the :class:`~.model.Problem` (``fn`` is not differentiated:
     the Jacobian comes from :func:`.jacobian.direct_normal`). A non-positive-definite system or
     a non-finite step ends the solve with ``RESULTS.nonlinear_divergence``."""
 
@@ -78,7 +83,7 @@ class BlockGaussNewton(optx.AbstractLeastSquaresSolver):
     atol: float = 0.0
     norm: object = optx.max_norm
     tol: float | jnp.ndarray = GN_TOL
-    anderson_below: float = 1.0
+    anderson_below: float = 10.0
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         z = jax.tree_util.tree_map(jnp.zeros_like, y)

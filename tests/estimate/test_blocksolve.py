@@ -164,7 +164,8 @@ def test_block_gauss_newton_reaches_the_same_map(tunnel, rig):
     # 10 s padded to 384 frames: the shapes of test_fit's fits, so the compilations are shared.
     pb, y = _real_problem(tunnel, rig, "drag", 1, seconds=10.0, pad=128)
     gn = solve_map(pb, y, "gn")
-    tight = solve_map(pb, y, "gn", tol=1e-10, max_steps=100)
+    # max_steps as in every other solve: the same compilation (it is a static argument).
+    tight = solve_map(pb, y, "gn", tol=1e-10)
     assert gn.ok and 2 <= gn.steps < tight.steps
     lap = laplace(tight.y, pb)
     sd = frame_sd(lap.marg)

@@ -20,7 +20,7 @@ def test_dropped_sphere_gives_g(tunnel, rig, seed):
                                  outlier_fraction=0.0)
     cal = Calibration.from_rig(rig, rotation_sd=np.deg2rad(0.02), translation_sd=5e-4)
     res = fit(det, cal, tunnel, None, model="ballistic", progress=False,
-              settings=FitSettings(target_ess=200, min_steps=100, max_seconds=20))
+              settings=FitSettings(target_ess=200, min_steps=100, max_seconds=6))
     row = res.globals.set_index("name").loc["g"]
     assert row["q025"] <= 9.80665 <= row["q975"], row
     assert abs(row["median"] - 9.80665) < 0.15
