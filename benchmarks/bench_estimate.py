@@ -119,7 +119,8 @@ def main(argv=None) -> None:
     tunnel, flight, det, cal = _case(a.mcmc_frames, a.seed + 2)
     t = time.perf_counter()
     res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
-              settings=FitSettings(target_ess=a.ess, max_seconds=a.mcmc_seconds))
+              settings=FitSettings(target_ess=a.ess, max_seconds=a.mcmc_seconds,
+                                   air_level="joint"))  # emcee over the air mapping
     out["fit_with_mcmc"] = {"frames": a.mcmc_frames, "total_s": time.perf_counter() - t,
                             "timings_s": res.timings, "diagnostics": res.diagnostics,
                             "evaluations": res.mcmc.evaluations,

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.baseline import reconstruct_baseline
-from fbtrack.estimate import fit
+from fbtrack.estimate import FitSettings, fit
 from fbtrack.estimate.simulate import calibration_with_errors
 from fbtrack.io.fanlog import FanLog
 from fbtrack.models import load_rig, load_tunnel
@@ -18,7 +18,8 @@ from fbtrack.synth.detections import detections_from_truth, truth_table
 from fbtrack.synth.experiment import draw_run
 
 
-def one_seed(seed: int, preset: str, seconds: float, mcmc: bool) -> dict[str, float]:
+def one_seed(seed: int, preset: str, seconds: float, mcmc: bool,
+             air_level: str = "cut") -> dict[str, float]:
     """Fit one twin run; errors against its truth."""
     tunnel, design = load_tunnel(), load_rig()
     run = draw_run(preset, seconds, seed, tunnel, design)
@@ -31,7 +32,8 @@ def one_seed(seed: int, preset: str, seconds: float, mcmc: bool) -> dict[str, fl
     # `fbtrack calibrate` achieves on the twin (0.05 deg, 2 mm) and stating that uncertainty.
     calibration = calibration_with_errors(dict(run.rig.cameras), np.deg2rad(0.05), 0.002, seed)
     fan = FanLog.from_events(run.flight.fan_events)
-    res = fit(det, calibration, tunnel, fan, model="drag", mcmc=mcmc, progress=False)
+    res = fit(det, calibration, tunnel, fan, model="drag", mcmc=mcmc, progress=False,
+              settings=FitSettings(air_level=air_level))
     est = res.trajectory
     # Score the frames seen by two or more cameras (elsewhere the path is extrapolated).
     views = det.assign(seen=np.isfinite(det["u_raw"])).groupby("time")["seen"].sum()
@@ -62,17 +64,21 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--preset", default="standard")
     ap.add_argument("--mcmc", action="store_true")
+    ap.add_argument("--air-level", choices=("cut", "joint"), default="cut",
+                    help="cut (the default of FitSettings): the tunnel prior propagated to v_T; "
+                         "joint: the brand's dynamics inform the air mapping too")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "output")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
-        rows.append(one_seed(seed, args.preset, args.seconds, args.mcmc))
+        rows.append(one_seed(seed, args.preset, args.seconds, args.mcmc, args.air_level))
         print(json.dumps(rows[-1]), flush=True)
     df = pd.DataFrame(rows)
     df.to_csv(args.out / "per_seed.csv", index=False)
     summary = {
         "preset": args.preset, "seeds": args.seeds, "seconds": args.seconds, "mcmc": args.mcmc,
+        "air_level": args.air_level,
         **{f"rms_{a}_mm": float(np.sqrt(np.mean(df[f"rms_{a}_mm"] ** 2))) for a in "xyz"},
         **{f"baseline_rms_{a}_mm": float(np.sqrt(np.mean(df[f"baseline_rms_{a}_mm"] ** 2)))
            for a in "xyz"},

@@ -87,7 +87,9 @@ def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc:
     if len(set(names)) != len(names):
         raise InputError(f"campaign run names must be unique, got {names}")
     if air_level is None:
-        air_level = settings.air_level if settings is not None else "joint"
+        air_level = settings.air_level if settings is not None else "cut"
+        if model != "drag":
+            air_level = "joint"  # no air mapping to cut
     if air_level not in AIR_LEVELS:
         raise InputError(f"air_level must be one of {AIR_LEVELS}, got {air_level!r}")
     prepared = [prepare_run(r.detections, r.calibration, tunnel, r.fan_log, model, r.name,

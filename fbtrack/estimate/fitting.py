@@ -443,11 +443,12 @@ def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel, fan_
     ``calibration``: cameras and pose covariances; ``tunnel``: geometry and the air-mapping
     prior; ``fan_log``: FanLog, DataFrame ``time, fan``, CSV path or a constant setting (needed
     by ``drag``). Raises InputError / EstimationError on input that cannot give a result.
-    With ``settings.air_level == "cut"`` the air mapping is the tunnel prior, propagated to v_T
-    (:func:`fbtrack.estimate.campaign.fit_campaign`).
+    With ``settings.air_level == "cut"`` (the default) the air mapping is the tunnel prior,
+    propagated to v_T (:func:`fbtrack.estimate.campaign.fit_campaign`); no emcee is needed
+    then, since nothing in the run informs the coefficients.
     """
     settings = settings or FitSettings()
-    if settings.air_level == "cut":
+    if settings.air_level == "cut" and model == "drag":
         from fbtrack.estimate.campaign import RunData, fit_campaign
 
         return fit_campaign([RunData(detections, calibration, fan_log, name)], tunnel, model,

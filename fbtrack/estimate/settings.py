@@ -39,10 +39,12 @@ class FitSettings:
     10x looser inside the noise EM), ``rtol``, ``atol`` (Levenberg-Marquardt's Cauchy test);
     ``pad_multiple`` pads T so that runs of similar
     length share one compilation. MCMC: ``walkers``, ``target_ess``, ``min_steps``,
-    ``max_steps_mcmc``, ``max_seconds``, ``air_level`` (``"joint"``: the brand's
-    dynamics inform the air mapping too; ``"cut"``: only the prior and reference runs do, see
-    :mod:`fbtrack.estimate.campaign`), ``mcmc_noise`` (also sample the pixel sigmas and the
-    process-noise scales, the inner matrix refactorised per walker: slower), ``n_propagate``
+    ``max_steps_mcmc``, ``max_seconds``, ``air_level`` (``"cut"``, the default: the air
+    mapping comes from the tunnel prior and reference runs only and its uncertainty is
+    propagated to v_T; ``"joint"``: the brand's dynamics inform it too, which leans the level
+    up on long flights -- see :mod:`fbtrack.estimate.campaign`; drag model only),
+    ``mcmc_noise`` (also sample the pixel sigmas and the process-noise scales, the inner
+    matrix refactorised per walker: slower), ``n_propagate``
     posterior samples propagated to the
     per-frame quantities, ``seed``.
     """
@@ -77,7 +79,7 @@ class FitSettings:
     max_seconds: float = 120.0
     n_propagate: int = 200
     mcmc_noise: bool = False
-    air_level: str = "joint"
+    air_level: str = "cut"
     seed: int = 0
 
     @classmethod

@@ -15,7 +15,7 @@ from fbtrack.io.calibration import Calibration
 
 from .conftest import make_case
 
-FAST = FitSettings()
+FAST = FitSettings(air_level="joint")  # these tests look at the joint posterior
 
 
 def _rms(a):
@@ -180,8 +180,8 @@ def test_gauge_cannot_drift(tunnel, rig, nominal_fits):
 def test_mcmc_intervals_and_diagnostics(nominal_fits, tunnel):
     flight, det, cal, lap = nominal_fits[0]
     res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
-              settings=FitSettings(noise_iterations=2, target_ess=150, min_steps=100,
-                                   max_seconds=8))
+              settings=FitSettings(air_level="joint", noise_iterations=2, target_ess=150,
+                                   min_steps=100, max_seconds=8))
     d = res.diagnostics
     assert d["mcmc"] and 0.2 < d["acceptance"] < 0.9 and d["ess"] > 0
     assert res.chain.shape[1:] == (16, 4)

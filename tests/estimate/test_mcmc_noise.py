@@ -122,8 +122,8 @@ def test_fit_samples_the_noise_scales_on_request(tunnel, rig):
     det = detections_from_flight(flight, rig.cameras, seed=seed, tunnel=tunnel)
     cal = calibration_with_errors(rig.cameras, np.deg2rad(0.05), 0.001, seed)
     res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
-              settings=FitSettings(mcmc_noise=True, target_ess=50, min_steps=60,
-                                   max_seconds=15))
+              settings=FitSettings(air_level="joint", mcmc_noise=True, target_ess=50,
+                                   min_steps=60, max_seconds=15))
     g = res.globals.set_index("name")
     for cam in ("front", "left", "top"):
         # The twin's pixel noise is 1 px: the sampled sigma's 90 % interval is near it.

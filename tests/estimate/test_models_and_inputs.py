@@ -45,7 +45,7 @@ def _campaign_case(tunnel, rig, seed, with_reference):
                                                    tunnel=tunnel), cal, sphere.fan_log,
                             "sphere", known_v_T=(4.2, 0.02)))
     res = fit_campaign(runs, believed, mcmc=False, progress=False,
-                       settings=FitSettings(noise_iterations=1))
+                       settings=FitSettings(noise_iterations=1, air_level="joint"))
     return res, brand, true_air
 
 
