@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from fbtrack.estimate import FitSettings, fit
+from fbtrack.estimate import FitSettings, RunData, fit, fit_campaign
 from fbtrack.estimate.simulate import perturb_cameras, pose_covariance
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.rotation import rodrigues
@@ -79,7 +79,7 @@ def calibration_about_centres(cameras: dict[str, Camera], rotation_sd: float, ce
 
 def one_seed(seed: int, seconds: float, rot_deg: float, shift_m: float, targets: list[str],
              settings: FitSettings, rest_deg: float = 0.02, rest_mm: float = 0.5,
-             exact_rest: bool = False) -> list[dict]:
+             exact_rest: bool = False, campaign_runs: int = 1) -> list[dict]:
     """Every (target, condition) of one seed; one row per camera of each fit. The cameras with
     the tight prior are ``rest_deg`` / ``rest_mm`` off the truth (drawn per axis, about their
     centres, and stating it), or exactly true with ``exact_rest`` (still stating it)."""
@@ -93,6 +93,13 @@ def one_seed(seed: int, seconds: float, rot_deg: float, shift_m: float, targets:
     truth = truth_table(run.flight, run.rig.fps, seconds)
     fan = FanLog.from_events(run.flight.fan_events)
     visited = truth[["x", "y", "z"]].to_numpy()  # the volume the brand explored
+    # More brands of the same day through the same (true) rig: a campaign sharing the cameras.
+    extra = []
+    for j in range(1, campaign_runs):
+        rj = draw_run("standard", seconds, seed + 1000 * j, tunnel, load_rig())
+        dj = detections_from_truth(rj.flight, run.rig, tunnel, seconds, seed=seed + 1000 * j,
+                                   insertion_frames=ins)
+        extra.append((dj, FanLog.from_events(rj.flight.fan_events), f"brand{j}"))
     if exact_rest:  # the rest of the rig exactly right, still stating its uncertainty
         good = Calibration(truth_cams, {n: pose_covariance(c, np.deg2rad(rest_deg),
                                                            rest_mm / 1000)
@@ -104,8 +111,14 @@ def one_seed(seed: int, seconds: float, rot_deg: float, shift_m: float, targets:
     def fit_rows(cal: Calibration, target: str, condition: str, fit_settings: FitSettings,
                  loose: tuple[str, ...]) -> list[dict]:
         t0 = time.perf_counter()
-        res = fit(det, cal, tunnel, fan, model="drag", mcmc=False, settings=fit_settings,
-                  progress=False)
+        if extra:
+            runs = [RunData(det, cal, fan, "brand0")] + [RunData(d, cal, f, n)
+                                                         for d, f, n in extra]
+            res = fit_campaign(runs, tunnel, model="drag", mcmc=False, progress=False,
+                               settings=replace(fit_settings, share_cameras=True))
+        else:
+            res = fit(det, cal, tunnel, fan, model="drag", mcmc=False, settings=fit_settings,
+                      progress=False)
         secs = time.perf_counter() - t0
         rms = path_rms(res, det, truth)
         rows = []
@@ -245,6 +258,9 @@ def main() -> None:
                     help="rotation error sd of the well calibrated cameras (deg per axis)")
     ap.add_argument("--rest-mm", type=float, default=0.5,
                     help="centre error sd of the well calibrated cameras (mm per axis)")
+    ap.add_argument("--campaign-runs", type=int, default=1,
+                    help="brands of one day fitted together with one refinement per camera "
+                         "(share_cameras); 1: the run alone")
     ap.add_argument("--exact-rest", action="store_true",
                     help="the tightly calibrated cameras are exact (isolates the refinement)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "output")
@@ -259,7 +275,8 @@ def main() -> None:
     t0 = time.perf_counter()
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         rows += one_seed(seed, args.seconds, args.rotation_deg, args.shift_mm / 1000, targets,
-                         settings, args.rest_deg, args.rest_mm, args.exact_rest)
+                         settings, args.rest_deg, args.rest_mm, args.exact_rest,
+                         args.campaign_runs)
         print(json.dumps({"seed": seed, "elapsed_s": time.perf_counter() - t0}),
               file=sys.stderr, flush=True)
     df = pd.DataFrame(rows)
@@ -267,7 +284,7 @@ def main() -> None:
     summary = {"seeds": args.seeds, "first_seed": args.first_seed, "seconds": args.seconds,
                "rotation_deg": args.rotation_deg, "shift_mm": args.shift_mm,
                "targets": targets, "rest_deg": args.rest_deg, "rest_mm": args.rest_mm,
-               "exact_rest": args.exact_rest, **summarise(df),
+               "exact_rest": args.exact_rest, "campaign_runs": args.campaign_runs, **summarise(df),
                "runtime_s": time.perf_counter() - t0}
     tmp = args.out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=1))

@@ -460,12 +460,28 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     dt = np.diff(times)
     dt[proc_w == 0] = np.where(dt[proc_w == 0] > 0, dt[proc_w == 0], 1 / 30.0)
 
-    K = np.zeros((R, C, 3, 3))
-    dist = np.zeros((R, C, 5))
-    R0 = np.zeros((R, C, 3, 3))
-    t0 = np.zeros((R, C, 3))
-    Lcam = np.zeros((R, C, 6, 6))
-    for i, r in enumerate(runs):
+    # Camera sets: one per run, or one for all runs when they share the rig (the same cameras
+    # on the same day: one refinement per camera, constrained by every run's brand).
+    shared = bool(getattr(settings, "share_cameras", False)) and R > 1
+    if shared:
+        ref = runs[0].calibration
+        for r in runs[1:]:
+            for cname in cams:
+                a, b = ref.cameras[cname], r.calibration.cameras[cname]
+                if not (np.allclose(a.R_cam_tunnel, b.R_cam_tunnel, atol=1e-12)
+                        and np.allclose(a.t_cam_tunnel, b.t_cam_tunnel, atol=1e-12)
+                        and np.allclose(a.K, b.K) and np.allclose(a.dist, b.dist)):
+                    raise InputError(f"share_cameras: run {r.name!r} has another calibration "
+                                     f"of camera {cname!r} than run {runs[0].name!r}; a shared "
+                                     "rig needs one calibration for all runs")
+        run_idx[:] = 0
+    n_sets = 1 if shared else R
+    K = np.zeros((n_sets, C, 3, 3))
+    dist = np.zeros((n_sets, C, 5))
+    R0 = np.zeros((n_sets, C, 3, 3))
+    t0 = np.zeros((n_sets, C, 3))
+    Lcam = np.zeros((n_sets, C, 6, 6))
+    for i, r in enumerate(runs[:n_sets]):
         for c, cname in enumerate(cams):
             cam = r.calibration.cameras[cname]
             K[i, c], dist[i, c] = cam.K, cam.dist
@@ -473,7 +489,7 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
             cov = 0.5 * (r.calibration.pose_cov[cname] + r.calibration.pose_cov[cname].T)
             Lcam[i, c] = np.linalg.cholesky(cov) if settings.refine_cameras else 0.0
     if sigma is None:
-        sigma = np.full((R, C), settings.pixel_sigma)
+        sigma = np.full((n_sets, C), settings.pixel_sigma)
     lat, ver = settings.accel_sd
     tau = np.full(3, float(settings.accel_time[0]))
     if q is None:
@@ -499,7 +515,7 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
             traj0[k:k + n] = consistent_start(
                 r, traj0[k:k + n], tunnel, model, proc_F[k:k + n - 1],
                 proc_Linv[k:k + n - 1], np.asarray(q, float), float(settings.g_prior[0]),
-                float(np.min(np.asarray(sigma)[i])))
+                float(np.min(np.asarray(sigma)[min(i, n_sets - 1)])))
             k += n
         traj0[k:] = traj0[k - 1]
         prior_mean[k:] = traj0[k - 1]
@@ -518,7 +534,7 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
                  walls=f(np.array([tunnel.length, settings.wall_softness,
                                    1.0 if settings.walls else 0.0])),
                  huber_k=f(float(settings.huber_k)), robust=f(0.0), model=model)
-    G = n_globals(model, R, C)
+    G = n_globals(model, n_sets, C)
     y0 = {"traj": f(traj0), "glob": jnp.zeros(G)}
     return pb, y0, np.arange(T_real)
 

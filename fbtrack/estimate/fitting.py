@@ -268,7 +268,7 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
         if inner.noise is not None:
             scales = inner.noise.physical(mc.samples[:, k_th:])
             for j, lab in enumerate(inner.noise.labels):
-                name = _noise_name(lab, runs)
+                name = _noise_name(lab, runs, pb.n_runs)
                 s = scales[:, j]
                 samples_phys[name] = s
                 gl_rows.append({"name": name, "map": float(inner.noise.map_value[j]),
@@ -308,13 +308,13 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
                      timings, notes)
 
 
-def _noise_name(label: tuple, runs: list[PreparedRun]) -> str:
+def _noise_name(label: tuple, runs: list[PreparedRun], n_sets: int) -> str:
     """Row name of a sampled noise scale: ``pixel_sigma_<camera>`` (px; with several runs
     ``pixel_sigma_<run>_<camera>``) or ``process_scale_<group>`` (a multiplier of the fitted
     process-noise sd)."""
     if label[0] == "pixel_sigma":
         run, cam = runs[label[1]], runs[label[1]].cameras[label[2]]
-        return f"pixel_sigma_{cam}" if len(runs) == 1 else f"pixel_sigma_{run.name}_{cam}"
+        return f"pixel_sigma_{cam}" if n_sets == 1 else f"pixel_sigma_{run.name}_{cam}"
     return f"process_scale_{label[1]}"
 
 
@@ -363,6 +363,7 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
     for ri, run in enumerate(runs):
         n = len(run.times)
         rows = slice(k, k + n)
+        rc = ri if pb.n_runs == len(runs) else 0  # the run's camera set (0: a shared rig)
         fan = np.asarray(pb.fan)[rows]
         lap = laplace_table(run.times, traj[rows], P[rows], cross[rows], P_glob,
                             sl.get("air"), np.asarray(pb.air_sd), fan, coef, consts, pb.model)
@@ -378,7 +379,7 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
         else:
             table = lap
         if settings.walls:
-            views, ray = _views_and_rays(run, rows, traj, e, R, t, pb, ri)
+            views, ray = _views_and_rays(run, rows, traj, e, R, t, pb, rc)
             args = (traj[rows], views, ray, run.times, consts, float(tunnel.length), fan, coef,
                     pb.model)
             table = widen_unobserved(table, *args)
@@ -387,13 +388,13 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
         covs = {}
         for c, cname in enumerate(run.cameras):
             cam = run.calibration.cameras[cname]
-            cams[cname] = cam.with_pose(R[ri, c], t[ri, c])
-            gi = (ri * pb.n_cams + c) * 6
-            Lc = Lcam[ri, c]
+            cams[cname] = cam.with_pose(R[rc, c], t[rc, c])
+            gi = (rc * pb.n_cams + c) * 6
+            Lc = Lcam[rc, c]
             covs[cname] = Lc @ P_glob[gi:gi + 6, gi:gi + 6] @ Lc.T
         cal = Calibration(cams, covs, dict(run.calibration.intrinsics_sd),
-                          {n: {"refined_delta": delta[ri, c].tolist(),
-                               "sigma_px": float(sigma[ri, c])}
+                          {n: {"refined_delta": delta[rc, c].tolist(),
+                               "sigma_px": float(sigma[rc, c])}
                            for c, n in enumerate(run.cameras)})
         res_rows = []
         er = e[rows]
@@ -402,7 +403,7 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
             ec = er[ok, c]
             res_rows.append(pd.DataFrame({
                 "frame": run.frames[ok], "time": run.times[ok], "camera": cname,
-                "du": ec[:, 0] * sigma[ri, c], "dv": ec[:, 1] * sigma[ri, c],
+                "du": ec[:, 0] * sigma[rc, c], "dv": ec[:, 1] * sigma[rc, c],
                 "e": np.linalg.norm(ec, axis=1),
                 "outlier": np.linalg.norm(ec, axis=1) > float(pb.huber_k)}))
         resid = pd.concat(res_rows, ignore_index=True) if res_rows else pd.DataFrame()
@@ -412,7 +413,7 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
             rnotes.append(f"the {pb.model} model has no terminal velocity or air speed: "
                           "v_T and air_speed columns are NaN by design")
         out.append(RunFit(run.name, run.frames, run.times, table, lap, traj[rows], sd, cal,
-                          resid, {n: float(sigma[ri, c]) for c, n in enumerate(run.cameras)},
+                          resid, {n: float(sigma[rc, c]) for c, n in enumerate(run.cameras)},
                           rnotes))
         k += n
     return out

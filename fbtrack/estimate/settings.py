@@ -43,8 +43,10 @@ class FitSettings:
     mapping comes from the tunnel prior and reference runs only and its uncertainty is
     propagated to v_T; ``"joint"``: the brand's dynamics inform it too, which leans the level
     up on long flights -- see :mod:`fbtrack.estimate.campaign`; drag model only),
-    ``mcmc_noise`` (also sample the pixel sigmas and the process-noise scales, the inner
-    matrix refactorised per walker: slower), ``n_propagate``
+    ``share_cameras`` (a campaign's runs share one refinement per camera: the same rig on
+    the same day, one calibration for all runs), ``mcmc_noise`` (also sample the pixel sigmas
+    and the process-noise scales, the inner matrix refactorised per walker: slower),
+    ``n_propagate``
     posterior samples propagated to the
     per-frame quantities, ``seed``.
     """
@@ -80,6 +82,7 @@ class FitSettings:
     n_propagate: int = 200
     mcmc_noise: bool = False
     air_level: str = "cut"
+    share_cameras: bool = False
     seed: int = 0
 
     @classmethod

@@ -86,3 +86,29 @@ def test_cut_campaign_covers_with_and_without_the_reference(tunnel, rig):
               settings=replace(st, air_level="cut"))
     alone = res.runs[0].trajectory
     assert np.allclose(one.trajectory["v_T_hi95"], alone["v_T_hi95"], rtol=0.02)
+
+
+def test_shared_rig_gives_one_refinement_per_camera(tunnel, rig):
+    cal = Calibration.from_rig(rig, rotation_sd=np.deg2rad(0.02), translation_sd=5e-4)
+    runs, flights = [], []
+    for k, seed in enumerate((51, 52)):
+        fl = simulate_flight(tunnel, seconds=10, seed=seed)
+        flights.append(fl)
+        runs.append(RunData(detections_from_flight(fl, rig.cameras, seed=seed, tunnel=tunnel),
+                            cal, fl.fan_log, f"brand{k}"))
+    st = FitSettings(noise_iterations=1, share_cameras=True, air_level="joint")
+    res = fit_campaign(runs, tunnel, mcmc=False, progress=False, settings=st)
+    assert res.map_info["G"] == 3 * 6 + 4          # one camera set, not one per run
+    for name in rig.cameras:
+        a, b = (r.calibration.cameras[name] for r in res.runs)
+        assert np.array_equal(a.R_cam_tunnel, b.R_cam_tunnel)
+        assert np.array_equal(a.t_cam_tunnel, b.t_cam_tunnel)
+    for r, fl in zip(res.runs, flights, strict=True):
+        tr = r.trajectory
+        err = tr["z"].to_numpy() - np.interp(tr["time"], fl.times, fl.position[:, 2])
+        assert np.sqrt(np.mean(err ** 2)) < 0.005
+    other = Calibration({n: (c.perturbed(np.zeros(3), np.array([1e-3, 0, 0])) if n == "top"
+                             else c) for n, c in cal.cameras.items()}, cal.pose_cov)
+    with pytest.raises(InputError, match="share_cameras"):
+        fit_campaign([runs[0], RunData(runs[1].detections, other, flights[1].fan_log, "b")],
+                     tunnel, mcmc=False, progress=False, settings=st)
