@@ -19,7 +19,7 @@ from fbtrack.synth.experiment import draw_run
 
 
 def one_seed(seed: int, preset: str, seconds: float, mcmc: bool,
-             air_level: str = "cut") -> dict[str, float]:
+             air_level: str = "cut", accel_white: bool | None = None) -> dict[str, float]:
     """Fit one twin run; errors against its truth."""
     tunnel, design = load_tunnel(), load_rig()
     run = draw_run(preset, seconds, seed, tunnel, design)
@@ -33,7 +33,8 @@ def one_seed(seed: int, preset: str, seconds: float, mcmc: bool,
     calibration = calibration_with_errors(dict(run.rig.cameras), np.deg2rad(0.05), 0.002, seed)
     fan = FanLog.from_events(run.flight.fan_events)
     res = fit(det, calibration, tunnel, fan, model="drag", mcmc=mcmc, progress=False,
-              settings=FitSettings(air_level=air_level))
+              settings=FitSettings(air_level=air_level) if accel_white is None else
+              FitSettings(air_level=air_level, accel_white=accel_white))
     est = res.trajectory
     # Score the frames seen by two or more cameras (elsewhere the path is extrapolated).
     views = det.assign(seen=np.isfinite(det["u_raw"])).groupby("time")["seen"].sum()
@@ -64,6 +65,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--preset", default="standard")
     ap.add_argument("--mcmc", action="store_true")
+    ap.add_argument("--accel-white", choices=("default", "on", "off"), default="default",
+                    help="the estimated white-noise acceleration on top of the OU one")
     ap.add_argument("--air-level", choices=("cut", "joint"), default="cut",
                     help="cut (the default of FitSettings): the tunnel prior propagated to v_T; "
                          "joint: the brand's dynamics inform the air mapping too")
@@ -72,13 +75,14 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
-        rows.append(one_seed(seed, args.preset, args.seconds, args.mcmc, args.air_level))
+        white = None if args.accel_white == "default" else args.accel_white == "on"
+        rows.append(one_seed(seed, args.preset, args.seconds, args.mcmc, args.air_level, white))
         print(json.dumps(rows[-1]), flush=True)
     df = pd.DataFrame(rows)
     df.to_csv(args.out / "per_seed.csv", index=False)
     summary = {
         "preset": args.preset, "seeds": args.seeds, "seconds": args.seconds, "mcmc": args.mcmc,
-        "air_level": args.air_level,
+        "air_level": args.air_level, "accel_white": args.accel_white,
         **{f"rms_{a}_mm": float(np.sqrt(np.mean(df[f"rms_{a}_mm"] ** 2))) for a in "xyz"},
         **{f"baseline_rms_{a}_mm": float(np.sqrt(np.mean(df[f"baseline_rms_{a}_mm"] ** 2)))
            for a in "xyz"},
