@@ -97,21 +97,6 @@ def clip_benchmark(a: argparse.Namespace) -> dict:
 
 
 # -- the whole experiment -----------------------------------------------------------------------
-def oracle_inputs(folder: Path) -> None:
-    """results/calibration.json and results/sync.json from a twin folder's truth."""
-    from fbtrack.io.calibration import Calibration, write_calibration
-    from fbtrack.models import load_rig
-
-    res = folder / "results"
-    res.mkdir(exist_ok=True)
-    write_calibration(Calibration.from_rig(load_rig(folder / "truth" / "rig.toml")),
-                      res / "calibration.json")
-    ts = json.loads((folder / "truth" / "sync.json").read_text())
-    cams = {c: {"insertion_frame": v["insertion_frame"], "n_frames": v["n_frames"],
-                "lit_first": v["lit_first_frame"]} for c, v in ts["cameras"].items()}
-    (res / "sync.json").write_text(json.dumps({"fps": ts["fps"], "cameras": cams}))
-
-
 def experiment_frames(folder: Path) -> tuple[dict, float]:
     """Per camera (video, first frame the detector reads, frame count) and the duration (s)
     after insertion of the longest camera."""
@@ -158,7 +143,9 @@ def detect_once(folder: Path, threads: int, backend: str) -> float:
 def experiment_benchmark(a: argparse.Namespace) -> dict:
     folder = Path(a.experiment)
     if a.oracle:
-        oracle_inputs(folder)
+        from fbtrack.synth.experiment import write_oracle_inputs
+
+        write_oracle_inputs(folder)
     frames, duration = experiment_frames(folder)
     out: dict = {"mode": "experiment", "experiment": str(folder), "backend": a.backend,
                  "size": frames[next(iter(frames))][2].size, "cameras": len(frames),

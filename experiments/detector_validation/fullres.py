@@ -30,22 +30,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from fbtrack.synth.experiment import write_oracle_inputs
+
 CAMERAS = ("front", "left", "top")
-
-
-def oracle_inputs(folder: Path) -> dict:
-    from fbtrack.io.calibration import Calibration, write_calibration
-    from fbtrack.models import load_rig
-
-    res = folder / "results"
-    res.mkdir(exist_ok=True)
-    write_calibration(Calibration.from_rig(load_rig(folder / "truth" / "rig.toml")),
-                      res / "calibration.json")
-    ts = json.loads((folder / "truth" / "sync.json").read_text())
-    cams = {c: {"insertion_frame": v["insertion_frame"], "n_frames": v["n_frames"],
-                "lit_first": v["lit_first_frame"]} for c, v in ts["cameras"].items()}
-    (res / "sync.json").write_text(json.dumps({"fps": ts["fps"], "cameras": cams}))
-    return ts
 
 
 def score_2d(folder: Path, det: pd.DataFrame, ts: dict) -> dict:
@@ -115,7 +102,7 @@ def score_phase(folder: Path, det: pd.DataFrame, fps: float) -> dict:
 def run(folder: Path) -> dict:
     from fbtrack.detect import detect_experiment
 
-    ts = oracle_inputs(folder)
+    ts = write_oracle_inputs(folder)
     shutil.rmtree(folder / "results" / ".detect_chunks", ignore_errors=True)
     t = time.perf_counter()
     csv = detect_experiment(folder / "experiment.toml", progress=False)

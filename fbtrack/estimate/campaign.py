@@ -147,16 +147,16 @@ def _fit_cut(prepared: list, tunnel: Tunnel, settings: FitSettings | None, progr
                 "(cut: the brand does not inform the coefficients)"])
     if ref_fit is not None:
         by_name |= {rf.name: rf for rf in ref_fit.runs}
-    first = ref_fit if ref_fit is not None else brand_fit
     timings = {f"reference_{k}": v for k, v in (ref_fit.timings if ref_fit else {}).items()}
     timings |= {f"brands_{k}": v for k, v in (brand_fit.timings if brand_fit else {}).items()}
     return FitResult(runs=[by_name[p.name] for p in prepared], model="drag",
                      globals=globals_df,
                      global_samples={n: theta[:, k] for k, n in enumerate(AIR_NAMES)},
                      mcmc=ref_fit.mcmc if ref_fit is not None else None,
-                     q=(brand_fit or first).q,
-                     map_info={"air_level": "cut", "reference": first.map_info if ref_fit
-                               else None, "brands": brand_fit.map_info if brand_fit else None},
+                     q=(brand_fit if brand_fit is not None else ref_fit).q,
+                     map_info={"air_level": "cut",
+                               "reference": ref_fit.map_info if ref_fit else None,
+                               "brands": brand_fit.map_info if brand_fit else None},
                      timings=timings, notes=notes + (brand_fit.notes if brand_fit else []))
 
 

@@ -27,7 +27,7 @@ from fbtrack.estimate.data import (
 from fbtrack.estimate.dynamics import MODELS
 from fbtrack.estimate.laplace import laplace
 from fbtrack.estimate.map import solve_map
-from fbtrack.estimate.mcmc import McmcResult, inner_model, propagate, run_emcee
+from fbtrack.estimate.mcmc import McmcResult, inner_model, n_walkers, propagate, run_emcee
 from fbtrack.estimate.model import (
     AIR_NAMES,
     camera_poses,
@@ -332,8 +332,7 @@ def _noise_start_sd(inner, theta0: np.ndarray, walkers: int) -> np.ndarray:
             pts.append(p)
     pts = np.asarray(pts)
     # Evaluate in emcee's half-batch size so the compiled function is shared.
-    n_walk = max(walkers, 2 * len(theta0) + 2)
-    batch = (n_walk + n_walk % 2) // 2
+    batch = n_walkers(walkers, len(theta0)) // 2
     lp = []
     for a in range(0, len(pts), batch):
         chunk = pts[a:a + batch]

@@ -32,7 +32,7 @@ from fbtrack.estimate.model import (
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["McmcResult", "InnerModel", "NoiseScales", "PROCESS_GROUPS", "noise_scales",
+__all__ = ["McmcResult", "InnerModel", "NoiseScales", "PROCESS_GROUPS", "noise_scales", "n_walkers",
            "inner_model", "run_emcee", "propagate"]
 
 
@@ -193,6 +193,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
     traj = y["traj"]
     c_rest = 0.5 * sum(jnp.sum(v * v) for kk, v in r_map.items() if kk not in ("proc", "obs"))
     c_rest = c_rest - 0.5 * jnp.sum(y["glob"][ti] ** 2)
+    c_obs = 0.5 * jnp.sum(r_map["obs"] ** 2)  # the pixel rows' cost at the MAP noise scales
     lj = lap.local
     zeros = {kk: jnp.zeros_like(v) for kk, v in r_map.items()}
     r_obs = r_map["obs"]
@@ -212,7 +213,6 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
         proc_sel_j = jnp.asarray(proc_sel)
         step = jnp.asarray(noise.step)
         counts = jnp.asarray(noise.counts)
-        base = Blocks(sub.D, sub.B, sub.W, sub.C)
         lj_keep = lj._replace(parts=tuple(
             tuple(p[:-1]) + (p[-1][..., keep],) for p in lj.parts))
         run = jnp.asarray(pb.run)
@@ -230,8 +230,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
             delta = dict(zeros, proc=proc - r_map["proc"])
             gt, gg = apply_transpose(lj, delta)
             dx, dg = solve(f_in, gt, gg[kp])
-            c = (c_rest + 0.5 * jnp.sum(theta ** 2) + 0.5 * jnp.sum(proc ** 2)
-                 + 0.5 * jnp.sum(r_obs ** 2)
+            c = (c_rest + c_obs + 0.5 * jnp.sum(theta ** 2) + 0.5 * jnp.sum(proc ** 2)
                  - 0.5 * (jnp.sum(gt * dx) + jnp.sum(gg[kp] * dg)))
             valid = jnp.isfinite(c) & (coef[0] > 0) & (coef[2] > 0) & (g > 0)
             return (jnp.where(valid, -c, -jnp.inf), traj - dx, glob.at[kp].add(-dg))
@@ -241,7 +240,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
         omega = jnp.where(inlier, a_obs, 1.0)  # each frame's factor on its residual and Jacobian
         a2_rows = jnp.repeat(omega ** 2, 2, axis=1)                # (T, 2C), rows (c, xy)
         b2_rows = jnp.ones(m_p) + proc_sel_j.T @ (a[n_obs:] ** 2 - 1.0)   # (m_p,)
-        blocks = _reweighted_blocks(base, lj_keep, leaf, a2_rows - 1.0, b2_rows - 1.0)
+        blocks = _reweighted_blocks(sub, lj_keep, leaf, a2_rows - 1.0, b2_rows - 1.0)
         f = factorize(blocks)
         r_obs_flat = r_obs.reshape(T, -1)
         delta = dict(zeros, obs=((a2_rows - 1.0) * r_obs_flat).reshape(r_obs.shape),
@@ -260,6 +259,12 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
     return InnerModel(pb, y, theta_idx, keep, f_in, marg, fn, noise)
 
 
+def n_walkers(walkers: int, ndim: int) -> int:
+    """Walkers emcee runs: at least ``2 ndim + 2``, an even number (two half-batches)."""
+    n = max(walkers, 2 * ndim + 2)
+    return n + n % 2
+
+
 def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walkers: int = 16,
               target_ess: int = 1000, min_steps: int = 300, max_steps: int = 6000,
               max_seconds: float = 120.0, seed: int = 0, progress: bool = True,
@@ -267,8 +272,7 @@ def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walke
     """Run emcee until ESS >= ``target_ess`` and the chain is >= 50 tau long (or the step/time
     budget ends; then ``converged`` is False and ``message`` says why)."""
     ndim = len(theta0)
-    walkers = max(walkers, 2 * ndim + 2)
-    walkers += walkers % 2
+    walkers = n_walkers(walkers, ndim)
     rng = np.random.default_rng(seed)
     p0 = theta0[None, :] + 0.3 * theta_sd[None, :] * rng.standard_normal((walkers, ndim))
     n_eval = [0]

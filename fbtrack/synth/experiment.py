@@ -476,3 +476,23 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
                         phase=np.asarray(flight.phase, dtype="U8"))
     (out / "experiment.toml").write_text(
         experiment_toml(name, rig_truth.names, survey_poses, insertion_wallclock, preset, seed))
+
+
+def write_oracle_inputs(folder: str | Path) -> dict:
+    """``results/calibration.json`` and ``results/sync.json`` of a twin folder from its truth
+    (the true cameras, the true insertion frames), written atomically, so that detection or
+    fitting can be studied without calibration and synchronisation errors. Returns the truth's
+    ``sync.json`` content."""
+    from fbtrack.io.atomic import atomic_write_text
+    from fbtrack.io.calibration import Calibration, write_calibration
+
+    folder = Path(folder)
+    res = folder / "results"
+    res.mkdir(exist_ok=True)
+    write_calibration(Calibration.from_rig(load_rig(folder / "truth" / "rig.toml")),
+                      res / "calibration.json")
+    ts = json.loads((folder / "truth" / "sync.json").read_text())
+    cams = {c: {"insertion_frame": v["insertion_frame"], "n_frames": v["n_frames"],
+                "lit_first": v["lit_first_frame"]} for c, v in ts["cameras"].items()}
+    atomic_write_text(res / "sync.json", json.dumps({"fps": ts["fps"], "cameras": cams}))
+    return ts
