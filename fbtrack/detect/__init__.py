@@ -43,14 +43,13 @@ from fbtrack.detect.backends import (
     probe_video,
     video_frames,
 )
+from fbtrack.detect.background import RunningBackground, build_background
 from fbtrack.detect.difference import luma_threshold
 from fbtrack.detect.occlusion import VisibilityMap, occluded_points, visibility_map
 from fbtrack.detect.tracker import (
     CameraTracker,
     DetectParams,
-    RunningBackground,
     TrackState,
-    build_background,
     coarse_factor_for,
     track_camera,
 )
@@ -245,7 +244,8 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
                  (lit_first + 2) if lit_first is not None else 0)
         if insertion_frame - b0 >= 5:
             background, noise = build_background(
-                video_frames(video, b0, insertion_frame, params.threads, pts=meta.pts), thr,
+                prefetched(video_frames(video, b0, insertion_frame, params.threads,
+                                        pts=meta.pts), params.prefetch), thr,
                 params.noise_fraction)
     if not params.use_background:
         background = None

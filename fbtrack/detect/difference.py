@@ -67,9 +67,18 @@ def block_mean(image: np.ndarray, factor: int) -> np.ndarray:
     f = int(factor)
     hc, wc = (h // f) * f, (w // f) * f
     if image.dtype == np.uint8 and f > 1:
-        # Block sums from the integral image (exact integers; faster than a float resize).
-        s = cv2.integral(image[:hc, :wc], sdepth=cv2.CV_32S)
-        sums = s[f::f, f::f] - s[:-f:f, f::f] - s[f::f, :-f:f] + s[:-f:f, :-f:f]
+        # Exact integer block sums by strided adds: the f rows of each block row into uint16
+        # (at most 255 f), then the f columns of each block into uint32. Each pass reads the
+        # image once, in order (about twice as fast as an integral image, which writes a
+        # (H + 1, W + 1) int32 array and reads it back strided).
+        rows = image[:hc, :wc].reshape(hc // f, f, wc)
+        acc = rows[:, 0, :].astype(np.uint16)
+        for i in range(1, f):
+            acc += rows[:, i, :]
+        cols = acc.reshape(hc // f, wc // f, f)
+        sums = cols[:, :, 0].astype(np.uint32)
+        for i in range(1, f):
+            sums += cols[:, :, i]
         return sums.astype(np.float32) * np.float32(1.0 / (f * f))
     img = np.ascontiguousarray(image[:hc, :wc], dtype=np.float32)
     return cv2.resize(img, (wc // f, hc // f), interpolation=cv2.INTER_AREA)

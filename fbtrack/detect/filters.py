@@ -28,10 +28,23 @@ def sample_size_pixels(camera: Camera, point: np.ndarray, size: float) -> float:
     return float(size) * camera.pixels_per_metre(np.asarray(point, float))
 
 
+def nonzero_pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows, cols)`` (N,) int of the set pixels of a mask (h, w), in row-major order: the
+    same as ``np.nonzero(mask)``, by OpenCV's ``findNonZero`` (several times faster on the
+    tracker's sparse masks)."""
+    # A bool mask is read as uint8 in place (same item size; no copy).
+    m = mask.view(np.uint8) if mask.dtype == bool else mask.astype(np.uint8, copy=False)
+    pts = cv2.findNonZero(m)
+    if pts is None:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    pts = pts.reshape(-1, 2)
+    return pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)
+
+
 def mask_points(mask: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
     """Pixel coordinates (N, 2) ``(u, v)`` of the set pixels of a mask (h, w) whose top-left pixel
     is at ``origin`` = (u0, v0) of the full image."""
-    rows, cols = np.nonzero(mask)
+    rows, cols = nonzero_pixels(mask)
     return np.column_stack([cols + origin[0], rows + origin[1]]).astype(float)
 
 
@@ -158,7 +171,7 @@ def find_blobs(mask: np.ndarray, origin: tuple[int, int] = (0, 0), join: int = 1
     if grouped is None:
         grouped = cv2.dilate(m, np.ones((join, join), np.uint8)) if join > 1 else m
     n, labels = cv2.connectedComponents(grouped.astype(np.uint8), connectivity=8)
-    rows, cols = np.nonzero(m)
+    rows, cols = nonzero_pixels(m)
     lab = labels[rows, cols]
     blobs = []
     order = np.argsort(lab, kind="stable")

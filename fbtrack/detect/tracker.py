@@ -33,7 +33,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.detect.backends import Backend, Frame, Roi, prefetched, video_frames
+from fbtrack.detect.background import RunningBackground
 from fbtrack.detect.filters import (
     Blob,
     blob_score,
@@ -581,15 +582,30 @@ class CameraTracker:
         join = max(3, int(round(self.params.join_factor * size)) | 1)
         return size, radius, min_pix, join
 
+    def _candidate_region(self, roi: Roi, pred: np.ndarray, radius: float
+                          ) -> np.ndarray:
+        """Pixels (h, w) bool of ``roi`` where a candidate may be: within ``radius`` px of
+        ``pred`` (the paper's proximity step) and not flickering before insertion."""
+        x0, y0, x1, y1 = roi
+        # Squared distances per column and per row, summed by broadcasting: one (h, w) pass.
+        dx2 = (np.arange(x0, x1, dtype=float) - pred[0]) ** 2
+        dy2 = (np.arange(y0, y1, dtype=float) - pred[1]) ** 2
+        allowed = dx2[None, :] + dy2[:, None] <= radius * radius
+        if self.noise_mask is not None:
+            allowed &= ~self.noise_mask[y0:y1, x0:x1]
+        return allowed
+
     def _candidate_blobs(self, mask: np.ndarray, roi: Roi, curr: Frame, pred: np.ndarray,
                          radius: float, join: int, min_pix: float,
-                         ghosts: list | None) -> list[Blob]:
+                         ghosts: list | None, allowed: np.ndarray | None = None) -> list[Blob]:
+        """Blobs of ``mask`` (h, w) bool on ``roi`` among the :meth:`_candidate_region` pixels
+        (passed
+        in when already computed for this frame), inside the camera's view of the section,
+        reflections rejected."""
         x0, y0, x1, y1 = roi
-        if self.noise_mask is not None:
-            mask = mask & ~self.noise_mask[y0:y1, x0:x1]
-        yy, xx = np.ogrid[y0:y1, x0:x1]
-        disk = (xx - pred[0]) ** 2 + (yy - pred[1]) ** 2 <= radius * radius
-        blobs = find_blobs(mask & disk, (x0, y0), join=join, image=curr.luma[y0:y1, x0:x1],
+        if allowed is None:
+            allowed = self._candidate_region(roi, pred, radius)
+        blobs = find_blobs(mask & allowed, (x0, y0), join=join, image=curr.luma[y0:y1, x0:x1],
                            min_pixels=int(np.ceil(min_pix)))
         blobs = inside_footprint(blobs, self.vis)
         if ghosts:
@@ -620,8 +636,9 @@ class CameraTracker:
         if bg is None:
             return None
         x0, y0, x1, y1 = roi
-        b = np.float32(self._gain(curr)) * bg[y0:y1, x0:x1].astype(np.float32)
-        r = curr.luma[y0:y1, x0:x1].astype(np.float32) - b
+        # Cast and scale, then subtract, in one pass each (float32 throughout).
+        b = np.multiply(bg[y0:y1, x0:x1], np.float32(self._gain(curr)), dtype=np.float32)
+        r = np.subtract(curr.luma[y0:y1, x0:x1], b, dtype=np.float32)
         # Robust level and spread from a sparse sample (the region is ~10^4-10^5 px; a few
         # thousand are plenty for two medians).
         r -= np.float32(np.median(r[::3, ::3]))
@@ -650,7 +667,9 @@ class CameraTracker:
             ghosts = self._ghosts_at(pred, point)
             self._ghost_uv = [g.uv for g in ghosts]
         diff = self.backend.diff_roi(prev, curr, roi)
-        blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts)
+        allowed = self._candidate_region(roi, pred, radius)
+        blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts,
+                                      allowed)
         masks = self._background_mask(curr, roi) if p.use_background else None
         bg = masks[0] if masks is not None else None
         expected = self.large_face * self._ppm(pred, point) ** 2
@@ -659,7 +678,7 @@ class CameraTracker:
             # The whole body (the running background never learns the sample): a body that
             # barely moves, or a dark one whose frame difference is only noise, still shows.
             bg_blobs = self._candidate_blobs(masks[0], roi, curr, pred, radius, join,
-                                             4 * min_pix, ghosts)
+                                             4 * min_pix, ghosts, allowed)
             high = masks[1]
             bg_blobs = [b for b in bg_blobs if _core_pixels(b, high, roi) >= max(
                 3, 0.1 * b.n_pixels)]
@@ -981,149 +1000,6 @@ class CameraTracker:
         except Exception:  # a feature failure must not stop tracking; the phase is then unknown
             return {}
         return {f"feat_{k}": float(v) for k, v in feats.items()}
-
-
-# ---------------------------------------------------------------------------------------------
-# Background and flicker from the lit frames before insertion
-# ---------------------------------------------------------------------------------------------
-def build_background(frames: Iterator[Frame], threshold: float, noise_fraction: float
-                     ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Static background (H, W) uint8 (per-pixel median of every other frame) and the mask
-    (H, W) bool of pixels whose consecutive difference exceeds ``threshold`` (luma levels) in
-    more than ``noise_fraction`` of the frames. Returns (None, None) with fewer than 5 frames."""
-    import cv2
-
-    keep: list[np.ndarray] = []
-    count: np.ndarray | None = None
-    prev = None
-    n = 0
-    for i, fr in enumerate(frames):
-        if prev is not None:
-            over = cv2.absdiff(fr.luma, prev) > threshold
-            count = over.astype(np.uint16) if count is None else count + over
-            n += 1
-        prev = fr.luma
-        if i % 2 == 0:
-            keep.append(fr.luma.copy())
-    if len(keep) < 3 or n < 4 or count is None:
-        return None, None
-    n_keep = len(keep)
-    stack = np.stack(keep)
-    keep.clear()                               # the frames now live in the stack only
-    k = n_keep // 2
-    # The median of the uint8 stack by partitioning it in place (no float copy of the whole
-    # stack); the result is copied out so the stack is freed.
-    if n_keep % 2:
-        stack.partition(k, axis=0)
-        background = stack[k].copy()
-    else:
-        stack.partition((k - 1, k), axis=0)
-        background = ((stack[k - 1].astype(np.uint16) + stack[k]) // 2).astype(np.uint8)
-    del stack
-
-    noise = (count > noise_fraction * n).astype(np.uint8)
-    noise = cv2.dilate(noise, np.ones((5, 5), np.uint8)) > 0
-    return background, noise
-
-
-class RunningBackground:
-    """The static scene as the video goes on: follows changes the pre-insertion frames cannot
-    know (the insertion hatch closing, LED dimmer drift, a wall that warms up) without learning
-    the sample, and measures each frame's LED gain.
-
-    Beyond the paper. The first estimate is :func:`build_background`'s (lit frames before
-    insertion). Every ``every`` frames the background ``B`` becomes the per-pixel median of
-    three: ``B``, the frame stored at the previous update and the current frame, both divided by
-    their gain. A change must persist over two updates to be learnt, a transient (an ember, a
-    flame tongue) never is; pixels in the sample's boxes (grown by a margin) at either frame keep
-    their old value, so a sample that barely moves is not absorbed.
-
-    ``gain(frame)`` = robust ratio ``frame / B`` over a fixed grid of mid-grey background pixels:
-    the LEDs' mains ripple and dimmer drift scale the lit scene, so the background difference is
-    ``|frame - gain * B|`` (:meth:`fbtrack.detect.backends.Backend.background_roi`).
-
-    Parameters
-    ----------
-    initial: (H, W) uint8 first background.
-    every: frames between updates (>= 1).
-    grid: spacing (px) of the gain-measurement grid (0: about 100 points across).
-    """
-
-    def __init__(self, initial: np.ndarray, every: int = 10, grid: int = 0) -> None:
-        self.background = np.ascontiguousarray(initial, dtype=np.uint8)
-        self.every = max(1, int(every))
-        h, w = self.background.shape
-        step = int(grid or max(4, w // 100))
-        self._grid = (slice(step // 2, h, step), slice(step // 2, w, step))
-        self.stored: np.ndarray | None = None        # normalised frame of the previous update
-        self.stored_boxes: list[tuple[int, int, int, int]] = []
-        self.last_update = -(10**9)
-
-    def gain(self, frame: Frame) -> float:
-        """The frame's LED gain relative to the background (1 when it cannot be measured)."""
-        g = frame.cache.get("gain")
-        if g is None:
-            b = self.background[self._grid].astype(np.float32)
-            f = frame.luma[self._grid].astype(np.float32)
-            ok = (b >= 32) & (b <= 224) & (f < 250)
-            g = 1.0
-            if ok.sum() >= 50:
-                # Ratio of sums over the pixels near the median ratio: robust to the sample and
-                # to local changes, and finer than the median of ratios of integers.
-                f, b = f[ok], b[ok]
-                r = f / b
-                near = np.abs(r - np.median(r)) < 0.15
-                g = float(f[near].sum() / b[near].sum()) if near.sum() >= 50 else 1.0
-            if not np.isfinite(g) or not 0.25 < g < 4.0:
-                g = 1.0
-            frame.cache["gain"] = g
-        return float(g)
-
-    def due(self, index: int) -> bool:
-        return index - self.last_update >= self.every
-
-    def update(self, frame: Frame, boxes: list[tuple[float, float, float, float]]) -> bool:
-        """Fold ``frame`` in (if an update is due) keeping the pixels of ``boxes`` (xmin, ymin,
-        xmax, ymax px, the sample's regions to exclude, already grown). True when ``B`` changed.
-        """
-        if not self.due(frame.index):
-            return False
-        import cv2
-
-        h, w = self.background.shape
-        ib = []
-        for x0, y0, x1, y1 in boxes:
-            a, b = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
-            c, d = min(int(np.ceil(x1)) + 1, w), min(int(np.ceil(y1)) + 1, h)
-            if c > a and d > b:
-                ib.append((a, b, c, d))
-        g = self.gain(frame)
-        norm = cv2.convertScaleAbs(frame.luma, alpha=1.0 / g) if g != 1.0 else frame.luma.copy()
-        changed = False
-        if self.stored is not None:
-            old = self.background
-            new = cv2.max(cv2.min(old, self.stored), cv2.min(cv2.max(old, self.stored), norm))
-            for a, b, c, d in ib + self.stored_boxes:
-                new[b:d, a:c] = old[b:d, a:c]
-            self.background = new
-            changed = True
-        self.stored, self.stored_boxes = norm, ib
-        self.last_update = frame.index
-        return changed
-
-    def to_arrays(self) -> dict[str, np.ndarray]:
-        """The state as arrays (for a resumable chunk)."""
-        out = {"background": self.background, "last_update": np.array([self.last_update]),
-               "stored_boxes": np.array(self.stored_boxes, np.int64).reshape(-1, 4)}
-        if self.stored is not None:
-            out["stored"] = self.stored
-        return out
-
-    def load_arrays(self, data: dict[str, np.ndarray]) -> None:
-        self.background = np.ascontiguousarray(data["background"], dtype=np.uint8)
-        self.last_update = int(np.asarray(data["last_update"]).ravel()[0])
-        self.stored = np.asarray(data["stored"], np.uint8) if "stored" in data else None
-        self.stored_boxes = [tuple(int(x) for x in r) for r in np.asarray(data["stored_boxes"])]
 
 
 # ---------------------------------------------------------------------------------------------

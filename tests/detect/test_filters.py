@@ -100,3 +100,16 @@ def test_sample_size_pixels_is_focal_over_depth():
     expected = 0.1 * np.sqrt(cam.K[0, 0] * cam.K[1, 1]) / cam.depth(p[None])[0]
     assert sample_size_pixels(cam, p, 0.1) == pytest.approx(expected)
     assert 55 < expected < 75
+
+
+def test_nonzero_pixels_matches_numpy_order():
+    """OpenCV's findNonZero gives the same pixels in the same (row-major) order as NumPy, for
+    bool and uint8 masks and for a strided view (a ROI of a larger mask)."""
+    from fbtrack.detect.filters import nonzero_pixels
+
+    rng = np.random.default_rng(5)
+    big = rng.random((60, 80)) < 0.2
+    for mask in (big, big.astype(np.uint8) * 7, big[5:40, 11:70], np.zeros((4, 5), bool)):
+        rows, cols = nonzero_pixels(mask)
+        want_r, want_c = np.nonzero(mask)
+        assert np.array_equal(rows, want_r) and np.array_equal(cols, want_c)

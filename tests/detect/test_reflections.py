@@ -8,10 +8,11 @@ import pytest
 from detect_scenes import centre_errors, make_scene, sample_dims
 
 from fbtrack.detect import CameraTracker, DetectParams, array_frames, make_backend
+from fbtrack.detect.background import build_background
 from fbtrack.detect.filters import Blob
 from fbtrack.detect.occlusion import visibility_map
 from fbtrack.detect.reflections import Ghost, ghost_positions, lift_to_height, reject_ghosts
-from fbtrack.detect.tracker import build_background, coarse_factor_for
+from fbtrack.detect.tracker import coarse_factor_for
 from fbtrack.models import load_rig, load_tunnel
 
 

@@ -19,9 +19,10 @@ from fbtrack.detect import (
     visibility_map,
 )
 from fbtrack.detect import _occlusion_pass as occlusion_pass
+from fbtrack.detect.background import build_background
 from fbtrack.detect.filters import body_centre
 from fbtrack.detect.occlusion import occluded_points
-from fbtrack.detect.tracker import build_background, coarse_factor_for
+from fbtrack.detect.tracker import coarse_factor_for
 from fbtrack.models import load_rig, load_tunnel
 
 
@@ -153,7 +154,7 @@ def test_occlusion_flags_for_a_view_that_lost_the_sample_first():
 
 @pytest.mark.parametrize("n", [12, 13])
 def test_background_is_the_per_pixel_median_of_every_other_frame(n):
-    """The in-place uint8 partition gives exactly the median (odd and even counts)."""
+    """The sorting-network median is exactly the median (odd and even counts)."""
     rng = np.random.default_rng(n)
     imgs = [rng.integers(0, 255, (40, 60), dtype=np.uint8) for _ in range(n)]
     bg, noise = build_background(array_frames(imgs), 20, 0.1)

@@ -22,7 +22,8 @@ from fbtrack.detect import (
     make_backend,
     visibility_map,
 )
-from fbtrack.detect.tracker import build_background, coarse_factor_for
+from fbtrack.detect.background import build_background
+from fbtrack.detect.tracker import coarse_factor_for
 from fbtrack.errors import InputError
 from fbtrack.models import load_rig, load_tunnel
 
