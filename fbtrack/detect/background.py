@@ -63,10 +63,13 @@ def median_of_frames(frames: list[np.ndarray]) -> np.ndarray:
     if n == 0:
         raise ValueError("median of no frames")
     planes = list(frames)
+    # One spare plane: written in place, a fresh 4 MB array per step would cost more in page
+    # faults than the min/max itself.
+    spare = np.empty_like(planes[0])
     for a, b in _median_network(n):
-        lo = cv2.min(planes[a], planes[b])
+        cv2.min(planes[a], planes[b], dst=spare)
         cv2.max(planes[a], planes[b], dst=planes[b])
-        planes[a] = lo
+        planes[a], spare = spare, planes[a]
     k = n // 2
     if n % 2:
         return planes[k].copy()
@@ -80,12 +83,19 @@ def build_background(frames: Iterator[Frame], threshold: float, noise_fraction: 
     more than ``noise_fraction`` of the frames. Returns (None, None) with fewer than 5 frames."""
     keep: list[np.ndarray] = []
     count: np.ndarray | None = None
+    over: np.ndarray | None = None
     prev = None
     n = 0
     for i, fr in enumerate(frames):
         if prev is not None:
-            over = cv2.absdiff(fr.luma, prev) > threshold
-            count = over.astype(np.uint16) if count is None else count + over
+            if count is None or over is None:
+                count = np.zeros(fr.luma.shape, np.uint16)
+                over = np.empty_like(fr.luma)
+            # In place (no frame-sized temporaries): 1 where |difference| > threshold. OpenCV
+            # compares uint8 with the threshold's floor, the same as ``> threshold``.
+            cv2.absdiff(fr.luma, prev, dst=over)
+            cv2.threshold(over, threshold, 1, cv2.THRESH_BINARY, dst=over)
+            count += over
             n += 1
         prev = fr.luma
         if i % 2 == 0:
@@ -131,6 +141,10 @@ class RunningBackground:
         self.stored: np.ndarray | None = None        # normalised frame of the previous update
         self.stored_boxes: list[tuple[int, int, int, int]] = []
         self.last_update = -(10**9)
+        # Frame-sized work buffers, reused: allocating whole frames at every update costs
+        # more in page faults than the per-pixel work.
+        self._spare: np.ndarray | None = None         # free buffer for the next stored frame
+        self._scratch: tuple[np.ndarray, np.ndarray] | None = None
 
     def gain(self, frame: Frame) -> float:
         """The frame's LED gain relative to the background (1 when it cannot be measured)."""
@@ -169,15 +183,29 @@ class RunningBackground:
             if c > a and d > b:
                 ib.append((a, b, c, d))
         g = self.gain(frame)
-        norm = cv2.convertScaleAbs(frame.luma, alpha=1.0 / g) if g != 1.0 else frame.luma.copy()
+        norm = self._spare
+        if norm is None or norm.shape != frame.luma.shape:
+            norm = np.empty_like(frame.luma)
+        if g != 1.0:
+            cv2.convertScaleAbs(frame.luma, dst=norm, alpha=1.0 / g)
+        else:
+            np.copyto(norm, frame.luma)
         changed = False
         if self.stored is not None:
             old = self.background
-            new = cv2.max(cv2.min(old, self.stored), cv2.min(cv2.max(old, self.stored), norm))
+            if self._scratch is None or self._scratch[0].shape != old.shape:
+                self._scratch = (np.empty_like(old), np.empty_like(old))
+            lo, hi = self._scratch
+            # median(old, stored, norm) = max(min(old, stored), min(max(old, stored), norm))
+            cv2.min(old, self.stored, dst=lo)
+            cv2.max(old, self.stored, dst=hi)
+            cv2.min(hi, norm, dst=hi)
+            new = cv2.max(lo, hi)       # a new array: the backend holds the old background
             for a, b, c, d in ib + self.stored_boxes:
                 new[b:d, a:c] = old[b:d, a:c]
             self.background = new
             changed = True
+        self._spare = self.stored       # the frame stored before is free now
         self.stored, self.stored_boxes = norm, ib
         self.last_update = frame.index
         return changed
