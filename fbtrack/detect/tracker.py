@@ -34,13 +34,14 @@ import hashlib
 import json
 import os
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from fbtrack.config import settings_from_table
 from fbtrack.detect.backends import Backend, Frame, Roi
 from fbtrack.detect.background import RunningBackground
 from fbtrack.detect.decode_process import DECODERS, open_frames
@@ -209,63 +210,48 @@ class DetectParams:
     @classmethod
     def from_dict(cls, data: dict[str, Any] | None, path: str | Path | None = None
                   ) -> DetectParams:
-        """Validated parameters from a ``[detect]`` table; errors name the file and the key."""
-        data = dict(data or {})
-        known = {f.name: f for f in fields(cls)}
-        out: dict[str, Any] = {}
-        for key, value in data.items():
-            if key not in known:
-                raise InputError(f"detect.{key}: unknown setting (known: {sorted(known)})", path)
-            default = getattr(cls(), key) if key not in ("init", "phase") else None
-            if key == "init":
-                if not isinstance(value, dict):
-                    raise InputError("[detect.init] must be a table of camera = [u, v]", path)
-                init = {}
-                for cam, uv in value.items():
-                    arr = np.asarray(uv, float) if isinstance(uv, list | tuple) else None
-                    if arr is None or arr.shape != (2,) or not np.all(np.isfinite(arr)):
-                        raise InputError(f"detect.init.{cam} must be [u, v] (px), got {uv!r}",
-                                         path)
-                    init[str(cam)] = (float(arr[0]), float(arr[1]))
-                out[key] = init
-            elif key == "phase":
-                if not isinstance(value, dict):
-                    raise InputError("[detect.phase] must be a table", path)
-                out[key] = dict(value)
-            elif key == "reflection_cameras":
-                if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-                    raise InputError("detect.reflection_cameras must be a list of camera names",
-                                     path)
-                out[key] = tuple(value)
-            elif key == "decoder":
-                if value not in DECODERS:
-                    raise InputError(f"detect.decoder must be one of {list(DECODERS)}, got "
-                                     f"{value!r}", path)
-                out[key] = value
-            elif isinstance(default, bool):
-                if not isinstance(value, bool):
-                    raise InputError(f"detect.{key} must be true or false, got {value!r}", path)
-                out[key] = value
-            elif isinstance(default, int):
-                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                    raise InputError(f"detect.{key} must be an integer >= 0, got {value!r}", path)
-                out[key] = value
-            else:  # floats, some optional
-                if isinstance(value, bool) or not isinstance(value, int | float) or not \
-                        np.isfinite(value) or value < 0:
-                    raise InputError(f"detect.{key} must be a number >= 0, got {value!r}", path)
-                out[key] = float(value)
+        """Validated parameters from a ``[detect]`` table; errors name the file and the key
+        (:func:`fbtrack.config.settings_from_table`, with converters for the tables)."""
+        def init_table(value: Any) -> dict[str, tuple[float, float]]:
+            if not isinstance(value, dict):
+                raise ValueError("must be a table of camera = [u, v]")
+            init = {}
+            for cam, uv in value.items():
+                arr = np.asarray(uv, float) if isinstance(uv, list | tuple) else None
+                if arr is None or arr.shape != (2,) or not np.all(np.isfinite(arr)):
+                    raise ValueError(f"{cam} must be [u, v] (px), got {uv!r}")
+                init[str(cam)] = (float(arr[0]), float(arr[1]))
+            return init
+
+        def phase_table(value: Any) -> dict[str, Any]:
+            if not isinstance(value, dict):
+                raise ValueError("must be a table")
+            return dict(value)
+
+        def camera_names(value: Any) -> tuple[str, ...]:
+            if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+                raise ValueError("must be a list of camera names")
+            return tuple(value)
+
+        def decoder(value: Any) -> str:
+            if value not in DECODERS:
+                raise ValueError(f"must be one of {list(DECODERS)}, got {value!r}")
+            return str(value)
+
+        out = settings_from_table(cls, data, "detect", path, custom={
+            "init": init_table, "phase": phase_table, "reflection_cameras": camera_names,
+            "decoder": decoder})
         params = cls(**out)
         if not 0 <= params.threshold <= 255 or not 0 <= params.background_threshold <= 255:
-            raise InputError("detect.threshold and detect.background_threshold must be in "
-                             "0..255 (8-bit grey levels)", path)
+            raise InputError("[detect] threshold and background_threshold must be in 0..255 "
+                             "(8-bit grey levels)", path)
         if params.radius_factor <= 0 or params.chunk_frames < 1 or params.confirm_frames < 1:
-            raise InputError("detect.radius_factor, chunk_frames and confirm_frames must be > 0",
+            raise InputError("[detect] radius_factor, chunk_frames and confirm_frames must be > 0",
                              path)
         if params.coarse_factor and params.coarse_factor & (params.coarse_factor - 1):
-            raise InputError("detect.coarse_factor must be a power of two (or 0 for auto)", path)
+            raise InputError("[detect] coarse_factor must be a power of two (or 0 for auto)", path)
         if not 0 < params.velocity_gain <= 1:
-            raise InputError("detect.velocity_gain must be in (0, 1]", path)
+            raise InputError("[detect] velocity_gain must be in (0, 1]", path)
         return params
 
     def fingerprint(self) -> str:

@@ -90,7 +90,7 @@ def test_a_full_range_video_falls_back_to_the_thread_reader(tmp_path):
 
 def test_the_decoder_setting_is_checked(clip):
     assert DetectParams.from_dict({"decoder": "thread"}).decoder == "thread"
-    with pytest.raises(InputError, match="detect.decoder"):
+    with pytest.raises(InputError, match=r"\[detect\] decoder"):
         DetectParams.from_dict({"decoder": "gpu"}, "exp.toml")
     with pytest.raises(InputError, match="unknown decoder"):
         open_frames(clip, 0, None, 1, None, (10, 10), 2, "gpu")
