@@ -22,9 +22,12 @@ import pandas as pd
 
 from fbtrack.estimate import FitSettings, RunData, fit, fit_campaign
 from fbtrack.estimate.poseinfo import centre_covariance, line_of_sight_frame, pose_posterior
-from fbtrack.estimate.simulate import perturb_cameras, pose_covariance
+from fbtrack.estimate.simulate import (
+    calibration_about_centres,
+    perturb_cameras,
+    pose_covariance,
+)
 from fbtrack.geometry.camera import Camera
-from fbtrack.geometry.rotation import rodrigues
 from fbtrack.io.calibration import Calibration
 from fbtrack.io.fanlog import FanLog
 from fbtrack.models import load_rig, load_tunnel
@@ -79,24 +82,6 @@ def path_rms(res, det: pd.DataFrame, truth: pd.DataFrame) -> dict[str, float]:
                       tolerance=1e-3).dropna(subset=["x_true"])
     m = m[views.reindex(m["time"].to_numpy(), method="nearest").to_numpy() >= 2]
     return {a: 1000 * float(np.sqrt(np.mean((m[a] - m[f"{a}_true"]) ** 2))) for a in "xyz"}
-
-
-def calibration_about_centres(cameras: dict[str, Camera], rotation_sd: float, centre_sd: float,
-                              seed: int) -> Calibration:
-    """A calibration whose cameras err from the true ``cameras`` the way a chequerboard
-    calibration does: each turned about its own centre by a draw of ``rotation_sd`` rad per axis
-    and its centre moved by a draw of ``centre_sd`` m per axis, stating exactly that covariance
-    (:func:`pose_covariance`, in the estimator's ``R = Exp(dw) R0, t = t0 + dt`` convention)."""
-    rng = np.random.default_rng(seed + 32452843)
-    cams, covs = {}, {}
-    for name, cam in cameras.items():
-        w = rng.normal(0, rotation_sd, 3)
-        dc = rng.normal(0, centre_sd, 3)
-        R0 = rodrigues(-w) @ cam.R_cam_tunnel          # truth = Exp(w) R0
-        centre0 = cam.centre - dc
-        cams[name] = cam.with_pose(R0, -R0 @ centre0)
-        covs[name] = pose_covariance(cams[name], rotation_sd, centre_sd)
-    return Calibration(cams, covs)
 
 
 def one_seed(seed: int, seconds: float, rot_deg: float, shift_m: float, targets: list[str],

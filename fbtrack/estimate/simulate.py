@@ -21,7 +21,7 @@ from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import AirMapping, Tunnel
 
 __all__ = ["SimFlight", "simulate_flight", "detections_from_flight", "perturb_cameras", "draw_air",
-           "calibration_with_errors", "pose_covariance"]
+           "calibration_with_errors", "calibration_about_centres", "pose_covariance"]
 
 
 @dataclass
@@ -244,3 +244,25 @@ def pose_covariance(camera: Camera, rotation_sd: float, centre_sd: float) -> np.
     cov[:3, 3:] = (a @ Sw).T
     cov[3:, 3:] = a @ Sw @ a.T + R @ Sc @ R.T
     return 0.5 * (cov + cov.T)
+
+
+def calibration_about_centres(cameras: dict[str, Camera], rotation_sd: float, centre_sd: float,
+                              seed: int):
+    """A :class:`~fbtrack.io.calibration.Calibration` whose cameras err from the true
+    ``cameras`` the way a chequerboard calibration does: each turned about its own centre by a
+    draw of ``rotation_sd`` rad per axis and its centre moved by a draw of ``centre_sd`` m per
+    axis, stating exactly that covariance (:func:`pose_covariance`, in the estimator's
+    ``R = Exp(dw) R0, t = t0 + dt`` convention)."""
+    from fbtrack.geometry.rotation import rodrigues
+    from fbtrack.io.calibration import Calibration
+
+    rng = np.random.default_rng(seed + 32452843)
+    cams, covs = {}, {}
+    for name, cam in cameras.items():
+        w = rng.normal(0, rotation_sd, 3)
+        dc = rng.normal(0, centre_sd, 3)
+        R0 = rodrigues(-w) @ cam.R_cam_tunnel          # truth = Exp(w) R0
+        centre0 = cam.centre - dc
+        cams[name] = cam.with_pose(R0, -R0 @ centre0)
+        covs[name] = pose_covariance(cams[name], rotation_sd, centre_sd)
+    return Calibration(cams, covs)
