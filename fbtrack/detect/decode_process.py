@@ -183,6 +183,24 @@ def _serve() -> None:
 
 
 # -- the consumer ---------------------------------------------------------------------------------
+def _make_ring(path: Path, size: int) -> tuple[Path, mmap.mmap] | None:
+    """A file of ``size`` bytes in the RAM file system, its pages reserved (a container's small
+    ``/dev/shm`` must fail here, not with SIGBUS at the first write), mapped; None if there is
+    no room."""
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError:
+        return None
+    try:
+        os.posix_fallocate(fd, 0, size)
+        return path, mmap.mmap(fd, size)
+    except OSError:
+        path.unlink(missing_ok=True)
+        return None
+    finally:
+        os.close(fd)
+
+
 class DecodeServer:
     """One decoder process serving streams one at a time (:meth:`frames`)."""
 
@@ -227,10 +245,12 @@ class DecodeServer:
         width, height = int(size[0]), int(size[1])
         n_slots = int(depth) + int(hold) + 1
         sid = uuid.uuid4().hex
-        ring_path = SHM_DIR / f"fbtrack-{os.getpid()}-{sid}"
-        with open(ring_path, "w+b") as fh:
-            fh.truncate(n_slots * slot_bytes(width, height))
-            ring = mmap.mmap(fh.fileno(), n_slots * slot_bytes(width, height))
+        made = _make_ring(SHM_DIR / f"fbtrack-{os.getpid()}-{sid}",
+                          n_slots * slot_bytes(width, height))
+        if made is None:            # no room in /dev/shm: decode in a thread instead
+            yield from prefetched(video_frames(path, start, stop, threads, pts=pts), depth)
+            return
+        ring_path, ring = made
         views: list | None = _slot_views(ring, n_slots, width, height)
         held: deque[int] = deque()
         final: dict[str, Any] | None = None

@@ -94,3 +94,15 @@ def test_the_decoder_setting_is_checked(clip):
         DetectParams.from_dict({"decoder": "gpu"}, "exp.toml")
     with pytest.raises(InputError, match="unknown decoder"):
         open_frames(clip, 0, None, 1, None, (10, 10), 2, "gpu")
+
+
+def test_no_room_for_the_ring_falls_back_to_the_thread_reader(clip, monkeypatch):
+    """A container's small /dev/shm: the ring cannot be reserved, the frames still come."""
+    import fbtrack.detect.decode_process as dp
+
+    monkeypatch.setattr(dp, "_make_ring", lambda path, size: None)
+    meta = probe_video(clip)
+    want = _frames(video_frames(clip, 5, 15, pts=meta.pts))
+    got = _frames(process_frames(clip, 5, 15, 1, meta.pts, meta.size))
+    assert [g[0] for g in got] == [w[0] for w in want]
+    assert all(np.array_equal(g[2], w[2]) for g, w in zip(got, want, strict=True))
