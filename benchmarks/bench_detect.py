@@ -13,11 +13,8 @@ decoding the same frames of the same files (the frames the detector reads: from 
 window before insertion to the end, with the same reader) without processing them. For each
 decoder thread count it prints the wall times, frames/s, the ratio ``detect_cost`` =
 detect_s / decode_s - 1 (target <= 0.25) and ``realtime`` = experiment duration / detect_s (>= 1:
-real time), for each ``--decoders`` way of decoding ahead (the decoder process, the default, and
-a decode thread: suffix ``_thread``), with ``tracker_cpu_s``, the CPU time of this process (the
-tracker's side). Then one more detection under ``tracemalloc`` gives the peak of Python
-allocations (``peak_python_MiB``); ``max_rss_MiB`` is this process's peak resident memory and
-``decoder_max_rss_MiB`` the decoder process's.
+real time). Then one more detection under ``tracemalloc`` gives the peak of Python allocations
+(``peak_python_MiB``); ``max_rss_MiB`` is the process's peak resident memory.
 
 Without ``--experiment``: one camera (``detect_camera``) on VIDEO, or on a made full-resolution
 H.264 scene (a moving bright slab with embers and flicker), best of 3.
@@ -133,20 +130,14 @@ def decode_experiment(frames: dict, threads: int) -> tuple[float, int]:
     return time.perf_counter() - t, n
 
 
-def detect_once(folder: Path, threads: int, backend: str, decoder: str = "process"
-                ) -> tuple[float, float]:
-    """Wall time (s) of one whole detection and the CPU time (s) of this process's threads
-    (the tracker's side; a decoder process's CPU is not in it)."""
+def detect_once(folder: Path, threads: int, backend: str) -> float:
     from fbtrack.detect import detect_experiment
-    from fbtrack.detect.decode_process import start_decoder
 
-    if decoder == "process":
-        start_decoder()        # started once per session, as in a real run's first seconds
     shutil.rmtree(folder / "results" / ".detect_chunks", ignore_errors=True)
-    t, c = time.perf_counter(), time.process_time()
+    t = time.perf_counter()
     detect_experiment(folder / "experiment.toml", backend=backend, progress=False,
-                      settings={"threads": threads, "decoder": decoder})
-    return time.perf_counter() - t, time.process_time() - c
+                      settings={"threads": threads})
+    return time.perf_counter() - t
 
 
 def experiment_benchmark(a: argparse.Namespace) -> dict:
@@ -162,19 +153,15 @@ def experiment_benchmark(a: argparse.Namespace) -> dict:
     for threads in a.threads:
         dec = [decode_experiment(frames, threads) for _ in range(a.repeat)]
         dec_s, n = min(d[0] for d in dec), dec[0][1]
-        row: dict = {"frames": n, "decode_s": round(dec_s, 2), "decode_fps": round(n / dec_s, 1)}
-        for decoder in a.decoders:
-            runs = [detect_once(folder, threads, a.backend, decoder) for _ in range(a.repeat)]
-            det_s, cpu_s = min(r[0] for r in runs), min(r[1] for r in runs)
-            key = "" if decoder == a.decoders[0] else f"_{decoder}"
-            row |= {f"detect_s{key}": round(det_s, 2), f"detect_fps{key}": round(n / det_s, 1),
-                    f"tracker_cpu_s{key}": round(cpu_s, 2),
-                    f"detect_cost{key}": round(det_s / dec_s - 1.0, 3),
-                    f"realtime{key}": round(duration / det_s, 2)}
-        out[f"threads_{threads}"] = row
+        det_s = min(detect_once(folder, threads, a.backend) for _ in range(a.repeat))
+        out[f"threads_{threads}"] = {
+            "frames": n, "decode_s": round(dec_s, 2), "decode_fps": round(n / dec_s, 1),
+            "detect_s": round(det_s, 2), "detect_fps": round(n / det_s, 1),
+            "detect_cost": round(det_s / dec_s - 1.0, 3),
+            "realtime": round(duration / det_s, 2)}
     if a.memory:
         tracemalloc.start()
-        detect_once(folder, a.threads[-1], a.backend, a.decoders[0])
+        detect_once(folder, a.threads[-1], a.backend)
         out["peak_python_MiB"] = round(tracemalloc.get_traced_memory()[1] / 2**20, 1)
         tracemalloc.stop()
     return out
@@ -188,10 +175,6 @@ def main() -> None:
                     help="write calibration and sync from the twin's truth/ first")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--repeat", type=int, default=1, help="best of N (experiment mode)")
-    ap.add_argument("--decoders", nargs="+", default=["process", "thread"],
-                    choices=["process", "thread"],
-                    help="who decodes ahead in the detection (experiment mode); the first one's "
-                         "numbers are unsuffixed, the others' carry _<decoder>")
     ap.add_argument("--no-memory", dest="memory", action="store_false",
                     help="skip the tracemalloc run (experiment mode)")
     ap.add_argument("--frames", type=int, default=150)
@@ -200,14 +183,6 @@ def main() -> None:
     warnings.filterwarnings("ignore")
     out = experiment_benchmark(a) if a.experiment else clip_benchmark(a)
     out["max_rss_MiB"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
-    from fbtrack.detect import decode_process
-
-    server = decode_process._server
-    status = Path(f"/proc/{server.proc.pid}/status") if server is not None else None
-    if status is not None and status.is_file():
-        hwm = [ln for ln in status.read_text().splitlines() if ln.startswith("VmHWM:")]
-        if hwm:
-            out["decoder_max_rss_MiB"] = round(int(hwm[0].split()[1]) / 1024, 1)
     print(json.dumps(out))
 
 

@@ -44,7 +44,6 @@ from fbtrack.detect.backends import (
     video_frames,
 )
 from fbtrack.detect.background import RunningBackground, build_background
-from fbtrack.detect.decode_process import open_frames, start_decoder
 from fbtrack.detect.difference import luma_threshold
 from fbtrack.detect.occlusion import VisibilityMap, occluded_points, visibility_map
 from fbtrack.detect.tracker import (
@@ -245,8 +244,8 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
                  (lit_first + 2) if lit_first is not None else 0)
         if insertion_frame - b0 >= 5:
             background, noise = build_background(
-                open_frames(video, b0, insertion_frame, params.threads, meta.pts, meta.size,
-                            params.prefetch, params.decoder), thr,
+                prefetched(video_frames(video, b0, insertion_frame, params.threads,
+                                        pts=meta.pts), params.prefetch), thr,
                 params.noise_fraction)
     if not params.use_background:
         background = None
@@ -638,8 +637,6 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
                                     exp.path)
     if not exp.videos:
         raise InputError("no [videos] in the experiment file", exp.path)
-    if params.prefetch and params.decoder == "process":
-        start_decoder()          # it starts while the videos are probed
     results = exp.results_dir
     sync = _read_sync(results / "sync.json")
     cams = _load_cameras(exp)

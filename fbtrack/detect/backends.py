@@ -40,8 +40,7 @@ class Frame:
 
     ``index``: frame index in the video; ``pts``: container timestamp (s); ``luma``: (H, W) uint8;
     ``colour``: callable giving the BGR crop (h, w, 3) uint8 of a ROI; ``cache``: per-backend
-    precomputed masks; ``chroma``: the (U, V) planes ((H + 1) // 2, (W + 1) // 2) uint8 of a
-    limited-range 4:2:0 frame, else None.
+    precomputed masks.
     """
 
     index: int
@@ -49,7 +48,6 @@ class Frame:
     luma: np.ndarray
     colour: Callable[[Roi], np.ndarray]
     cache: dict[str, Any] = field(default_factory=dict)
-    chroma: tuple[np.ndarray, np.ndarray] | None = None
 
     def bgr(self, roi: Roi) -> np.ndarray:
         """BGR crop (h, w, 3) uint8 of ``roi`` = (x0, y0, x1, y1)."""
@@ -65,14 +63,10 @@ def _plane_array(plane: Any, width: int, height: int) -> np.ndarray:
     return buf.reshape(-1, plane.line_size)[:height, :width]
 
 
-def _chroma_planes(frame: Any) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-copy (U, V) planes ((H + 1) // 2, (W + 1) // 2) of a 4:2:0 PyAV frame."""
-    w, h = frame.width, frame.height
-    return (_plane_array(frame.planes[1], (w + 1) // 2, (h + 1) // 2),
-            _plane_array(frame.planes[2], (w + 1) // 2, (h + 1) // 2))
-
-
 def _yuv420_colour(frame: Any, y: np.ndarray) -> Callable[[Roi], np.ndarray]:
+    w, h = frame.width, frame.height
+    u_plane = _plane_array(frame.planes[1], (w + 1) // 2, (h + 1) // 2)
+    v_plane = _plane_array(frame.planes[2], (w + 1) // 2, (h + 1) // 2)
     if frame.format.name.startswith("yuvj"):
         # OpenCV's I420 conversion assumes limited range: let swscale convert full-range frames.
         cache: list[np.ndarray] = []
@@ -83,14 +77,6 @@ def _yuv420_colour(frame: Any, y: np.ndarray) -> Callable[[Roi], np.ndarray]:
             return cache[0][roi[1]:roi[3], roi[0]:roi[2]]
 
         return full
-    return i420_colour(y, *_chroma_planes(frame))
-
-
-def i420_colour(y: np.ndarray, u_plane: np.ndarray, v_plane: np.ndarray
-                ) -> Callable[[Roi], np.ndarray]:
-    """The BGR crop function of a limited-range 4:2:0 frame from its planes: ``y`` (H, W),
-    ``u_plane`` and ``v_plane`` ((H + 1) // 2, (W + 1) // 2) uint8. Only the ROI is converted."""
-    h, w = y.shape
 
     def colour(roi: Roi) -> np.ndarray:
         x0, y0, x1, y1 = roi
@@ -265,8 +251,7 @@ def _to_frame(frame: Any, index: int) -> Frame:
     fmt = frame.format.name
     if fmt in ("yuv420p", "yuvj420p"):
         y = _plane_array(frame.planes[0], frame.width, frame.height)
-        chroma = _chroma_planes(frame) if fmt == "yuv420p" else None
-        return Frame(index, ts, y, _yuv420_colour(frame, y), chroma=chroma)
+        return Frame(index, ts, y, _yuv420_colour(frame, y))
     bgr = frame.to_ndarray(format="bgr24")     # uncommon formats: convert once (slower)
     return Frame(index, ts, cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), _array_colour(bgr))
 

@@ -42,9 +42,8 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.config import settings_from_table
-from fbtrack.detect.backends import Backend, Frame, Roi
+from fbtrack.detect.backends import Backend, Frame, Roi, prefetched, video_frames
 from fbtrack.detect.background import RunningBackground
-from fbtrack.detect.decode_process import DECODERS, open_frames
 from fbtrack.detect.filters import (
     Blob,
     blob_score,
@@ -153,9 +152,7 @@ class DetectParams:
     velocity_gain: weight of the newest displacement in the velocity estimate (0..1).
     batch_size: frames per batch of the kornia backend.
     threads: decoder threads (0: FFmpeg's choice).
-    prefetch: frames decoded ahead while the tracker works (0: none, decode in turn).
-    decoder: who decodes ahead: ``"process"`` (a decoder process, frames in shared memory;
-        :mod:`fbtrack.detect.decode_process`) or ``"thread"`` (a thread of this process).
+    prefetch: frames decoded ahead by a background thread while the tracker works (0: none).
     max_length_mismatch: s; a video whose part after insertion is shorter than the longest by more
         than this is an input error.
     sample_size: m, overrides the sample file's size (longest dimension).
@@ -201,7 +198,6 @@ class DetectParams:
     batch_size: int = 16
     threads: int = 0
     prefetch: int = 4
-    decoder: str = "process"
     max_length_mismatch: float = 0.5
     sample_size: float | None = None
     init: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -233,14 +229,8 @@ class DetectParams:
                 raise ValueError("must be a list of camera names")
             return tuple(value)
 
-        def decoder(value: Any) -> str:
-            if value not in DECODERS:
-                raise ValueError(f"must be one of {list(DECODERS)}, got {value!r}")
-            return str(value)
-
         out = settings_from_table(cls, data, "detect", path, custom={
-            "init": init_table, "phase": phase_table, "reflection_cameras": camera_names,
-            "decoder": decoder})
+            "init": init_table, "phase": phase_table, "reflection_cameras": camera_names})
         params = cls(**out)
         if not 0 <= params.threshold <= 255 or not 0 <= params.background_threshold <= 255:
             raise InputError("[detect] threshold and background_threshold must be in 0..255 "
@@ -257,8 +247,7 @@ class DetectParams:
     def fingerprint(self) -> str:
         """A short hash of the settings that change the detections (for resuming)."""
         d = asdict(self)
-        for key in ("batch_size", "threads", "prefetch", "decoder", "phase",
-                    "max_length_mismatch"):
+        for key in ("batch_size", "threads", "prefetch", "phase", "max_length_mismatch"):
             d.pop(key)
         return hashlib.sha1(json.dumps(d, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
@@ -1097,11 +1086,9 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
     rows: list[dict[str, Any]] = []
     chunk_start = resume_at
     if resume_at < stop:
-        # The kornia backend keeps a batch of frames besides the previous and current one.
-        hold = 2 + (params.batch_size if backend.name == "kornia" else 0)
-        source = backend.stream(open_frames(video, max(resume_at - 1, 0), stop, params.threads,
-                                            pts, tracker.camera.image_size, params.prefetch,
-                                            params.decoder, hold))
+        source = backend.stream(prefetched(video_frames(video, max(resume_at - 1, 0), stop,
+                                                        params.threads, pts=pts),
+                                           params.prefetch))
         prev: Frame | None = None
         last_index = resume_at - 1
         for frame in source:
