@@ -20,6 +20,7 @@ the sample there (no detection is invented).
 
 from __future__ import annotations
 
+import itertools
 import json
 import logging
 import os
@@ -222,6 +223,39 @@ class _CameraSetup:
     background: np.ndarray | None
     noise: np.ndarray | None
     fingerprint: str
+    stream: _SplitReader | None = None
+
+
+class _SplitReader:
+    """One reader for a camera's background window and its tracking pass: :meth:`head` gives
+    the frames before ``at`` (the background), :meth:`tail` the rest from frame ``at - 1`` on
+    (the tracker's first previous frame), so the video is opened, seeked and decoded once and
+    the decoder thread never stops between the two."""
+
+    def __init__(self, frames: Any, at: int) -> None:
+        self.frames, self.at = frames, int(at)
+        self.last: Frame | None = None
+        self.first_after: Frame | None = None
+
+    def head(self) -> Any:
+        for fr in self.frames:
+            if fr.index >= self.at:
+                self.first_after = fr
+                return
+            self.last = fr
+            yield fr
+
+    def tail(self) -> Any:
+        for fr in (self.last, self.first_after):
+            if fr is not None:
+                yield fr
+        self.last = self.first_after = None
+        yield from self.frames
+
+    def close(self) -> None:
+        close = getattr(self.frames, "close", None)
+        if close is not None:
+            close()
 
 
 def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float,
@@ -233,20 +267,27 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
         raise InputError(f"insertion frame {insertion_frame} outside the video's {stop} frames",
                          video)
     camera = camera_at_size(camera, meta.size)
-    vis = visibility_map(camera, tunnel)
     size_px = size * camera.pixels_per_metre(np.array([0.0, 0.0, 1.0]))
     factor = params.coarse_factor or coarse_factor_for(size_px)
     thr = luma_threshold(params.threshold, meta.limited_range)
     bthr = luma_threshold(params.background_threshold, meta.limited_range)
-    background = noise = None
+    background = noise = stream = None
+    head: Any = iter(())
     if params.use_background or params.noise_fraction < 1:
         b0 = max(insertion_frame - params.background_frames,
                  (lit_first + 2) if lit_first is not None else 0)
         if insertion_frame - b0 >= 5:
-            background, noise = build_background(
-                prefetched(video_frames(video, b0, insertion_frame, params.threads,
-                                        pts=meta.pts), params.prefetch), thr,
-                params.noise_fraction)
+            stream = _SplitReader(prefetched(video_frames(video, b0, stop, params.threads,
+                                                          pts=meta.pts), params.prefetch),
+                                  insertion_frame)
+            # The first frame starts the decoder thread, which goes on with the window while
+            # the visibility map is built.
+            head = stream.head()
+            first = next(head, None)
+            head = itertools.chain([first] if first is not None else [], head)
+    vis = visibility_map(camera, tunnel)
+    if stream is not None:
+        background, noise = build_background(head, thr, params.noise_fraction)
     if not params.use_background:
         background = None
     be = make_backend(backend, thr, bthr, factor, background, params.batch_size,
@@ -255,7 +296,7 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
                             str(os.path.getsize(video)), str(insertion_frame),
                             np.array2string(np.r_[camera.K.ravel(), camera.dist,
                                                   camera.t_cam_tunnel], precision=6)])
-    return _CameraSetup(meta, camera, vis, be, background, noise, fingerprint)
+    return _CameraSetup(meta, camera, vis, be, background, noise, fingerprint, stream)
 
 
 def _with_time(rows: pd.DataFrame, meta: Any, insertion_frame: int) -> pd.DataFrame:
@@ -294,9 +335,10 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
                              job.noise, predictor=predictor, features=features, state=state,
                              background=running)
 
+    stream, job.stream = job.stream, None          # the tracking pass takes the open reader
     rows = track_camera(video, factory, insertion_frame, stop,
                         Path(chunk_dir) / job.camera.name, job.fingerprint, params, be,
-                        progress=progress, pts=job.meta.pts)
+                        progress=progress, pts=job.meta.pts, source=stream)
     return undistort_rows(_with_time(rows, job.meta, insertion_frame), job.camera)
 
 

@@ -1054,7 +1054,8 @@ def _finished_chunks(chunk_dir: Path, first: int, stop: int, size: int, fingerpr
 def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None],
                  CameraTracker], start: int, stop: int, chunk_dir: str | Path,
                  fingerprint: str, params: DetectParams, backend: Backend,
-                 progress: bool = True, pts: np.ndarray | None = None) -> pd.DataFrame:
+                 progress: bool = True, pts: np.ndarray | None = None,
+                 source: Any = None) -> pd.DataFrame:
     """Detect in frames ``start <= index < stop`` of ``video``, resumably.
 
     ``tracker_factory(state)`` builds the camera's tracker (from a saved state when resuming).
@@ -1062,7 +1063,9 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
     settings' ``fingerprint``); a later call continues after the last finished chunk.
     Returns the rows (one per frame, :data:`RAW_COLUMNS` + colour features). ``pts``: the
     video's frame timestamps (:attr:`~fbtrack.detect.backends.VideoMeta.pts`), to seek to the
-    first frame instead of decoding the frames before it.
+    first frame instead of decoding the frames before it. ``source``: an open reader (with
+    ``tail()`` giving frames from ``start - 1`` on, and ``close()``), used instead of opening the
+    video when nothing is resumed; closed otherwise.
     """
     from tqdm.auto import tqdm
 
@@ -1085,10 +1088,14 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
                unit="frame", disable=not progress, leave=False)
     rows: list[dict[str, Any]] = []
     chunk_start = resume_at
+    if source is not None and (resume_at != start or resume_at >= stop):
+        source.close()                  # resuming later on: seek there instead
+        source = None
     if resume_at < stop:
-        source = backend.stream(prefetched(video_frames(video, max(resume_at - 1, 0), stop,
-                                                        params.threads, pts=pts),
-                                           params.prefetch))
+        frames = source.tail() if source is not None else prefetched(
+            video_frames(video, max(resume_at - 1, 0), stop, params.threads, pts=pts),
+            params.prefetch)
+        source = backend.stream(frames)
         prev: Frame | None = None
         last_index = resume_at - 1
         for frame in source:
