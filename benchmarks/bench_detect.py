@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_detect.py --experiment FOLDER [--oracle] [--threads 1 2]
+    python benchmarks/bench_detect.py --experiment FOLDER [--oracle] [--cores 2 1] [--threads 1 2]
     python benchmarks/bench_detect.py [VIDEO] [--frames N] [--backend opencv|kornia]
 
 ``--experiment``: the whole :func:`fbtrack.detect.detect_experiment` (three cameras, the top
@@ -11,7 +11,8 @@ written) on an experiment folder that has ``results/sync.json`` and a calibratio
 writes both from a twin folder's ``truth/``, as the detector's own measurements do), next to
 decoding the same frames of the same files (the frames the detector reads: from the background
 window before insertion to the end, with the same reader) without processing them. For each
-decoder thread count it prints the wall times, frames/s, the ratio ``detect_cost`` =
+number of CPU cores the process may use (``--cores``, by affinity) and decoder thread count
+(``--threads``) it prints the wall times, frames/s, the ratio ``detect_cost`` =
 detect_s / decode_s - 1 (target <= 0.25) and ``realtime`` = experiment duration / detect_s (>= 1:
 real time). Then one more detection under ``tracemalloc`` gives the peak of Python allocations
 (``peak_python_MiB``); ``max_rss_MiB`` is the process's peak resident memory.
@@ -27,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import shutil
 import sys
@@ -140,6 +142,16 @@ def detect_once(folder: Path, threads: int, backend: str) -> float:
     return time.perf_counter() - t
 
 
+def pin(cores: set[int]) -> None:
+    """Restrict every thread of this process (OpenCV's pool included) to ``cores``; threads
+    started later (the decoder's) inherit it."""
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cores)
+        except OSError:
+            pass                    # a thread that has just ended
+
+
 def experiment_benchmark(a: argparse.Namespace) -> dict:
     folder = Path(a.experiment)
     if a.oracle:
@@ -150,15 +162,21 @@ def experiment_benchmark(a: argparse.Namespace) -> dict:
     out: dict = {"mode": "experiment", "experiment": str(folder), "backend": a.backend,
                  "size": frames[next(iter(frames))][2].size, "cameras": len(frames),
                  "duration_s": round(duration, 2)}
-    for threads in a.threads:
-        dec = [decode_experiment(frames, threads) for _ in range(a.repeat)]
-        dec_s, n = min(d[0] for d in dec), dec[0][1]
-        det_s = min(detect_once(folder, threads, a.backend) for _ in range(a.repeat))
-        out[f"threads_{threads}"] = {
-            "frames": n, "decode_s": round(dec_s, 2), "decode_fps": round(n / dec_s, 1),
-            "detect_s": round(det_s, 2), "detect_fps": round(n / det_s, 1),
-            "detect_cost": round(det_s / dec_s - 1.0, 3),
-            "realtime": round(duration / det_s, 2)}
+    all_cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    for cores in a.cores:
+        if all_cores:
+            pin(set(all_cores[:cores]))
+        for threads in a.threads:
+            dec = [decode_experiment(frames, threads) for _ in range(a.repeat)]
+            dec_s, n = min(d[0] for d in dec), dec[0][1]
+            det_s = min(detect_once(folder, threads, a.backend) for _ in range(a.repeat))
+            out[f"cores_{cores}_threads_{threads}"] = {
+                "frames": n, "decode_s": round(dec_s, 2), "decode_fps": round(n / dec_s, 1),
+                "detect_s": round(det_s, 2), "detect_fps": round(n / det_s, 1),
+                "detect_cost": round(det_s / dec_s - 1.0, 3),
+                "realtime": round(duration / det_s, 2)}
+    if all_cores:
+        pin(set(all_cores))
     if a.memory:
         tracemalloc.start()
         detect_once(folder, a.threads[-1], a.backend)
@@ -173,7 +191,10 @@ def main() -> None:
     ap.add_argument("--experiment", type=Path, help="an experiment folder (whole pipeline)")
     ap.add_argument("--oracle", action="store_true",
                     help="write calibration and sync from the twin's truth/ first")
-    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2],
+                    help="decoder threads (FFmpeg), both sides")
+    ap.add_argument("--cores", type=int, nargs="+", default=[2, 1],
+                    help="CPU cores the run may use (experiment mode; Linux affinity)")
     ap.add_argument("--repeat", type=int, default=1, help="best of N (experiment mode)")
     ap.add_argument("--no-memory", dest="memory", action="store_false",
                     help="skip the tracemalloc run (experiment mode)")

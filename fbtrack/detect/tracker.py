@@ -627,15 +627,18 @@ class CameraTracker:
         # Robust level and spread from a sparse sample (the region is ~10^4-10^5 px; a few
         # thousand are plenty for two medians).
         r -= np.float32(np.median(r[::3, ::3]))
-        a = np.abs(r)
+        a = np.abs(r, out=r)                  # in place: the ROI arrays are reused, not copied
         sigma = float(np.median(a[::3, ::3])) / 0.6745
         floor = min(p.background_min_threshold * self.backend.luma_scale, ceiling)
         thr = float(np.clip(p.background_noise_k * sigma, floor, ceiling))
         # Bright walls: the LED gain's error and the encoder's noise grow with the level, so
         # a relative term (a dark body differs from a bright wall by far more) is added.
         if p.background_relative > 0:
-            thr_map = np.maximum(np.float32(thr), np.float32(p.background_relative) * b)
-            return a > thr_map, a > 1.5 * thr_map
+            thr_map = np.multiply(b, np.float32(p.background_relative), out=b)
+            np.maximum(thr_map, np.float32(thr), out=thr_map)
+            low = a > thr_map
+            thr_map *= np.float32(1.5)
+            return low, a > thr_map
         return a > thr, a > 1.5 * thr
 
     def _track(self, prev: Frame, curr: Frame, pred: np.ndarray,
