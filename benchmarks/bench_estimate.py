@@ -92,12 +92,15 @@ def main(argv=None) -> None:
     p.add_argument("--solvers", default="lm,gn", help="comma-separated: lm, gn")
     p.add_argument("--skip-mcmc", action="store_true")
     p.add_argument("--repeats", type=int, default=5, help="timed MAP solves per size")
+    p.add_argument("--centre-offset", choices=("auto", "on", "off"), default="auto",
+                   help="the centre-offset states (auto: off here, point detections; on: "
+                        "3 more states per frame, as for a blob detector's output)")
     a = p.parse_args(argv)
     from fbtrack.estimate import FitSettings, fit
 
-    out: dict = {"benchmark": "estimate"}
+    out: dict = {"benchmark": "estimate", "centre_offset": a.centre_offset}
     for solver in a.solvers.split(","):
-        settings = FitSettings(pad_multiple=128, solver=solver)
+        settings = FitSettings(pad_multiple=128, solver=solver, centre_offset=a.centre_offset)
         c1 = _map_setup(a.frames, a.seed, settings)
         c2 = _map_setup(2 * a.frames, a.seed + 1, settings)
         # Interleaved, so that both sizes see the same load on a shared machine.

@@ -105,6 +105,7 @@ class PreparedRun:
     calibration: Calibration
     known_v_T: tuple[float, float] | None = None
     notes: list[str] = field(default_factory=list)
+    blob: bool = False
 
 
 def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel,
@@ -179,6 +180,10 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
         raise InputError("frame times are not strictly increasing", src)
     if n_nan > 0:
         notes.append(f"{n_nan} detections are NaN or occluded and give no term")
+    # A blob detector's output carries the boxes of what it found (point detections do not):
+    # its centre is the centre of what glows, off the body's by a common, slowly varying offset.
+    box = [c for c in ("xmin", "ymin", "xmax", "ymax") if c in df.columns]
+    blob = len(box) == 4 and bool(np.any(np.all(np.isfinite(df[box].to_numpy(float)), axis=1)))
     fan = np.zeros(len(times))
     if model == "drag":
         sched = as_fan_schedule(fan_log)
@@ -189,7 +194,8 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
                              f"frame at {times[0]:.3f} s: it does not cover the run",
                              sched.source)
         fan = sched.effective(times, tunnel.air.flow_lag)
-    return PreparedRun(name, frames, times, uv, mask, fan, cams, calibration, known_v_T, notes)
+    return PreparedRun(name, frames, times, uv, mask, fan, cams, calibration, known_v_T, notes,
+                       blob)
 
 
 def triangulate(run: PreparedRun) -> tuple[np.ndarray, np.ndarray]:
@@ -524,6 +530,30 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     air_sd = np.array([air.fan_gain_sd, air.fan_offset_sd, air.core_factor_sd, air.core_slope_sd])
     consts = np.array([tunnel.side_base, 2.0 * tunnel.tan_theta, air.z_ref])
     f = jnp.asarray
+    off_a = off_s = None
+    n_off = 0
+    mode = getattr(settings, "centre_offset", "off")
+    if mode == "on" or (mode == "auto" and any(r.blob for r in runs)):
+        # The centre offset: 3 more states per frame, an AR(1) per axis (exact OU steps), its
+        # stationary prior on each run's first frame; runs of point detections hold it at ~0.
+        n_off = 3
+        across, along = settings.centre_offset_sd
+        sd_run = np.array([[across, across, along] if (r.blob or mode == "on") else [1e-6] * 3
+                           for r in runs], float)
+        sd_pair = sd_run[run_idx[1:]]  # (T-1, 3)
+        off_a = np.repeat(np.exp(-dt / float(settings.centre_offset_time))[:, None], 3, axis=1)
+        off_s = sd_pair * np.sqrt(1.0 - off_a ** 2)
+        w_off = np.ones((T, 3))  # padding: pinned
+        k = 0
+        for i, r in enumerate(runs):
+            w_off[k:k + len(r.times)] = 0.0
+            w_off[k] = 1.0 / sd_run[i]
+            k += len(r.times)
+        z3 = np.zeros((T, 3))
+        traj0 = np.concatenate([traj0, z3], axis=1)
+        prior_mean = np.concatenate([prior_mean, z3], axis=1)
+        prior_w = np.concatenate([prior_w, w_off], axis=1)
+        off_a, off_s = f(off_a), f(off_s)
     pb = Problem(K=f(K), dist=f(dist), R0=f(R0), t0=f(t0), Lcam=f(Lcam), sigma=f(sigma),
                  uv=f(uv), mask=f(mask), run=f(run_idx), dt=f(dt), fan=f(fan),
                  proc_w=f(proc_w), q=f(np.asarray(q, float)), qs=f(qs_arr),
@@ -533,7 +563,8 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
                  consts=f(consts),
                  walls=f(np.array([tunnel.length, settings.wall_softness,
                                    1.0 if settings.walls else 0.0])),
-                 huber_k=f(float(settings.huber_k)), robust=f(0.0), model=model)
+                 huber_k=f(float(settings.huber_k)), robust=f(0.0), model=model,
+                 off_a=off_a, off_s=off_s, n_off=n_off)
     G = n_globals(model, n_sets, C)
     y0 = {"traj": f(traj0), "glob": jnp.zeros(G)}
     return pb, y0, np.arange(T_real)

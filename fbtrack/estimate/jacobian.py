@@ -27,6 +27,7 @@ from fbtrack.estimate.model import (
     huber_scale,
     physical_globals,
     residuals,
+    seen_points,
     wall_residuals,
 )
 
@@ -67,7 +68,7 @@ def _pieces(y: dict, pb: Problem):
     dR, dt_ = jax.vmap(jax.vmap(jax.jacfwd(_pose)))(zc, pb.R0, pb.t0, pb.Lcam)
     run = pb.run
     Rf, tf = Rc[run], tc[run]  # (T, C, 3, 3), (T, C, 3)
-    p = traj[:, :3]
+    p = seen_points(traj, pb)
     pc = jnp.einsum("tcij,tj->tci", Rf, p) + tf
     dpc = jnp.einsum("tcijk,tj->tcik", dR[run], p) + dt_[run]  # (T, C, 3, 6)
     Jpc = jax.vmap(jax.vmap(jax.jacfwd(_obs_pc), in_axes=(0, 0, 0, 0, 0, 0, None, None)),
@@ -90,6 +91,13 @@ def _pieces(y: dict, pb: Problem):
     w = pb.proc_w[:, None, None]
     Jw = jax.vmap(jax.jacfwd(lambda x: wall_residuals(x[None], pb)[0]))(traj)  # (T, 4, d)
     return r, Jp, Jz, J0 * w, J1 * w, Jgs * w, Jw
+
+
+def _offset_pieces(pb: Problem):
+    """The centre offset's AR(1) residuals are linear: d r / d o_t and d r / d o_t+1 (T-1, 3),
+    diagonal per axis (masked)."""
+    w = pb.proc_w[:, None]
+    return -pb.off_a / pb.off_s * w, w / pb.off_s
 
 
 def _btm(a, b):
@@ -115,13 +123,22 @@ def direct_normal(y: dict, pb: Problem):
     rp = r["proc"]  # (T-1, m)
     pw2 = pb.prior_w ** 2
     # Diagonal blocks.
-    Dp = _btm(Jp.reshape(T, C * 2, 3), Jp.reshape(T, C * 2, 3)) + _btm(Jw[:, :, :3],
-                                                                     Jw[:, :, :3])
+    Do = _btm(Jp.reshape(T, C * 2, 3), Jp.reshape(T, C * 2, 3))
+    Dp = Do + _btm(Jw[:, :, :3], Jw[:, :, :3])
     D = jnp.zeros((T, d, d), dtype).at[:, :3, :3].add(Dp)
     D = D + pw2[:, :, None] * jnp.eye(d, dtype=dtype)[None]
     z = jnp.zeros((1, d, d), dtype)
     D = D + jnp.concatenate([_btm(J0, J0), z]) + jnp.concatenate([z, _btm(J1, J1)])
     B = _btm(J0, J1)
+    o = pb.off
+    if pb.n_off:
+        # The pixels see p + o: the same position Jacobian on the offset; its AR(1) is diagonal.
+        a0, a1 = _offset_pieces(pb)
+        D = D.at[:, :3, o].add(Do).at[:, o, :3].add(Do).at[:, o, o].add(Do)
+        eye3 = jnp.eye(3, dtype=dtype)
+        D = D.at[:-1, o, o].add(a0[:, :, None] ** 2 * eye3).at[1:, o, o].add(
+            a1[:, :, None] ** 2 * eye3)
+        B = B.at[:, o, o].add((a0 * a1)[:, :, None] * eye3)
     # Border: each frame's camera block, then the physical globals from the process.
     onehot = (pb.run[:, None] == jnp.arange(R)[None, :]).astype(dtype)  # (T, R)
     Wc = _btm(Jp, Jz)  # (T, C, 3, 6)
@@ -129,7 +146,10 @@ def direct_normal(y: dict, pb: Problem):
     Wcam = jnp.moveaxis(Wcam, 3, 1).reshape(T, 3, nc)
     zg = jnp.zeros((1, d, ng), dtype)
     Wphys = jnp.concatenate([_btm(J0, Jgs), zg]) + jnp.concatenate([zg, _btm(J1, Jgs)])
-    W = jnp.concatenate([jnp.zeros((T, d, nc), dtype).at[:, :3, :].set(Wcam), Wphys], axis=2)
+    Wc_full = jnp.zeros((T, d, nc), dtype).at[:, :3, :].set(Wcam)
+    if pb.n_off:
+        Wc_full = Wc_full.at[:, o, :].set(Wcam)
+    W = jnp.concatenate([Wc_full, Wphys], axis=2)
     # Global block: camera blocks (per run and camera), physical globals, the unit prior.
     Cz = jnp.einsum("tr,tckj,tckl->rcjl", onehot, Jz, Jz)  # (R, C, 6, 6)
     Cm = jnp.zeros((G, G), dtype)
@@ -139,8 +159,12 @@ def direct_normal(y: dict, pb: Problem):
             Cm = Cm.at[k:k + 6, k:k + 6].add(Cz[i, c])
     Cm = Cm.at[nc:, nc:].add(jnp.einsum("tmg,tmh->gh", Jgs, Jgs)) + jnp.eye(G, dtype=dtype)
     # Gradient J^T r.
-    bt = jnp.zeros((T, d), dtype).at[:, :3].add(jnp.einsum("tcki,tck->ti", Jp, ro))
+    go = jnp.einsum("tcki,tck->ti", Jp, ro)
+    bt = jnp.zeros((T, d), dtype).at[:, :3].add(go)
     bt = bt.at[:, :3].add(jnp.einsum("tki,tk->ti", Jw[:, :, :3], r["walls"]))
+    if pb.n_off:
+        ro_off = r["offset_proc"]
+        bt = bt.at[:, o].add(go).at[:-1, o].add(a0 * ro_off).at[1:, o].add(a1 * ro_off)
     bt = bt + pb.prior_w * r["state_prior"]
     zt = jnp.zeros((1, d), dtype)
     bt = bt + jnp.concatenate([jnp.einsum("tki,tk->ti", J0, rp), zt]) + jnp.concatenate(
@@ -168,6 +192,8 @@ def direct_local_jacobians(y: dict, pb: Problem) -> tuple[dict, LocalJacobians]:
     r, Jp, Jz, J0, J1, Jgs, Jw = _pieces(y, pb)
     Jx_obs = jnp.concatenate([Jp.reshape(T, C * 2, 3), jnp.zeros((T, C * 2, d - 3), dtype)],
                              axis=2)
+    if pb.n_off:
+        Jx_obs = Jx_obs.at[:, :, pb.off].set(Jp.reshape(T, C * 2, 3))
     onehot = (run[:, None] == jnp.arange(R)[None, :]).astype(dtype)  # (T, R)
     sel = onehot[:, None, None, :, None, None] * jnp.eye(C, dtype=dtype)[None, :, None, None, :,
                                                                           None]
@@ -185,6 +211,11 @@ def direct_local_jacobians(y: dict, pb: Problem) -> tuple[dict, LocalJacobians]:
         "state_prior": ("frame", (Jx_prior, jnp.zeros((T, d, G), dtype))),
         "walls": ("frame", (Jw, jnp.zeros((T, Jw.shape[1], G), dtype))),
     }
+    if pb.n_off:
+        a0, a1 = _offset_pieces(pb)
+        sel = jnp.zeros((3, d), dtype).at[:, pb.off].set(jnp.eye(3, dtype=dtype))
+        parts["offset_proc"] = ("pair", (a0[:, :, None] * sel[None], a1[:, :, None] * sel[None],
+                                         jnp.zeros((T - 1, 3, G), dtype)))
     leaves, treedef = jax.tree_util.tree_flatten(r)
     keys = sorted(r)  # dict leaves flatten in sorted key order
     assert len(keys) == len(leaves) and set(keys) == set(parts)

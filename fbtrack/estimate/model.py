@@ -38,6 +38,7 @@ jax.config.update("jax_enable_x64", True)
 AIR_NAMES = ("fan_gain", "fan_offset", "core_factor", "core_slope")
 
 __all__ = ["AIR_NAMES", "Problem", "residuals", "process_residuals", "wall_residuals",
+           "offset_residuals", "seen_points",
            "robust_scale", "camera_poses",
            "physical_globals", "n_globals", "glob_slices", "state_dim"]
 
@@ -81,6 +82,9 @@ class Problem(eqx.Module):
     ``air_sd`` (4,), ``g_prior`` (2,) = (mean, sd). ``consts`` (3,) tunnel shape (see
     :func:`fbtrack.estimate.dynamics.air_speed`), ``walls`` (3,) = (length m, softness m, on
     1/0), ``huber_k`` the robust threshold in sigma, ``robust`` 0 (Huber) or 1 (Cauchy).
+    Centre offset (``n_off`` = 3, else 0; see :func:`seen_points`): the last 3 states are the
+    offset o (m) of the point the cameras see from the body's centre, an AR(1) per pair and
+    axis ``o1 = off_a o0 + off_s w`` (``off_a``, ``off_s`` (T-1, 3), 1 and m).
     """
 
     K: jnp.ndarray
@@ -111,6 +115,9 @@ class Problem(eqx.Module):
     huber_k: jnp.ndarray
     robust: jnp.ndarray
     model: str = eqx.field(static=True)
+    off_a: jnp.ndarray | None = None
+    off_s: jnp.ndarray | None = None
+    n_off: int = eqx.field(static=True, default=0)
 
     @property
     def T(self) -> int:
@@ -126,7 +133,13 @@ class Problem(eqx.Module):
 
     @property
     def d(self) -> int:
-        return state_dim(self.model)
+        return state_dim(self.model) + self.n_off
+
+    @property
+    def off(self) -> slice:
+        """Where the centre offset lives in a state (empty without it)."""
+        base = state_dim(self.model)
+        return slice(base, base + self.n_off)
 
     @property
     def G(self) -> int:
@@ -153,11 +166,19 @@ def physical_globals(glob: jnp.ndarray, pb: Problem) -> tuple[jnp.ndarray, jnp.n
     return coef, g
 
 
+def seen_points(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """The points (T, 3) m the cameras see: the body's centre p, plus the centre offset o where
+    the state carries one (a blob detector's centre of what glows, common to the cameras)."""
+    if pb.n_off:
+        return traj[:, :3] + traj[:, pb.off]
+    return traj[:, :3]
+
+
 def predicted_pixels(traj: jnp.ndarray, glob: jnp.ndarray, pb: Problem) -> jnp.ndarray:
     """Distorted pixels (T, C, 2) of the path through the refined cameras."""
     R, t, _ = camera_poses(glob, pb)
     Rf, tf = R[pb.run], t[pb.run]  # (T, C, 3, 3), (T, C, 3)
-    pc = jnp.einsum("tcij,tj->tci", Rf, traj[:, :3]) + tf
+    pc = jnp.einsum("tcij,tj->tci", Rf, seen_points(traj, pb)) + tf
     return pixels_from_camera_frame(pc, pb.K[pb.run], pb.dist[pb.run])
 
 
@@ -211,8 +232,17 @@ def residuals(y: dict[str, jnp.ndarray], pb: Problem) -> dict[str, jnp.ndarray]:
     coef, g = physical_globals(glob, pb)
     proc = process_residuals(traj, coef, g, pb)
     state_prior = (traj - pb.prior_mean) * pb.prior_w
-    return {"obs": obs, "proc": proc, "state_prior": state_prior,
-            "walls": wall_residuals(traj, pb), "glob_prior": glob}
+    out = {"obs": obs, "proc": proc, "state_prior": state_prior,
+           "walls": wall_residuals(traj, pb), "glob_prior": glob}
+    if pb.n_off:
+        out["offset_proc"] = offset_residuals(traj, pb)
+    return out
+
+
+def offset_residuals(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """Whitened AR(1) residuals (T-1, 3) of the centre offset, zero across runs and padding."""
+    o = traj[:, pb.off]
+    return (o[1:] - pb.off_a * o[:-1]) / pb.off_s * pb.proc_w[:, None]
 
 
 def process_residuals(traj: jnp.ndarray, coef: jnp.ndarray, g: jnp.ndarray, pb: Problem,

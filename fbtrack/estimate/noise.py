@@ -34,6 +34,7 @@ from fbtrack.estimate.model import (
     Problem,
     camera_poses,
     physical_globals,
+    seen_points,
     whitened_reprojection,
 )
 
@@ -58,11 +59,17 @@ def _expected_squares(y, pb: Problem, P, P_next, cross, P_glob):
 
     e = whitened_reprojection(traj, glob, pb)  # (T, C, 2)
     Jp, Jg = jax.vmap(jax.jacfwd(e_frame, argnums=(0, 1)), in_axes=(0, None, 0))(
-        traj[:, :3], glob, pb.run)  # (T, C, 2, 3), (T, C, 2, G)
+        seen_points(traj, pb), glob, pb.run)  # (T, C, 2, 3), (T, C, 2, G)
     Jx = jnp.concatenate([Jp, Jg], axis=-1)
     T = traj.shape[0]
-    top = jnp.concatenate([P[:, :3, :3], cross[:, :3, :]], axis=2)
-    bot = jnp.concatenate([jnp.swapaxes(cross[:, :3, :], 1, 2),
+    # The seen point p (+ o with a centre offset): its covariance and cross-covariance.
+    A = jnp.zeros((3, traj.shape[1]), traj.dtype).at[:, :3].set(jnp.eye(3))
+    if pb.n_off:
+        A = A.at[:, pb.off].set(jnp.eye(3))
+    Ps = jnp.einsum("ia,tab,jb->tij", A, P, A)
+    Cs = jnp.einsum("ia,tag->tig", A, cross)
+    top = jnp.concatenate([Ps, Cs], axis=2)
+    bot = jnp.concatenate([jnp.swapaxes(Cs, 1, 2),
                            jnp.broadcast_to(P_glob, (T,) + P_glob.shape)], axis=2)
     Pj = jnp.concatenate([top, bot], axis=1)
     tr_obs = jnp.einsum("tcki,tij,tckj->tc", Jx, Pj, Jx)

@@ -49,6 +49,19 @@ class FitSettings:
     ``n_propagate``
     posterior samples propagated to the
     per-frame quantities, ``seed``.
+
+    Centre offset (``centre_offset``: "auto", "on" or "off"): a blob detector reports the centre
+    of what glows, which a flame or an uneven glow puts off the body's centre by a few mm, the
+    same offset in every camera and slowly varying (measured on the twin's rendered runs through
+    the detector: 3-6 mm RMS along the flow on the standard preset, 10-14 mm on the hard one,
+    1-3 mm across; the front and left cameras' vertical pixel errors correlate 0.9, their
+    correlation time is 0.3-0.7 s). Common to the cameras, it never shows in the residuals, and
+    unmodelled the smoother reads it as motion. With the offset on, the state carries a 3D
+    offset o (m) between the body's centre p and the point the cameras see (p + o), an
+    Ornstein-Uhlenbeck process per axis with stationary sd ``centre_offset_sd`` = (across,
+    along the flow) m and correlation time ``centre_offset_time`` s: a prior on the detector,
+    not something the data can estimate. "auto" turns it on for detections that carry blob
+    boxes (``xmin, ymin, xmax, ymax``: a blob detector's output) and off for point detections.
     """
 
     pixel_sigma: float = 1.0
@@ -84,6 +97,9 @@ class FitSettings:
     air_level: str = "cut"
     share_cameras: bool = False
     seed: int = 0
+    centre_offset: str = "auto"
+    centre_offset_sd: tuple[float, float] = (0.002, 0.006)
+    centre_offset_time: float = 0.5
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], path=None) -> FitSettings:
@@ -93,7 +109,7 @@ class FitSettings:
         if bad:
             raise InputError(f"[estimate]: unknown settings {bad}", path)
         kw = dict(data)
-        for name in ("g_prior", "accel_sd", "accel_time"):
+        for name in ("g_prior", "accel_sd", "accel_time", "centre_offset_sd"):
             if name in kw:
                 kw[name] = tuple(kw[name])
         return cls(**kw)
@@ -116,5 +132,12 @@ class FitSettings:
                 raise InputError(f"[estimate] {name} must be > 0")
         if len(self.accel_sd) != 2 or not all(x > 0 for x in self.accel_sd):
             raise InputError("[estimate] accel_sd must be two numbers > 0 (lateral, vertical)")
+        if self.centre_offset not in ("auto", "on", "off"):
+            raise InputError(f"[estimate] centre_offset must be 'auto', 'on' or 'off', got "
+                             f"{self.centre_offset!r}")
+        if (len(self.centre_offset_sd) != 2 or not all(x > 0 for x in self.centre_offset_sd)
+                or not self.centre_offset_time > 0):
+            raise InputError("[estimate] centre_offset_sd must be two numbers > 0 (across, "
+                             "along the flow) m and centre_offset_time > 0 s")
         if len(self.accel_time) < 1 or not all(x > 0 for x in self.accel_time):
             raise InputError("[estimate] accel_time must be one or more times > 0 s")

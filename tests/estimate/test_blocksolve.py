@@ -101,8 +101,9 @@ def test_singular_matrix_is_flagged_not_nan():
     assert not bool(jax.jit(factorize)(blocks).ok)
 
 
-def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16):
-    """A short simulated flight (one or two runs) as a Problem at a perturbed point."""
+def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16, offset="auto"):
+    """A short simulated flight (one or two runs) as a Problem at a perturbed point
+    (``offset``: the centre-offset setting; "on" adds its 3 states per frame)."""
     import equinox as eqx
 
     from fbtrack.estimate import FitSettings
@@ -119,7 +120,7 @@ def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16):
                                      gap_seconds=0.0)
         runs.append(prepare_run(det, cal, tunnel, flight.fan_log, model))
     pb, y0, _ = build_problem(runs, [initial_states(r, tunnel, model) for r in runs], tunnel,
-                              model, FitSettings(pad_multiple=pad))
+                              model, FitSettings(pad_multiple=pad, centre_offset=offset))
     pb = eqx.tree_at(lambda p: p.robust, pb, jnp.asarray(1.0))  # Cauchy: the scale matters
     rng = np.random.default_rng(3)
     y = {"traj": y0["traj"] + 1e-3 * rng.standard_normal(y0["traj"].shape),
@@ -127,16 +128,19 @@ def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16):
     return pb, y
 
 
-@pytest.mark.parametrize("model,n_runs", [("drag", 2), ("kinematic", 1), ("ballistic", 1)])
-def test_direct_jacobians_equal_the_probes(tunnel, rig, model, n_runs):
+@pytest.mark.parametrize("model,n_runs,offset", [("drag", 2, "auto"), ("kinematic", 1, "auto"),
+                                                ("ballistic", 1, "auto"), ("drag", 2, "on")])
+def test_direct_jacobians_equal_the_probes(tunnel, rig, model, n_runs, offset):
     """The structured Jacobian (no probes) equals the generic probes, and its normal equations
-    the generic blocks, to rounding: every model, two runs (per-run cameras), Cauchy loss."""
+    the generic blocks, to rounding: every model, two runs (per-run cameras), Cauchy loss, and
+    the drag model with the centre offset's 3 states."""
     import equinox as eqx
 
     from fbtrack.estimate.jacobian import direct_local_jacobians, direct_normal
     from fbtrack.estimate.laplace import normal_blocks
 
-    pb, y = _real_problem(tunnel, rig, model, n_runs)
+    pb, y = _real_problem(tunnel, rig, model, n_runs, offset=offset)
+    assert pb.d == y["traj"].shape[1] == (14 if offset == "on" else pb.d)
 
     @eqx.filter_jit
     def both(y, pb):

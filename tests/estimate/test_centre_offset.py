@@ -1,0 +1,93 @@
+"""The centre offset: a slowly varying 3D offset common to the cameras (a blob detector's centre
+of what glows), injected into a simulated flight with a known truth."""
+
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fbtrack.errors import InputError
+from fbtrack.estimate import FitSettings, fit
+from fbtrack.estimate.data import prepare_run
+from fbtrack.estimate.simulate import (
+    calibration_with_errors,
+    detections_from_flight,
+    draw_air,
+    simulate_flight,
+)
+
+SD = np.array([0.002, 0.002, 0.006])  # m, the default prior (across, across, along the flow)
+TAU = 0.5  # s
+
+
+def ou_offset(times: np.ndarray, seed: int) -> np.ndarray:
+    """An exact OU path (T, 3) m with the default prior's sd and correlation time."""
+    rng = np.random.default_rng(seed + 555)
+    o = np.zeros((len(times), 3))
+    o[0] = SD * rng.standard_normal(3)
+    for t in range(1, len(times)):
+        a = np.exp(-(times[t] - times[t - 1]) / TAU)
+        o[t] = a * o[t - 1] + SD * np.sqrt(1 - a * a) * rng.standard_normal(3)
+    return o
+
+
+def offset_case(tunnel, rig, seed, seconds=8.0):
+    air = draw_air(tunnel.air, seed)
+    flight = simulate_flight(tunnel, seconds=seconds, seed=seed, air=air)
+    off = ou_offset(flight.times, seed)
+    seen = replace(flight, position=flight.position + off)  # what the detector's centre is
+    det = detections_from_flight(seen, rig.cameras, seed=seed, tunnel=tunnel)
+    cal = calibration_with_errors(rig.cameras, np.deg2rad(0.05), 0.001, seed)
+    return flight, off, det, cal
+
+
+def coverage(tab: pd.DataFrame, flight, det: pd.DataFrame) -> dict[str, float]:
+    views = det.assign(s=np.isfinite(det["u_raw"])).groupby("frame")["s"].sum().to_numpy()
+    idx = np.searchsorted(flight.times, tab["time"].to_numpy() - 1e-9)
+    two = views[idx] >= 2
+    truth = {"z": flight.position[idx, 2], "vz": flight.velocity[idx, 2]}
+    return {q: float(np.mean(((tab[f"{q}_lo90"] <= truth[q]) & (truth[q] <= tab[f"{q}_hi90"]))
+                             [two])) for q in truth}
+
+
+@pytest.mark.parametrize("seed", [21, 22])
+def test_offset_state_recovers_the_injected_offset_and_covers_vz(tunnel, rig, seed):
+    """With a known OU offset common to the cameras (2 / 2 / 6 mm, 0.5 s) in the detections,
+    the fit without the offset state reads it as motion (v_z's 90 % interval covers < 75 %);
+    with it, v_z and z are covered 80-100 % and the fitted offset follows the injected one."""
+    flight, off, det, cal = offset_case(tunnel, rig, seed)
+    kw = dict(mcmc=False, progress=False)
+    plain = fit(det, cal, tunnel, flight.fan_log, settings=FitSettings(centre_offset="off"),
+                **kw)
+    with_off = fit(det, cal, tunnel, flight.fan_log, settings=FitSettings(centre_offset="on"),
+                   **kw)
+    c0 = coverage(plain.trajectory, flight, det)
+    c1 = coverage(with_off.trajectory, flight, det)
+    assert c0["vz"] < 0.75, c0
+    assert 0.8 <= c1["vz"] <= 1.0 and 0.8 <= c1["z"] <= 1.0, c1
+    # The offset is seen only through the dynamics (the cameras see p + o), yet its fast part
+    # is recovered: the fitted z offset correlates with the injected one.
+    run = with_off.runs[0]
+    idx = np.searchsorted(flight.times, run.time - 1e-9)
+    fitted = run.states[:, 11:14]
+    r = np.corrcoef(fitted[:, 2], off[idx, 2])[0, 1]
+    assert r > 0.5, r
+    # ... and the body's centre is closer to the truth than the seen point is.
+    err = run.states[:, 2] - flight.position[idx, 2]
+    assert np.sqrt(np.mean(err ** 2)) < np.sqrt(np.mean(off[idx, 2] ** 2))
+
+
+def test_auto_turns_the_offset_on_for_blob_detections(tunnel, rig):
+    """``auto``: on for a blob detector's output (boxes), off for point detections."""
+    flight = simulate_flight(tunnel, seconds=2.0, seed=3)
+    det = detections_from_flight(flight, rig.cameras, seed=3, tunnel=tunnel)
+    cal = calibration_with_errors(rig.cameras, np.deg2rad(0.05), 0.001, 3)
+    assert not prepare_run(det, cal, tunnel, flight.fan_log, "drag").blob
+    boxed = det.assign(xmin=det["u"] - 5, xmax=det["u"] + 5, ymin=det["v"] - 5,
+                       ymax=det["v"] + 5)
+    assert prepare_run(boxed, cal, tunnel, flight.fan_log, "drag").blob
+    with pytest.raises(InputError):
+        FitSettings(centre_offset="maybe")
+    with pytest.raises(InputError):
+        FitSettings(centre_offset_sd=(0.002, 0.0))
