@@ -98,7 +98,7 @@ class FitSettings:
     share_cameras: bool = False
     seed: int = 0
     centre_offset: str = "auto"
-    centre_offset_sd: tuple[float, float] = (0.002, 0.006)
+    centre_offset_sd: tuple[float, float] = (0.0015, 0.003)
     centre_offset_time: float = 0.5
 
     @classmethod
