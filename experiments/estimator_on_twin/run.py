@@ -19,7 +19,8 @@ from fbtrack.synth.experiment import draw_run
 
 
 def one_seed(seed: int, preset: str, seconds: float, mcmc: bool,
-             air_level: str = "cut", accel_white: bool | None = None) -> dict[str, float]:
+             air_level: str = "cut", accel_white: bool | None = None,
+             centre_offset: str = "auto") -> dict[str, float]:
     """Fit one twin run; errors against its truth."""
     tunnel, design = load_tunnel(), load_rig()
     run = draw_run(preset, seconds, seed, tunnel, design)
@@ -33,8 +34,9 @@ def one_seed(seed: int, preset: str, seconds: float, mcmc: bool,
     calibration = calibration_with_errors(dict(run.rig.cameras), np.deg2rad(0.05), 0.002, seed)
     fan = FanLog.from_events(run.flight.fan_events)
     res = fit(det, calibration, tunnel, fan, model="drag", mcmc=mcmc, progress=False,
-              settings=FitSettings(air_level=air_level) if accel_white is None else
-              FitSettings(air_level=air_level, accel_white=accel_white))
+              settings=FitSettings(air_level=air_level, centre_offset=centre_offset,
+                                   **({} if accel_white is None else
+                                      {"accel_white": accel_white})))
     est = res.trajectory
     # Score the frames seen by two or more cameras (elsewhere the path is extrapolated).
     views = det.assign(seen=np.isfinite(det["u_raw"])).groupby("time")["seen"].sum()
@@ -70,19 +72,23 @@ def main() -> None:
     ap.add_argument("--air-level", choices=("cut", "joint"), default="cut",
                     help="cut (the default of FitSettings): the tunnel prior propagated to v_T; "
                          "joint: the brand's dynamics inform the air mapping too")
+    ap.add_argument("--centre-offset", choices=("auto", "on", "off"), default="auto",
+                    help="the centre-offset state (auto: off here, point detections)")
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "output")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         white = None if args.accel_white == "default" else args.accel_white == "on"
-        rows.append(one_seed(seed, args.preset, args.seconds, args.mcmc, args.air_level, white))
+        rows.append(one_seed(seed, args.preset, args.seconds, args.mcmc, args.air_level, white,
+                             args.centre_offset))
         print(json.dumps(rows[-1]), flush=True)
     df = pd.DataFrame(rows)
     df.to_csv(args.out / "per_seed.csv", index=False)
     summary = {
         "preset": args.preset, "seeds": args.seeds, "seconds": args.seconds, "mcmc": args.mcmc,
         "air_level": args.air_level, "accel_white": args.accel_white,
+        "centre_offset": args.centre_offset,
         **{f"rms_{a}_mm": float(np.sqrt(np.mean(df[f"rms_{a}_mm"] ** 2))) for a in "xyz"},
         **{f"baseline_rms_{a}_mm": float(np.sqrt(np.mean(df[f"baseline_rms_{a}_mm"] ** 2)))
            for a in "xyz"},
