@@ -7,7 +7,8 @@ The information on a camera's centre grows with the number of frames over the pi
 ~4 x 100 s runs sharing the rig, the other cameras calibrated to 0.01 deg / 0.25 mm -- is too
 long for a unit test, so the small version keeps the information and shortens the flight: 20 s
 at 0.1 px carries what 2000 s at 1 px does, and the test checks that premise with the
-information bound before it fits.
+information bound before it fits. One fit per test (the fits dominate the runtime); the cases
+were checked on other seeds and cameras too (seeds 303-308, front and left: README).
 """
 
 import numpy as np
@@ -37,9 +38,18 @@ def _case(tunnel, seed, pixel_sd):
     return run, det, truth, FanLog.from_events(run.flight.fan_events)
 
 
+def _prior_mahalanobis(before, after, cov6):
+    """How far the refinement moved a camera's centre, in its prior's sd (3 dof)."""
+    move = after.centre - before.centre
+    return float(np.sqrt(move @ np.linalg.solve(centre_covariance(before, cov6), move)))
+
+
 def test_perturbed_camera_comes_back_within_0p1_deg_and_2_mm(tunnel):
-    for seed, target in ((305, "front"), (303, "left")):
-        _perturbed_case(tunnel, seed, target)
+    """The front camera turned 1 deg and moved 10 mm, saying so; the others at 0.01 deg /
+    0.25 mm, saying so; 0.1 px detections. The front comes back within 0.1 deg / 2 mm, its
+    posterior sd agrees with the information bound and covers the error, and the tightly
+    calibrated cameras are not pulled beyond their priors."""
+    _perturbed_case(tunnel, 305, "front")
 
 
 def _perturbed_case(tunnel, seed, target):
@@ -62,6 +72,7 @@ def _perturbed_case(tunnel, seed, target):
     res = fit(det, cal, tunnel, fan, mcmc=False, progress=False)
     after = res.calibration.cameras[target]
     assert _angle_deg(cams[target], true[target]) > 0.99
+    assert np.linalg.norm(cams[target].centre - true[target].centre) > 9.9e-3
     assert _angle_deg(after, true[target]) < 0.1, (seed, target)
     err = after.centre - true[target].centre
     assert np.linalg.norm(err) < 2e-3, (seed, target, err)
@@ -69,23 +80,28 @@ def _perturbed_case(tunnel, seed, target):
     sd = np.sqrt(np.diag(centre_covariance(after, res.calibration.pose_cov[target])))
     np.testing.assert_allclose(sd, bound_sd, rtol=0.3)
     assert np.all(np.abs(err) < 4 * sd), (err, sd)
+    for n in true:
+        if n != target:
+            d = _prior_mahalanobis(cal.cameras[n], res.calibration.cameras[n], cov[n])
+            assert d < 3.0, (seed, n, d)
 
 
 def test_good_cameras_not_moved_beyond_their_prior(tunnel):
     """Every camera calibrated to 0.02 deg / 0.5 mm and saying so, 1 px detections: the
     refinement moves each centre by less than 3 prior sd (Mahalanobis, 3 dof) and leaves it no
     farther from the truth than before plus one prior sd."""
-    for seed in (306, 307):
-        run, det, _, fan = _case(tunnel, seed, pixel_sd=1.0)
-        true = dict(run.rig.cameras)
-        cal = calibration_about_centres(true, np.deg2rad(0.02), 0.5e-3, seed)
-        res = fit(det, cal, tunnel, fan, mcmc=False, progress=False)
-        for n, cam in res.calibration.cameras.items():
-            before = cal.cameras[n]
-            move = cam.centre - before.centre
-            prior = centre_covariance(before, cal.pose_cov[n])
-            assert np.sqrt(move @ np.linalg.solve(prior, move)) < 3.0, (seed, n, move)
-            e0 = np.linalg.norm(before.centre - true[n].centre)
-            e1 = np.linalg.norm(cam.centre - true[n].centre)
-            assert e1 < e0 + 0.5e-3, (seed, n, e0, e1)
-            assert _angle_deg(cam, true[n]) < _angle_deg(before, true[n]) + 0.02, (seed, n)
+    _good_case(tunnel, 306)
+
+
+def _good_case(tunnel, seed):
+    run, det, _, fan = _case(tunnel, seed, pixel_sd=1.0)
+    true = dict(run.rig.cameras)
+    cal = calibration_about_centres(true, np.deg2rad(0.02), 0.5e-3, seed)
+    res = fit(det, cal, tunnel, fan, mcmc=False, progress=False)
+    for n, cam in res.calibration.cameras.items():
+        before = cal.cameras[n]
+        assert _prior_mahalanobis(before, cam, cal.pose_cov[n]) < 3.0, (seed, n)
+        e0 = np.linalg.norm(before.centre - true[n].centre)
+        e1 = np.linalg.norm(cam.centre - true[n].centre)
+        assert e1 < e0 + 0.5e-3, (seed, n, e0, e1)
+        assert _angle_deg(cam, true[n]) < _angle_deg(before, true[n]) + 0.02, (seed, n)
