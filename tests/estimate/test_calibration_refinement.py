@@ -13,7 +13,7 @@ were checked on other seeds and cameras too (seeds 303-308, front and left: READ
 
 import numpy as np
 
-from fbtrack.estimate import fit
+from fbtrack.estimate import FitSettings, fit
 from fbtrack.estimate.poseinfo import centre_covariance, pose_posterior
 from fbtrack.estimate.simulate import calibration_about_centres, perturb_cameras, pose_covariance
 from fbtrack.io.calibration import Calibration
@@ -23,6 +23,13 @@ from fbtrack.synth.detections import detections_from_truth, truth_table
 from fbtrack.synth.experiment import draw_run
 
 SECONDS = 20.0
+
+
+def _settings(pixel_sd):
+    """The default fit with the detection noise stated, not estimated: the noise EM is tested
+    by the default fits of tests/estimate/test_fit.py, and its compilation would add ~12 s here,
+    where the runtime is almost all compilation (a second 20 s fit costs ~1-2 s)."""
+    return FitSettings(pixel_sigma=pixel_sd, estimate_noise=False)
 
 
 def _angle_deg(a, b):
@@ -69,7 +76,7 @@ def _perturbed_case(tunnel, seed, target):
                                                                  6 * k:6 * k + 6])))
     assert bound_sd.max() < 0.6e-3, (seed, target, bound_sd)
 
-    res = fit(det, cal, tunnel, fan, mcmc=False, progress=False)
+    res = fit(det, cal, tunnel, fan, mcmc=False, progress=False, settings=_settings(0.1))
     after = res.calibration.cameras[target]
     assert _angle_deg(cams[target], true[target]) > 0.99
     assert np.linalg.norm(cams[target].centre - true[target].centre) > 9.9e-3
@@ -97,7 +104,7 @@ def _good_case(tunnel, seed):
     run, det, _, fan = _case(tunnel, seed, pixel_sd=1.0)
     true = dict(run.rig.cameras)
     cal = calibration_about_centres(true, np.deg2rad(0.02), 0.5e-3, seed)
-    res = fit(det, cal, tunnel, fan, mcmc=False, progress=False)
+    res = fit(det, cal, tunnel, fan, mcmc=False, progress=False, settings=_settings(1.0))
     for n, cam in res.calibration.cameras.items():
         before = cal.cameras[n]
         assert _prior_mahalanobis(before, cam, cal.pose_cov[n]) < 3.0, (seed, n)
