@@ -20,11 +20,11 @@ the sample there (no detection is invented).
 
 from __future__ import annotations
 
-import itertools
 import json
 import logging
 import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -38,6 +38,7 @@ from fbtrack.detect.backends import (
     Frame,
     KorniaBackend,
     OpenCVBackend,
+    VideoMeta,
     array_frames,
     make_backend,
     prefetched,
@@ -260,8 +261,9 @@ class _SplitReader:
 
 def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float,
                   params: DetectParams, insertion_frame: int, backend: str,
-                  lit_first: int | None, stop: int | None = None) -> _CameraSetup:
-    meta = probe_video(video)
+                  lit_first: int | None, stop: int | None = None,
+                  meta: VideoMeta | None = None) -> _CameraSetup:
+    meta = meta or probe_video(video)      # the caller may have probed it already
     stop = meta.n_frames if stop is None else stop
     if not 0 <= insertion_frame < stop:
         raise InputError(f"insertion frame {insertion_frame} outside the video's {stop} frames",
@@ -272,22 +274,19 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
     thr = luma_threshold(params.threshold, meta.limited_range)
     bthr = luma_threshold(params.background_threshold, meta.limited_range)
     background = noise = stream = None
-    head: Any = iter(())
-    if params.use_background or params.noise_fraction < 1:
-        b0 = max(insertion_frame - params.background_frames,
-                 (lit_first + 2) if lit_first is not None else 0)
-        if insertion_frame - b0 >= 5:
-            stream = _SplitReader(prefetched(video_frames(video, b0, stop, params.threads,
-                                                          pts=meta.pts), params.prefetch),
-                                  insertion_frame)
-            # The first frame starts the decoder thread, which goes on with the window while
-            # the visibility map is built.
-            head = stream.head()
-            first = next(head, None)
-            head = itertools.chain([first] if first is not None else [], head)
-    vis = visibility_map(camera, tunnel)
-    if stream is not None:
-        background, noise = build_background(head, thr, params.noise_fraction)
+    # The visibility map is built by a thread while the background window decodes (the
+    # tracker's thread mostly waits for those frames), so it costs no time of its own.
+    with ThreadPoolExecutor(1, thread_name_prefix="fbtrack-vis") as pool:
+        vis_job = pool.submit(visibility_map, camera, tunnel)
+        if params.use_background or params.noise_fraction < 1:
+            b0 = max(insertion_frame - params.background_frames,
+                     (lit_first + 2) if lit_first is not None else 0)
+            if insertion_frame - b0 >= 5:
+                stream = _SplitReader(prefetched(video_frames(video, b0, stop, params.threads,
+                                                              pts=meta.pts), params.prefetch),
+                                      insertion_frame)
+                background, noise = build_background(stream.head(), thr, params.noise_fraction)
+        vis = vis_job.result()
     if not params.use_background:
         background = None
     be = make_backend(backend, thr, bthr, factor, background, params.batch_size,
@@ -720,7 +719,7 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
         lit = s.get("lit_first")
         setups[cam] = _setup_camera(exp.videos[cam], sized[cam], exp.tunnel, dims[0], params,
                                     int(s["insertion_frame"]), backend,
-                                    int(lit) if lit is not None else None)
+                                    int(lit) if lit is not None else None, meta=metas[cam])
         cam_params = params
         if params.refill and len(exp.videos) >= 3 and predictor is None and \
                 "search_every" not in (exp.section("detect") or {}) | (settings or {}):
