@@ -86,3 +86,30 @@ def test_settings_from_table_checks_every_key() -> None:
         {"name": "B"}
     with pytest.raises(InputError, match=r"\[s\] name: must be text"):
         settings_from_table(Params, {"name": 1}, "s", custom={"name": upper})
+
+
+def test_every_stage_checks_its_table_with_the_shared_helper() -> None:
+    """[detect] and [estimate] go through settings_from_table: a wrong type is named with its
+    section, key and file, and the stage's own range checks still apply."""
+    import pytest
+
+    from fbtrack.detect import DetectParams
+    from fbtrack.errors import InputError
+    from fbtrack.estimate import FitSettings
+
+    s = FitSettings.from_mapping({"accel_time": [0.3, 1.0], "walkers": 20.0,
+                                  "air_level": "joint"}, "e.toml")
+    assert s.accel_time == (0.3, 1.0) and s.walkers == 20 and isinstance(s.walkers, int)
+    for bad, msg in (({"walkrs": 2}, r"\[estimate\] unknown key 'walkrs'"),
+                     ({"walkers": "x"}, r"\[estimate\] walkers must be an integer"),
+                     ({"walls": 1}, r"\[estimate\] walls must be true or false"),
+                     ({"air_level": "both"}, r"\[estimate\] air_level must be 'joint' or 'cut'"),
+                     ({"gn_tol": 0}, r"\[estimate\] gn_tol must be > 0")):
+        with pytest.raises(InputError, match=msg) as exc:
+            FitSettings.from_mapping(bad, "e.toml")
+        assert "e.toml" in str(exc.value)
+    for bad, msg in (({"threshold": "20"}, r"\[detect\] threshold must be a finite number"),
+                     ({"init": {"front": [1]}}, r"\[detect\] init: front must be \[u, v\]"),
+                     ({"coarse_factor": 3}, r"\[detect\] coarse_factor must be a power of two")):
+        with pytest.raises(InputError, match=msg):
+            DetectParams.from_dict(bad, "e.toml")

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+from fbtrack.config import settings_from_table
 from fbtrack.errors import InputError
 
 __all__ = ["FitSettings"]
@@ -102,17 +104,16 @@ class FitSettings:
     centre_offset_time: float = 0.5
 
     @classmethod
-    def from_mapping(cls, data: dict[str, Any], path=None) -> FitSettings:
-        """Build from an ``[estimate]`` table; unknown keys raise InputError naming them."""
-        names = {f.name for f in fields(cls)}
-        bad = sorted(set(data) - names)
-        if bad:
-            raise InputError(f"[estimate]: unknown settings {bad}", path)
-        kw = dict(data)
-        for name in ("g_prior", "accel_sd", "accel_time", "centre_offset_sd"):
-            if name in kw:
-                kw[name] = tuple(kw[name])
-        return cls(**kw)
+    def from_mapping(cls, data: dict[str, Any], path: str | Path | None = None
+                     ) -> FitSettings:
+        """Build from an ``[estimate]`` table: each key and the type of its value checked by
+        :func:`fbtrack.config.settings_from_table`, then the ranges and choices here; every
+        error names the key and the file."""
+        kw = settings_from_table(cls, data, "estimate", path)
+        try:
+            return cls(**kw)
+        except InputError as exc:
+            raise InputError(exc.problem, path) from None
 
     def __post_init__(self) -> None:
         if self.robust not in ("huber", "cauchy"):
