@@ -130,6 +130,12 @@ def _fit_cut(prepared: list, tunnel: Tunnel, settings: FitSettings | None, progr
                                    "q95": mean + 1.6449 * sd, "q025": mean - 1.96 * sd,
                                    "q975": mean + 1.96 * sd, "mcmc_sd": sd})
         notes.append("no reference run: the air mapping is the tunnel model's prior")
+    if brands and settings is not None and settings.mcmc_noise:
+        # The brands are fitted with the coefficients held, so there is no emcee stage for
+        # them to sample their noise scales in; say so rather than ignore the setting.
+        notes.append("mcmc_noise: the brands' noise scales are not sampled under the cut (the "
+                     "air mapping is held); their EM estimates are used. Use air_level = "
+                     "'joint' to sample them")
     centre = np.median(theta, axis=0)
     fixed = replace(air, **{n: float(v) for n, v in zip(AIR_NAMES, centre, strict=True)},
                     **{f"{n}_sd": _FIXED_SD * max(abs(float(v)), 1.0)

@@ -82,10 +82,13 @@ def test_cut_campaign_covers_with_and_without_the_reference(tunnel, rig):
     with pytest.raises(InputError, match="air_level"):
         FitSettings(air_level="half")
     # A single run fitted with [estimate] air_level = "cut" is the brand-alone campaign.
+    # Asking for the noise scales to be sampled changes nothing there (no emcee stage for
+    # the brand under the cut), and the result says so.
     one = fit(b.detections, cal, believed, brand.fan_log, mcmc=False, progress=False,
-              settings=replace(st, air_level="cut"))
+              settings=replace(st, air_level="cut", mcmc_noise=True))
     alone = res.runs[0].trajectory
     assert np.allclose(one.trajectory["v_T_hi95"], alone["v_T_hi95"], rtol=0.02)
+    assert any("mcmc_noise" in n for n in one.notes), one.notes
 
 
 def test_shared_rig_gives_one_refinement_per_camera(tunnel, rig):
