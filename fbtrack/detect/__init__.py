@@ -708,28 +708,37 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
     sized = {c: camera_at_size(cams[c], metas[c].size) for c in metas}
     order = [c for c in SIDE_FIRST if c in exp.videos] + [c for c in exp.videos
                                                            if c not in SIDE_FIRST]
-    for cam in order:
+    def start_setup(cam: str) -> Any:
         s = sync["cameras"][cam]
-        predictor = None
-        sides = [c for c in tables if c != cam]
-        if cam in params.reflection_cameras and len(sides) >= 2:
-            predictor = _frame_predictor(_points_by_key(tables, sized, sides, fps),
-                                         metas[cam].pts, int(s["insertion_frame"]), fps)
-
         lit = s.get("lit_first")
-        setups[cam] = _setup_camera(exp.videos[cam], sized[cam], exp.tunnel, dims[0], params,
-                                    int(s["insertion_frame"]), backend,
-                                    int(lit) if lit is not None else None, meta=metas[cam])
-        cam_params = params
-        if params.refill and len(exp.videos) >= 3 and predictor is None and \
-                "search_every" not in (exp.section("detect") or {}) | (settings or {}):
-            cam_params = replace(params, search_every=2)
-        tables[cam] = detect_camera(
-            exp.videos[cam], sized[cam], exp.tunnel, dims, cam_params,
-            int(s["insertion_frame"]),
-            chunk_dir, backend=backend, lit_first=int(lit) if lit is not None else None,
-            predictor=predictor, features=features, progress=progress,
-            n_frames=metas[cam].n_frames, setup=setups[cam])
+        return pool.submit(_setup_camera, exp.videos[cam], sized[cam], exp.tunnel, dims[0],
+                           params, int(s["insertion_frame"]), backend,
+                           int(lit) if lit is not None else None, meta=metas[cam])
+
+    with ThreadPoolExecutor(1, thread_name_prefix="fbtrack-setup") as pool:
+        pending = start_setup(order[0]) if order else None
+        for i, cam in enumerate(order):
+            s = sync["cameras"][cam]
+            predictor = None
+            sides = [c for c in tables if c != cam]
+            if cam in params.reflection_cameras and len(sides) >= 2:
+                predictor = _frame_predictor(_points_by_key(tables, sized, sides, fps),
+                                             metas[cam].pts, int(s["insertion_frame"]), fps)
+            setups[cam] = pending.result()
+            # The next camera's set-up (its background window decoding) runs while this one
+            # tracks: the tracker leaves the decoder's core part of the time.
+            pending = start_setup(order[i + 1]) if i + 1 < len(order) else None
+            lit = s.get("lit_first")
+            cam_params = params
+            if params.refill and len(exp.videos) >= 3 and predictor is None and \
+                    "search_every" not in (exp.section("detect") or {}) | (settings or {}):
+                cam_params = replace(params, search_every=2)
+            tables[cam] = detect_camera(
+                exp.videos[cam], sized[cam], exp.tunnel, dims, cam_params,
+                int(s["insertion_frame"]),
+                chunk_dir, backend=backend, lit_first=int(lit) if lit is not None else None,
+                predictor=predictor, features=features, progress=progress,
+                n_frames=metas[cam].n_frames, setup=setups[cam])
     if params.refill and len(tables) >= 3:
         # The views the others did not guide (the side views): look again where they lost
         # the sample while the other two saw it.
