@@ -326,6 +326,14 @@ def array_frames(images: Iterable[np.ndarray], start: int = 0,
         yield Frame(start + k, (start + k) / fps, grey, _array_colour(bgr))
 
 
+def _dilated(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (h, w) bool dilated by a 3 x 3 square (joins a sample's fragments)."""
+    return cv2.dilate(mask.view(np.uint8), _SQUARE3).view(bool)
+
+
+_SQUARE3 = np.ones((3, 3), np.uint8)
+
+
 # ---------------------------------------------------------------------------------------------
 # Backends
 # ---------------------------------------------------------------------------------------------
@@ -346,6 +354,7 @@ class Backend:
         #: converts grey-level settings the tracker derives (noise-adaptive thresholds).
         self.luma_scale = float(luma_scale)
         self._bg_means: np.ndarray | None = None
+        self._work: dict = {}           # block_mean's reused sums (the tracker thread's)
 
     def set_background(self, background: np.ndarray | None) -> None:
         """Replace the background (H, W) uint8 (the running estimate moved on)."""
@@ -369,9 +378,10 @@ class Backend:
             self._bg_means = block_mean(self.background, self.coarse_factor)
         means = curr.cache.get("coarse_mean")
         if means is None:
-            means = curr.cache["coarse_mean"] = block_mean(curr.luma, self.coarse_factor)
+            means = curr.cache["coarse_mean"] = block_mean(curr.luma, self.coarse_factor,
+                                                           self._work)
         mask = np.abs(means - np.float32(gain) * self._bg_means) > self.background_threshold
-        return mask, cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        return mask, _dilated(mask)
 
     def diff_roi(self, prev: Frame, curr: Frame, roi: Roi) -> np.ndarray:
         """``|curr - prev| > threshold`` on ``roi``, (h, w) bool."""
@@ -421,12 +431,14 @@ class OpenCVBackend(Backend):
         f = self.coarse_factor
         a = curr.cache.get("coarse_mean")
         if a is None:
-            a = curr.cache["coarse_mean"] = block_mean(curr.luma, f)
+            a = curr.cache["coarse_mean"] = block_mean(curr.luma, f, self._work)
         b = prev.cache.get("coarse_mean")
         if b is None:
-            b = prev.cache["coarse_mean"] = block_mean(prev.luma, f)
-        mask = np.abs(a - b) > self.threshold
-        return mask, cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+            b = prev.cache["coarse_mean"] = block_mean(prev.luma, f, self._work)
+        # OpenCV's absdiff and a dilation of the mask's bytes in place of NumPy temporaries:
+        # the same values (a - b is exact: multiples of 1 / f^2 below 256).
+        mask = cv2.absdiff(a, b) > self.threshold
+        return mask, _dilated(mask)
 
 
 class KorniaBackend(Backend):
@@ -508,7 +520,7 @@ class KorniaBackend(Backend):
         if "k_coarse" not in curr.cache or curr.cache.get("k_prev_index") != prev.index:
             f = self.coarse_factor
             mask = np.abs(block_mean(curr.luma, f) - block_mean(prev.luma, f)) > self.threshold
-            return mask, cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+            return mask, _dilated(mask)
         return (curr.cache["k_coarse"].cpu().numpy(),
                 curr.cache["k_coarse_joined"].cpu().numpy())
 

@@ -57,11 +57,13 @@ def background_mask(curr: np.ndarray, background: np.ndarray, threshold: float) 
     return cv2.absdiff(curr, background) > threshold
 
 
-def block_mean(image: np.ndarray, factor: int) -> np.ndarray:
+def block_mean(image: np.ndarray, factor: int, work: dict | None = None) -> np.ndarray:
     """Mean over ``factor`` x ``factor`` blocks, (H // f, W // f) float32.
 
     The image is cropped to a multiple of ``factor``. For uint8 input the result is exact (a sum
     of at most 255 * f^2 in steps of 1 / f^2 with f a power of two fits float32's mantissa).
+    ``work``: a dict the caller keeps between calls (one thread's), in which the intermediate
+    sums are kept: a fresh frame-sized array per call costs more in page faults than the adds.
     """
     h, w = image.shape[:2]
     f = int(factor)
@@ -72,16 +74,28 @@ def block_mean(image: np.ndarray, factor: int) -> np.ndarray:
         # image once, in order (about twice as fast as an integral image, which writes a
         # (H + 1, W + 1) int32 array and reads it back strided).
         rows = image[:hc, :wc].reshape(hc // f, f, wc)
-        acc = rows[:, 0, :].astype(np.uint16)
-        for i in range(1, f):
+        acc = _work_array(work, "rows", (hc // f, wc), np.uint16)
+        np.add(rows[:, 0, :], rows[:, 1, :], out=acc, dtype=np.uint16)
+        for i in range(2, f):
             acc += rows[:, i, :]
         cols = acc.reshape(hc // f, wc // f, f)
-        sums = cols[:, :, 0].astype(np.uint32)
-        for i in range(1, f):
+        sums = _work_array(work, "blocks", (hc // f, wc // f), np.uint32)
+        np.add(cols[:, :, 0], cols[:, :, 1], out=sums, dtype=np.uint32)
+        for i in range(2, f):
             sums += cols[:, :, i]
-        return sums.astype(np.float32) * np.float32(1.0 / (f * f))
+        return np.multiply(sums, np.float32(1.0 / (f * f)), dtype=np.float32)
     img = np.ascontiguousarray(image[:hc, :wc], dtype=np.float32)
     return cv2.resize(img, (wc // f, hc // f), interpolation=cv2.INTER_AREA)
+
+
+def _work_array(work: dict | None, key: str, shape: tuple[int, int], dtype: type) -> np.ndarray:
+    """``work[key]`` if it has this shape and dtype, else a new array (kept there)."""
+    if work is None:
+        return np.empty(shape, dtype)
+    a = work.get(key)
+    if a is None or a.shape != shape or a.dtype != dtype:
+        a = work[key] = np.empty(shape, dtype)
+    return a
 
 
 def coarse_difference_mask(prev: np.ndarray, curr: np.ndarray, factor: int,

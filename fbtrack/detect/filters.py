@@ -48,6 +48,41 @@ def mask_points(mask: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarra
     return np.column_stack([cols + origin[0], rows + origin[1]]).astype(float)
 
 
+def disk_mask(roi: tuple[int, int, int, int], centre: np.ndarray, radius: float) -> np.ndarray:
+    """Pixels (h, w) bool of ``roi`` = (x0, y0, x1, y1) within ``radius`` px of ``centre`` (2,):
+    ``(x - cu)^2 + (y - cv)^2 <= radius^2`` in float64, exactly as the broadcast comparison
+    rounds it, but built row by row from each row's interval of columns. The broadcast form
+    allocates an (h, w) float64 temporary per call (up to 3 MB: more time in page faults than
+    in arithmetic)."""
+    x0, y0, x1, y1 = roi
+    dx2 = (np.arange(x0, x1, dtype=float) - centre[0]) ** 2
+    dy2 = (np.arange(y0, y1, dtype=float) - centre[1]) ** 2
+    r2 = float(radius) * float(radius)
+    if len(dx2) == 0 or len(dy2) == 0:
+        return np.zeros((len(dy2), len(dx2)), bool)
+    # dx2 falls to its minimum at column jc and rises after it, so each row's set is one
+    # interval: counted on each side of jc from the sorted half-profiles.
+    jc = int(np.argmin(dx2))
+    right = _leading_within(dx2[jc:], dy2, r2)
+    left = _leading_within(dx2[jc::-1], dy2, r2)
+    cols = np.arange(len(dx2))
+    return (cols >= (jc + 1 - left)[:, None]) & (cols < (jc + right)[:, None])
+
+
+def _leading_within(side: np.ndarray, dy2: np.ndarray, r2: float) -> np.ndarray:
+    """Per row i (R,) int: how many leading entries of the non-decreasing ``side`` (n,) satisfy
+    ``side + dy2[i] <= r2`` with the sum rounded in float64 (monotone in ``side``, so the count
+    from ``searchsorted`` on ``r2 - dy2`` is off by at most one where rounding differs)."""
+    n = np.searchsorted(side, r2 - dy2, side="right")
+    ext = np.append(side, np.inf)
+    while True:
+        grow = (n < len(side)) & (ext[n] + dy2 <= r2)
+        shrink = (n > 0) & ~(ext[np.maximum(n - 1, 0)] + dy2 <= r2)
+        if not (grow.any() or shrink.any()):
+            return n
+        n = n + grow - shrink
+
+
 def proximity_filter(points: np.ndarray, centre: np.ndarray,
                      radius: float) -> tuple[np.ndarray, bool]:
     """The paper's proximity step: points (N, 2) within ``radius`` px of ``centre`` (2,).

@@ -49,6 +49,7 @@ from fbtrack.detect.filters import (
     blob_score,
     body_centre,
     bounding_box,
+    disk_mask,
     dynamic_roi,
     find_blobs,
     flame_free_centre,
@@ -346,6 +347,8 @@ class CameraTracker:
         self.camera, self.tunnel, self.params = camera, tunnel, params
         self.sample_size, self.small_face, self.large_face = sample_size, small_face, large_face
         self.backend, self.vis, self.noise_mask = backend, vis, noise_mask
+        # Its complement, once: the candidate region is ANDed with it on every frame.
+        self._quiet = None if noise_mask is None else ~noise_mask
         self.predictor, self.features = predictor, features
         self.state = state or TrackState()
         self.running = background
@@ -364,6 +367,7 @@ class CameraTracker:
         self._radius: float | None = None
         self._keep_out: np.ndarray | None = None
         self._ghost_uv: list[np.ndarray] = []
+        self._buffers = [np.empty(0, np.float32) for _ in range(3)]
         self._cut_hidden = False         # this frame's cut body has its centre out of sight
         init = params.init.get(camera.name)
         if init is not None and state is None:
@@ -572,12 +576,9 @@ class CameraTracker:
         """Pixels (h, w) bool of ``roi`` where a candidate may be: within ``radius`` px of
         ``pred`` (the paper's proximity step) and not flickering before insertion."""
         x0, y0, x1, y1 = roi
-        # Squared distances per column and per row, summed by broadcasting: one (h, w) pass.
-        dx2 = (np.arange(x0, x1, dtype=float) - pred[0]) ** 2
-        dy2 = (np.arange(y0, y1, dtype=float) - pred[1]) ** 2
-        allowed = dx2[None, :] + dy2[:, None] <= radius * radius
-        if self.noise_mask is not None:
-            allowed &= ~self.noise_mask[y0:y1, x0:x1]
+        allowed = disk_mask(roi, pred, radius)
+        if self._quiet is not None:
+            allowed &= self._quiet[y0:y1, x0:x1]
         return allowed
 
     def _candidate_blobs(self, mask: np.ndarray, roi: Roi, curr: Frame, pred: np.ndarray,
@@ -621,14 +622,20 @@ class CameraTracker:
         if bg is None:
             return None
         x0, y0, x1, y1 = roi
-        # Cast and scale, then subtract, in one pass each (float32 throughout).
-        b = np.multiply(bg[y0:y1, x0:x1], np.float32(self._gain(curr)), dtype=np.float32)
-        r = np.subtract(curr.luma[y0:y1, x0:x1], b, dtype=np.float32)
+        # Cast and scale, then subtract, in one pass each (float32 throughout), into work
+        # buffers kept between frames (fresh ROI-sized arrays cost more in page faults).
+        b = self._work_buffer(0, (y1 - y0, x1 - x0))
+        r = self._work_buffer(1, (y1 - y0, x1 - x0))
+        np.multiply(bg[y0:y1, x0:x1], np.float32(self._gain(curr)), out=b, dtype=np.float32)
+        np.subtract(curr.luma[y0:y1, x0:x1], b, out=r, dtype=np.float32)
         # Robust level and spread from a sparse sample (the region is ~10^4-10^5 px; a few
         # thousand are plenty for two medians).
-        r -= np.float32(np.median(r[::3, ::3]))
+        sample = self._work_buffer(2, r[::3, ::3].shape)
+        np.copyto(sample, r[::3, ::3])
+        r -= np.float32(np.median(sample, overwrite_input=True))
         a = np.abs(r, out=r)                  # in place: the ROI arrays are reused, not copied
-        sigma = float(np.median(a[::3, ::3])) / 0.6745
+        np.copyto(sample, a[::3, ::3])
+        sigma = float(np.median(sample, overwrite_input=True)) / 0.6745
         floor = min(p.background_min_threshold * self.backend.luma_scale, ceiling)
         thr = float(np.clip(p.background_noise_k * sigma, floor, ceiling))
         # Bright walls: the LED gain's error and the encoder's noise grow with the level, so
@@ -640,6 +647,14 @@ class CameraTracker:
             thr_map *= np.float32(1.5)
             return low, a > thr_map
         return a > thr, a > 1.5 * thr
+
+    def _work_buffer(self, slot: int, shape: tuple[int, int]) -> np.ndarray:
+        """A float32 array of ``shape`` (h, w), a view of buffer ``slot`` kept between frames
+        (grown as the region grows); its contents are whatever the last user left."""
+        n = shape[0] * shape[1]
+        if len(self._buffers[slot]) < n:
+            self._buffers[slot] = np.empty(n, np.float32)
+        return self._buffers[slot][:n].reshape(shape)
 
     def _track(self, prev: Frame, curr: Frame, pred: np.ndarray,
                point: np.ndarray | None, radius: float | None = None

@@ -70,14 +70,19 @@ def test_luma_threshold_matches_decoded_grey(tmp_path):
     assert min(agree) > 0.98
 
 
-@pytest.mark.parametrize("factor", [2, 4, 8])
+@pytest.mark.parametrize("factor", [2, 4, 8, 16])
 def test_block_mean_is_exact(factor):
+    """Exact block means, with or without reused work arrays (a dict kept between calls, here
+    reused across two images and a change of size)."""
     rng = np.random.default_rng(factor)
-    img = rng.integers(0, 256, (50, 70), dtype=np.uint8)
-    h, w = (50 // factor) * factor, (70 // factor) * factor
-    expected = img[:h, :w].reshape(h // factor, factor, w // factor, factor).astype(
-        np.float64).mean(axis=(1, 3))
-    assert np.array_equal(block_mean(img, factor).astype(np.float64), expected)
+    work: dict = {}
+    for shape in [(50, 70), (50, 70), (81, 66)]:
+        img = rng.integers(0, 256, shape, dtype=np.uint8)
+        h, w = (shape[0] // factor) * factor, (shape[1] // factor) * factor
+        expected = img[:h, :w].reshape(h // factor, factor, w // factor, factor).astype(
+            np.float64).mean(axis=(1, 3))
+        assert np.array_equal(block_mean(img, factor).astype(np.float64), expected)
+        assert np.array_equal(block_mean(img, factor, work).astype(np.float64), expected)
 
 
 def test_coarse_mask_finds_a_moving_square_not_single_pixel_noise():

@@ -9,6 +9,7 @@ from fbtrack.detect.filters import (
     Blob,
     blob_score,
     bounding_box,
+    disk_mask,
     dynamic_roi,
     find_blobs,
     iterative_centroid,
@@ -113,3 +114,27 @@ def test_nonzero_pixels_matches_numpy_order():
         rows, cols = nonzero_pixels(mask)
         want_r, want_c = np.nonzero(mask)
         assert np.array_equal(rows, want_r) and np.array_equal(cols, want_c)
+
+
+def test_disk_mask_equals_the_broadcast_distance_test():
+    """The row-interval disk is the float64 test ``dx^2 + dy^2 <= r^2`` to the pixel, rounding
+    included: random ROIs, centres inside and outside them (pixel centres and half-pixels, where
+    the boundary falls exactly on pixels), integer and fractional radii, empty ROIs."""
+    rng = np.random.default_rng(3)
+    for trial in range(400):
+        x0, y0 = (int(v) for v in rng.integers(0, 60, 2))
+        roi = (x0, y0, x0 + int(rng.integers(0, 120)), y0 + int(rng.integers(0, 120)))
+        centre = rng.uniform(-40, 200, 2)
+        if trial % 3 == 0:
+            centre = np.round(centre) + 0.5 * rng.integers(0, 2, 2)
+        radius = float(rng.uniform(0.0, 90.0))
+        if trial % 4 == 0:
+            radius = float(np.round(radius))
+        dx2 = (np.arange(roi[0], roi[2], dtype=float) - centre[0]) ** 2
+        dy2 = (np.arange(roi[1], roi[3], dtype=float) - centre[1]) ** 2
+        want = dx2[None, :] + dy2[:, None] <= radius * radius
+        got = disk_mask(roi, centre, radius)
+        assert got.shape == want.shape and got.dtype == bool
+        assert np.array_equal(got, want), (roi, centre, radius)
+    # A 5 px disk about a pixel centre: 81 pixels (the Gauss circle count N(5) = 81).
+    assert disk_mask((0, 0, 21, 21), np.array([10.0, 10.0]), 5.0).sum() == 81
