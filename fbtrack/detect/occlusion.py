@@ -16,6 +16,7 @@ mount or the image edge, so its centroid would be biased). With a 3D estimate of
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,6 +81,16 @@ class VisibilityMap:
     def code_at(self, uv: np.ndarray) -> np.ndarray:
         """Codes (N,) at pixels (N, 2); OUTSIDE off the image or for NaN pixels."""
         uv = np.atleast_2d(np.asarray(uv, float))
+        if len(uv) == 1:
+            # One pixel (the tracker asks for one every frame): plain floats, no array passes.
+            u, v = float(uv[0, 0]), float(uv[0, 1])
+            code = OUTSIDE
+            if math.isfinite(u) and math.isfinite(v):
+                i = math.floor((v + 0.5) / self.step)
+                j = math.floor((u + 0.5) / self.step)
+                if 0 <= i < self.codes.shape[0] and 0 <= j < self.codes.shape[1]:
+                    code = self.codes[i, j]
+            return np.array([code], np.uint8)
         out = np.full(len(uv), OUTSIDE, np.uint8)
         ok = np.all(np.isfinite(uv), axis=1)
         j = np.floor((uv[ok, 0] + 0.5) / self.step).astype(int)

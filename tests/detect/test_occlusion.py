@@ -92,6 +92,22 @@ def test_box_visible_and_image_edge(rig, tunnel):
     assert occluded_points(cam, tunnel, np.array([[0.0, 0.0, 9.0]]))[0]  # beyond the image
 
 
+def test_code_at_one_pixel_equals_the_batch(rig, tunnel):
+    """The one-pixel path gives each pixel's code from the batch path: inside, on cell edges,
+    off every side of the image, NaN."""
+    vis = visibility_map(rig["left"], tunnel)
+    w, h = vis.image_size
+    rng = np.random.default_rng(2)
+    uv = np.vstack([rng.uniform([-50, -50], [w + 50, h + 50], (300, 2)),
+                    (np.indices((5, 5)).reshape(2, -1).T * vis.step - 0.5),
+                    [[np.nan, 10.0], [10.0, np.inf], [-0.5, -0.5], [w - 0.5, h - 0.5]]])
+    batch = vis.code_at(uv)
+    single = np.array([vis.code_at(p)[0] for p in uv])
+    assert np.array_equal(single, batch)
+    assert {OUTSIDE, VISIBLE} <= set(batch.tolist())
+    assert batch[-4] == OUTSIDE and batch[-3] == OUTSIDE and batch[-1] == OUTSIDE
+
+
 def test_ray_midpoints_give_the_scale_within_a_few_percent(rig, tunnel):
     cam = rig["front"]
     p = np.array([[0.05, 0.1, 1.1]])
