@@ -260,13 +260,140 @@ def body_centre(points: np.ndarray, up: np.ndarray, max_half: float | None = Non
     return s_c * a + t_c * b
 
 
+def symmetric_completion(hull: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The smallest centrally symmetric convex polygon containing a convex polygon.
+
+    ``hull`` (K, 2) px is the seen part of a centrally symmetric body (a slab's silhouette is
+    one). For a centre ``c`` the smallest symmetric set about ``c`` containing the hull is the
+    hull of it and its point reflection ``2 c - hull``; the centre minimises that area. A
+    symmetric hull (the body seen whole) gives its own centre; a side lost completes from its
+    opposite one. The least-area centre is not always unique (the hull of an L of two sides,
+    a triangle, has a triangle of them), so :func:`outline_centre` trusts a completion only
+    where edges support its boundary. Returns the centre (2,) px and the polygon (M, 2) px.
+    """
+    h = np.asarray(hull, float).reshape(-1, 2)
+    both = np.empty((2 * len(h), 2), np.float32)
+    both[:len(h)] = h
+
+    def area(c: np.ndarray) -> float:
+        np.subtract(2.0 * c, h, out=both[len(h):], casting="unsafe")
+        return float(cv2.contourArea(cv2.convexHull(both)))
+
+    # Nelder-Mead in the plane from the hull's vertex mean, to 0.1 px: a few dozen hulls of
+    # at most 2K points (a general-purpose minimiser's overhead would cost more than that).
+    simplex = h.mean(axis=0) + np.array([[0.0, 0.0], [3.0, 0.0], [0.0, 3.0]])
+    f = np.array([area(p) for p in simplex])
+    for _ in range(200):
+        order = np.argsort(f)
+        simplex, f = simplex[order], f[order]
+        if np.abs(simplex[1:] - simplex[0]).max() < 0.1:
+            break
+        mid = 0.5 * (simplex[0] + simplex[1])
+        xr = 2.0 * mid - simplex[2]
+        fr = area(xr)
+        if fr < f[0]:
+            xe = 3.0 * mid - 2.0 * simplex[2]
+            fe = area(xe)
+            simplex[2], f[2] = (xe, fe) if fe < fr else (xr, fr)
+        elif fr < f[1]:
+            simplex[2], f[2] = xr, fr
+        else:
+            xc = 0.5 * (mid + (xr if fr < f[2] else simplex[2]))
+            fc = area(xc)
+            if fc < min(fr, f[2]):
+                simplex[2], f[2] = xc, fc
+            else:                                     # shrink towards the best
+                simplex[1:] = 0.5 * (simplex[1:] + simplex[0])
+                f[1:] = [area(p) for p in simplex[1:]]
+    c = simplex[int(np.argmin(f))].copy()
+    poly = cv2.convexHull(np.vstack([h, 2.0 * c - h]).astype(np.float32)).reshape(-1, 2)
+    return c, poly.astype(float)
+
+
+def outline_centre(inside: np.ndarray, step: np.ndarray, wall: float, start: np.ndarray,
+                   min_area: float, max_area: float, edge_fraction: float = 0.125,
+                   min_cover: float = 0.9, min_inside: float = 0.95) -> np.ndarray | None:
+    """Centre (2,) crop px of an opaque body under its flame, from the body's outline, or None.
+
+    Beyond the paper. A flame adds smooth light (blurred, no sharp edges) to whatever is behind
+    it; the body is opaque and nearly black. So in ``step`` (h, w) (the frame's blue channel
+    minus the wall's blue level, blue being the channel the flame brightens least) a pixel of
+    the body is darker than the wall pixel beside it by the wall's level less the body's,
+    whatever flame light both receive: the body's outline is a sharp step down into the body
+    all round, even where the flame is far brighter than the wall, while the flame's own edges
+    are soft and face the other way (they brighten towards the flame, which lies around and
+    above the body). The outline is the pixels of the blob ``inside`` (h, w) uint8 (dilated by
+    one pixel) whose gradient of ``step`` exceeds ``edge_fraction`` of the ``wall`` level (a
+    near-black body's step seen sharp gives half the step per pixel; smeared by motion or by
+    4:2:0 chroma a quarter; this is half of that) and points outwards from ``start`` (2,) (a
+    first estimate inside the body: the blob's waist). The body (a slab) is centrally symmetric:
+    its centre is that of the smallest symmetric polygon holding the outline's hull
+    (:func:`symmetric_completion`), which also completes a side lost where a lit face matches
+    the wall. The result is trusted only when the outline is nearly closed: at least
+    ``min_cover`` of that polygon's boundary lies within 2 px of an outline pixel or of its
+    mirror image, the polygon's area is within ``[min_area, max_area]`` px^2 (the body's
+    projected area) and at least ``min_inside`` of it lies in the blob (dilated by 2 px; the
+    body is part of the blob). Else None (the waist is kept).
+    """
+    h, w = inside.shape
+    d = np.asarray(step, np.float32)
+    gx = cv2.Sobel(d, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(d, cv2.CV_32F, 0, 1, ksize=3)
+    # Sobel's 3x3 kernel sums 8 x the gradient (grey levels per px).
+    tau = 8.0 * edge_fraction * float(wall)
+    region = cv2.dilate(inside, np.ones((3, 3), np.uint8)) > 0
+    rows, cols = np.nonzero(region & (gx * gx + gy * gy > tau * tau))
+    if len(rows) < 8:
+        return None
+    c0 = np.asarray(start, float)
+    out = gx[rows, cols] * (cols - c0[0]) + gy[rows, cols] * (rows - c0[1]) > 0
+    if out.sum() < 8:
+        return None
+    edge = np.column_stack([cols[out], rows[out]]).astype(np.float32)
+    hull = cv2.convexHull(edge).reshape(-1, 2)
+    if len(hull) < 3:
+        return None
+    c, poly = symmetric_completion(hull)
+    area = float(cv2.contourArea(poly.astype(np.float32)))
+    if not min_area <= area <= max_area:
+        return None
+    # The waist lies on the body; a polygon without it missed part of the body (a face lit to
+    # the wall's level shows no step).
+    if cv2.pointPolygonTest(poly.astype(np.float32), (float(c0[0]), float(c0[1])), False) < 0:
+        return None
+    # How much of the polygon's boundary the outline (seen or mirrored) supports.
+    both = np.vstack([edge, 2.0 * c - edge])
+    lo = np.floor(np.minimum(both.min(axis=0), poly.min(axis=0))) - 3.0
+    hi = np.ceil(np.maximum(both.max(axis=0), poly.max(axis=0))) + 3.0
+    size = (hi - lo + 1).astype(int)
+    canvas = np.ones((size[1], size[0]), np.uint8)
+    ij = np.rint(both - lo).astype(int)
+    canvas[ij[:, 1], ij[:, 0]] = 0
+    dist = cv2.distanceTransform(canvas, cv2.DIST_L2, 3)
+    nxt = np.roll(poly, -1, axis=0)
+    steps = np.maximum(np.ceil(np.hypot(*(nxt - poly).T)).astype(int), 1)
+    samples = np.concatenate([p + np.outer(np.arange(k) / k, q - p)
+                              for p, q, k in zip(poly, nxt, steps, strict=True)])
+    sij = np.rint(samples - lo).astype(int)
+    if float(np.mean(dist[sij[:, 1], sij[:, 0]] <= 2.0)) < min_cover:
+        return None
+    # Pixels outside the crop count as outside the blob (the polygon's area is the measure).
+    body = np.zeros((h, w), np.uint8)
+    cv2.fillConvexPoly(body, np.rint(poly).astype(np.int32), 1)
+    blob = cv2.dilate(inside, np.ones((5, 5), np.uint8))
+    if float((body & blob).sum()) < min_inside * area:
+        return None
+    return c
+
+
 def flame_free_centre(points: np.ndarray, origin: tuple[int, int], luma: np.ndarray,
                       background: np.ndarray,
                       blue: np.ndarray | Callable[[], np.ndarray] | None, up: np.ndarray,
                       max_half: float | None = None, min_body_pixels: float = 8.0,
                       luma_offset: float = 0.0, luma_scale: float = 1.0,
                       bright_level: float = 100.0, dark_margin: float = 15.0,
-                      emission: float = 30.0, flame_fraction: float = 0.35
+                      emission: float = 30.0, flame_fraction: float = 0.35,
+                      max_body_pixels: float | None = None, outline: bool = True
                       ) -> tuple[np.ndarray, str]:
     """Centre (2,) px of the body in a blob that may include its flame, and how it was found.
 
@@ -282,11 +409,16 @@ def flame_free_centre(points: np.ndarray, origin: tuple[int, int], luma: np.ndar
        of those pixels (specks removed), used when the hull covers at least
        ``min_body_pixels`` px (about half the smallest face: a body partly behind its flame's
        core still shows its outline).
-    2. ``"waist"``: else, when at least ``flame_fraction`` of the blob emits (luma above the
+    2. ``"outline"``: else, when at least ``flame_fraction`` of the blob emits (luma above the
        background by ``emission`` grey levels: a flame; a glowing or burnt-out body emits far
-       less), the waist of :func:`body_centre` along ``up``. On a dark wall the flame's core
-       hides the body's outline, so step 1 cannot be used there.
-    3. ``"mean"``: else (no flame) the blob's centroid: a symmetric body needs no correction,
+       less) and colour is given (and ``outline``), the centre of the body's outline: on a
+       dimmer wall the flame's light over the body can make it as bright as the wall, so
+       step 1 sees only its unlit part, but the body stays a sharp step darker than the flame-
+       lit wall beside it (:func:`outline_centre`, started from the waist, trusted only when
+       the outline is nearly closed).
+    3. ``"waist"``: else, with a flame, the waist of :func:`body_centre` along ``up`` (biased
+       by several px where the flame's base spreads upstream of a thin body).
+    4. ``"mean"``: else (no flame) the blob's centroid: a symmetric body needs no correction,
        and the waist of a tilted one is noisier than its mean.
 
     Parameters
@@ -295,11 +427,14 @@ def flame_free_centre(points: np.ndarray, origin: tuple[int, int], luma: np.ndar
     origin: (u0, v0) full-image px of the crops' top-left pixel.
     luma: (h, w) uint8 frame luma of the crop; ``background``: (h, w) the background luma at the
         frame's gain (same levels); ``blue``: (h, w) uint8 full-range blue channel of the crop
-        (or a function returning it, called only when step 1 needs it), or None (no colour:
-        step 1 is skipped).
+        (or a function returning it, called only when step 1 or 2 needs it), or None (no
+        colour: steps 1 and 2 are skipped).
     up: (2,) image direction of the flow (tunnel +z) at the blob, any length.
     max_half: px, the body's largest half-extent along ``up`` (:func:`body_centre`).
     min_body_pixels: px^2, the smallest convex hull of the opaque pixels that is the body.
+    max_body_pixels: px^2, the body's largest projected area (step 2; None: a disc of radius
+        ``max_half``).
+    outline: whether step 2 is tried.
     luma_offset, luma_scale: the frames' luma = ``luma_offset + luma_scale * grey`` (0 and 1 for
         full range; 16 and 219 / 255 for limited range): grey-level settings are converted.
     """
@@ -315,29 +450,54 @@ def flame_free_centre(points: np.ndarray, origin: tuple[int, int], luma: np.ndar
     pts, pu, pv = pts[ok], pu[ok], pv[ok]
     bg = np.asarray(background, np.float32)
     grey_bg = (bg[pv, pu] - luma_offset) / luma_scale
+    inside = np.zeros((h, w), np.uint8)
+    inside[pv, pu] = 1
+    colour: list = []                 # (blue (h, w) float32, blue / luma of the wall), once
+
+    def wall_blue() -> tuple[np.ndarray, float] | None:
+        """The crop's blue channel and the wall's blue-to-luma ratio (from the crop's pixels
+        outside the blob: tinted walls and the video's luma range), or None."""
+        if not colour:
+            colour.append(None)
+            ring = cv2.dilate(inside, np.ones((5, 5), np.uint8)) == 0
+            ring &= bg > luma_offset + luma_scale * 0.25 * bright_level
+            if ring.sum() >= 20:
+                b = np.asarray(blue() if callable(blue) else blue, np.float32)
+                if b.shape == (h, w):
+                    colour[0] = (b, float(np.median(b[ring] / np.maximum(bg[ring], 1.0))))
+        return colour[0]
+
     if blue is not None and float(np.median(grey_bg)) >= bright_level:
-        inside = np.zeros((h, w), np.uint8)
-        inside[pv, pu] = 1
-        ring = cv2.dilate(inside, np.ones((5, 5), np.uint8)) == 0
-        ring &= bg > luma_offset + luma_scale * 0.25 * bright_level
-        if ring.sum() >= 20:
-            b = np.asarray(blue() if callable(blue) else blue, np.float32)
-            if b.shape == (h, w):
-                ratio = float(np.median(b[ring] / np.maximum(bg[ring], 1.0)))
-                dark = np.zeros((h, w), np.uint8)
-                sel = b[pv, pu] < ratio * bg[pv, pu] - dark_margin
-                dark[pv[sel], pu[sel]] = 1
-                # Specks (noise, a dark pixel of the wall's texture) would stretch the hull.
-                dark = cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-                rows, cols = np.nonzero(dark)
-                if len(rows) >= 8:
-                    hull = cv2.convexHull(np.column_stack([cols, rows]).astype(np.int32))
-                    mom = cv2.moments(hull)
-                    if mom["m00"] >= max(min_body_pixels, 8.0):
-                        return np.array([mom["m10"] / mom["m00"] + origin[0],
-                                         mom["m01"] / mom["m00"] + origin[1]]), "opaque"
+        got = wall_blue()
+        if got is not None:
+            b, ratio = got
+            dark = np.zeros((h, w), np.uint8)
+            sel = b[pv, pu] < ratio * bg[pv, pu] - dark_margin
+            dark[pv[sel], pu[sel]] = 1
+            # Specks (noise, a dark pixel of the wall's texture) would stretch the hull.
+            dark = cv2.morphologyEx(dark, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+            rows, cols = np.nonzero(dark)
+            if len(rows) >= 8:
+                hull = cv2.convexHull(np.column_stack([cols, rows]).astype(np.int32))
+                mom = cv2.moments(hull)
+                if mom["m00"] >= max(min_body_pixels, 8.0):
+                    return np.array([mom["m10"] / mom["m00"] + origin[0],
+                                     mom["m01"] / mom["m00"] + origin[1]]), "opaque"
     lum = luma[pv, pu].astype(np.float32)
     emitting = lum - bg[pv, pu] > emission * luma_scale
-    if emitting.mean() >= flame_fraction:
-        return body_centre(pts, up, max_half=max_half), "waist"
-    return pts.mean(axis=0), "mean"
+    if emitting.mean() < flame_fraction:
+        return pts.mean(axis=0), "mean"
+    waist = body_centre(pts, up, max_half=max_half)
+    got = wall_blue() if blue is not None and outline else None
+    if got is not None:
+        b, ratio = got
+        if max_body_pixels is not None:
+            top = float(max_body_pixels)
+        else:
+            top = np.pi * max_half**2 if max_half is not None else float(len(pts))
+        o = np.asarray(origin, float)
+        c = outline_centre(inside, b - ratio * bg, float(np.median(ratio * bg[pv, pu])),
+                           waist - o, max(min_body_pixels, 8.0), top)
+        if c is not None:
+            return c + o, "outline"
+    return waist, "waist"

@@ -354,6 +354,10 @@ class CameraTracker:
         w_ = large_face / max(sample_size, 1e-9)
         d_ = small_face / max(w_, 1e-9)
         self.diagonal = float(np.sqrt(sample_size**2 + w_**2 + d_**2))
+        # The largest area (m^2) a slab shows: its face areas' root sum of squares (the body
+        # seen along the diagonal of the faces' normals).
+        self.largest_view = float(np.sqrt(large_face**2 + small_face**2
+                                          + (sample_size * d_) ** 2))
         self._up_cache: dict[tuple[int, int], np.ndarray | None] = {}
         self.reflections = camera.name in params.reflection_cameras
         self._z_guess = 1.0
@@ -724,10 +728,13 @@ class CameraTracker:
         roi = (x0, y0, x1, y1)
         b = bg[y0:y1, x0:x1].astype(np.float32) * np.float32(self._gain(curr))
         scale = self.backend.luma_scale
+        ppm2 = self._ppm(pts.mean(axis=0), None) ** 2
+        # The outline's area bound allows for the depth along the ray being unknown (the px per
+        # m is the section's middle), the outline's own width and motion smear: twice the view.
         centre, _ = flame_free_centre(
             pts, (x0, y0), curr.luma[y0:y1, x0:x1], b, lambda: curr.bgr(roi)[:, :, 0], up,
-            max_half=max_half, min_body_pixels=0.5 * self.small_face * self._ppm(
-                pts.mean(axis=0), None) ** 2,
+            max_half=max_half, min_body_pixels=0.5 * self.small_face * ppm2,
+            max_body_pixels=2.0 * self.largest_view * ppm2,
             luma_offset=16.0 if scale < 1.0 else 0.0, luma_scale=scale)
         return centre
 
