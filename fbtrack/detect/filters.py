@@ -328,12 +328,15 @@ def outline_centre(inside: np.ndarray, step: np.ndarray, wall: float, start: np.
     4:2:0 chroma a quarter; this is half of that) and points outwards from ``start`` (2,) (a
     first estimate inside the body: the blob's waist). The body (a slab) is centrally symmetric:
     its centre is that of the smallest symmetric polygon holding the outline's hull
-    (:func:`symmetric_completion`), which also completes a side lost where a lit face matches
-    the wall. The result is trusted only when the outline is nearly closed: at least
+    (:func:`symmetric_completion`), which also completes a side whose step is lost (smeared, or
+    a face close to the wall's level). The result is trusted only when the outline is nearly
+    closed: at least
     ``min_cover`` of that polygon's boundary lies within 2 px of an outline pixel or of its
     mirror image, the polygon's area is within ``[min_area, max_area]`` px^2 (the body's
-    projected area) and at least ``min_inside`` of it lies in the blob (dilated by 2 px; the
-    body is part of the blob). Else None (the waist is kept).
+    projected area), it contains ``start`` (the waist lies on the body: a polygon without it
+    missed part of the body, such as a face lit to the wall's level, which shows no step) and
+    at least ``min_inside`` of it lies in the blob (dilated by 2 px; the body is part of the
+    blob). Else None (the waist is kept).
     """
     h, w = inside.shape
     d = np.asarray(step, np.float32)
