@@ -326,6 +326,32 @@ def array_frames(images: Iterable[np.ndarray], start: int = 0,
         yield Frame(start + k, (start + k) / fps, grey, _array_colour(bgr))
 
 
+#: Block rows and columns (r0, r1, c0, c1) of the coarse grid, end-exclusive.
+Cells = tuple[int, int, int, int]
+
+
+def _coarse_shape(image: np.ndarray, factor: int) -> tuple[int, int]:
+    return image.shape[0] // factor, image.shape[1] // factor
+
+
+def _cell_crop(image: np.ndarray, factor: int, cells: Cells | None) -> np.ndarray:
+    """The pixels (view) of ``image`` under ``cells`` (the whole image for None)."""
+    if cells is None:
+        return image
+    r0, r1, c0, c1 = cells
+    return image[r0 * factor:r1 * factor, c0 * factor:c1 * factor]
+
+
+def _embed(part: np.ndarray, cells: Cells | None, shape: tuple[int, int]) -> np.ndarray:
+    """A coarse mask of ``cells`` placed in an all-False mask of the whole grid ``shape``."""
+    if cells is None:
+        return part
+    full = np.zeros(shape, bool)
+    r0, r1, c0, c1 = cells
+    full[r0:r1, c0:c1] = part
+    return full
+
+
 def _dilated(mask: np.ndarray) -> np.ndarray:
     """``mask`` (h, w) bool dilated by a 3 x 3 square (joins a sample's fragments)."""
     return cv2.dilate(mask.view(np.uint8), _SQUARE3).view(bool)
@@ -353,7 +379,7 @@ class Backend:
         #: Luma levels per 8-bit grey level of the frames (1, or 219 / 255 for limited range):
         #: converts grey-level settings the tracker derives (noise-adaptive thresholds).
         self.luma_scale = float(luma_scale)
-        self._bg_means: np.ndarray | None = None
+        self._bg_means: tuple[Cells | None, np.ndarray] | None = None  # (cells, block means)
         self._work: dict = {}           # block_mean's reused sums (the tracker thread's)
 
     def set_background(self, background: np.ndarray | None) -> None:
@@ -365,23 +391,33 @@ class Backend:
         """Pass frames through (a batched backend precomputes here)."""
         yield from frames
 
-    def coarse_background(self, curr: Frame, gain: float = 1.0
+    def coarse_background(self, curr: Frame, gain: float = 1.0, cells: Cells | None = None
                           ) -> tuple[np.ndarray, np.ndarray] | None:
         """Block means of ``curr`` differing from ``gain`` times the background's by more than
         the background threshold, (H // f, W // f) bool, and its 3 x 3 dilation; None without a
         background. Computed the same way (on the CPU) by every backend: the global search needs
-        it rarely.
+        it rarely. ``cells``: see :meth:`coarse_diff`.
         """
         if self.background is None:
             return None
-        if self._bg_means is None:
-            self._bg_means = block_mean(self.background, self.coarse_factor)
-        means = curr.cache.get("coarse_mean")
+        if self._bg_means is None or self._bg_means[0] != cells:
+            self._bg_means = (cells, block_mean(_cell_crop(self.background, self.coarse_factor,
+                                                           cells), self.coarse_factor))
+        means = self._coarse_means(curr, cells)
+        mask = np.abs(means - np.float32(gain) * self._bg_means[1]) > self.background_threshold
+        shape = _coarse_shape(curr.luma, self.coarse_factor)
+        return _embed(mask, cells, shape), _embed(_dilated(mask), cells, shape)
+
+    def _coarse_means(self, frame: Frame, cells: Cells | None) -> np.ndarray:
+        """Block means of ``frame`` on ``cells`` (cached on the frame: the global search asks
+        for a frame's again as the previous frame of the next)."""
+        key = ("coarse_mean", cells)
+        means = frame.cache.get(key)
         if means is None:
-            means = curr.cache["coarse_mean"] = block_mean(curr.luma, self.coarse_factor,
-                                                           self._work)
-        mask = np.abs(means - np.float32(gain) * self._bg_means) > self.background_threshold
-        return mask, _dilated(mask)
+            f = self.coarse_factor
+            means = frame.cache[key] = block_mean(_cell_crop(frame.luma, f, cells), f,
+                                                  self._work)
+        return means
 
     def diff_roi(self, prev: Frame, curr: Frame, roi: Roi) -> np.ndarray:
         """``|curr - prev| > threshold`` on ``roi``, (h, w) bool."""
@@ -412,9 +448,14 @@ class Backend:
             return None
         return diff > (self.background_threshold if threshold is None else float(threshold))
 
-    def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
+    def coarse_diff(self, prev: Frame, curr: Frame, cells: Cells | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
         """Difference of the block means > threshold, (H // f, W // f) bool, and the same mask
-        dilated by a 3 x 3 square (to join the sample's fragments into one blob)."""
+        dilated by a 3 x 3 square (to join the sample's fragments into one blob).
+
+        ``cells`` = (r0, r1, c0, c1): the block rows and columns the caller will read, grown by
+        one block on every side (so the dilation there is exact); outside them the masks may
+        be False. None: the whole frame."""
         raise NotImplementedError
 
 
@@ -427,18 +468,17 @@ class OpenCVBackend(Backend):
         x0, y0, x1, y1 = roi
         return cv2.absdiff(curr.luma[y0:y1, x0:x1], prev.luma[y0:y1, x0:x1]) > self.threshold
 
-    def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
-        f = self.coarse_factor
-        a = curr.cache.get("coarse_mean")
-        if a is None:
-            a = curr.cache["coarse_mean"] = block_mean(curr.luma, f, self._work)
-        b = prev.cache.get("coarse_mean")
-        if b is None:
-            b = prev.cache["coarse_mean"] = block_mean(prev.luma, f, self._work)
+    def coarse_diff(self, prev: Frame, curr: Frame, cells: Cells | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        # Only the blocks the search reads (a side view sees the section through ~1/8 of its
+        # image): the block means are the search's main cost, a pass over whole frames.
+        a = self._coarse_means(curr, cells)
+        b = self._coarse_means(prev, cells)
         # OpenCV's absdiff and a dilation of the mask's bytes in place of NumPy temporaries:
         # the same values (a - b is exact: multiples of 1 / f^2 below 256).
         mask = cv2.absdiff(a, b) > self.threshold
-        return mask, _dilated(mask)
+        shape = _coarse_shape(curr.luma, self.coarse_factor)
+        return _embed(mask, cells, shape), _embed(_dilated(mask), cells, shape)
 
 
 class KorniaBackend(Backend):
@@ -516,7 +556,9 @@ class KorniaBackend(Backend):
             return cv2.absdiff(curr.luma[y0:y1, x0:x1], prev.luma[y0:y1, x0:x1]) > self.threshold
         return curr.cache["k_diff"][y0:y1, x0:x1].cpu().numpy()
 
-    def coarse_diff(self, prev: Frame, curr: Frame) -> tuple[np.ndarray, np.ndarray]:
+    def coarse_diff(self, prev: Frame, curr: Frame, cells: Cells | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        # The whole frame (computed in the batch on the device); ``cells`` is only a hint.
         if "k_coarse" not in curr.cache or curr.cache.get("k_prev_index") != prev.index:
             f = self.coarse_factor
             mask = np.abs(block_mean(curr.luma, f) - block_mean(prev.luma, f)) > self.threshold

@@ -41,6 +41,14 @@ def nonzero_pixels(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return pts[:, 1].astype(np.intp), pts[:, 0].astype(np.intp)
 
 
+def _as_bytes(mask: np.ndarray) -> np.ndarray:
+    """A mask (h, w) as uint8 for OpenCV: a contiguous bool mask is viewed in place (same item
+    size), anything else converted."""
+    if mask.dtype == bool and mask.flags.c_contiguous:
+        return mask.view(np.uint8)
+    return np.ascontiguousarray(mask, dtype=np.uint8)
+
+
 def mask_points(mask: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
     """Pixel coordinates (N, 2) ``(u, v)`` of the set pixels of a mask (h, w) whose top-left pixel
     is at ``origin`` = (u0, v0) of the full image."""
@@ -200,12 +208,12 @@ def find_blobs(mask: np.ndarray, origin: tuple[int, int] = (0, 0), join: int = 1
     use the undilated pixels. Blobs with fewer than ``min_pixels`` pixels are dropped. ``image``
     (h, w) gives each blob's mean level.
     """
-    m = mask.astype(np.uint8)
+    m = _as_bytes(mask)
     if not m.any():
         return []
     if grouped is None:
         grouped = cv2.dilate(m, np.ones((join, join), np.uint8)) if join > 1 else m
-    n, labels = cv2.connectedComponents(grouped.astype(np.uint8), connectivity=8)
+    n, labels = cv2.connectedComponents(_as_bytes(grouped), connectivity=8)
     rows, cols = nonzero_pixels(m)
     lab = labels[rows, cols]
     blobs = []

@@ -833,13 +833,15 @@ class CameraTracker:
         """Global search on block means; a chain of consistent candidates starts a track."""
         st, p = self.state, self.params
         f = self.backend.coarse_factor
-        mask, joined = self.backend.coarse_diff(prev, curr)
+        h, w = curr.luma.shape[:2]
+        allowed = self._coarse_allowed((h // f, w // f))
+        cells = self._search_cells
+        mask, joined = self.backend.coarse_diff(prev, curr, cells)
         if self.params.use_background and self.params.search_background:
             # A sample that barely moves still stands out from the background.
-            still = self.backend.coarse_background(curr, self._gain(curr))
+            still = self.backend.coarse_background(curr, self._gain(curr), cells)
             if still is not None:
                 mask, joined = mask | still[0], joined | still[1]
-        allowed = self._coarse_allowed(mask.shape)
         mask, joined = mask & allowed, joined & allowed
         centre_img = np.array([self.camera.image_size[0] / 2, self.camera.image_size[1] / 2])
         size, radius, min_pix, _ = self._sizes(centre_img, None)
@@ -926,6 +928,13 @@ class CameraTracker:
                 noisy = self.noise_mask[:h, :w].reshape(shape[0], f, shape[1], f).any(axis=(1, 3))
                 allowed &= ~noisy
             self._allowed = allowed
+            # The blocks the search reads: the allowed ones' bounding box and one block around
+            # it (the 3 x 3 dilation joins across that ring).
+            rows, cols = np.nonzero(allowed.any(axis=1))[0], np.nonzero(allowed.any(axis=0))[0]
+            self._search_cells = None
+            if len(rows):
+                self._search_cells = (max(int(rows[0]) - 1, 0), min(int(rows[-1]) + 2, shape[0]),
+                                      max(int(cols[0]) - 1, 0), min(int(cols[-1]) + 2, shape[1]))
         return self._allowed
 
     def _unseen(self, uv: np.ndarray) -> bool:

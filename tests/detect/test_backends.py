@@ -73,6 +73,41 @@ def test_kornia_masks_equal_opencv(seed):
         assert cv.diff_roi(a[k - 1], a[k], roi).any()
 
 
+@pytest.mark.parametrize("factor", [2, 4, 8])
+def test_coarse_masks_on_cells_equal_the_whole_frame_there(factor):
+    """The global search's block masks computed on a block region (``cells``, grown by one block
+    for the dilation) equal the whole frame's inside it, and are False outside; for the frame
+    difference and the background difference (whose cached block means follow the region)."""
+    rng = np.random.default_rng(factor)
+    h, w = 16 * factor, 24 * factor
+    # Smooth blocks with moving bright squares: masks set in some blocks, not in others.
+    base = rng.integers(0, 60, (h, w), dtype=np.uint8)
+    imgs = []
+    for k in range(4):
+        img = base.copy()
+        y, x = (int(v) for v in rng.integers(0, [h - 3 * factor, w - 3 * factor]))
+        img[y:y + 3 * factor, x:x + 3 * factor] = 250
+        imgs.append(img)
+    be = make_backend("opencv", 20.0, 30.0, factor, base)
+    frames = list(be.stream(array_frames(imgs)))
+    rows, cols = h // factor, w // factor
+    for cells in [(3, 12, 2, 20), (0, rows, 0, cols), (1, 5, 10, cols)]:
+        r0, r1, c0, c1 = cells
+        inner = np.zeros((rows, cols), bool)
+        inner[r0 + (r0 > 0):r1 - (r1 < rows), c0 + (c0 > 0):c1 - (c1 < cols)] = True
+        for k in range(1, 4):
+            whole = be.coarse_diff(frames[k - 1], frames[k])
+            part = be.coarse_diff(frames[k - 1], frames[k], cells)
+            whole_bg = be.coarse_background(frames[k], 1.0)
+            part_bg = be.coarse_background(frames[k], 1.0, cells)
+            for x, y in [*zip(whole, part, strict=True), *zip(whole_bg, part_bg, strict=True)]:
+                assert y.shape == (rows, cols)
+                assert np.array_equal(x[inner], y[inner])
+                assert not y[~np.pad(np.ones((r1 - r0, c1 - c0), bool),
+                                     ((r0, rows - r1), (c0, cols - c1)))].any()
+        assert whole[0].any() and whole_bg[0].any()
+
+
 def test_kornia_detections_equal_opencv(tmp_path):
     _kornia_or_skip()
     scene = make_scene("top", n_frames=40, seed=2, ghost=True)
