@@ -83,7 +83,7 @@ def test_coarse_masks_on_cells_equal_the_whole_frame_there(factor):
     # Smooth blocks with moving bright squares: masks set in some blocks, not in others.
     base = rng.integers(0, 60, (h, w), dtype=np.uint8)
     imgs = []
-    for k in range(4):
+    for _ in range(4):
         img = base.copy()
         y, x = (int(v) for v in rng.integers(0, [h - 3 * factor, w - 3 * factor]))
         img[y:y + 3 * factor, x:x + 3 * factor] = 250
