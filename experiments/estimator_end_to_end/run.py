@@ -67,9 +67,11 @@ def main() -> None:
     ap.add_argument("--offset-sd", type=float, nargs=2, default=None, metavar=("ACROSS", "ALONG"),
                     help="centre_offset_sd (m), default FitSettings'")
     ap.add_argument("--offset-time", type=float, default=None, help="centre_offset_time (s)")
+    ap.add_argument("--kw", type=json.loads, default={},
+                    help='more FitSettings fields as JSON, e.g. \'{"single_view_cut": false}\'')
     ap.add_argument("--save", type=Path, default=None, help="write trajectories here")
     args = ap.parse_args()
-    extra = {}
+    extra = dict(args.kw)
     if args.offset_sd:
         extra["centre_offset_sd"] = tuple(args.offset_sd)
     if args.offset_time:

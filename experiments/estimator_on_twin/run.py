@@ -20,7 +20,7 @@ from fbtrack.synth.experiment import draw_run
 
 def one_seed(seed: int, preset: str, seconds: float, mcmc: bool,
              air_level: str = "cut", accel_white: bool | None = None,
-             centre_offset: str = "auto") -> dict[str, float]:
+             centre_offset: str = "auto", extra: dict | None = None) -> dict[str, float]:
     """Fit one twin run; errors against its truth."""
     tunnel, design = load_tunnel(), load_rig()
     run = draw_run(preset, seconds, seed, tunnel, design)
@@ -36,7 +36,7 @@ def one_seed(seed: int, preset: str, seconds: float, mcmc: bool,
     res = fit(det, calibration, tunnel, fan, model="drag", mcmc=mcmc, progress=False,
               settings=FitSettings(air_level=air_level, centre_offset=centre_offset,
                                    **({} if accel_white is None else
-                                      {"accel_white": accel_white})))
+                                      {"accel_white": accel_white}), **(extra or {})))
     est = res.trajectory
     # Score the frames seen by two or more cameras (elsewhere the path is extrapolated).
     views = det.assign(seen=np.isfinite(det["u_raw"])).groupby("time")["seen"].sum()
@@ -74,6 +74,8 @@ def main() -> None:
                          "joint: the brand's dynamics inform the air mapping too")
     ap.add_argument("--centre-offset", choices=("auto", "on", "off"), default="auto",
                     help="the centre-offset state (auto: off here, point detections)")
+    ap.add_argument("--kw", type=json.loads, default={},
+                    help='more FitSettings fields as JSON, e.g. \'{"single_view_cut": false}\'')
     ap.add_argument("--out", type=Path, default=Path(__file__).parent / "output")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -81,7 +83,7 @@ def main() -> None:
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         white = None if args.accel_white == "default" else args.accel_white == "on"
         rows.append(one_seed(seed, args.preset, args.seconds, args.mcmc, args.air_level, white,
-                             args.centre_offset))
+                             args.centre_offset, args.kw))
         print(json.dumps(rows[-1]), flush=True)
     df = pd.DataFrame(rows)
     df.to_csv(args.out / "per_seed.csv", index=False)

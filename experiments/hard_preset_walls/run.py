@@ -50,7 +50,12 @@ def main() -> None:
     _, true = view_counts(det0, folder)
     for case in sys.argv[2:]:
         det, tunnel, kw = det0, tunnel0, {}
-        if case == "cut6":
+        if case == "mv_only":  # detections of frames seen by >= 2 cameras only
+            good = det0[np.isfinite(det0["u_raw"])]
+            nv = good.groupby("frame")["camera"].nunique()
+            det = det0[det0["frame"].isin(nv.index[nv >= 2])]
+            kw = {"single_view_cut": False}
+        elif case == "cut6":
             det = det0[det0["time"] < 6.0]
         elif case == "nolen":
             tunnel = dataclasses.replace(tunnel0, length=50.0)

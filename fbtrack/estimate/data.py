@@ -32,7 +32,7 @@ from fbtrack.io.calibration import Calibration
 
 __all__ = ["FanSchedule", "as_fan_schedule", "PreparedRun", "prepare_run", "triangulate",
            "build_problem", "initial_states", "consistent_start", "with_drag_noise",
-           "with_accel_time"]
+           "with_accel_time", "single_view_weights"]
 
 REQUIRED_COLUMNS = ("camera", "frame", "time", "u_raw", "v_raw")
 
@@ -564,10 +564,18 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
                  walls=f(np.array([tunnel.length, settings.wall_softness,
                                    1.0 if settings.walls else 0.0])),
                  huber_k=f(float(settings.huber_k)), robust=f(0.0), model=model,
-                 off_a=off_a, off_s=off_s, n_off=n_off)
+                 off_a=off_a, off_s=off_s, n_off=n_off,
+                 cam_w=f(single_view_weights(mask)) if getattr(settings, "single_view_cut",
+                                                               False) else None)
     G = n_globals(model, n_sets, C)
     y0 = {"traj": f(traj0), "glob": jnp.zeros(G)}
     return pb, y0, np.arange(T_real)
+
+
+def single_view_weights(mask: np.ndarray) -> np.ndarray:
+    """1 for frames whose detections may inform the camera refinement (two or more cameras),
+    0 otherwise: ``mask`` (T, C) 0/1 -> (T,) (see ``FitSettings.single_view_cut``)."""
+    return ((np.asarray(mask) > 0).sum(axis=1) >= 2).astype(float)
 
 
 def with_drag_noise(pb, q: np.ndarray, qw: np.ndarray, tau: np.ndarray | None = None):

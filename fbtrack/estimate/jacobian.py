@@ -76,6 +76,8 @@ def _pieces(y: dict, pb: Problem):
         pc, pb.K[run], pb.dist[run], pb.uv, pb.mask, pb.sigma[run], pb.huber_k, pb.robust)
     Jp = jnp.einsum("tcki,tcij->tckj", Jpc, Rf)  # (T, C, 2, 3)
     Jz = jnp.einsum("tcki,tcij->tckj", Jpc, dpc)  # (T, C, 2, 6)
+    if pb.cam_w is not None:  # the single-view cut (see model.predicted_pixels)
+        Jz = Jz * pb.cam_w[:, None, None, None]
 
     # Process residuals: d/d (x_t, x_t+1, physical globals).
     def proc_one(x0, x1, gsub, dt, f0, f1, qs, F, Li):

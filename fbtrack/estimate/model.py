@@ -85,6 +85,9 @@ class Problem(eqx.Module):
     Centre offset (``n_off`` = 3, else 0; see :func:`seen_points`): the last 3 states are the
     offset o (m) of the point the cameras see from the body's centre, an AR(1) per pair and
     axis ``o1 = off_a o0 + off_s w`` (``off_a``, ``off_s`` (T-1, 3), 1 and m).
+    ``cam_w`` (T,) 1/0 (None: all 1): whether a frame's reprojection residuals inform the camera
+    globals (see :func:`predicted_pixels`; 0 for frames seen by fewer than two cameras when
+    ``FitSettings.single_view_cut``).
     """
 
     K: jnp.ndarray
@@ -118,6 +121,7 @@ class Problem(eqx.Module):
     off_a: jnp.ndarray | None = None
     off_s: jnp.ndarray | None = None
     n_off: int = eqx.field(static=True, default=0)
+    cam_w: jnp.ndarray | None = None
 
     @property
     def T(self) -> int:
@@ -175,9 +179,19 @@ def seen_points(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:
 
 
 def predicted_pixels(traj: jnp.ndarray, glob: jnp.ndarray, pb: Problem) -> jnp.ndarray:
-    """Distorted pixels (T, C, 2) of the path through the refined cameras."""
+    """Distorted pixels (T, C, 2) of the path through the refined cameras.
+
+    Where ``pb.cam_w`` is 0 the poses enter through ``stop_gradient``: the same values, but the
+    frame's pixels exert no pull on the camera globals (a cut, as for the air level: a frame seen
+    by one camera leaves its depth unobserved, so its only camera information comes through the
+    process model's prediction of where the brand is, which is least reliable exactly there).
+    Every derivative of the model (LM, the Laplace linearisation, the noise EM) sees the cut."""
     R, t, _ = camera_poses(glob, pb)
     Rf, tf = R[pb.run], t[pb.run]  # (T, C, 3, 3), (T, C, 3)
+    if pb.cam_w is not None:
+        w = pb.cam_w > 0
+        Rf = jnp.where(w[:, None, None, None], Rf, jax.lax.stop_gradient(Rf))
+        tf = jnp.where(w[:, None, None], tf, jax.lax.stop_gradient(tf))
     pc = jnp.einsum("tcij,tj->tci", Rf, seen_points(traj, pb)) + tf
     return pixels_from_camera_frame(pc, pb.K[pb.run], pb.dist[pb.run])
 

@@ -60,6 +60,8 @@ def _expected_squares(y, pb: Problem, P, P_next, cross, P_glob):
     e = whitened_reprojection(traj, glob, pb)  # (T, C, 2)
     Jp, Jg = jax.vmap(jax.jacfwd(e_frame, argnums=(0, 1)), in_axes=(0, None, 0))(
         seen_points(traj, pb), glob, pb.run)  # (T, C, 2, 3), (T, C, 2, G)
+    if pb.cam_w is not None:  # the single-view cut: as the model's linearisation
+        Jg = Jg * pb.cam_w[:, None, None, None]
     Jx = jnp.concatenate([Jp, Jg], axis=-1)
     T = traj.shape[0]
     # The seen point p (+ o with a centre offset): its covariance and cross-covariance.

@@ -35,7 +35,14 @@ class FitSettings:
     maximum of the Laplace marginal likelihood (accelerated EM, at most ``noise_iterations`` EM
     steps).
     ``g_prior`` (mean, sd) m/s^2 for the ballistic model.
-    ``refine_cameras`` False holds the extrinsics at the calibration. Solver: ``solver`` ("auto":
+    ``refine_cameras`` False holds the extrinsics at the calibration; ``single_view_cut`` (default
+    False; measured harmful, kept for the ablation) lets only frames seen by two or more cameras
+    inform the refinement (``stop_gradient`` on the other frames' poses, zero camera blocks in
+    the Jacobian, the Laplace posterior and the noise EM). It is a fixed point with a positive
+    feedback loop (a one-view frame's position follows the cameras through its pixel values and
+    drags the multi-view frames, which move the cameras further): on the twin it worsened the
+    position 1.5 -> 3.6 mm (see docs/estimation.md, "The single-view cut").
+    Solver: ``solver`` ("auto":
     Gauss-Newton with a Levenberg-Marquardt fallback, "gn" or "lm"), ``max_steps``,
     ``gn_tol`` (Gauss-Newton stops when the RMS of its step in posterior-sd units is below it;
     10x looser inside the noise EM), ``rtol``, ``atol`` (Levenberg-Marquardt's Cauchy test);
@@ -83,6 +90,7 @@ class FitSettings:
     noise_iterations: int = 30
     g_prior: tuple[float, float] = (9.0, 3.0)
     refine_cameras: bool = True
+    single_view_cut: bool = False
     solver: str = "auto"
     max_steps: int = 200
     gn_tol: float = 1e-4
