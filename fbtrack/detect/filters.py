@@ -83,6 +83,36 @@ def _leading_within(side: np.ndarray, dy2: np.ndarray, r2: float) -> np.ndarray:
         n = n + grow - shrink
 
 
+def hysteresis(low: np.ndarray, high: np.ndarray, core: int = 5) -> np.ndarray:
+    """Pixels (h, w) bool of ``low`` (h, w) bool in the 8-connected regions of ``low`` that hold
+    a seed: a pixel of ``high`` (h, w) bool (the same difference at a higher threshold) with at
+    least ``core`` of the 3 x 3 pixels around it (itself included) in ``high`` (1: any pixel of
+    ``high``, the classic hysteresis; 5: a solid patch, a majority of its neighbourhood).
+
+    Beyond the paper. The noise of a compressed video is heavy-tailed where the scene has a
+    high-contrast texture (a perforated screen's dot grid: its quantisation error changes from
+    frame to frame and across the group of pictures, a few per cent of the pixels beyond several
+    robust sigmas, denser in patches near a moving body). Those pixels lie scattered, one to a
+    few together, some above the higher threshold too, and a blob grouping that joins pixels a
+    few px apart chains them to the body (F75's top view: the body's centroid pulled 10-40 px
+    onto the grid). The body is a region of connected pixels around a solid core above the higher
+    threshold; a speckle cluster has no such core.
+    """
+    m = low.view(np.uint8) if low.dtype == bool else low.astype(np.uint8, copy=False)
+    n, labels = cv2.connectedComponents(m, connectivity=8)
+    if n <= 1:
+        return np.zeros(low.shape, bool)
+    seed = high & low
+    if core > 1:
+        count = cv2.boxFilter(seed.view(np.uint8), -1, (3, 3), normalize=False,
+                              borderType=cv2.BORDER_CONSTANT)
+        seed &= count >= core
+    keep = np.zeros(n, bool)
+    keep[labels[seed]] = True
+    keep[0] = False
+    return keep[labels]
+
+
 def proximity_filter(points: np.ndarray, centre: np.ndarray,
                      radius: float) -> tuple[np.ndarray, bool]:
     """The paper's proximity step: points (N, 2) within ``radius`` px of ``centre`` (2,).

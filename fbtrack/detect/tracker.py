@@ -53,6 +53,7 @@ from fbtrack.detect.filters import (
     dynamic_roi,
     find_blobs,
     flame_free_centre,
+    hysteresis,
     iterative_centroid,
     reject_embers,
 )
@@ -100,6 +101,16 @@ class DetectParams:
     background_min_threshold: floor of the noise-adaptive background threshold (grey levels).
     background_relative: the background threshold is at least this fraction of the
         background's level at the pixel (bright walls near saturation are noisier).
+    background_hysteresis: keep only the background-difference pixels 8-connected (at the
+        threshold) to a core above 1.5 times it (:func:`~fbtrack.detect.filters.hysteresis`): the
+        compressed video's speckle over a high-contrast texture (a dot grid) is not chained to
+        the body.
+    core_pixels: a core pixel has at least this many of its 3 x 3 pixels above 1.5 times the
+        threshold (1: any pixel above it).
+    hysteresis_reach: within this many body diagonals (plus the join distance) of the
+        prediction the hysteresis keeps every pixel (0: none): the middle of the body, which a
+        dim body over a dark texture shows only in fragments without a core (0.35: a little
+        less than the body's half-extent, so speckle beside it stays out).
     radius_factor: candidates are kept within this many sample sizes of the prediction (paper: 2).
     radius_px: fixed search radius in px instead (None: from the sample size and camera model).
     min_radius_factor: the iterative outlier gate never shrinks below this many sample sizes.
@@ -166,6 +177,9 @@ class DetectParams:
     background_noise_k: float = 5.0
     background_min_threshold: float = 6.0
     background_relative: float = 0.05
+    background_hysteresis: bool = True
+    core_pixels: int = 5
+    hysteresis_reach: float = 0.35
     radius_factor: float = 2.0
     radius_px: float | None = None
     min_radius_factor: float = 0.5
@@ -241,6 +255,8 @@ class DetectParams:
                              path)
         if params.coarse_factor and params.coarse_factor & (params.coarse_factor - 1):
             raise InputError("[detect] coarse_factor must be a power of two (or 0 for auto)", path)
+        if not 1 <= params.core_pixels <= 9:
+            raise InputError("[detect] core_pixels must be in 1..9 (of a pixel's 3 x 3)", path)
         if not 0 < params.velocity_gain <= 1:
             raise InputError("[detect] velocity_gain must be in (0, 1]", path)
         return params
@@ -678,6 +694,17 @@ class CameraTracker:
         blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts,
                                       allowed)
         masks = self._background_mask(curr, roi) if p.use_background else None
+        if masks is not None and p.background_hysteresis:
+            # The speckle of a compressed high-contrast texture has no solid core: it is not
+            # chained to the body by the blob grouping's join (F75's top view over the grid).
+            kept = hysteresis(masks[0], masks[1], p.core_pixels)
+            if p.hysteresis_reach > 0:
+                # Near the prediction every pixel is kept, as without the hysteresis: a dim
+                # body over a dark texture shows only in fragments, as weak as the speckle
+                # (F71's top view); only what lies beyond must have a solid core of its own.
+                reach = p.hysteresis_reach * self.diagonal * self._ppm(pred, point) + join
+                kept |= masks[0] & disk_mask(roi, pred, reach)
+            masks = (kept, masks[1])
         bg = masks[0] if masks is not None else None
         expected = self.large_face * self._ppm(pred, point) ** 2
         bg_blobs: list[Blob] = []
