@@ -115,9 +115,17 @@ def hysteresis(low: np.ndarray, high: np.ndarray, core: int = 5) -> np.ndarray:
         count = cv2.boxFilter(seed.view(np.uint8), -1, (3, 3), normalize=False,
                               borderType=cv2.BORDER_CONSTANT)
         seed &= count >= core
+    kept = np.unique(labels[seed])
+    kept = kept[kept != 0]
+    if len(kept) <= 4:
+        # Usually the body's one or two regions: a compare per region is ~20x cheaper than
+        # gathering a keep-table through the whole label image.
+        out = np.zeros(low.shape, bool)
+        for label in kept.tolist():
+            out |= labels == label
+        return out
     keep = np.zeros(n, bool)
-    keep[labels[seed]] = True
-    keep[0] = False
+    keep[kept] = True
     return keep[labels]
 
 
