@@ -11,11 +11,13 @@ and ``results/detections.parquet`` atomically.
 Columns (one row per camera and frame from insertion to the end of that camera's video):
 ``camera, frame, time, u, v, u_raw, v_raw, xmin, ymin, xmax, ymax, n_pixels, quality, occluded,
 phase, score_flaming, score_glowing, score_burnout`` then ``xmin_und, ymin_und, xmax_und,
-ymax_und`` (docs/formats.md). ``time``: s since insertion on the synchronised clock (from the
-container timestamps); ``u, v``: undistorted centre (px); ``u_raw, v_raw`` and ``xmin..ymax``: as
-recorded (distorted) px; ``*_und``: the box undistorted (extent of its undistorted corners and edge
-midpoints); NaN when there is no detection; ``quality`` 0..1; ``occluded``: the camera cannot see
-the sample there (no detection is invented).
+ymax_und, repeated`` (docs/formats.md). ``time``: s since insertion on the synchronised clock
+(from the container timestamps); ``u, v``: undistorted centre (px); ``u_raw, v_raw`` and
+``xmin..ymax``: as recorded (distorted) px; ``*_und``: the box undistorted (extent of its
+undistorted corners and edge midpoints); NaN when there is no detection; ``quality`` 0..1;
+``occluded``: the camera cannot see the sample there (no detection is invented); ``repeated``:
+the frame's picture is the previous frame's again, re-encoded with a regular timestamp (a frame
+lost in the camera, :mod:`fbtrack.detect.repeats`): its detection columns are NaN.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from fbtrack.detect.backends import (
 from fbtrack.detect.background import RunningBackground, build_background
 from fbtrack.detect.difference import luma_threshold
 from fbtrack.detect.occlusion import VisibilityMap, occluded_points, visibility_map
+from fbtrack.detect.repeats import mark_repeats
 from fbtrack.detect.tracker import (
     CameraTracker,
     DetectParams,
@@ -73,7 +76,7 @@ log = logging.getLogger(__name__)
 DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmin", "ymin",
                      "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
                      "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
-                     "ymax_und")
+                     "ymax_und", "repeated")
 SIDE_FIRST = ("front", "left", "top")
 
 
@@ -292,7 +295,7 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
     be = make_backend(backend, thr, bthr, factor, background, params.batch_size,
                       luma_scale=luma_threshold(1.0, meta.limited_range))
     fingerprint = "|".join([params.fingerprint(), str(meta.n_frames), str(meta.size),
-                            str(os.path.getsize(video)), str(insertion_frame),
+                            str(os.path.getsize(video)), str(insertion_frame), "repeats1",
                             np.array2string(np.r_[camera.K.ravel(), camera.dist,
                                                   camera.t_cam_tunnel], precision=6)])
     return _CameraSetup(meta, camera, vis, be, background, noise, fingerprint, stream)
@@ -338,6 +341,7 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
     rows = track_camera(video, factory, insertion_frame, stop,
                         Path(chunk_dir) / job.camera.name, job.fingerprint, params, be,
                         progress=progress, pts=job.meta.pts, source=stream)
+    rows = mark_repeats(rows, video)
     return undistort_rows(_with_time(rows, job.meta, insertion_frame), job.camera)
 
 
@@ -392,6 +396,8 @@ def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
     keys = _scene_key(rows["time"].to_numpy(float), fps)
     X = np.array([points.get(int(k), (np.nan,) * 3) for k in keys], float)
     miss = ~np.isfinite(rows["u_raw"].to_numpy(float))
+    if "repeated" in rows.columns:   # a repeated picture shows the previous frame: not a miss
+        miss &= ~rows["repeated"].fillna(False).to_numpy(bool)
     known = np.all(np.isfinite(X), axis=1)
     cand = np.zeros(len(rows), bool)
     idx = np.nonzero(miss & known)[0]
@@ -758,6 +764,8 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
     df = _merge_phase(df, classify, phase_params, fps)
     df["occluded"] = df["occluded"].astype(bool)
     df["n_pixels"] = df["n_pixels"].astype(int)
+    df["repeated"] = df["repeated"].fillna(False).astype(bool) if "repeated" in df.columns \
+        else False
     df = df[list(DETECTION_COLUMNS)]
     csv_path = results / "detections.csv"
     _atomic_table(df, csv_path, results / "detections.parquet")

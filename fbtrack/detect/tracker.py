@@ -69,6 +69,7 @@ from fbtrack.detect.reflections import (
     lift_to_height,
     reject_ghosts,
 )
+from fbtrack.detect.repeats import ChangeMeter
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import Tunnel
@@ -1095,7 +1096,9 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
     ``tracker_factory(state)`` builds the camera's tracker (from a saved state when resuming).
     Finished chunks of ``params.chunk_frames`` frames are kept in ``chunk_dir`` (with the
     settings' ``fingerprint``); a later call continues after the last finished chunk.
-    Returns the rows (one per frame, :data:`RAW_COLUMNS` + colour features). ``pts``: the
+    Returns the rows (one per frame, :data:`RAW_COLUMNS` + colour features + ``change``, the
+    whole-frame change from the frame before, :class:`~fbtrack.detect.repeats.ChangeMeter`,
+    NaN for a first frame without one). ``pts``: the
     video's frame timestamps (:attr:`~fbtrack.detect.backends.VideoMeta.pts`), to seek to the
     first frame instead of decoding the frames before it. ``source``: an open reader (with
     ``tail()`` giving frames from ``start - 1`` on, and ``close()``), used instead of opening the
@@ -1132,13 +1135,17 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
         source = backend.stream(frames)
         prev: Frame | None = None
         last_index = resume_at - 1
+        meter = ChangeMeter()     # whole-frame change, for repeated pictures (detect.repeats)
         for frame in source:
+            change = meter(frame.luma)
             if frame.index < resume_at:
                 prev = frame
                 continue
             if prev is None:
                 prev = frame  # no frame before the first: the difference is empty
-            rows.append(tracker.step(prev, frame))
+            row = tracker.step(prev, frame)
+            row["change"] = change
+            rows.append(row)
             prev = frame
             last_index = frame.index
             bar.update(1)

@@ -3,7 +3,9 @@
 
 Frames: the union of the table's frames for one run, trimmed to the first and last frame with a
 detection; ``time`` is the synchronised time of each frame (s since insertion). Rows with
-``occluded`` True or a NaN ``u_raw``/``v_raw`` give no term. The distorted pixels ``u_raw, v_raw``
+``occluded`` True, ``repeated`` True (the camera's picture is the previous frame's again: it
+shows where the sample was, not where it is; :mod:`fbtrack.detect.repeats`) or a NaN
+``u_raw``/``v_raw`` give no term. The distorted pixels ``u_raw, v_raw``
 are fitted with the full distortion model.
 """
 
@@ -157,12 +159,17 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
     T, C = len(frames), len(cams)
     uv = np.full((T, C, 2), np.nan)
     pos = {f: i for i, f in enumerate(frames)}
+    n_repeated = 0
     for c, cname in enumerate(cams):
         sub = df[df["camera"] == cname]
         idx = np.array([pos[f] for f in sub["frame"].to_numpy(int)], int)
         vals = sub[["u_raw", "v_raw"]].to_numpy(float).copy()
         if "occluded" in sub.columns:
             vals[sub["occluded"].fillna(False).to_numpy(bool)] = np.nan
+        if "repeated" in sub.columns:
+            rep = sub["repeated"].fillna(False).to_numpy(bool)
+            n_repeated += int((rep & np.all(np.isfinite(vals), axis=1)).sum())
+            vals[rep] = np.nan
         uv[idx, c] = vals
     mask = np.all(np.isfinite(uv), axis=2)
     notes = []
@@ -180,6 +187,9 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
         raise InputError("frame times are not strictly increasing", src)
     if n_nan > 0:
         notes.append(f"{n_nan} detections are NaN or occluded and give no term")
+    if n_repeated > 0:
+        notes.append(f"{n_repeated} detections on repeated frames (the previous picture "
+                     "again) give no term")
     # A blob detector's output carries the boxes of what it found (point detections do not):
     # its centre is the centre of what glows, off the body's by a common, slowly varying offset.
     box = [c for c in ("xmin", "ymin", "xmax", "ymax") if c in df.columns]

@@ -6,8 +6,11 @@ chequerboard images, logs, sample file and annotations) and, beside it, ``truth/
 - ``truth/frames.csv``: per scene frame ``time, x, y, z, vx, vy, vz, ax, ay, az, qw, qx, qy, qz,
   v_T, mass, air_speed, fan, phase`` (SI, tunnel frame, time s since insertion);
 - ``truth/<camera>.csv``: ``time, frame, visible, u, v, xmin, ymin, xmax, ymax`` (distorted px
-  of that camera's video, ``frame`` the index in its video);
-- ``truth/sync.json``: per camera the video frame of insertion, the lag and the dark spell;
+  of that camera's video, ``frame`` the index in its video), ..., ``repeated`` (the recorder
+  wrote the previous picture again in this frame: ``repeated_frames``; the row's other columns
+  are the truth at the frame's time);
+- ``truth/sync.json``: per camera the video frame of insertion, the lag, the dark spell and
+  ``repeated_frames`` (the list of repeated frames, empty unless asked for);
 - ``truth/air.json``: the true air-velocity mapping of the run (drawn from the tunnel model's
   prior, which is what the estimator is given);
 - ``truth/rig.toml``: the true cameras (the experiment's ``models/rig.toml`` is the nominal
@@ -92,6 +95,33 @@ def camera_timings(names: tuple[str, ...], seconds: float, fps: float,
             "lit_first_frame": insertion_frame + dark_start + dark_frames,
         }
     return timings, lights_off
+
+
+def repeated_frame_indices(timings: dict[str, dict], count: int, seed: int
+                           ) -> dict[str, list[int]]:
+    """Per camera, ``count`` frames after insertion whose picture the recorder repeats.
+
+    Drawn from their own stream (``[seed, 7003]``), so asking for repeats changes no other draw
+    of the run; uniform over the frames after the insertion frame, never two adjacent ones
+    (each repeat shows the frame before it, a real one). Sorted lists of video frame indices.
+    """
+    count = int(count)
+    if count < 0:
+        raise InputError(f"repeated_frames must be >= 0, got {count}")
+    out: dict[str, list[int]] = {}
+    rng = np.random.default_rng([seed, 7003])
+    for name, tm in timings.items():
+        first, stop = int(tm["insertion_frame"]) + 1, int(tm["n_frames"])
+        if count == 0:
+            out[name] = []
+            continue
+        if 2 * count - 1 > stop - first:
+            raise InputError(f"repeated_frames={count} does not fit the {stop - first} frames "
+                             f"after insertion of camera {name!r}")
+        # Non-adjacent draws: choose count of (n - count + 1) slots, then spread them apart.
+        slots = np.sort(rng.choice(stop - first - count + 1, size=count, replace=False))
+        out[name] = [int(first + s + i) for i, s in enumerate(slots)]
+    return out
 
 
 @dataclass
@@ -334,7 +364,8 @@ def experiment_toml(name: str, cameras: tuple[str, ...], survey_poses: dict[str,
 def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 20.0,
                scale: float = 1.0, seed: int = 0, trajectory: str | Path | None = None,
                progress: bool = True, overwrite: bool = False,
-               tunnel_file: str | Path | None = None, rig_file: str | Path | None = None) -> Path:
+               tunnel_file: str | Path | None = None, rig_file: str | Path | None = None,
+               repeated_frames: int | None = None) -> Path:
     """Render a synthetic experiment into ``out_dir`` and return its path.
 
     Parameters
@@ -348,6 +379,11 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
         simulated flight.
     tunnel_file, rig_file: tunnel and rig descriptions to render (default: the built-in CSIRO
         VWT and its three-camera rig).
+    repeated_frames: per camera, the number of frames after insertion that the recorder fills
+        with the previous picture, re-encoded with a regular timestamp (chosen by the seed:
+        :func:`repeated_frame_indices`; listed in ``truth/sync.json`` and the ``repeated``
+        column of ``truth/<camera>.csv``). None: the preset's (0: no repeats, every other file
+        exactly as without the option).
     """
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
@@ -387,17 +423,24 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
     sample, air_truth, rig_truth, rng = run.sample, run.air, run.rig, run.rng
     fps = rig_truth.fps
     timings, lights_off = camera_timings(rig_truth.names, seconds, fps, rng)
+    n_repeat = run.settings.repeated_frames if repeated_frames is None else repeated_frames
+    try:
+        n_repeat = int(n_repeat)
+    except (TypeError, ValueError):
+        raise InputError(f"repeated_frames must be a whole number, got {n_repeat!r}") from None
+    repeats = repeated_frame_indices(timings, n_repeat, seed)
 
     out_dir = Path(out_dir)
     with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
         _write_run(tmp, out_dir.name, preset, seed, seconds, scale, tunnel, sample, air_truth,
-                   rig_truth, flight, timings, lights_off, progress)
+                   rig_truth, flight, timings, lights_off, progress, repeats)
     return out_dir
 
 
 def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, scale: float,
                tunnel: Tunnel, sample: Sample, air_truth: AirMapping, rig_truth: Rig, flight,
-               timings: dict, lights_off: tuple[float, float], progress: bool) -> None:
+               timings: dict, lights_off: tuple[float, float], progress: bool,
+               repeats: dict[str, list[int]] | None = None) -> None:
     from fbtrack.io.annotations import write_cvat_video_xml
     from fbtrack.io.fanlog import write_fan_log
     from fbtrack.models import builtin_model
@@ -433,7 +476,8 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
         timing = CameraTiming(start_time=tm["start_time"], n_frames=tm["n_frames"], fps=fps)
         truth = render_camera(flight, tunnel, cam, timing, events,
                               out / "videos" / f"{cam_name}.mp4", appearance,
-                              seed=seed * 10 + k, progress=progress)
+                              seed=seed * 10 + k, progress=progress,
+                              repeated=(repeats or {}).get(cam_name, ()))
         truth.to_csv(out / "truth" / f"{cam_name}.csv", index=False)
         track = human_annotations(truth, cam_name, rng)
         write_cvat_video_xml(out / "annotations" / f"{cam_name}.xml", [track],
@@ -467,7 +511,8 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
     # Truth tables.
     frames_truth(flight, seconds, fps).to_csv(out / "truth" / "frames.csv", index=False)
     sync_truth = {"fps": fps, "lights_off": list(lights_off),
-                  "cameras": {c: {k: v for k, v in tm.items()} for c, tm in timings.items()}}
+                  "cameras": {c: {**tm, "repeated_frames": list((repeats or {}).get(c, []))}
+                              for c, tm in timings.items()}}
     (out / "truth" / "sync.json").write_text(json.dumps(sync_truth, indent=1))
     np.savez_compressed(out / "truth" / "flight.npz", times=flight.times,
                         position=flight.position, velocity=flight.velocity,

@@ -81,6 +81,11 @@ class FlightSettings:
         (lo, hi) uniform range of the e-folding time of an ember's brightness, s.
     sphere_diameter, sphere_mass:
         The reference sphere (m, kg), used when ``shape == "sphere"``.
+    repeated_frames:
+        Per camera, how many frames after insertion the recorder fills with the previous
+        picture, re-encoded with a regular timestamp (a frame lost in the camera; chosen by the
+        seed, :func:`fbtrack.synth.experiment.repeated_frame_indices`). 0 in every preset:
+        an opt-in failure mode (``synthesize(..., repeated_frames=n)``).
     """
 
     preset: str
@@ -113,6 +118,7 @@ class FlightSettings:
     ember_life: tuple[float, float] = (0.4, 1.5)
     sphere_diameter: float = REFERENCE_SPHERE_DIAMETER
     sphere_mass: float = REFERENCE_SPHERE_MASS
+    repeated_frames: int = 0
 
     @property
     def dt_sim(self) -> float:

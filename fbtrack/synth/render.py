@@ -10,6 +10,12 @@ For every frame ``k`` (exposure centred on scene time ``timing.start_time + k / 
    section; then the shed embers;
 3. sensor noise; then the frame is encoded (H.264, pts ``k / fps``).
 
+Optionally (``repeated``) some frames are a recorder's repeats: the camera lost the frame and
+the recorder filled its slot with the previous picture, encoded again by the same writer with
+the regular timestamp (new packet bytes, same picture). The frame is still rendered (so every
+other frame, and the noise stream, are those of the run without repeats) but the previous
+frame's picture is written in its place.
+
 Only the region around the body is re-rendered per frame, so the cost is dominated by the
 background copy, noise and encoding; memory does not grow with the duration.
 
@@ -22,6 +28,7 @@ from __future__ import annotations
 
 import sys
 import zlib
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -89,7 +96,7 @@ def truth_columns() -> list[str]:
     """Columns of the truth table returned by :func:`render_camera`."""
     return ["time", "frame", "visible", "u", "v", "xmin", "ymin", "xmax", "ymax",
             "visible_fraction", "phase", "lights_on", "hatch_open",
-            "ghost_front_u", "ghost_front_v", "ghost_left_u", "ghost_left_v"]
+            "ghost_front_u", "ghost_front_v", "ghost_left_u", "ghost_left_v", "repeated"]
 
 
 def ghost_pixels(tunnel: Tunnel, camera: Camera, scene: CameraScene, points: np.ndarray,
@@ -178,8 +185,8 @@ def _silhouette_truth(camera: Camera, scene: CameraScene, uv: np.ndarray
 
 def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: CameraTiming,
                   events: SceneEvents, out_path: str | Path, appearance: AppearanceSettings,
-                  seed: int = 0, progress: bool = True, scene: CameraScene | None = None
-                  ) -> pd.DataFrame:
+                  seed: int = 0, progress: bool = True, scene: CameraScene | None = None,
+                  repeated: Iterable[int] = ()) -> pd.DataFrame:
     """Render one camera's video of ``flight`` to ``out_path`` (mp4) and return its truth table.
 
     Parameters
@@ -196,6 +203,9 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
         ``seed`` (else ``seed``), so that all cameras see the same scene.
     progress: show a progress bar on stderr.
     scene: a pre-built static view (else traced here with the scene's seed).
+    repeated: frame indices (>= 1) whose picture is the previous frame's again (a recorder's
+        repeat, re-encoded with the regular pts); the truth row keeps the true state at the
+        frame's time and says ``repeated``.
 
     Returns
     -------
@@ -205,12 +215,17 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
     (distorted px box of the silhouette at the exposure centre, clipped to the image, NaN if not
     visible), ``visible_fraction`` (share of the silhouette on pixels that see into the
     section), ``phase``, ``lights_on``, ``hatch_open``, and ``ghost_<face>_u/v`` (where the
-    reflection of the centre in that window is drawn, NaN elsewhere).
+    reflection of the centre in that window is drawn, NaN elsewhere), ``repeated`` (the
+    picture written is the previous frame's).
     """
     from tqdm import tqdm
 
     _validate(timing, events, camera)
     out_path = Path(out_path)
+    repeat = {int(k) for k in repeated}
+    if any(not 1 <= k < timing.n_frames for k in repeat):
+        raise InputError(f"camera {camera.name}: repeated frames must be in "
+                         f"1..{timing.n_frames - 1}, got {sorted(repeat)}")
     scene_seed = int(getattr(flight, "seed", seed))
     scene = scene or build_scene(tunnel, camera, seed=scene_seed)
     shape = str(getattr(flight, "shape", "slab"))
@@ -230,6 +245,7 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
 
     rows: dict[str, list] = {c: [] for c in truth_columns()}
     frame = np.empty((camera.image_size[1], camera.image_size[0], 3), np.uint8)
+    shown = np.empty_like(frame) if repeat else None   # the picture a repeat writes again
     chunk = 64
     with VideoWriter(out_path, camera.image_size, timing.fps, crf=appearance.crf,
                      preset=appearance.encoder_preset) as writer, \
@@ -257,7 +273,8 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
                        "ymax": np.nan, "visible_fraction": 0.0, "phase": "",
                        "lights_on": bool(gains[k] > 0), "hatch_open": bool(hatch[k]),
                        "ghost_front_u": np.nan, "ghost_front_v": np.nan,
-                       "ghost_left_u": np.nan, "ghost_left_v": np.nan}
+                       "ghost_left_u": np.nan, "ghost_left_v": np.nan,
+                       "repeated": k in repeat}
                 if present[k]:
                     st = _pick(centre, li)
                     sub_states = [_pick(sub, li * n_sub + j) for j in range(n_sub)]
@@ -279,7 +296,12 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
                 if embers:
                     body.draw_embers(frame, embers, t + offsets)
                 noise.apply(frame)
-                writer.write(frame)
+                if k in repeat:
+                    writer.write(shown)      # the previous picture again (kept for a run)
+                else:
+                    writer.write(frame)
+                    if k + 1 in repeat:
+                        shown[...] = frame
                 for key, value in row.items():
                     rows[key].append(value)
                 bar.update(1)
