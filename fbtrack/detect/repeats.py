@@ -23,18 +23,21 @@ of the statistic over the ``window`` frames before ``k`` and over the ``window``
 it (each side needs half its frames measured), so that a step in the floor (lights going off
 or on, a change of LED gain or of the codec's regime) is not read as a dip; frame ``k`` is
 flagged when its statistic is below ``ratio`` times that floor, default 0.1 (an order of
-magnitude: a frame with no fresh content; on 27 twin videos without repeats, 13,000 frames
-after insertion, the lowest real frame sat at 0.17 of its floor, 0.1 % of them below 0.30;
-repeats sit at 0.002-0.07), and the floor is measurable (``min_floor``, 0.005 levels, ~20
-level steps over the grid at half resolution: a video with no measurable change between real
-frames cannot show a repeat). Dark frames have a lower floor but so do their neighbours; a
-hovering sample or the hatch changes a few grid points, and raise the statistic if anything.
+magnitude: a frame with no fresh content; on 27 twin videos without repeats, 9,747 frames after
+insertion at 1344 x 760 and 2688 x 1520, the lowest real frame sat at 0.18 of its floor, 0.1 %
+of them below 0.30, and 0.14 in a lights-off spell; 36 repeats sat at 0.002-0.073), and the
+floor is measurable (``min_floor``, 0.005 levels, ~80 one-level steps over the grid: a video
+with no measurable change between real frames cannot show a repeat, and none is flagged).
+Dark frames have a lower floor but so do their neighbours; a hovering sample or the hatch
+changes a few grid points, and raises the statistic if anything.
 
 Not found: a repeat that the encoder codes as a key frame (one frame in ``gop``, 1 in 30 in the
 twin): it is coded afresh like every key frame, and where the codec keeps no noise between key
 frames (the twin) its change is that of any key frame.
 
-Cost: one strided copy of ~16,000 bytes and one L1 norm per frame (~10 us).
+Cost: one strided copy of ~16,000 bytes and one L1 norm per frame: ~10 us with the frame in
+cache, 20-70 us on a frame just decoded at 2688 x 1520 (memory bound; < 1 % of the detector's
+~10 ms per frame there).
 """
 
 from __future__ import annotations
