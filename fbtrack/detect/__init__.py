@@ -341,7 +341,10 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
     rows = track_camera(video, factory, insertion_frame, stop,
                         Path(chunk_dir) / job.camera.name, job.fingerprint, params, be,
                         progress=progress, pts=job.meta.pts, source=stream)
-    rows = mark_repeats(rows, video)
+    if params.repeat_ratio > 0:
+        rows = mark_repeats(rows, video, ratio=params.repeat_ratio)
+    else:
+        rows = rows.assign(repeated=False)
     return undistort_rows(_with_time(rows, job.meta, insertion_frame), job.camera)
 
 

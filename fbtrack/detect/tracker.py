@@ -112,6 +112,9 @@ class DetectParams:
         prediction the hysteresis keeps every pixel (0: none): the middle of the body, which a
         dim body over a dark texture shows only in fragments without a core (0.35: a little
         less than the body's half-extent, so speckle beside it stays out).
+    repeat_ratio: a frame whose whole-frame change from its predecessor is below this fraction
+        of its neighbours' is a picture the recorder repeated; its detection is removed and
+        ``repeated`` set (:mod:`fbtrack.detect.repeats`; 0: the check is off).
     radius_factor: candidates are kept within this many sample sizes of the prediction (paper: 2).
     radius_px: fixed search radius in px instead (None: from the sample size and camera model).
     min_radius_factor: the iterative outlier gate never shrinks below this many sample sizes.
@@ -181,6 +184,7 @@ class DetectParams:
     background_hysteresis: bool = True
     core_pixels: int = 5
     hysteresis_reach: float = 0.35
+    repeat_ratio: float = 0.1
     radius_factor: float = 2.0
     radius_px: float | None = None
     min_radius_factor: float = 0.5

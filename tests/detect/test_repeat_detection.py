@@ -141,3 +141,9 @@ def test_detector_table_flags_the_repeated_frames(tmp_path):
     assert rows.loc[rows["repeated"], ["u_raw", "u", "v"]].isna().all(axis=None)
     # The frames before the repeats have their detections.
     assert np.isfinite(rows.set_index("frame").loc[[k - 1 for k in repeats], "u_raw"]).all()
+    # ``repeat_ratio = 0`` turns the check off: the repeated pictures keep their detections.
+    off = detect_camera(video, scene.camera, scene.tunnel, sample_dims(),
+                        DetectParams(chunk_frames=25, repeat_ratio=0.0), k0, tmp_path / "off",
+                        lit_first=0, progress=False)
+    assert not off["repeated"].any()
+    assert np.isfinite(off.set_index("frame").loc[repeats, "u_raw"]).all()
