@@ -67,6 +67,47 @@ def ghost_positions(point: np.ndarray, tunnel: Tunnel, camera: Camera) -> list[G
     return out
 
 
+def ghost_curve(uv: np.ndarray, tunnel: Tunnel, camera: Camera, step: float = 0.02
+                ) -> list[Ghost]:
+    """The reflections (one per window face and height) of a sample seen at pixel ``uv`` (2,)
+    (distorted px) whose depth is unknown: of the points of its ray at heights ``step`` m apart
+    over the whole working section (0 to ``tunnel.length``) that lie inside it.
+
+    The ghost of such a sample lies somewhere on this curve; a few fixed heights miss it where
+    the curve is steep (a sample high in the section near a window: about 7 px per cm of height
+    at half resolution). Each point is :func:`ghost_positions` of the lifted point.
+    """
+    zs = np.arange(0.5 * step, tunnel.length, step)
+    d = camera.ray(np.asarray(uv, float).reshape(1, 2))[0]
+    c = camera.centre
+    if abs(d[2]) < 1e-9 or not np.all(np.isfinite(d)):
+        return []
+    pts = c[None, :] + ((zs - c[2]) / d[2])[:, None] * d[None, :]
+    pts = pts[tunnel.contains(pts)]
+    out: list[Ghost] = []
+    for face in tunnel.window_faces:
+        if not len(pts):
+            break
+        m = tunnel.mirror(pts, face)
+        n, off = tunnel.face_plane(face)
+        dm = m - c[None, :]
+        rate = dm @ n
+        ok = np.abs(rate) >= 1e-12
+        t = np.where(ok, (off - float(c @ n)) / np.where(ok, rate, 1.0), np.nan)
+        # As in ghost_positions: the sight line crosses the face between camera and mirror point,
+        # inside a window, coming from inside the section, and the ghost is in the image.
+        ok &= (t > 0.0) & (t < 1.0)
+        q = c[None, :] + t[:, None] * dm
+        ok &= tunnel.in_window(np.where(ok[:, None], q, 0.0), face)
+        ok &= tunnel.contains(c[None, :] + (t[:, None] - 1e-4) * dm)
+        if not ok.any():
+            continue
+        uvs = camera.project(m[ok])
+        inside = camera.in_image(uvs)
+        out += [Ghost(face, mm, g) for mm, g in zip(m[ok][inside], uvs[inside], strict=True)]
+    return out
+
+
 def lift_to_height(camera: Camera, uv: np.ndarray, z: float) -> np.ndarray:
     """Tunnel point (3,) on the ray of pixel ``uv`` (2,) at height ``z`` m (top view: depth from a
     guessed height when no side-view estimate is available)."""
@@ -78,12 +119,17 @@ def lift_to_height(camera: Camera, uv: np.ndarray, z: float) -> np.ndarray:
 
 
 def reject_ghosts(blobs: list[Blob], ghosts: list[Ghost], predicted: np.ndarray | None,
-                  radius: float, merge_distance: float) -> list[Blob]:
+                  radius: float, merge_distance: float, keep_within: float = 0.0
+                  ) -> list[Blob]:
     """Blobs (list) that are not reflections.
 
     A blob is a ghost when it is within ``radius`` px of a predicted ghost and nearer to that
     ghost than to the predicted sample position. A ghost closer than ``merge_distance`` px to the
     predicted sample (the sample is near the wall; body and reflection touch) rejects nothing.
+    A blob within ``keep_within`` px of the prediction is never a ghost: with the depth unknown
+    the ghosts form a curve (:func:`ghost_curve`) that starts at the sample's own pixel where
+    its ray meets a window, so a body a little off its prediction would be nearer to the
+    curve's first live point than to the prediction.
     """
     if not ghosts:
         return list(blobs)
@@ -103,12 +149,49 @@ def reject_ghosts(blobs: list[Blob], ghosts: list[Ghost], predicted: np.ndarray 
             dg = float(np.hypot(*(c - g)))
             dp = (float(np.hypot(*(c - predicted)))
                   if predicted is not None and np.all(np.isfinite(predicted)) else np.inf)
-            if dg < radius and dg < dp:
+            if dg < radius and dg < dp and not dp < keep_within:
                 is_ghost = True
                 break
         if not is_ghost:
             kept.append(b)
     return kept
+
+
+def reject_mutual_ghosts(blobs: list[Blob], tunnel: Tunnel, camera: Camera, radius: float,
+                         merge_distance: float, step: float = 0.02, size_ratio: float = 2.0
+                         ) -> list[Blob]:
+    """Blobs (list) that are not the reflection of another blob, their depths unknown.
+
+    Blob ``j`` is a ghost of blob ``i`` when it lies within ``radius`` px of ``i``'s ghost curve
+    (:func:`ghost_curve` of ``i``'s centre, without its part within ``merge_distance`` px of
+    ``i``, where body and reflection touch) while ``i`` does not lie on ``j``'s curve. The
+    relation is one-way: the mirror image lies beyond the window, outside the section, so the
+    ghost's own curve runs on away from the body. Unlike :func:`reject_ghosts` it needs no
+    prediction: a track whose prediction sits between a body and its ghost (the two blobs
+    merged) is told apart. A plane mirror images the body at about its own size, so only blobs
+    within a factor ``size_ratio`` of each other's pixel count pair up (an ember or a flame
+    fragment whose curve runs through the body does not reject it).
+    """
+    if len(blobs) < 2:
+        return list(blobs)
+    centres = np.array([b.centre for b in blobs])
+    near = np.zeros((len(blobs), len(blobs)), bool)      # near[i, j]: j on i's curve
+    for i, c in enumerate(centres):
+        curve = ghost_curve(c, tunnel, camera, step)
+        if not curve:
+            continue
+        guv = np.array([g.uv for g in curve])
+        guv = guv[np.hypot(*(guv - c).T) >= merge_distance]
+        if not len(guv):
+            continue
+        d = np.hypot(guv[None, :, 0] - centres[:, None, 0], guv[None, :, 1] - centres[:, None, 1])
+        near[i] = d.min(axis=1) < radius
+        near[i, i] = False
+    n = np.array([max(b.n_pixels, 1) for b in blobs], float)
+    ratio = n[:, None] / n[None, :]
+    near &= (ratio <= size_ratio) & (ratio >= 1.0 / size_ratio)
+    ghost = (near & ~near.T).any(axis=0)
+    return [b for b, g in zip(blobs, ghost, strict=True) if not g]
 
 
 def inside_footprint(blobs: list[Blob], vis: VisibilityMap) -> list[Blob]:

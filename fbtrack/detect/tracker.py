@@ -65,18 +65,21 @@ from fbtrack.detect.occlusion import (
     ray_midpoints,
 )
 from fbtrack.detect.reflections import (
+    ghost_curve,
     ghost_positions,
     inside_footprint,
     lift_to_height,
     reject_ghosts,
+    reject_mutual_ghosts,
 )
 from fbtrack.detect.repeats import ChangeMeter
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import Tunnel
 
-#: Heights (m) at which a top-view pixel's reflections are predicted when its depth is unknown.
-GHOST_HEIGHTS = (0.4, 0.7, 1.0, 1.3, 1.6, 2.0)
+#: Height step (m) of the ghost curve of a top-view pixel whose depth is unknown (its ray's points
+#: over the whole section, :func:`~fbtrack.detect.reflections.ghost_curve`).
+GHOST_STEP = 0.02
 
 #: Columns of the per-camera rows the tracker produces (pixel columns are distorted, raw px).
 RAW_COLUMNS = ("camera", "frame", "pts", "u_raw", "v_raw", "xmin", "ymin", "xmax", "ymax",
@@ -418,15 +421,24 @@ class CameraTracker:
 
     def _ghosts_at(self, uv: np.ndarray, point: np.ndarray | None) -> list:
         """Predicted reflections of a sample seen at pixel ``uv``: of the 3D estimate when there
-        is one, else of the points of the pixel's ray at heights across the section (its depth
-        unknown, the reflection lies somewhere on a curve of candidates)."""
+        is one, else of the points of the pixel's ray at heights ``GHOST_STEP`` apart over the
+        whole section (its depth unknown, the reflection lies somewhere on that curve; a few
+        fixed heights miss it where it is steep, as for a sample high up near a window)."""
         if point is not None:
             return ghost_positions(point, self.tunnel, self.camera)
-        out = []
-        for z in GHOST_HEIGHTS:
-            p = lift_to_height(self.camera, uv, z)
-            if np.all(np.isfinite(p)) and self.tunnel.contains(p[None, :])[0]:
-                out += ghost_positions(p, self.tunnel, self.camera)
+        return ghost_curve(uv, self.tunnel, self.camera, GHOST_STEP)
+
+    def _keep_out_ghosts(self, ghosts: list, pred: np.ndarray, point: np.ndarray | None
+                         ) -> list[np.ndarray]:
+        """The ghosts' pixels kept out of the background: a curve's points thinned to about a
+        sample size apart (the keep-out boxes are a sample size across)."""
+        if point is not None or len(ghosts) < 2:
+            return [g.uv for g in ghosts]
+        gap = self._sizes(pred, None)[0]
+        out: list[np.ndarray] = []
+        for g in ghosts:
+            if not out or min(float(np.hypot(*(g.uv - o))) for o in out) >= gap:
+                out.append(g.uv)
         return out
 
     def _flow_direction(self, uv: np.ndarray, point: np.ndarray | None) -> np.ndarray | None:
@@ -608,11 +620,13 @@ class CameraTracker:
 
     def _candidate_blobs(self, mask: np.ndarray, roi: Roi, curr: Frame, pred: np.ndarray,
                          radius: float, join: int, min_pix: float,
-                         ghosts: list | None, allowed: np.ndarray | None = None) -> list[Blob]:
+                         ghosts: list | None, allowed: np.ndarray | None = None,
+                         curve: bool = False) -> list[Blob]:
         """Blobs of ``mask`` (h, w) bool on ``roi`` among the :meth:`_candidate_region` pixels
         (passed
         in when already computed for this frame), inside the camera's view of the section,
-        reflections rejected."""
+        reflections rejected (``curve``: the ghosts are a depth-unknown curve, which starts at
+        the prediction itself: blobs within the merge distance of it are kept)."""
         x0, y0, x1, y1 = roi
         if allowed is None:
             allowed = self._candidate_region(roi, pred, radius)
@@ -621,7 +635,11 @@ class CameraTracker:
         blobs = inside_footprint(blobs, self.vis)
         if ghosts:
             blobs = reject_ghosts(blobs, ghosts, pred, radius=0.75 * radius,
-                                  merge_distance=0.5 * radius)
+                                  merge_distance=0.5 * radius,
+                                  keep_within=0.5 * radius if curve else 0.0)
+            if curve:
+                blobs = reject_mutual_ghosts(blobs, self.tunnel, self.camera, 0.75 * radius,
+                                             0.5 * radius, GHOST_STEP)
         return blobs
 
     def _background_mask(self, curr: Frame, roi: Roi
@@ -693,11 +711,11 @@ class CameraTracker:
         ghosts = None
         if self.reflections:
             ghosts = self._ghosts_at(pred, point)
-            self._ghost_uv = [g.uv for g in ghosts]
+            self._ghost_uv = self._keep_out_ghosts(ghosts, pred, point)
         diff = self.backend.diff_roi(prev, curr, roi)
         allowed = self._candidate_region(roi, pred, radius)
         blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts,
-                                      allowed)
+                                      allowed, curve=point is None)
         masks = self._background_mask(curr, roi) if p.use_background else None
         if masks is not None and p.background_hysteresis:
             # The speckle of a compressed high-contrast texture has no solid core: it is not
@@ -717,7 +735,7 @@ class CameraTracker:
             # The whole body (the running background never learns the sample): a body that
             # barely moves, or a dark one whose frame difference is only noise, still shows.
             bg_blobs = self._candidate_blobs(masks[0], roi, curr, pred, radius, join,
-                                             4 * min_pix, ghosts, allowed)
+                                             4 * min_pix, ghosts, allowed, curve=point is None)
             high = masks[1]
             bg_blobs = [b for b in bg_blobs if _core_pixels(b, high, roi) >= max(
                 3, 0.1 * b.n_pixels)]
@@ -934,21 +952,25 @@ class CameraTracker:
     def _drop_ghost_candidates(self, cands: list[tuple[np.ndarray, float, float]],
                                radius: float) -> list[tuple[np.ndarray, float, float]]:
         """Remove candidates that sit where another, brighter candidate's reflection would be
-        (its depth unknown: tried at several heights)."""
+        (its depth unknown: its ghost curve over the section's heights)."""
         ghost_of = set()
         order = sorted(range(len(cands)), key=lambda i: -cands[i][2])
         for i in order:
             if i in ghost_of:
                 continue
-            for z in (0.4, 0.8, 1.2, 1.6, 2.0):
-                p3 = lift_to_height(self.camera, cands[i][0], z)
-                if not (np.all(np.isfinite(p3)) and self.tunnel.contains(p3[None, :])[0]):
-                    continue
-                for g in ghost_positions(p3, self.tunnel, self.camera):
-                    for j in order:
-                        if j != i and cands[j][2] < cands[i][2] and float(
-                                np.hypot(*(cands[j][0] - g.uv))) < 0.75 * radius:
-                            ghost_of.add(j)
+            curve = ghost_curve(cands[i][0], self.tunnel, self.camera, GHOST_STEP)
+            if not curve:
+                continue
+            guv = np.array([g.uv for g in curve])
+            # The curve starts at the candidate itself where its ray meets a window: the part
+            # within the merge distance (as in reject_ghosts) says nothing.
+            guv = guv[np.hypot(*(guv - cands[i][0]).T) >= 0.5 * radius]
+            if not len(guv):
+                continue
+            for j in order:
+                if j != i and cands[j][2] < cands[i][2] and float(np.min(np.hypot(
+                        *(guv - cands[j][0]).T))) < 0.75 * radius:
+                    ghost_of.add(j)
         return [c for i, c in enumerate(cands) if i not in ghost_of]
 
     def _coarse_allowed(self, shape: tuple[int, int]) -> np.ndarray:

@@ -11,7 +11,14 @@ from fbtrack.detect import CameraTracker, DetectParams, array_frames, make_backe
 from fbtrack.detect.background import build_background
 from fbtrack.detect.filters import Blob
 from fbtrack.detect.occlusion import visibility_map
-from fbtrack.detect.reflections import Ghost, ghost_positions, lift_to_height, reject_ghosts
+from fbtrack.detect.reflections import (
+    Ghost,
+    ghost_curve,
+    ghost_positions,
+    lift_to_height,
+    reject_ghosts,
+    reject_mutual_ghosts,
+)
 from fbtrack.detect.tracker import coarse_factor_for
 from fbtrack.models import load_rig, load_tunnel
 
@@ -85,3 +92,52 @@ def test_top_view_follows_the_sample_not_the_ghost(seed):
         assert len(err) >= 0.9 * merged["visible"].sum()
         assert np.median(err) < 1.5
         assert np.all(err < 0.5 * size_px)   # never on a ghost (ghosts are > 1 size away)
+
+
+@pytest.mark.parametrize("point", [[-0.37, 0.12, 2.3], [-0.30, -0.05, 1.15], [0.1, -0.36, 2.6]])
+def test_ghost_curve_holds_the_ghost_of_any_height(point):
+    # H61's burnout: the sample high up near the left window, its depth unknown (the side views
+    # lost it). The true ghost lies on the pixel's ghost curve within a few px, at heights
+    # (2.3, 2.6 m) above the fixed ones the tracker used to try (0.4-2.0 m).
+    tunnel = load_tunnel()
+    cam = load_rig().scaled(0.5)["top"]
+    p = np.array(point)
+    uv = cam.project(p[None, :])[0]
+    truth = ghost_positions(p, tunnel, cam)
+    assert truth
+    curve = ghost_curve(uv, tunnel, cam, 0.02)
+    for g in truth:
+        on = np.array([c.uv for c in curve if c.face == g.face])
+        assert np.min(np.hypot(*(on - g.uv).T)) < 4.0
+
+
+def test_mutual_ghosts_drop_the_reflection_not_the_body():
+    tunnel = load_tunnel()
+    cam = load_rig().scaled(0.5)["top"]
+    for point in ([-0.37, 0.12, 2.3], [-0.33, 0.05, 1.8], [0.05, -0.34, 2.4]):
+        p = np.array(point)
+        body = cam.project(p[None, :])[0]
+        ghost = ghost_positions(p, tunnel, cam)[0].uv
+        blobs = [_blob(*ghost), _blob(*body)]
+        # No prediction needed (a track sitting between the two): only the body is kept.
+        kept = reject_mutual_ghosts(blobs, tunnel, cam, 30.0, 20.0)
+        assert [(b.u, b.v) for b in kept] == [tuple(body)]
+        # An unrelated blob (60 px across the ghost's direction, off every ghost curve of the
+        # body) is kept with it, unless the body lies on its curve; an ember (a tenth of the
+        # body's pixels) never rejects the body, a mirror image has about the body's size.
+        along = (ghost - body) / np.hypot(*(ghost - body))
+        off = body + 60.0 * np.array([along[1], -along[0]])
+        curve = np.array([g.uv for g in ghost_curve(body, tunnel, cam, 0.02)])
+        assert np.min(np.hypot(*(curve - off).T)) > 30.0
+        curve_off = np.array([g.uv for g in ghost_curve(off, tunnel, cam, 0.02)])
+        body_on_its_curve = np.min(np.hypot(*(curve_off - body).T)) < 30.0
+        kept = reject_mutual_ghosts([_blob(*off), _blob(*body)], tunnel, cam, 30.0, 20.0)
+        assert len(kept) == (1 if body_on_its_curve else 2)
+        ember = Blob(off[0], off[1], (off[0] - 1, off[1] - 1, off[0] + 1, off[1] + 1), 10,
+                     100.0, off[None, :])
+        kept = reject_mutual_ghosts([ember, _blob(*body)], tunnel, cam, 30.0, 20.0)
+        assert len(kept) == 2
+        # The body's ghost, seen with an ember on the body's curve elsewhere: still only the
+        # ghost goes.
+        assert len(reject_mutual_ghosts([_blob(*ghost), _blob(*body), ember], tunnel, cam,
+                                        30.0, 20.0)) == 2
