@@ -77,6 +77,22 @@ def ghost_curve(uv: np.ndarray, tunnel: Tunnel, camera: Camera, step: float = 0.
     the curve is steep (a sample high in the section near a window: about 7 px per cm of height
     at half resolution). Each point is :func:`ghost_positions` of the lifted point.
     """
+    out: list[Ghost] = []
+    for face, points, pixels in _curve_arrays(uv, tunnel, camera, step):
+        out += [Ghost(face, mm, g) for mm, g in zip(points, pixels, strict=True)]
+    return out
+
+
+def ghost_curve_pixels(uv: np.ndarray, tunnel: Tunnel, camera: Camera, step: float = 0.02
+                       ) -> np.ndarray:
+    """The pixels (N, 2) of :func:`ghost_curve` (same order), without building its objects."""
+    parts = [pixels for _, _, pixels in _curve_arrays(uv, tunnel, camera, step)]
+    return np.concatenate(parts) if parts else np.zeros((0, 2))
+
+
+def _curve_arrays(uv: np.ndarray, tunnel: Tunnel, camera: Camera, step: float
+                  ) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """Per window face with ghosts: (face, virtual points (n, 3) m, pixels (n, 2))."""
     zs = np.arange(0.5 * step, tunnel.length, step)
     d = camera.ray(np.asarray(uv, float).reshape(1, 2))[0]
     c = camera.centre
@@ -84,7 +100,7 @@ def ghost_curve(uv: np.ndarray, tunnel: Tunnel, camera: Camera, step: float = 0.
         return []
     pts = c[None, :] + ((zs - c[2]) / d[2])[:, None] * d[None, :]
     pts = pts[tunnel.contains(pts)]
-    out: list[Ghost] = []
+    out: list[tuple[str, np.ndarray, np.ndarray]] = []
     for face in tunnel.window_faces:
         if not len(pts):
             break
@@ -104,7 +120,8 @@ def ghost_curve(uv: np.ndarray, tunnel: Tunnel, camera: Camera, step: float = 0.
             continue
         uvs = camera.project(m[ok])
         inside = camera.in_image(uvs)
-        out += [Ghost(face, mm, g) for mm, g in zip(m[ok][inside], uvs[inside], strict=True)]
+        if inside.any():
+            out.append((face, m[ok][inside], uvs[inside]))
     return out
 
 
@@ -131,28 +148,25 @@ def reject_ghosts(blobs: list[Blob], ghosts: list[Ghost], predicted: np.ndarray 
     its ray meets a window, so a body a little off its prediction would be nearer to the
     curve's first live point than to the prediction.
     """
-    if not ghosts:
+    if not ghosts or not blobs:
         return list(blobs)
-    live = []
-    for g in ghosts:
-        if predicted is not None and np.all(np.isfinite(predicted)) and float(
-                np.hypot(*(g.uv - predicted))) < merge_distance:
-            continue
-        live.append(g.uv)
-    if not live:
+    # All ghosts at once (a curve has ~200): per ghost and blob the same distances as one by one.
+    live = np.array([g.uv for g in ghosts], float).reshape(-1, 2)
+    known = predicted is not None and bool(np.all(np.isfinite(predicted)))
+    if known:
+        live = live[~(np.hypot(live[:, 0] - predicted[0], live[:, 1] - predicted[1])
+                      < merge_distance)]
+    if not len(live):
         return list(blobs)
     kept = []
     for b in blobs:
         c = b.centre
-        is_ghost = False
-        for g in live:
-            dg = float(np.hypot(*(c - g)))
-            dp = (float(np.hypot(*(c - predicted)))
-                  if predicted is not None and np.all(np.isfinite(predicted)) else np.inf)
-            if dg < radius and dg < dp and not dp < keep_within:
-                is_ghost = True
-                break
-        if not is_ghost:
+        dp = float(np.hypot(c[0] - predicted[0], c[1] - predicted[1])) if known else np.inf
+        if dp < keep_within:
+            kept.append(b)
+            continue
+        dg = np.hypot(c[0] - live[:, 0], c[1] - live[:, 1])
+        if not np.any((dg < radius) & (dg < dp)):
             kept.append(b)
     return kept
 
@@ -175,21 +189,24 @@ def reject_mutual_ghosts(blobs: list[Blob], tunnel: Tunnel, camera: Camera, radi
     if len(blobs) < 2:
         return list(blobs)
     centres = np.array([b.centre for b in blobs])
+    n = np.array([max(b.n_pixels, 1) for b in blobs], float)
+    ratio = n[:, None] / n[None, :]
+    comparable = (ratio <= size_ratio) & (ratio >= 1.0 / size_ratio)
+    np.fill_diagonal(comparable, False)
     near = np.zeros((len(blobs), len(blobs)), bool)      # near[i, j]: j on i's curve
     for i, c in enumerate(centres):
-        curve = ghost_curve(c, tunnel, camera, step)
-        if not curve:
+        if not comparable[i].any():
+            continue              # only pairs of comparable size count: its curve is not needed
+        guv = ghost_curve_pixels(c, tunnel, camera, step)
+        if not len(guv):
             continue
-        guv = np.array([g.uv for g in curve])
         guv = guv[np.hypot(*(guv - c).T) >= merge_distance]
         if not len(guv):
             continue
         d = np.hypot(guv[None, :, 0] - centres[:, None, 0], guv[None, :, 1] - centres[:, None, 1])
         near[i] = d.min(axis=1) < radius
         near[i, i] = False
-    n = np.array([max(b.n_pixels, 1) for b in blobs], float)
-    ratio = n[:, None] / n[None, :]
-    near &= (ratio <= size_ratio) & (ratio >= 1.0 / size_ratio)
+    near &= comparable
     ghost = (near & ~near.T).any(axis=0)
     return [b for b, g in zip(blobs, ghost, strict=True) if not g]
 

@@ -394,7 +394,8 @@ class CameraTracker:
         # This frame's local search radius (px) and the region kept out of the background.
         self._radius: float | None = None
         self._keep_out: np.ndarray | None = None
-        self._ghost_uv: list[np.ndarray] = []
+        # This frame's ghosts and the thinning gap (px) for the background's keep-out boxes.
+        self._ghost_uv: tuple[list, float] | tuple = ()
         self._buffers = [np.empty(0, np.float32) for _ in range(3)]
         self._cut_hidden = False         # this frame's cut body has its centre out of sight
         init = params.init.get(camera.name)
@@ -428,13 +429,15 @@ class CameraTracker:
             return ghost_positions(point, self.tunnel, self.camera)
         return ghost_curve(uv, self.tunnel, self.camera, GHOST_STEP)
 
-    def _keep_out_ghosts(self, ghosts: list, pred: np.ndarray, point: np.ndarray | None
-                         ) -> list[np.ndarray]:
-        """The ghosts' pixels kept out of the background: a curve's points thinned to about a
-        sample size apart (the keep-out boxes are a sample size across)."""
-        if point is not None or len(ghosts) < 2:
+    def _keep_out_ghosts(self) -> list[np.ndarray]:
+        """This frame's ghost pixels kept out of the background: a curve's points (the depth
+        unknown) thinned to about a sample size apart (``gap`` px, the keep-out boxes are a
+        sample size across); a 3D point's ghosts (``gap`` 0) as they are."""
+        if not self._ghost_uv:
+            return []
+        ghosts, gap = self._ghost_uv
+        if not gap or len(ghosts) < 2:
             return [g.uv for g in ghosts]
-        gap = self._sizes(pred, None)[0]
         out: list[np.ndarray] = []
         for g in ghosts:
             if not out or min(float(np.hypot(*(g.uv - o))) for o in out) >= gap:
@@ -482,7 +485,7 @@ class CameraTracker:
         cut = False
         self._radius = None
         self._keep_out = None
-        self._ghost_uv = []
+        self._ghost_uv = ()
         self._cut_hidden = False
         if pred is not None:
             st.last_pred = [float(pred[0]), float(pred[1])]
@@ -579,7 +582,7 @@ class CameraTracker:
             m = 0.5 * self._sizes(found.centre, None)[0]
             x0, y0, x1, y1 = found.box
             boxes.append((x0 - m, y0 - m, x1 + m, y1 + m))
-        for g in self._ghost_uv:
+        for g in self._keep_out_ghosts():
             # A reflection that lingers (the sample hovering) must not be learnt either: the
             # screen would differ from the background where it was, once it moves on.
             r = self._sizes(g, None)[0]
@@ -711,7 +714,8 @@ class CameraTracker:
         ghosts = None
         if self.reflections:
             ghosts = self._ghosts_at(pred, point)
-            self._ghost_uv = self._keep_out_ghosts(ghosts, pred, point)
+            # Thinned for the background's keep-out boxes only when the background is updated.
+            self._ghost_uv = (ghosts, self._sizes(pred, None)[0] if point is None else 0.0)
         diff = self.backend.diff_roi(prev, curr, roi)
         allowed = self._candidate_region(roi, pred, radius)
         blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts,
