@@ -34,3 +34,15 @@ def make_case(tunnel, rig, seed, honest=True, seconds=10.0):
     det = detections_from_flight(flight, rig.cameras, seed=seed, tunnel=tunnel)
     cal = calibration_with_errors(rig.cameras, np.deg2rad(0.05), 0.001, seed if honest else -1)
     return flight, det, cal
+
+
+def assert_structured_matches(lj, lj2, blocks, blocks2):
+    """The structured Jacobian's parts and normal blocks equal the direct ones (relative 1e-10
+    of each part's largest entry)."""
+    import jax.numpy as jnp
+
+    for p1, p2 in zip(lj.parts, lj2.parts, strict=True):
+        for a, b in zip(p1, p2, strict=True):
+            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(a))))
+    for a, b in zip(blocks, blocks2, strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(a))))

@@ -20,6 +20,8 @@ from fbtrack.estimate.blocksolve import (
 )
 from fbtrack.estimate.laplace import marginals
 
+from .conftest import assert_structured_matches
+
 
 def _random_arrow(T, d, G, seed):
     """A random residual function whose Jacobian couples neighbouring frames and the globals."""
@@ -148,11 +150,7 @@ def test_direct_jacobians_equal_the_probes(tunnel, rig, model, n_runs, offset):
 
     (blocks, r, lj), lj2, (_, b3, bt, bg) = both(y, pb)
     assert lj.kinds == lj2.kinds
-    for p1, p2 in zip(lj.parts, lj2.parts, strict=True):
-        for a, b in zip(p1, p2, strict=True):
-            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(a))))
-    for a, b in zip(blocks, b3, strict=True):
-        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(a))))
+    assert_structured_matches(lj, lj2, blocks, b3)
     gt, gg = apply_transpose(lj, r)
     np.testing.assert_allclose(bt, gt, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(gt))))
     np.testing.assert_allclose(bg, gg, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(gg))))

@@ -24,6 +24,8 @@ from fbtrack.estimate.simulate import (
     simulate_flight,
 )
 
+from .conftest import assert_structured_matches
+
 SECONDS = 3.0
 ALONE = (1.0, 2.0)  # s: only the top camera sees the brand, its detections biased
 BIAS = 25.0  # px on u
@@ -90,11 +92,7 @@ def test_cut_jacobians_equal_the_probes(tunnel, rig):
                 residuals(y, pb1))
 
     (blocks, r, lj), lj2, (_, b3, _, bg), r1 = both(y, pb, pb1)
-    for p1, p2 in zip(lj.parts, lj2.parts, strict=True):
-        for a, b in zip(p1, p2, strict=True):
-            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(a))))
-    for a, b in zip(blocks, b3, strict=True):
-        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(a))))
+    assert_structured_matches(lj, lj2, blocks, b3)
     _, gg = apply_transpose(lj, r)
     np.testing.assert_allclose(bg, gg, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(gg))))
     k = sorted(r).index("obs")
