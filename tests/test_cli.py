@@ -17,6 +17,8 @@ def test_every_stage_has_a_subcommand():
     (["--preset", "wild"], "unknown preset 'wild'"),
     (["--seconds", "-3"], "--seconds must be a positive duration"),
     (["--scale", "3"], "--scale must be in"),
+    (["--repeated-frames", "-1"], "repeated_frames must be >= 0"),
+    (["--seconds", "0.2", "--repeated-frames", "9"], "repeated_frames=9 does not fit"),
 ])
 def test_synth_rejects_bad_settings(tmp_path, capsys, args, fragment):
     out = tmp_path / "run"
