@@ -395,7 +395,8 @@ class CameraTracker:
         self._radius: float | None = None
         self._keep_out: np.ndarray | None = None
         # This frame's ghosts and the thinning gap (px) for the background's keep-out boxes.
-        self._ghost_uv: tuple[list, float] | tuple = ()
+        self._ghosts: list = []            # this frame's predicted reflections (Ghost)
+        self._ghost_gap = 0.0              # px: their thinning for the keep-out (0: none)
         self._buffers = [np.empty(0, np.float32) for _ in range(3)]
         self._cut_hidden = False         # this frame's cut body has its centre out of sight
         init = params.init.get(camera.name)
@@ -431,16 +432,13 @@ class CameraTracker:
 
     def _keep_out_ghosts(self) -> list[np.ndarray]:
         """This frame's ghost pixels kept out of the background: a curve's points (the depth
-        unknown) thinned to about a sample size apart (``gap`` px, the keep-out boxes are a
-        sample size across); a 3D point's ghosts (``gap`` 0) as they are."""
-        if not self._ghost_uv:
-            return []
-        ghosts, gap = self._ghost_uv
-        if not gap or len(ghosts) < 2:
-            return [g.uv for g in ghosts]
+        unknown) thinned to about a sample size apart (``_ghost_gap`` px, the keep-out boxes are a
+        sample size across); a 3D point's ghosts (gap 0) as they are."""
+        if not self._ghost_gap or len(self._ghosts) < 2:
+            return [g.uv for g in self._ghosts]
         out: list[np.ndarray] = []
-        for g in ghosts:
-            if not out or min(float(np.hypot(*(g.uv - o))) for o in out) >= gap:
+        for g in self._ghosts:
+            if not out or min(float(np.hypot(*(g.uv - o))) for o in out) >= self._ghost_gap:
                 out.append(g.uv)
         return out
 
@@ -485,7 +483,7 @@ class CameraTracker:
         cut = False
         self._radius = None
         self._keep_out = None
-        self._ghost_uv = ()
+        self._ghosts, self._ghost_gap = [], 0.0
         self._cut_hidden = False
         if pred is not None:
             st.last_pred = [float(pred[0]), float(pred[1])]
@@ -715,7 +713,8 @@ class CameraTracker:
         if self.reflections:
             ghosts = self._ghosts_at(pred, point)
             # Thinned for the background's keep-out boxes only when the background is updated.
-            self._ghost_uv = (ghosts, self._sizes(pred, None)[0] if point is None else 0.0)
+            self._ghosts = ghosts
+            self._ghost_gap = self._sizes(pred, None)[0] if point is None else 0.0
         diff = self.backend.diff_roi(prev, curr, roi)
         allowed = self._candidate_region(roi, pred, radius)
         blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts,
