@@ -449,6 +449,8 @@ def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
             prev = frame
             if not np.isfinite(row["u_raw"]) or frame.index not in by_frame:
                 continue
+            if not miss[by_frame[frame.index]]:
+                continue            # a run joins misses across first-pass detections: kept
             X_k = predictor(frame.index)
             q = cam.project(np.asarray(X_k)[None, :])[0] if X_k is not None else None
             px = size * cam.pixels_per_metre(np.asarray(X_k)) if X_k is not None else 0.0

@@ -811,9 +811,11 @@ class CameraTracker:
                  ) -> tuple[_Found | None, bool]:
         """A blob cut by a mount, the beam or the image edge: the body goes on behind. Where
         the recent whole body's extent (:attr:`TrackState.ref`) exceeds what is seen on an axis
-        cut on one side, the centre moves that way by half the missing extent. If that centre is
-        where the camera sees the section and at least ``partial_fraction`` of the body's usual
-        pixel count is seen, the frame is a (lower-quality) detection; else it is occluded.
+        cut on one side, the centre moves that way by half the missing extent. If that centre,
+        and the farthest the body may reach behind the cut (half its usual extent from the
+        measured centre, whatever the box says), are where the camera sees the section and at
+        least ``partial_fraction`` of the body's usual pixel count is seen, the frame is a
+        (lower-quality) detection; else it is occluded.
         With a 3D estimate ``point`` measured by other views, the frame is occluded when that
         point, or one a tenth of the sample size from it along an axis, is hidden from this
         camera."""
@@ -830,6 +832,10 @@ class CameraTracker:
             return (a + pad, b - pad) if b - a > 2 * pad else (m, m)
 
         ix, iy = inner(xmin, xmax), inner(ymin, ymax)
+        # Where the body may reach behind the cut, for the occlusion test only: a halo or a
+        # flame on the open side widens the box (so the extent says nothing is missing) while
+        # the centre sits nearer the cut than half the body's extent (F75 front, frame 389).
+        reach = np.zeros(2)
         for axis, (lo, hi) in enumerate(((xmin, xmax), (ymin, ymax))):
             if axis == 0:
                 low_cut = not self.vis.box_visible((lo - pad, iy[0], lo, iy[1]))
@@ -842,8 +848,10 @@ class CameraTracker:
                 return None, True            # cut on both sides: the centre is unknown
             if low_cut:
                 shift[axis] = -0.5 * missing
+                reach[axis] = -max(0.5 * missing, 0.5 * ref[axis] - (centre[axis] - lo))
             elif high_cut:
                 shift[axis] = 0.5 * missing
+                reach[axis] = max(0.5 * missing, 0.5 * ref[axis] - (hi - centre[axis]))
         seen = len(pts) / max(ref[2], 1.0)
         completed = centre + shift
         if seen < frac:
@@ -863,8 +871,10 @@ class CameraTracker:
                           partial=True), False
         margin = self.params.partial_margin * self._sizes(centre, None)[0]
         probe = completed + (shift / norm * margin if norm > 0 else 0.0)
-        if self.vis.code_at(np.stack([completed, probe]))[0:2].min() != VISIBLE:
-            self._cut_hidden = self._unseen(completed) or self._unseen(probe)
+        far = float(np.hypot(*reach))
+        deep = centre + reach + (reach / far * margin if far > 0 else 0.0)
+        if self.vis.code_at(np.stack([completed, probe, deep])).min() != VISIBLE:
+            self._cut_hidden = self._unseen(completed) or self._unseen(probe) or self._unseen(deep)
             return None, True
         centre = completed
         return _Found(centre, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
