@@ -65,11 +65,21 @@ def _cmd_detect(a: argparse.Namespace) -> None:
 
 
 def _cmd_fit(a: argparse.Namespace) -> None:
-    from fbtrack.estimate import fit_experiment
+    from fbtrack.errors import InputError
+    from fbtrack.estimate import fit_campaign_experiments, fit_experiment
 
-    print(fit_experiment(a.experiment, detections=a.detections, calibration=a.calibration,
-                         model=a.model, mcmc=not a.no_mcmc, out_dir=a.out,
-                         progress=not a.quiet))
+    if len(a.experiment) > 1:
+        if a.detections is not None or a.calibration is not None or a.out is not None:
+            raise InputError("a campaign (several experiments) reads each experiment's own "
+                             "results and writes into them: --detections, --calibration and "
+                             "--out are for one experiment")
+        for path in fit_campaign_experiments(a.experiment, model=a.model, mcmc=not a.no_mcmc,
+                                             progress=not a.quiet):
+            print(path)
+        return
+    print(fit_experiment(a.experiment[0] if a.experiment else None, detections=a.detections,
+                         calibration=a.calibration, model=a.model, mcmc=not a.no_mcmc,
+                         out_dir=a.out, progress=not a.quiet))
 
 
 def _cmd_report(a: argparse.Namespace) -> None:
@@ -140,8 +150,12 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--backend", default="opencv", choices=["opencv", "kornia"])
     t.set_defaults(func=_cmd_detect)
 
-    f = sub.add_parser("fit", help="3D path, velocities and terminal velocity with uncertainty")
-    f.add_argument("experiment", type=Path, nargs="?", default=None)
+    f = sub.add_parser("fit", help="3D path, velocities and terminal velocity with uncertainty",
+                       description="Fit one experiment, or several of one campaign together "
+                       "(the tunnel's air mapping shared; experiments with a [reference] table "
+                       "are reference runs of known v_T, docs/estimation.md).")
+    f.add_argument("experiment", type=Path, nargs="*", default=[],
+                   help="experiment file(s) or folder(s); two or more: one campaign")
     f.add_argument("--detections", type=Path, default=None,
                    help="a detections table (CSV/Parquet) instead of the experiment's")
     f.add_argument("--calibration", type=Path, default=None, help="a calibration JSON")

@@ -82,7 +82,9 @@ class Experiment:
         return tuple(self.videos) if self.videos else self.rig.names
 
 
-_STAGE_SECTIONS = ("calibrate", "sync", "detect", "estimate", "analyse", "report")
+#: Tables kept as read, checked by the stage that uses them; ``reference``: a reference run's
+#: known terminal velocity (:mod:`fbtrack.estimate.reference`).
+_STAGE_SECTIONS = ("calibrate", "sync", "detect", "estimate", "analyse", "report", "reference")
 
 
 def _resolve(folder: Path, value: Any, key: str, path: Path) -> Path:
@@ -147,6 +149,9 @@ def load_experiment(path: str | Path) -> Experiment:
                    for cam, v in data.get("annotations", {}).items()}
     truth_dir = (_resolve(folder, data["truth"]["dir"], "truth.dir", path)
                  if "truth" in data else None)
+    for name in _STAGE_SECTIONS:
+        if name in data and not isinstance(data[name], dict):
+            raise InputError(f"[{name}] must be a table", path)
     sections = {name: dict(data.get(name, {})) for name in _STAGE_SECTIONS if name in data}
     return Experiment(
         path=path,

@@ -127,8 +127,10 @@ def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_
                                                             prior_sd, sign)
     brand = simulate(brand, believed, true_air, seed)
     ref = simulate(ref, believed, true_air, seed + REFERENCE_SEED_OFFSET)
+    # What the experimenter computes from the ball's mass, diameter and C_d(Re); the twin's
+    # ball departs from it by its drawn drag factor (``sphere_drag_sd``: 1 % in v_T, as stated).
     vt_ref = sphere_v_T(ref.settings)
-    assert abs(ref.flight.v_T[0] / vt_ref - 1) < 1e-9  # the twin's sphere is the known one
+    ref_departure_pct = 100 * (float(ref.flight.v_T[0]) / vt_ref - 1)
     b = run_data(brand, tunnel, seconds, seed, "brand")
     r = run_data(ref, tunnel, seconds, seed + REFERENCE_SEED_OFFSET, "reference",
                  known_v_T=(vt_ref, ref_sd * vt_ref))
@@ -137,7 +139,8 @@ def one_seed(seed: int, seconds: float, gain_error: float, prior_sd: float, ref_
     for with_ref in (True, False):
         t0 = time.perf_counter()
         row = {"seed": seed, "reference": with_ref,
-               "gain_error_pct": 100 * (believed.air.fan_gain / true_air.fan_gain - 1)}
+               "gain_error_pct": 100 * (believed.air.fan_gain / true_air.fan_gain - 1),
+               "sphere_v_T_departure_pct": ref_departure_pct}
         try:
             res = fit_campaign([b, r] if with_ref else [b], believed, mcmc=mcmc,
                                settings=settings, progress=False, air_level=air_level)

@@ -8,6 +8,8 @@ Public API::
                  progress=True) -> CampaignResult
     fit_experiment(experiment=None, detections=None, calibration=None, model="drag",
                    mcmc=True, out_dir=None, progress=True) -> Path   # what `fbtrack fit` runs
+    fit_campaign_experiments([exp1, exp2, ...], model="drag", mcmc=True, progress=True)
+        -> list[Path]                                   # `fbtrack fit exp1 exp2 ...`
 
 Implementation modules: :mod:`.camera_jax` (pinhole + OpenCV distortion in JAX),
 :mod:`.dynamics` (drag, kinematic, ballistic), :mod:`.model` (layout, whitened residuals,
@@ -29,8 +31,8 @@ from fbtrack.estimate.campaign import CampaignResult, RunData, fit_campaign  # n
 from fbtrack.estimate.fitting import FitResult, RunFit, fit  # noqa: E402
 from fbtrack.estimate.settings import FitSettings  # noqa: E402
 
-__all__ = ["fit", "fit_campaign", "fit_experiment", "FitResult", "RunFit", "FitSettings",
-           "RunData", "CampaignResult"]
+__all__ = ["fit", "fit_campaign", "fit_experiment", "fit_campaign_experiments", "FitResult",
+           "RunFit", "FitSettings", "RunData", "CampaignResult"]
 
 
 def _read_detections(path: Path):
@@ -48,30 +50,24 @@ def _read_detections(path: Path):
         return pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
 
 
-def fit_experiment(experiment=None, detections=None, calibration=None, model: str = "drag",
-                   mcmc: bool = True, out_dir=None, progress: bool = True) -> Path:
-    """Fit an experiment (or a detections table plus a calibration file, without videos) and
-    write the results folder; returns the path of ``trajectory.csv``.
-
-    From an experiment: its tunnel, rig, fan log and ``[estimate]`` settings; detections from
-    ``results/detections.parquet`` (or ``.csv``) and calibration from
-    ``results/calibration.json`` unless given. Without one: ``detections`` and ``calibration``
-    paths are required; the tunnel is the built-in one; the fan log is a ``fan_log.csv`` beside
-    the detections or a ``fan`` column of the table (needed by the drag model).
-    """
-    import numpy as np
+def _experiment_inputs(experiment=None, detections=None, calibration=None,
+                       model: str = "drag", out_dir=None) -> dict:
+    """What a fit of one experiment needs: ``table`` (detections), ``calibration``,
+    ``tunnel``, ``fan_log``, ``settings``, ``out`` (results folder), ``attrs`` (output
+    metadata), ``name`` and ``known_v_T`` (a reference run's ``[reference]``, else None)."""
     import pandas as pd
 
     from fbtrack.errors import InputError
-    from fbtrack.estimate.outputs import write_fit
     from fbtrack.io.calibration import Calibration, read_calibration
     from fbtrack.models import load_tunnel
 
     settings = FitSettings()
     fan_log = None
-    attrs = {}
+    attrs: dict = {}
+    known_v_T = None
     if experiment is not None:
         from fbtrack.config import load_experiment
+        from fbtrack.estimate.reference import known_v_T_from_table
 
         exp = load_experiment(experiment)
         tunnel = exp.tunnel
@@ -85,11 +81,15 @@ def fit_experiment(experiment=None, detections=None, calibration=None, model: st
         fan_log = exp.fan_log
         out = Path(out_dir) if out_dir is not None else res_dir
         attrs["experiment"] = exp.name
+        name = exp.name
         if not Path(calibration).is_file():
             cal = Calibration.from_rig(exp.rig)
             attrs["calibration"] = "rig file (no calibration.json)"
         else:
             cal = read_calibration(calibration)
+        if exp.section("reference"):
+            known_v_T = known_v_T_from_table(exp.section("reference"), exp.environment_log,
+                                             exp.path)
     else:
         if detections is None or calibration is None:
             raise InputError("without an experiment file, give both --detections and "
@@ -97,6 +97,7 @@ def fit_experiment(experiment=None, detections=None, calibration=None, model: st
         tunnel = load_tunnel()
         cal = read_calibration(calibration)
         out = Path(out_dir) if out_dir is not None else Path(detections).parent
+        name = Path(detections).stem
     det_path = Path(detections)
     table = _read_detections(det_path)
     if fan_log is None and model == "drag":
@@ -111,9 +112,73 @@ def fit_experiment(experiment=None, detections=None, calibration=None, model: st
             raise InputError("the drag model needs a fan log: give an experiment with "
                              "[logs] fan, put fan_log.csv beside the detections, or use "
                              "--model kinematic", det_path)
-    result = fit(table, cal, tunnel, fan_log, model=model, mcmc=mcmc, settings=settings,
-                 progress=progress, name=det_path.stem)
-    for k, v in list(attrs.items()):
-        attrs[k] = str(v)
+    return {"table": table, "calibration": cal, "tunnel": tunnel, "fan_log": fan_log,
+            "settings": settings, "out": out, "attrs": attrs, "name": name,
+            "known_v_T": known_v_T, "det_path": det_path}
+
+
+def fit_experiment(experiment=None, detections=None, calibration=None, model: str = "drag",
+                   mcmc: bool = True, out_dir=None, progress: bool = True) -> Path:
+    """Fit an experiment (or a detections table plus a calibration file, without videos) and
+    write the results folder; returns the path of ``trajectory.csv``.
+
+    From an experiment: its tunnel, rig, fan log and ``[estimate]`` settings; detections from
+    ``results/detections.parquet`` (or ``.csv``) and calibration from
+    ``results/calibration.json`` unless given. Without one: ``detections`` and ``calibration``
+    paths are required; the tunnel is the built-in one; the fan log is a ``fan_log.csv`` beside
+    the detections or a ``fan`` column of the table (needed by the drag model). A
+    ``[reference]`` table is used by campaigns (:func:`fit_campaign_experiments`); alone, a
+    reference run is fitted like any other (its v_T estimated, a check of the stated one).
+    """
+    import numpy as np
+
+    from fbtrack.estimate.outputs import write_fit
+
+    inp = _experiment_inputs(experiment, detections, calibration, model, out_dir)
+    result = fit(inp["table"], inp["calibration"], inp["tunnel"], inp["fan_log"], model=model,
+                 mcmc=mcmc, settings=inp["settings"], progress=progress,
+                 name=inp["det_path"].stem)
+    attrs = {k: str(v) for k, v in inp["attrs"].items()}
     attrs["n_frames"] = int(np.size(result.time))
-    return write_fit(result, out, attrs=attrs)
+    return write_fit(result, inp["out"], attrs=attrs)
+
+
+def fit_campaign_experiments(experiments: list, model: str = "drag", mcmc: bool = True,
+                             progress: bool = True) -> list[Path]:
+    """Fit several experiments of one campaign together (what ``fbtrack fit A B ...`` runs):
+    the tunnel's air mapping shared, each run's path, v_T and cameras its own, experiments with
+    a ``[reference]`` table (:mod:`fbtrack.estimate.reference`) as reference runs of known v_T.
+    Tunnel and ``[estimate]`` settings are the first experiment's; every experiment must name
+    the same tunnel. Each run's results go to its own results folder (as ``fbtrack fit``), the
+    shared coefficients' posterior in each; returns the ``trajectory.csv`` paths in order."""
+    import numpy as np
+
+    from fbtrack.errors import InputError
+    from fbtrack.estimate.outputs import write_fit
+
+    if len(experiments) < 2:
+        raise InputError("a campaign needs at least two experiments")
+    inputs = [_experiment_inputs(e, model=model) for e in experiments]
+    first = inputs[0]
+    names = [i["name"] for i in inputs]
+    if len(set(names)) != len(names):
+        raise InputError(f"the campaign's experiments need different names, got {names} "
+                         "(set [experiment] name)")
+    for e, i in zip(experiments[1:], inputs[1:], strict=True):
+        if i["tunnel"].air.coefficients() != first["tunnel"].air.coefficients() or \
+                i["tunnel"].air.prior_sd() != first["tunnel"].air.prior_sd():
+            raise InputError("its tunnel's air mapping differs from the first experiment's: a "
+                             "campaign shares one tunnel", e)
+    runs = [RunData(i["table"], i["calibration"], i["fan_log"], i["name"], i["known_v_T"])
+            for i in inputs]
+    result = fit_campaign(runs, first["tunnel"], model=model, mcmc=mcmc,
+                          settings=first["settings"], progress=progress)
+    paths = []
+    for k, i in enumerate(inputs):
+        attrs = {k2: str(v) for k2, v in i["attrs"].items()}
+        attrs["n_frames"] = int(np.size(result.runs[k].time))
+        attrs["campaign"] = ", ".join(names)
+        if i["known_v_T"] is not None:
+            attrs["reference_v_T"] = f"{i['known_v_T'][0]:.4f} +- {i['known_v_T'][1]:.4f} m/s"
+        paths.append(write_fit(result, i["out"], run=k, attrs=attrs))
+    return paths

@@ -257,19 +257,23 @@ def frames_truth(flight, seconds: float, fps: float) -> pd.DataFrame:
     })
 
 
-def environment_log(path: Path, start: datetime, seconds: float, rng: np.random.Generator) -> None:
+def environment_log(path: Path, start: datetime, seconds: float, rng: np.random.Generator,
+                    temperature_c: float = 20.0, pressure_pa: float = 94_600.0,
+                    humidity: float = 0.5) -> None:
     """A CR1000 TOA5 file at 5 Hz: temperatures and RH (room, tunnel exit), pressure; a few NAN
-    samples as a logger drops them."""
+    samples as a logger drops them. The room sensors read the air the tunnel draws in, the
+    flight's air state (``temperature_c`` deg C, ``pressure_pa`` Pa, ``humidity`` 0..1); the
+    exit is 3 deg C warmer (fan work, the burning sample)."""
     from fbtrack.io.toa5 import write_toa5
 
     n = int(seconds * 5) + 1
     stamps = [start + timedelta(seconds=0.2 * i) for i in range(n)]
     tt = np.arange(n) * 0.2
-    t_room = 21.0 + 0.3 * np.sin(tt / 60.0) + 0.02 * rng.standard_normal(n)
-    t_exit = 24.0 + 0.5 * np.sin(tt / 45.0) + 0.05 * rng.standard_normal(n)
-    rh_room = 38.0 + 0.2 * rng.standard_normal(n)
-    rh_exit = 33.0 + 0.3 * rng.standard_normal(n)
-    pressure = 946.0 + 0.05 * rng.standard_normal(n)
+    t_room = temperature_c + 0.3 * np.sin(tt / 60.0) + 0.02 * rng.standard_normal(n)
+    t_exit = temperature_c + 3.0 + 0.5 * np.sin(tt / 45.0) + 0.05 * rng.standard_normal(n)
+    rh_room = 100.0 * humidity + 0.2 * rng.standard_normal(n)
+    rh_exit = 100.0 * humidity - 5.0 + 0.3 * rng.standard_normal(n)
+    pressure = pressure_pa / 100.0 + 0.05 * rng.standard_normal(n)
     for arr in (t_exit, rh_exit):
         arr[rng.choice(n, size=max(1, n // 400), replace=False)] = np.nan
     write_toa5(path, stamps,
@@ -326,9 +330,25 @@ def human_annotations(truth: pd.DataFrame, camera: str, rng: np.random.Generator
                     label="bark")
 
 
+#: What the experimenter states for the v_T a ball's mass, diameter and C_d(Re) give: 1 %, the
+#: twin's draw of the ball's true drag (``FlightSettings.sphere_drag_sd``, 2 % on C_d).
+REFERENCE_V_T_REL_SD = 0.01
+
+
+def reference_table(settings) -> dict[str, float]:
+    """The ``[reference]`` table of a reference run's experiment file: the ball's mass (kg) and
+    diameter (m) as weighed and measured, and the relative 1-sigma of the v_T they give."""
+    return {"sphere_mass": float(settings.sphere_mass),
+            "sphere_diameter": float(settings.sphere_diameter),
+            "v_T_rel_sd": REFERENCE_V_T_REL_SD}
+
+
 def experiment_toml(name: str, cameras: tuple[str, ...], survey_poses: dict[str, dict],
-                    insertion_wallclock: datetime, preset: str, seed: int) -> str:
-    """The experiment file of a twin run."""
+                    insertion_wallclock: datetime, preset: str, seed: int,
+                    reference: dict[str, float] | None = None) -> str:
+    """The experiment file of a twin run; ``reference``: the ``[reference]`` table of a
+    reference run (what the experimenter knows of the ball: mass, diameter, how well C_d(Re)
+    gives its v_T)."""
     lines = [
         "# fbtrack experiment file (docs/experiment-file.md). Paths relative to this file.",
         "[experiment]",
@@ -357,6 +377,9 @@ def experiment_toml(name: str, cameras: tuple[str, ...], survey_poses: dict[str,
                   f"sd_rot = {pose['sd_rot']!r}", f"sd_t = {pose['sd_t']!r}"]
     lines += ["", "[logs]", 'fan = "logs/fan.csv"', 'environment = "logs/environment.dat"', "",
               "[annotations]"] + [f'{c} = "annotations/{c}.xml"' for c in cameras]
+    if reference:
+        lines += ["", "[reference]                     # a body of known terminal velocity"]
+        lines += [f"{k} = {v!r}" for k, v in reference.items()]
     lines += ["", "[truth]", 'dir = "truth"', ""]
     return "\n".join(lines)
 
@@ -433,15 +456,21 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
     out_dir = Path(out_dir)
     with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
         _write_run(tmp, out_dir.name, preset, seed, seconds, scale, tunnel, sample, air_truth,
-                   rig_truth, flight, timings, lights_off, progress, repeats)
+                   rig_truth, flight, timings, lights_off, progress, repeats, run.settings)
     return out_dir
 
 
 def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, scale: float,
                tunnel: Tunnel, sample: Sample, air_truth: AirMapping, rig_truth: Rig, flight,
                timings: dict, lights_off: tuple[float, float], progress: bool,
-               repeats: dict[str, list[int]] | None = None) -> None:
+               repeats: dict[str, list[int]] | None = None, settings=None) -> None:
+    """Write every file of a twin run into ``out``; ``settings``: the run's flight settings
+    (its air state goes into the environment log; default: the preset's)."""
     from fbtrack.io.annotations import write_cvat_video_xml
+    from fbtrack.synth.presets import preset_settings
+
+    if settings is None:
+        settings = preset_settings(preset, seconds)
     from fbtrack.io.fanlog import write_fan_log
     from fbtrack.models import builtin_model
     from fbtrack.synth.boards import surveyed_board_pose, write_board_images, write_survey_image
@@ -506,7 +535,8 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
                              for t in ev[:, 0]])
     pre = max(tm["insertion_frame"] for tm in timings.values()) / fps
     environment_log(out / "logs" / "environment.dat",
-                    insertion_wallclock - timedelta(seconds=pre), seconds + pre + 1.0, rng)
+                    insertion_wallclock - timedelta(seconds=pre), seconds + pre + 1.0, rng,
+                    settings.temperature_c, settings.pressure_pa, settings.humidity)
 
     # Truth tables.
     frames_truth(flight, seconds, fps).to_csv(out / "truth" / "frames.csv", index=False)
@@ -520,7 +550,8 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
                         air_speed=flight.air_speed, fan=flight.fan,
                         phase=np.asarray(flight.phase, dtype="U8"))
     (out / "experiment.toml").write_text(
-        experiment_toml(name, rig_truth.names, survey_poses, insertion_wallclock, preset, seed))
+        experiment_toml(name, rig_truth.names, survey_poses, insertion_wallclock, preset, seed,
+                        reference_table(settings) if preset == "reference" else None))
 
 
 def write_oracle_inputs(folder: str | Path) -> dict:

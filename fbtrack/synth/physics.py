@@ -93,20 +93,22 @@ def sphere_drag_coefficient(re: np.ndarray | float) -> np.ndarray:
 
 
 def reference_sphere_v_T(mass: float, diameter: float, rho_air: float, g: float = G,
-                         mu: float = MU_AIR) -> float:
+                         mu: float = MU_AIR, drag_factor: float = 1.0) -> float:
     """Terminal velocity (m/s) of a sphere of ``mass`` (kg) and ``diameter`` (m) in air of density
     ``rho_air`` (kg/m^3) and viscosity ``mu`` (Pa s): the root of
     ``v = sqrt(2 m g / (rho C_d(Re(v)) A))``, ``Re = rho v d / mu``, ``A = pi d^2 / 4``.
+    ``drag_factor``: the true C_d relative to the correlation's (1: the correlation).
     """
-    if not (mass > 0 and diameter > 0 and rho_air > 0 and g > 0 and mu > 0):
-        raise InputError("reference sphere: mass, diameter, air density, g and viscosity must "
-                         "be > 0")
+    if not (mass > 0 and diameter > 0 and rho_air > 0 and g > 0 and mu > 0
+            and drag_factor > 0):
+        raise InputError("reference sphere: mass, diameter, air density, g, viscosity and "
+                         "drag factor must be > 0")
     from scipy.optimize import brentq
 
     area = math.pi * diameter**2 / 4.0
 
     def residual(v: float) -> float:
-        cd = float(sphere_drag_coefficient(rho_air * v * diameter / mu))
+        cd = drag_factor * float(sphere_drag_coefficient(rho_air * v * diameter / mu))
         return 0.5 * rho_air * cd * area * v * v - mass * g
 
     v_hi = 1.0
@@ -320,6 +322,8 @@ def _check_settings(settings: FlightSettings) -> None:
         raise InputError(f"shape must be 'slab' or 'sphere', got {settings.shape!r}")
     if not settings.dt_store > 0 or settings.substeps < 1:
         raise InputError("dt_store must be > 0 and substeps >= 1")
+    if not 0 <= settings.sphere_drag_sd <= 0.2:
+        raise InputError(f"sphere_drag_sd must be in [0, 0.2], got {settings.sphere_drag_sd!r}")
     if settings.v_T0 is not None and not settings.v_T0 > 0:
         raise InputError(f"v_T0 must be > 0 m/s, got {settings.v_T0!r}")
 
@@ -348,8 +352,11 @@ def simulate_flight(tunnel: Tunnel, sample: Sample | None, settings: FlightSetti
     """
     _check_settings(settings)
     air = air or tunnel.air
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]
-    rng_burn, rng_tumble, rng_turb, rng_lat, rng_op, rng_ins, rng_app, rng_emb = streams
+    # Children 0-7 are the same for any spawn count: a stream added at the end leaves the
+    # others' draws as they were.
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(9)]
+    rng_burn, rng_tumble, rng_turb, rng_lat, rng_op, rng_ins, rng_app, rng_emb, rng_drag = \
+        streams
     sphere = settings.shape == "sphere"
     if sphere:
         sample = _sphere_sample(settings)
@@ -381,7 +388,10 @@ def simulate_flight(tunnel: Tunnel, sample: Sample | None, settings: FlightSetti
     ext_h = 0.5 * np.einsum("nij,nj->ni", np.abs(R_h), dims_h)
 
     if sphere:
-        v_T_const = reference_sphere_v_T(settings.sphere_mass, settings.sphere_diameter, rho)
+        # The ball's true drag departs from the correlation by a draw of its own stream.
+        factor = 1.0 + settings.sphere_drag_sd * float(rng_drag.standard_normal())
+        v_T_const = reference_sphere_v_T(settings.sphere_mass, settings.sphere_diameter, rho,
+                                         drag_factor=max(factor, 0.5))
         if settings.v_T0 is not None:
             v_T_const = settings.v_T0
         v_T_h = np.full(n_half, v_T_const)

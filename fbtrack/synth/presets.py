@@ -81,6 +81,12 @@ class FlightSettings:
         (lo, hi) uniform range of the e-folding time of an ember's brightness, s.
     sphere_diameter, sphere_mass:
         The reference sphere (m, kg), used when ``shape == "sphere"``.
+    sphere_drag_sd:
+        1-sigma of the reference sphere's true drag coefficient relative to the standard
+        correlation (:func:`fbtrack.synth.physics.sphere_drag_coefficient`): no real ball
+        follows a correlation exactly (surface, seam, the correlation's own scatter), so the
+        twin draws the run's factor and the experimenter, who computes v_T from the
+        correlation, is off by it. 2 % on C_d is 1 % on v_T where C_d is constant (Re > 1000).
     repeated_frames:
         Per camera, how many frames after insertion the recorder fills with the previous
         picture, re-encoded with a regular timestamp (a frame lost in the camera; chosen by the
@@ -118,6 +124,7 @@ class FlightSettings:
     ember_life: tuple[float, float] = (0.4, 1.5)
     sphere_diameter: float = REFERENCE_SPHERE_DIAMETER
     sphere_mass: float = REFERENCE_SPHERE_MASS
+    sphere_drag_sd: float = 0.0
     repeated_frames: int = 0
 
     @property
@@ -201,6 +208,7 @@ def preset_settings(preset: str, seconds: float) -> FlightSettings:
         spin_sd=(2.0, 2.0, 2.0),
         spin_time=1.0,
         burning=BurningSettings(burning=False, cd=0.44),
+        sphere_drag_sd=0.02,
         ember_rate_flaming=0.0,
         ember_rate_glowing=0.0,
         operator=OperatorSettings(initial_error=0.03),

@@ -1,6 +1,7 @@
 """``fbtrack synth``: the experiment folder is complete, self-consistent and readable by fbtrack."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -90,3 +91,39 @@ def test_a_failed_render_leaves_no_folder(tmp_path, monkeypatch):
         synthesize(out, seconds=1.0, scale=0.1, seed=0, progress=False)
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_reference_run_files_state_the_ball_and_the_air_it_flew_in(tmp_path):
+    """A twin reference run's experiment file says what the experimenter knows (the ball's mass
+    and diameter, 1 % on the v_T they give) and its environment log the air the twin flew it
+    in: together they give the correlation's v_T, which the twin's ball departs from by its
+    drawn drag (truth)."""
+    from datetime import datetime
+
+    from fbtrack.config import load_experiment
+    from fbtrack.estimate.reference import known_v_T_from_table
+    from fbtrack.models import builtin_model, load_tunnel
+    from fbtrack.synth.experiment import environment_log, experiment_toml, reference_table
+    from fbtrack.synth.physics import simulate_flight
+    from fbtrack.synth.presets import preset_settings
+
+    st = preset_settings("reference", 1.0)
+    poses = {c: {"rvec": [0.0, 0.0, 0.0], "t": [0.0, 0.0, 0.0], "sd_rot": 1e-3, "sd_t": 1e-3}
+             for c in ("front", "left", "top")}
+    (tmp_path / "experiment.toml").write_text(experiment_toml(
+        "ref", ("front", "left", "top"), poses, datetime(2026, 3, 2, 12), "reference", 5,
+        reference_table(st)))
+    (tmp_path / "models").mkdir()
+    for kind, name in (("tunnel", "tunnels/csiro_vwt.toml"), ("rig", "rigs/csiro_vwt_rig.toml")):
+        (tmp_path / "models" / f"{kind}.toml").write_text(builtin_model(name).read_text())
+    (tmp_path / "sample.toml").write_text(
+        builtin_model("samples/messmate_table1.toml").read_text())
+    (tmp_path / "logs").mkdir()
+    environment_log(tmp_path / "logs" / "environment.dat", datetime(2026, 3, 2, 12), 20.0,
+                    np.random.default_rng(5), st.temperature_c, st.pressure_pa, st.humidity)
+    exp = load_experiment(tmp_path / "experiment.toml")
+    v, sd = known_v_T_from_table(exp.section("reference"), exp.environment_log, exp.path)
+    exact = simulate_flight(load_tunnel(), None, replace(st, sphere_drag_sd=0.0), seed=5)
+    assert v == pytest.approx(exact.v_T[0], rel=1e-3) and sd == pytest.approx(0.01 * v)
+    drawn = simulate_flight(load_tunnel(), None, st, seed=5)
+    assert drawn.v_T[0] != exact.v_T[0] and abs(drawn.v_T[0] / v - 1) < 4 * 0.01

@@ -260,13 +260,39 @@ def test_reference_preset_is_a_non_burning_sphere():
     f = simulate_flight(TUNNEL, None, st, seed=0)
     v = reference_sphere_v_T(REFERENCE_SPHERE_MASS, REFERENCE_SPHERE_DIAMETER, f.rho_air)
     assert f.shape == "sphere"
-    np.testing.assert_allclose(f.v_T, v, rtol=1e-12)
+    # The ball's true drag is off the correlation by its draw: constant over the flight, within
+    # 4 sigma (2 % on C_d, 1 % on v_T) of the correlation's v_T.
+    assert np.ptp(f.v_T) == 0 and abs(f.v_T[0] / v - 1) < 0.04
+    exact = replace(st, sphere_drag_sd=0.0)
+    np.testing.assert_allclose(simulate_flight(TUNNEL, None, exact, seed=0).v_T, v, rtol=1e-12)
     np.testing.assert_allclose(f.mass, REFERENCE_SPHERE_MASS)
     np.testing.assert_allclose(f.dims, REFERENCE_SPHERE_DIAMETER)
     assert set(f.phase) == {"burnout"}
     assert np.all(f.flame == 0) and np.all(f.glow == 0) and f.embers == []
     # The operator's first setting is close to the hover fan for v (within its error).
     assert f.fan_events[0][1] == pytest.approx(TUNNEL.fan_for_hover(v, 0.8), rel=0.15)
+
+
+def test_reference_sphere_drag_draws_have_the_stated_spread():
+    """Where C_d is constant (Re > 1000) v_T goes as C_d^-1/2: a 2 % C_d sd is 1 % on v_T; the
+    draws are the seed's (the same seed, the same ball) and leave the path's streams alone."""
+    st = preset_settings("reference", 0.5)
+    rho = simulate_flight(TUNNEL, None, st, seed=0).rho_air
+    v = reference_sphere_v_T(REFERENCE_SPHERE_MASS, REFERENCE_SPHERE_DIAMETER, rho)
+    rel = np.array([simulate_flight(TUNNEL, None, st, seed=s).v_T[0] / v - 1
+                    for s in range(60)])
+    assert 0.007 < rel.std() < 0.0135 and abs(rel.mean()) < 0.004
+    again = simulate_flight(TUNNEL, None, st, seed=7)
+    assert again.v_T[0] / v - 1 == rel[7]
+    # The drag draw has a stream of its own: without it the path is the same to the bit.
+    a = simulate_flight(TUNNEL, None, replace(st, v_T0=9.0), seed=3)
+    b = simulate_flight(TUNNEL, None, replace(st, v_T0=9.0, sphere_drag_sd=0.0), seed=3)
+    np.testing.assert_array_equal(a.position, b.position)
+    # C_d x 1.0404 is v_T / 1.02 exactly, the closed form where C_d is 0.44.
+    assert reference_sphere_v_T(REFERENCE_SPHERE_MASS, REFERENCE_SPHERE_DIAMETER, rho,
+                                drag_factor=1.0404) == pytest.approx(v / 1.02, rel=1e-9)
+    with pytest.raises(InputError):
+        simulate_flight(TUNNEL, None, replace(st, sphere_drag_sd=-0.1), seed=0)
 
 
 def test_air_density():
