@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fbtrack.detect import DetectParams
 from fbtrack.detect.repeats import _side_medians, flag_repeats, scan_video
 
 
@@ -32,6 +33,10 @@ def render(out: Path, seeds: list[int], repeats: int, seconds: float) -> list[Pa
     return made
 
 
+#: The detector's background window (frames before insertion): ``DetectParams.background_frames``.
+BACKGROUND_FRAMES = DetectParams().background_frames
+
+
 def scan_folder(folder: Path) -> list[dict]:
     sync = json.loads((folder / "truth" / "sync.json").read_text())["cameras"]
     rows = []
@@ -39,10 +44,19 @@ def scan_folder(folder: Path) -> list[dict]:
         true = set(v.get("repeated_frames", []))
         ins = int(v["insertion_frame"])
         s = scan_video(folder / "videos" / f"{cam}.mp4")["change"].to_numpy(float)
-        post = ins + np.flatnonzero(flag_repeats(s[ins:]))   # the detector's series
+        # The detector's series: the frames from insertion on, with its background window
+        # before them as context (never flagged), as `fbtrack detect` measures them.
+        lit = v.get("lit_first_frame")
+        b0 = max(ins - BACKGROUND_FRAMES, (int(lit) + 2) if lit is not None else 0)
+        b0 = b0 if ins - b0 >= 5 else ins
+        ctx = s[b0:ins].copy()
+        if len(ctx):
+            ctx[0] = np.nan                     # the window's first frame has no predecessor
+        series = np.r_[ctx, s[ins:]]
+        post = ins + np.flatnonzero(flag_repeats(series)[len(ctx):])
         whole = np.flatnonzero(flag_repeats(s))
-        before, after = _side_medians(s[ins:], 8)
-        ratio = s[ins:] / np.fmin(before, after)
+        before, after = _side_medians(series, 8)
+        ratio = (series / np.fmin(before, after))[len(ctx):]
         real = ~np.isin(np.arange(ins, len(s)), sorted(true))
         rows.append({
             "folder": folder.name, "camera": cam, "frames_after_insertion": int(real.sum()),

@@ -50,7 +50,7 @@ from fbtrack.detect.backends import (
 from fbtrack.detect.background import RunningBackground, build_background
 from fbtrack.detect.difference import luma_threshold
 from fbtrack.detect.occlusion import VisibilityMap, occluded_points, visibility_map
-from fbtrack.detect.repeats import mark_repeats
+from fbtrack.detect.repeats import ChangeMeter, mark_repeats
 from fbtrack.detect.tracker import (
     CameraTracker,
     DetectParams,
@@ -218,7 +218,10 @@ def _phase_functions(params: DetectParams, path: Path) -> tuple[Any, Any, Any]:
 class _CameraSetup:
     """What detecting in one camera's video needs: its metadata, the camera at the video's
     size, the visibility map, the backend (with the first background), the first background and
-    the noise mask (or None), and the fingerprint of the settings for resuming."""
+    the noise mask (or None), the fingerprint of the settings for resuming, and the whole-frame
+    change of the background window's frames (:class:`~fbtrack.detect.repeats.ChangeMeter`,
+    in frame order up to the insertion: the repeated-picture rule's context before the first
+    tracked frame)."""
 
     meta: Any
     camera: Camera
@@ -228,6 +231,7 @@ class _CameraSetup:
     noise: np.ndarray | None
     fingerprint: str
     stream: _SplitReader | None = None
+    pre_change: np.ndarray | None = None
 
 
 class _SplitReader:
@@ -276,7 +280,7 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
     factor = params.coarse_factor or coarse_factor_for(size_px)
     thr = luma_threshold(params.threshold, meta.limited_range)
     bthr = luma_threshold(params.background_threshold, meta.limited_range)
-    background = noise = stream = None
+    background = noise = stream = pre_change = None
     # The visibility map is built by a thread while the background window decodes (the
     # tracker's thread mostly waits for those frames), so it costs no time of its own.
     with ThreadPoolExecutor(1, thread_name_prefix="fbtrack-vis") as pool:
@@ -288,7 +292,16 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
                 stream = _SplitReader(prefetched(video_frames(video, b0, stop, params.threads,
                                                               pts=meta.pts), params.prefetch),
                                       insertion_frame)
-                background, noise = build_background(stream.head(), thr, params.noise_fraction)
+                meter, changes = ChangeMeter(), []
+
+                def metered(frames: Any) -> Any:
+                    for fr in frames:
+                        changes.append(meter(fr.luma))
+                        yield fr
+
+                background, noise = build_background(metered(stream.head()), thr,
+                                                     params.noise_fraction)
+                pre_change = np.asarray(changes, float)
         vis = vis_job.result()
     if not params.use_background:
         background = None
@@ -298,7 +311,8 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
                             str(os.path.getsize(video)), str(insertion_frame), "repeats1",
                             np.array2string(np.r_[camera.K.ravel(), camera.dist,
                                                   camera.t_cam_tunnel], precision=6)])
-    return _CameraSetup(meta, camera, vis, be, background, noise, fingerprint, stream)
+    return _CameraSetup(meta, camera, vis, be, background, noise, fingerprint, stream,
+                        pre_change)
 
 
 def _with_time(rows: pd.DataFrame, meta: Any, insertion_frame: int) -> pd.DataFrame:
@@ -342,7 +356,7 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
                         Path(chunk_dir) / job.camera.name, job.fingerprint, params, be,
                         progress=progress, pts=job.meta.pts, source=stream)
     if params.repeat_ratio > 0:
-        rows = mark_repeats(rows, video, ratio=params.repeat_ratio)
+        rows = mark_repeats(rows, video, context=job.pre_change, ratio=params.repeat_ratio)
     else:
         rows = rows.assign(repeated=False)
     return undistort_rows(_with_time(rows, job.meta, insertion_frame), job.camera)

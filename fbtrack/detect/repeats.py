@@ -159,12 +159,19 @@ def flag_repeats(change: Iterable[float], window: int = 8, ratio: float = 0.1,
         return np.isfinite(s) & np.isfinite(floor) & (floor >= min_floor) & (s < ratio * floor)
 
 
-def mark_repeats(rows: pd.DataFrame, source: str | Path | None = None, **rule: float
-                 ) -> pd.DataFrame:
+def mark_repeats(rows: pd.DataFrame, source: str | Path | None = None,
+                 context: np.ndarray | None = None, **rule: float) -> pd.DataFrame:
     """One camera's detector rows (``frame``, ``change`` and the raw detection columns) with a
     ``repeated`` column (:func:`flag_repeats` over ``change`` in frame order, ``rule``: its
     keywords) and, on the repeated rows, the detection removed: ``u_raw .. ymax`` and colour
     features NaN, ``n_pixels`` 0, ``quality`` 0.
+
+    ``context``: the change (N0,) of the frames just before the first row, in order (the
+    background window before the insertion), so that the first rows' "before" side is
+    measured too. Without it their floor is the frames after alone, and right after the
+    insertion those hold the sample's first fast motion: a quiet frame there looked like a
+    repeat (F77's front view, frame 118, at 0.09 of that floor). Context frames are never
+    flagged.
 
     Why removed rather than kept for the estimator to skip: the picture is the previous
     frame's, so the row measures nothing at its own time; every reader of the table (the
@@ -179,7 +186,9 @@ def mark_repeats(rows: pd.DataFrame, source: str | Path | None = None, **rule: f
         return out
     order = np.argsort(out["frame"].to_numpy(np.int64), kind="stable")
     flags = np.zeros(len(out), bool)
-    flags[order] = flag_repeats(out["change"].to_numpy(float)[order], **rule)
+    pre = np.zeros(0) if context is None else np.asarray(context, float).ravel()
+    series = np.r_[pre, out["change"].to_numpy(float)[order]]
+    flags[order] = flag_repeats(series, **rule)[len(pre):]
     if not flags.any():
         return out
     out["repeated"] = flags

@@ -126,6 +126,25 @@ def test_mark_repeats_removes_the_detection_and_warns(caplog):
     assert not mark_repeats(rows.drop(columns="change"))["repeated"].any()
 
 
+def test_the_background_window_is_the_first_rows_context():
+    """Right after the insertion the sample's first fast motion makes the frames after a quiet
+    frame change ~10x more than it does (F77's front view, frame 118): with the frames after
+    alone as its floor it looked like a repeat; with the background window before it (the
+    static tunnel, the same noise level) it is a real frame. A repeat there is still found,
+    and the context's frames are never flagged."""
+    quiet, fast = 0.065, 0.7
+    change = np.r_[np.nan, quiet, np.full(10, fast), np.full(30, 0.2)]     # rows from insertion
+    rows = pd.DataFrame({"camera": "front", "frame": 117 + np.arange(len(change)),
+                         "change": change, "u_raw": 1.0, "v_raw": 1.0})
+    assert mark_repeats(rows)["repeated"].tolist()[1]                       # no context: flagged
+    window = np.r_[np.nan, np.full(29, 0.07)]                              # frames 87-116
+    out = mark_repeats(rows, context=window)
+    assert not out["repeated"].any() and len(out) == len(rows)
+    rows.loc[1, "change"] = 0.002                                          # a real repeat
+    assert mark_repeats(rows, context=window)["repeated"].tolist() == [False, True] + [False] * (
+        len(rows) - 2)
+
+
 def test_detector_table_flags_the_repeated_frames(tmp_path):
     scene = make_scene("front", n_frames=60, seed=4)
     frames = list(scene.frames)
