@@ -145,14 +145,20 @@ class RunningBackground:
         # more in page faults than the per-pixel work.
         self._spare: np.ndarray | None = None         # free buffer for the next stored frame
         self._scratch: tuple[np.ndarray, np.ndarray] | None = None
+        # (the background array, its gain-grid samples as float32, their mid-grey mask)
+        self._grid_cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def gain(self, frame: Frame) -> float:
         """The frame's LED gain relative to the background (1 when it cannot be measured)."""
         g = frame.cache.get("gain")
         if g is None:
-            b = self.background[self._grid].astype(np.float32)
+            if self._grid_cache is None or self._grid_cache[0] is not self.background:
+                # The background's grid samples change only when it is updated.
+                b_all = self.background[self._grid].astype(np.float32)
+                self._grid_cache = (self.background, b_all, (b_all >= 32) & (b_all <= 224))
+            _, b, mid = self._grid_cache
             f = frame.luma[self._grid].astype(np.float32)
-            ok = (b >= 32) & (b <= 224) & (f < 250)
+            ok = mid & (f < 250)
             g = 1.0
             if ok.sum() >= 50:
                 # Ratio of sums over the pixels near the median ratio: robust to the sample and

@@ -436,11 +436,17 @@ class CameraTracker:
         sample size across); a 3D point's ghosts (gap 0) as they are."""
         if not self._ghost_gap or len(self._ghosts) < 2:
             return [g.uv for g in self._ghosts]
-        out: list[np.ndarray] = []
-        for g in self._ghosts:
-            if not out or min(float(np.hypot(*(g.uv - o))) for o in out) >= self._ghost_gap:
-                out.append(g.uv)
-        return out
+        # Greedy in order: a point is kept when every kept one is at least the gap away. The
+        # pairwise distances once (the same float64 hypot as point by point), the loop on floats.
+        uv = np.array([g.uv for g in self._ghosts], float)
+        dist = np.hypot(uv[:, None, 0] - uv[None, :, 0], uv[:, None, 1] - uv[None, :, 1]).tolist()
+        gap = self._ghost_gap
+        kept = [0]
+        for i in range(1, len(uv)):
+            row = dist[i]
+            if min(row[j] for j in kept) >= gap:
+                kept.append(i)
+        return [self._ghosts[i].uv for i in kept]
 
     def _flow_direction(self, uv: np.ndarray, point: np.ndarray | None) -> np.ndarray | None:
         """Image direction (2,) of the tunnel's +z at a pixel (cached on a 32 px grid), or None
