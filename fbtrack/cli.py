@@ -27,7 +27,8 @@ def _cmd_synth(a: argparse.Namespace) -> None:
 
     out = synthesize(a.out_dir, preset=a.preset, seconds=a.seconds, scale=a.scale, seed=a.seed,
                      trajectory=a.trajectory, progress=not a.quiet, overwrite=a.overwrite,
-                     tunnel_file=a.tunnel, rig_file=a.rig, repeated_frames=a.repeated_frames)
+                     tunnel_file=a.tunnel, rig_file=a.rig, repeated_frames=a.repeated_frames,
+                     air_seed=a.air_seed)
     print(out / "experiment.toml")
 
 
@@ -120,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CSV (time, x, y, z) of a 3D path to render instead of simulating one")
     s.add_argument("--tunnel", type=Path, default=None, help="tunnel description (TOML)")
     s.add_argument("--rig", type=Path, default=None, help="camera-rig description (TOML)")
+    s.add_argument("--air-seed", type=int, default=None, metavar="S",
+                   help="seed of the tunnel's true air mapping (default: the run's seed); runs "
+                   "with one air seed are one campaign day (fbtrack fit BRAND REF)")
     s.add_argument("--repeated-frames", type=int, default=None, metavar="N",
                    help="per camera, N frames after insertion whose picture the recorder repeats "
                         "(re-encoded, regular timestamps; default: the preset's, 0)")

@@ -139,9 +139,12 @@ class TwinRun:
 
 
 def draw_run(preset: str, seconds: float, seed: int, tunnel: Tunnel | None = None,
-             rig: Rig | None = None, scale: float = 1.0, simulate: bool = True) -> TwinRun:
+             rig: Rig | None = None, scale: float = 1.0, simulate: bool = True,
+             air_seed: int | None = None) -> TwinRun:
     """Draw a run's sample, true air mapping, true cameras and flight from its seed, exactly as
-    :func:`synthesize` does, so that studies without rendering see the same truth."""
+    :func:`synthesize` does, so that studies without rendering see the same truth.
+    ``air_seed``: draw the true air mapping from this seed instead (runs of one campaign day
+    share their tunnel's truth); every other draw is the run seed's, as without it."""
     from fbtrack.synth.physics import simulate_flight
     from fbtrack.synth.presets import preset_settings
 
@@ -150,7 +153,9 @@ def draw_run(preset: str, seconds: float, seed: int, tunnel: Tunnel | None = Non
     settings = preset_settings(preset, seconds)
     rng = np.random.default_rng([seed, 7001])
     sample = choose_sample(seed)
-    air = true_air_mapping(tunnel.air, rng)
+    air = true_air_mapping(tunnel.air, rng)      # drawn in any case: the stream goes on alike
+    if air_seed is not None:
+        air = true_air_mapping(tunnel.air, np.random.default_rng([int(air_seed), 7001]))
     rig_truth = true_rig(rig, rng)
     if scale != 1.0:
         rig_truth = rig_truth.scaled(scale)
@@ -388,7 +393,7 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
                scale: float = 1.0, seed: int = 0, trajectory: str | Path | None = None,
                progress: bool = True, overwrite: bool = False,
                tunnel_file: str | Path | None = None, rig_file: str | Path | None = None,
-               repeated_frames: int | None = None) -> Path:
+               repeated_frames: int | None = None, air_seed: int | None = None) -> Path:
     """Render a synthetic experiment into ``out_dir`` and return its path.
 
     Parameters
@@ -407,6 +412,11 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
         :func:`repeated_frame_indices`; listed in ``truth/sync.json`` and the ``repeated``
         column of ``truth/<camera>.csv``). None: the preset's (0: no repeats, every other file
         exactly as without the option).
+    air_seed: the seed of the tunnel's true air mapping (None: the run's own seed). Runs
+        rendered with one ``air_seed`` are one campaign day in one tunnel (a brand and a
+        reference run fitted together by ``fbtrack fit BRAND REF``); ``truth/air.json`` holds
+        it. A run's own draws other than the air mapping do not depend on it. The air seed
+        ``s`` gives the same mapping as the run seed ``s``.
     """
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
@@ -434,14 +444,15 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
                              trajectory)
 
     if path_data is not None:
-        run = draw_run(preset, seconds, seed, tunnel, rig_design, scale, simulate=False)
+        run = draw_run(preset, seconds, seed, tunnel, rig_design, scale, simulate=False,
+                       air_seed=air_seed)
         from fbtrack.synth.physics import flight_from_path
 
         flight = flight_from_path(tpath[:, 0], tpath[:, 1:], sample=run.sample, phase=None,
                                   settings=run.settings, tunnel=tunnel, air=run.air, seed=seed)
         seconds = float(tpath[-1, 0])
     else:
-        run = draw_run(preset, seconds, seed, tunnel, rig_design, scale)
+        run = draw_run(preset, seconds, seed, tunnel, rig_design, scale, air_seed=air_seed)
         flight = run.flight
     sample, air_truth, rig_truth, rng = run.sample, run.air, run.rig, run.rng
     fps = rig_truth.fps

@@ -127,3 +127,19 @@ def test_reference_run_files_state_the_ball_and_the_air_it_flew_in(tmp_path):
     assert v == pytest.approx(exact.v_T[0], rel=1e-3) and sd == pytest.approx(0.01 * v)
     drawn = simulate_flight(load_tunnel(), None, st, seed=5)
     assert drawn.v_T[0] != exact.v_T[0] and abs(drawn.v_T[0] / v - 1) < 4 * 0.01
+
+
+def test_air_seed_makes_runs_share_their_tunnels_truth():
+    """Runs of one campaign day (``synthesize(..., air_seed=)``, ``fbtrack synth --air-seed``)
+    share the tunnel's true air mapping; everything else stays the run seed's."""
+    from fbtrack.synth.experiment import draw_run
+
+    own = draw_run("standard", 1.0, 5, simulate=False)
+    day = draw_run("standard", 1.0, 5, simulate=False, air_seed=9)
+    ref = draw_run("reference", 1.0, 77, simulate=False, air_seed=9)
+    assert day.air == ref.air == draw_run("standard", 1.0, 9, simulate=False).air
+    assert day.air != own.air
+    assert day.sample == own.sample
+    for cam in own.rig.names:
+        np.testing.assert_array_equal(day.rig[cam].R_cam_tunnel, own.rig[cam].R_cam_tunnel)
+    assert day.rng.standard_normal() == own.rng.standard_normal()
