@@ -241,7 +241,9 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
     hatch = in_interval(times, events.hatch_open, timing.fps)
     n_sub = appearance.blur_samples
     offsets = appearance.exposure * ((np.arange(n_sub) + 0.5) / n_sub - 0.5)
-    present = (times >= max(0.0, t_first)) & (times <= t_last)
+    # A microsecond's tolerance: the last frame's time, computed from its index, can land a few
+    # ulps past the flight's end, and the body vanished from that one frame (S61's top view).
+    present = (times >= max(0.0, t_first) - 1e-6) & (times <= t_last + 1e-6)
 
     rows: dict[str, list] = {c: [] for c in truth_columns()}
     frame = np.empty((camera.image_size[1], camera.image_size[0], 3), np.uint8)
@@ -256,7 +258,7 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
             live = ks[present[ks]]
             centre = sub = None
             if len(live):
-                centre = _states(flight, times[live])
+                centre = _states(flight, np.clip(times[live], t_first, t_last))
                 sub_t = np.clip(times[live][:, None] + offsets[None, :], t_first, t_last)
                 sub = _states(flight, sub_t.ravel())
                 visible = tunnel.visible_from(centre["position"], camera.centre)
