@@ -474,3 +474,21 @@ def test_real_physics_flight_renders(tunnel, rig, tmp_path):
         d = np.abs(frames[k].astype(int) - bg.astype(int)).max(axis=2)
         c, r = int(round(row.u)), int(round(row.v))
         assert d[r - 1:r + 2, c - 1:c + 2].mean() > 8
+
+
+def test_the_body_is_drawn_on_a_last_frame_a_few_ulps_past_the_flight(tunnel, rig, tmp_path):
+    """-1.2 s + 66 / 30 fps is 1.0000000000000002 s: the frame is the flight's end (1 s), not
+    after it; the body vanished from it before (S61's top view: a frame-difference detection of
+    the vanished body in a frame the truth said had none)."""
+    physics = pytest.importorskip("fbtrack.synth.physics")
+    presets = pytest.importorskip("fbtrack.synth.presets")
+    from fbtrack.models import load_sample
+
+    flight = physics.simulate_flight(tunnel, load_sample(),
+                                     presets.preset_settings("standard", 1.0), seed=5)
+    timing = CameraTiming(start_time=-1.2, n_frames=67, fps=FPS)
+    assert timing.times()[-1] > flight.times[-1]          # the premise: a few ulps past
+    truth = render_camera(flight, tunnel, rig["top"], timing, EVENTS, tmp_path / "t.mp4",
+                          appearance_for_preset("standard"), seed=5, progress=False)
+    last = truth.iloc[-1]
+    assert last["phase"] != "" and bool(last["visible"])
