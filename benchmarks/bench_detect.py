@@ -12,7 +12,8 @@ writes both from a twin folder's ``truth/``, as the detector's own measurements 
 decoding the same frames of the same files (the frames the detector reads: from the background
 window before insertion to the end, with the same reader) without processing them. For each
 number of CPU cores the process may use (``--cores``, by affinity) and decoder thread count
-(``--threads``) it prints the wall times, frames/s, the ratio ``detect_cost`` =
+(``--threads``) it prints the wall times (each the best of ``--repeat``, default 3, for
+decoding and detection alike), frames/s, the ratio ``detect_cost`` =
 detect_s / decode_s - 1 (target <= 0.25) and ``realtime`` = experiment duration / detect_s (>= 1:
 real time). Then one more detection under ``tracemalloc`` gives the peak of Python allocations
 (``peak_python_MiB``); ``max_rss_MiB`` is the process's peak resident memory.
@@ -195,7 +196,10 @@ def main() -> None:
                     help="decoder threads (FFmpeg), both sides")
     ap.add_argument("--cores", type=int, nargs="+", default=[2, 1],
                     help="CPU cores the run may use (experiment mode; Linux affinity)")
-    ap.add_argument("--repeat", type=int, default=1, help="best of N (experiment mode)")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="best of N for decoding and for detection alike (experiment mode): on "
+                    "a shared machine noise only adds time, and one run apart from the other "
+                    "can land 20 %% either way")
     ap.add_argument("--no-memory", dest="memory", action="store_false",
                     help="skip the tracemalloc run (experiment mode)")
     ap.add_argument("--frames", type=int, default=150)
