@@ -104,7 +104,7 @@ def experiment_frames(folder: Path) -> tuple[dict, float]:
     """Per camera (video, first frame the detector reads, frame count) and the duration (s)
     after insertion of the longest camera."""
     from fbtrack.config import load_experiment
-    from fbtrack.detect import DetectParams, probe_video
+    from fbtrack.detect import DetectParams, background_window_start, probe_video
 
     exp = load_experiment(folder / "experiment.toml")
     params = DetectParams.from_dict(exp.section("detect"), exp.path)
@@ -115,8 +115,10 @@ def experiment_frames(folder: Path) -> tuple[dict, float]:
         meta = probe_video(video)
         ins = int(s["insertion_frame"])
         lit = s.get("lit_first")
-        b0 = max(ins - params.background_frames, (int(lit) + 2) if lit is not None else 0)
-        out[cam] = (Path(video), b0, meta)
+        # The frames the detector reads: its background window, else from the one before
+        # the insertion (the tracker's first previous frame).
+        b0 = background_window_start(ins, int(lit) if lit is not None else None, params)
+        out[cam] = (Path(video), b0 if b0 < ins else max(ins - 1, 0), meta)
         duration = max(duration, float(meta.pts[-1] - meta.pts[ins]) + 1.0 / (meta.fps or 30))
     return out, duration
 

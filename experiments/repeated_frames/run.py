@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fbtrack.detect import DetectParams
+from fbtrack.detect import DetectParams, background_window_start
 from fbtrack.detect.repeats import _side_medians, flag_repeats, scan_video
 
 
@@ -33,10 +33,6 @@ def render(out: Path, seeds: list[int], repeats: int, seconds: float) -> list[Pa
     return made
 
 
-#: The detector's background window (frames before insertion): ``DetectParams.background_frames``.
-BACKGROUND_FRAMES = DetectParams().background_frames
-
-
 def scan_folder(folder: Path) -> list[dict]:
     sync = json.loads((folder / "truth" / "sync.json").read_text())["cameras"]
     rows = []
@@ -47,8 +43,7 @@ def scan_folder(folder: Path) -> list[dict]:
         # The detector's series: the frames from insertion on, with its background window
         # before them as context (never flagged), as `fbtrack detect` measures them.
         lit = v.get("lit_first_frame")
-        b0 = max(ins - BACKGROUND_FRAMES, (int(lit) + 2) if lit is not None else 0)
-        b0 = b0 if ins - b0 >= 5 else ins
+        b0 = background_window_start(ins, int(lit) if lit is not None else None, DetectParams())
         ctx = s[b0:ins].copy()
         if len(ctx):
             ctx[0] = np.nan                     # the window's first frame has no predecessor

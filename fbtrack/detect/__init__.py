@@ -65,7 +65,7 @@ from fbtrack.geometry.tunnel import Tunnel
 __all__ = [
     "BACKENDS", "Backend", "CameraTracker", "DETECTION_COLUMNS", "DetectParams", "Frame",
     "KorniaBackend", "OpenCVBackend", "RunningBackground", "TrackState", "VisibilityMap",
-    "array_frames", "camera_at_size",
+    "array_frames", "background_window_start", "camera_at_size",
     "detect_camera", "detect_experiment", "make_backend", "occluded_points", "probe_video",
     "refill_camera",
     "triangulate", "undistort_rows", "video_frames", "visibility_map",
@@ -266,6 +266,16 @@ class _SplitReader:
             close()
 
 
+def background_window_start(insertion_frame: int, lit_first: int | None,
+                            params: DetectParams) -> int:
+    """First frame of a camera's background window: the ``background_frames`` frames before
+    the insertion, after the lights came back on (``lit_first`` + 2, the LEDs settled). Returns
+    ``insertion_frame`` (no window) when fewer than 5 frames are left: too few for a median."""
+    b0 = max(insertion_frame - params.background_frames,
+             (int(lit_first) + 2) if lit_first is not None else 0)
+    return b0 if insertion_frame - b0 >= 5 else insertion_frame
+
+
 def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float,
                   params: DetectParams, insertion_frame: int, backend: str,
                   lit_first: int | None, stop: int | None = None,
@@ -286,9 +296,8 @@ def _setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float
     with ThreadPoolExecutor(1, thread_name_prefix="fbtrack-vis") as pool:
         vis_job = pool.submit(visibility_map, camera, tunnel)
         if params.use_background or params.noise_fraction < 1:
-            b0 = max(insertion_frame - params.background_frames,
-                     (lit_first + 2) if lit_first is not None else 0)
-            if insertion_frame - b0 >= 5:
+            b0 = background_window_start(insertion_frame, lit_first, params)
+            if b0 < insertion_frame:
                 stream = _SplitReader(prefetched(video_frames(video, b0, stop, params.threads,
                                                               pts=meta.pts), params.prefetch),
                                       insertion_frame)
