@@ -17,8 +17,8 @@ identify"). The table states it one of two ways::
     # air_humidity = 0.5        # 0..1   }
 
 For the sphere, the air density is that of moist air at the stated state
-(:func:`fbtrack.synth.physics.air_density`) and v_T the root of the drag balance with the
-standard sphere C_d(Re) (:func:`fbtrack.synth.physics.reference_sphere_v_T`, physics.md 2.1).
+(:func:`fbtrack.physics.air_density`) and v_T the root of the drag balance with the
+standard sphere C_d(Re) (:func:`fbtrack.physics.reference_sphere_v_T`, physics.md 2.1).
 """
 
 from __future__ import annotations
@@ -95,7 +95,7 @@ def known_v_T_from_table(table: Mapping[str, Any], environment_log: str | Path |
     """(v_T, 1-sigma) in m/s stated by a ``[reference]`` table (see the module docstring).
     ``environment_log``: the experiment's TOA5 log, for the sphere's air state when the table
     does not give it. ``path``: the experiment file, named in errors."""
-    from fbtrack.synth.physics import air_density, reference_sphere_v_T
+    from fbtrack.physics import air_density, reference_sphere_v_T
 
     path = Path(path) if path is not None else None
     unknown = sorted(set(table) - set(REFERENCE_KEYS))

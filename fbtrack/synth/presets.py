@@ -83,7 +83,7 @@ class FlightSettings:
         The reference sphere (m, kg), used when ``shape == "sphere"``.
     sphere_drag_sd:
         1-sigma of the reference sphere's true drag coefficient relative to the standard
-        correlation (:func:`fbtrack.synth.physics.sphere_drag_coefficient`): no real ball
+        correlation (:func:`fbtrack.physics.sphere_drag_coefficient`): no real ball
         follows a correlation exactly (surface, seam, the correlation's own scatter), so the
         twin draws the run's factor and the experimenter, who computes v_T from the
         correlation, is off by it. 2 % on C_d is 1 % on v_T where C_d is constant (Re > 1000).

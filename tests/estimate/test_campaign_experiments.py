@@ -158,3 +158,20 @@ def test_campaign_bad_input(campaign, tmp_path, capsys):
         'fan = "fan.csv"', f'fan = "{b / "fan.csv"}"'))
     err = error(str(a), str(bad))
     assert "v_T_sd must be a number > 0" in err and "experiment.toml" in err
+
+
+def test_the_estimator_does_not_depend_on_the_twin():
+    """The reference run's physics (air density, sphere drag) is the shared fbtrack.physics: the
+    estimator imports nothing of the twin (fbtrack.synth), which a user's install may skip."""
+    import subprocess
+    import sys
+
+    code = ("import sys, fbtrack.estimate, fbtrack.estimate.reference; "
+            "print(sorted(m for m in sys.modules if m.startswith('fbtrack.synth')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    from fbtrack import physics
+    from fbtrack.synth import physics as twin
+
+    assert twin.reference_sphere_v_T is physics.reference_sphere_v_T
+    assert twin.air_density is physics.air_density
