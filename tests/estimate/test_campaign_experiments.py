@@ -162,7 +162,8 @@ def test_campaign_bad_input(campaign, tmp_path, capsys):
 
 def test_the_estimator_does_not_depend_on_the_twin():
     """The reference run's physics (air density, sphere drag) is the shared fbtrack.physics: the
-    estimator imports nothing of the twin (fbtrack.synth), which a user's install may skip."""
+    estimator imports nothing of the twin (fbtrack.synth): the twin is built on the estimator's
+    layers, not the other way round."""
     import subprocess
     import sys
 
