@@ -698,6 +698,22 @@ class CameraTracker:
             return low, a > thr_map
         return a > thr, a > 1.5 * thr
 
+    def _background_min_pixels(self, min_pix: float, point: np.ndarray | None) -> float:
+        """Fewest pixels (px) of a background-difference blob taken as the body: four times the
+        frame difference's minimum (``min_pix``, from the sample file's smallest face), the
+        background difference being noisier. Where the other views measured the body
+        (``point``, so it is there), no more than half the body's recent whole extent
+        (:attr:`TrackState.ref`) when that is smaller: the body shrinks as it burns (L100's
+        burnt-out slab, seen edge-on from above, showed 60-100 px against a floor of ~117 px
+        and was lost on 45 % of its burnout frames). Without that measurement the floor stays:
+        a patch of changed wall kept out of the background beside a body that hovered for a
+        long time could pass for a small body once the body is gone."""
+        ref = self.state.ref
+        low = 4.0 * min_pix
+        if point is not None and ref is not None and np.isfinite(ref[2]):
+            low = min(low, max(min_pix, 0.5 * float(ref[2])))
+        return low
+
     def _work_buffer(self, slot: int, shape: tuple[int, int]) -> np.ndarray:
         """A float32 array of ``shape`` (h, w), a view of buffer ``slot`` kept between frames
         (grown as the region grows); its contents are whatever the last user left."""
@@ -744,7 +760,8 @@ class CameraTracker:
             # The whole body (the running background never learns the sample): a body that
             # barely moves, or a dark one whose frame difference is only noise, still shows.
             bg_blobs = self._candidate_blobs(masks[0], roi, curr, pred, radius, join,
-                                             4 * min_pix, ghosts, allowed, curve=point is None)
+                                             self._background_min_pixels(min_pix, point),
+                                             ghosts, allowed, curve=point is None)
             high = masks[1]
             bg_blobs = [b for b in bg_blobs if _core_pixels(b, high, roi) >= max(
                 3, 0.1 * b.n_pixels)]
