@@ -201,8 +201,8 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
     glow-coloured; ``mean_v``, ``max_v``: value (0-255) statistics; ``bright_area``,
     ``flame_area``, ``glow_area``, ``luminous_area``: pixel counts (V >= ``bright_v``, flame,
     glow, flame or glow); ``red_excess``: 98th percentile of R - max(G, B) of the considered
-    pixels minus the same, robustly estimated, over the crop's border (grey levels; sensor
-    noise cancels); ``n_pixels``: pixels
+    pixels minus the same, robustly estimated, over the crop's border, or minus 0 where the
+    border is bluer than neutral (grey levels; sensor noise cancels); ``n_pixels``: pixels
     considered. With no pixels the fractions and value statistics are NaN.
     """
     import cv2
@@ -261,7 +261,9 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
         "flame_area": float(n_flame),
         "glow_area": float(n_glow),
         "luminous_area": float(n_flame + n_glow),
-        "red_excess": red_top - red_bg,
+        # Above the border's redness, or above neutral where the border is bluer than neutral:
+        # a black (burnt-out) body on a bluish wall is no redder than grey (L100's left view).
+        "red_excess": red_top - max(red_bg, 0.0),
         "n_pixels": float(n),
     }
 

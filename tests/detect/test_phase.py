@@ -104,6 +104,24 @@ def test_dark_noise_is_not_glow_but_a_dim_glow_is() -> None:
     assert g["red_excess"] > 12.0
 
 
+def test_a_black_body_on_a_bluish_wall_is_not_red_but_a_glow_there_is() -> None:
+    """R - max(G, B) of a black body is 0, of a bluish wall ~-10: the body is no redder than
+    grey (L100's burnt-out body before the left view's wall read as 0.8 s of glowing)."""
+    rng = np.random.default_rng(1)
+    wall = np.clip(rng.normal(0, 1.5, (40, 40, 3)) + [150, 140, 128], 0, 255).astype(np.uint8)
+    body = np.zeros((40, 40), np.uint8)
+    cv2.rectangle(body, (12, 14), (27, 25), 1, -1)
+    crop = wall.copy()
+    crop[body.astype(bool)] = np.clip(rng.normal(8, 1.5, (int(body.sum()), 3)), 0, 255)
+    mask = body.astype(bool)
+    f = colour_features(crop, mask)
+    assert f["red_excess"] < PhaseParams().red_excess_lo
+    glowing = crop.copy()
+    glowing[16:22, 16:24] = np.clip(glowing[16:22, 16:24].astype(int) + [0, 2, 25], 0, 255)
+    g = colour_features(glowing, mask)
+    assert g["red_excess"] > PhaseParams().red_excess_hi
+
+
 # ------------------------------------------------------------------------------ flicker
 
 @pytest.mark.parametrize("freq", [6.0, 8.0, 10.0])
