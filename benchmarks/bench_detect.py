@@ -22,7 +22,10 @@ Without ``--experiment``: one camera (``detect_camera``) on VIDEO, or on a made 
 H.264 scene (a moving bright slab with embers and flicker), best of 3.
 
 One JSON object on stdout. Timings depend on what else runs on the machine: the ratio is
-measured in the same run so that both sides see the same load.
+measured in the same run so that both sides see the same load (pause every other busy
+process: a background job under ``nice`` still takes a share of two cores). The target is for
+a 100 s experiment (``fbtrack synth L100 --seconds 100 --seed 601``, see ``benchmarks/README.md``);
+on a 12 s run the fixed costs (about 1.2 s) weigh eight times as much.
 """
 
 from __future__ import annotations
