@@ -25,9 +25,10 @@ from fbtrack.estimate.simulate import calibration_with_errors
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.io.fanlog import FanLog
 from fbtrack.models import load_rig, load_tunnel
+from fbtrack.physics import air_density, reference_sphere_v_T
 from fbtrack.synth.detections import detections_from_truth, truth_table
 from fbtrack.synth.experiment import TwinRun, draw_run
-from fbtrack.synth.physics import air_density, reference_sphere_v_T, simulate_flight
+from fbtrack.synth.physics import simulate_flight
 
 #: Seed offset of the reference run (its own cameras, insertion and turbulence draws).
 REFERENCE_SEED_OFFSET = 5000

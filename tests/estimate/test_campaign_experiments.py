@@ -17,8 +17,8 @@ from fbtrack.errors import InputError
 from fbtrack.estimate.reference import air_state_from_log, known_v_T_from_table
 from fbtrack.estimate.simulate import detections_from_flight, simulate_flight
 from fbtrack.io.calibration import Calibration, write_calibration
+from fbtrack.physics import air_density, reference_sphere_v_T
 from fbtrack.synth.experiment import environment_log
-from fbtrack.synth.physics import air_density, reference_sphere_v_T
 
 
 # -- the [reference] table --------------------------------------------------------------------
