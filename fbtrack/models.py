@@ -1,8 +1,10 @@
 """Loading the model descriptions a user edits (``models/``, TOML): tunnel, camera rig, samples.
 
 Every loader validates what it reads and raises :class:`fbtrack.errors.InputError` naming the file
-and the key on any problem. Units in the files are SI unless the file says otherwise (the sample
-table is in cm and g, as measured, and converted here).
+and the key on any problem; unknown tables and keys are errors, all of a file's listed at once with
+the nearest known key (the known keys are in :mod:`fbtrack.schema`). Units in the files are SI
+unless the file says otherwise (the sample table is in cm and g, as measured, and converted here;
+a fan log's unit is converted with the tunnel's ``[fan]`` full speed).
 """
 
 from __future__ import annotations
@@ -18,10 +20,10 @@ from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.rotation import look_at_rotation, rotation_from_tilt
 from fbtrack.geometry.tunnel import AirMapping, Box, Tunnel
+from fbtrack.schema import CAMERA_NAMES, RIG_FILE, SAMPLE_FILE, TUNNEL_FILE, check_keys
 
 #: Folder of the built-in model descriptions (the repository's ``models/``).
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
-CAMERA_NAMES = ("front", "left", "top")
 
 
 def builtin_model(relative: str) -> Path:
@@ -118,6 +120,11 @@ def load_tunnel(path: str | Path | None = None) -> Tunnel:
     """Load a tunnel description (default: the built-in CSIRO VWT)."""
     path = Path(path) if path is not None else builtin_model("tunnels/csiro_vwt.toml")
     r = _Reader(read_toml(path), path)
+    check_keys(r.data, TUNNEL_FILE, path)
+    if r.table("screen", required=False).number("z", 0.0) != 0.0:
+        raise InputError("screen.z must be 0: the tunnel frame's origin is on the screen "
+                         "(docs/conventions.md)", path)
+    load_fan_full_speed(path)
     section = r.table("section")
     length = section.number("length", positive=True)
     side_base = section.number("side_base", positive=True)
@@ -166,6 +173,22 @@ def load_tunnel(path: str | Path | None = None) -> Tunnel:
         air=mapping,
         source=str(path),
     )
+
+
+def load_fan_full_speed(path: str | Path | None = None) -> dict[str, float]:
+    """The fan's full speed (100 %) in each unit the tunnel file states, e.g. ``{"Hz": 50.0}``.
+
+    From the optional ``[fan]`` table: ``full_speed_hz`` (motor frequency, Hz), ``full_speed_rpm``
+    (rev/min), ``full_speed_m_s`` (the controller's air-speed reading at full fan, m/s), each > 0.
+    A fan log in one of these units is converted to % of full speed, the unit of the tunnel's fan
+    law (``[air] fan_gain`` is m/s per %), by ``100 * value / full_speed``.
+    """
+    from fbtrack.io.logclock import FAN_UNITS
+
+    path = Path(path) if path is not None else builtin_model("tunnels/csiro_vwt.toml")
+    fan = _Reader(read_toml(path), path).table("fan", required=False)
+    return {unit: fan.number(key, positive=True) for unit, key in FAN_UNITS.items()
+            if key is not None and key in fan.data}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -236,6 +259,7 @@ def load_rig(path: str | Path | None = None) -> Rig:
     """Load a camera-rig description (default: the built-in CSIRO VWT rig)."""
     path = Path(path) if path is not None else builtin_model("rigs/csiro_vwt_rig.toml")
     r = _Reader(read_toml(path), path)
+    check_keys(r.data, RIG_FILE, path)
     size_vec = r.vector("image_size", 2)
     if np.any(size_vec <= 0) or np.any(size_vec != np.round(size_vec)):
         raise InputError("'image_size' must be two positive integers (width, height)", path)
@@ -326,6 +350,7 @@ def load_samples(path: str | Path | None = None) -> dict[str, Sample]:
     """Load a sample table (default: the paper's Table 1), keyed by sample id."""
     path = Path(path) if path is not None else builtin_model("samples/messmate_table1.toml")
     r = _Reader(read_toml(path), path)
+    check_keys(r.data, SAMPLE_FILE, path)
     units = r.data.get("units", {"length": "m", "mass": "kg"})
     try:
         lu = _LENGTH_UNITS[units.get("length", "m")]

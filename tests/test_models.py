@@ -75,3 +75,47 @@ def test_unknown_camera_name_rejected(tmp_path):
     path.write_text("image_size = [100, 80]\nfps = 30.0\n[cameras.side]\nfx = 1.0\n")
     with pytest.raises(InputError, match="camera names"):
         load_rig(path)
+
+
+def test_unknown_keys_of_model_files_are_all_listed(tmp_path):
+    from fbtrack.models import builtin_model, load_samples
+
+    text = builtin_model("tunnels/csiro_vwt.toml").read_text()
+    bad = tmp_path / "tunnel.toml"
+    bad.write_text(text.replace("fan_gain_sd", "fan_gian_sd").replace("[windows]", "[windws]")
+                   .replace('name = "steel beam', 'nmae = "steel beam', 1))
+    with pytest.raises(InputError) as err:
+        load_tunnel(bad)
+    assert err.value.path == bad
+    assert err.value.problem == (
+        "3 problems: unknown table [windws] (did you mean 'windows'?); unknown key "
+        "'occluders[0].nmae' (did you mean 'occluders[0].name'?); unknown key "
+        "'air.fan_gian_sd' (did you mean 'air.fan_gain_sd'?)")
+    rig = tmp_path / "rig.toml"
+    rig.write_text(builtin_model("rigs/csiro_vwt_rig.toml").read_text().replace(
+        "tilt_deg = [0.30", "tilt = [0.30"))
+    with pytest.raises(InputError, match=r"unknown key 'cameras\.front\.tilt' \(did you mean "
+                                         r"'cameras\.front\.tilt_deg'\?\)$"):
+        load_rig(rig)
+    sample = tmp_path / "sample.toml"
+    sample.write_text('unit = { length = "cm" }\n[[samples]]\nL = 1\nW = 1\nD = 1\n'
+                      'wet_mas = 2\n')
+    with pytest.raises(InputError, match=r"2 problems: unknown table \[unit\] \(did you mean "
+                                         r"'units'\?\); unknown key 'samples\[0\]\.wet_mas'"):
+        load_samples(sample)
+
+
+def test_fan_full_speed_and_screen(tmp_path):
+    from fbtrack.models import builtin_model, load_fan_full_speed
+
+    text = builtin_model("tunnels/csiro_vwt.toml").read_text()
+    path = tmp_path / "tunnel.toml"
+    path.write_text(text + "\n[fan]\nfull_speed_hz = 50.0\nfull_speed_rpm = 1450\n")
+    assert load_fan_full_speed(path) == {"Hz": 50.0, "rpm": 1450.0}
+    assert load_fan_full_speed() == {}
+    path.write_text(text + "\n[fan]\nfull_speed_hz = 0\n")
+    with pytest.raises(InputError, match=r"'fan\.full_speed_hz' must be > 0"):
+        load_tunnel(path)
+    path.write_text(text.replace("z = 0.0 ", "z = 0.1 "))
+    with pytest.raises(InputError, match="screen.z must be 0"):
+        load_tunnel(path)

@@ -31,7 +31,8 @@ import pandas as pd
 from fbtrack.errors import InputError
 from fbtrack.io.atomic import atomic_write_text
 
-__all__ = ["FanChange", "FanLog", "read_fan_log", "write_fan_log"]
+__all__ = ["FanChange", "FanLog", "FanRows", "read_fan_log", "read_fan_rows",
+           "write_fan_log"]
 
 #: Highest meaningful fan setting (% of full speed).
 MAX_SETTING = 100.0
@@ -128,23 +129,31 @@ class FanLog:
         return base + np.timedelta64(int(rel), "ns")
 
 
-def _check(times: np.ndarray, settings: np.ndarray) -> tuple[int, str] | None:
-    """The first problem as (row index, message), or None."""
-    if times.size == 0:
+def _check(times: np.ndarray | None, settings: np.ndarray, *, unit: str = "%",
+           max_setting: float | None = MAX_SETTING,
+           first_at_insertion: bool = True) -> tuple[int, str] | None:
+    """The first problem as (row index, message), or None.
+
+    ``times`` None: a log without a time column (checked by its wallclock instead);
+    ``max_setting`` None: no upper bound (a unit other than %); ``first_at_insertion``: the
+    first row must be at or before t = 0 (times since insertion)."""
+    if settings.size == 0:
         return 0, "fan log has no rows"
-    if times.shape != settings.shape:
+    if times is not None and times.shape != settings.shape:
         return 0, f"{times.size} times but {settings.size} settings"
-    for k in range(times.size):
-        if not math.isfinite(times[k]):
+    for k in range(settings.size):
+        if times is not None and not math.isfinite(times[k]):
             return k, f"time is {times[k]} (must be a finite number of seconds)"
         if not math.isfinite(settings[k]):
-            return k, f"fan setting is {settings[k]} (must be a finite %)"
-        if settings[k] < 0 or settings[k] > MAX_SETTING:
-            return k, f"fan setting {settings[k]:g} % is outside 0..{MAX_SETTING:g} %"
-        if k and times[k] <= times[k - 1]:
+            return k, f"fan setting is {settings[k]} (must be a finite {unit})"
+        if settings[k] < 0 or (max_setting is not None and settings[k] > max_setting):
+            return k, (f"fan setting {settings[k]:g} {unit} is outside 0..{max_setting:g} {unit}"
+                       if max_setting is not None else
+                       f"fan setting {settings[k]:g} {unit} is negative")
+        if times is not None and k and times[k] <= times[k - 1]:
             return k, (f"time {times[k]:g} s is not after the previous row's {times[k - 1]:g} s "
                        "(rows must be in increasing time order, one per change)")
-    if times[0] > 0:
+    if first_at_insertion and times is not None and times[0] > 0:
         return 0, (f"first row is at t = {times[0]:g} s, after insertion; the setting at "
                    "insertion (t = 0) must be logged")
     return None
@@ -171,15 +180,59 @@ def write_fan_log(path: str | Path, times: Sequence[float] | np.ndarray,
     return atomic_write_text(path, buf.getvalue())
 
 
-def read_fan_log(path: str | Path) -> FanLog:
-    """Read and validate a fan log.
+@dataclass(frozen=True)
+class FanRows:
+    """A fan log's rows as written: on the log's own clock and in its own unit.
+
+    Attributes
+    ----------
+    path:
+        The file.
+    times:
+        (K,) s on the log's clock (its ``time`` column), or None where the file has none.
+    values:
+        (K,) the settings in the log's unit.
+    wallclock:
+        (K,) lab-clock instants (``wallclock`` column) as a ``pandas.DatetimeIndex``, naive or
+        in UTC where the file gave time zones, or None.
+    lines:
+        (K,) 1-based line of each row in the file (counting the header and comments).
+    """
+
+    path: Path
+    times: np.ndarray | None
+    values: np.ndarray
+    wallclock: pd.DatetimeIndex | None
+    lines: np.ndarray
+
+    def check(self, unit: str = "%", max_setting: float | None = MAX_SETTING,
+              first_at_insertion: bool = False) -> None:
+        """Raise InputError naming the file and the line of the first bad row (non-finite,
+        negative or above ``max_setting`` setting, times or wallclock not increasing)."""
+        problem = _check(self.times, self.values, unit=unit, max_setting=max_setting,
+                         first_at_insertion=first_at_insertion)
+        if problem is not None:
+            k, message = problem
+            raise InputError(f"line {self.lines[k]}: {message}", self.path)
+        if self.wallclock is not None:
+            bad = np.flatnonzero(np.diff(self.wallclock.asi8) <= 0)
+            if bad.size:
+                raise InputError(f"line {self.lines[bad[0] + 1]}: wallclock is not after the "
+                                 "previous row's", self.path)
+
+
+def read_fan_rows(path: str | Path, require_time: bool = True) -> FanRows:
+    """Read a fan log's rows without interpreting its clock or unit (see :class:`FanRows`).
+
+    The header must name ``fan`` and ``time`` (``time`` may be left out where
+    ``require_time`` is False, i.e. a log on the wall clock with a ``wallclock`` column);
+    wallclock instants are ISO 8601, all with a time zone or all without.
 
     Raises
     ------
     InputError
-        Missing file or column, a non-numeric, NaN or infinite value, a negative (or > 100 %)
-        setting, times not strictly increasing, a first row after ``t = 0``, or a bad wallclock.
-        The message names the file and the line (1-based, counting the header).
+        Missing file or column, a wrong number of fields, a value that is not a number, an
+        unreadable wallclock. The message names the file and the line (1-based).
     """
     path = Path(path)
     if not path.is_file():
@@ -194,46 +247,69 @@ def read_fan_log(path: str | Path) -> FanLog:
         raise InputError("fan log is empty (expected a header 'time,fan')", path)
     header_line, header = lines[0]
     names = [h.strip().lower() for h in next(csv.reader([header]))]
-    missing = [c for c in ("time", "fan") if c not in names]
+    missing = [c for c in ("time", "fan") if c not in names and (require_time or c != "time")]
     if missing:
         raise InputError(f"line {header_line}: missing column(s) {', '.join(missing)} in header "
                          f"{header.strip()!r} (expected 'time,fan' or 'time,fan,wallclock')",
                          path)
-    it, ifan = names.index("time"), names.index("fan")
+    it = names.index("time") if "time" in names else None
+    ifan = names.index("fan")
     iwall = names.index("wallclock") if "wallclock" in names else None
     times, settings, walls, line_of = [], [], [], []
     for line, raw in lines[1:]:
         row = next(csv.reader([raw]))
         if len(row) != len(names):
             raise InputError(f"line {line}: {len(row)} fields, header has {len(names)}", path)
-        values = []
-        for col, label in ((it, "time"), (ifan, "fan")):
+        for col, label, out in ((it, "time", times), (ifan, "fan", settings)):
+            if col is None:
+                continue
             try:
-                values.append(float(row[col]))
+                out.append(float(row[col]))
             except ValueError:
                 raise InputError(f"line {line}: {label} {row[col].strip()!r} is not a number",
                                  path) from None
-        times.append(values[0])
-        settings.append(values[1])
         if iwall is not None:
             try:
-                walls.append(pd.Timestamp(row[iwall].strip()))
+                stamp = pd.Timestamp(row[iwall].strip())
             except ValueError:
+                stamp = pd.NaT
+            if stamp is pd.NaT:
                 raise InputError(f"line {line}: wallclock {row[iwall].strip()!r} is not an ISO "
-                                 "8601 date-time", path) from None
-            if walls[-1] is pd.NaT or walls[-1].tzinfo is not None:
-                raise InputError(f"line {line}: wallclock must be a naive ISO 8601 date-time, "
-                                 f"got {row[iwall].strip()!r}", path)
+                                 "8601 date-time", path)
+            if walls and (stamp.tzinfo is None) != (walls[0].tzinfo is None):
+                raise InputError(f"line {line}: wallclock {row[iwall].strip()!r}: give every "
+                                 "row a time zone or none", path)
+            walls.append(stamp)
         line_of.append(line)
-    if not times:
+    if not line_of:
         raise InputError("fan log has a header but no rows", path)
-    t_arr, s_arr = np.array(times), np.array(settings)
-    problem = _check(t_arr, s_arr)
-    if problem is not None:
-        k, message = problem
-        raise InputError(f"line {line_of[k]}: {message}", path)
-    wall = np.array([w.to_datetime64() for w in walls], dtype="datetime64[ns]") if walls else None
-    if wall is not None and np.any(np.diff(wall) <= np.timedelta64(0, "ns")):
-        k = int(np.flatnonzero(np.diff(wall) <= np.timedelta64(0, "ns"))[0]) + 1
-        raise InputError(f"line {line_of[k]}: wallclock is not after the previous row's", path)
-    return FanLog(t_arr, s_arr, wall)
+    wall = None
+    if walls:
+        wall = pd.DatetimeIndex([w.tz_convert("UTC") if w.tzinfo is not None else w
+                                 for w in walls])
+    return FanRows(path, np.array(times) if it is not None else None, np.array(settings), wall,
+                   np.array(line_of))
+
+
+def read_fan_log(path: str | Path) -> FanLog:
+    """Read and validate a fan log in the default form: ``time`` in s since insertion, ``fan``
+    in % of full speed (``[logs] fan_clock = "insertion"``, ``fan_unit = "%"``; other clocks
+    and units: :func:`fbtrack.io.logclock.fan_log_since_insertion`).
+
+    Raises
+    ------
+    InputError
+        Missing file or column, a non-numeric, NaN or infinite value, a negative (or > 100 %)
+        setting, times not strictly increasing, a first row after ``t = 0``, or a bad wallclock
+        (one with a time zone included: the wallclock column of this form is the lab's naive
+        clock). The message names the file and the line (1-based, counting the header).
+    """
+    rows = read_fan_rows(path)
+    if rows.wallclock is not None and rows.wallclock.tz is not None:
+        raise InputError(f"line {rows.lines[0]}: wallclock must be a naive ISO 8601 date-time "
+                         "here (a log with time zones: [logs] fan_clock = \"wallclock\")",
+                         rows.path)
+    rows.check(first_at_insertion=True)
+    wall = (np.asarray(rows.wallclock, dtype="datetime64[ns]") if rows.wallclock is not None
+            else None)
+    return FanLog(rows.times, rows.values, wall)
