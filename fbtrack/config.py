@@ -4,8 +4,10 @@ It ties together the model descriptions, the videos, the calibration images, the
 annotations of one run, plus the per-stage settings and manual overrides. Paths are relative to
 the experiment file's folder. The format is documented in ``docs/experiment-file.md``.
 
-Stage sections (``[sync]``, ``[detect]``, ``[estimate]``, ...) are kept as plain tables here; each
-stage validates its own settings against its parameter dataclass.
+Unknown tables and keys are errors, all of them listed at once with the nearest known key
+(the known keys are data, in :mod:`fbtrack.schema`). Stage sections (``[sync]``, ``[detect]``,
+``[estimate]``, ...) are kept as plain tables here; each stage validates its own settings against
+its parameter dataclass.
 """
 
 from __future__ import annotations
@@ -14,20 +16,25 @@ import glob
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import MISSING, dataclass, field, fields
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 from fbtrack.errors import InputError
 from fbtrack.geometry.tunnel import Tunnel
+from fbtrack.io.logclock import CLOCKS, FAN_UNITS, parse_timezone, parse_wallclock
 from fbtrack.models import (
     CAMERA_NAMES,
     Rig,
     Sample,
+    load_fan_full_speed,
     load_rig,
     load_sample,
     load_tunnel,
     read_toml,
 )
+from fbtrack.schema import EXPERIMENT_FILE, joined
+from fbtrack.schema import problems as schema_problems
 
 
 @dataclass(frozen=True)
@@ -62,6 +69,19 @@ class Experiment:
     environment_log: Path | None
     annotations: dict[str, Path]
     truth_dir: Path | None
+    #: ``[logs] fan_clock``, ``fan_unit``, ``environment_clock``: each log's time origin and the
+    #: fan setting's unit (:mod:`fbtrack.io.logclock`).
+    fan_clock: str = "insertion"
+    fan_unit: str = "%"
+    environment_clock: str = "wallclock"
+    #: ``[experiment] insertion_wallclock`` / ``lights_off_wallclock``: the lab-clock instants of
+    #: insertion and lights-off (``datetime``, with a zone where the file or ``timezone`` gave
+    #: one), and ``timezone`` as written.
+    insertion_wallclock: datetime | None = None
+    lights_off_wallclock: datetime | None = None
+    timezone: str | None = None
+    #: The fan's full speed by unit, from the tunnel file's ``[fan]`` (e.g. ``{"Hz": 50.0}``).
+    fan_full_speed: dict[str, float] = field(default_factory=dict)
     sections: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
@@ -84,7 +104,43 @@ class Experiment:
 
 #: Tables kept as read, checked by the stage that uses them; ``reference``: a reference run's
 #: known terminal velocity (:mod:`fbtrack.estimate.reference`).
-_STAGE_SECTIONS = ("calibrate", "sync", "detect", "estimate", "analyse", "report", "reference")
+_STAGE_SECTIONS = ("calibrate", "sync", "detect", "estimate", "analyse", "reference")
+
+
+def _clock_keys(data: Mapping[str, Any], found: list[str]) -> dict[str, Any]:
+    """The clock and unit keys of ``[experiment]`` and ``[logs]`` as Experiment fields; each
+    problem is appended to ``found`` (the caller raises them all at once)."""
+    exp = data.get("experiment", {})
+    logs = data.get("logs", {})
+    exp = exp if isinstance(exp, dict) else {}
+    logs = logs if isinstance(logs, dict) else {}
+    out: dict[str, Any] = {}
+    zone = None
+    if "timezone" in exp:
+        try:
+            zone = parse_timezone(exp["timezone"])
+            out["timezone"] = str(exp["timezone"]).strip()
+        except ValueError as exc:
+            found.append(f"experiment.timezone {exc}")
+    for key in ("insertion_wallclock", "lights_off_wallclock"):
+        if key in exp:
+            try:
+                out[key] = parse_wallclock(exp[key], zone)
+            except ValueError as exc:
+                found.append(f"experiment.{key} {exc}")
+    for key, default, choices in (("fan_clock", "insertion", CLOCKS),
+                                  ("environment_clock", "wallclock", CLOCKS),
+                                  ("fan_unit", "%", tuple(FAN_UNITS))):
+        value = logs.get(key, default)
+        if value not in choices:
+            found.append(f"logs.{key} must be one of {', '.join(map(repr, choices))}, got "
+                         f"{value!r}")
+        out[key] = value
+    if out["fan_clock"] == "wallclock" and not ({"insertion_wallclock", "lights_off_wallclock"}
+                                                & set(exp)):
+        found.append("logs.fan_clock = 'wallclock' needs [experiment] insertion_wallclock (or "
+                     "lights_off_wallclock) to tie the log's clock to the videos")
+    return out
 
 
 def _resolve(folder: Path, value: Any, key: str, path: Path) -> Path:
@@ -102,6 +158,10 @@ def load_experiment(path: str | Path) -> Experiment:
     path = path.resolve()
     data = read_toml(path)
     folder = path.parent
+    found = schema_problems(data, EXPERIMENT_FILE)
+    clocks = _clock_keys(data, found)
+    if found:
+        raise InputError(joined(found), path)
     exp = data.get("experiment", {})
     if not isinstance(exp, dict):
         raise InputError("[experiment] must be a table", path)
@@ -109,6 +169,12 @@ def load_experiment(path: str | Path) -> Experiment:
     tunnel = load_tunnel(_resolve(folder, models["tunnel"], "models.tunnel", path)
                          if "tunnel" in models else None)
     rig = load_rig(_resolve(folder, models["rig"], "models.rig", path) if "rig" in models else None)
+    fan_full_speed = load_fan_full_speed(tunnel.source)
+    unit = clocks["fan_unit"]
+    if unit != "%" and unit not in fan_full_speed:
+        raise InputError(f"logs.fan_unit = {unit!r}: the tunnel file states no full speed in "
+                         f"{unit}; give [fan] {FAN_UNITS[unit]} (the fan's speed at 100 %) in "
+                         f"{tunnel.source}", path)
     sample = None
     if "sample" in models:
         sample = load_sample(_resolve(folder, models["sample"], "models.sample", path),
@@ -169,6 +235,8 @@ def load_experiment(path: str | Path) -> Experiment:
         annotations=annotations,
         truth_dir=truth_dir,
         sections=sections,
+        fan_full_speed=fan_full_speed,
+        **clocks,
     )
 
 

@@ -113,3 +113,73 @@ def test_every_stage_checks_its_table_with_the_shared_helper() -> None:
                      ({"coarse_factor": 3}, r"\[detect\] coarse_factor must be a power of two")):
         with pytest.raises(InputError, match=msg):
             DetectParams.from_dict(bad, "e.toml")
+
+
+def test_every_unknown_key_is_listed_at_once_with_the_nearest_known_one(tmp_path):
+    text = ('[experiment]\nname = "x"\n[calibration]\nbord = { columns = 10, rows = 7 }\n'
+            '[calibration.survey_board.front]\nsqare = 0.04\n'
+            '[logs]\nfan = "fan.csv"\nfan_clok = "lights_off"\n'
+            '[videos]\ntpo = "t.mp4"\n[report]\ntitle = "x"\n')
+    path = _write(tmp_path, text)
+    with pytest.raises(InputError) as err:
+        load_experiment(path)
+    assert err.value.path == path
+    assert err.value.problem == (
+        "5 problems: unknown key 'calibration.bord' (did you mean 'calibration.board'?); "
+        "unknown key 'calibration.survey_board.front.sqare' (did you mean "
+        "'calibration.survey_board.front.square'?); unknown key 'logs.fan_clok' (did you mean "
+        "'logs.fan_clock'?); videos.tpo: camera names must be one of ('front', 'left', 'top') "
+        "(did you mean 'videos.top'?); unknown table [report] (known: experiment, models, "
+        "videos, calibration, logs, annotations, truth, calibrate, sync, detect, estimate, "
+        "analyse, reference)")
+    assert not (tmp_path / "results").exists()
+
+
+def test_the_calibration_keys_of_other_boards_are_known(tmp_path):
+    """Per-purpose boards: pattern, ChArUco's marker and dictionary, a survey board per camera,
+    several survey photos per camera."""
+    from fbtrack.schema import EXPERIMENT_FILE, problems
+
+    data = {"calibration": {
+        "board": {"columns": 10, "rows": 7, "square": 0.025, "pattern": "charuco",
+                  "marker": 0.018, "dictionary": "DICT_5X5_100"},
+        "survey": {"front": ["a.png", "b.png"], "top": "c.png"},
+        "survey_board": {"top": {"columns": 8, "rows": 6, "square": 0.045,
+                                 "pattern": "chessboard"}},
+        "survey_board_pose": {"top": {"rvec": [0, 0, 0], "t": [0, 0, 0], "sd_rot": 1e-3,
+                                      "sd_t": 1e-3}}}}
+    assert problems(data, EXPERIMENT_FILE) == []
+
+
+@pytest.mark.parametrize("logs, experiment, fragment", [
+    ('fan_clock = "lightsoff"', "", "logs.fan_clock must be one of 'insertion', 'lights_off', "
+     "'wallclock', got 'lightsoff'"),
+    ('fan_unit = "kW"', "", "logs.fan_unit must be one of '%', 'Hz', 'rpm', 'm/s', got 'kW'"),
+    ('environment_clock = 3', "", "logs.environment_clock must be one of"),
+    ('fan_clock = "wallclock"', "", "logs.fan_clock = 'wallclock' needs [experiment] "
+     "insertion_wallclock"),
+    ("", 'insertion_wallclock = "10 am"', "experiment.insertion_wallclock is not an ISO 8601 "
+     "date-time: '10 am'"),
+    ("", 'timezone = "Mars/Olympus"', "experiment.timezone unknown time zone 'Mars/Olympus'"),
+    ('fan_unit = "Hz"', "", "logs.fan_unit = 'Hz': the tunnel file states no full speed in Hz; "
+     "give [fan] full_speed_hz"),
+])
+def test_bad_log_clocks_and_units_are_one_clear_error(tmp_path, logs, experiment, fragment):
+    path = _write(tmp_path, f'[experiment]\n{experiment}\n[logs]\nfan = "fan.csv"\n{logs}\n')
+    with pytest.raises(InputError) as err:
+        load_experiment(path)
+    assert fragment in err.value.problem and err.value.path == path
+
+
+def test_clock_keys_are_read(tmp_path):
+    from datetime import datetime, timedelta, timezone
+
+    exp = load_experiment(_write(tmp_path, (
+        '[experiment]\ninsertion_wallclock = "2026-03-02T10:00:00+11:00"\n'
+        'lights_off_wallclock = 2026-03-02T09:59:52\ntimezone = "+11:00"\n'
+        '[logs]\nfan = "fan.csv"\nfan_clock = "lights_off"\n')))
+    zone = timezone(timedelta(hours=11))
+    assert exp.insertion_wallclock == datetime(2026, 3, 2, 10, tzinfo=zone)
+    assert exp.lights_off_wallclock == datetime(2026, 3, 2, 9, 59, 52, tzinfo=zone)
+    assert (exp.fan_clock, exp.fan_unit, exp.environment_clock) == ("lights_off", "%",
+                                                                     "wallclock")
