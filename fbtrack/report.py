@@ -105,13 +105,10 @@ def _read_detections(results: Path, experiment: Path) -> pd.DataFrame:
 def _read_fan(exp: Experiment) -> pd.DataFrame | None:
     if exp.fan_log is None or not exp.fan_log.is_file():
         return None
-    try:
-        from fbtrack.io.fanlog import read_fan_log
+    from fbtrack.io.logclock import experiment_fan_log
 
-        log = read_fan_log(exp.fan_log)
-        return pd.DataFrame({"time": log.times, "fan": log.settings})
-    except ImportError:
-        return pd.read_csv(exp.fan_log)[["time", "fan"]]
+    log = experiment_fan_log(exp)   # on its declared clock and unit: s since insertion, %
+    return pd.DataFrame({"time": log.times, "fan": log.settings})
 
 
 def _truth_dir(exp: Experiment) -> Path | None:
