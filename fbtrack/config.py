@@ -36,14 +36,40 @@ from fbtrack.models import (
 from fbtrack.schema import EXPERIMENT_FILE, joined
 from fbtrack.schema import problems as schema_problems
 
+#: Board patterns fbtrack detects (``[calibration.board] pattern``).
+BOARD_PATTERNS = ("chessboard", "charuco")
+#: Keys of a board table (``[calibration.board]``, ``[calibration.survey_board.<camera>]``).
+BOARD_KEYS = ("columns", "rows", "square", "pattern", "marker", "dictionary")
+
 
 @dataclass(frozen=True)
 class BoardSpec:
-    """A chequerboard: ``columns`` x ``rows`` squares of ``square`` m (inner corners one fewer)."""
+    """A calibration board: ``columns`` x ``rows`` squares of ``square`` m (inner corners one
+    fewer).
+
+    ``pattern``: ``"chessboard"`` (a plain chequerboard, found by ``findChessboardCornersSB``) or
+    ``"charuco"`` (a ChArUco board, OpenCV's layout: an ArUco marker of side ``marker`` m from
+    the OpenCV dictionary ``dictionary``, e.g. ``"DICT_5X5_100"``, in each white square; found by
+    ``cv2.aruco.CharucoDetector``, partly hidden boards included).
+    """
 
     columns: int = 10
     rows: int = 7
     square: float = 0.025
+    pattern: str = "chessboard"
+    marker: float | None = None
+    dictionary: str | None = None
+
+    @property
+    def is_charuco(self) -> bool:
+        return self.pattern == "charuco"
+
+    def describe(self) -> str:
+        """Short words for messages, e.g. ``chessboard 10x7 squares of 25 mm``."""
+        text = f"{self.pattern} {self.columns}x{self.rows} squares of {1e3 * self.square:g} mm"
+        if self.is_charuco:
+            text += f" ({self.dictionary}, markers {1e3 * float(self.marker or 0):g} mm)"
+        return text
 
     @property
     def inner_corners(self) -> tuple[int, int]:
@@ -83,6 +109,16 @@ class Experiment:
     #: The fan's full speed by unit, from the tunnel file's ``[fan]`` (e.g. ``{"Hz": 50.0}``).
     fan_full_speed: dict[str, float] = field(default_factory=dict)
     sections: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: ``[calibration.survey_board.<camera>]``: a camera's surveyed board, where it is not
+    #: ``board`` (see :meth:`survey_board`).
+    survey_boards: dict[str, BoardSpec] = field(default_factory=dict)
+    #: ``calibration.survey.<camera>``: every survey photo of the camera, in the file's order
+    #: (``survey_images`` holds the first).
+    survey_photos: dict[str, list[Path]] = field(default_factory=dict)
+
+    def survey_board(self, camera: str) -> BoardSpec:
+        """The board camera ``camera`` photographed at its surveyed pose(s)."""
+        return self.survey_boards.get(camera, self.board)
 
     @property
     def folder(self) -> Path:
@@ -187,15 +223,19 @@ def load_experiment(path: str | Path) -> Experiment:
         videos[cam] = _resolve(folder, value, f"videos.{cam}", path)
 
     cal = data.get("calibration", {})
-    b = cal.get("board", {})
-    try:
-        board = BoardSpec(int(b.get("columns", 10)), int(b.get("rows", 7)),
-                          float(b.get("square", 0.025)))
-    except (TypeError, ValueError):
-        raise InputError(f"calibration.board is malformed: {b!r}", path) from None
-    if board.columns < 3 or board.rows < 3 or board.square <= 0:
-        raise InputError(f"calibration.board: need >= 3 x 3 squares and square > 0, got {b!r}",
-                         path)
+    if not isinstance(cal, dict):
+        raise InputError("[calibration] must be a table", path)
+    board = board_spec(cal.get("board", {}), "calibration.board", path)
+    survey_tables = cal.get("survey_board", {})
+    if not isinstance(survey_tables, dict):
+        raise InputError("calibration.survey_board must be a table of cameras", path)
+    survey_boards = {}
+    for cam, table in survey_tables.items():
+        if cam not in CAMERA_NAMES:
+            raise InputError(f"calibration.survey_board.{cam}: camera names must be one of "
+                             f"{CAMERA_NAMES}", path)
+        survey_boards[cam] = board_spec(table, f"calibration.survey_board.{cam}", path,
+                                        default=board)
     board_images: dict[str, list[Path]] = {}
     for cam, pattern in cal.get("images", {}).items():
         if not isinstance(pattern, str):
@@ -203,8 +243,14 @@ def load_experiment(path: str | Path) -> Experiment:
         # Absolute patterns are allowed too (pathlib's glob takes relative ones only).
         full = pattern if Path(pattern).is_absolute() else str(folder / pattern)
         board_images[cam] = sorted(Path(p) for p in glob.glob(full))
-    survey_images = {cam: _resolve(folder, v, f"calibration.survey.{cam}", path)
-                     for cam, v in cal.get("survey", {}).items()}
+    survey_photos: dict[str, list[Path]] = {}
+    for cam, v in cal.get("survey", {}).items():
+        key = f"calibration.survey.{cam}"
+        values = v if isinstance(v, list) else [v]
+        if not values:
+            raise InputError(f"'{key}' is an empty list (give one photo path or several)", path)
+        survey_photos[cam] = [_resolve(folder, x, key, path) for x in values]
+    survey_images = {cam: paths[0] for cam, paths in survey_photos.items()}
     survey_pose = dict(cal.get("survey_board_pose", {}))
 
     logs = data.get("logs", {})
@@ -237,7 +283,60 @@ def load_experiment(path: str | Path) -> Experiment:
         sections=sections,
         fan_full_speed=fan_full_speed,
         **clocks,
+        survey_boards=survey_boards,
+        survey_photos=survey_photos,
     )
+
+
+def board_spec(table: Any, key: str, path: Path | None = None,
+               default: BoardSpec | None = None) -> BoardSpec:
+    """A board table (``columns``, ``rows``, ``square`` m, ``pattern``, ChArUco's ``marker`` m
+    and ``dictionary``) as a :class:`BoardSpec`; keys it lacks come from ``default`` (the
+    built-in 10 x 7 chessboard of 25 mm squares if None). Errors name ``key`` and the file."""
+    default = BoardSpec() if default is None else default
+    if not isinstance(table, dict):
+        raise InputError(f"'{key}' must be a table (columns, rows, square), got {table!r}", path)
+    unknown = [k for k in table if k not in BOARD_KEYS]
+    if unknown:
+        raise InputError(f"'{key}': unknown key '{unknown[0]}' (known: {', '.join(BOARD_KEYS)})",
+                         path)
+    pattern = table.get("pattern", default.pattern)
+    if pattern not in BOARD_PATTERNS:
+        raise InputError(f"'{key}.pattern' must be one of {BOARD_PATTERNS}, got {pattern!r}", path)
+    charuco = pattern == "charuco"
+    same = pattern == default.pattern  # ChArUco's marker/dictionary only from a ChArUco default
+    try:
+        for name in ("columns", "rows"):
+            if isinstance(table.get(name), bool) or not isinstance(table.get(name, 0), int):
+                raise TypeError(name)
+        spec = BoardSpec(int(table.get("columns", default.columns)),
+                         int(table.get("rows", default.rows)),
+                         float(table.get("square", default.square)), pattern,
+                         (float(table["marker"]) if "marker" in table else
+                          default.marker if same else None) if charuco else None,
+                         (str(table["dictionary"]) if "dictionary" in table else
+                          default.dictionary if same else None) if charuco else None)
+    except (TypeError, ValueError):
+        raise InputError(f"'{key}' is malformed: {table!r}", path) from None
+    if spec.columns < 3 or spec.rows < 3 or not (spec.square > 0 and math.isfinite(spec.square)):
+        raise InputError(f"'{key}': need >= 3 x 3 squares and square > 0 (m), got {table!r}",
+                         path)
+    if charuco:
+        if spec.marker is None or spec.dictionary is None:
+            raise InputError(f"'{key}': a charuco board needs 'marker' (side, m) and 'dictionary' "
+                             "(e.g. \"DICT_5X5_100\")", path)
+        if not 0 < spec.marker < spec.square:
+            raise InputError(f"'{key}.marker' must be > 0 and smaller than the square "
+                             f"({spec.square} m), got {spec.marker!r}", path)
+        import cv2
+
+        if not spec.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, spec.dictionary):
+            raise InputError(f"'{key}.dictionary': {spec.dictionary!r} is not an OpenCV aruco "
+                             "dictionary (e.g. \"DICT_4X4_50\", \"DICT_5X5_100\")", path)
+    elif any(k in table for k in ("marker", "dictionary")):
+        raise InputError(f"'{key}': 'marker' and 'dictionary' are for pattern = \"charuco\"",
+                         path)
+    return spec
 
 
 # --------------------------------------------------------------------------------------------
