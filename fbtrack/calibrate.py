@@ -137,15 +137,94 @@ def find_board(gray: np.ndarray, pattern: tuple[int, int], *,
         g = c.reshape(ny, nx, 2)
         step = min(np.linalg.norm(np.diff(g, axis=1), axis=2).min(),
                    np.linalg.norm(np.diff(g, axis=0), axis=2).min())
-        half = int(np.clip(step / 3.0, 2, 10))
-        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 60, 1e-4)
-        refined = cv2.cornerSubPix(gray, c.astype(np.float32).reshape(-1, 1, 2), (half, half),
-                                   (-1, -1), crit).reshape(-1, 2).astype(np.float64)
-        # Keep SB's corner where the refinement left its window (a glare spot, a crease).
-        moved = np.linalg.norm(refined - c, axis=1) > half
-        refined[moved] = c[moved]
-        c = refined
+        c = _refine(gray, c, step)
     return c
+
+
+#: Fewest ChArUco corners a photograph must show to be used (a pose needs several, spread out).
+MIN_CHARUCO_CORNERS = 8
+_CHARUCO_CACHE: dict[BoardSpec, Any] = {}
+
+
+def board_object_points(board: BoardSpec, ids: np.ndarray | None = None) -> np.ndarray:
+    """Board-frame inner corners (N, 3), m: all of them in OpenCV's order, or those ``ids``
+    (indices into that order: a ChArUco corner's id is its index)."""
+    obj = object_points(board.inner_corners, board.square)
+    return obj if ids is None else obj[np.asarray(ids, int).reshape(-1)]
+
+
+def charuco_board(board: BoardSpec) -> Any:
+    """The ``cv2.aruco.CharucoBoard`` of a ChArUco :class:`BoardSpec` (cached).
+
+    OpenCV's board frame has its origin at the outer corner of the first (black) square, x along
+    the columns, y along the rows (down the printed sheet), so fbtrack's board frame (origin at
+    the first inner corner, see :mod:`fbtrack.synth.boards`) is OpenCV's shifted by one square:
+    ChArUco corner id ``k`` is fbtrack's inner corner ``k``.
+    """
+    if board in _CHARUCO_CACHE:
+        return _CHARUCO_CACHE[board]
+    if not board.is_charuco:
+        raise ValueError(f"not a charuco board: {board}")
+    code = getattr(cv2.aruco, str(board.dictionary), None)
+    if code is None:
+        raise InputError(f"{board.dictionary!r} is not an OpenCV aruco dictionary")
+    dictionary = cv2.aruco.getPredefinedDictionary(code)
+    n_markers = (board.columns * board.rows) // 2
+    if n_markers > dictionary.bytesList.shape[0]:
+        raise InputError(f"a {board.columns}x{board.rows} charuco board needs {n_markers} "
+                         f"markers but {board.dictionary} has {dictionary.bytesList.shape[0]}")
+    cb = cv2.aruco.CharucoBoard((board.columns, board.rows), float(board.square),
+                                float(board.marker), dictionary)
+    _CHARUCO_CACHE[board] = cb
+    return cb
+
+
+def _refine(gray: np.ndarray, c: np.ndarray, step: float) -> np.ndarray:
+    """``cornerSubPix`` over a window of a third of a square (``step`` px), keeping the input
+    corner where the refinement left its window (a glare spot, a crease)."""
+    half = int(np.clip(step / 3.0, 2, 10))
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 60, 1e-4)
+    refined = cv2.cornerSubPix(gray, c.astype(np.float32).reshape(-1, 1, 2), (half, half),
+                               (-1, -1), crit).reshape(-1, 2).astype(np.float64)
+    moved = np.linalg.norm(refined - c, axis=1) > half
+    refined[moved] = c[moved]
+    return refined
+
+
+def _detect_charuco(gray: np.ndarray, board: BoardSpec) -> tuple[np.ndarray, np.ndarray] | None:
+    """ChArUco corners (M, 2) px and their ids (M,) by ``cv2.aruco.CharucoDetector`` (which
+    refines them itself, with a window that keeps clear of the markers; markers down to a
+    perimeter of 1 % of the image's larger side are looked for: a chessboard-style
+    ``cornerSubPix`` over a third of a square reaches the markers' edges and is 5-10x worse on
+    the twin's boards, 0.4-0.8 px against 0.06-0.1 px RMS); None when fewer than
+    :data:`MIN_CHARUCO_CORNERS` corners are found."""
+    params = cv2.aruco.DetectorParameters()
+    # Small markers (a survey board metres away): OpenCV's default minimum marker perimeter,
+    # 3 % of the image's larger side, drops markers under ~10 px at half resolution.
+    params.minMarkerPerimeterRate = 0.01
+    detector = cv2.aruco.CharucoDetector(charuco_board(board), detectorParams=params)
+    corners, ids, _, _ = detector.detectBoard(gray)
+    if corners is None or ids is None or len(ids) < MIN_CHARUCO_CORNERS:
+        return None
+    c = corners.reshape(-1, 2).astype(np.float64)
+    ids = ids.reshape(-1).astype(int)
+    order = np.argsort(ids)
+    return c[order], ids[order]
+
+
+def detect_board(gray: np.ndarray, board: BoardSpec, *, refine: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
+    """A board's corners (M, 2) (distorted px) and their ids (M,) (indices into
+    :func:`board_object_points`), or None if it is not found.
+
+    A chessboard is found whole (ids ``0 .. N-1``, :func:`find_board`; ``refine``: its
+    ``cornerSubPix``); a ChArUco board may be partly hidden (:func:`_detect_charuco`, refined by
+    OpenCV's detector whatever ``refine``).
+    """
+    if board.is_charuco:
+        return _detect_charuco(gray, board)
+    c = find_board(gray, board.inner_corners, refine=refine)
+    return None if c is None else (c, np.arange(len(c)))
 
 
 def _read_grey(path: Path) -> np.ndarray:
@@ -193,9 +272,11 @@ def _wrong_pattern_message(pattern: tuple[int, int], hint: tuple[int, int] | Non
 class BoardView:
     """One board photograph: where its corners were found and how well the model explains them.
 
-    ``corners`` (N, 2) distorted px or None if no board was found; ``residuals`` (N, 2) detected
-    minus reprojected, px; ``rvec``/``tvec`` the board pose in the camera frame (rad, m);
-    ``rms`` the RMS reprojection distance, px; ``used`` False when rejected, with ``reason``.
+    ``corners`` (N, 2) distorted px or None if no board was found, ``ids`` (N,) their indices
+    into :func:`board_object_points` (all of them for a chessboard, those seen of a ChArUco);
+    ``residuals`` (N, 2) detected minus reprojected, px; ``rvec``/``tvec`` the board pose in the
+    camera frame (rad, m); ``rms`` the RMS reprojection distance, px; ``used`` False when
+    rejected, with ``reason``.
     """
 
     path: Path
@@ -206,6 +287,7 @@ class BoardView:
     residuals: np.ndarray | None = None
     rvec: np.ndarray | None = None
     tvec: np.ndarray | None = None
+    ids: np.ndarray | None = None
 
     @property
     def found(self) -> bool:
@@ -227,6 +309,7 @@ class IntrinsicResult:
     distortion: per distortion term, its value, sd, relative sd, effect and 1-sigma effect at the
         farthest image corner (px), and whether it is poorly determined; plus ``joint_sd_px``.
     coverage: fraction of the image covered by the used boards.
+    board: the board photographed (pattern, squares, ChArUco's markers).
     """
 
     K: np.ndarray
@@ -242,6 +325,7 @@ class IntrinsicResult:
     warnings: list[str] = field(default_factory=list)
     distortion: dict[str, Any] = field(default_factory=dict)
     coverage: float = float("nan")
+    board: BoardSpec | None = None
 
     @property
     def used_views(self) -> list[BoardView]:
@@ -272,6 +356,7 @@ class IntrinsicResult:
             "image_size": list(self.image_size),
             "pattern": list(self.pattern),
             "square": self.square,
+            "board": self.board.describe() if self.board is not None else None,
             "K": self.K.tolist(),
             "dist": self.dist.tolist(),
             "rms": self.rms,
@@ -304,14 +389,18 @@ def intrinsics_covariance(obj: np.ndarray, views: list[tuple[np.ndarray, np.ndar
                           K: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, float]:
     """Covariance (9, 9) of (fx, fy, cx, cy, k1, k2, p1, p2, k3) and the corner noise sigma (px).
 
-    ``views``: per view (corners (N, 2), rvec (3,), tvec (3,)). Gauss-Newton covariance
+    ``views``: per view (corners (N, 2), rvec (3,), tvec (3,)), optionally with a fourth item, the
+    view's own board points (N, 3) (a partly seen ChArUco board; else ``obj``). Gauss-Newton
+    covariance
     ``sigma^2 (J^T J)^-1`` of the joint fit, with the 6 pose parameters of each view eliminated by
     the Schur complement; ``sigma^2 = sum(r^2) / (2 N_total - n_parameters)``.
     """
     S = np.zeros((9, 9))
     ssr, n_obs = 0.0, 0
-    for img, rvec, tvec in views:
-        proj, jac = cv2.projectPoints(obj, rvec, tvec, K, dist)
+    for view in views:
+        img, rvec, tvec = view[:3]
+        pts = view[3] if len(view) > 3 else obj
+        proj, jac = cv2.projectPoints(pts, rvec, tvec, K, dist)
         r = img - proj.reshape(-1, 2)
         ssr += float(np.sum(r * r))
         n_obs += r.size
@@ -409,8 +498,8 @@ def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int
                          square: float = 0.025, image_size: tuple[int, int] | None = None, *,
                          refine: bool = True, reject_factor: float = 3.0,
                          reject_floor_px: float = 0.3, progress: bool = False,
-                         label: str = "") -> IntrinsicResult:
-    """Intrinsics of one camera from photographs of a chequerboard.
+                         label: str = "", board: BoardSpec | None = None) -> IntrinsicResult:
+    """Intrinsics of one camera from photographs of a chequerboard (or a ChArUco board).
 
     Parameters
     ----------
@@ -423,6 +512,7 @@ def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int
         ``max(reject_factor * median RMS, reject_floor_px)``; the worst is dropped and the fit
         repeated until none exceeds it (at least 3 views are kept).
     progress: a progress bar on stderr. label: its name (the camera).
+    board: the board (a ChArUco board included); given, it replaces ``pattern`` and ``square``.
 
     Raises InputError (naming the file or folder) for missing or unreadable images, images of
     different sizes, a board not found in any image (with the pattern tried and a suggestion), or
@@ -433,7 +523,10 @@ def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int
     paths = [Path(p) for p in images]
     if not paths:
         raise InputError("no board images given")
-    pattern = (int(pattern[0]), int(pattern[1]))
+    if board is None:
+        pattern = (int(pattern[0]), int(pattern[1]))
+        board = BoardSpec(pattern[0] + 1, pattern[1] + 1, float(square))
+    pattern, square = board.inner_corners, board.square
     if min(pattern) < 2 or square <= 0:
         raise InputError(f"invalid board: pattern {pattern} inner corners, square {square} m")
     folder = paths[0].parent if len({p.parent for p in paths}) == 1 else Path(
@@ -452,16 +545,22 @@ def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int
                              "camera at one resolution)", p)
         if first_gray is None:
             first_gray = gray
-        corners = find_board(gray, pattern, refine=refine)
-        views.append(BoardView(p, corners, reason=None if corners is not None else
-                               f"no {pattern[0]}x{pattern[1]} board found"))
-        if len(views) == 3 and not any(v.found for v in views) and len(paths) > 3:
+        found_board = detect_board(gray, board, refine=refine)
+        corners, ids = found_board if found_board is not None else (None, None)
+        views.append(BoardView(p, corners, ids=ids, reason=None if corners is not None else
+                               f"no {pattern[0]}x{pattern[1]} {board.pattern} found"))
+        if (len(views) == 3 and not any(v.found for v in views) and len(paths) > 3
+                and not board.is_charuco):
             # Three misses in a row: if the first photo shows another board size, say so now
             # rather than after searching every photo exhaustively.
             hint = _suggest_pattern(first_gray, pattern)
             if hint is not None:
                 raise InputError(_wrong_pattern_message(pattern, hint, "first 3"), folder)
     found = [v for v in views if v.found]
+    if not found and board.is_charuco:
+        raise InputError(f"{board.describe()} not found in any of the {len(views)} images "
+                         "(check the board's columns x rows, its dictionary and marker size)",
+                         folder)
     if not found:
         hint = _suggest_pattern(first_gray, pattern)
         raise InputError(_wrong_pattern_message(pattern, hint, f"{len(views)}"), folder)
@@ -474,13 +573,13 @@ def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int
     active = list(found)
     while True:
         rms, K, dist, rvecs, tvecs, std_i, _, _ = cv2.calibrateCameraExtended(
-            [obj.astype(np.float32)] * len(active),
+            [obj[v.ids].astype(np.float32) for v in active],
             [v.corners.astype(np.float32).reshape(-1, 1, 2) for v in active],
             size, None, None, flags=0, criteria=_CAL_CRITERIA)
         dist = np.asarray(dist, float).reshape(-1)[:5]
         for v, rv, tv in zip(active, rvecs, tvecs, strict=True):
             v.rvec, v.tvec = np.asarray(rv, float).reshape(3), np.asarray(tv, float).reshape(3)
-            v.residuals = _residuals(obj, v.corners, v.rvec, v.tvec, K, dist)
+            v.residuals = _residuals(obj[v.ids], v.corners, v.rvec, v.tvec, K, dist)
             v.rms = float(np.sqrt(np.mean(np.sum(v.residuals ** 2, axis=1))))
         rms_all = np.array([v.rms for v in active])
         median = float(np.median(rms_all))
@@ -498,15 +597,15 @@ def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int
     # Views rejected earlier: report their RMS under the final model.
     for v in found:
         if not v.used:
-            ok, rv, tv = cv2.solvePnP(obj, v.corners, K, dist)
+            ok, rv, tv = cv2.solvePnP(obj[v.ids], v.corners, K, dist)
             if ok:
                 v.rvec, v.tvec = rv.reshape(3), tv.reshape(3)
-                v.residuals = _residuals(obj, v.corners, v.rvec, v.tvec, K, dist)
+                v.residuals = _residuals(obj[v.ids], v.corners, v.rvec, v.tvec, K, dist)
                 v.rms = float(np.sqrt(np.mean(np.sum(v.residuals ** 2, axis=1))))
 
     K = np.asarray(K, float)
-    cov, sigma = intrinsics_covariance(obj, [(v.corners, v.rvec, v.tvec) for v in active], K,
-                                       dist)
+    cov, sigma = intrinsics_covariance(obj, [(v.corners, v.rvec, v.tvec, obj[v.ids])
+                                             for v in active], K, dist)
     std_i = np.asarray(std_i, float).reshape(-1)
     sd = {name: float(std_i[k]) for k, name in enumerate(INTRINSIC_NAMES)}
 
@@ -540,7 +639,7 @@ def calibrate_intrinsics(images: list[Path] | list[str], pattern: tuple[int, int
     return IntrinsicResult(K=K, dist=dist, rms=float(rms), image_size=(int(size[0]), int(size[1])),
                            pattern=pattern, square=float(square), sd=sd, cov=cov, sigma_px=sigma,
                            views=views, warnings=warnings, distortion=distortion,
-                           coverage=coverage)
+                           coverage=coverage, board=board)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -554,7 +653,12 @@ class ExtrinsicResult:
     (d_omega (rad, camera frame), d_t (m)) with ``R = Exp(d_omega) @ R0``, ``t = t0 + d_t``, the
     sum of ``pose_cov_parts`` (``corners``: PnP from the corner noise; ``intrinsics``: the
     intrinsics' uncertainty; ``survey``: the board's survey). ``R_cam_board``/``t_cam_board``: the
-    PnP pose; ``corners``, ``residuals`` (N, 2) px; ``rms`` px; ``sigma_px`` the corner noise used.
+    PnP pose; ``corners``, ``residuals`` (N, 2) px and their ``ids``; ``rms`` px; ``sigma_px``
+    the corner noise used.
+
+    From several survey photos (:func:`extrinsics_from_images`): the joint fit, ``photos`` each
+    photo's own result, ``spread`` how far apart they are (see there); ``R_cam_board``,
+    ``t_cam_board``, ``corners``, ``residuals`` and ``image`` are then the first photo's.
     """
 
     R_cam_tunnel: np.ndarray
@@ -570,6 +674,9 @@ class ExtrinsicResult:
     image_size: tuple[int, int]
     pose_cov_parts: dict[str, np.ndarray] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    ids: np.ndarray | None = None
+    photos: list[ExtrinsicResult] = field(default_factory=list)
+    spread: dict[str, Any] = field(default_factory=dict)
 
     @property
     def centre(self) -> np.ndarray:
@@ -585,7 +692,8 @@ class ExtrinsicResult:
         return J @ self.pose_cov @ J.T
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        """JSON-ready summary (``survey`` in the calibration file)."""
+        out = {
             "image": str(self.image),
             "rms": self.rms,
             "sigma_px": self.sigma_px,
@@ -596,7 +704,15 @@ class ExtrinsicResult:
             "rotation_sd_deg": np.degrees(np.sqrt(np.diag(self.pose_cov)[:3])).tolist(),
             "pose_cov_parts": {k: v.tolist() for k, v in self.pose_cov_parts.items()},
             "warnings": list(self.warnings),
+            "n_photos": max(1, len(self.photos)),
         }
+        if self.photos:
+            out["photos"] = [{"image": str(p.image), "rms": p.rms, "n_corners": len(p.corners),
+                              "centre": p.centre.tolist(),
+                              "centre_sd": np.sqrt(np.diag(p.centre_cov)).tolist()}
+                             for p in self.photos]
+            out["spread"] = dict(self.spread)
+        return out
 
 
 def _compose(rvec_cb: np.ndarray, t_cb: np.ndarray, R_tb: np.ndarray,
@@ -622,7 +738,8 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
                             t_tunnel_board: np.ndarray, *, intrinsics_cov: np.ndarray | None = None,
                             sigma_floor: float = 0.0, sd_rot: float | np.ndarray = 0.0,
                             sd_t: float | np.ndarray = 0.0, image: Path | None = None,
-                            image_size: tuple[int, int] = (0, 0)) -> ExtrinsicResult:
+                            image_size: tuple[int, int] = (0, 0),
+                            ids: np.ndarray | None = None) -> ExtrinsicResult:
     """A camera's tunnel pose from the detected corners (N, 2) (distorted px, board-frame order) of
     a board at a surveyed pose, with its covariance.
 
@@ -631,16 +748,17 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
     (9, 9) of (fx, fy, cx, cy, k1, k2, p1, p2, k3) is propagated through the PnP sensitivity
     ``-(Jp^T Jp)^-1 Jp^T Ji``. ``sd_rot`` (rad; scalar or per tunnel axis) and ``sd_t`` (m) are
     the survey's 1-sigma, as ``R_tunnel_board = Exp(delta) @ R0`` (delta in the tunnel frame),
-    ``t_tunnel_board = t0 + delta_t``.
+    ``t_tunnel_board = t0 + delta_t``. ``ids`` (N,): which board corners ``corners`` are (default
+    all, in order; a partly seen ChArUco board gives its own).
     """
     corners = np.asarray(corners, float).reshape(-1, 2)
     pattern = board.inner_corners
-    obj = object_points(pattern, board.square)
+    obj = board_object_points(board, ids)
     if len(corners) != len(obj):
         raise ValueError(f"{len(corners)} corners for a {pattern[0]}x{pattern[1]} pattern")
     K, dist = np.asarray(K, float), np.asarray(dist, float).reshape(-1)
     warnings = []
-    if sum(pattern) % 2 == 0:
+    if sum(pattern) % 2 == 0 and not board.is_charuco:
         warnings.append(f"a {pattern[0]}x{pattern[1]} pattern is 180-degree symmetric: the "
                         "corner order, hence the pose, may be flipped; use an odd x even pattern")
     ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, corners, K, dist, flags=cv2.SOLVEPNP_IPPE)
@@ -699,7 +817,8 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
                            residuals=res, rms=rms, sigma_px=sigma,
                            image=Path(image) if image is not None else Path(""),
                            image_size=tuple(image_size), pose_cov_parts=parts,
-                           warnings=warnings)
+                           warnings=warnings,
+                           ids=np.arange(len(obj)) if ids is None else np.asarray(ids, int))
 
 
 def extrinsics_from_image(image: str | Path, camera_intrinsics: IntrinsicResult | Camera,
@@ -712,24 +831,193 @@ def extrinsics_from_image(image: str | Path, camera_intrinsics: IntrinsicResult 
     image = Path(image)
     gray = _read_grey(image)
     size = (gray.shape[1], gray.shape[0])
-    if isinstance(camera_intrinsics, IntrinsicResult):
-        K, dist, cov_i = camera_intrinsics.K, camera_intrinsics.dist, camera_intrinsics.cov
-        sigma_floor = camera_intrinsics.sigma_px
-        expected = tuple(camera_intrinsics.image_size)
-    else:
-        K, dist = np.asarray(camera_intrinsics.K, float), np.asarray(camera_intrinsics.dist, float)
-        cov_i, sigma_floor, expected = None, 0.0, tuple(camera_intrinsics.image_size)
+    K, dist, cov_i, sigma_floor, expected = _intrinsics_of(camera_intrinsics)
     if size != expected:
         raise InputError(f"survey image is {size[0]}x{size[1]} px but the camera's intrinsics "
                          f"are for {expected[0]}x{expected[1]} px", image)
     pattern = board.inner_corners
-    corners = find_board(gray, pattern, refine=refine)
-    if corners is None:
-        raise InputError(f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found in "
-                         "the survey image (check calibration.board and the photo)", image)
+    found = detect_board(gray, board, refine=refine)
+    if found is None:
+        what = (board.describe() if board.is_charuco else
+                f"chessboard with {pattern[0]}x{pattern[1]} inner corners")
+        raise InputError(f"{what} not found in the survey image (check calibration.board or "
+                         "calibration.survey_board, and the photo)", image)
+    corners, ids = found
     return extrinsics_from_corners(corners, K, dist, board, R_tunnel_board, t_tunnel_board,
                                    intrinsics_cov=cov_i, sigma_floor=sigma_floor, sd_rot=sd_rot,
-                                   sd_t=sd_t, image=image, image_size=size)
+                                   sd_t=sd_t, image=image, image_size=size, ids=ids)
+
+
+def _intrinsics_of(camera_intrinsics: IntrinsicResult | Camera) -> tuple[Any, ...]:
+    """K (3, 3) px, dist (5,), intrinsics covariance (9, 9) or None, corner sigma floor px,
+    image size (w, h) px."""
+    if isinstance(camera_intrinsics, IntrinsicResult):
+        return (camera_intrinsics.K, camera_intrinsics.dist, camera_intrinsics.cov,
+                camera_intrinsics.sigma_px, tuple(camera_intrinsics.image_size))
+    return (np.asarray(camera_intrinsics.K, float), np.asarray(camera_intrinsics.dist, float),
+            None, 0.0, tuple(camera_intrinsics.image_size))
+
+
+#: Chi-square of 6 degrees of freedom at 99.9 %: a survey photo whose own pose lies farther than
+#: this (squared Mahalanobis distance, under its corner-noise covariance plus, for a board moved
+#: between photos, its survey covariance) from the joint fit disagrees with the others by more
+#: than the stated uncertainty allows.
+SPREAD_CHI2_LIMIT = 22.46
+
+
+def _numeric_jacobian(f: Any, x0: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """Central-difference Jacobian of ``f`` at ``x0``."""
+    cols = []
+    for k in range(len(x0)):
+        e = np.zeros(len(x0))
+        e[k] = h
+        cols.append((f(x0 + e) - f(x0 - e)) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def extrinsics_from_images(images: list[str | Path], camera_intrinsics: IntrinsicResult | Camera,
+                           board: BoardSpec, poses: list[tuple[Any, Any, Any, Any]], *,
+                           refine: bool = True, label: str = "") -> ExtrinsicResult:
+    """A camera's tunnel pose from one or several survey photos, fitted jointly.
+
+    Parameters
+    ----------
+    images: the survey photos (all from this camera, at its calibration size).
+    camera_intrinsics: as for :func:`calibrate_extrinsics`.
+    board: the surveyed board (chessboard or ChArUco).
+    poses: per photo ``(R_tunnel_board (3, 3), t_tunnel_board (3,) m, sd_rot rad, sd_t m)``, or
+        one such pose shared by every photo (the board left where it was surveyed while the
+        photos were taken).
+    label: the camera's name, for the warnings.
+
+    Returns
+    -------
+    One photo: :func:`extrinsics_from_image`'s result. Several: one PnP over every photo's
+    corners, each photo's board at its surveyed pose in the tunnel frame (a non-planar target
+    when the poses differ); ``pose_cov`` as in :func:`extrinsics_from_corners` (corner noise from
+    the joint residuals, the intrinsics through the PnP sensitivity, each distinct survey pose's
+    ``sd_rot``/``sd_t`` through its own sensitivity). ``photos`` holds each photo's own result and
+    ``spread`` how far apart they are: per photo the distance of its own camera centre from the
+    photos' mean (m), its rotation from their mean (deg) and the squared Mahalanobis distance of
+    that 6-vector pose difference under the difference's covariance (from each photo's corner
+    covariance, plus its survey covariance when each photo has its own pose: a shared survey
+    error moves every photo alike), against :data:`SPREAD_CHI2_LIMIT`, with a warning per photo
+    beyond it; ``pairwise_max_centre_m`` (m) and the joint fit's RMS ``joint_rms_px``. Photos
+    that disagree pull the joint fit far (two boards a few cm apart make a short lever), so
+    read the spread before the joint pose.
+    """
+    images = [Path(p) for p in images]
+    if not images:
+        raise InputError("no survey photos given")
+    if len(poses) not in (1, len(images)):
+        raise ValueError(f"{len(poses)} survey poses for {len(images)} photos")
+    shared = len(poses) == 1
+    per_photo = list(poses) * len(images) if shared else list(poses)
+    photos = [extrinsics_from_image(img, camera_intrinsics, board, R, t, sd_rot=a, sd_t=b,
+                                    refine=refine)
+              for img, (R, t, a, b) in zip(images, per_photo, strict=True)]
+    if len(photos) == 1:
+        return photos[0]
+    K, dist, cov_i, sigma_floor, _ = _intrinsics_of(camera_intrinsics)
+    pts, uv, groups = [], [], []
+    for k, (ph, (R_tb, t_tb, _, _)) in enumerate(zip(photos, per_photo, strict=True)):
+        obj = board_object_points(board, ph.ids)
+        pts.append(obj @ np.asarray(R_tb, float).T + np.asarray(t_tb, float))
+        uv.append(ph.corners)
+        groups.append(np.full(len(obj), 0 if shared else k))
+    P, Q, group = np.concatenate(pts), np.concatenate(uv), np.concatenate(groups)
+    rv0 = cv2.Rodrigues(photos[0].R_cam_tunnel)[0]
+    tv0 = photos[0].t_cam_tunnel.reshape(3, 1).copy()
+    rv, tv = cv2.solvePnPRefineLM(P, Q, K, dist, rv0, tv0,
+                                  (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14))
+    rv, tv = rv.reshape(3), tv.reshape(3)
+    res = _residuals(P, Q, rv, tv, K, dist)
+    n = len(P)
+    ssr = float(np.sum(res * res))
+    rms = float(np.sqrt(ssr / n))
+    sigma = max(float(np.sqrt(ssr / max(2 * n - 6, 1))), float(sigma_floor))
+    _, jac = cv2.projectPoints(P, rv, tv, K, dist)
+    Jp, Ji = jac[:, :6], jac[:, 6:15]
+    N_inv = np.linalg.inv(Jp.T @ Jp)
+    cov_c = sigma ** 2 * N_inv
+    cov_in = np.zeros((6, 6))
+    if cov_i is not None:
+        S = -N_inv @ Jp.T @ Ji
+        cov_in = S @ np.asarray(cov_i, float) @ S.T
+    cov_s = np.zeros((6, 6))
+    for g in np.unique(group):
+        R_tb, t_tb, sd_rot, sd_t = per_photo[int(g)]
+        t_tb = np.asarray(t_tb, float)
+        sel = group == g
+
+        def project(delta: np.ndarray, sel: np.ndarray = sel, t_tb: np.ndarray = t_tb
+                    ) -> np.ndarray:
+            """All projections with group ``sel``'s board moved by ``delta`` (tunnel frame)."""
+            moved = P.copy()
+            moved[sel] = (P[sel] - t_tb) @ rodrigues(delta[:3]).T + t_tb + delta[3:]
+            return cv2.projectPoints(moved, rv, tv, K, dist)[0].reshape(-1)
+
+        Jg = _numeric_jacobian(project, np.zeros(6))
+        Sg = -N_inv @ Jp.T @ Jg
+        cov_s += Sg @ np.diag(np.r_[_as3(sd_rot, "sd_rot") ** 2,
+                                    _as3(sd_t, "sd_t") ** 2]) @ Sg.T
+    R0, t0 = rodrigues(rv), tv
+
+    def convention(x: np.ndarray) -> np.ndarray:
+        """(d_omega, d_t) of the pose with PnP parameters x = (rvec, t)."""
+        return np.r_[rotation_vector(rodrigues(x[:3]) @ R0.T), x[3:] - t0]
+
+    A = _numeric_jacobian(convention, np.r_[rv, tv])
+    parts = {"corners": A @ cov_c @ A.T, "intrinsics": A @ cov_in @ A.T,
+             "survey": A @ cov_s @ A.T}
+    pose_cov = parts["corners"] + parts["intrinsics"] + parts["survey"]
+    pose_cov = 0.5 * (pose_cov + pose_cov.T)
+    who = f"camera {label!r}: " if label else ""
+    warnings = [w for ph in photos for w in ph.warnings]
+    # Each photo's own pose against the mean of all photos' poses (rotations averaged as
+    # rotation vectors about the first photo's), with the covariance of that difference for
+    # independent photos: (1 - 2/n) C_k + sum(C_j) / n^2.
+    n_ph = len(photos)
+    R_ref = photos[0].R_cam_tunnel
+    mean_rv = np.mean([rotation_vector(ph.R_cam_tunnel @ R_ref.T) for ph in photos], axis=0)
+    R_mean = rodrigues(mean_rv) @ R_ref
+    t_mean = np.mean([ph.t_cam_tunnel for ph in photos], axis=0)
+    c_mean = np.mean([ph.centre for ph in photos], axis=0)
+    covs = [ph.pose_cov_parts["corners"] + (0 if shared else ph.pose_cov_parts["survey"])
+            for ph in photos]
+    total = np.sum(covs, axis=0)
+    spread: dict[str, Any] = {"shared_pose": shared, "chi2_limit": SPREAD_CHI2_LIMIT,
+                              "centre_m": [], "rotation_deg": [], "mahalanobis2": [],
+                              "joint_rms_px": rms}
+    for ph, C in zip(photos, covs, strict=True):
+        d = np.r_[rotation_vector(ph.R_cam_tunnel @ R_mean.T), ph.t_cam_tunnel - t_mean]
+        C_d = (1.0 - 2.0 / n_ph) * C + total / n_ph ** 2
+        m2 = float(d @ np.linalg.solve(C_d + 1e-24 * np.eye(6), d))
+        dc = float(np.linalg.norm(ph.centre - c_mean))
+        drot = float(np.degrees(np.linalg.norm(d[:3])))
+        spread["centre_m"].append(dc)
+        spread["rotation_deg"].append(drot)
+        spread["mahalanobis2"].append(m2)
+        if m2 > SPREAD_CHI2_LIMIT:
+            warnings.append(
+                f"{who}survey photo {ph.image.name} puts the camera {1e3 * dc:.0f} mm and "
+                f"{drot:.2f} deg from the mean of the {n_ph} photos' poses: "
+                f"{np.sqrt(m2):.1f} sigma where the stated covariance allows "
+                f"{np.sqrt(SPREAD_CHI2_LIMIT):.1f} (check that photo and its surveyed pose; "
+                f"the joint fit's RMS is {rms:.2f} px)")
+    centres = np.array([ph.centre for ph in photos])
+    spread["pairwise_max_centre_m"] = float(max(
+        np.linalg.norm(a - b) for a in centres for b in centres))
+    spread["max_centre_m"] = max(spread["centre_m"])
+    spread["max_rotation_deg"] = max(spread["rotation_deg"])
+    spread["n_beyond_limit"] = int(sum(m > SPREAD_CHI2_LIMIT for m in spread["mahalanobis2"]))
+    first = photos[0]
+    return ExtrinsicResult(R_cam_tunnel=R0, t_cam_tunnel=t0, pose_cov=pose_cov,
+                           R_cam_board=first.R_cam_board, t_cam_board=first.t_cam_board,
+                           corners=first.corners, residuals=res[:len(first.corners)], rms=rms,
+                           sigma_px=sigma, image=first.image, image_size=first.image_size,
+                           pose_cov_parts=parts, warnings=warnings, ids=first.ids,
+                           photos=photos, spread=spread)
 
 
 def calibrate_extrinsics(image: str | Path, camera_intrinsics: IntrinsicResult | Camera,
@@ -760,8 +1048,9 @@ def calibrate_extrinsics(image: str | Path, camera_intrinsics: IntrinsicResult |
 # ---------------------------------------------------------------------------------------------
 # Experiment and folder commands
 # ---------------------------------------------------------------------------------------------
-def _survey_pose(table: Any, cam: str, path: Path) -> tuple[np.ndarray, np.ndarray, Any, Any]:
-    key = f"calibration.survey_board_pose.{cam}"
+def _survey_pose(table: Any, cam: str, path: Path,
+                 key: str | None = None) -> tuple[np.ndarray, np.ndarray, Any, Any]:
+    key = key or f"calibration.survey_board_pose.{cam}"
     if not isinstance(table, dict):
         raise InputError(f"{key} must be a table with 'rvec' and 't'", path)
     out = []
@@ -786,8 +1075,301 @@ def _survey_pose(table: Any, cam: str, path: Path) -> tuple[np.ndarray, np.ndarr
     return rodrigues(out[0]), out[1], sds[0], sds[1]
 
 
+def _survey_poses(value: Any, cam: str, n_photos: int, path: Path) -> list[tuple[Any, ...]]:
+    """``calibration.survey_board_pose.<cam>``: one table (every photo's board at that pose) or a
+    list of tables, one per survey photo."""
+    key = f"calibration.survey_board_pose.{cam}"
+    if isinstance(value, list):
+        if len(value) != n_photos:
+            raise InputError(f"{key} lists {len(value)} poses but calibration.survey.{cam} has "
+                             f"{n_photos} photo(s) (give one pose per photo, or one table for "
+                             "all)", path)
+        return [_survey_pose(v, cam, path, f"{key}[{k}]") for k, v in enumerate(value)]
+    return [_survey_pose(value, cam, path)]
+
+
+@dataclass(frozen=True)
+class RigTolerance:
+    """How far a calibrated camera may sit from the rig file's nominal camera.
+
+    Beyond a ``*_warn`` value the calibration warns, naming the camera and the likely cause;
+    beyond a ``*_error`` value it stops with an :class:`InputError` (``[calibrate] rig_check =
+    "warn"`` accepts it knowingly; ``rig_tolerance`` multiplies every value). The defaults allow
+    a rig file measured with a tape and set up by eye: the twin's cameras sit 5 mm / 0.5 deg
+    (1 sigma) from their nominal description, while the mistakes this catches move a camera by
+    0.2-2 m or halve its focal length.
+
+    Attributes
+    ----------
+    centre_warn_m, centre_error_m: camera centre distance from the nominal position, m.
+    rotation_warn_deg, rotation_error_deg: angle of the rotation between the calibrated and the
+        nominal camera frames, deg.
+    focal_warn, focal_error: relative difference of fx or fy from the nominal lens's (after
+        scaling the rig's intrinsics to the calibration photos' size), dimensionless.
+    square_ratio_min: a survey-board scale ratio (see :func:`check_rig`) nearer 1 than this is
+        not called a wrong square size, dimensionless.
+    """
+
+    centre_warn_m: float = 0.10
+    centre_error_m: float = 0.50
+    rotation_warn_deg: float = 3.0
+    rotation_error_deg: float = 15.0
+    focal_warn: float = 0.10
+    focal_error: float = 0.30
+    square_ratio_min: float = 0.02
+
+    def scaled(self, factor: float) -> RigTolerance:
+        """Every tolerance times ``factor`` (``[calibrate] rig_tolerance``)."""
+        return RigTolerance(*(getattr(self, f) * factor for f in (
+            "centre_warn_m", "centre_error_m", "rotation_warn_deg", "rotation_error_deg",
+            "focal_warn", "focal_error")), self.square_ratio_min)
+
+
+#: The default tolerances of the rig check.
+RIG_TOLERANCE = RigTolerance()
+
+
+class CalibrationWarning(UserWarning):
+    """A calibration result to look at (also written to ``warnings`` in calibration.json)."""
+
+
+@dataclass
+class SurveyedCamera:
+    """What the rig check needs of one calibrated camera: its intrinsics, its joint survey fit,
+    the surveyed board and its pose(s) ``(R_tunnel_board, t_tunnel_board, sd_rot, sd_t)``."""
+
+    name: str
+    intrinsics: IntrinsicResult
+    extrinsics: ExtrinsicResult
+    board: BoardSpec
+    poses: list[tuple[Any, ...]]
+
+
+@dataclass
+class RigCheck:
+    """One camera against the rig file: ``level`` ``"ok"``, ``"warn"`` or ``"error"``;
+    ``message`` (naming the camera and the likely cause; empty when ok); ``cause`` a short key
+    (``"focal"``, ``"square"``, ``"swapped"``, ``"pose"``); ``numbers``: the offsets (m, deg,
+    ratios) written to calibration.json as ``rig_check``."""
+
+    camera: str
+    level: str
+    message: str = ""
+    cause: str = ""
+    numbers: dict[str, Any] = field(default_factory=dict)
+
+
+def _nominal_at(cam: Camera, size: tuple[int, int]) -> Camera:
+    """The rig's camera with its intrinsics scaled to the calibration photos' ``size``."""
+    w, h = cam.image_size
+    if (w, h) == tuple(size):
+        return cam
+    from dataclasses import replace
+
+    K = cam.K.copy()
+    sx, sy = size[0] / w, size[1] / h
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return replace(cam, K=K, image_size=tuple(size))
+
+
+def _angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    return float(np.degrees(np.linalg.norm(rotation_vector(R_a @ R_b.T))))
+
+
+def check_rig(cameras: dict[str, SurveyedCamera], rig: Any,
+              tolerance: RigTolerance = RIG_TOLERANCE, rig_label: str = "the rig file"
+              ) -> dict[str, RigCheck]:
+    """Compare every calibrated camera with the rig file's nominal camera.
+
+    Per camera: the centre distance (m) and the rotation angle (deg) from the nominal pose, and
+    fx, fy against the nominal lens (scaled to the photos' size). Beyond ``tolerance``'s warn
+    values the likely cause is named, tried in this order:
+
+    1. ``focal``: fx or fy far from the nominal lens -- the board photos of another camera (named
+       when its nominal fx matches), or another lens or zoom;
+    2. ``square``: a wrong survey square size. PnP scales the camera's distance from the board by
+       stated / true square, so the centre in the board frame ``c_b`` is rescaled by the ratio
+       ``k`` that brings ``R_tunnel_board k c_b + t_tunnel_board`` nearest the nominal centre;
+       when that lands within the warn distance, the square ``k * square`` is named;
+    3. ``swapped``: the survey photo composed with another camera's surveyed pose (its board's
+       square, its focal length) lands near that camera's nominal centre -- swapped survey
+       photos -- or near this camera's -- this camera's survey pose is that camera's;
+       2 and 3 are weighed by how near each brings the camera to its nominal centre, the
+       fitted ratio of 2 charged a quarter of ``centre_warn_m``;
+    4. ``pose``: otherwise a wrong surveyed pose (or rig file): the board pose that would put
+       the camera at its nominal pose is given, with its distance from the surveyed one.
+
+    ``rig``: a :class:`fbtrack.models.Rig`; cameras it lacks are skipped (level ok, a note).
+    Returns a :class:`RigCheck` per camera.
+    """
+    tol = tolerance
+    out: dict[str, RigCheck] = {}
+    nominal = {}
+    for name, sc in cameras.items():
+        if name in rig.cameras:
+            nominal[name] = _nominal_at(rig[name], sc.intrinsics.image_size)
+    for name, sc in cameras.items():
+        if name not in nominal:
+            out[name] = RigCheck(name, "ok", numbers={"note": f"camera not in {rig_label}"})
+            continue
+        nom, ext, intr = nominal[name], sc.extrinsics, sc.intrinsics
+        dc = float(np.linalg.norm(ext.centre - nom.centre))
+        drot = _angle_deg(ext.R_cam_tunnel, nom.R_cam_tunnel)
+        fx_r = float(intr.K[0, 0] / nom.K[0, 0])
+        fy_r = float(intr.K[1, 1] / nom.K[1, 1])
+        df = max(abs(fx_r - 1.0), abs(fy_r - 1.0))
+        numbers: dict[str, Any] = {
+            "centre_offset_m": dc, "rotation_offset_deg": drot, "fx_ratio": fx_r,
+            "fy_ratio": fy_r, "nominal_centre": nom.centre.tolist(),
+            "nominal_fx": float(nom.K[0, 0]), "tolerance": {
+                k: getattr(tol, k) for k in ("centre_warn_m", "centre_error_m",
+                                             "rotation_warn_deg", "rotation_error_deg",
+                                             "focal_warn", "focal_error")}}
+        err = dc > tol.centre_error_m or drot > tol.rotation_error_deg or df > tol.focal_error
+        warn = dc > tol.centre_warn_m or drot > tol.rotation_warn_deg or df > tol.focal_warn
+        if not warn:
+            out[name] = RigCheck(name, "ok", numbers=numbers)
+            continue
+        what = (f"camera {name!r} is {1e3 * dc:.0f} mm and {drot:.1f} deg from its nominal pose "
+                f"in {rig_label}, fx {intr.K[0, 0]:.0f} px vs nominal {nom.K[0, 0]:.0f} px "
+                f"(x{fx_r:.2f})")
+        cause, why = "", ""
+        # The first survey photo's board pose in the camera, and its surveyed pose.
+        first = ext.photos[0] if ext.photos else ext
+        R_cb, t_cb = first.R_cam_board, first.t_cam_board
+        R_tb, t_tb = (np.asarray(sc.poses[0][0], float), np.asarray(sc.poses[0][1], float))
+        c_b = -R_cb.T @ t_cb  # camera centre in the board frame, m
+        if df > tol.focal_warn:
+            cause = "focal"
+            match = [o for o, n in nominal.items() if o != name
+                     and abs(intr.K[0, 0] / n.K[0, 0] - 1.0) < tol.focal_warn]
+            why = ("another camera's board photos? " + (
+                f"fx matches camera {match[0]!r}'s nominal {nominal[match[0]].K[0, 0]:.0f} px; "
+                if match else "") + f"check calibration.images.{name} (or the lens and zoom, "
+                "or the rig file's fx)")
+        if not cause:
+            # Candidate explanations, each with how near it brings the camera to the nominal
+            # position (m); the nearest under the warn distance is named. The square ratio is
+            # fitted (one free number), the others are not: it is charged a quarter of the warn
+            # distance, so that a swap that fits as well wins (front and left look alike).
+            candidates: list[tuple[float, str, str, dict[str, Any]]] = []
+            v = R_tb @ c_b
+            k = float(v @ (nom.centre - t_tb) / max(float(v @ v), 1e-12))
+            rest = float(np.linalg.norm(k * v + t_tb - nom.centre))
+            numbers["square_ratio"] = k
+            numbers["centre_offset_after_square_ratio_m"] = rest
+            if abs(k - 1.0) > tol.square_ratio_min and rest < min(tol.centre_warn_m, 0.5 * dc):
+                candidates.append((rest + 0.25 * tol.centre_warn_m, "square", (
+                    f"a wrong survey square size? the camera is {1.0 / k:.3f} x as far from "
+                    f"the board as {rig_label} implies; a square of "
+                    f"{1e3 * k * sc.board.square:.1f} mm instead of "
+                    f"{1e3 * sc.board.square:.1f} mm (ratio {k:.3f}) would bring it within "
+                    f"{1e3 * rest:.0f} mm of its nominal position: check "
+                    f"calibration.survey_board.{name}.square"), {}))
+            for other, osc in cameras.items():
+                if other == name or other not in nominal:
+                    continue
+                scale = osc.board.square / sc.board.square * (
+                    osc.intrinsics.K[0, 0] / intr.K[0, 0])
+                R_to, t_to = (np.asarray(osc.poses[0][0], float),
+                              np.asarray(osc.poses[0][1], float))
+                d_other = float(np.linalg.norm(R_to @ (scale * c_b) + t_to
+                                               - nominal[other].centre))
+                if d_other < tol.centre_warn_m:
+                    candidates.append((d_other, "swapped", (
+                        f"swapped survey photos? with camera {other!r}'s surveyed board pose "
+                        f"this photo puts the camera {1e3 * d_other:.0f} mm from {other!r}'s "
+                        f"nominal position: check calibration.survey.{name} and "
+                        f"calibration.survey.{other}"), {"swapped_with": other}))
+                d_own = float(np.linalg.norm(R_to @ c_b + t_to - nom.centre))
+                if d_own < tol.centre_warn_m:
+                    candidates.append((d_own, "pose", (
+                        f"a wrong survey pose? with camera {other!r}'s surveyed board pose the "
+                        f"camera lands {1e3 * d_own:.0f} mm from its nominal position: check "
+                        f"calibration.survey_board_pose.{name}"), {"pose_of": other}))
+            if candidates:
+                _, cause, why, extra = min(candidates, key=lambda c: c[0])
+                numbers.update(extra)
+        if not cause:
+            cause = "pose"
+            # The board pose that puts the camera at its nominal pose: T_tb = T_tc_nom T_cb.
+            R_tb_n = nom.R_cam_tunnel.T @ R_cb
+            t_tb_n = nom.R_cam_tunnel.T @ (t_cb - nom.t_cam_tunnel)
+            dt = float(np.linalg.norm(t_tb_n - t_tb))
+            dr = _angle_deg(R_tb_n, R_tb)
+            numbers["implied_board_t"] = t_tb_n.tolist()
+            numbers["implied_board_rvec"] = rotation_vector(R_tb_n).tolist()
+            numbers["implied_board_offset_m"] = dt
+            numbers["implied_board_rotation_deg"] = dr
+            why = (f"a wrong survey pose? for the camera to sit at its nominal pose the board "
+                   f"(first inner corner) would be at t = [{t_tb_n[0]:.3f}, {t_tb_n[1]:.3f}, "
+                   f"{t_tb_n[2]:.3f}] m, {1e3 * dt:.0f} mm and {dr:.1f} deg from "
+                   f"calibration.survey_board_pose.{name} (or {rig_label} is wrong)")
+        level = "error" if err else "warn"
+        out[name] = RigCheck(name, level, f"{what}: {why}", cause, numbers)
+    return out
+
+
+def rescaled_camera(camera: Camera, size: tuple[int, int], what: str = "the video") -> Camera:
+    """The camera with its intrinsics rescaled to an image ``size`` (w, h) px, pixel centres kept
+    (``u' + 0.5 = (u + 0.5) * w' / w``).
+
+    Only a pure rescale is allowed: a size of another aspect ratio (a crop, or a sensor mode that
+    drops rows) moves the principal point by an unknown amount, so it raises an
+    :class:`InputError` naming the camera and both sizes. Sizes agree in aspect when each is
+    within 1 px of the other scaled by the width's ratio (or the height's).
+    """
+    w, h = camera.image_size
+    W, H = int(size[0]), int(size[1])
+    if (w, h) == (W, H):
+        return camera
+    if abs(H - h * W / w) > 1.0 and abs(W - w * H / h) > 1.0:
+        raise InputError(
+            f"camera {camera.name!r}: {what} is {W}x{H} px but its calibration photos are "
+            f"{w}x{h} px, another aspect ratio ({W / H:.3f} vs {w / h:.3f}): a cropped image "
+            "cannot be mapped onto the calibration; calibrate the camera at the video's size "
+            "(or record the video at the photos' size)")
+    from dataclasses import replace
+
+    K = camera.K.copy()
+    sx, sy = W / w, H / h
+    K[0, 0] *= sx
+    K[1, 1] *= sy
+    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return replace(camera, K=K, image_size=(W, H))
+
+
+def _video_size(path: Path) -> tuple[int, int] | None:
+    """A video's frame size (w, h) px from its stream header, or None if it cannot be read (the
+    video's own stage reports that)."""
+    try:
+        import av
+
+        with av.open(str(path)) as container:
+            stream = container.streams.video[0]
+            return int(stream.codec_context.width), int(stream.codec_context.height)
+    except Exception:  # noqa: BLE001 - any unreadable video is the detector's to report
+        return None
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    gray = _read_grey(path)
+    return gray.shape[1], gray.shape[0]
+
+
+#: ``[calibrate]`` settings and their kinds (see :func:`calibrate_experiment`).
+CALIBRATE_SETTINGS = {"reject_factor": float, "reject_floor_px": float, "refine_corners": bool,
+                      "rig_tolerance": float, "rig_check": str}
+#: ``[calibrate] rig_check`` values: stop at an error (default), only warn, or skip the check.
+RIG_CHECK_MODES = ("error", "warn", "off")
+
+
 def _settings(section: dict[str, Any], path: Path) -> dict[str, Any]:
-    allowed = {"reject_factor": float, "reject_floor_px": float, "refine_corners": bool}
+    allowed = CALIBRATE_SETTINGS
     out = {}
     for key, value in section.items():
         if key not in allowed:
@@ -795,10 +1377,13 @@ def _settings(section: dict[str, Any], path: Path) -> dict[str, Any]:
                              path)
         kind = allowed[key]
         if kind is float and (isinstance(value, bool) or not isinstance(value, int | float)
-                              or value <= 0):
+                              or not value > 0 or not np.isfinite(value)):
             raise InputError(f"calibrate.{key} must be a positive number, got {value!r}", path)
         if kind is bool and not isinstance(value, bool):
             raise InputError(f"calibrate.{key} must be true or false, got {value!r}", path)
+        if key == "rig_check" and value not in RIG_CHECK_MODES:
+            raise InputError(f"calibrate.rig_check must be one of {RIG_CHECK_MODES}, got "
+                             f"{value!r}", path)
         out[key] = kind(value)
     return out
 
@@ -811,23 +1396,48 @@ def _write_json(path: Path, data: dict[str, Any]) -> Path:
     return path
 
 
+def _rig_is_given(exp: Any) -> bool:
+    """Whether the experiment names a rig file (else the built-in CSIRO rig is the nominal)."""
+    from fbtrack.models import read_toml
+
+    models = read_toml(exp.path).get("models", {})
+    return isinstance(models, dict) and "rig" in models
+
+
 def calibrate_experiment(experiment_path: str | Path, progress: bool = True) -> Path:
     """Calibrate every camera of an experiment; write ``results/calibration.json`` and a picture
     per camera ``results/calibration_<camera>.png``. Returns the calibration file's path.
 
-    Reads ``calibration.images.<camera>`` (board photos), ``calibration.survey.<camera>`` (the
-    photo of the board at its surveyed pose), ``calibration.survey_board_pose.<camera>`` (``rvec``
-    rad and ``t`` m of R_tunnel_board / t_tunnel_board, optional ``sd_rot`` rad and ``sd_t`` m)
-    and the optional ``[calibrate]`` settings ``reject_factor``, ``reject_floor_px``,
-    ``refine_corners``. Nothing is written unless every camera calibrates.
+    Reads ``calibration.board`` (the hand-held intrinsics board), ``calibration.images.<camera>``
+    (its photos), ``calibration.survey_board.<camera>`` (the camera's surveyed board, default
+    ``calibration.board``), ``calibration.survey.<camera>`` (one photo, or a list, of that board
+    at its surveyed pose), ``calibration.survey_board_pose.<camera>`` (``rvec`` rad and ``t`` m of
+    R_tunnel_board / t_tunnel_board, optional ``sd_rot`` rad and ``sd_t`` m; one table for every
+    photo or a list, one per photo) and the optional ``[calibrate]`` settings ``reject_factor``,
+    ``reject_floor_px``, ``refine_corners``, ``rig_tolerance`` (a factor on
+    :data:`RIG_TOLERANCE`), ``rig_check`` (``"error"``, ``"warn"``, ``"off"``).
+
+    Every camera is then compared with the rig file (:func:`check_rig`): warnings go to
+    ``warnings`` and ``rig_check`` in the file and to stderr (:class:`CalibrationWarning`); a
+    camera far off stops the command with an :class:`InputError` listing every such camera
+    (unless ``rig_check = "warn"``). A video (``[videos]``) of another aspect ratio than its
+    camera's calibration photos is an error (:func:`rescaled_camera`). Nothing is written unless
+    every camera calibrates and passes.
     """
+    import warnings as _warnings
+
     from fbtrack.io.calibration import Calibration, write_calibration
     from fbtrack.plots.calibration import plot_calibration
 
     exp = load_experiment(experiment_path)
     settings = _settings(exp.section("calibrate"), exp.path)
     refine = settings.pop("refine_corners", True)
+    tolerance = RIG_TOLERANCE.scaled(settings.pop("rig_tolerance", 1.0))
+    rig_mode = settings.pop("rig_check", "error")
     cams = exp.cameras
+    photos = getattr(exp, "survey_photos", None) or {
+        c: [p] for c, p in exp.survey_images.items()}
+    poses: dict[str, list[tuple[Any, ...]]] = {}
     # Check every input before the slow work, so a typo fails in a second, not after a camera.
     for cam in cams:
         if cam not in exp.board_images:
@@ -835,24 +1445,45 @@ def calibrate_experiment(experiment_path: str | Path, progress: bool = True) -> 
                              f"{cam!r}", exp.path)
         if not exp.board_images[cam]:
             raise InputError(f"calibration.images.{cam} matches no files", exp.path)
-        if cam not in exp.survey_images:
+        if cam not in photos:
             raise InputError(f"calibration.survey.{cam} is missing: no photo of the board at its "
                              f"surveyed pose for camera {cam!r}", exp.path)
-        if not exp.survey_images[cam].is_file():
-            raise InputError(f"survey image for camera {cam!r} not found", exp.survey_images[cam])
+        for p in photos[cam]:
+            if not p.is_file():
+                raise InputError(f"survey image for camera {cam!r} not found", p)
         if cam not in exp.survey_board_pose:
             raise InputError(f"calibration.survey_board_pose.{cam} is missing (rvec, t of the "
                              "surveyed board)", exp.path)
-        _survey_pose(exp.survey_board_pose[cam], cam, exp.path)
-
-    cameras, covs, sds, diags, results = {}, {}, {}, {}, {}
+        poses[cam] = _survey_poses(exp.survey_board_pose[cam], cam, len(photos[cam]), exp.path)
+        if exp.survey_board(cam).is_charuco:
+            try:
+                charuco_board(exp.survey_board(cam))
+            except InputError as exc:
+                raise InputError(f"calibration.survey_board.{cam}: {exc.problem}",
+                                 exp.path) from None
+    if exp.board.is_charuco:
+        try:
+            charuco_board(exp.board)
+        except InputError as exc:
+            raise InputError(f"calibration.board: {exc.problem}", exp.path) from None
     for cam in cams:
-        intr = calibrate_intrinsics(exp.board_images[cam], pattern=exp.board.inner_corners,
-                                    square=exp.board.square, refine=refine, progress=progress,
-                                    label=cam, **settings)
-        R_tb, t_tb, sd_rot, sd_t = _survey_pose(exp.survey_board_pose[cam], cam, exp.path)
-        ext = extrinsics_from_image(exp.survey_images[cam], intr, exp.board, R_tb, t_tb,
-                                    sd_rot=sd_rot, sd_t=sd_t, refine=refine)
+        video = exp.videos.get(cam)
+        size = _video_size(video) if video is not None and video.is_file() else None
+        if size is not None:
+            first = exp.board_images[cam][0]
+            photo_size = _image_size(first)
+            probe = Camera(cam, np.eye(3), np.zeros(5), np.eye(3), np.zeros(3), photo_size)
+            try:
+                rescaled_camera(probe, size, what=f"the video {video.name}")
+            except InputError as exc:
+                raise InputError(exc.problem, video) from None
+
+    cameras, covs, sds, diags, results, surveyed = {}, {}, {}, {}, {}, {}
+    for cam in cams:
+        intr = calibrate_intrinsics(exp.board_images[cam], board=exp.board, refine=refine,
+                                    progress=progress, label=cam, **settings)
+        ext = extrinsics_from_images(photos[cam], intr, exp.survey_board(cam), poses[cam],
+                                     refine=refine, label=cam)
         fps = exp.rig[cam].fps if cam in exp.rig.cameras else exp.rig.fps
         cameras[cam] = intr.camera(cam, ext.R_cam_tunnel, ext.t_cam_tunnel, fps)
         covs[cam] = ext.pose_cov
@@ -862,13 +1493,36 @@ def calibrate_experiment(experiment_path: str | Path, progress: bool = True) -> 
             d.pop(key)
         d["warnings"] = intr.warnings + ext.warnings
         d["survey"] = ext.to_dict()
+        d["survey"]["board"] = exp.survey_board(cam).describe()
         diags[cam] = d
         results[cam] = (intr, ext)
+        surveyed[cam] = SurveyedCamera(cam, intr, ext, exp.survey_board(cam), poses[cam])
+    stderr_lines = [w for cam in cams for w in results[cam][1].warnings
+                    if "survey photo" in w]
+    if rig_mode != "off":
+        label = ("the rig file" if _rig_is_given(exp) else
+                 "the built-in CSIRO rig (no models.rig given)")
+        checks = check_rig(surveyed, exp.rig, tolerance, label)
+        errors = [c.message for c in checks.values() if c.level == "error"]
+        if errors and rig_mode == "error":
+            raise InputError("calibration far from the rig description (set [calibrate] "
+                             "rig_check = \"warn\" to accept it, or rig_tolerance to widen the "
+                             "tolerances): " + "; ".join(errors), exp.path)
+        for cam, check in checks.items():
+            diags[cam]["rig_check"] = {"level": check.level, "cause": check.cause,
+                                       **check.numbers}
+            if check.level != "ok":
+                diags[cam]["warnings"].append(check.message)
+                stderr_lines.append(check.message)
     out = write_calibration(Calibration(cameras, covs, sds, diags),
                             exp.results_dir / "calibration.json")
+    for line in stderr_lines:
+        _warnings.warn(line, CalibrationWarning, stacklevel=2)
     for cam, (intr, ext) in results.items():
         plot_calibration(intr, exp.results_dir / f"calibration_{cam}.png", extrinsics=ext,
-                         title=f"{exp.name}: camera {cam}")
+                         title=f"{exp.name}: camera {cam}",
+                         extra_warnings=[w for w in diags[cam]["warnings"]
+                                         if w not in intr.warnings + ext.warnings])
     return out
 
 

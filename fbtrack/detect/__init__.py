@@ -84,17 +84,14 @@ SIDE_FIRST = ("front", "left", "top")
 # Geometry helpers
 # ---------------------------------------------------------------------------------------------
 def camera_at_size(camera: Camera, size: tuple[int, int]) -> Camera:
-    """The camera with intrinsics rescaled to an image ``size`` (w, h) (pixel centres kept)."""
-    w, h = camera.image_size
-    if (w, h) == tuple(size):
-        return camera
-    K = camera.K.copy()
-    sx, sy = size[0] / w, size[1] / h
-    K[0, 0] *= sx
-    K[1, 1] *= sy
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return replace(camera, K=K, image_size=(int(size[0]), int(size[1])))
+    """The camera with intrinsics rescaled to an image ``size`` (w, h) (pixel centres kept).
+
+    Only a pure rescale: a video of another aspect ratio than its calibration (a crop) raises
+    an InputError naming the camera and both sizes (:func:`fbtrack.calibrate.rescaled_camera`).
+    """
+    from fbtrack.calibrate import rescaled_camera
+
+    return rescaled_camera(camera, size)
 
 
 def triangulate(cameras: list[Camera], uv: list[np.ndarray]) -> np.ndarray:

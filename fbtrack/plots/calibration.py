@@ -3,8 +3,9 @@
 Four panels: (a) coverage of the image by the boards (each used view's corner hull, rejected
 views in red, the image corners no board reached); (b) reprojection residual vectors at every
 corner, magnified; (c) per-image RMS with the rejection limit; (d) the survey photograph with its
-detected corners and magnified residuals (or, without extrinsics, the distortion field). A text
-line gives K, dist with 1-sigma and the warnings.
+detected corners and magnified residuals (or, without extrinsics, the distortion field), with the
+number of survey photos and their spread when there are several. A text line gives K, dist with
+1-sigma and the warnings, the rig check's first (``extra_warnings``).
 """
 
 from __future__ import annotations
@@ -43,8 +44,11 @@ def _image_axes(ax, size: tuple[int, int]) -> None:
 
 def plot_calibration(result: IntrinsicResult, path: str | Path,
                      extrinsics: ExtrinsicResult | None = None, title: str | None = None,
-                     pdf: bool = False) -> Path:
-    """Draw a camera's calibration (see the module docstring) to ``path`` (PNG); returns it."""
+                     pdf: bool = False, extra_warnings: list[str] | None = None) -> Path:
+    """Draw a camera's calibration (see the module docstring) to ``path`` (PNG); returns it.
+
+    ``extra_warnings``: warnings beyond the intrinsics' and the survey's (the rig check's),
+    printed first."""
     size = result.image_size
     w, h = size
     fig = new_figure(12.0, 8.2)
@@ -114,8 +118,14 @@ def plot_calibration(result: IntrinsicResult, path: str | Path,
         ax.set_xlim(c[:, 0].min() - pad, c[:, 0].max() + pad)
         ax.set_ylim(c[:, 1].max() + pad, c[:, 1].min() - pad)
         sd_c = 1e3 * np.sqrt(np.diag(extrinsics.centre_cov))
-        ax.set_title(f"(d) survey board: RMS {extrinsics.rms:.3f} px, residuals x {mag:g}\n"
-                     f"camera centre 1-sigma x/y/z {sd_c[0]:.1f}/{sd_c[1]:.1f}/{sd_c[2]:.1f} mm")
+        several = ""
+        if extrinsics.photos:
+            sp = extrinsics.spread
+            several = (f" ({len(extrinsics.photos)} photos, the first shown; spread "
+                       f"{1e3 * sp['max_centre_m']:.1f} mm, {sp['max_rotation_deg']:.2f} deg)")
+        ax.set_title(f"(d) survey board: RMS {extrinsics.rms:.3f} px, residuals x {mag:g}"
+                     f"{several}\ncamera centre 1-sigma x/y/z "
+                     f"{sd_c[0]:.1f}/{sd_c[1]:.1f}/{sd_c[2]:.1f} mm")
     else:
         _image_axes(ax, size)
         gu, gv = np.meshgrid(np.linspace(0, w - 1, 17), np.linspace(0, h - 1, 10))
@@ -133,7 +143,8 @@ def plot_calibration(result: IntrinsicResult, path: str | Path,
             f"cx {K[0, 2]:.2f}±{sd['cx']:.2f}  cy {K[1, 2]:.2f}±{sd['cy']:.2f} px   "
             + "  ".join(f"{n} {dist[k]:+.4g}±{sd[n]:.2g}"
                         for k, n in enumerate(("k1", "k2", "p1", "p2", "k3"))))
-    warnings = result.warnings + (extrinsics.warnings if extrinsics is not None else [])
+    warnings = list(extra_warnings or []) + result.warnings + (
+        extrinsics.warnings if extrinsics is not None else [])
     if warnings:
         text += "\n" + "\n".join(f"! {m}" for m in warnings[:6])
     fig.suptitle((title + "\n" if title else "") + text, fontsize=8, ha="left", x=0.01)

@@ -181,6 +181,56 @@ def _box_inside(c: np.ndarray, w: np.ndarray, a: float, b: float) -> np.ndarray:
     return (np.clip(c + 0.5 * w, a, b) - np.clip(c - 0.5 * w, a, b)) / w
 
 
+#: Texels per square of a ChArUco board's texture (its squares' edges fall on texel edges).
+CHARUCO_TEXELS = 48
+
+
+def charuco_texture(board: BoardSpec, texels: int = CHARUCO_TEXELS) -> tuple[np.ndarray, int]:
+    """A ChArUco board's printed reflectance as a summed-area table ``(rows * texels + 1,
+    columns * texels + 1)`` (float64, reflectance x texel^2) and the texels per square.
+
+    The print is OpenCV's own (``CharucoBoard.generateImage``: black first square, a marker in
+    every white square), BLACK..WHITE. Texel (row r, column c) covers squares-coordinates
+    ``[c, c + 1) / texels`` x ``[r, r + 1) / texels`` in the renderer's units (squares from the
+    outer corner of the first square, i.e. OpenCV's board frame / square).
+    """
+    from fbtrack.calibrate import charuco_board
+
+    cb = charuco_board(board)
+    w, h = board.columns * texels, board.rows * texels
+    img = cb.generateImage((w, h), marginSize=0, borderBits=1).astype(np.float64) / 255.0
+    refl = BLACK + (WHITE - BLACK) * img
+    sat = np.zeros((h + 1, w + 1))
+    sat[1:, 1:] = refl.cumsum(axis=0).cumsum(axis=1)
+    return sat, texels
+
+
+def _sat_lookup(sat: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The summed-area table at continuous texel coordinates (exact for a piecewise-constant
+    texture: bilinear between the table's nodes)."""
+    h, w = sat.shape[0] - 1, sat.shape[1] - 1
+    u = np.clip(u, 0.0, w)
+    v = np.clip(v, 0.0, h)
+    i0 = np.minimum(np.floor(u).astype(np.int64), w - 1)
+    j0 = np.minimum(np.floor(v).astype(np.int64), h - 1)
+    fu, fv = u - i0, v - j0
+    return ((1 - fu) * (1 - fv) * sat[j0, i0] + fu * (1 - fv) * sat[j0, i0 + 1]
+            + (1 - fu) * fv * sat[j0 + 1, i0] + fu * fv * sat[j0 + 1, i0 + 1])
+
+
+def _texture_box(texture: tuple[np.ndarray, int], c_x: np.ndarray, c_y: np.ndarray,
+                 w_x: np.ndarray, w_y: np.ndarray) -> np.ndarray:
+    """Integral of the texture over the box ``[c - w/2, c + w/2]`` (squares) clipped to the
+    printed area, divided by the whole box's area: the box's mean reflectance times the fraction
+    of it on the print."""
+    sat, n = texture
+    u0, u1 = (c_x - 0.5 * w_x) * n, (c_x + 0.5 * w_x) * n
+    v0, v1 = (c_y - 0.5 * w_y) * n, (c_y + 0.5 * w_y) * n
+    total = (_sat_lookup(sat, u1, v1) - _sat_lookup(sat, u0, v1) - _sat_lookup(sat, u1, v0)
+             + _sat_lookup(sat, u0, v0))
+    return total / (w_x * w_y * n * n)
+
+
 def _background_image(rng: np.random.Generator, size: tuple[int, int], level: float = 0.35
                       ) -> np.ndarray:
     """A smooth, cluttered-looking background (H, W, 3) float32 in [0, 1] (a lab, a tunnel wall)."""
@@ -284,6 +334,7 @@ def render_board_image(
     radiance = np.zeros((h, w), np.float32)
     coverage = np.zeros((h, w), np.float32)
     xg, yg = ray_grid(camera)
+    texture = charuco_texture(board) if board.is_charuco else None
     offsets = (np.arange(supersample) + 0.5) / supersample - 0.5
     n_sub = supersample * supersample
     u0, u1, v0, v1 = _board_window(camera, board, R, t)
@@ -329,9 +380,12 @@ def render_board_image(
                 cy = Ys + Ju[1] * ou + Jv[1] * ov
                 ix, sx = _box_1d(cx, wx, ncol)
                 iy, sy = _box_1d(cy, wy, nrow)
-                # Squares: mid-grey +/- half contrast, (0, 0) white; elsewhere white paper.
-                rho = WHITE + (0.5 * (WHITE + BLACK) - WHITE) * ix * iy \
-                    + 0.5 * (WHITE - BLACK) * sx * sy
+                if texture is not None:  # ChArUco: the printed squares and markers, exactly
+                    rho = WHITE * (1.0 - ix * iy) + _texture_box(texture, cx, cy, wx, wy)
+                else:
+                    # Squares: mid-grey +/- half contrast, (0, 0) white; elsewhere white paper.
+                    rho = WHITE + (0.5 * (WHITE + BLACK) - WHITE) * ix * iy \
+                        + 0.5 * (WHITE - BLACK) * sx * sy
                 paper = _box_inside(cx, wx, px0, px1) * _box_inside(cy, wy, py0, py1)
                 light = light0 * (1.0 + gdir[0] * (cx - centre_sq[0])
                                   + gdir[1] * (cy - centre_sq[1]))
