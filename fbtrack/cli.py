@@ -70,17 +70,57 @@ def _cmd_fit(a: argparse.Namespace) -> None:
     from fbtrack.estimate import fit_campaign_experiments, fit_experiment
 
     if len(a.experiment) > 1:
-        if a.detections is not None or a.calibration is not None or a.out is not None:
+        if (a.detections is not None or a.calibration is not None or a.out is not None
+                or a.tunnel is not None):
             raise InputError("a campaign (several experiments) reads each experiment's own "
-                             "results and writes into them: --detections, --calibration and "
-                             "--out are for one experiment")
+                             "results and writes into them: --detections, --calibration, "
+                             "--tunnel and --out are for one experiment")
         for path in fit_campaign_experiments(a.experiment, model=a.model, mcmc=not a.no_mcmc,
                                              progress=not a.quiet):
             print(path)
         return
-    print(fit_experiment(a.experiment[0] if a.experiment else None, detections=a.detections,
-                         calibration=a.calibration, model=a.model, mcmc=not a.no_mcmc,
-                         out_dir=a.out, progress=not a.quiet))
+    overrides = {}
+    if a.gravity is not None:
+        try:
+            gv = tuple(float(x) for x in a.gravity.split(","))
+        except ValueError:
+            gv = ()
+        if len(gv) != 3:
+            raise InputError(f"--gravity needs three numbers X,Y,Z, got {a.gravity!r}")
+        overrides["gravity"] = gv
+    if a.time_unit is not None:
+        overrides["time_unit"] = a.time_unit
+    if a.duplicates is not None:
+        overrides["duplicates"] = a.duplicates
+    path = fit_experiment(a.experiment[0] if a.experiment else None, detections=a.detections,
+                          calibration=a.calibration, model=a.model, mcmc=not a.no_mcmc,
+                          out_dir=a.out, progress=not a.quiet, tunnel=a.tunnel, **overrides)
+    _print_fit_summary(path.parent / "fit_summary.json")
+    print(path)
+
+
+def _print_fit_summary(summary: Path) -> None:
+    """The fit's physical globals (g of the ballistic model, the air mapping) and which noise
+    scales were estimated or assumed, on stderr (stdout keeps the one path)."""
+    import json
+
+    if not summary.is_file():
+        return
+    data = json.loads(summary.read_text())
+    for name, row in data.get("globals", {}).items():
+        if "median" in row or "sd" in row:
+            mid = row.get("median", row.get("map"))
+            lo, hi = row.get("q025"), row.get("q975")
+            band = f" (95 % {lo:.4g} .. {hi:.4g})" if lo is not None and hi is not None else \
+                f" +- {row['sd']:.3g} (1 sd)"
+            print(f"fbtrack fit: {name} = {mid:.5g}{band}", file=sys.stderr)
+    grav = data.get("gravity")
+    if grav is not None:
+        print(f"fbtrack fit: gravity along {grav}", file=sys.stderr)
+    assumed = data.get("noise_assumed", [])
+    if assumed:
+        print("fbtrack fit: noise scales assumed, not estimated (the data cannot determine "
+              "them): " + ", ".join(assumed), file=sys.stderr)
 
 
 def _cmd_report(a: argparse.Namespace) -> None:
@@ -163,7 +203,20 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--detections", type=Path, default=None,
                    help="a detections table (CSV/Parquet) instead of the experiment's")
     f.add_argument("--calibration", type=Path, default=None, help="a calibration JSON")
-    f.add_argument("--model", default="drag", choices=["drag", "kinematic", "ballistic"])
+    f.add_argument("--model", default="drag", choices=["drag", "kinematic", "ballistic"],
+                   help="drag (a firebrand in the tunnel's air; needs a tunnel and a fan log), "
+                        "kinematic (white-noise acceleration) or ballistic (g estimated)")
+    f.add_argument("--tunnel", type=Path, default=None,
+                   help="without an experiment file: a tunnel description (TOML); default none "
+                        "(any rig: no walls, no air mapping)")
+    f.add_argument("--gravity", default=None, metavar="X,Y,Z",
+                   help="direction gravity pulls in the calibration's frame (default 0,0,-1: "
+                        "the frame's -z; [estimate] gravity)")
+    f.add_argument("--time-unit", default=None, choices=["s", "ms", "us", "frames"],
+                   help="unit of the detections' time column (default s; frames: frame / fps)")
+    f.add_argument("--duplicates", default=None, choices=["error", "quality", "nearest"],
+                   help="several candidates of one camera and frame: an error (default), the "
+                        "highest quality, or the one nearest the camera's track")
     f.add_argument("--no-mcmc", action="store_true", help="Laplace intervals only (faster)")
     f.add_argument("--out", type=Path, default=None, help="output folder (default: results/)")
     f.set_defaults(func=_cmd_fit)

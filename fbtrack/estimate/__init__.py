@@ -7,7 +7,8 @@ Public API::
     fit_campaign(runs: list[RunData], tunnel, model="drag", mcmc=True, settings=None,
                  progress=True) -> CampaignResult
     fit_experiment(experiment=None, detections=None, calibration=None, model="drag",
-                   mcmc=True, out_dir=None, progress=True) -> Path   # what `fbtrack fit` runs
+                   mcmc=True, out_dir=None, progress=True, tunnel=None, **settings)
+        -> Path                                         # what `fbtrack fit` runs
     fit_campaign_experiments([exp1, exp2, ...], model="drag", mcmc=True, progress=True)
         -> list[Path]                                   # `fbtrack fit exp1 exp2 ...`
 
@@ -21,6 +22,7 @@ scales), :mod:`.mcmc` (emcee), :mod:`.campaign`, :mod:`.quantities`, :mod:`.outp
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import jax
@@ -51,14 +53,17 @@ def _read_detections(path: Path):
 
 
 def _experiment_inputs(experiment=None, detections=None, calibration=None,
-                       model: str = "drag", out_dir=None) -> dict:
+                       model: str = "drag", out_dir=None, tunnel_file=None,
+                       overrides: dict | None = None) -> dict:
     """What a fit of one experiment needs: ``table`` (detections), ``calibration``,
     ``tunnel``, ``fan_log``, ``settings``, ``out`` (results folder), ``attrs`` (output
-    metadata), ``name`` and ``known_v_T`` (a reference run's ``[reference]``, else None)."""
+    metadata), ``name`` and ``known_v_T`` (a reference run's ``[reference]``, else None).
+    ``tunnel_file``: without an experiment, a tunnel description (default: none, any rig);
+    ``overrides``: ``FitSettings`` fields set from the command line (gravity, time unit, ...)."""
     import pandas as pd
 
     from fbtrack.errors import InputError
-    from fbtrack.io.calibration import Calibration, read_calibration
+    from fbtrack.io.calibration import read_calibration
     from fbtrack.models import load_tunnel
 
     settings = FitSettings()
@@ -72,6 +77,9 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
         exp = load_experiment(experiment)
         tunnel = exp.tunnel
         settings = FitSettings.from_mapping(exp.section("estimate"), exp.path)
+        if tunnel_file is not None:
+            raise InputError("--tunnel is for fits without an experiment file (the experiment "
+                             "names its tunnel in [models])", exp.path)
         res_dir = exp.results_dir
         if detections is None:
             cands = [res_dir / "detections.parquet", res_dir / "detections.csv"]
@@ -82,22 +90,32 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
         out = Path(out_dir) if out_dir is not None else res_dir
         attrs["experiment"] = exp.name
         name = exp.name
-        if not Path(calibration).is_file():
-            cal = Calibration.from_rig(exp.rig)
-            attrs["calibration"] = "rig file (no calibration.json)"
-        else:
-            cal = read_calibration(calibration)
         if exp.section("reference"):
             known_v_T = known_v_T_from_table(exp.section("reference"), exp.environment_log,
                                              exp.path)
+        if not Path(calibration).is_file():
+            # The rig file's nominal poses are no calibration: fitting on them gave paths
+            # centimetres off with intervals that missed. Say so rather than guess.
+            raise InputError("no calibration: run 'fbtrack calibrate' on this experiment first "
+                             "(or give --calibration FILE)", calibration)
+        cal = read_calibration(calibration)
     else:
         if detections is None or calibration is None:
             raise InputError("without an experiment file, give both --detections and "
                              "--calibration")
-        tunnel = load_tunnel()
+        # Any rig: no tunnel unless one is named (no walls, no air mapping; the drag model
+        # needs one). The built-in tunnel's walls once moved a small rig's path onto z = 0.
+        tunnel = load_tunnel(tunnel_file) if tunnel_file is not None else None
+        if tunnel is None and model == "drag":
+            raise InputError("the drag model needs a tunnel (its air mapping): give an "
+                             "experiment file or --tunnel FILE, or fit --model kinematic or "
+                             "ballistic (any rig)", detections)
+        attrs["tunnel"] = str(tunnel_file) if tunnel_file is not None else "none (any rig)"
         cal = read_calibration(calibration)
         out = Path(out_dir) if out_dir is not None else Path(detections).parent
         name = Path(detections).stem
+    if overrides:
+        settings = replace(settings, **overrides)
     det_path = Path(detections)
     table = _read_detections(det_path)
     if experiment is not None and fan_log is not None:
@@ -123,15 +141,19 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
 
 
 def fit_experiment(experiment=None, detections=None, calibration=None, model: str = "drag",
-                   mcmc: bool = True, out_dir=None, progress: bool = True) -> Path:
+                   mcmc: bool = True, out_dir=None, progress: bool = True, tunnel=None,
+                   **overrides) -> Path:
     """Fit an experiment (or a detections table plus a calibration file, without videos) and
     write the results folder; returns the path of ``trajectory.csv``.
 
     From an experiment: its tunnel, rig, fan log and ``[estimate]`` settings; detections from
     ``results/detections.parquet`` (or ``.csv``) and calibration from
-    ``results/calibration.json`` unless given. Without one: ``detections`` and ``calibration``
-    paths are required; the tunnel is the built-in one; the fan log is a ``fan_log.csv`` beside
-    the detections or a ``fan`` column of the table (needed by the drag model). A
+    ``results/calibration.json`` unless given (a missing one is an error: the rig file's nominal
+    poses are no calibration). Without one: ``detections`` and ``calibration`` paths are
+    required; there is no tunnel (no walls, no air mapping: any rig) unless ``tunnel`` names a
+    tunnel file; the fan log is a ``fan_log.csv`` beside the detections or a ``fan`` column of
+    the table (needed by the drag model, which needs a tunnel too). ``overrides``: FitSettings
+    fields (``gravity``, ``time_unit``, ``duplicates``, ...) over the experiment's. A
     ``[reference]`` table is used by campaigns (:func:`fit_campaign_experiments`); alone, a
     reference run is fitted like any other (its v_T estimated, a check of the stated one).
     """
@@ -139,10 +161,11 @@ def fit_experiment(experiment=None, detections=None, calibration=None, model: st
 
     from fbtrack.estimate.outputs import write_fit
 
-    inp = _experiment_inputs(experiment, detections, calibration, model, out_dir)
+    inp = _experiment_inputs(experiment, detections, calibration, model, out_dir, tunnel,
+                             overrides)
     result = fit(inp["table"], inp["calibration"], inp["tunnel"], inp["fan_log"], model=model,
                  mcmc=mcmc, settings=inp["settings"], progress=progress,
-                 name=inp["det_path"].stem)
+                 name=inp["det_path"].stem, source=str(inp["det_path"]))
     attrs = {k: str(v) for k, v in inp["attrs"].items()}
     attrs["n_frames"] = int(np.size(result.time))
     return write_fit(result, inp["out"], attrs=attrs)
@@ -174,8 +197,8 @@ def fit_campaign_experiments(experiments: list, model: str = "drag", mcmc: bool 
                 i["tunnel"].air.prior_sd() != first["tunnel"].air.prior_sd():
             raise InputError("its tunnel's air mapping differs from the first experiment's: a "
                              "campaign shares one tunnel", e)
-    runs = [RunData(i["table"], i["calibration"], i["fan_log"], i["name"], i["known_v_T"])
-            for i in inputs]
+    runs = [RunData(i["table"], i["calibration"], i["fan_log"], i["name"], i["known_v_T"],
+                    str(i["det_path"])) for i in inputs]
     result = fit_campaign(runs, first["tunnel"], model=model, mcmc=mcmc,
                           settings=first["settings"], progress=progress)
     paths = []

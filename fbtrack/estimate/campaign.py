@@ -47,14 +47,15 @@ _FIXED_SD = 1e-9
 
 @dataclass
 class RunData:
-    """One run of a campaign: its detections table, calibration, fan log, and for a reference
-    run ``known_v_T`` = (value m/s, 1-sigma m/s)."""
+    """One run of a campaign: its detections table, calibration, fan log, for a reference
+    run ``known_v_T`` = (value m/s, 1-sigma m/s), and ``source`` (the table's file)."""
 
     detections: pd.DataFrame
     calibration: Calibration
     fan_log: Any
     name: str = "run"
     known_v_T: tuple[float, float] | None = None
+    source: str | None = None  # the detections' file, named in messages
 
 
 CampaignResult = FitResult  # one FitResult with one RunFit per run and the shared globals
@@ -92,8 +93,10 @@ def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc:
             air_level = "joint"  # no air mapping to cut
     if air_level not in AIR_LEVELS:
         raise InputError(f"air_level must be one of {AIR_LEVELS}, got {air_level!r}")
+    st = settings or FitSettings()
     prepared = [prepare_run(r.detections, r.calibration, tunnel, r.fan_log, model, r.name,
-                            r.known_v_T) for r in runs]
+                            r.known_v_T, source=r.source, time_unit=st.time_unit,
+                            duplicates=st.duplicates) for r in runs]
     if air_level == "joint":
         return fit_runs(prepared, tunnel, model, mcmc, settings, progress)
     if model != "drag":

@@ -34,10 +34,8 @@ from fbtrack.io.calibration import Calibration
 
 __all__ = ["FanSchedule", "as_fan_schedule", "PreparedRun", "prepare_run", "triangulate",
            "build_problem", "initial_states", "consistent_start", "with_drag_noise",
+           "gravity_direction",
            "with_accel_time", "single_view_weights"]
-
-REQUIRED_COLUMNS = ("camera", "frame", "time", "u_raw", "v_raw")
-
 
 @dataclass(frozen=True)
 class FanSchedule:
@@ -110,24 +108,27 @@ class PreparedRun:
     blob: bool = False
 
 
-def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel,
+def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | None,
                 fan_log: Any, model: str, name: str = "run",
                 known_v_T: tuple[float, float] | None = None,
-                source: str | Path | None = None) -> PreparedRun:
+                source: str | Path | None = None, time_unit: str = "s",
+                duplicates: str = "error") -> PreparedRun:
     """Validate one run's inputs and put them on a frame grid (raises InputError /
-    EstimationError with the file and the problem)."""
-    src = source or "detections table"
-    if not isinstance(detections, pd.DataFrame):
-        raise InputError("detections must be a pandas DataFrame", src)
-    missing = [c for c in REQUIRED_COLUMNS if c not in detections.columns]
-    if missing:
-        raise InputError(f"detections table lacks columns {missing}", src)
-    if len(detections) == 0:
-        raise InputError("detections table is empty", src)
+    EstimationError with the file and the problem).
+
+    ``tunnel`` None: no tunnel (any rig; the drag model needs one). ``source``: the table's file,
+    named in every message. ``time_unit``, ``duplicates``: how to read a table from another
+    tracker (:func:`fbtrack.estimate.detections.normalise_detections`).
+    """
+    from fbtrack.estimate.detections import normalise_detections
+
+    src = str(source) if source is not None else "detections table"
+    if model == "drag" and tunnel is None:
+        raise InputError("the drag model needs a tunnel (its air mapping): give an experiment "
+                         "file or --tunnel FILE, or fit --model kinematic or ballistic", src)
+    detections, read_notes = normalise_detections(detections, calibration, src, time_unit,
+                                                  duplicates)
     cams = tuple(c for c in calibration.names if c in set(detections["camera"]))
-    unknown = sorted(set(detections["camera"]) - set(calibration.names))
-    if unknown:
-        raise InputError(f"detections name cameras {unknown} that the calibration lacks", src)
     if not cams:
         raise InputError("no camera of the detections is in the calibration", src)
     for cname in cams:
@@ -135,13 +136,13 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
         for label, arr in (("K", cam.K), ("R_cam_tunnel", cam.R_cam_tunnel),
                            ("pose_cov", calibration.pose_cov[cname])):
             if not np.all(np.isfinite(arr)):
-                raise InputError(f"calibration of camera {cname!r}: {label} is not finite")
+                raise InputError(f"calibration of camera {cname!r}: {label} is not finite", src)
         if abs(np.linalg.det(cam.K)) < 1e-9 or abs(np.linalg.det(cam.R_cam_tunnel) - 1) > 1e-6:
-            raise InputError(f"calibration of camera {cname!r} is singular (K or R)")
+            raise InputError(f"calibration of camera {cname!r} is singular (K or R)", src)
         ev = np.linalg.eigvalsh(0.5 * (calibration.pose_cov[cname] + calibration.pose_cov[cname].T))
         if ev.min() <= 0:
             raise InputError(f"calibration of camera {cname!r}: pose_cov is not positive "
-                             "definite (a singular calibration)")
+                             "definite (a singular calibration)", src)
     df = detections.copy()
     if not np.all(np.isfinite(df["time"].to_numpy(float))):
         raise InputError("some rows have no finite 'time'", src)
@@ -170,9 +171,18 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
             rep = sub["repeated"].fillna(False).to_numpy(bool)
             n_repeated += int((rep & np.all(np.isfinite(vals), axis=1)).sum())
             vals[rep] = np.nan
-        uv[idx, c] = vals
+        ok = np.all(np.isfinite(vals), axis=1)
+        hits = np.bincount(idx[ok], minlength=T)
+        if np.any(hits > 1):
+            f_bad = frames[np.flatnonzero(hits > 1)[:3]]
+            t_bad = [sorted(sub["time"].to_numpy(float)[ok & np.isin(sub["frame"], [f])])
+                     for f in f_bad]
+            raise InputError(f"camera {cname!r}: several detections fall on one frame of the "
+                             f"common clock (step {dt:.6g} s), at times {t_bad} s: the times "
+                             "are irregular or a frame is listed twice", src)
+        uv[idx[ok], c] = vals[ok]
     mask = np.all(np.isfinite(uv), axis=2)
-    notes = []
+    notes = list(read_notes)
     n_nan = int((~mask).sum() - (T * C - len(df)))
     views = mask.sum(axis=1)
     if not np.any(views >= 2):
@@ -198,7 +208,8 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
     if model == "drag":
         sched = as_fan_schedule(fan_log)
         if sched is None:
-            raise InputError("the drag model needs a fan log (time, fan) or a constant setting")
+            raise InputError("the drag model needs a fan log (time, fan) or a constant setting",
+                             src)
         if sched.times[0] > times[0] + 1e-6:
             raise InputError(f"fan log starts at {sched.times[0]:.3f} s, after the run's first "
                              f"frame at {times[0]:.3f} s: it does not cover the run",
@@ -237,7 +248,7 @@ def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t, t[ok], x[ok, k]) for k in range(x.shape[1])], axis=1)
 
 
-def initial_states(run: PreparedRun, tunnel: Tunnel, model: str) -> np.ndarray:
+def initial_states(run: PreparedRun, tunnel: Tunnel | None, model: str) -> np.ndarray:
     """Starting states (T, d) from triangulation: median-filtered, interpolated over gaps,
     Savitzky-Golay smoothed; velocities from its derivative; log v_T from the drag balance."""
     from scipy.ndimage import median_filter, uniform_filter1d
@@ -322,9 +333,10 @@ def _robust_chain(P, N, c, meas, sig) -> tuple[np.ndarray, np.ndarray]:
     return x, ok
 
 
-def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel, model: str,
+def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel | None, model: str,
                      proc_F: np.ndarray, proc_Linv: np.ndarray, q: np.ndarray,
-                     g: float, pixel_sigma: float) -> np.ndarray:
+                     g: float, pixel_sigma: float,
+                     down: np.ndarray | None = None) -> np.ndarray:
     """A starting path (T, d) consistent with the process model, from the triangulated one.
 
     A local polynomial fit of the triangulated path (:func:`initial_states`) has velocities and
@@ -338,13 +350,14 @@ def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel, model: st
     solve. Drag model: log v_T from the drag balance of that path (smoothed over 2 s; the known
     v_T for a reference run, rate 0), the air mapping at its prior; then the vertical axis is
     re-smoothed with that drag acceleration as the deterministic part, so that b is only what it
-    does not explain. ``g`` m/s^2 is the ballistic model's prior g. The camera and air globals
-    start at 0 (their priors)."""
+    does not explain. ``g`` m/s^2 is the ballistic model's prior g, along the unit vector
+    ``down`` (3,). The camera and air globals start at 0 (their priors)."""
     from scipy.ndimage import uniform_filter1d
 
     T = len(run.times)
     if T < 3:
         return x0
+    down = np.array([0.0, 0.0, -1.0]) if down is None else np.asarray(down, float)
     p_tri, views = triangulate(run)
     good = np.all(np.isfinite(p_tri), axis=1)
     if good.sum() < 2:
@@ -400,7 +413,7 @@ def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel, model: st
         F = np.zeros((T - 1, 2, 2))
         F[:, 0, 0] = F[:, 1, 1] = 1.0
         F[:, 0, 1] = dt
-        acc = -g if (model == "ballistic" and a == 2) else 0.0
+        acc = g * float(down[a]) if model == "ballistic" else 0.0
         det = np.stack([0.5 * acc * dt * dt, acc * dt], axis=1)
         s, _ = _robust_chain(W, -np.einsum("tij,tjk->tik", W, F),
                              np.einsum("tij,tj->ti", W, det), p_tri[:, a], sig)
@@ -408,19 +421,22 @@ def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel, model: st
     return x
 
 
-def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunnel, model: str,
+def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunnel | None,
+                  model: str,
                   settings, sigma: np.ndarray | None = None, q: np.ndarray | None = None,
                   qs: tuple[float, float] | None = None, refine_start: bool = True):
     """Stack one or more prepared runs into a padded :class:`~.model.Problem` and its starting
     ``y0``; returns (problem, y0, index) where ``index`` (T_real,) are the rows of the real
     frames (runs one after the other). ``refine_start``: replace each run's path ``init`` (from
     :func:`initial_states`) by :func:`consistent_start` in ``y0`` (fewer Gauss-Newton steps;
-    the problem itself is the same either way)."""
+    the problem itself is the same either way). ``tunnel`` None: no walls and no air mapping
+    (kinematic and ballistic models on any rig)."""
     import jax.numpy as jnp
 
     from fbtrack.estimate.model import Problem, n_globals
 
     d = STATE_DIM[model]
+    down = gravity_direction(settings, model)
     cams = runs[0].cameras
     for r in runs:
         if r.cameras != cams:
@@ -531,14 +547,23 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
             traj0[k:k + n] = consistent_start(
                 r, traj0[k:k + n], tunnel, model, proc_F[k:k + n - 1],
                 proc_Linv[k:k + n - 1], np.asarray(q, float), float(settings.g_prior[0]),
-                float(np.min(np.asarray(sigma)[min(i, n_sets - 1)])))
+                float(np.min(np.asarray(sigma)[min(i, n_sets - 1)])), down)
             k += n
         traj0[k:] = traj0[k - 1]
         prior_mean[k:] = traj0[k - 1]
-    air = tunnel.air
-    air_mean = np.array([air.fan_gain, air.fan_offset, air.core_factor, air.core_slope])
-    air_sd = np.array([air.fan_gain_sd, air.fan_offset_sd, air.core_factor_sd, air.core_slope_sd])
-    consts = np.array([tunnel.side_base, 2.0 * tunnel.tan_theta, air.z_ref])
+    if tunnel is not None:
+        air = tunnel.air
+        air_mean = np.array([air.fan_gain, air.fan_offset, air.core_factor, air.core_slope])
+        air_sd = np.array([air.fan_gain_sd, air.fan_offset_sd, air.core_factor_sd,
+                           air.core_slope_sd])
+        shape = [tunnel.side_base, 2.0 * tunnel.tan_theta, air.z_ref]
+        walls = [tunnel.length, settings.wall_softness, 1.0 if settings.walls else 0.0]
+    else:  # any rig: no air mapping (the drag model is refused without a tunnel), no walls
+        air_mean, air_sd = np.zeros(4), np.ones(4)
+        shape = [1.0, 0.0, 0.0]
+        walls = [1.0, settings.wall_softness, 0.0]
+    # consts (6,): the tunnel's shape (3,), then the unit vector of gravity (3,).
+    consts = np.concatenate([shape, down])
     f = jnp.asarray
     off_a = off_s = None
     n_off = 0
@@ -571,8 +596,7 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
                  prior_mean=f(prior_mean), prior_w=f(prior_w), air_mean=f(air_mean),
                  air_sd=f(air_sd), g_prior=f(np.asarray(settings.g_prior, float)),
                  consts=f(consts),
-                 walls=f(np.array([tunnel.length, settings.wall_softness,
-                                   1.0 if settings.walls else 0.0])),
+                 walls=f(np.array(walls, float)),
                  huber_k=f(float(settings.huber_k)), robust=f(0.0), model=model,
                  off_a=off_a, off_s=off_s, n_off=n_off,
                  cam_w=f(single_view_weights(mask)) if getattr(settings, "single_view_cut",
@@ -580,6 +604,18 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     G = n_globals(model, n_sets, C)
     y0 = {"traj": f(traj0), "glob": jnp.zeros(G)}
     return pb, y0, np.arange(T_real)
+
+
+def gravity_direction(settings, model: str) -> np.ndarray:
+    """The unit vector (3,) along which gravity pulls, in the calibration's frame, from
+    ``settings.gravity`` (default the tunnel frame's -z). The drag model's flow is along z, so
+    it needs gravity along -z (within 1 deg)."""
+    gv = np.asarray(getattr(settings, "gravity", (0.0, 0.0, -1.0)), float)
+    down = gv / np.linalg.norm(gv)
+    if model == "drag" and down[2] > -np.cos(np.deg2rad(1.0)):
+        raise InputError(f"the drag model's air flows along +z, so gravity must be along -z; "
+                         f"[estimate] gravity is {gv.tolist()}")
+    return down
 
 
 def single_view_weights(mask: np.ndarray) -> np.ndarray:

@@ -16,7 +16,8 @@ random acceleration b (3) m/s^2, ``r = ds/dt`` 1/s; ``kinematic`` and ``ballisti
   decline improbable and, fitted jointly, bend the air mapping to flatten it (a biased v_T
   level), while the trend state makes a steady decline free and only penalises changes of rate.
 - ``kinematic``: white-noise acceleration on every axis.
-- ``ballistic``: constant acceleration ``(0, 0, -g)`` with g estimated, plus white noise.
+- ``ballistic``: constant acceleration ``g d`` with g estimated along the stated unit vector d
+  (``FitSettings.gravity``, default the frame's -z), plus white noise.
 
 Between frames t and t+1 (step dt) the deterministic acceleration is taken as linear in time,
 so it adds ``dt^2 (a0/3 + a1/6)`` to p and ``dt (a0 + a1)/2`` to v. The random part is exact:
@@ -63,15 +64,16 @@ def air_speed(z: jnp.ndarray, fan: jnp.ndarray, coef: jnp.ndarray, consts: jnp.n
 
 def acceleration(model: str, x: jnp.ndarray, fan: jnp.ndarray, coef: jnp.ndarray,
                  g: jnp.ndarray, consts: jnp.ndarray) -> jnp.ndarray:
-    """Deterministic acceleration (3,) m/s^2 of state ``x`` (d,) under ``model``."""
+    """Deterministic acceleration (3,) m/s^2 of state ``x`` (d,) under ``model``; ``consts``
+    (6,) = the tunnel shape of :func:`air_speed` (3,), then the unit vector of gravity (3,)."""
     zero = jnp.zeros((), x.dtype)
     if model == "drag":
         u = air_speed(x[2], fan, coef, consts)
         rel = u - x[5]
         az = G0 * (rel * jnp.abs(rel) * jnp.exp(-2.0 * x[6]) - 1.0)
         return jnp.stack([zero, zero, az])
-    if model == "ballistic":
-        return jnp.stack([zero, zero, -g])
+    if model == "ballistic":  # g along the unit vector consts[3:6] (default the frame's -z)
+        return g * consts[3:6]
     return jnp.zeros(3, x.dtype)
 
 

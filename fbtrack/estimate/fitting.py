@@ -34,7 +34,7 @@ from fbtrack.estimate.model import (
     physical_globals,
     whitened_reprojection,
 )
-from fbtrack.estimate.noise import estimate_noise, log_marginal
+from fbtrack.estimate.noise import check_noise_scales, estimate_noise, log_marginal
 from fbtrack.estimate.quantities import laplace_table, sample_table, widen_unobserved
 from fbtrack.estimate.settings import FitSettings
 from fbtrack.geometry.tunnel import Tunnel
@@ -137,14 +137,18 @@ def _global_names(pb) -> list[str]:
 
 def _to_physical(pb, w: np.ndarray, names: list[str]) -> np.ndarray:
     """Whitened values (..., k) of the sampled globals to physical units."""
+    if not names:  # a model without physical globals (kinematic)
+        return np.zeros(np.shape(w)[:-1] + (0,))
     if names == ["g"]:
         return float(pb.g_prior[0]) + float(pb.g_prior[1]) * w
     return np.asarray(pb.air_mean)[None] + np.asarray(pb.air_sd)[None] * w
 
 
-def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc: bool = True,
-             settings: FitSettings | None = None, progress: bool = True) -> FitResult:
-    """Fit prepared runs jointly (shared air mapping; per-run paths and camera refinements)."""
+def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model: str = "drag",
+             mcmc: bool = True, settings: FitSettings | None = None, progress: bool = True
+             ) -> FitResult:
+    """Fit prepared runs jointly (shared air mapping; per-run paths and camera refinements).
+    ``tunnel`` None: any rig, no walls and no air mapping (not for the drag model)."""
     settings = settings or FitSettings()
     if model not in MODELS:
         raise InputError(f"unknown model {model!r}; choose one of {MODELS}")
@@ -175,7 +179,12 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
         total_steps += res.steps
     noise_info: dict[str, Any] = {}
     tau = float(settings.accel_time[0])
-    if settings.estimate_noise and settings.noise_iterations >= 2:
+    if not (settings.estimate_noise and settings.noise_iterations >= 2):
+        status = {f"pixel_sigma_{n}": "assumed" for n in _sigma_labels(runs, pb)}
+        status.update({f"q_{a}": "assumed" for a in "xyz"})
+        noise_info.update({"converged": False, "status": status})
+        notes.append("noise scales assumed at their settings (estimate_noise off)")
+    else:
         # Noise scales by EM for each candidate correlation time of the random acceleration;
         # keep the candidate with the highest Laplace marginal likelihood.
         best = None
@@ -190,13 +199,21 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
             if best is None or lml > best[0]:
                 best = (lml, float(cand), nf)
         lml, tau, nf = best
-        pb = nf.pb
-        res = solve(pb, nf.res.y)
+        chk = check_noise_scales(nf, solve_em, _sigma_labels(runs, pb),
+                                 update_log_vt=settings.estimate_log_vt_walk,
+                                 max_em=settings.noise_iterations,
+                                 progress=lambda m: _progress(progress, m))
+        total_steps += chk.map_steps
+        pb = chk.pb
+        res = solve(pb, chk.res.y)
         total_steps += res.steps
-        noise_info.update({"em_steps": nf.em_steps, "converged": nf.converged,
-                           "log_marginal": lml, "accel_time": tau})
-        if not nf.converged:
-            notes.append(f"noise scales not converged after {nf.em_steps} EM steps")
+        noise_info.update({"em_steps": nf.em_steps, "em_converged": nf.converged,
+                           "converged": chk.converged, "log_marginal": chk.log_marginal,
+                           "accel_time": tau, "status": chk.status})
+        notes.extend(chk.notes)
+        if not chk.converged:
+            notes.append(f"noise scales not converged after {nf.em_steps} EM steps and the "
+                         "marginal-likelihood probes")
         _progress(progress, f"noise: sigma {np.round(np.asarray(pb.sigma), 2).tolist()} px, "
                             f"acceleration correlation time {tau:g} s")
     timings["map"] = _time.perf_counter() - t1
@@ -304,8 +321,19 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel, model: str = "drag", mcmc:
     timings["total"] = _time.perf_counter() - t0
     return FitResult(runs_out, model, globals_df, samples_phys, mc, qd,
                      {"steps": total_steps, "cost": res.cost, "ok": res.ok, "T_padded": pb.T,
-                      "G": pb.G, "coef": coef.tolist(), "g": float(g), "noise": noise_info},
+                      "G": pb.G, "coef": coef.tolist(), "g": float(g), "noise": noise_info,
+                      "gravity": np.asarray(pb.consts)[3:6].tolist()},
                      timings, notes)
+
+
+def _sigma_labels(runs: list[PreparedRun], pb) -> list[str]:
+    """Labels of ``pb.sigma``'s entries in order: the camera (with several camera sets,
+    ``<run>_<camera>``)."""
+    n_sets = int(np.asarray(pb.sigma).shape[0])
+    cams = runs[0].cameras
+    if n_sets == 1:
+        return list(cams)
+    return [f"{runs[r].name}_{c}" for r in range(n_sets) for c in cams]
 
 
 def _noise_name(label: tuple, runs: list[PreparedRun], n_sets: int) -> str:
@@ -377,7 +405,7 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
                                  consts, pb.model, seed=settings.seed + ri)
         else:
             table = lap
-        if settings.walls:
+        if settings.walls and tunnel is not None:
             views, ray = _views_and_rays(run, rows, traj, e, R, t, pb, rc)
             args = (traj[rows], views, ray, run.times, consts, float(tunnel.length), fan, coef,
                     pb.model)
@@ -433,16 +461,20 @@ def _views_and_rays(run, rows, traj, e, R, t, pb, ri):
     return views, ray
 
 
-def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel, fan_log: Any = None,
-        model: str = "drag", mcmc: bool = True, settings: FitSettings | None = None,
-        progress: bool = True, name: str = "run") -> FitResult:
+def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | None,
+        fan_log: Any = None, model: str = "drag", mcmc: bool = True,
+        settings: FitSettings | None = None, progress: bool = True, name: str = "run",
+        source: str | None = None) -> FitResult:
     """Fit one run: the 3D path, velocities, v_T(t) (drag model), refined cameras and the air
     mapping, with Laplace and (``mcmc``) emcee uncertainty.
 
-    ``detections``: the pipeline's table (``camera, frame, time, u_raw, v_raw, ...``);
-    ``calibration``: cameras and pose covariances; ``tunnel``: geometry and the air-mapping
-    prior; ``fan_log``: FanLog, DataFrame ``time, fan``, CSV path or a constant setting (needed
-    by ``drag``). Raises InputError / EstimationError on input that cannot give a result.
+    ``detections``: the pipeline's table (``camera, frame, time, u_raw, v_raw, ...``) or
+    another tracker's (:mod:`fbtrack.estimate.detections`; ``source`` its file, named in
+    messages); ``calibration``: cameras and pose covariances; ``tunnel``: geometry and the
+    air-mapping prior, or None for any rig (no walls, no air: kinematic and ballistic models,
+    gravity along ``settings.gravity``); ``fan_log``: FanLog, DataFrame ``time, fan``, CSV path
+    or a constant setting (needed by ``drag``). Raises InputError / EstimationError on input
+    that cannot give a result.
     With ``settings.air_level == "cut"`` (the default) the air mapping is the tunnel prior,
     propagated to v_T (:func:`fbtrack.estimate.campaign.fit_campaign`); no emcee is needed
     then, since nothing in the run informs the coefficients.
@@ -451,9 +483,10 @@ def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel, fan_
     if settings.air_level == "cut" and model == "drag":
         from fbtrack.estimate.campaign import RunData, fit_campaign
 
-        return fit_campaign([RunData(detections, calibration, fan_log, name)], tunnel, model,
-                            mcmc, settings, progress)
-    run = prepare_run(detections, calibration, tunnel, fan_log, model, name)
+        return fit_campaign([RunData(detections, calibration, fan_log, name, source=source)],
+                            tunnel, model, mcmc, settings, progress)
+    run = prepare_run(detections, calibration, tunnel, fan_log, model, name, source=source,
+                      time_unit=settings.time_unit, duplicates=settings.duplicates)
     return fit_runs([run], tunnel, model, mcmc, settings, progress)
 
 

@@ -161,6 +161,16 @@ def _reweighted_blocks(base: Blocks, lj, leaf: dict[str, int], w_obs: jnp.ndarra
     return Blocks(D, B, W, C)
 
 
+def _physical_ok(coef: jnp.ndarray, g: jnp.ndarray, model: str) -> jnp.ndarray:
+    """Whether sampled globals are physical: a positive fan gain and core factor (the drag
+    model's air mapping; the other models have none, whatever their placeholder values), and a
+    positive g (the ballistic model's)."""
+    ok = g > 0 if model == "ballistic" else jnp.asarray(True)
+    if model == "drag":
+        ok = ok & (coef[0] > 0) & (coef[2] > 0)
+    return ok
+
+
 def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
                 sample_noise: bool = False) -> InnerModel:
     """Factorise the Gauss-Newton matrix without the sampled globals and compile the batched
@@ -232,7 +242,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
             dx, dg = solve(f_in, gt, gg[kp])
             c = (c_rest + c_obs + 0.5 * jnp.sum(theta ** 2) + 0.5 * jnp.sum(proc ** 2)
                  - 0.5 * (jnp.sum(gt * dx) + jnp.sum(gg[kp] * dg)))
-            valid = jnp.isfinite(c) & (coef[0] > 0) & (coef[2] > 0) & (g > 0)
+            valid = jnp.isfinite(c) & _physical_ok(coef, g, pb.model)
             return (jnp.where(valid, -c, -jnp.inf), traj - dx, glob.at[kp].add(-dg))
         u = theta[k:]
         a = jnp.exp(-step * u)                      # s_map / s per scale
@@ -252,7 +262,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
              - 0.5 * (jnp.sum(gt * dx) + jnp.sum(gg[kp] * dg)))
         log_norm = jnp.sum(counts * jnp.log(a))      # sum of n log(s_map / s)
         lp = -c + log_norm - 0.5 * logdet(f)
-        valid = jnp.isfinite(lp) & f.ok & (coef[0] > 0) & (coef[2] > 0) & (g > 0)
+        valid = jnp.isfinite(lp) & f.ok & _physical_ok(coef, g, pb.model)
         return (jnp.where(valid, lp, -jnp.inf), traj - dx, glob.at[kp].add(-dg))
 
     fn = jax.jit(jax.vmap(one))
@@ -277,9 +287,16 @@ def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walke
     p0 = theta0[None, :] + 0.3 * theta_sd[None, :] * rng.standard_normal((walkers, ndim))
     n_eval = [0]
 
+    n_bad = [0]
+
     def logp(th):
         n_eval[0] += len(th)
-        return np.asarray(inner.fn(jnp.asarray(th))[0])
+        lp = np.asarray(inner.fn(jnp.asarray(th))[0], float)
+        # A point where the conditional mode or its factorisation fails has no density: -inf
+        # (emcee rejects the move) rather than NaN (which stalls the chain and its tau).
+        bad = ~np.isfinite(lp)
+        n_bad[0] += int(bad.sum())
+        return np.where(bad, -np.inf, lp)
 
     sampler = emcee.EnsembleSampler(walkers, ndim, logp, vectorize=True)
     sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
@@ -319,13 +336,19 @@ def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walke
     seconds = _time.perf_counter() - t0
     chain = sampler.get_chain()
     lp = sampler.get_log_prob()
-    tmax = float(np.nanmax(tau))
+    finite_tau = bool(np.all(np.isfinite(tau)))
+    tmax = float(np.max(tau)) if finite_tau else float(sampler.iteration)
     burn = min(int(np.ceil(3 * tmax)), sampler.iteration // 2)
     thin = max(1, int(tmax // 2))
     samples = sampler.get_chain(discard=burn, thin=thin, flat=True)
-    converged = bool(sampler.iteration >= 50 * tmax and ess >= target_ess)
+    converged = bool(finite_tau and sampler.iteration >= 50 * tmax and ess >= target_ess)
+    if not finite_tau:
+        message = (message + "; " if message else "") + "no autocorrelation time (a stuck chain)"
     if not converged and not message:
         message = "chain shorter than 50 autocorrelation times"
+    if n_bad[0]:
+        message = (message + "; " if message else "") + (
+            f"{n_bad[0]} of {n_eval[0]} proposals had no finite density (rejected)")
     return McmcResult(chain, lp, samples, float(np.mean(sampler.acceptance_fraction)), tau,
                       float(ess), converged, burn, thin, seconds, n_eval[0], message)
 

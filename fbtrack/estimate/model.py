@@ -79,9 +79,10 @@ class Problem(eqx.Module):
     frame pair (:func:`fbtrack.estimate.dynamics.drag_whitening`, densities ``q`` and the white
     part ``qw`` (3,) m^2/s^3 folded in, correlation times ``tau`` (3,) s; zeros otherwise).
     Priors: ``prior_mean``, ``prior_w`` (T, d) (whitening weight, 0 = none), ``air_mean``,
-    ``air_sd`` (4,), ``g_prior`` (2,) = (mean, sd). ``consts`` (3,) tunnel shape (see
-    :func:`fbtrack.estimate.dynamics.air_speed`), ``walls`` (3,) = (length m, softness m, on
-    1/0), ``huber_k`` the robust threshold in sigma, ``robust`` 0 (Huber) or 1 (Cauchy).
+    ``air_sd`` (4,), ``g_prior`` (2,) = (mean, sd). ``consts`` (6,) the tunnel shape (see
+    :func:`fbtrack.estimate.dynamics.air_speed`) then the unit vector of gravity, ``walls``
+    (3,) = (length m, softness m, on 1/0), ``huber_k`` the robust threshold in sigma,
+    ``robust`` 0 (Huber) or 1 (Cauchy).
     Centre offset (``n_off`` = 3, else 0; see :func:`seen_points`): the last 3 states are the
     offset o (m) of the point the cameras see from the body's centre, an AR(1) per pair and
     axis ``o1 = off_a o0 + off_s w`` (``off_a``, ``off_s`` (T-1, 3), 1 and m).

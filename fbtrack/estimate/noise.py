@@ -40,7 +40,8 @@ from fbtrack.estimate.model import (
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["em_update", "log_marginal", "estimate_noise", "NoiseFit", "WHITE_OFF"]
+__all__ = ["em_update", "log_marginal", "estimate_noise", "NoiseFit", "WHITE_OFF",
+           "check_noise_scales", "NoiseCheck"]
 
 #: White-acceleration densities below this (m^2/s^3) mean "no white part": held, not estimated.
 WHITE_OFF = 1e-9
@@ -310,3 +311,201 @@ def estimate_noise(pb: Problem, y: dict, solve: Callable, max_em: int = 30,
     res = solve(pb_out, y)
     steps[1] += res.steps
     return NoiseFit(pb_out, res, steps[0], converged, history, steps[1])
+
+
+#: A probe of a process-noise scale moves it by this factor up and down (in log: log 10).
+PROBE_STEP = float(np.log(10.0))
+#: Log marginal likelihood a probe must gain to say EM stopped short (nats).
+PROBE_GAIN = 0.5
+#: A scale is determined on one side when a probe there loses at least this (nats): the
+#: half-width of a 95 % profile-likelihood interval (chi^2_1 0.95 / 2).
+DETERMINED_DROP = 1.92
+#: Fewest inlier detections of a camera for its pixel sigma to be estimated (as em_update).
+MIN_PIXEL_TERMS = 10
+
+
+class NoiseCheck(NamedTuple):
+    """Result of :func:`check_noise_scales`: the problem at the checked scales, its MAP,
+    ``status`` per scale name (``"estimated"``, ``"estimated (bounded on one side)"`` or
+    ``"assumed"``), ``values`` per scale name (px for pixel sigmas, the density otherwise),
+    ``converged`` (EM converged and no probe found a higher marginal likelihood), the log
+    marginal likelihood there, notes for the fit summary and the MAP solver steps spent."""
+
+    pb: Problem
+    res: object
+    status: dict
+    values: dict
+    converged: bool
+    log_marginal: float
+    notes: list
+    map_steps: int
+
+
+def _process_groups(pb: Problem, update_log_vt: bool, free: np.ndarray
+                    ) -> list[tuple[str, list[int]]]:
+    """Names and positions in the packed log-scale vector (:func:`_pack`) of the process-noise
+    scales a probe checks one at a time."""
+    ns = int(pb.sigma.size)
+    groups = [(f"q_{a}", [ns + k]) for k, a in enumerate("xyz")]
+    k = ns + 3
+    if pb.model == "drag" and np.any(np.asarray(pb.qw) >= WHITE_OFF):
+        groups += [(f"q_white_{a}", [k + j]) for j, a in enumerate("xyz")]
+        k += 3
+    if update_log_vt and free.any():
+        groups += [("q_log_vt", [k]), ("q_log_vt_rate", [k + 1])]
+    return groups
+
+
+def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
+                       update_log_vt: bool = True, estimated: bool = True, max_em: int = 30,
+                       progress: Callable[[str], None] | None = None) -> NoiseCheck:
+    """Check the EM's noise scales against the Laplace marginal likelihood itself, and say which
+    the data determine.
+
+    EM converges slowly where a scale is weakly informed (a smooth path: the posterior of the
+    process noise is nearly its prior, each EM step moves it by a percent, and a relative-change
+    test then stops it where it started). So each process-noise scale is probed a factor 10 up
+    and down (the other scales held): a probe that gains more than :data:`PROBE_GAIN` nats means
+    EM stopped short, and the scale walks on in that direction while the likelihood rises (then
+    EM again from there, so the other scales follow: the pixel sigmas had soaked up what the
+    process noise should explain; at most three rounds). Then a
+    scale is *estimated* if moving it a factor 10 either way loses at least
+    :data:`DETERMINED_DROP` nats, *bounded on one side* if one way only, and otherwise *assumed*:
+    the data cannot determine it, and it is set to the largest value within
+    :data:`DETERMINED_DROP` nats of the best (at most 1000x up): the widest intervals the data
+    allow, never the narrowest. A camera's pixel sigma with fewer than :data:`MIN_PIXEL_TERMS`
+    inlier detections is assumed (EM does not update it): it is set to the largest estimated
+    sigma (or kept, if none is estimated). ``estimated`` False (``FitSettings.estimate_noise``
+    off): every scale is reported as assumed at its setting, nothing is probed.
+
+    ``camera_names`` (R * C,) labels of the pixel sigmas in ``pb.sigma``'s order.
+    """
+    pb = nf.pb
+    update_log_vt = update_log_vt and pb.model == "drag"
+    free = (np.asarray(pb.proc_w) > 0) & (np.asarray(pb.qs)[:, 0] > 1e-9)
+    groups = _process_groups(pb, update_log_vt, free)
+    steps = [0]
+    notes: list[str] = []
+    status: dict[str, str] = {}
+
+    def evaluate(theta, y0):
+        p = _unpack(pb, theta, free, update_log_vt)
+        r = solve(p, y0)
+        steps[0] += r.steps
+        return log_marginal(p, laplace(r.y, p)), r
+
+    theta = _pack(pb, free, update_log_vt)
+    y = nf.res.y
+    if not estimated:
+        for n in camera_names:
+            status[f"pixel_sigma_{n}"] = "assumed"
+        for n, _ in groups:
+            status[n] = "assumed"
+        lml = log_marginal(pb, laplace(y, pb))
+        return NoiseCheck(pb, nf.res, status, _values(pb, theta, camera_names, groups), True,
+                          lml, ["noise scales assumed at their settings (estimate_noise off)"],
+                          0)
+
+    # Pixel sigmas that EM could not update.
+    mask = np.asarray(pb.mask) > 0
+    run = np.asarray(pb.run)
+    R, C = np.asarray(pb.sigma).shape
+    counts = np.array([[int(np.sum(mask[run == r, c])) for c in range(C)] for r in range(R)])
+    held = (counts < MIN_PIXEL_TERMS).ravel()
+    sig = np.exp(theta[:R * C])
+    if held.any():
+        fill = float(np.max(sig[~held])) if (~held).any() else None
+        for i in np.flatnonzero(held):
+            if fill is not None and fill > sig[i]:
+                theta[i] = np.log(fill)
+            notes.append(f"pixel sigma of camera {camera_names[i]} assumed at "
+                         f"{np.exp(theta[i]):.3g} px: {counts.ravel()[i]} detections "
+                         f"(< {MIN_PIXEL_TERMS}) cannot estimate it")
+    for i, n in enumerate(camera_names):
+        status[f"pixel_sigma_{n}"] = "assumed" if held[i] else "estimated"
+
+    lml, res = evaluate(theta, y)
+    converged = bool(nf.converged)
+
+    def probe(theta, res, idx):
+        out = {}
+        for sgn in (1.0, -1.0):
+            th = theta.copy()
+            th[idx] += sgn * PROBE_STEP
+            out[sgn] = (*evaluate(th, res.y), th)
+        return out
+
+    for _ in range(3):  # rounds: probe every scale; after a walk, EM again, then probe again
+        probes = {}
+        walked = False
+        for name, idx in groups:
+            pr = probe(theta, res, idx)
+            best_sgn = max(pr, key=lambda sg: pr[sg][0])
+            if pr[best_sgn][0] > lml + PROBE_GAIN:
+                walked = True
+                notes.append(f"noise EM had stopped short on {name}: the marginal likelihood "
+                             f"is {pr[best_sgn][0] - lml:.1f} nats higher at x"
+                             f"{np.exp(best_sgn * PROBE_STEP):g}; moved on")
+                lml, res, theta = pr[best_sgn]
+                for _ in range(6):
+                    th = theta.copy()
+                    th[idx] += best_sgn * PROBE_STEP
+                    l2, r2 = evaluate(th, res.y)
+                    if not l2 > lml + PROBE_GAIN:
+                        break
+                    lml, res, theta = l2, r2, th
+            else:
+                probes[name] = pr
+        if not walked:
+            break
+        converged = False
+        # The other scales (pixel sigmas above all) follow the moved ones: EM from there.
+        nf2 = estimate_noise(_unpack(pb, theta, free, update_log_vt), res.y, solve, max_em,
+                             update_log_vt=update_log_vt, tol=0.01)
+        steps[0] += nf2.map_steps
+        theta = _pack(nf2.pb, free, update_log_vt)
+        lml, res = evaluate(theta, nf2.res.y)
+    else:
+        probes = {name: probe(theta, res, idx) for name, idx in groups}
+    if not walked:
+        converged = converged or all(
+            max(p[0] for p in pr.values()) <= lml + PROBE_GAIN for pr in probes.values())
+    for name, idx in groups:
+        pr = probes[name]
+        flat_up = pr[1.0][0] > lml - DETERMINED_DROP
+        flat_dn = pr[-1.0][0] > lml - DETERMINED_DROP
+        if flat_up and flat_dn:
+            status[name] = "assumed"
+            base = float(np.exp(theta[idx[0]]))
+            up = pr[1.0][2]  # x10 up is within the allowance (flat_up)
+            for _ in range(2):  # up to x1000: the largest value the data allow
+                th = up.copy()
+                th[idx] += PROBE_STEP
+                if not evaluate(th, res.y)[0] > lml - DETERMINED_DROP:
+                    break
+                up = th
+            theta = up
+            notes.append(f"{name} is not determined by the data (the marginal likelihood "
+                         f"changes < {DETERMINED_DROP} nats over x10 either way from "
+                         f"{base:.3g}): assumed at {float(np.exp(theta[idx[0]])):.3g}, the "
+                         "largest value the data allow, so intervals are not too narrow")
+        elif flat_up or flat_dn:
+            status[name] = "estimated (bounded on one side)"
+        else:
+            status[name] = "estimated"
+    if any(v == "assumed" for k, v in status.items() if k in dict(groups)):
+        lml, res = evaluate(theta, res.y)
+    if progress is not None:
+        progress("noise scales: " + ", ".join(f"{k} {v}" for k, v in status.items()))
+    pb_out = _unpack(pb, theta, free, update_log_vt)
+    return NoiseCheck(pb_out, res, status, _values(pb_out, theta, camera_names, groups),
+                      converged, lml, notes, steps[0])
+
+
+def _values(pb: Problem, theta: np.ndarray, camera_names: list[str],
+            groups: list[tuple[str, list[int]]]) -> dict[str, float]:
+    """Scale values by name: pixel sigmas (px) and the probed process densities."""
+    out = {f"pixel_sigma_{n}": float(np.exp(theta[i])) for i, n in enumerate(camera_names)}
+    for name, idx in groups:
+        out[name] = float(np.exp(theta[idx[0]]))
+    return out

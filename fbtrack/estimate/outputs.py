@@ -6,7 +6,9 @@
   * whitened), burn-in and thinning;
 - ``calibration_refined.json``: the refined cameras with posterior pose covariances;
 - ``residuals.csv``: reprojection residuals per detection (px) with outlier flags;
-- ``fit_summary.json``: global posterior, MCMC diagnostics, noise scales, notes, timings.
+- ``fit_summary.json``: global posterior, MCMC diagnostics, noise scales (and which were
+  estimated, which assumed: ``noise_status``, ``noise_assumed``), the gravity direction, notes,
+  timings.
 """
 
 from __future__ import annotations
@@ -77,7 +79,11 @@ def write_fit(result: FitResult, out_dir: str | Path, run: int = 0,
         atomic_write_bytes(out_dir / "chain.npz", buf.getvalue())
     write_calibration(rf.calibration, out_dir / "calibration_refined.json")
     atomic_write_text(out_dir / "residuals.csv", rf.residuals.to_csv(index=False))
+    status = dict(result.map_info.get("noise", {}).get("status", {}))
     summary = {"model": result.model, "run": rf.name, "globals": gsum,
+               "gravity": result.map_info.get("gravity"),
+               "noise_status": status,
+               "noise_assumed": sorted(k for k, v in status.items() if v == "assumed"),
                "diagnostics": result.diagnostics, "map": result.map_info,
                "timings_s": result.timings, "notes": result.notes + rf.notes,
                "n_frames": int(len(rf.time))}

@@ -6,8 +6,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fbtrack.config import settings_from_table
 from fbtrack.errors import InputError
+from fbtrack.estimate.detections import DUPLICATE_RULES, TIME_UNITS
 
 __all__ = ["FitSettings"]
 
@@ -71,6 +74,12 @@ class FitSettings:
     along the flow) m and correlation time ``centre_offset_time`` s: a prior on the detector,
     not something the data can estimate. "auto" turns it on for detections that carry blob
     boxes (``xmin, ymin, xmax, ymax``: a blob detector's output) and off for point detections.
+
+    Any rig: ``gravity`` (3,) the direction gravity pulls in the calibration's frame (default
+    the tunnel frame's -z; the ballistic model's g acts along it, the drag model needs -z).
+    Tables from other trackers (:mod:`fbtrack.estimate.detections`): ``time_unit`` of the
+    table's ``time`` ("s", "ms", "us" or "frames": frame / fps), ``duplicates`` ("error",
+    "quality" or "nearest": several candidates of one camera and frame).
     """
 
     pixel_sigma: float = 1.0
@@ -110,6 +119,9 @@ class FitSettings:
     centre_offset: str = "auto"
     centre_offset_sd: tuple[float, float] = (0.0015, 0.003)
     centre_offset_time: float = 0.5
+    gravity: tuple[float, ...] = (0.0, 0.0, -1.0)
+    time_unit: str = "s"
+    duplicates: str = "error"
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], path: str | Path | None = None
@@ -117,7 +129,7 @@ class FitSettings:
         """Build from an ``[estimate]`` table: each key and the type of its value checked by
         :func:`fbtrack.config.settings_from_table`, then the ranges and choices here; every
         error names the key and the file."""
-        kw = settings_from_table(cls, data, "estimate", path)
+        kw = settings_from_table(cls, data, "estimate", path, signed=("gravity",))
         try:
             return cls(**kw)
         except InputError as exc:
@@ -148,5 +160,14 @@ class FitSettings:
                 or not self.centre_offset_time > 0):
             raise InputError("[estimate] centre_offset_sd must be two numbers > 0 (across, "
                              "along the flow) m and centre_offset_time > 0 s")
+        if len(self.gravity) != 3 or not np.linalg.norm(self.gravity) > 0:
+            raise InputError(f"[estimate] gravity must be a direction of three numbers (the "
+                             f"calibration's frame), got {list(self.gravity)}")
+        if self.time_unit not in (*TIME_UNITS, "frames"):
+            raise InputError(f"[estimate] time_unit must be one of {[*TIME_UNITS, 'frames']}, "
+                             f"got {self.time_unit!r}")
+        if self.duplicates not in DUPLICATE_RULES:
+            raise InputError(f"[estimate] duplicates must be one of {list(DUPLICATE_RULES)}, "
+                             f"got {self.duplicates!r}")
         if len(self.accel_time) < 1 or not all(x > 0 for x in self.accel_time):
             raise InputError("[estimate] accel_time must be one or more times > 0 s")

@@ -95,8 +95,8 @@ def test_bad_input_is_a_clear_error(tunnel, rig):
     singular = Calibration(dict(cal.cameras), {n: np.zeros((6, 6)) for n in cal.cameras})
     with pytest.raises(InputError, match="singular"):
         fit(det, singular, tunnel, flight.fan_log, mcmc=False, progress=False)
-    with pytest.raises(InputError, match="lacks columns"):
-        fit(det.drop(columns=["u_raw"]), cal, tunnel, flight.fan_log, progress=False)
+    with pytest.raises(InputError, match="needs pixel columns"):
+        fit(det.drop(columns=["u_raw", "u"]), cal, tunnel, flight.fan_log, progress=False)
 
 
 def test_fit_from_table_and_calibration_writes_results(tunnel, rig, tmp_path):
@@ -104,9 +104,12 @@ def test_fit_from_table_and_calibration_writes_results(tunnel, rig, tmp_path):
     det.to_csv(tmp_path / "detections.csv", index=False)
     flight.fan_log.to_csv(tmp_path / "fan_log.csv", index=False)
     write_calibration(cal, tmp_path / "calibration.json")
+    from fbtrack.models import builtin_model
+
     out = fit_experiment(detections=tmp_path / "detections.csv",
                          calibration=tmp_path / "calibration.json", mcmc=False,
-                         out_dir=tmp_path / "results", progress=False)
+                         out_dir=tmp_path / "results", progress=False,
+                         tunnel=builtin_model("tunnels/csiro_vwt.toml"))
     table = pd.read_csv(out)
     for n in ("x", "y", "z", "vx", "vy", "vz", "speed", "v_T", "air_speed"):
         for suffix in ("", "_lo90", "_hi90", "_lo95", "_hi95"):
