@@ -28,7 +28,7 @@ def _cmd_synth(a: argparse.Namespace) -> None:
     out = synthesize(a.out_dir, preset=a.preset, seconds=a.seconds, scale=a.scale, seed=a.seed,
                      trajectory=a.trajectory, progress=not a.quiet, overwrite=a.overwrite,
                      tunnel_file=a.tunnel, rig_file=a.rig, repeated_frames=a.repeated_frames,
-                     air_seed=a.air_seed)
+                     air_seed=a.air_seed, appearance=a.appearance)
     print(out / "experiment.toml")
 
 
@@ -124,6 +124,11 @@ def _print_fit_summary(summary: Path) -> None:
 
 
 def _cmd_report(a: argparse.Namespace) -> None:
+    from fbtrack.report_fit import is_fit_folder, make_fit_report
+
+    if is_fit_folder(a.experiment):  # a fit of any rig, without an experiment file
+        print(make_fit_report(a.experiment))
+        return
     from fbtrack.report import make_report
 
     print(make_report(a.experiment))
@@ -167,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--repeated-frames", type=int, default=None, metavar="N",
                    help="per camera, N frames after insertion whose picture the recorder repeats "
                         "(re-encoded, regular timestamps; default: the preset's, 0)")
+    s.add_argument("--appearance", default="twin", metavar="NAME",
+                   help="how the burning brand looks: twin (default), splat, splat-cylinder, "
+                        "plume (held out of the detector's tuning) or FLAME/BODY (flame twin, "
+                        "splat or plume; body slab, cylinder or bark)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR")
     s.set_defaults(func=_cmd_synth)
 
@@ -222,7 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=_cmd_fit)
 
     r = sub.add_parser("report", help="tables and figures of a fitted experiment")
-    r.add_argument("experiment", type=Path)
+    r.add_argument("experiment", type=Path,
+                   help="experiment file or folder, or a fit's results folder (fbtrack fit "
+                        "--detections ... --out DIR: any rig, no experiment file)")
     r.set_defaults(func=_cmd_report)
 
     m = sub.add_parser("compare", help="score a flight model's trajectory (6-DOF, 3-DOF) "

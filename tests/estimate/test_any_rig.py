@@ -60,7 +60,11 @@ def test_every_model_fits_any_rig_through_the_command_line(tmp_path, capsys, mod
     assert summary["gravity"] == [0.0, 0.0, -1.0]
     assert "gravity along [0.0, 0.0, -1.0]" in err
     assert set(summary["noise_status"]) >= {f"pixel_sigma_{n}" for n in NAMES}
+    assert main(["report", str(tmp_path / model)]) == 0
+    page = (tmp_path / model / "report.html").read_text()
+    assert "pixel_sigma_north-west" in page and page.count("<img") == 3
     if model == "ballistic":
+        assert "g = " in page
         g = summary["globals"]["g"]
         assert g["q025"] <= throw.g <= g["q975"], g
         assert g["q975"] - g["q025"] < 0.5
