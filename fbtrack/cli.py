@@ -38,13 +38,36 @@ def _cmd_demo(a: argparse.Namespace) -> None:
     run_demo(a.out_dir, seconds=a.seconds, scale=a.scale, seed=a.seed, progress=not a.quiet)
 
 
+def _corners(text: str, option: str) -> tuple[int, int]:
+    """Inner corners ``COLSxROWS`` (e.g. ``9x6``) of a board option."""
+    try:
+        cols, rows = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise FbtrackError(f"{option} must be inner corners COLSxROWS, e.g. 9x6, got "
+                           f"{text!r}") from None
+    return cols, rows
+
+
 def _cmd_calibrate(a: argparse.Namespace) -> None:
     from fbtrack.calibrate import calibrate_experiment, calibrate_folder
 
     if a.images is not None:
         if a.out is None:
             raise FbtrackError("calibrate --images needs --out FILE.json")
-        cols, rows = (int(x) for x in a.board.lower().split("x"))
+        cols, rows = _corners(a.board, "--board")
+        if a.survey:
+            from fbtrack.calibrate_camera import calibrate_camera
+            from fbtrack.config import BoardSpec
+
+            if a.survey_pose is None or a.camera is None:
+                raise FbtrackError("calibrate --survey needs --survey-pose POSE.toml and "
+                                   "--camera NAME")
+            board = BoardSpec(cols + 1, rows + 1, _length(a.square))
+            sc, sr = _corners(a.survey_board or a.board, "--survey-board")
+            survey_board = BoardSpec(sc + 1, sr + 1, _length(a.survey_square or a.square))
+            print(calibrate_camera(a.images, a.survey, a.survey_pose, a.camera, a.out, board,
+                                   survey_board, fps=a.fps, progress=not a.quiet))
+            return
         print(calibrate_folder(a.images, pattern=(cols, rows), square=_length(a.square),
                                out=a.out))
     elif a.experiment is not None:
@@ -192,6 +215,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--board", default="9x6", help="inner corners, columns x rows (with --images)")
     c.add_argument("--square", default="25mm", help="square size, e.g. 25mm (with --images)")
     c.add_argument("--out", type=Path, default=None, help="output JSON (with --images)")
+    c.add_argument("--survey", type=Path, action="append", default=[], metavar="PHOTO",
+                   help="with --images: a photo of the surveyed board (repeat for several); "
+                        "writes a calibration file of one camera, intrinsics and pose")
+    c.add_argument("--survey-pose", type=Path, default=None, metavar="POSE.toml",
+                   help="the surveyed board's pose: rvec (rad), t (m), sd_rot, sd_t")
+    c.add_argument("--survey-board", default=None,
+                   help="the surveyed board's inner corners (default --board)")
+    c.add_argument("--survey-square", default=None,
+                   help="the surveyed board's square size (default --square)")
+    c.add_argument("--camera", default=None, help="the camera's name (with --survey)")
+    c.add_argument("--fps", type=float, default=30.0, help="the camera's frame rate (with "
+                   "--survey)")
     c.set_defaults(func=_cmd_calibrate)
 
     y = sub.add_parser("sync", help="synchronise the cameras on the lights-off event")
@@ -211,7 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="experiment file(s) or folder(s); two or more: one campaign")
     f.add_argument("--detections", type=Path, default=None,
                    help="a detections table (CSV/Parquet) instead of the experiment's")
-    f.add_argument("--calibration", type=Path, default=None, help="a calibration JSON")
+    f.add_argument("--calibration", type=Path, nargs="+", default=None,
+                   help="a calibration JSON, or one per camera (merged)")
     f.add_argument("--model", default="drag", choices=["drag", "kinematic", "ballistic"],
                    help="drag (a firebrand in the tunnel's air; needs a tunnel and a fan log), "
                         "kinematic (white-noise acceleration) or ballistic (g estimated)")

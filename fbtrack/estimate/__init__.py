@@ -63,7 +63,7 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
     import pandas as pd
 
     from fbtrack.errors import InputError
-    from fbtrack.io.calibration import read_calibration
+    from fbtrack.io.calibration import read_calibrations
     from fbtrack.models import load_tunnel
 
     settings = FitSettings()
@@ -93,12 +93,14 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
         if exp.section("reference"):
             known_v_T = known_v_T_from_table(exp.section("reference"), exp.environment_log,
                                              exp.path)
-        if not Path(calibration).is_file():
+        cal_paths = [calibration] if isinstance(calibration, str | Path) else list(calibration)
+        missing = [p for p in cal_paths if not Path(p).is_file()]
+        if missing:
             # The rig file's nominal poses are no calibration: fitting on them gave paths
             # centimetres off with intervals that missed. Say so rather than guess.
             raise InputError("no calibration: run 'fbtrack calibrate' on this experiment first "
-                             "(or give --calibration FILE)", calibration)
-        cal = read_calibration(calibration)
+                             "(or give --calibration FILE)", missing[0])
+        cal = read_calibrations(cal_paths)
     else:
         if detections is None or calibration is None:
             raise InputError("without an experiment file, give both --detections and "
@@ -111,7 +113,7 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
                              "experiment file or --tunnel FILE, or fit --model kinematic or "
                              "ballistic (any rig)", detections)
         attrs["tunnel"] = str(tunnel_file) if tunnel_file is not None else "none (any rig)"
-        cal = read_calibration(calibration)
+        cal = read_calibrations(calibration)
         out = Path(out_dir) if out_dir is not None else Path(detections).parent
         name = Path(detections).stem
     if overrides:

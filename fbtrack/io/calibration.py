@@ -103,6 +103,11 @@ def read_calibration(path: str | Path) -> Calibration:
         data = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise InputError(f"cannot read calibration JSON: {exc}", path) from None
+    if data.get("format") == "fbtrack-intrinsics":
+        raise InputError("an intrinsics file (fbtrack calibrate --images): it has no camera "
+                         "pose; calibrate the pose too with fbtrack calibrate --images DIR "
+                         "--survey PHOTO --survey-pose POSE.toml --camera NAME --out NAME.json",
+                         path)
     if data.get("format") != FORMAT:
         raise InputError(f"not an fbtrack calibration file (format={data.get('format')!r})", path)
     cameras, covs, sds, diags = {}, {}, {}, {}
@@ -132,3 +137,27 @@ def read_calibration(path: str | Path) -> Calibration:
     if not cameras:
         raise InputError("calibration file has no cameras", path)
     return Calibration(cameras, covs, sds, diags)
+
+
+def read_calibrations(paths: list[str | Path] | str | Path) -> Calibration:
+    """Read one calibration file, or several (one per camera, e.g. from ``fbtrack calibrate
+    --images ... --camera NAME``) merged into one; a camera named in two files is an error
+    naming both."""
+    if isinstance(paths, str | Path):
+        return read_calibration(paths)
+    paths = [Path(p) for p in paths]
+    if len(paths) == 1:
+        return read_calibration(paths[0])
+    cams, covs, sds, diags, where = {}, {}, {}, {}, {}
+    for p in paths:
+        c = read_calibration(p)
+        for name in c.names:
+            if name in cams:
+                raise InputError(f"camera {name!r} is in two calibration files ({where[name]} "
+                                 "and this one)", p)
+            where[name] = p
+            cams[name] = c.cameras[name]
+            covs[name] = c.pose_cov[name]
+            sds[name] = c.intrinsics_sd.get(name, {})
+            diags[name] = c.diagnostics.get(name, {})
+    return Calibration(cams, covs, sds, diags)
