@@ -34,7 +34,7 @@ from fbtrack.io.calibration import Calibration
 
 __all__ = ["FanSchedule", "as_fan_schedule", "PreparedRun", "prepare_run", "triangulate",
            "build_problem", "initial_states", "consistent_start", "with_drag_noise",
-           "gravity_direction",
+           "gravity_direction", "detector_offset_sd",
            "with_accel_time", "single_view_weights"]
 
 @dataclass(frozen=True)
@@ -93,6 +93,9 @@ class PreparedRun:
 
     ``frames`` (T,) frame numbers, ``times`` (T,) s, ``uv`` (T, C, 2) distorted px (NaN where
     missing), ``mask`` (T, C) bool, ``fan`` (T,) effective fan %, ``cameras`` names in order.
+    ``blob``: the detections are a blob detector's (boxes); ``offset_sd`` (T, 3) m or None: the
+    detector's own stated uncertainty of its centre (``u_sd, v_sd`` px) as an sd per tunnel
+    axis (:func:`detector_offset_sd`), which the centre offset's prior takes where larger.
     """
 
     name: str
@@ -106,6 +109,7 @@ class PreparedRun:
     known_v_T: tuple[float, float] | None = None
     notes: list[str] = field(default_factory=list)
     blob: bool = False
+    offset_sd: np.ndarray | None = None
 
 
 def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | None,
@@ -159,6 +163,8 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
     times_by_frame = df.groupby("frame")["time"].mean().reindex(frames).to_numpy(float)
     T, C = len(frames), len(cams)
     uv = np.full((T, C, 2), np.nan)
+    has_sd = {"u_sd", "v_sd"} <= set(df.columns)
+    sd_px = np.full((T, C, 2), np.nan)
     pos = {f: i for i, f in enumerate(frames)}
     n_repeated = 0
     for c, cname in enumerate(cams):
@@ -181,6 +187,8 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
                              f"common clock (step {dt:.6g} s), at times {t_bad} s: the times "
                              "are irregular or a frame is listed twice", src)
         uv[idx[ok], c] = vals[ok]
+        if has_sd:
+            sd_px[idx[ok], c] = sub[["u_sd", "v_sd"]].to_numpy(float)[ok]
     mask = np.all(np.isfinite(uv), axis=2)
     notes = list(read_notes)
     n_nan = int((~mask).sum() - (T * C - len(df)))
@@ -193,6 +201,7 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
     if lo > 0 or hi < T:
         notes.append(f"trimmed {lo} leading and {T - hi} trailing frames without detections")
     frames, times, uv, mask = frames[lo:hi], times_by_frame[lo:hi], uv[lo:hi], mask[lo:hi]
+    sd_px = sd_px[lo:hi]
     if np.any(np.diff(times) <= 0):
         raise InputError("frame times are not strictly increasing", src)
     if n_nan > 0:
@@ -215,8 +224,38 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
                              f"frame at {times[0]:.3f} s: it does not cover the run",
                              sched.source)
         fan = sched.effective(times, tunnel.air.flow_lag)
-    return PreparedRun(name, frames, times, uv, mask, fan, cams, calibration, known_v_T, notes,
-                       blob)
+    run = PreparedRun(name, frames, times, uv, mask, fan, cams, calibration, known_v_T, notes,
+                      blob)
+    if has_sd and np.isfinite(sd_px).any():
+        run.offset_sd = detector_offset_sd(run, sd_px)
+        notes.append("the detector's stated centre uncertainty (u_sd, v_sd) widens the centre "
+                     "offset's prior where larger")
+    return run
+
+
+def detector_offset_sd(run: PreparedRun, sd_px: np.ndarray) -> np.ndarray:
+    """Per frame and tunnel axis (T, 3) m, the detector's stated 1-sigma of its centre: each
+    camera's ``(u_sd, v_sd)`` px (``sd_px`` (T, C, 2), NaN where none) taken to metres at the
+    brand's depth (triangulated, interpolated over gaps) along the camera's image axes, the
+    largest over the cameras seeing the frame (the offset is common to them: a camera that
+    cannot place the body along an axis it sees makes that axis uncertain); 0 where no camera
+    states one."""
+    p, _ = triangulate(run)
+    ok = np.all(np.isfinite(p), axis=1)
+    if ok.sum() < 1:
+        return np.zeros((len(run.times), 3))
+    p = _fill(run.times, p) if ok.sum() >= 2 else np.repeat(p[ok][:1], len(p), axis=0)
+    out = np.zeros((len(run.times), 3))
+    for c, cname in enumerate(run.cameras):
+        cam = run.calibration.cameras[cname]
+        depth = cam.depth(p)
+        R = np.asarray(cam.R_cam_tunnel, float)
+        s = np.nan_to_num(sd_px[:, c], nan=0.0) * np.stack(
+            [depth / cam.K[0, 0], depth / cam.K[1, 1]], axis=1)  # (T, 2) m
+        # Image u and v run along the camera's x and y axes: rows 0, 1 of R_cam_tunnel.
+        per_axis = np.sqrt((s[:, :1] * R[0][None]) ** 2 + (s[:, 1:] * R[1][None]) ** 2)
+        out = np.maximum(out, np.where(run.mask[:, c:c + 1], per_axis, 0.0))
+    return out
 
 
 def triangulate(run: PreparedRun) -> tuple[np.ndarray, np.ndarray]:
@@ -568,21 +607,32 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     off_a = off_s = None
     n_off = 0
     mode = getattr(settings, "centre_offset", "off")
-    if mode == "on" or (mode == "auto" and any(r.blob for r in runs)):
+    if mode == "on" or (mode == "auto" and any(r.blob or r.offset_sd is not None
+                                                 for r in runs)):
         # The centre offset: 3 more states per frame, an AR(1) per axis (exact OU steps), its
-        # stationary prior on each run's first frame; runs of point detections hold it at ~0.
+        # prior on each run's first frame; runs of point detections hold it at ~0. Its sd per
+        # frame is the stated prior, or the detector's own stated uncertainty where larger.
         n_off = 3
         across, along = settings.centre_offset_sd
-        sd_run = np.array([[across, across, along] if (r.blob or mode == "on") else [1e-6] * 3
-                           for r in runs], float)
-        sd_pair = sd_run[run_idx[1:]]  # (T-1, 3)
+        sd_frame = np.full((T, 3), 1e-6)
+        k = 0
+        for r in runs:
+            n = len(r.times)
+            if r.blob or mode == "on" or r.offset_sd is not None:
+                base = np.array([across, across, along], float)
+                sd_frame[k:k + n] = base if r.offset_sd is None else np.maximum(base,
+                                                                                r.offset_sd)
+            k += n
         off_a = np.repeat(np.exp(-dt / float(settings.centre_offset_time))[:, None], 3, axis=1)
-        off_s = sd_pair * np.sqrt(1.0 - off_a ** 2)
+        # Innovation sd: the marginal sd follows sd_frame where it rises and relaxes towards it
+        # at the AR(1)'s own rate where it falls (a constant sd gives the stationary OU step).
+        s0, s1 = sd_frame[:-1], sd_frame[1:]
+        off_s = np.sqrt(np.maximum(s1 ** 2 - off_a ** 2 * s0 ** 2, (1.0 - off_a ** 2) * s1 ** 2))
         w_off = np.ones((T, 3))  # padding: pinned
         k = 0
-        for i, r in enumerate(runs):
+        for r in runs:
             w_off[k:k + len(r.times)] = 0.0
-            w_off[k] = 1.0 / sd_run[i]
+            w_off[k] = 1.0 / sd_frame[k]
             k += len(r.times)
         z3 = np.zeros((T, 3))
         traj0 = np.concatenate([traj0, z3], axis=1)

@@ -93,3 +93,41 @@ def test_auto_turns_the_offset_on_for_blob_detections(tunnel, rig):
         FitSettings(centre_offset="maybe")
     with pytest.raises(InputError):
         FitSettings(centre_offset_sd=(0.002, 0.0))
+
+
+def test_a_stated_detector_uncertainty_widens_z_where_the_flame_pulls(tunnel, rig, seed=23):
+    """A flame that pulls the detected centre 15 mm up the flow for 2 s (a flaming phase the
+    detector cannot separate from the body), the detector saying so in ``v_sd`` (15 mm in px at
+    the brand's depth there, 1 mm elsewhere): with the columns z's 90 % interval covers the
+    truth there; without them (the default 3 mm prior) it misses."""
+    flight, off, det, cal = offset_case(tunnel, rig, seed, seconds=6.0)
+    t = det["time"].to_numpy()
+    pull = (t >= 2.0) & (t < 4.0)
+    sd_m = np.where(pull, 0.015, 0.001)
+    det = det.copy()
+    idx = np.searchsorted(flight.times, t - 1e-9)
+    for name, cam in rig.cameras.items():
+        sel = (det["camera"] == name).to_numpy()
+        p = flight.position[idx[sel]]
+        lifted = p + np.array([0.0, 0.0, 0.015]) * pull[sel, None]
+        uv = cam.project(lifted)
+        ok = det.loc[sel, "u_raw"].notna().to_numpy()
+        rows = np.flatnonzero(sel)[ok & pull[sel]]
+        det.loc[rows, ["u_raw", "v_raw"]] = (uv[ok & pull[sel]]
+                                             + np.random.default_rng(seed).normal(
+                                                 0, 1.0, (len(rows), 2)))
+        depth = cam.depth(p)
+        det.loc[sel, "u_sd"] = 0.001 * cam.K[0, 0] / depth
+        det.loc[sel, "v_sd"] = sd_m[sel] * cam.K[1, 1] / depth
+    kw = dict(mcmc=False, progress=False, settings=FitSettings(centre_offset="on"))
+    stated = fit(det, cal, tunnel, flight.fan_log, **kw)
+    silent = fit(det.drop(columns=["u_sd", "v_sd"]), cal, tunnel, flight.fan_log, **kw)
+    tab_s, tab_0 = stated.trajectory, silent.trajectory
+    win = ((tab_s["time"] >= 2.3) & (tab_s["time"] < 3.7)).to_numpy()
+    truth = flight.position[np.searchsorted(flight.times, tab_s["time"].to_numpy() - 1e-9), 2]
+
+    def cover(tab):
+        return float(np.mean(((tab["z_lo90"] <= truth) & (truth <= tab["z_hi90"]))[win]))
+
+    assert cover(tab_s) >= 0.8 and cover(tab_0) <= 0.5, (cover(tab_s), cover(tab_0))
+    assert any("u_sd, v_sd" in n for n in stated.runs[0].notes)
