@@ -10,7 +10,7 @@ a fan log's unit is converted with the tunnel's ``[fan]`` full speed).
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +18,25 @@ import numpy as np
 
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
-from fbtrack.geometry.rotation import look_at_rotation, rotation_from_tilt
-from fbtrack.geometry.tunnel import AirMapping, Box, Tunnel
-from fbtrack.schema import CAMERA_NAMES, RIG_FILE, SAMPLE_FILE, TUNNEL_FILE, check_keys
+from fbtrack.geometry.rotation import look_at_rotation, rodrigues, rotation_from_tilt
+from fbtrack.geometry.tunnel import (
+    FACES,
+    AirMapping,
+    Box,
+    LedStrip,
+    OrientedBox,
+    Tunnel,
+    Window,
+    rotation_from_degrees,
+)
+from fbtrack.schema import (
+    CAMERA_NAMES,
+    RIG_FILE,
+    SAMPLE_FILE,
+    TUNNEL_FILE,
+    TWIN_KEYS,
+    check_keys,
+)
 
 #: Folder of the built-in model descriptions (the repository's ``models/``).
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
@@ -129,22 +145,22 @@ def load_tunnel(path: str | Path | None = None) -> Tunnel:
     length = section.number("length", positive=True)
     side_base = section.number("side_base", positive=True)
     side_exit = section.number("side_exit", positive=True)
-    windows = r.table("windows")
     air = r.table("air")
     if side_exit < side_base:
         raise InputError("section.side_exit must be >= section.side_base (a diverging section)",
                          path)
-    faces = tuple(windows.data.get("faces", ["front", "left"]))
-    for face in faces:
-        if face not in ("front", "back", "left", "right"):
-            raise InputError(f"windows.faces: unknown face {face!r}", path)
-    occluders = []
-    for i, box in enumerate(r.data.get("occluders", [])):
-        b = _Reader(box, path, f"occluders[{i}].")
-        lo, hi = b.vector("min", 3), b.vector("max", 3)
-        if np.any(hi <= lo):
-            raise InputError(f"occluders[{i}]: every 'max' must exceed 'min'", path)
-        occluders.append(Box(b.string("name", f"occluder {i}"), lo, hi))
+    module_length = section.number("module_length", length / 2, positive=True)
+    shape = Tunnel(length=length, module_length=module_length, side_base=side_base,
+                   side_exit=side_exit)
+    legacy, faces, panes = _windows(r, path, shape)
+    occluders = tuple(_occluder(_Reader(box, path, f"occluders[{i}]."), i, path)
+                      for i, box in enumerate(_table_list(r, "occluders", path)))
+    strips, corner_tables = [], []
+    for i, led in enumerate(_table_list(r, "leds", path)):
+        strip = _led_strip(_Reader(led, path, f"leds[{i}]."), i, path, shape)
+        strips.append(strip)
+        if strip.corner is not None:
+            corner_tables.append(led)
     mapping = AirMapping(
         z_ref=air.number("z_ref", 0.0),
         fan_gain=air.number("fan_gain", positive=True),
@@ -158,21 +174,239 @@ def load_tunnel(path: str | Path | None = None) -> Tunnel:
         flow_lag=air.number("flow_lag", 1.5, nonnegative=True),
         turbulence_intensity=air.number("turbulence_intensity", 0.004, nonnegative=True),
     )
+    joints = None
+    if "joints" in section.data:
+        raw = section.data["joints"]
+        if not isinstance(raw, list):
+            raise InputError("'section.joints' must be a list of heights (m)", path)
+        joints = tuple(float(v) for v in section.vector("joints", len(raw)))
+        if any(not 0.0 < z < length for z in joints):
+            raise InputError(f"'section.joints' must lie inside (0, {length}) m, got "
+                             f"{list(joints)}", path)
     return Tunnel(
         name=r.string("name", "tunnel"),
         length=length,
-        module_length=section.number("module_length", length / 2, positive=True),
+        module_length=module_length,
         side_base=side_base,
         side_exit=side_exit,
-        window_width=windows.number("width", positive=True),
-        window_height=windows.number("height", positive=True),
-        window_z_offset=windows.number("z_offset_in_module", 0.0, nonnegative=True),
+        window_width=legacy.get("width", 0.0),
+        window_height=legacy.get("height", 0.0),
+        window_z_offset=legacy.get("z_offset", 0.0),
         window_faces=faces,
-        occluders=tuple(occluders),
-        leds=tuple(r.data.get("leds", [])),
+        occluders=occluders,
+        leds=tuple(corner_tables),
         air=mapping,
         source=str(path),
+        windows=panes,
+        led_strips=tuple(strips),
+        joints=joints,
+        scene=_twin_table(r, path),
+        fan_log=_fan_log_convention(r, path),
     )
+
+
+def _table_list(r: _Reader, key: str, path: Path) -> list[dict]:
+    """An array of tables (``[[key]]``), empty when absent."""
+    value = r.data.get(key, [])
+    if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+        raise InputError(f"'{key}' must be an array of tables ([[{key}]])", path)
+    return value
+
+
+def _windows(r: _Reader, path: Path, shape: Tunnel
+             ) -> tuple[dict[str, float], tuple[str, ...], tuple[Window, ...] | None]:
+    """The windows of a tunnel file: the module-repeated ``[windows]`` table (its width, height
+    and offset), the faces with windows, and the windows as :class:`Window` (None where the
+    file has only ``[windows]``: the tunnel then derives them)."""
+    legacy: dict[str, float] = {}
+    faces: list[str] = []
+    panes: list[Window] = []
+    mount_default = None
+    if "windows" in r.data:
+        w = r.table("windows")
+        legacy = {"width": w.number("width", positive=True),
+                  "height": w.number("height", positive=True),
+                  "z_offset": w.number("z_offset_in_module", 0.0, nonnegative=True)}
+        raw = w.data.get("faces", ["front", "left"])
+        if not isinstance(raw, list) or not all(isinstance(f, str) for f in raw):
+            raise InputError("'windows.faces' must be a list of face names", path)
+        for face in raw:
+            if face not in FACES:
+                raise InputError(f"windows.faces: unknown face {face!r}", path)
+        faces = list(raw)
+        if "mount" in w.data:
+            mount_default = w.number("mount", nonnegative=True)
+        module = replace(shape, window_width=legacy["width"], window_height=legacy["height"],
+                         window_z_offset=legacy["z_offset"], window_faces=tuple(faces))
+        panes = [replace(p, mount=mount_default) for p in module.panes()]
+    extra = _table_list(r, "window", path)
+    if not legacy and not extra:
+        raise InputError("missing table [windows] (or [[window]] tables): a tunnel needs "
+                         "windows", path)
+    for i, table in enumerate(extra):
+        win = _window(_Reader(table, path, f"window[{i}]."), i, path, shape)
+        panes.append(win)
+        if win.face not in faces:
+            faces.append(win.face)
+    if not extra and mount_default is None:
+        return legacy, tuple(faces), None
+    return legacy, tuple(faces), tuple(panes)
+
+
+def _window(w: _Reader, i: int, path: Path, shape: Tunnel) -> Window:
+    """One ``[[window]]`` table: ``face``; ``polygon`` = [[across, z], ...] (m), or ``z`` =
+    [z_min, z_max] (m) with ``width`` (m, centred on ``centre``, default 0) or ``margin`` (m in
+    from both edges of the face at every height: the width follows the diverging walls);
+    optional ``mount`` (m) and ``name``."""
+    where = f"window[{i}]"
+    face = w.string("face")
+    if face not in FACES:
+        raise InputError(f"{where}.face: unknown face {face!r} (one of {FACES})", path)
+    name = w.string("name", f"{face} window {i + 1}")
+    mount = w.number("mount", nonnegative=True) if "mount" in w.data else None
+    forms = [k for k in ("polygon", "width", "margin") if k in w.data]
+    if len(forms) != 1:
+        raise InputError(f"{where}: give exactly one of 'polygon', 'width' or 'margin', got "
+                         f"{forms or 'none'}", path)
+    try:
+        if forms[0] == "polygon":
+            if "z" in w.data or "centre" in w.data:
+                raise InputError(f"{where}: 'z' and 'centre' are for 'width' / 'margin' "
+                                 "windows; a polygon gives its own vertices", path)
+            try:
+                poly = np.asarray(w.data["polygon"], float)
+            except (TypeError, ValueError):
+                poly = np.zeros((0,))
+            if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3 or not np.all(
+                    np.isfinite(poly)):
+                raise InputError(f"'{where}.polygon' must be a list of >= 3 [across, z] pairs "
+                                 "(m)", path)
+            win = Window(name, face, poly, mount)
+        else:
+            z0, z1 = w.vector("z", 2)
+            if not z1 > z0:
+                raise InputError(f"'{where}.z' must be [z_min, z_max] with z_max > z_min", path)
+            if forms[0] == "width":
+                half = 0.5 * w.number("width", positive=True)
+                c = w.number("centre", 0.0)
+                win = Window.rectangle(name, face, (c - half, c + half), (z0, z1), mount)
+            else:
+                if "centre" in w.data:
+                    raise InputError(f"{where}: 'centre' is for 'width' windows", path)
+                win = Window.following_walls(name, face, shape, (z0, z1),
+                                             w.number("margin", nonnegative=True), mount)
+    except ValueError as exc:
+        raise InputError(f"{where}: {exc}", path) from None
+    poly = win.polygon
+    if poly[:, 1].min() < -1e-9 or poly[:, 1].max() > shape.length + 1e-9:
+        raise InputError(f"{where}: z must lie within the section, 0 to {shape.length} m", path)
+    over = np.abs(poly[:, 0]) - shape.half_width(poly[:, 1])
+    if over.max() > 1e-6:
+        k = int(np.argmax(over))
+        raise InputError(f"{where}: vertex (across {poly[k, 0]:.4f} m, z {poly[k, 1]:.4f} m) "
+                         f"is {1e3 * over[k]:.1f} mm beyond the edge of the {face} face", path)
+    return win
+
+
+def _occluder(b: _Reader, i: int, path: Path) -> Box | OrientedBox:
+    """One ``[[occluders]]`` table: ``min``, ``max`` (an axis-aligned box, m), or ``centre``,
+    ``half_size`` (m) and optional ``rotation_deg`` (about tunnel x, then y, then z, deg) or
+    ``rvec`` (rad): an oriented box; optional ``albedo`` (RGB 0..1) and ``name``."""
+    where = f"occluders[{i}]"
+    name = b.string("name", f"occluder {i}")
+    albedo = None
+    if "albedo" in b.data:
+        albedo = tuple(float(v) for v in b.vector("albedo", 3))
+        if min(albedo) < 0 or max(albedo) > 1:
+            raise InputError(f"'{where}.albedo' must be three reflectances in 0..1", path)
+    aligned = [k for k in ("min", "max") if k in b.data]
+    oriented = [k for k in ("centre", "half_size", "rotation_deg", "rvec") if k in b.data]
+    if aligned and oriented:
+        raise InputError(f"{where}: give 'min'/'max' (an axis-aligned box) or 'centre'/"
+                         f"'half_size' (an oriented box), not both", path)
+    if not oriented:
+        lo, hi = b.vector("min", 3), b.vector("max", 3)
+        if np.any(hi <= lo):
+            raise InputError(f"{where}: every 'max' must exceed 'min'", path)
+        return Box(name, lo, hi, albedo)
+    centre, half = b.vector("centre", 3), b.vector("half_size", 3)
+    if np.any(half <= 0):
+        raise InputError(f"'{where}.half_size' must be three positive half-lengths (m)", path)
+    if "rotation_deg" in b.data and "rvec" in b.data:
+        raise InputError(f"{where}: give 'rotation_deg' or 'rvec', not both", path)
+    if "rvec" in b.data:
+        R = rodrigues(b.vector("rvec", 3))
+    else:
+        R = rotation_from_degrees(b.vector("rotation_deg", 3, [0.0, 0.0, 0.0]))
+    return OrientedBox(name, centre, half, R, albedo)
+
+
+def _led_strip(led: _Reader, i: int, path: Path, shape: Tunnel) -> LedStrip:
+    """One ``[[leds]]`` table: ``corner`` = [sx, sy] (signs) and ``z_range`` (m), or ends ``a``,
+    ``b`` (3,) m anywhere; optional ``width`` (m) and ``name``."""
+    where = f"leds[{i}]"
+    width = led.number("width", positive=True) if "width" in led.data else None
+    name = led.string("name", f"LED strip {i + 1}")
+    free = [k for k in ("a", "b") if k in led.data]
+    corner = [k for k in ("corner", "z_range") if k in led.data]
+    if free and corner:
+        raise InputError(f"{where}: give 'corner'/'z_range' (a corner strip) or 'a'/'b' (a "
+                         "strip anywhere), not both", path)
+    if free:
+        a, b = led.vector("a", 3), led.vector("b", 3)
+        if np.linalg.norm(b - a) <= 0:
+            raise InputError(f"{where}: 'a' and 'b' must differ", path)
+        return LedStrip(name, a=a, b=b, width=width)
+    c = led.vector("corner", 2, [1.0, 1.0])
+    if not np.all(np.isin(c, (-1.0, 1.0))):
+        raise InputError(f"'{where}.corner' must be the signs of x and y, e.g. [-1, 1]", path)
+    z = led.vector("z_range", 2, [0.0, shape.module_length])
+    if not (0.0 <= z[0] < z[1] <= shape.length):
+        raise InputError(f"'{where}.z_range' must be [z0, z1] within 0 to {shape.length} m",
+                         path)
+    return LedStrip(name, corner=(float(c[0]), float(c[1])), z_range=(float(z[0]), float(z[1])),
+                    width=width)
+
+
+def _twin_table(r: _Reader, path: Path) -> dict[str, Any]:
+    """The ``[twin]`` table: overrides of the twin's scene settings (``TWIN_KEYS``)."""
+    t = r.table("twin", required=False)
+    out: dict[str, Any] = {}
+    for key, kind in TWIN_KEYS.items():
+        if key not in t.data:
+            continue
+        if kind == "face":
+            face = t.string(key)
+            if face not in FACES:
+                raise InputError(f"'twin.{key}' must be a face {FACES}, got {face!r}", path)
+            out[key] = face
+        elif kind == 1:
+            out[key] = t.number(key)
+        else:
+            out[key] = tuple(float(v) for v in t.vector(key, int(kind)))
+    return out
+
+
+def _fan_log_convention(r: _Reader, path: Path) -> dict[str, str]:
+    """``[fan] log_unit`` and ``log_clock``: what the tunnel's fan controller logs (the unit and
+    the clock ``fbtrack synth`` writes the twin's fan log in); empty where not stated."""
+    from fbtrack.io.logclock import CLOCKS, FAN_UNITS
+
+    fan = r.table("fan", required=False)
+    out = {}
+    if "log_unit" in fan.data:
+        unit = fan.string("log_unit")
+        if unit not in FAN_UNITS:
+            raise InputError(f"'fan.log_unit' must be one of {tuple(FAN_UNITS)}, got {unit!r}",
+                             path)
+        out["unit"] = unit
+    if "log_clock" in fan.data:
+        clock = fan.string("log_clock")
+        if clock not in CLOCKS:
+            raise InputError(f"'fan.log_clock' must be one of {tuple(CLOCKS)}, got {clock!r}",
+                             path)
+        out["clock"] = clock
+    return out
 
 
 def load_fan_full_speed(path: str | Path | None = None) -> dict[str, float]:
@@ -195,13 +429,45 @@ def load_fan_full_speed(path: str | Path | None = None) -> dict[str, float]:
 # Rig
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
+class CalibrationKit:
+    """A lab's calibration boards, from a rig file's optional ``[calibration]`` table: what
+    ``fbtrack synth`` photographs and writes into the experiment file it makes (a real
+    experiment file states its own boards, docs/experiment-file.md).
+
+    ``board``: the hand-held (intrinsics) board (None: the twin's 10 x 7 of 25 mm);
+    ``survey_boards``: per camera, the board photographed at its surveyed pose (default
+    ``board``); ``survey_jig``: per camera, the centre (3,) m in the tunnel frame where the
+    survey jig holds that board (default: the twin's CSIRO placements,
+    :func:`fbtrack.synth.boards.surveyed_board_pose`). Boards are
+    :class:`fbtrack.config.BoardSpec`.
+    """
+
+    board: Any = None
+    survey_boards: dict[str, Any] = field(default_factory=dict)
+    survey_jig: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def intrinsics_board(self) -> Any:
+        """The hand-held board (a BoardSpec)."""
+        from fbtrack.config import BoardSpec
+
+        return self.board if self.board is not None else BoardSpec(10, 7, 0.025)
+
+    def survey_board(self, camera: str) -> Any:
+        """The board ``camera`` photographs at its surveyed pose (a BoardSpec)."""
+        return self.survey_boards.get(camera, self.intrinsics_board())
+
+
+@dataclass(frozen=True)
 class Rig:
-    """The cameras of an experiment, by name (``front``, ``left``, ``top``)."""
+    """The cameras of an experiment, by name (``front``, ``left``, ``top``), and the lab's
+    calibration boards (``calibration``, a :class:`CalibrationKit`)."""
 
     name: str
     cameras: dict[str, Camera]
     image_size: tuple[int, int]
     fps: float
+    calibration: CalibrationKit = field(default_factory=CalibrationKit)
+    source: str | None = None  # the file it was loaded from, if any
 
     def __getitem__(self, name: str) -> Camera:
         return self.cameras[name]
@@ -225,7 +491,7 @@ class Rig:
             K[0, 2] = (K[0, 2] + 0.5) * size[0] / w - 0.5
             K[1, 2] = (K[1, 2] + 0.5) * size[1] / h - 0.5
             cams[name] = replace(cam, K=K, image_size=size)
-        return Rig(self.name, cams, size, self.fps)
+        return replace(self, cameras=cams, image_size=size)
 
 
 def camera_from_table(name: str, cam: _Reader, image_size: tuple[int, int], fps: float) -> Camera:
@@ -239,8 +505,6 @@ def camera_from_table(name: str, cam: _Reader, image_size: tuple[int, int], fps:
     )
     dist = cam.vector("dist", 5, [0.0] * 5)
     if "rvec" in cam.data:
-        from fbtrack.geometry.rotation import rodrigues
-
         R = rodrigues(cam.vector("rvec", 3))
         t = cam.vector("tvec", 3)
     else:
@@ -251,6 +515,11 @@ def camera_from_table(name: str, cam: _Reader, image_size: tuple[int, int], fps:
             raise InputError(f"cameras.{name}: {exc}", cam.path) from None
         R = rotation_from_tilt(cam.vector("tilt_deg", 3, [0.0, 0.0, 0.0])) @ R0
         t = -R @ position
+        # The design placement as written, for the nominal rig the twin writes.
+        extras = {"design": {k: [float(v) for v in cam.vector(k, 3)]
+                             for k in ("position", "look_at", "up")}}
+        return Camera(name=name, K=K, dist=dist, R_cam_tunnel=R, t_cam_tunnel=t,
+                      image_size=image_size, fps=fps, extras=extras)
     return Camera(name=name, K=K, dist=dist, R_cam_tunnel=R, t_cam_tunnel=t,
                   image_size=image_size, fps=fps)
 
@@ -273,7 +542,32 @@ def load_rig(path: str | Path | None = None) -> Rig:
         cameras[name] = camera_from_table(name, tables.table(name), image_size, fps)
     if not cameras:
         raise InputError("no [cameras.<name>] tables", path)
-    return Rig(r.string("name", "rig"), cameras, image_size, fps)
+    return Rig(r.string("name", "rig"), cameras, image_size, fps,
+               _calibration_kit(r, path, tuple(cameras)), str(path))
+
+
+def _calibration_kit(r: _Reader, path: Path, cameras: tuple[str, ...]) -> CalibrationKit:
+    """A rig file's ``[calibration]``: ``board``, ``[calibration.survey_board.<cam>]`` (keys
+    left out come from ``board``) and ``[calibration.survey_jig.<cam>] centre`` (m)."""
+    from fbtrack.config import board_spec
+
+    kit = r.table("calibration", required=False)
+    board = (board_spec(kit.data["board"], "calibration.board", path)
+             if "board" in kit.data else None)
+    boards, jig = {}, {}
+    for name, table in kit.table("survey_board", required=False).data.items():
+        boards[name] = board_spec(table, f"calibration.survey_board.{name}", path, board)
+    jigs = kit.table("survey_jig", required=False)
+    for name in jigs.data:
+        if name not in cameras:
+            raise InputError(f"calibration.survey_jig.{name}: the rig has no camera {name!r}",
+                             path)
+        jig[name] = jigs.table(name).vector("centre", 3)
+    for name in boards:
+        if name not in cameras:
+            raise InputError(f"calibration.survey_board.{name}: the rig has no camera "
+                             f"{name!r}", path)
+    return CalibrationKit(board, boards, jig)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -31,7 +31,7 @@ from typing import Any
 from fbtrack.errors import InputError
 
 __all__ = ["VALUE", "STAGE", "Named", "EXPERIMENT_FILE", "TUNNEL_FILE", "RIG_FILE",
-           "SAMPLE_FILE", "BOARD_TABLE", "CAMERA_NAMES", "problems", "check_keys"]
+           "SAMPLE_FILE", "BOARD_TABLE", "CAMERA_NAMES", "TWIN_KEYS", "problems", "check_keys"]
 
 #: The camera names every file uses.
 CAMERA_NAMES = ("front", "left", "top")
@@ -93,20 +93,45 @@ EXPERIMENT_FILE: dict[str, Any] = {
     "reference": STAGE,
 }
 
-#: A tunnel description (``models/tunnels/*.toml``).
+#: The twin's scene settings a tunnel file may state (``[twin]``), each the name of a field of
+#: :class:`fbtrack.synth.scene.SceneSettings` and what it holds: 1 a number (m, or a fraction
+#: of 255 for brightness), 2 or 3 a list of that many numbers (m), ``"face"`` a face name.
+TWIN_KEYS: dict[str, int | str] = {
+    "room_min": 3, "room_max": 3, "upper_floor": 1, "upper_ceiling": 1,
+    "housing_depth": 1, "housing_margin": 1, "mount_width": 1, "flange_width": 1,
+    "rim_width": 1, "led_radius": 1, "hatch_face": "face", "hatch_centre": 2, "hatch_size": 2,
+    "lab_ambient": 1, "interior_ambient": 1, "led_spill": 1, "window_transmission": 1,
+    "screen_pitch": 1, "screen_hole": 1, "psf_sigma": 1,
+}
+
+#: A tunnel description (``models/tunnels/*.toml``; docs/own-tunnel.md).
 TUNNEL_FILE: dict[str, Any] = {
     "name": VALUE,
-    "section": {"length": VALUE, "module_length": VALUE, "side_base": VALUE, "side_exit": VALUE},
+    "section": {"length": VALUE, "module_length": VALUE, "side_base": VALUE, "side_exit": VALUE,
+                "joints": VALUE},
     "screen": {"z": VALUE},
-    "windows": {"width": VALUE, "height": VALUE, "z_offset_in_module": VALUE, "faces": VALUE},
-    "occluders": {"name": VALUE, "min": VALUE, "max": VALUE},
-    "leds": {"name": VALUE, "corner": VALUE, "z_range": VALUE},
+    # one window per module on each of ``faces``, all of one width
+    "windows": {"width": VALUE, "height": VALUE, "z_offset_in_module": VALUE, "faces": VALUE,
+                "mount": VALUE},
+    # windows of any shape: [[window]] on a face, a polygon (across, z) or z + width / margin
+    "window": {"name": VALUE, "face": VALUE, "z": VALUE, "width": VALUE, "centre": VALUE,
+               "margin": VALUE, "polygon": VALUE, "mount": VALUE},
+    # axis-aligned (min, max) or oriented (centre, half_size, rotation_deg or rvec) boxes
+    "occluders": {"name": VALUE, "min": VALUE, "max": VALUE, "centre": VALUE,
+                  "half_size": VALUE, "rotation_deg": VALUE, "rvec": VALUE, "albedo": VALUE},
+    # LED strips: in a corner (corner, z_range) or anywhere (a, b); width in m
+    "leds": {"name": VALUE, "corner": VALUE, "z_range": VALUE, "a": VALUE, "b": VALUE,
+             "width": VALUE},
     "air": {"z_ref": VALUE, "fan_gain": VALUE, "fan_gain_sd": VALUE, "fan_offset": VALUE,
             "fan_offset_sd": VALUE, "core_factor": VALUE, "core_factor_sd": VALUE,
             "core_slope": VALUE, "core_slope_sd": VALUE, "flow_lag": VALUE,
             "turbulence_intensity": VALUE},
     # the fan's full speed in the units a fan log may be in (``[logs] fan_unit``)
-    "fan": {"full_speed_hz": VALUE, "full_speed_rpm": VALUE, "full_speed_m_s": VALUE},
+    "fan": {"full_speed_hz": VALUE, "full_speed_rpm": VALUE, "full_speed_m_s": VALUE,
+            # what the fan controller logs: the twin writes its fan log so
+            "log_unit": VALUE, "log_clock": VALUE},
+    # the lab around the tunnel as the twin renders it
+    "twin": dict.fromkeys(TWIN_KEYS, VALUE),
 }
 
 #: A camera-rig description (``models/rigs/*.toml``).
@@ -117,6 +142,10 @@ RIG_FILE: dict[str, Any] = {
     "cameras": Named({"fx": VALUE, "fy": VALUE, "cx": VALUE, "cy": VALUE, "dist": VALUE,
                       "rvec": VALUE, "tvec": VALUE, "position": VALUE, "look_at": VALUE,
                       "up": VALUE, "tilt_deg": VALUE}),
+    # the lab's calibration kit: the hand-held board, each camera's surveyed board and where
+    # its jig holds it (what ``fbtrack synth`` photographs and writes into the experiment file)
+    "calibration": {"board": BOARD_TABLE, "survey_board": Named(BOARD_TABLE),
+                    "survey_jig": Named({"centre": VALUE})},
 }
 
 #: A sample table (``models/samples/*.toml``).

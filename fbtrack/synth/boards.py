@@ -533,7 +533,8 @@ def board_poses(camera: Camera, board: BoardSpec, n: int = 15,
 
 
 def surveyed_board_pose(camera_name: str, tunnel: Tunnel, board: BoardSpec | None = None,
-                        placement: str = "jig") -> tuple[np.ndarray, np.ndarray]:
+                        placement: str = "jig", centre: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, np.ndarray]:
     """The board's surveyed pose in the tunnel for a camera's extrinsics.
 
     Returns ``R_tunnel_board`` (3, 3) and ``t_tunnel_board`` (3,) m (the first inner corner).
@@ -546,6 +547,8 @@ def surveyed_board_pose(camera_name: str, tunnel: Tunnel, board: BoardSpec | Non
             ``docs/calibration.md``).
         ``"window"``: front/left: flat against the inside of the camera's window, centred on the
             lower window; top: flat on the screen at the origin. Easy to survey, weak geometry.
+    ``centre``: (3,) m, where a ``"jig"`` holds the board's centre instead (another tunnel's
+        survey: a rig file's ``[calibration.survey_jig.<camera>]``); the tilts stay.
 
     The printed face is towards the camera: the board's +z points away from it.
     """
@@ -579,8 +582,11 @@ def surveyed_board_pose(camera_name: str, tunnel: Tunnel, board: BoardSpec | Non
     else:
         # Between the axis and the camera's window (side cameras) or high in the section (top):
         # nearer the camera, the board's squares are bigger in the image.
-        centre = {"front": np.array([0.02, -0.20, 1.05]), "left": np.array([-0.20, -0.02, 1.05]),
-                  "top": np.array([0.03, -0.02, 3.20])}[camera_name]
+        if centre is None:
+            centre = {"front": np.array([0.02, -0.20, 1.05]),
+                      "left": np.array([-0.20, -0.02, 1.05]),
+                      "top": np.array([0.03, -0.02, 3.20])}[camera_name]
+        centre = np.asarray(centre, float)
         # Yaw about the board's vertical image axis, then pitch about its horizontal one.
         R = base @ _axis_rotation([0.0, 1.0, 0.0], np.deg2rad(40.0)) @ _axis_rotation(
             [1.0, 0.0, 0.0], np.deg2rad(25.0))

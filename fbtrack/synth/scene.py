@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fbtrack.geometry.camera import Camera
-from fbtrack.geometry.tunnel import FACES, Tunnel
+from fbtrack.geometry.tunnel import FACES, Tunnel, ray_box_entry
 
 __all__ = [
     "SURFACES",
@@ -43,6 +43,7 @@ __all__ = [
     "aperture_mask",
     "build_scene",
     "led_irradiance",
+    "scene_settings",
 ]
 
 #: Labels of what a pixel sees (``CameraScene.surface``).
@@ -214,18 +215,8 @@ def _convex_interval(origin: np.ndarray, d: np.ndarray, normals: np.ndarray,
 def _box_entry(origin: np.ndarray, d: np.ndarray, lo: np.ndarray,
                hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Entry distance (N,) of rays from outside into an axis-aligned box (inf if missed) and
-    the axis (N,) of the entered side."""
-    o = np.broadcast_to(origin, d.shape)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1 = (lo[None, :] - o) / d
-        t2 = (hi[None, :] - o) / d
-    tmin = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
-    tmax = np.where(np.isnan(t1), np.inf, np.maximum(t1, t2))
-    axis = np.argmax(tmin, axis=1)
-    t_near = tmin[np.arange(len(d)), axis]
-    t_far = tmax.min(axis=1)
-    hit = (t_near <= t_far) & (t_near > 1e-9)
-    return np.where(hit, t_near, np.inf), axis
+    the axis (N,) of the entered side (:func:`fbtrack.geometry.tunnel.ray_box_entry`)."""
+    return ray_box_entry(origin, d, lo, hi)
 
 
 def _box_exit(origin: np.ndarray, d: np.ndarray, lo: np.ndarray,
@@ -265,17 +256,31 @@ def _segment_ray_distance(o: np.ndarray, d: np.ndarray, t0: np.ndarray, t1: np.n
 
 
 def _led_segments(tunnel: Tunnel, inset: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """End points of the LED strips (tunnel frame, m), ``inset`` m in from both walls."""
-    segments = []
-    for led in tunnel.leds:
-        sx, sy = (float(c) for c in led.get("corner", (1, 1)))
-        z0, z1 = (float(z) for z in led.get("z_range", (0.0, tunnel.module_length)))
-        ends = []
-        for z in (z0, z1):
-            h = float(tunnel.half_width(z)) - inset
-            ends.append(np.array([sx * h, sy * h, z]))
-        segments.append((ends[0], ends[1]))
-    return segments
+    """End points of the LED strips (tunnel frame, m), corner strips ``inset`` m in from both
+    walls."""
+    return [strip.ends(tunnel, inset) for strip in tunnel.strips()]
+
+
+def _led_strips_drawn(tunnel: Tunnel, default_radius: float
+                      ) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """(a, b, radius) of each LED strip as the twin draws it: radius ``width / 2`` where the
+    tunnel file gives a width, else ``default_radius`` m; corner strips 1.2 radii in from the
+    walls."""
+    out = []
+    for strip in tunnel.strips():
+        r = default_radius if strip.width is None else 0.5 * float(strip.width)
+        a, b = strip.ends(tunnel, r * 1.2)
+        out.append((a, b, r))
+    return out
+
+
+def scene_settings(tunnel: Tunnel) -> SceneSettings:
+    """The twin's scene settings for a tunnel: the defaults with the tunnel file's ``[twin]``
+    overrides (``Tunnel.scene``)."""
+    if not tunnel.scene:
+        return SceneSettings()
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in tunnel.scene.items()}
+    return SceneSettings(**values)
 
 
 def led_irradiance(tunnel: Tunnel, points: np.ndarray) -> np.ndarray:
@@ -317,7 +322,7 @@ class _Tracer:
         self.normals, self.offsets = _section_planes(tunnel)
         self.origin = camera.centre
         self.f_px = float(np.sqrt(camera.K[0, 0] * camera.K[1, 1]))
-        self.leds = _led_segments(tunnel, settings.led_radius * 1.2)
+        self.leds = _led_strips_drawn(tunnel, settings.led_radius)
         rng = np.random.default_rng(seed + 7919)
         # Cabinets, doors and posters on the six walls of each room: (wall, a0, a1, b0, b1, rgb).
         self.objects = []
@@ -337,8 +342,10 @@ class _Tracer:
         t_sec = np.where(enters, t_in, np.inf)
         # Occluders (beam ...) and the housing below the screen hide what lies behind them.
         t_occ = np.full(len(d), np.inf)
-        for box in self.tunnel.occluders:
-            t_b, _ = _box_entry(o, d, np.asarray(box.min, float), np.asarray(box.max, float))
+        occ_id = np.full(len(d), -1, np.int16)
+        for j, box in enumerate(self.tunnel.occluders):
+            t_b = box.entry(o, d)
+            occ_id = np.where(t_b < t_occ, j, occ_id)
             t_occ = np.minimum(t_occ, t_b)
         h0 = 0.5 * self.tunnel.side_base + self.s.housing_margin
         t_house, house_axis = _box_entry(o, d, np.array([-h0, -h0, -self.s.housing_depth]),
@@ -374,7 +381,16 @@ class _Tracer:
                 aperture[m] = self.tunnel.in_window(entry[m], face)
         return {"t_in": t_in, "t_out": t_out, "i_in": i_in, "i_out": i_out, "kind": kind,
                 "entry": entry, "aperture": aperture, "face_entry": face_entry,
-                "t_min": t_min, "house_axis": house_axis}
+                "t_min": t_min, "house_axis": house_axis, "occluder": occ_id}
+
+    def mounts(self, across: np.ndarray, z: np.ndarray, face: str) -> np.ndarray:
+        """Whether face points (N,), (N,) (m) lie within a window's mount: the window grown by
+        its ``mount`` width (the tunnel file's, else ``SceneSettings.mount_width``)."""
+        near = np.zeros(np.shape(across), bool)
+        for win in self.tunnel.panes(face):
+            grow = self.s.mount_width if win.mount is None else float(win.mount)
+            near |= win.contains(across, z, grow)
+        return near
 
     # -- shading -------------------------------------------------------------------------------
     def footprint(self, distance: np.ndarray) -> np.ndarray:
@@ -454,18 +470,13 @@ class _Tracer:
             across = q[:, 0] if face in ("front", "back") else q[:, 1]
             rgb = np.tile(np.array([0.28, 0.29, 0.30]), (len(q), 1))
             rgb *= (0.92 + 0.16 * _value_noise(across, q[:, 2], 0.08, self.seed + 31 + k))[:, None]
-            # Module joint and window mounts seen from inside.
-            joint = _band(q[:, 2], tun.module_length, 0.006, fp[m])
-            rgb *= (1.0 - 0.6 * joint)[:, None]
+            # Module joints and window mounts seen from inside.
+            for z_joint in tun.joint_heights():
+                joint = _band(q[:, 2], z_joint, 0.006, fp[m])
+                rgb *= (1.0 - 0.6 * joint)[:, None]
             in_win = tun.in_window(q, face)
             if face in tun.window_faces:
-                near = np.zeros(len(q), bool)
-                half = 0.5 * tun.window_width
-                for z0, z1 in tun.window_ranges():
-                    near |= ((np.abs(across) <= half + self.s.mount_width)
-                             & (q[:, 2] >= z0 - self.s.mount_width)
-                             & (q[:, 2] <= z1 + self.s.mount_width))
-                mount = near & ~in_win
+                mount = self.mounts(across, q[:, 2], face) & ~in_win
                 rgb[mount] = 0.05
             amb_k = rgb * self.s.interior_ambient
             led_k = rgb * irr[m, None]
@@ -539,15 +550,11 @@ class _Tracer:
                 continue
             across = q[m, 0] if face in ("front", "back") else q[m, 1]
             rgb[m] *= (0.9 + 0.2 * _value_noise(across, q[m, 2], 0.2, self.seed + 41 + k))[:, None]
-            joint = _band(q[m, 2], tun.module_length, self.s.flange_width, fp[m])
-            rgb[m] *= (1.0 - 0.45 * joint)[:, None]
+            for z_joint in tun.joint_heights():
+                joint = _band(q[m, 2], z_joint, self.s.flange_width, fp[m])
+                rgb[m] *= (1.0 - 0.45 * joint)[:, None]
             if face in tun.window_faces:
-                near = np.zeros(m.sum(), bool)
-                half = 0.5 * tun.window_width
-                for z0, z1 in tun.window_ranges():
-                    near |= ((np.abs(across) <= half + self.s.mount_width)
-                             & (q[m, 2] >= z0 - self.s.mount_width)
-                             & (q[m, 2] <= z1 + self.s.mount_width))
+                near = self.mounts(across, q[m, 2], face)
                 idx = np.nonzero(m)[0][near]
                 rgb[idx] = np.array([0.05, 0.05, 0.06])
                 label[idx] = SURFACES["mount"]
@@ -576,7 +583,12 @@ class _Tracer:
         m = kind == 1
         if m.any():
             q = entry[m]
-            steel = np.array([0.22, 0.24, 0.27]) * (
+            paint = np.tile(np.array([0.22, 0.24, 0.27]), (len(q), 1))
+            which = g["occluder"][m]
+            for j, box in enumerate(self.tunnel.occluders):
+                if box.albedo is not None:
+                    paint[which == j] = np.asarray(box.albedo, float)
+            steel = paint * (
                 0.8 + 0.4 * _value_noise(q[:, 0] + q[:, 1], q[:, 2], 0.15, self.seed + 3))[:, None]
             ambient[m] = steel * self.s.lab_ambient * 1.5
             led[m] = steel * self.spill(q)[:, None]
@@ -612,9 +624,9 @@ class _Tracer:
             t_in = g["t_in"][m]
             glare = np.zeros(len(dm))
             strip = np.zeros(len(dm), bool)
-            for a, b in self.leds:
+            for a, b, radius in self.leds:
                 dist = _segment_ray_distance(o, dm, t_in, t_out, a, b)
-                strip |= dist < self.s.led_radius
+                strip |= dist < radius
                 glare += 0.5 * np.exp(-dist / 0.015) + 0.12 * np.exp(-dist / 0.08)
             led[m] += glare[:, None] * np.array([1.0, 0.98, 0.95])
             idx = np.nonzero(m)[0][strip]
@@ -680,7 +692,7 @@ def aperture_mask(tunnel: Tunnel, camera: Camera, settings: SceneSettings | None
                   ) -> np.ndarray:
     """(H, W) bool: pixels whose line of sight enters the working section through a window or
     the open exit, with no occluder in front (geometry only, no shading)."""
-    s = settings or SceneSettings()
+    s = settings or scene_settings(tunnel)
     tracer = _Tracer(tunnel, camera, s, 0)
     grid = _RayGrid(camera)
     w, h = camera.image_size
@@ -704,7 +716,7 @@ def build_scene(tunnel: Tunnel, camera: Camera, *, seed: int = 0,
     """
     from tqdm import tqdm
 
-    s = settings or SceneSettings()
+    s = settings or scene_settings(tunnel)
     tracer = _Tracer(tunnel, camera, s, seed)
     w, h = camera.image_size
     # Ambient light in 8 bits from the start (memory at full resolution); the LED light keeps
