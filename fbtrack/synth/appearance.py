@@ -20,16 +20,21 @@ Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import FACES, Tunnel
+from fbtrack.synth.flames import FlameRandom, flame_emitters
 from fbtrack.synth.scene import CameraScene, led_irradiance
 
 __all__ = [
+    "APPEARANCES",
+    "BODY_SHAPES",
+    "FLAME_MODELS",
+    "HELD_OUT_APPEARANCE",
     "PRESETS",
     "AppearanceSettings",
     "BodyRenderer",
@@ -37,8 +42,15 @@ __all__ = [
     "appearance_for_preset",
     "in_interval",
     "led_gain",
+    "parse_appearance",
     "quaternion_matrix",
 ]
+
+
+#: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`).
+FLAME_MODELS = ("twin", "splat", "plume")
+#: Shapes of the burning body (bounding box L x W x D).
+BODY_SHAPES = ("slab", "cylinder", "bark")
 
 
 @dataclass(frozen=True)
@@ -66,6 +78,11 @@ class AppearanceSettings:
     ember_gain: brightness of shed embers.
     body_albedo: RGB albedo of an inert, painted body (the reference sphere); ``None`` = bark.
     crf, encoder_preset: x264 quality and speed.
+    flame_model: how flame, smoke and sparks look (:data:`FLAME_MODELS`): ``"twin"`` (the
+        twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`).
+    body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"`` or
+        ``"bark"`` (a curled strip); the dims (L, W, D) are its bounding box. The reference
+        sphere stays a sphere.
     """
 
     noise_sigma: float = 2.5
@@ -88,8 +105,16 @@ class AppearanceSettings:
     body_albedo: tuple[float, float, float] | None = None
     crf: int = 20
     encoder_preset: str = "veryfast"
+    flame_model: str = "twin"
+    body_shape: str = "slab"
 
     def __post_init__(self) -> None:
+        if self.flame_model not in FLAME_MODELS:
+            raise InputError(f"unknown flame model {self.flame_model!r} "
+                             f"(have {', '.join(FLAME_MODELS)})")
+        if self.body_shape not in BODY_SHAPES:
+            raise InputError(f"unknown body shape {self.body_shape!r} "
+                             f"(have {', '.join(BODY_SHAPES)})")
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, int | float) and not isinstance(value, bool) and value < 0:
@@ -112,12 +137,52 @@ PRESETS: dict[str, AppearanceSettings] = {
 }
 
 
-def appearance_for_preset(preset: str) -> AppearanceSettings:
-    """The appearance settings of a preset: ``easy``, ``standard``, ``hard`` or ``reference``."""
+#: Named appearance models: (flame model, body shape). Each is written from a physical
+#: description of a burning brand (:mod:`fbtrack.synth.flames`), not from what the detector
+#: assumes. ``"plume"`` is HELD OUT: it is never used to tune the detector (its flame, its
+#: smoke and its curled-bark body), only to report on, last (experiments/appearance_holdout).
+APPEARANCES: dict[str, tuple[str, str]] = {
+    "twin": ("twin", "slab"),          # the twin's own look (every figure before issue 12)
+    "splat": ("splat", "slab"),        # a tall, bright, flickering flame body
+    "splat-cylinder": ("splat", "cylinder"),
+    "plume": ("plume", "bark"),        # HELD OUT: whiter flame, grey smoke, sparks, bark strip
+}
+HELD_OUT_APPEARANCE = "plume"
+
+
+def parse_appearance(name: str) -> tuple[str, str]:
+    """(flame model, body shape) of an appearance name: one of :data:`APPEARANCES`, or
+    ``FLAME/BODY`` (e.g. ``"splat/bark"``, ``"twin/cylinder"``)."""
+    name = str(name)
+    if name in APPEARANCES:
+        return APPEARANCES[name]
+    flame, _, body = name.partition("/")
+    if flame in APPEARANCES:
+        flame, default_body = APPEARANCES[flame]
+    elif flame in FLAME_MODELS:
+        default_body = "slab"
+    else:
+        default_body = ""
+    body = body or default_body
+    if flame not in FLAME_MODELS or body not in BODY_SHAPES:
+        raise InputError(f"unknown appearance {name!r}: choose one of {', '.join(APPEARANCES)} "
+                         f"or FLAME/BODY with FLAME in {', '.join(FLAME_MODELS)} and BODY in "
+                         f"{', '.join(BODY_SHAPES)}")
+    return flame, body
+
+
+def appearance_for_preset(preset: str, appearance: str = "twin") -> AppearanceSettings:
+    """The appearance settings of a preset (``easy``, ``standard``, ``hard`` or ``reference``)
+    with the flame model and body shape of ``appearance`` (:func:`parse_appearance`; the
+    reference sphere keeps its painted, non-burning look whatever the appearance)."""
     try:
-        return PRESETS[preset]
+        base = PRESETS[preset]
     except KeyError:
         raise InputError(f"unknown preset {preset!r} (have {sorted(PRESETS)})") from None
+    flame, body = parse_appearance(appearance)
+    if base.body_albedo is not None or (flame, body) == ("twin", "slab"):
+        return base
+    return replace(base, flame_model=flame, body_shape=body)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -243,11 +308,54 @@ def slab_corners(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.nd
     return position + (_UNIT_FACES * dims) @ R.T
 
 
+def cylinder_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray,
+                    n: int = 16) -> np.ndarray:
+    """Points (2 n, 3) of the two end circles of a cylinder along body x (length ``dims[0]``,
+    diameter the mean of ``dims[1]`` and ``dims[2]``) centred at ``position`` (3,): the convex
+    hull of their projections is its silhouette (a cylinder is convex)."""
+    r = 0.25 * float(dims[1] + dims[2])
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.stack([np.zeros(n), r * np.cos(ang), r * np.sin(ang)], axis=1)
+    ends = np.concatenate([ring + [0.5 * dims[0], 0, 0], ring - [0.5 * dims[0], 0, 0]])
+    return position + ends @ R.T
+
+
+def bark_facets(dims: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A curled bark strip in its bounding box ``dims`` (L, W, D) (3,) m as ``k`` thin flat
+    facets: a strip of length L along body x, its width curled across body y into a circular
+    arc of chord W and sagitta D minus the thickness (the thickness is 0.3 D, at least 2 mm).
+
+    Returns facet centres (k, 3) and rotations (k, 3, 3) facet -> body, with the arc's centroid
+    (the strip's centre of mass) at the origin, and the facets' dims (3,) m.
+    """
+    L, W, D = (float(x) for x in dims)
+    thick = min(max(0.3 * D, 0.002), 0.9 * D)
+    sag = max(D - thick, 1e-4)
+    radius = (0.25 * W * W + sag * sag) / (2.0 * sag)
+    alpha = float(np.arcsin(min(0.5 * W / radius, 1.0)))
+    phi = (np.arange(k) + 0.5) / k * 2 * alpha - alpha
+    zbar = radius * np.sin(alpha) / alpha                 # the arc's centroid from its centre
+    centres = np.stack([np.zeros(k), radius * np.sin(phi), radius * np.cos(phi) - zbar], 1)
+    tang = np.stack([np.zeros(k), np.cos(phi), -np.sin(phi)], 1)
+    norm = np.stack([np.zeros(k), np.sin(phi), np.cos(phi)], 1)
+    ex = np.tile([1.0, 0.0, 0.0], (k, 1))
+    rots = np.stack([ex, tang, norm], axis=2)             # columns: facet axes in the body
+    seg = 2 * alpha * radius / k * 1.08                   # slight overlap: no gaps
+    return centres, rots, np.array([L, seg, thick])
+
+
 def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, shape: str,
                       camera_centre: np.ndarray) -> np.ndarray:
-    """3-D points (N, 3) whose projections' convex hull is the body's silhouette."""
+    """3-D points (N, 3) whose projections' convex hull is the body's silhouette (for the
+    curled bark strip: its convex hull, which is what a box around it measures)."""
     if shape == "sphere":
         return _sphere_rim(position, 0.5 * float(np.max(dims)), camera_centre)
+    if shape == "cylinder":
+        return cylinder_points(position, R, dims)
+    if shape == "bark":
+        c, rots, fd = bark_facets(dims)
+        return np.concatenate([_densify(slab_corners(position + R @ c[j], R @ rots[j], fd))
+                               .reshape(-1, 3) for j in range(len(c))])
     return _densify(slab_corners(position, R, dims)).reshape(-1, 3)
 
 
@@ -276,6 +384,10 @@ class _Layer:
     polys: list[tuple[np.ndarray, np.ndarray]]        # (points (K, 2), albedo-lit RGB (3,))
     spots: list[tuple[np.ndarray, float, np.ndarray]]  # (centre (2,), radius px, RGB (3,))
     flame: list[tuple[np.ndarray, float, float]]       # (centre (2,), radius px, intensity)
+    # Gaussian puffs (flame models other than the twin's): (centre (2,), flow direction (2,)
+    # unit, sigma along, sigma across px, BGR light or smoke colour (3,), smoke opacity or 0).
+    puffs: list[tuple[np.ndarray, np.ndarray, float, float, np.ndarray, float]] = field(
+        default_factory=list)
 
 
 def _bbox(layers: list[_Layer]) -> tuple[float, float, float, float] | None:
@@ -289,6 +401,10 @@ def _bbox(layers: list[_Layer]) -> tuple[float, float, float, float] | None:
             if c is not None:
                 xs += [c[0] - 2.5 * r, c[0] + 2.5 * r]
                 ys += [c[1] - 2.5 * r, c[1] + 2.5 * r]
+        for c, _, sa, sc, *_ in layer.puffs:
+            r = 3.0 * max(sa, sc)
+            xs += [c[0] - r, c[0] + r]
+            ys += [c[1] - r, c[1] + r]
     if not xs:
         return None
     return min(xs), min(ys), max(xs), max(ys)
@@ -444,7 +560,45 @@ def composite_layers(frame: np.ndarray, layers: list[_Layer], mask: np.ndarray,
     roi = frame[y0:y1, x0:x1].astype(np.float32)
     aw = (a * mw)[:, :, None]
     out = roi * (1.0 - aw) + (c + e) * mw[:, :, None]
+    if any(layer.puffs for layer in layers):
+        light, smoke, smoke_rgb = _puff_fields(layers, x0, y0, rw, rh)
+        sw = (smoke * mw)[:, :, None]
+        out = out * (1.0 - sw) + smoke_rgb * sw
+        # An envelope flame wraps the body: the opaque body hides the half of it behind.
+        out += light * ((1.0 - 0.5 * a) * mw)[:, :, None]
     frame[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+
+
+def _puff_fields(layers: list[_Layer], x0: int, y0: int, rw: int, rh: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The puffs of sub-frame ``layers`` on the ROI (rh, rw) at (x0, y0): emitted light
+    (rh, rw, 3) BGR, smoke opacity (rh, rw) and the smoke's colour (3,) BGR, each the mean over
+    the sub-frames (motion blur). Smoke puffs of one sub-frame combine as ``1 - prod(1 - o)``."""
+    light = np.zeros((rh, rw, 3), np.float32)
+    smoke = np.zeros((rh, rw), np.float32)
+    smoke_rgb = np.zeros(3, np.float32)
+    for layer in layers:
+        transmit = np.ones((rh, rw), np.float32) if any(p[5] > 0 for p in layer.puffs) else None
+        for c, ax, sa, sc, rgb, op in layer.puffs:
+            r = 3.0 * max(sa, sc)
+            i0, i1 = max(int(np.floor(c[1] - r)) - y0, 0), min(int(np.ceil(c[1] + r)) - y0 + 1, rh)
+            j0, j1 = max(int(np.floor(c[0] - r)) - x0, 0), min(int(np.ceil(c[0] + r)) - x0 + 1, rw)
+            if i1 <= i0 or j1 <= j0:
+                continue
+            dy = (np.arange(i0, i1, dtype=np.float32) + y0 - c[1])[:, None]
+            dx = (np.arange(j0, j1, dtype=np.float32) + x0 - c[0])[None, :]
+            along = (dx * ax[0] + dy * ax[1]) / sa
+            across = (dy * ax[0] - dx * ax[1]) / sc
+            g = np.exp(-0.5 * (along * along + across * across)).astype(np.float32)
+            if op > 0:
+                transmit[i0:i1, j0:j1] *= 1.0 - np.float32(min(op, 1.0)) * g
+                smoke_rgb = np.asarray(rgb, np.float32)
+            else:
+                light[i0:i1, j0:j1] += g[:, :, None] * np.asarray(rgb, np.float32)
+        if transmit is not None:
+            smoke += 1.0 - transmit
+    n = float(len(layers))
+    return light / n, smoke / n, smoke_rgb
 
 
 # ---------------------------------------------------------------------------------------------
@@ -456,6 +610,12 @@ _ALBEDO = {
     "burnout": np.array([0.10, 0.10, 0.10]),     # ash-grey, nearly black
 }
 _GLOW_RGB = np.array([1.0, 0.2, 0.05]) * 0.9 * 255.0   # red-orange char glow (RGB)
+_SMOKE_LIGHT = np.ones(3) * 255.0                      # smoke albedo x this x irradiance
+
+
+def glow_level(state: dict, settings: AppearanceSettings) -> float:
+    """The glow strength (0..1, times the preset's gain) of a body state."""
+    return float(state.get("glow", 0.0)) * settings.glow_gain
 # Embers are incandescent: far brighter per area than the lit walls, so that even a sub-pixel
 # ember saturates part of its pixel (radiance 2.5 x the 8-bit white level).
 _EMBER_RGB = np.array([1.0, 0.55, 0.12]) * 255.0 * 2.5
@@ -470,10 +630,15 @@ class BodyRenderer:
 
     def __init__(self, camera: Camera, tunnel: Tunnel, scene: CameraScene,
                  settings: AppearanceSettings, shape: str = "slab", seed: int = 0) -> None:
-        if shape not in ("slab", "sphere"):
-            raise InputError(f"unknown body shape {shape!r} (slab or sphere)")
+        if shape not in ("slab", "sphere") + BODY_SHAPES:
+            raise InputError(f"unknown body shape {shape!r} (sphere or one of "
+                             f"{', '.join(BODY_SHAPES)})")
+        # A burning sample (the flight's slab) takes the appearance's body shape.
+        if shape == "slab":
+            shape = settings.body_shape
         self.camera, self.tunnel, self.scene, self.s, self.shape = (
             camera, tunnel, scene, settings, shape)
+        self.flame_random = FlameRandom.from_seed(seed)
         self.eye = camera.centre
         self.f_px = float(np.sqrt(camera.K[0, 0] * camera.K[1, 1]))
         # Each camera has its own sensor, but the body is the same object: the layout depends on
@@ -553,32 +718,61 @@ class BodyRenderer:
                 rim = _sphere_rim(self._mirror(p, face), 0.5 * float(np.max(dims)), self.eye)
                 plan["rim"] = len(rim)
                 pts.append(rim)
+            elif self.shape == "cylinder":
+                ends = cylinder_points(p, R, dims)
+                # Lambert shading of the side facing the camera (its normal: the view direction
+                # without its component along the axis).
+                view = self._mirror_vec(self.eye - self._mirror(p, face), face)
+                ax = R[:, 0]
+                nrm = view - (view @ ax) * ax
+                nrm = nrm / max(float(np.linalg.norm(nrm)), 1e-9)
+                lam = float(np.clip(dirs @ nrm, 0.0, None).mean()) if len(dirs) else 0.5
+                plan.update(hull=len(ends), shade_one=0.3 + 0.9 * lam)
+                pts.append(self._mirror(ends, face))
             else:
-                quads = slab_corners(p, R, dims)                       # (6, 4, 3)
-                normals = np.array([R[:, ax] * sg for ax, sg in _FACE_AXES])
-                facing = np.einsum("ij,ij->i", self._mirror_vec(normals, face),
-                                   self.eye - self._mirror(quads.mean(axis=1), face)) > 0
-                lam = (np.clip(normals @ dirs.T, 0.0, None).mean(axis=1) if len(dirs)
-                       else np.full(6, 0.5))
-                plan.update(facing=facing, shade=0.3 + 0.9 * lam)
-                pts.append(self._mirror(_densify(quads), face).reshape(-1, 3))
-                glow = float(st["glow"]) * self.s.glow_gain
-                if glow > 1e-3 and self.s.glow_patches and not inert:
-                    local = np.zeros((self.s.glow_patches, 3))
-                    sizes = np.zeros(self.s.glow_patches)
-                    for j in range(self.s.glow_patches):
-                        axis, sign = _FACE_AXES[int(self.patch_face[j])]
-                        u_ax, v_ax = [i for i in range(3) if i != axis]
-                        local[j, axis] = 0.5 * sign * dims[axis]
-                        local[j, u_ax] = self.patch_uv[j, 0] * dims[u_ax]
-                        local[j, v_ax] = self.patch_uv[j, 1] * dims[v_ax]
-                        sizes[j] = self.patch_size[j] * min(dims[u_ax], dims[v_ax])
-                    pulse = 0.8 + 0.2 * np.sin(2 * np.pi * self.patch_freq * t + self.patch_phase)
-                    plan.update(glow=glow, patch_size=sizes,
-                                patch_int=glow * self.patch_strength * pulse)
-                    pts.append(self._mirror(p + local @ R.T, face))
+                if self.shape == "bark":
+                    fc, frot, fdims = bark_facets(dims)
+                    pieces = [(p + R @ fc[j], R @ frot[j], fdims) for j in range(len(fc))]
+                else:
+                    pieces = [(p, R, dims)]
+                facing_all, shade_all = [], []
+                for pc, Rc, dc in pieces:
+                    quads = slab_corners(pc, Rc, dc)                   # (6, 4, 3)
+                    normals = np.array([Rc[:, ax] * sg for ax, sg in _FACE_AXES])
+                    facing_all.append(np.einsum(
+                        "ij,ij->i", self._mirror_vec(normals, face),
+                        self.eye - self._mirror(quads.mean(axis=1), face)) > 0)
+                    lam = (np.clip(normals @ dirs.T, 0.0, None).mean(axis=1) if len(dirs)
+                           else np.full(6, 0.5))
+                    shade_all.append(0.3 + 0.9 * lam)
+                    pts.append(self._mirror(_densify(quads), face).reshape(-1, 3))
+                plan.update(facing=np.concatenate(facing_all), shade=np.concatenate(shade_all))
+            glow = float(st["glow"]) * self.s.glow_gain
+            if (glow > 1e-3 and self.s.glow_patches and not inert
+                    and self.shape != "sphere"):
+                local = np.zeros((self.s.glow_patches, 3))
+                sizes = np.zeros(self.s.glow_patches)
+                for j in range(self.s.glow_patches):
+                    axis, sign = _FACE_AXES[int(self.patch_face[j])]
+                    u_ax, v_ax = [i for i in range(3) if i != axis]
+                    local[j, axis] = 0.5 * sign * dims[axis]
+                    local[j, u_ax] = self.patch_uv[j, 0] * dims[u_ax]
+                    local[j, v_ax] = self.patch_uv[j, 1] * dims[v_ax]
+                    sizes[j] = self.patch_size[j] * min(dims[u_ax], dims[v_ax])
+                pulse = 0.8 + 0.2 * np.sin(2 * np.pi * self.patch_freq * t + self.patch_phase)
+                plan.update(glow=glow, patch_size=sizes,
+                            patch_int=glow * self.patch_strength * pulse)
+                pts.append(self._mirror(p + local @ R.T, face))
             fl = float(st["flame"]) * self.s.flame_gain
-            if fl > 1e-3 and self.s.flame_height > 0 and not inert:
+            if self.s.flame_model != "twin" and not inert:
+                em = flame_emitters(self.s.flame_model, p, R, dims, fl, glow_level(st, self.s),
+                                    float(t), self.flame_random, self.s.flame_wobble,
+                                    self.s.flame_height / 0.12)
+                if len(em.points):
+                    plan["puffs"] = em
+                    pts.append(self._mirror(em.points, face))
+                    pts.append(self._mirror(em.points + [0.0, 0.0, 0.01], face))
+            elif fl > 1e-3 and self.s.flame_height > 0 and not inert:
                 n_c = 8
                 f = np.arange(n_c - 1, -1, -1) / (n_c - 1)     # tip first: the base overwrites
                 height = self.s.flame_height * fl
@@ -606,32 +800,62 @@ class BodyRenderer:
                 i += plan["rim"]
                 if np.all(np.isfinite(uv)):
                     polys.append((uv, (albedo * 0.8 * irr * 255.0)[::-1]))
-            elif "facing" in plan:
+            elif "hull" in plan:
+                uv = uv_all[i:i + plan["hull"]]
+                i += plan["hull"]
+                if np.all(np.isfinite(uv)):
+                    polys.append((uv, (albedo * plan["shade_one"] * irr * 255.0)[::-1]))
+            if "facing" in plan:
                 n_e = 4 * len(_EDGE_T)
-                uv6 = uv_all[i:i + 6 * n_e].reshape(6, n_e, 2)
-                i += 6 * n_e
+                n_q = len(plan["facing"])
+                uv6 = uv_all[i:i + n_q * n_e].reshape(n_q, n_e, 2)
+                i += n_q * n_e
                 for k in np.nonzero(plan["facing"])[0]:
                     if np.all(np.isfinite(uv6[k])):
                         polys.append((uv6[k], (albedo * plan["shade"][k] * irr * 255.0)[::-1]))
-                if "glow" in plan:
-                    n_p = len(plan["patch_size"])
-                    uv, dep = uv_all[i:i + n_p], depth_all[i:i + n_p]
-                    i += n_p
-                    # A dim glow of the whole charred surface, and brighter patches.
-                    spots.append((None, 0.0, (_GLOW_RGB * 0.2 * plan["glow"])[::-1]))
-                    for j in range(n_p):
-                        if dep[j] > 0 and np.all(np.isfinite(uv[j])):
-                            r_px = plan["patch_size"][j] * self.f_px / dep[j]
-                            spots.append((uv[j], max(r_px, 0.5),
-                                          (_GLOW_RGB * plan["patch_int"][j])[::-1]))
+            if "glow" in plan:
+                n_p = len(plan["patch_size"])
+                uv, dep = uv_all[i:i + n_p], depth_all[i:i + n_p]
+                i += n_p
+                # A dim glow of the whole charred surface, and brighter patches.
+                spots.append((None, 0.0, (_GLOW_RGB * 0.2 * plan["glow"])[::-1]))
+                for j in range(n_p):
+                    if dep[j] > 0 and np.all(np.isfinite(uv[j])):
+                        r_px = plan["patch_size"][j] * self.f_px / dep[j]
+                        spots.append((uv[j], max(r_px, 0.5),
+                                      (_GLOW_RGB * plan["patch_int"][j])[::-1]))
             if "flame_r" in plan:
                 n_f = len(plan["flame_r"])
                 uv, dep = uv_all[i:i + n_f], depth_all[i:i + n_f]
+                i += n_f
                 for j in range(n_f):
                     if dep[j] > 0 and np.all(np.isfinite(uv[j])):
                         flame.append((uv[j], max(plan["flame_r"][j] * self.f_px / dep[j], 0.5),
                                       float(plan["flame_int"][j])))
-            out.append(_Layer(polys, spots, flame))
+            puffs = []
+            if "puffs" in plan:
+                em = plan["puffs"]
+                n_p = len(em.points)
+                uv, dep = uv_all[i:i + n_p], depth_all[i:i + n_p]
+                uv_up = uv_all[i + n_p:i + 2 * n_p]
+                i += 2 * n_p
+                smoke_rgb = (_SMOKE_LIGHT * irr)[::-1]
+                for j in range(n_p):
+                    d = uv_up[j] - uv[j]
+                    norm = float(np.hypot(*d))
+                    if dep[j] <= 0 or not np.all(np.isfinite(uv[j])) or not np.isfinite(norm):
+                        continue
+                    ax = d / norm if norm > 1e-9 else np.array([0.0, -1.0])
+                    k_px = self.f_px / dep[j]
+                    # Along the flow the puff is foreshortened as the flow direction is.
+                    fore = min(norm / (0.01 * k_px), 1.0) if norm > 1e-9 else 0.0
+                    sa = max(float(em.sig_along[j]) * k_px * fore,
+                             float(em.sig_across[j]) * k_px * (1 - fore), 0.5)
+                    sc = max(float(em.sig_across[j]) * k_px, 0.5)
+                    op = float(em.opacity[j])
+                    rgb = (em.rgb[j] * smoke_rgb[::-1] if op > 0 else em.rgb[j] * 255.0)[::-1]
+                    puffs.append((uv[j], ax, sa, sc, rgb.astype(float), op))
+            out.append(_Layer(polys, spots, flame, puffs))
         return out
 
     def flame_sigma(self, state: dict) -> float:

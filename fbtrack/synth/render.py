@@ -230,6 +230,7 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
     scene = scene or build_scene(tunnel, camera, seed=scene_seed)
     shape = str(getattr(flight, "shape", "slab"))
     body = BodyRenderer(camera, tunnel, scene, appearance, shape, scene_seed)
+    shape = body.shape       # the appearance's body shape (a slab flight drawn as bark, ...)
     # Each camera has its own sensor: its noise differs from the other cameras' for one seed.
     noise = NoiseBank(camera.image_size, appearance.noise_sigma, appearance.noise_chroma,
                       seed=seed + zlib.crc32(camera.name.encode()) % 10007)
