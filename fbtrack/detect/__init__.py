@@ -11,13 +11,16 @@ and ``results/detections.parquet`` atomically.
 Columns (one row per camera and frame from insertion to the end of that camera's video):
 ``camera, frame, time, u, v, u_raw, v_raw, xmin, ymin, xmax, ymax, n_pixels, quality, occluded,
 phase, score_flaming, score_glowing, score_burnout`` then ``xmin_und, ymin_und, xmax_und,
-ymax_und, repeated`` (docs/formats.md). ``time``: s since insertion on the synchronised clock
-(from the container timestamps); ``u, v``: undistorted centre (px); ``u_raw, v_raw`` and
-``xmin..ymax``: as recorded (distorted) px; ``*_und``: the box undistorted (extent of its
-undistorted corners and edge midpoints); NaN when there is no detection; ``quality`` 0..1;
+ymax_und, repeated, u_sd, v_sd`` (docs/formats.md). ``time``: s since insertion on the
+synchronised clock (from the container timestamps); ``u, v``: undistorted centre (px); ``u_raw,
+v_raw`` and ``xmin..ymax``: as recorded (distorted) px; ``*_und``: the box undistorted (extent
+of its undistorted corners and edge midpoints); NaN when there is no detection; ``quality`` 0..1;
 ``occluded``: the camera cannot see the sample there (no detection is invented); ``repeated``:
 the frame's picture is the previous frame's again, re-encoded with a regular timestamp (a frame
-lost in the camera, :mod:`fbtrack.detect.repeats`): its detection columns are NaN.
+lost in the camera, :mod:`fbtrack.detect.repeats`): its detection columns are NaN; ``u_sd,
+v_sd``: the detector's own 1-sigma (px) of its centre along u and v, larger along the flow
+where a flame hides the body's top (:class:`~fbtrack.detect.tracker.DetectParams`
+``body_model``).
 """
 
 from __future__ import annotations
@@ -76,7 +79,7 @@ log = logging.getLogger(__name__)
 DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmin", "ymin",
                      "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
                      "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
-                     "ymax_und", "repeated")
+                     "ymax_und", "repeated", "u_sd", "v_sd")
 SIDE_FIRST = ("front", "left", "top")
 
 

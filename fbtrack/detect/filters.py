@@ -585,3 +585,144 @@ def flame_free_centre(points: np.ndarray, origin: tuple[int, int], luma: np.ndar
         if c is not None:
             return c + o, "outline"
     return waist, "waist"
+
+
+def upstream_edge_offset(dims: tuple[float, float, float], standoff: float = 0.0,
+                         quantile: float = 0.01, shrink: tuple[float, float] = (0.6, 1.0),
+                         n: int = 512, seed: int = 0) -> tuple[float, float, float, float]:
+    """How far (m) the centre of a tumbling slab lies downstream of its silhouette's upstream
+    edge, from the sample's size alone (no picture of any flame).
+
+    Physics guarantees that a brand's flame and smoke are carried downstream: the upstream
+    edge of what a side view sees is the body's own edge (or at most ``standoff`` m below it,
+    the flame sheet's stand-off on the windward face). The body's half-extent along the flow is
+    unknown while a flame hides its top, but it is fixed by its size and its orientation: this
+    averages over ``n`` uniformly random orientations of a box ``dims`` (L, W, D) m scaled by a
+    uniform factor in ``shrink`` (a burning sample loses mass: its dims go as (m / m0)^(1/3),
+    0.6 at 20 % of the mass), seen orthographically from the side, with the upstream edge taken
+    as the ``quantile`` of the silhouette's area along the flow (as :func:`edge_centre` takes
+    it from a blob's pixels) and a stand-off uniform in [0, ``standoff``].
+
+    Returns ``(mean, sd, low, high)`` m: the mean and 1-sigma of the offset, and its 1st and 99th
+    percentiles (the range any body of this size can show). Deterministic (``seed``).
+    """
+    rng = np.random.default_rng(seed)
+    q = rng.standard_normal((n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    # The tunnel-z row (body -> tunnel) and the x row of each rotation: the view along y.
+    rz = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1)
+    rx = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], 1)
+    corners = 0.5 * np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)])
+    scale = rng.uniform(shrink[0], shrink[1], n)
+    out = np.empty(n)
+    levels = np.linspace(-0.5, 0.5, 257)
+    for i in range(n):
+        pts = corners * np.asarray(dims, float) * scale[i]
+        poly = np.column_stack([pts @ rx[i], pts @ rz[i]]).astype(np.float32)
+        hull = cv2.convexHull(poly).reshape(-1, 2).astype(float)
+        zs = levels * (hull[:, 1].max() - hull[:, 1].min()) * 0.999 + 0.5 * (
+            hull[:, 1].max() + hull[:, 1].min())
+        # Width of the convex silhouette at each height.
+        nxt = np.roll(hull, -1, axis=0)
+        width = np.zeros(len(zs))
+        lo = np.full(len(zs), np.inf)
+        hi = np.full(len(zs), -np.inf)
+        for p0, p1 in zip(hull, nxt, strict=True):
+            if p0[1] == p1[1]:
+                continue
+            tt = (zs - p0[1]) / (p1[1] - p0[1])
+            ok = (tt >= 0) & (tt <= 1)
+            xs = p0[0] + tt * (p1[0] - p0[0])
+            lo = np.where(ok, np.minimum(lo, xs), lo)
+            hi = np.where(ok, np.maximum(hi, xs), hi)
+        width = np.where(hi > lo, hi - lo, 0.0)
+        cum = np.cumsum(width)
+        if cum[-1] <= 0:
+            out[i] = 0.0
+            continue
+        z_q = float(np.interp(quantile * cum[-1], cum, zs))
+        out[i] = -z_q
+    out += rng.uniform(0.0, max(standoff, 0.0), n)
+    return (float(out.mean()), float(out.std()), float(np.percentile(out, 1)),
+            float(np.percentile(out, 99)))
+
+
+def edge_centre(points: np.ndarray, up: np.ndarray, offset_px: float,
+                quantile: float = 0.01) -> tuple[np.ndarray, float]:
+    """Centre (2,) px of a body from its blob's upstream edge, and that edge (px along ``up``).
+
+    Along the flow (``up``, (2,) the image direction of tunnel +z, any length) the centre lies
+    ``offset_px`` downstream of the ``quantile`` of the blob's pixels (N, 2) (the body's upstream
+    edge: the flame and smoke lie downstream, :func:`upstream_edge_offset`). Across the flow,
+    the mean of the pixels within twice that offset of the edge (the body's part; a plume that
+    sways above is left out).
+    """
+    pts = np.asarray(points, float)
+    a = np.asarray(up, float)
+    a = a / max(float(np.hypot(*a)), 1e-12)
+    b = np.array([-a[1], a[0]])
+    s = pts @ a
+    t = pts @ b
+    s_lo = float(np.quantile(s, quantile))
+    s_c = s_lo + float(offset_px)
+    part = s <= s_lo + 2.0 * max(float(offset_px), 1.0)
+    t_c = float(t[part].mean()) if part.any() else float(t.mean())
+    return s_c * a + t_c * b, s_lo
+
+
+def waist_is_peak(points: np.ndarray, up: np.ndarray, max_half: float,
+                  smooth: int = 3) -> bool:
+    """Whether the blob's width profile along ``up`` peaks within ``0.9 max_half`` px of its
+    upstream end (a body whose flame narrows downstream: the waist of :func:`body_centre` is
+    the body's middle) rather than further downstream (a flame body wider than the body: the
+    window's widest slice is merely its last one and says nothing of the body)."""
+    pts = np.asarray(points, float)
+    a = np.asarray(up, float)
+    a = a / max(float(np.hypot(*a)), 1e-12)
+    s = pts @ a
+    idx = np.floor(s - np.floor(s.min())).astype(int)
+    counts = np.bincount(idx).astype(float)
+    if smooth > 1 and len(counts) >= smooth:
+        counts = np.convolve(counts, np.ones(smooth) / smooth, mode="same")
+    span = counts[:max(int(np.ceil(1.5 * max_half)) + 1, 1)]
+    return int(np.argmax(span)) <= 0.9 * max_half
+
+
+def checked_body_centre(centre: np.ndarray, method: str, points: np.ndarray, up: np.ndarray,
+                        max_half: float, edge: tuple[float, float, float, float],
+                        sample_size: float, keep_cue: bool = False, tol: float = 1.0
+                        ) -> tuple[np.ndarray, float, float]:
+    """A body cue's centre (2,) px checked against what physics guarantees, with its spread.
+
+    Issue 12: the flame and smoke go downstream (``up``, (2,) px per m of tunnel +z at the
+    body), so the blob's (``points`` (N, 2) px) upstream edge is the body's own (a flame's
+    stand-off at most below it), and the body's centre lies downstream of that edge by an
+    amount its size and orientation fix: ``edge`` = (mean, sd, low, high) m from
+    :func:`upstream_edge_offset` (low, high: the 1st and 99th percentiles over all
+    orientations). The cue ``centre`` found by ``method`` (:func:`flame_free_centre`:
+    ``"opaque"``, ``"outline"``, ``"waist"`` or ``"mean"``) is kept where it lies in that range
+    (``tol`` px of slack) and, for the waist, where the blob's width peaks within the body
+    (:func:`waist_is_peak`); else the picture cannot tell body from flame, and the centre is
+    the edge's mean offset (:func:`edge_centre`) with that offset's sd as its spread along the
+    flow. ``keep_cue``: keep the cue whatever (the detector before issue 12), with the same
+    spreads.
+
+    Returns the centre (2,) px and its 1-sigma along and across the flow, px (without the
+    detector's floor: blur and noise, added by the tracker): a cue's a fraction of the sample
+    size (``sample_size`` m; the opaque pixels and the outline 5 %, the waist 10 %, across the
+    flow half of that), the edge's ``sd`` and across 5 % of the sample size.
+    """
+    k = float(np.hypot(*up))                      # px per m along the flow
+    a = np.asarray(up, float) / max(k, 1e-12)
+    mean, sd, low, high = edge
+    size_px = sample_size * k
+    cue_sd = {"opaque": 0.05, "outline": 0.05, "waist": 0.1}.get(method, 0.0)
+    edge_c, s_lo = edge_centre(points, up, mean * k)
+    s_cue = float(np.asarray(centre, float) @ a)
+    fits = s_lo + low * k - tol <= s_cue <= s_lo + high * k + tol
+    if fits and method == "waist":
+        fits = waist_is_peak(points, up, max_half)
+    if keep_cue or fits:
+        return np.asarray(centre, float), cue_sd * size_px, 0.5 * cue_sd * size_px
+    return edge_c, sd * k, 0.05 * size_px

@@ -49,6 +49,7 @@ from fbtrack.detect.filters import (
     blob_score,
     body_centre,
     bounding_box,
+    checked_body_centre,
     disk_mask,
     dynamic_roi,
     find_blobs,
@@ -56,6 +57,7 @@ from fbtrack.detect.filters import (
     hysteresis,
     iterative_centroid,
     reject_embers,
+    upstream_edge_offset,
 )
 from fbtrack.detect.occlusion import (
     OUTSIDE,
@@ -83,7 +85,7 @@ GHOST_STEP = 0.02
 
 #: Columns of the per-camera rows the tracker produces (pixel columns are distorted, raw px).
 RAW_COLUMNS = ("camera", "frame", "pts", "u_raw", "v_raw", "xmin", "ymin", "xmax", "ymax",
-               "n_pixels", "quality", "occluded")
+               "n_pixels", "quality", "occluded", "u_sd", "v_sd")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -165,6 +167,14 @@ class DetectParams:
     flame_correction: where the flow direction is across the image (side views), take the
         body's centre at the blob's waist instead of its centroid (:func:`~fbtrack.detect.
         filters.body_centre`), so the flame rising above the body does not bias it.
+    body_model: how a side view's body centre under a flame is checked (issue 12): ``"edge"``
+        (default) takes a body cue (the pixels hiding a bright wall, the body's outline, a
+        width profile that peaks within the body) only where it agrees with the blob's
+        upstream edge and the sample's size, and else the centre from that edge alone
+        (:func:`~fbtrack.detect.filters.edge_centre`), with its 1-sigma in ``u_sd, v_sd``;
+        ``"waist"`` is the detector before issue 12 (the cue always; the same ``u_sd, v_sd``).
+    edge_standoff: the largest stand-off of a flame's luminous zone upstream of the body, in
+        sample sizes (the flame sheet on the windward face, blurred).
     noise_fraction: a pixel whose difference exceeds the threshold in more than this fraction of
         the background frames (flickering LEDs, hot pixels) is ignored.
     reflection_cameras: cameras whose window reflections are predicted and rejected.
@@ -215,6 +225,8 @@ class DetectParams:
     background_every: int = 10
     gain_normalise: bool = True
     flame_correction: bool = True
+    body_model: str = "edge"
+    edge_standoff: float = 0.1
     noise_fraction: float = 0.1
     reflection_cameras: tuple[str, ...] = ("top",)
     velocity_gain: float = 0.5
@@ -267,6 +279,9 @@ class DetectParams:
             raise InputError("[detect] core_pixels must be in 1..9 (of a pixel's 3 x 3)", path)
         if not 0 < params.velocity_gain <= 1:
             raise InputError("[detect] velocity_gain must be in (0, 1]", path)
+        if params.body_model not in ("edge", "waist"):
+            raise InputError(f"[detect] body_model must be 'edge' or 'waist', got "
+                             f"{params.body_model!r}", path)
         return params
 
     def fingerprint(self) -> str:
@@ -321,6 +336,24 @@ class _Found:
     quality: float
     points: np.ndarray
     partial: bool = False        # cut by a mount, the beam or the image edge; centre inferred
+    # The centre's 1-sigma (px) along the flow direction ``flow`` (unit (2,), None: isotropic)
+    # and across it; None: not yet set (:meth:`CameraTracker._centre_sd` fills it).
+    sd_along: float | None = None
+    sd_across: float | None = None
+    flow: np.ndarray | None = None
+
+
+def _uv_sd(found: _Found) -> tuple[float, float]:
+    """The 1-sigma (px) of a detection's centre along image u and v: its spread along and
+    across the flow turned into the image axes (the square roots of the covariance's diagonal
+    ``sd_along^2 f f^T + sd_across^2 g g^T``, ``g`` perpendicular to the flow ``f``)."""
+    along = found.sd_along if found.sd_along is not None else np.nan
+    across = found.sd_across if found.sd_across is not None else along
+    if found.flow is None:
+        return float(along), float(along)
+    f = np.asarray(found.flow, float)
+    cov = along**2 * np.outer(f, f) + across**2 * np.outer([-f[1], f[0]], [-f[1], f[0]])
+    return float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
 
 
 def _overlap(a: tuple[float, ...], b: tuple[float, ...], grow: float) -> bool:
@@ -381,6 +414,12 @@ class CameraTracker:
         w_ = large_face / max(sample_size, 1e-9)
         d_ = small_face / max(w_, 1e-9)
         self.diagonal = float(np.sqrt(sample_size**2 + w_**2 + d_**2))
+        self.dims = (float(sample_size), float(w_), float(d_))
+        # Where a tumbling body's centre lies downstream of its upstream edge (m): mean, sd,
+        # 1st and 99th percentiles, with and without a flame's stand-off (the sample's size only).
+        self._edge_flame = upstream_edge_offset(self.dims, params.edge_standoff * sample_size)
+        self._edge_bare = upstream_edge_offset(self.dims, 0.0)
+        self._centre_spread: tuple[float, float, np.ndarray | None] | None = None
         # The largest area (m^2) a slab shows: its face areas' root sum of squares (the body
         # seen along the diagonal of the faces' normals).
         self.largest_view = float(np.sqrt(large_face**2 + small_face**2
@@ -795,14 +834,35 @@ class CameraTracker:
                 centre = pts.mean(axis=0)
                 box = bounding_box(pts)
                 whole = True
+        self._centre_spread = None
         if whole and p.flame_correction:
             up = self._flow_direction(centre, point)
             if up is not None:
                 centre = self._body_centre(curr, pts, up)
         quality = float(np.clip(max(scores) * (0.7 if from_background else 1.0), 0.0, 1.0))
+        size_px = size
         if self.vis.box_visible(box, pad=self.vis.step + 1):
-            return _Found(centre, box, len(pts), quality, pts), False
-        return self._partial(centre, box, pts, quality, point)
+            return self._centre_sd(_Found(centre, box, len(pts), quality, pts), size_px), False
+        found, cut = self._partial(centre, box, pts, quality, point)
+        return (self._centre_sd(found, size_px) if found is not None else None), cut
+
+    def _centre_sd(self, found: _Found, size_px: float) -> _Found:
+        """``found`` with its centre's 1-sigma (px) set: the spread the body-centre step gave
+        (a side view's body under a flame), else a sub-pixel floor (0.5 px and 2 % of the
+        sample size: blur, noise and the body's own asymmetry); a cut body, whose centre is
+        completed from its seen part, a quarter of the sample size."""
+        floor = float(np.hypot(0.5, 0.02 * size_px))
+        if found.partial:
+            found.sd_along = found.sd_across = float(np.hypot(floor, 0.25 * size_px))
+            return found
+        if self._centre_spread is not None:
+            along, across, flow = self._centre_spread
+            found.sd_along = float(np.hypot(floor, along))
+            found.sd_across = float(np.hypot(floor, across))
+            found.flow = flow
+        else:
+            found.sd_along = found.sd_across = floor
+        return found
 
     def _body_centre(self, curr: Frame, pts: np.ndarray, up: np.ndarray) -> np.ndarray:
         """The body's centre (2,) px in a whole blob ``pts`` (N, 2) that may include its flame
@@ -822,11 +882,23 @@ class CameraTracker:
         ppm2 = self._ppm(pts.mean(axis=0), None) ** 2
         # The outline's area bound allows for the depth along the ray being unknown (the px per
         # m is the section's middle), the outline's own width and motion smear: twice the view.
-        centre, _ = flame_free_centre(
+        centre, method = flame_free_centre(
             pts, (x0, y0), curr.luma[y0:y1, x0:x1], b, lambda: curr.bgr(roi)[:, :, 0], up,
             max_half=max_half, min_body_pixels=0.5 * self.small_face * ppm2,
             max_body_pixels=2.0 * self.largest_view * ppm2,
             luma_offset=16.0 if scale < 1.0 else 0.0, luma_scale=scale)
+        return self._check_body_centre(centre, method, pts, up, max_half)
+
+    def _check_body_centre(self, centre: np.ndarray, method: str, pts: np.ndarray,
+                           up: np.ndarray, max_half: float) -> np.ndarray:
+        """The body cue's ``centre`` checked against the blob's upstream edge and the sample's
+        size (:func:`~fbtrack.detect.filters.checked_body_centre`); its spread is kept in
+        ``_centre_spread`` for the row's ``u_sd, v_sd``."""
+        centre, along, across = checked_body_centre(
+            centre, method, pts, up, max_half, self._edge_flame if method != "mean" else
+            self._edge_bare, self.sample_size, keep_cue=self.params.body_model == "waist")
+        k = float(np.hypot(*up))
+        self._centre_spread = (along, across, np.asarray(up, float) / max(k, 1e-12))
         return centre
 
     def _partial(self, centre: np.ndarray, box: tuple[float, float, float, float],
@@ -1083,12 +1155,13 @@ class CameraTracker:
                 occluded |= self.state.mode == "search" and self.state.hidden_loss
             row.update(u_raw=np.nan, v_raw=np.nan, xmin=np.nan, ymin=np.nan,
                        xmax=np.nan, ymax=np.nan, n_pixels=0, quality=0.0,
-                       occluded=bool(occluded or cut))
+                       occluded=bool(occluded or cut), u_sd=np.nan, v_sd=np.nan)
             return row
         xmin, ymin, xmax, ymax = found.box
+        u_sd, v_sd = _uv_sd(found)
         row.update(u_raw=float(found.centre[0]), v_raw=float(found.centre[1]), xmin=xmin,
                    ymin=ymin, xmax=xmax, ymax=ymax, n_pixels=int(found.n_pixels),
-                   quality=found.quality, occluded=False)
+                   quality=found.quality, occluded=False, u_sd=u_sd, v_sd=v_sd)
         if self.features is not None:
             row.update(self._colour_features(curr, found))
         return row
