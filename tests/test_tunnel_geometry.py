@@ -99,10 +99,10 @@ def test_polygon_windows_and_faces(compact):
     assert compact.window_faces == ("front", "left", "back")
     port = compact.panes("back")[0]
     # A diamond: its centre is in, the corners of its bounding box are out.
-    y = float(compact.half_width(1.08))
-    assert compact.in_window(np.array([[0.0, y, 1.08]]), "back")[0]
-    assert not compact.in_window(np.array([[0.09, y, 0.99]]), "back")[0]
-    assert port.z_range == (0.98, 1.18)
+    y = float(compact.half_width(1.22))
+    assert compact.in_window(np.array([[0.0, y, 1.22]]), "back")[0]
+    assert not compact.in_window(np.array([[0.09, y, 1.13]]), "back")[0]
+    assert port.z_range == (1.12, 1.32)
     # The bar between the two left windows is no window.
     x = -float(compact.half_width(0.72))
     assert not compact.in_window(np.array([[x, 0.0, 0.72]]), "left")[0]
@@ -204,7 +204,7 @@ def test_twin_table_sets_the_scene(compact):
     from fbtrack.synth.scene import scene_settings
 
     s = scene_settings(compact)
-    assert s.room_max == (3.2, 3.0, 3.4) and s.hatch_centre == (0.0, 0.42)
+    assert s.room_max == (3.2, 3.0, 3.4) and s.hatch_centre == (0.0, 0.90)
     assert s.hatch_face == "back" and s.mount_width == SceneSettings().mount_width
     assert set(TWIN_KEYS) <= set(SceneSettings.__dataclass_fields__)
     assert compact.joint_heights() == ()
@@ -224,8 +224,8 @@ def _variant(tmp_path: Path, old: str, new: str) -> Path:
      r"unknown key 'window\[0\].margni' \(did you mean 'window\[0\].margin'\?\)"),
     ("margin = 0.06              # m from", "margin = 0.06\nwidth = 0.3  # m from",
      r"window\[0\]: give exactly one of"),
-    ("[[0.0, 0.98], [0.10, 1.08], [0.0, 1.18], [-0.10, 1.08]]",
-     "[[0.0, 0.98], [0.40, 1.08], [0.0, 1.18], [-0.10, 1.08]]",
+    ("[[0.0, 1.12], [0.10, 1.22], [0.0, 1.32], [-0.10, 1.22]]",
+     "[[0.0, 1.12], [0.40, 1.22], [0.0, 1.32], [-0.10, 1.22]]",
      r"window\[3\]: vertex .* beyond the edge of the back face"),
     ("rotation_deg = [0.0, 0.0, 12.0]", "rotation_deg = [0.0, 0.0, 12.0]\nrvec = [0.0, 0.0, 0.2]",
      r"occluders\[2\]: give 'rotation_deg' or 'rvec'"),

@@ -84,7 +84,7 @@ def fan_log_rows(tunnel: Tunnel, events: np.ndarray, lights_off: float, end: flo
     full speed; ``lights_off``: lights-off in s since insertion (< 0); ``end``: the end of the
     run, s since insertion. Returns times (K',) on the log's clock, values (K',) in its unit,
     the unit and the clock. Off the insertion clock the first setting is logged at lights-off
-    and the last once more at ``end`` (a log on the lights-off or wall clock must cover the
+    and the last once more 1 s after ``end`` (a log on the lights-off or wall clock must cover the
     run: docs/experiment-file.md).
     """
     from fbtrack.models import load_fan_full_speed
@@ -98,8 +98,8 @@ def fan_log_rows(tunnel: Tunnel, events: np.ndarray, lights_off: float, end: flo
         # setting) to the end of the run, so that the log covers the run on its own clock.
         if t[0] > lights_off:
             t, f = np.r_[lights_off, t], np.r_[f[0], f]
-        if t[-1] < end:
-            t, f = np.r_[t, end], np.r_[f, f[-1]]
+        if t[-1] < end + 1.0:
+            t, f = np.r_[t, end + 1.0], np.r_[f, f[-1]]
     if unit != "%":
         full = load_fan_full_speed(tunnel.source).get(unit) if tunnel.source else None
         if full is None:
