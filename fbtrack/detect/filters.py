@@ -701,12 +701,12 @@ def checked_body_centre(centre: np.ndarray, method: str, points: np.ndarray, up:
     amount its size and orientation fix: ``edge`` = (mean, sd, low, high) m from
     :func:`upstream_edge_offset` (low, high: the 1st and 99th percentiles over all
     orientations). The cue ``centre`` found by ``method`` (:func:`flame_free_centre`:
-    ``"opaque"``, ``"outline"``, ``"waist"`` or ``"mean"``) is kept where it lies in that range
-    (``tol`` px of slack) and, for the waist, where the blob's width peaks within the body
-    (:func:`waist_is_peak`); else the picture cannot tell body from flame, and the centre is
-    the edge's mean offset (:func:`edge_centre`) with that offset's sd as its spread along the
-    flow. ``keep_cue``: keep the cue whatever (the detector before issue 12), with the same
-    spreads.
+    ``"opaque"``, ``"outline"``, ``"waist"`` or ``"mean"``) is kept where it lies no farther
+    downstream than that range reaches (``tol`` px of slack) and, for the waist, where the
+    blob's width peaks within the body (:func:`waist_is_peak`); else the picture cannot tell
+    body from flame, and the centre is the edge's mean offset (:func:`edge_centre`) with that
+    offset's sd as its spread along the flow. ``keep_cue``: keep the cue whatever (the
+    detector before issue 12), with the same spreads.
 
     Returns the centre (2,) px and its 1-sigma along and across the flow, px (without the
     detector's floor: blur and noise, added by the tracker): a cue's a fraction of the sample
@@ -715,12 +715,15 @@ def checked_body_centre(centre: np.ndarray, method: str, points: np.ndarray, up:
     """
     k = float(np.hypot(*up))                      # px per m along the flow
     a = np.asarray(up, float) / max(k, 1e-12)
-    mean, sd, low, high = edge
+    mean, sd, _, high = edge
     size_px = sample_size * k
     cue_sd = {"opaque": 0.05, "outline": 0.05, "waist": 0.1}.get(method, 0.0)
     edge_c, s_lo = edge_centre(points, up, mean * k)
     s_cue = float(np.asarray(centre, float) @ a)
-    fits = s_lo + low * k - tol <= s_cue <= s_lo + high * k + tol
+    # Only a cue too far downstream can be the flame's doing (the flame and smoke never pull it
+    # upstream); one nearer the edge than the sample's smallest half-extent is a body that
+    # has shrunk more than assumed (a burnt-out slab), not a flame.
+    fits = s_cue <= s_lo + high * k + tol
     if fits and method == "waist":
         fits = waist_is_peak(points, up, max_half)
     if keep_cue or fits:
