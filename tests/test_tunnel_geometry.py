@@ -104,10 +104,10 @@ def test_polygon_windows_and_faces(compact):
     assert not compact.in_window(np.array([[0.09, y, 1.13]]), "back")[0]
     assert port.z_range == (1.12, 1.32)
     # The bar between the two left windows is no window.
-    x = -float(compact.half_width(0.72))
-    assert not compact.in_window(np.array([[x, 0.0, 0.72]]), "left")[0]
-    assert compact.in_window(np.array([[x, 0.0, 0.60], [x, 0.0, 0.90]]), "left").all()
-    assert compact.window_ranges("left") == [(0.05, 0.68), (0.76, 1.45)]
+    x = -float(compact.half_width(1.04))
+    assert not compact.in_window(np.array([[x, 0.0, 1.04]]), "left")[0]
+    assert compact.in_window(np.array([[x, 0.0, 0.90], [x, 0.0, 1.20]]), "left").all()
+    assert compact.window_ranges("left") == [(0.05, 1.0), (1.08, 1.45)]
 
 
 def test_window_checks():

@@ -1,0 +1,75 @@
+"""A second tunnel end to end: ``fbtrack synth --tunnel --rig`` renders the compact VWT of
+docs/own-tunnel.md (0.6 m section, 1 deg walls, its own windows, bars, beam and LED frame; its
+own rig, boards of 25 mm by hand and 40 / 45 mm surveyed; the fan logged in Hz from lights-off),
+writes one experiment file that says all of it, and ``fbtrack run`` calibrates, synchronises,
+detects and fits it from that file alone. Its camera centres and path are checked against the
+twin's truth, at the CSIRO twin's accuracy (docs/own-tunnel.md gives both)."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fbtrack.io.calibration import read_calibration
+from fbtrack.models import MODELS_DIR, load_rig
+
+TUNNEL = MODELS_DIR / "tunnels" / "compact_vwt.toml"
+RIG = MODELS_DIR / "rigs" / "compact_vwt_rig.toml"
+
+
+def twin_errors(folder: Path) -> dict:
+    """Camera centre errors (m) of ``results/calibration.json`` against ``truth/rig.toml`` and
+    the RMS error (m, per axis and 3-D) of ``results/trajectory.csv`` against
+    ``truth/frames.csv`` (interpolated at the trajectory's times)."""
+    cal = read_calibration(folder / "results" / "calibration.json")
+    truth = load_rig(folder / "truth" / "rig.toml")
+    centre = {c: float(np.linalg.norm(cal.cameras[c].centre - truth[c].centre))
+              for c in truth.names}
+    tr = pd.read_csv(folder / "results" / "trajectory.csv")
+    fr = pd.read_csv(folder / "truth" / "frames.csv")
+    err = np.stack([tr[k].to_numpy() - np.interp(tr["time"], fr["time"], fr[k])
+                    for k in ("x", "y", "z")], axis=1)
+    err = err[np.all(np.isfinite(err), axis=1)]
+    rms = np.sqrt(np.mean(err**2, axis=0))
+    return {"centre": centre, "rms_axis": rms.tolist(), "rms_3d": float(np.sqrt(np.sum(rms**2))),
+            "n": len(err)}
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from fbtrack.cli import main
+
+    out = tmp_path_factory.mktemp("second") / "compact"
+    main(["synth", str(out), "--tunnel", str(TUNNEL), "--rig", str(RIG), "--seconds", "3",
+          "--scale", "0.5", "--seed", "0"])
+    main(["run", str(out / "experiment.toml")])
+    return out
+
+
+@pytest.mark.slow
+def test_the_experiment_file_says_what_the_lab_has(run):
+    exp = tomllib.loads((run / "experiment.toml").read_text())
+    assert exp["calibration"]["board"]["square"] == 0.025
+    assert {c: b["square"] for c, b in exp["calibration"]["survey_board"].items()} == {
+        "front": 0.04, "left": 0.04, "top": 0.045}
+    assert exp["logs"]["fan_unit"] == "Hz" and exp["logs"]["fan_clock"] == "lights_off"
+    assert (run / "models" / "tunnel.toml").read_text() == TUNNEL.read_text()
+    nominal = tomllib.loads((run / "models" / "rig.toml").read_text())["cameras"]
+    assert nominal["front"]["position"] == [0.0, -1.6, 0.78]       # the rig file's placements
+    log = pd.read_csv(run / "logs" / "fan.csv")
+    assert log["fan"].max() < 50.0 and log["time"].iloc[0] == 0.0     # Hz, from lights-off
+    assert load_rig(run / "truth" / "rig.toml").image_size == (960, 540)
+
+
+@pytest.mark.slow
+def test_second_tunnel_runs_end_to_end_as_accurately_as_the_csiro_twin(run):
+    e = twin_errors(run)
+    # The CSIRO twin (docs/calibration.md): camera centres within 2.3 mm; end to end from
+    # rendered videos: <= 2.6 mm RMS per axis (README.md).
+    assert max(e["centre"].values()) < 0.005, e
+    assert max(e["rms_axis"]) < 0.004, e
+    assert e["n"] >= 60
