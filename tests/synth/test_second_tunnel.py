@@ -44,8 +44,8 @@ def run(tmp_path_factory):
     from fbtrack.cli import main
 
     out = tmp_path_factory.mktemp("second") / "compact"
-    main(["synth", str(out), "--tunnel", str(TUNNEL), "--rig", str(RIG), "--seconds", "3",
-          "--scale", "0.5", "--seed", "0"])
+    main(["synth", str(out), "--tunnel", str(TUNNEL), "--rig", str(RIG), "--preset",
+          "reference", "--seconds", "3", "--scale", "0.5", "--seed", "2"])
     main(["run", str(out / "experiment.toml")])
     return out
 
@@ -68,8 +68,9 @@ def test_the_experiment_file_says_what_the_lab_has(run):
 @pytest.mark.slow
 def test_second_tunnel_runs_end_to_end_as_accurately_as_the_csiro_twin(run):
     e = twin_errors(run)
-    # The CSIRO twin (docs/calibration.md): camera centres within 2.3 mm; end to end from
-    # rendered videos: <= 2.6 mm RMS per axis (README.md).
+    # Measured (docs/own-tunnel.md): centres 0.9 / 2.2 / 0.8 mm, path 1.1 / 1.5 / 1.0 mm RMS;
+    # the CSIRO twin's same run 1.8 / 1.7 / 1.1 mm and 1.2 / 1.4 / 0.9 mm (its documented
+    # bounds: centres within 2.3 mm, docs/calibration.md; <= 2.6 mm per axis, README.md).
     assert max(e["centre"].values()) < 0.005, e
     assert max(e["rms_axis"]) < 0.004, e
     assert e["n"] >= 60
