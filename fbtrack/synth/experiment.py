@@ -67,7 +67,7 @@ def true_rig(rig: Rig, rng: np.random.Generator, rotation_sd_deg: float = 0.3,
     for name, cam in rig.cameras.items():
         cams[name] = cam.perturbed(np.deg2rad(rotation_sd_deg) * rng.standard_normal(3),
                                    position_sd * rng.standard_normal(3))
-    return Rig(rig.name, cams, rig.image_size, rig.fps)
+    return replace(rig, cameras=cams)   # the rig file's calibration kit goes along
 
 
 def camera_timings(names: tuple[str, ...], seconds: float, fps: float,
@@ -221,7 +221,7 @@ def nominal_rig(rig: Rig, scale: float) -> tuple[Rig, str]:
         K[0, 0] = K[1, 1] = round(f, 1)
         K[0, 2] = (rig.image_size[0] - 1) / 2.0
         K[1, 2] = (rig.image_size[1] - 1) / 2.0
-        d = design[name]
+        d = cam.extras.get("design") or design[name]   # the rig file's own placement
         table = {"position": d["position"], "look_at": d["look_at"], "up": d["up"]}
         cams[name] = replace(cam, K=K, dist=np.zeros(5), extras={"design": table})
     nominal = Rig("nominal design rig", cams, rig.image_size, rig.fps)
@@ -350,7 +350,8 @@ def reference_table(settings) -> dict[str, float]:
 
 def experiment_toml(name: str, cameras: tuple[str, ...], survey_poses: dict[str, dict],
                     insertion_wallclock: datetime, preset: str, seed: int,
-                    reference: dict[str, float] | None = None) -> str:
+                    reference: dict[str, float] | None = None,
+                    lab: tuple | None = None) -> str:
     """The experiment file of a twin run; ``reference``: the ``[reference]`` table of a
     reference run (what the experimenter knows of the ball: mass, diameter, how well C_d(Re)
     gives its v_T)."""
@@ -372,6 +373,11 @@ def experiment_toml(name: str, cameras: tuple[str, ...], survey_poses: dict[str,
     lines += ["", "[calibration]",
               f"board = {{ columns = {BOARD.columns}, rows = {BOARD.rows}, "
               f"square = {BOARD.square} }}", ""]
+    if lab is not None:     # (hand-held board, survey-board lines, [logs] keys): fbtrack.synth.lab
+        from fbtrack.synth.lab import board_toml
+
+        lines[-2] = f"board = {board_toml(lab[0])}"
+        lines[-1:-1] = lab[1]
     lines += ["[calibration.images]"] + [f'{c} = "calibration/{c}/*.png"' for c in cameras]
     lines += ["", "[calibration.survey]"] + [f'{c} = "calibration/survey/{c}.png"'
                                              for c in cameras]
@@ -380,7 +386,10 @@ def experiment_toml(name: str, cameras: tuple[str, ...], survey_poses: dict[str,
         lines += ["", f"[calibration.survey_board_pose.{c}]",
                   f"rvec = {_toml_value(pose['rvec'])}", f"t = {_toml_value(pose['t'])}",
                   f"sd_rot = {pose['sd_rot']!r}", f"sd_t = {pose['sd_t']!r}"]
-    lines += ["", "[logs]", 'fan = "logs/fan.csv"', 'environment = "logs/environment.dat"', "",
+    lines += ["", "[logs]", 'fan = "logs/fan.csv"']
+    if lab is not None:
+        lines += [f'{k} = "{v}"' for k, v in lab[2].items()]
+    lines += ['environment = "logs/environment.dat"', "",
               "[annotations]"] + [f'{c} = "annotations/{c}.xml"' for c in cameras]
     if reference:
         lines += ["", "[reference]                     # a body of known terminal velocity"]
@@ -393,7 +402,8 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
                scale: float = 1.0, seed: int = 0, trajectory: str | Path | None = None,
                progress: bool = True, overwrite: bool = False,
                tunnel_file: str | Path | None = None, rig_file: str | Path | None = None,
-               repeated_frames: int | None = None, air_seed: int | None = None) -> Path:
+               repeated_frames: int | None = None, air_seed: int | None = None,
+               appearance: str = "twin") -> Path:
     """Render a synthetic experiment into ``out_dir`` and return its path.
 
     Parameters
@@ -417,7 +427,13 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
         reference run fitted together by ``fbtrack fit BRAND REF``); ``truth/air.json`` holds
         it. A run's own draws other than the air mapping do not depend on it. The air seed
         ``s`` gives the same mapping as the run seed ``s``.
+    appearance: how the burning brand looks (:data:`fbtrack.synth.appearance.APPEARANCES`:
+        ``twin``, ``splat``, ``splat-cylinder``, ``plume`` (held out of all detector tuning), or
+        ``FLAME/BODY``); the flight, the truth and every other file do not depend on it
+        (``truth/<camera>.csv`` u, v stay the body's centre projected).
     """
+    from fbtrack.synth.appearance import parse_appearance
+    parse_appearance(appearance)
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     if not np.isfinite(seconds) or seconds <= 0:
@@ -467,14 +483,16 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
     out_dir = Path(out_dir)
     with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
         _write_run(tmp, out_dir.name, preset, seed, seconds, scale, tunnel, sample, air_truth,
-                   rig_truth, flight, timings, lights_off, progress, repeats, run.settings)
+                   rig_truth, flight, timings, lights_off, progress, repeats, run.settings,
+                   appearance)
     return out_dir
 
 
 def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, scale: float,
                tunnel: Tunnel, sample: Sample, air_truth: AirMapping, rig_truth: Rig, flight,
                timings: dict, lights_off: tuple[float, float], progress: bool,
-               repeats: dict[str, list[int]] | None = None, settings=None) -> None:
+               repeats: dict[str, list[int]] | None = None, settings=None,
+               appearance_name: str = "twin") -> None:
     """Write every file of a twin run into ``out``; ``settings``: the run's flight settings
     (its air state goes into the environment log; default: the preset's)."""
     from fbtrack.io.annotations import write_cvat_video_xml
@@ -484,7 +502,7 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
         settings = preset_settings(preset, seconds)
     from fbtrack.io.fanlog import write_fan_log
     from fbtrack.models import builtin_model
-    from fbtrack.synth.boards import surveyed_board_pose, write_board_images, write_survey_image
+    from fbtrack.synth.boards import write_board_images, write_survey_image
     from fbtrack.synth.render import (
         CameraTiming,
         SceneEvents,
@@ -508,7 +526,7 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
     (out / "truth" / "air.json").write_text(json.dumps(asdict(air_truth), indent=1))
 
     # Videos and per-camera truth.
-    appearance = appearance_for_preset(preset)
+    appearance = appearance_for_preset(preset, appearance_name)
     events = SceneEvents(lights_off=lights_off, hatch_open=(-1.2, 0.0))
     for k, cam_name in enumerate(rig_truth.names):
         cam: Camera = rig_truth[cam_name]
@@ -525,14 +543,19 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
                              task_name=f"{name} {cam_name}")
 
     # Calibration images through the true cameras.
+    from fbtrack.synth.lab import calibration_toml_lines, survey_plan, write_lab_fan_log
+
+    plan = survey_plan(rig_truth, tunnel)
+    hand_board = rig_truth.calibration.intrinsics_board()
     survey_poses = {}
     for k, cam_name in enumerate(rig_truth.names):
         cam = rig_truth[cam_name]
-        write_board_images(out / "calibration" / cam_name, cam, BOARD, N_BOARD_IMAGES,
+        # The rig file's boards and survey jigs (fbtrack.synth.lab; default the twin's).
+        write_board_images(out / "calibration" / cam_name, cam, hand_board, N_BOARD_IMAGES,
                            seed=seed * 100 + k)
-        R_tb, t_tb = surveyed_board_pose(cam_name, tunnel)
-        write_survey_image(out / "calibration" / "survey" / f"{cam_name}.png", cam, BOARD,
-                           R_tb, t_tb, seed=seed * 100 + 50 + k)
+        survey_board, R_tb, t_tb = plan[cam_name]
+        write_survey_image(out / "calibration" / "survey" / f"{cam_name}.png", cam,
+                           survey_board, R_tb, t_tb, seed=seed * 100 + 50 + k)
         from fbtrack.geometry.rotation import rotation_vector
 
         survey_poses[cam_name] = {"rvec": list(rotation_vector(R_tb)), "t": list(t_tb),
@@ -541,9 +564,14 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
     # Logs.
     insertion_wallclock = WALLCLOCK_START + timedelta(seconds=int(seed) * 3600 % 86400)
     ev = np.asarray(flight.fan_events, float).reshape(-1, 2)
-    write_fan_log(out / "logs" / "fan.csv", ev[:, 0], ev[:, 1],
-                  wallclock=[(insertion_wallclock + timedelta(seconds=float(t))).isoformat()
-                             for t in ev[:, 0]])
+    log_keys: dict[str, str] = {}
+    if tunnel.fan_log:      # the tunnel file's [fan] log_unit / log_clock
+        log_keys = write_lab_fan_log(out / "logs" / "fan.csv", tunnel, ev, lights_off[0],
+                                     seconds, insertion_wallclock)
+    else:
+        write_fan_log(out / "logs" / "fan.csv", ev[:, 0], ev[:, 1],
+                      wallclock=[(insertion_wallclock + timedelta(seconds=float(t))).isoformat()
+                                 for t in ev[:, 0]])
     pre = max(tm["insertion_frame"] for tm in timings.values()) / fps
     environment_log(out / "logs" / "environment.dat",
                     insertion_wallclock - timedelta(seconds=pre), seconds + pre + 1.0, rng,
@@ -562,7 +590,8 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
                         phase=np.asarray(flight.phase, dtype="U8"))
     (out / "experiment.toml").write_text(
         experiment_toml(name, rig_truth.names, survey_poses, insertion_wallclock, preset, seed,
-                        reference_table(settings) if preset == "reference" else None))
+                        reference_table(settings) if preset == "reference" else None,
+                        lab=(hand_board, calibration_toml_lines(rig_truth), log_keys)))
 
 
 def write_oracle_inputs(folder: str | Path) -> dict:
