@@ -6,7 +6,9 @@ noise (the covariance before issue 13) claims little exactly when the estimate i
 Ten seeded renders of the twin, each with the board slid and turned a little on the screen (a new
 pixel phase, so a new detector bias), calibrated with the true intrinsics: the normalised errors
 of the camera centre under the stated covariance must have a chi-square within its bounds, and
-the linearised white-noise covariance must not (so this test can fail).
+the pre-issue-13 least-squares pose with its linearised white-noise covariance must not (so this
+test can fail). On these seeds (2026-12-24): sum of the squared Mahalanobis distances 34.6 now,
+94.2 before, against chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~9 s.
 """
 
 from __future__ import annotations
@@ -26,21 +28,32 @@ CAM = load_rig().scaled(0.5)["top"]
 DIST = np.asarray(CAM.dist, float)
 
 
-def linearised_white_centre_cov(r, board: BoardSpec, R_tb: np.ndarray) -> np.ndarray:
-    """The pre-issue-13 corner part: sigma_res^2 (Jp^T Jp)^-1 at the estimate, to the centre."""
+def linearised_white_pose(corners: np.ndarray, board: BoardSpec, R_tb: np.ndarray,
+                           t_tb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The survey pose as before issue 13: least-squares PnP (IPPE, both solutions refined,
+    the better kept), its corner covariance ``sigma_res^2 (Jp^T Jp)^-1`` linearised at the
+    estimate. Returns the camera centre (3,) m and its covariance (3, 3) m^2."""
     obj = board_object_points(board)
-    rv, tv = cv2.Rodrigues(r.R_cam_board)[0].reshape(3), r.t_cam_board
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+    _, rvs, tvs, _ = cv2.solvePnPGeneric(obj, corners, CAM.K, DIST, flags=cv2.SOLVEPNP_IPPE)
+    best = None
+    for rv, tv in zip(rvs, tvs, strict=True):
+        rv, tv = cv2.solvePnPRefineLM(obj, corners, CAM.K, DIST, rv.copy(), tv.copy(), crit)
+        res = corners - cv2.projectPoints(obj, rv, tv, CAM.K, DIST)[0].reshape(-1, 2)
+        if best is None or np.sum(res ** 2) < best[0]:
+            best = (float(np.sum(res ** 2)), rv.reshape(3), tv.reshape(3))
+    ssr, rv, tv = best
     _, jac = cv2.projectPoints(obj, rv, tv, CAM.K, DIST)
     Jp = jac[:, :6]
-    sigma2 = float(np.sum(r.residuals ** 2)) / (2 * len(obj) - 6)
-    cov = sigma2 * np.linalg.inv(Jp.T @ Jp)
+    cov = ssr / (2 * len(obj) - 6) * np.linalg.inv(Jp.T @ Jp)
 
-    def centre_b(x: np.ndarray) -> np.ndarray:
-        return -rodrigues(x[:3]).T @ x[3:]
+    def centre(x: np.ndarray) -> np.ndarray:
+        """Camera centre in the tunnel frame for the board pose x = (rvec, t)."""
+        return R_tb @ (-rodrigues(x[:3]).T @ x[3:]) + t_tb
 
     x0 = np.r_[rv, tv]
-    J = np.stack([(centre_b(x0 + e) - centre_b(x0 - e)) / 2e-7 for e in 1e-7 * np.eye(6)], 1)
-    return R_tb @ J @ cov @ J.T @ R_tb.T
+    J = np.stack([(centre(x0 + e) - centre(x0 - e)) / 2e-7 for e in 1e-7 * np.eye(6)], 1)
+    return centre(x0), J @ cov @ J.T
 
 
 def test_flat_top_board_centre_covariance_is_honest():
@@ -63,8 +76,9 @@ def test_flat_top_board_centre_covariance_is_honest():
                                     corner_error=CORNER_ERROR["chessboard"])
         err = r.centre - CAM.centre
         m2_new.append(float(err @ np.linalg.solve(r.centre_cov, err)))
-        C_old = linearised_white_centre_cov(r, board, R_tb)
-        m2_old.append(float(err @ np.linalg.solve(C_old, err)))
+        c_old, C_old = linearised_white_pose(c, board, R_tb, t_tb)
+        err_old = c_old - CAM.centre
+        m2_old.append(float(err_old @ np.linalg.solve(C_old, err_old)))
         # One flat board is nearly singular, and fbtrack says so.
         assert r.information["nearly_singular"]
         assert any("nearly leaves the pose undetermined" in x for x in r.warnings)
