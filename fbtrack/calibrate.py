@@ -9,9 +9,11 @@ OpenCV's standard deviations), warnings when the boards cover too little of the 
 few orientations, and which distortion terms are poorly determined.
 
 Extrinsics (per camera): the board at a surveyed pose in the tunnel, ``cv2.solvePnP`` (IPPE then
-Levenberg-Marquardt) composed with the surveyed pose, and the pose covariance from the PnP
-Jacobian times the corner noise, plus the propagated intrinsics and survey uncertainty, in the
-convention of :mod:`fbtrack.io.calibration` (``R = Exp(d_omega) @ R0``, ``t = t0 + d_t``).
+Levenberg-Marquardt) composed with the surveyed pose, and the pose covariance from the corner
+detector's measured error at the photo's square size (:data:`CORNER_ERROR`) through the exact
+likelihood over the board's tilt (a nearly face-on board's tilt/depth coupling), plus the
+propagated intrinsics and survey uncertainty, in the convention of :mod:`fbtrack.io.calibration`
+(``R = Exp(d_omega) @ R0``, ``t = t0 + d_t``).
 
 Frames and names follow ``docs/conventions.md``; the board frame is documented in
 :mod:`fbtrack.synth.boards` and ``docs/calibration.md``.
@@ -653,8 +655,10 @@ class ExtrinsicResult:
     (d_omega (rad, camera frame), d_t (m)) with ``R = Exp(d_omega) @ R0``, ``t = t0 + d_t``, the
     sum of ``pose_cov_parts`` (``corners``: PnP from the corner noise; ``intrinsics``: the
     intrinsics' uncertainty; ``survey``: the board's survey). ``R_cam_board``/``t_cam_board``: the
-    PnP pose; ``corners``, ``residuals`` (N, 2) px and their ``ids``; ``rms`` px; ``sigma_px``
-    the corner noise used.
+    pose (the likelihood's mean, see :func:`extrinsics_from_corners`); ``corners``,
+    ``residuals`` (N, 2) px (of the least-squares fit) and their ``ids``; ``rms`` px;
+    ``sigma_px`` the corners' RMS 1-sigma used; ``information`` how the corners' part was made
+    and whether the placement is nearly singular (:func:`_information`).
 
     From several survey photos (:func:`extrinsics_from_images`): the joint fit, ``photos`` each
     photo's own result, ``spread`` how far apart they are (see there); ``R_cam_board``,
@@ -899,10 +903,12 @@ def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray,
     ``w_g ~ exp(-chi2_g / 2) sqrt(det C_g)``, about the estimate ``mu_0``. On a well-tilted
     board this equals the linearised covariance.
 
-    Returns the covariance and a dict: ``laplace`` (6, 6) the linearised covariance at the
-    estimate, ``tilt_deg`` the board's angle from face-on (planar targets, else None),
-    ``tilt_sd_deg`` the posterior sd of the tilt (largest axis), ``grid_sd`` the grid's half
-    width in linearised sd, ``ratio`` the largest sd ratio posterior / linearised.
+    Returns the covariance and a dict: ``mean`` (6,) the likelihood's mean pose (the same
+    convention) and ``cov_about_mean`` (6, 6) the covariance about it, ``laplace`` (6, 6) the
+    linearised covariance at the estimate, ``tilt_deg`` the board's angle from face-on (planar
+    targets, else None), ``tilt_sd_deg`` the posterior sd of the tilt (largest axis),
+    ``grid_sd`` the grid's half width in linearised sd, ``ratio`` the largest sd ratio
+    posterior / linearised.
     """
     P = np.asarray(P, float)
     Xc = P @ R.T + t
@@ -1010,7 +1016,9 @@ def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray,
     sd_lin = np.sqrt(np.diag(laplace))
     tau_w = np.array([L @ np.array(nd) for nd in nodes])
     tau_cov = (tau_w * w[:, None]).T @ tau_w - np.outer(w @ tau_w, w @ tau_w)
-    diag = {"laplace": laplace, "tilt_deg": tilt_deg, "grid_sd": float(half),
+    mean = w @ means
+    diag = {"laplace": laplace, "tilt_deg": tilt_deg, "grid_sd": float(half), "mean": mean,
+            "cov_about_mean": cov - np.outer(mean, mean),
             "tilt_sd_deg": float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(tau_cov).max(),
                                                           0.0)))),
             "ratio": float(np.max(sd_post / np.maximum(sd_lin, 1e-300)))}
@@ -1113,7 +1121,9 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
     ``sigma_floor`` px. The corners' part of the covariance is then the exact likelihood's over
     the board's tilt, not one linearisation (:func:`_pose_posterior`: a nearly face-on board's
     tilt and the camera's swing about it are poorly pinned, and the linearised covariance at
-    the estimate is too small exactly when the estimate is most tilted); where it exceeds the
+    the estimate is too small exactly when the estimate is most tilted), and the pose reported
+    is that likelihood's mean, the corners' covariance the one about it (on a well-tilted board
+    both are the least-squares fit's and its linearised covariance); where it exceeds the
     linearised one by more than 1.5x, or the centre's sd exceeds 1 % of the distance, a warning
     says that one placement nearly leaves the pose undetermined. ``information`` in the result
     has the diagnostics. ``intrinsics_cov``
@@ -1179,8 +1189,14 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
 
     J = _numeric_jacobian(delta, np.r_[rvec_cb, t_cb, np.zeros(6)])
     A, B = J[:, :6], J[:, 6:]
-    cov_corners, post = _pose_posterior(obj, corners, rodrigues(rvec_cb), t_cb, K, dist, cov_uv,
-                                        convention)
+    _, post = _pose_posterior(obj, corners, rodrigues(rvec_cb), t_cb, K, dist, cov_uv,
+                              convention)
+    # The pose reported is the likelihood's mean (on a nearly face-on board the least-squares
+    # estimate is biased away from face-on), its covariance the one about that mean.
+    cov_corners = post["cov_about_mean"]
+    R0, t0 = rodrigues(post["mean"][:3]) @ R0, t0 + post["mean"][3:]
+    R_cb_mean = R0 @ R_tb
+    t_cb_mean = t0 + R0 @ t_tb
     cov_survey = np.diag(np.r_[_as3(sd_rot, "sd_rot") ** 2, _as3(sd_t, "sd_t") ** 2])
     parts = {"corners": cov_corners, "intrinsics": A @ cov_pnp_i @ A.T,
              "survey": B @ cov_survey @ B.T}
@@ -1189,7 +1205,7 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
     information = _information(post, corner_info, pose_cov, R0, t0, R_tb, t_tb, obj)
     warnings += information.pop("warnings")
     return ExtrinsicResult(R_cam_tunnel=R0, t_cam_tunnel=t0, pose_cov=pose_cov,
-                           R_cam_board=rodrigues(rvec_cb), t_cam_board=t_cb, corners=corners,
+                           R_cam_board=R_cb_mean, t_cam_board=t_cb_mean, corners=corners,
                            residuals=res, rms=rms, sigma_px=sigma,
                            image=Path(image) if image is not None else Path(""),
                            image_size=tuple(image_size), pose_cov_parts=parts,
@@ -1348,8 +1364,10 @@ def extrinsics_from_images(images: list[str | Path], camera_intrinsics: Intrinsi
         return np.r_[rotation_vector(rodrigues(x[:3]) @ R0.T), x[3:] - t0]
 
     A = _numeric_jacobian(convention, np.r_[rv, tv])
-    cov_c, post = _pose_posterior(P, Q, R0, t0, K, dist, cov_uv, lambda R_, t_: np.r_[
+    _, post = _pose_posterior(P, Q, R0, t0, K, dist, cov_uv, lambda R_, t_: np.r_[
         rotation_vector(R_ @ R0.T), t_ - t0])
+    cov_c = post["cov_about_mean"]
+    R0, t0 = rodrigues(post["mean"][:3]) @ R0, t0 + post["mean"][3:]
     parts = {"corners": cov_c, "intrinsics": A @ cov_in @ A.T,
              "survey": A @ cov_s @ A.T}
     pose_cov = parts["corners"] + parts["intrinsics"] + parts["survey"]
@@ -1369,7 +1387,9 @@ def extrinsics_from_images(images: list[str | Path], camera_intrinsics: Intrinsi
     R_mean = rodrigues(mean_rv) @ R_ref
     t_mean = np.mean([ph.t_cam_tunnel for ph in photos], axis=0)
     c_mean = np.mean([ph.centre for ph in photos], axis=0)
-    covs = [ph.pose_cov_parts["corners"] + (0 if shared else ph.pose_cov_parts["survey"])
+    # Photos of one pose share the detector's bias: only its noise part differs between them.
+    nf2 = CORNER_ERROR[board.pattern].noise_fraction ** 2 if shared else 1.0
+    covs = [nf2 * ph.pose_cov_parts["corners"] + (0 if shared else ph.pose_cov_parts["survey"])
             for ph in photos]
     total = np.sum(covs, axis=0)
     spread: dict[str, Any] = {"shared_pose": shared, "chi2_limit": SPREAD_CHI2_LIMIT,
