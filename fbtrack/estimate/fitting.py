@@ -211,6 +211,15 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model: str = "drag"
                            "converged": chk.converged, "log_marginal": chk.log_marginal,
                            "accel_time": tau, "status": chk.status})
         notes.extend(chk.notes)
+        fitted_q = [k for k in ("q_x", "q_y", "q_z") if chk.status.get(k, "").startswith(
+            "estimated")]
+        if model == "ballistic" and fitted_q:
+            # A free fall has no random acceleration to speak of: one the data determine is
+            # a force the model lacks (drag, lift), and g absorbs its mean along gravity.
+            notes.append("the data show accelerations the ballistic model does not explain ("
+                         + ", ".join(f"{k} = {chk.values[k]:.3g} m^2/s^3" for k in fitted_q)
+                         + " estimated): drag or lift; g is then an effective value, biased by "
+                         "that force, and its interval may miss the true g")
         if not chk.converged:
             notes.append(f"noise scales not converged after {nf.em_steps} EM steps and the "
                          "marginal-likelihood probes")

@@ -320,6 +320,11 @@ PROBE_GAIN = 0.5
 #: A scale is determined on one side when a probe there loses at least this (nats): the
 #: half-width of a 95 % profile-likelihood interval (chi^2_1 0.95 / 2).
 DETERMINED_DROP = 1.92
+#: An assumed (undetermined) scale is set to the largest value whose marginal likelihood is
+#: within this of the best (nats): the upper end of its 68 % profile-likelihood interval
+#: (chi^2_1 0.68 / 2). Widening to the 95 % end (1.92) made g's 90 % intervals of thrown balls
+#: cover 0.98 (normalised errors' sd 0.67, experiments/any_rig_coverage seeds 0-99).
+ASSUMED_DROP = 0.5
 #: Fewest inlier detections of a camera for its pixel sigma to be estimated (as em_update).
 MIN_PIXEL_TERMS = 10
 
@@ -372,7 +377,7 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
     scale is *estimated* if moving it a factor 10 either way loses at least
     :data:`DETERMINED_DROP` nats, *bounded on one side* if one way only, and otherwise *assumed*:
     the data cannot determine it, and it is set to the largest value within
-    :data:`DETERMINED_DROP` nats of the best (at most 1000x up): the widest intervals the data
+    :data:`ASSUMED_DROP` nats of the best (at most 1000x up): the wide end of what the data
     allow, never the narrowest. A camera's pixel sigma with fewer than :data:`MIN_PIXEL_TERMS`
     inlier detections is assumed (EM does not update it): it is set to the largest estimated
     sigma (or kept, if none is estimated). ``estimated`` False (``FitSettings.estimate_noise``
@@ -477,18 +482,22 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
         if flat_up and flat_dn:
             status[name] = "assumed"
             base = float(np.exp(theta[idx[0]]))
-            up = pr[1.0][2]  # x10 up is within the allowance (flat_up)
-            for _ in range(2):  # up to x1000: the largest value the data allow
-                th = up.copy()
-                th[idx] += PROBE_STEP
-                if not evaluate(th, res.y)[0] > lml - DETERMINED_DROP:
+            # The largest value within ASSUMED_DROP of the best, up to x1000, on a grid of
+            # factors sqrt(10) (the likelihood is flat below: no smaller value is wrong).
+            up = theta
+            for k in range(1, 7):
+                th = theta.copy()
+                th[idx] += 0.5 * k * PROBE_STEP
+                lk = pr[1.0][0] if k == 2 else evaluate(th, res.y)[0]
+                if not lk > lml - ASSUMED_DROP:
                     break
                 up = th
             theta = up
             notes.append(f"{name} is not determined by the data (the marginal likelihood "
                          f"changes < {DETERMINED_DROP} nats over x10 either way from "
                          f"{base:.3g}): assumed at {float(np.exp(theta[idx[0]])):.3g}, the "
-                         "largest value the data allow, so intervals are not too narrow")
+                         "largest value within its 68 % profile-likelihood interval, so "
+                         "intervals are not too narrow")
         elif flat_up or flat_dn:
             status[name] = "estimated (bounded on one side)"
         else:
