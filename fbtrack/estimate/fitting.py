@@ -445,6 +445,7 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
         resid = pd.concat(res_rows, ignore_index=True) if res_rows else pd.DataFrame()
         sd = np.sqrt(np.clip(np.diagonal(P[rows], axis1=1, axis2=2), 0, None))
         rnotes = list(run.notes)
+        rnotes += disagreeing_cameras(resid)
         if pb.model != "drag":
             rnotes.append(f"the {pb.model} model has no terminal velocity or air speed: "
                           "v_T and air_speed columns are NaN by design")
@@ -453,6 +454,30 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
                           rnotes))
         k += n
     return out
+
+
+#: A camera more of whose detections than this lie beyond the robust threshold disagrees with
+#: the others (Gaussian errors put 1.1 % of a camera's 2D errors beyond 3 sigma).
+DISAGREE_FRACTION = 0.10
+
+
+def disagreeing_cameras(residuals: pd.DataFrame, min_detections: int = 20) -> list[str]:
+    """Notes naming each camera (with at least ``min_detections``) whose share of outliers
+    (``residuals.outlier``) exceeds :data:`DISAGREE_FRACTION`: its detector may be following
+    something else (smoke, a reflection, another blob), and the robust fit has set it aside
+    there, so positions rest on the other cameras; or the calibration is off."""
+    notes = []
+    if len(residuals) == 0 or "outlier" not in residuals:
+        return notes
+    for cam, sub in residuals.groupby("camera", sort=False):
+        n = len(sub)
+        frac = float(sub["outlier"].mean()) if n else 0.0
+        if n >= min_detections and frac > DISAGREE_FRACTION:
+            notes.append(f"camera {cam}: {frac:.0%} of its {n} detections disagree with the "
+                         "other cameras (beyond the robust threshold): its detector may follow "
+                         "something other than the body (smoke, a reflection), or its "
+                         "calibration is off; check its residuals (residuals.csv)")
+    return notes
 
 
 def _views_and_rays(run, rows, traj, e, R, t, pb, ri):

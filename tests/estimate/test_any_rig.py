@@ -211,3 +211,20 @@ def test_a_missing_calibration_is_an_error_not_the_rig(tmp_path):
     det.to_csv(tmp_path / "results" / "detections.csv", index=False)
     with pytest.raises(InputError, match="no calibration: run 'fbtrack calibrate'"):
         fit_experiment(exp, model="kinematic", mcmc=False, progress=False)
+
+
+def test_a_camera_that_follows_something_else_is_named():
+    """A detector that follows a wrong blob in one camera for a third of the run: the fit says
+    which camera disagrees with the others."""
+    from fbtrack.estimate.fitting import disagreeing_cameras
+
+    _, _, cal, det = _scene(seed=3)
+    det = det.copy()
+    east = det.index[(det["camera"] == "east") & det["u_raw"].notna()]
+    wrong = east[: len(east) // 3]
+    det.loc[wrong, "v_raw"] += 250.0  # smoke haze below the body
+    res = fit(det, cal, None, model="kinematic", mcmc=False, progress=False)
+    notes = [n for n in res.runs[0].notes if "disagree" in n]
+    assert len(notes) == 1 and notes[0].startswith("camera east:"), res.runs[0].notes
+    clean = res.runs[0].residuals.assign(outlier=False)
+    assert disagreeing_cameras(clean) == []
