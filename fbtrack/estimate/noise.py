@@ -321,10 +321,12 @@ PROBE_GAIN = 0.5
 #: half-width of a 95 % profile-likelihood interval (chi^2_1 0.95 / 2).
 DETERMINED_DROP = 1.92
 #: An assumed (undetermined) scale is set to the largest value whose marginal likelihood is
-#: within this of the best (nats): the upper end of its 68 % profile-likelihood interval
-#: (chi^2_1 0.68 / 2). Widening to the 95 % end (1.92) made g's 90 % intervals of thrown balls
-#: cover 0.98 (normalised errors' sd 0.67, experiments/any_rig_coverage seeds 0-99).
-ASSUMED_DROP = 0.5
+#: within this of the best (nats): the upper end of its 95 % profile-likelihood interval.
+#: Measured both ways: the 68 % end (0.5) gave thrown balls' g 90 % coverage 0.96 (0.98 with
+#: 1.92; experiments/any_rig_coverage) but the twin's v_z 0.82 (0.73 on one run, 0.93 with
+#: 1.92; tests/estimate/test_fit.py): where the model is not the world, the likelihood's best
+#: scale under-covers. So the wide end: conservative, never silently narrow.
+ASSUMED_DROP = 1.92
 #: Fewest inlier detections of a camera for its pixel sigma to be estimated (as em_update).
 MIN_PIXEL_TERMS = 10
 
@@ -496,7 +498,7 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
             notes.append(f"{name} is not determined by the data (the marginal likelihood "
                          f"changes < {DETERMINED_DROP} nats over x10 either way from "
                          f"{base:.3g}): assumed at {float(np.exp(theta[idx[0]])):.3g}, the "
-                         "largest value within its 68 % profile-likelihood interval, so "
+                         "largest value within its 95 % profile-likelihood interval, so "
                          "intervals are not too narrow")
         elif flat_up or flat_dn:
             status[name] = "estimated (bounded on one side)"
