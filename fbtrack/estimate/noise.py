@@ -364,7 +364,7 @@ def _process_groups(pb: Problem, update_log_vt: bool, free: np.ndarray
 
 
 def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
-                       update_log_vt: bool = True, estimated: bool = True, max_em: int = 30,
+                       update_log_vt: bool = True, max_em: int = 30,
                        progress: Callable[[str], None] | None = None) -> NoiseCheck:
     """Check the EM's noise scales against the Laplace marginal likelihood itself, and say which
     the data determine.
@@ -382,8 +382,7 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
     :data:`ASSUMED_DROP` nats of the best (at most 1000x up): the wide end of what the data
     allow, never the narrowest. A camera's pixel sigma with fewer than :data:`MIN_PIXEL_TERMS`
     inlier detections is assumed (EM does not update it): it is set to the largest estimated
-    sigma (or kept, if none is estimated). ``estimated`` False (``FitSettings.estimate_noise``
-    off): every scale is reported as assumed at its setting, nothing is probed.
+    sigma (or kept, if none is estimated).
 
     ``camera_names`` (R * C,) labels of the pixel sigmas in ``pb.sigma``'s order.
     """
@@ -403,16 +402,6 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
 
     theta = _pack(pb, free, update_log_vt)
     y = nf.res.y
-    if not estimated:
-        for n in camera_names:
-            status[f"pixel_sigma_{n}"] = "assumed"
-        for n, _ in groups:
-            status[n] = "assumed"
-        lml = log_marginal(pb, laplace(y, pb))
-        return NoiseCheck(pb, nf.res, status, _values(pb, theta, camera_names, groups), True,
-                          lml, ["noise scales assumed at their settings (estimate_noise off)"],
-                          0)
-
     # Pixel sigmas that EM could not update.
     mask = np.asarray(pb.mask) > 0
     run = np.asarray(pb.run)
