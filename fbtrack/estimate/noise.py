@@ -381,7 +381,7 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
     the data cannot determine it, and it is set to the largest value within
     :data:`ASSUMED_DROP` nats of the best (at most 1000x up): the wide end of what the data
     allow, never the narrowest. A camera's pixel sigma with fewer than :data:`MIN_PIXEL_TERMS`
-    inlier detections is assumed (EM does not update it): it is set to the largest estimated
+    detections is assumed (EM does not update it): it is set to the largest estimated
     sigma (or kept, if none is estimated).
 
     ``camera_names`` (R * C,) labels of the pixel sigmas in ``pb.sigma``'s order.
