@@ -920,6 +920,10 @@ def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray,
     pert = _Perturbed(R, t, m, E)
     Wh = np.linalg.inv(np.linalg.cholesky(cov_uv))  # whitening: Wh cov_uv Wh^T = I
     zeros = np.zeros(3)
+    # Cross products with the fixed axes as matrix products (np.cross is slow on small arrays
+    # and this runs for every grid node): cross(w, v) for rows v is v @ skew(w).T.
+    skew_T = [np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]).T
+              for w in E.T]
 
     def whitened(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Whitened residuals (2N,) and Jacobian (2N, 6) in p at p."""
@@ -928,18 +932,17 @@ def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray,
         proj, jac = cv2.projectPoints(X, zeros, zeros, K, dist)
         r = (uv - proj.reshape(-1, 2)).reshape(-1)
         JX = jac[:, 3:6]  # d(u, v)_k / d X_k
+        JX3 = JX.reshape(-1, 2, 3)
         tau_rot = rodrigues(E[:, :2] @ p[:2])
         cols = np.zeros((len(r), 6))
         rel = (X - (m + p[3:6]))  # Q (Xc - m)
         for a in range(2):
             # d X / d tau_a ~ (E_a x) Q (Xc - m): left rotation about the centroid.
-            w = E[:, a]
-            cols[:, a] = np.einsum("kij,kj->ki", JX.reshape(-1, 2, 3),
-                                   np.cross(w, rel)).reshape(-1)
+            cols[:, a] = np.einsum("kij,kj->ki", JX3, rel @ skew_T[a]).reshape(-1)
         # d X / d psi = tau_rot (e3 x (Exp(psi e3)(Xc - m))) = Q' ... exact for the right factor.
         inner = (Xc - m) @ rodrigues(E[:, 2] * p[2]).T
-        dX = np.cross(E[:, 2], inner) @ tau_rot.T
-        cols[:, 2] = np.einsum("kij,kj->ki", JX.reshape(-1, 2, 3), dX).reshape(-1)
+        dX = (inner @ skew_T[2]) @ tau_rot.T
+        cols[:, 2] = np.einsum("kij,kj->ki", JX3, dX).reshape(-1)
         cols[:, 3:6] = JX
         return Wh @ r, -(Wh @ cols)
 
