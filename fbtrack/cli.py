@@ -158,7 +158,7 @@ def _cmd_report(a: argparse.Namespace) -> None:
 
 
 def _cmd_compare(a: argparse.Namespace) -> None:
-    from fbtrack.analysis.model_comparison import compare_model_file
+    from fbtrack.compare import compare_model_file
 
     path = compare_model_file(a.fitted, a.model, out_dir=a.out, offset=a.offset,
                               fit_offset=a.fit_offset)

@@ -22,11 +22,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from fbtrack.analysis.model_comparison import compare_with_model, plot_model_comparison
+from fbtrack.analysis.model_comparison import compare_with_model
 from fbtrack.estimate import FitSettings, fit
 from fbtrack.estimate.simulate import calibration_with_errors
 from fbtrack.io.fanlog import FanLog
 from fbtrack.models import load_rig, load_tunnel
+from fbtrack.plots.model_comparison import plot_model_comparison
 from fbtrack.plots.style import save_figure
 from fbtrack.synth.detections import detections_from_truth, truth_table
 from fbtrack.synth.experiment import draw_run

@@ -24,12 +24,12 @@ import pandas as pd
 
 from fbtrack.errors import InputError
 
-__all__ = ["QUANTITIES", "ModelComparison", "read_model_trajectory", "compare_with_model",
-           "plot_model_comparison", "compare_model_file"]
+__all__ = ["QUANTITIES", "Z90", "ModelComparison", "read_model_trajectory", "compare_with_model"]
 
 #: Quantities a model table may carry (SI units), in display order.
 QUANTITIES = ("x", "y", "z", "vx", "vy", "vz", "speed", "v_T")
-_Z90 = 1.6448536269514722
+#: The standard normal quantile of 0.95: a 90 % interval's half-width over the sd.
+Z90 = 1.6448536269514722
 
 
 @dataclass
@@ -100,7 +100,7 @@ def _scores(al: pd.DataFrame, q: str) -> dict[str, float]:
         return {"quantity": q, "n": 0, "bias": np.nan, "rms": np.nan, "z_rms": np.nan,
                 "inside90": np.nan}
     d = mod[ok] - med[ok]
-    sd = np.maximum((hi[ok] - lo[ok]) / (2 * _Z90), 1e-12)
+    sd = np.maximum((hi[ok] - lo[ok]) / (2 * Z90), 1e-12)
     return {"quantity": q, "n": int(ok.sum()), "bias": float(np.mean(d)),
             "rms": float(np.sqrt(np.mean(d * d))),
             "z_rms": float(np.sqrt(np.mean((d / sd) ** 2))),
@@ -173,74 +173,3 @@ def compare_with_model(trajectory: pd.DataFrame, model: pd.DataFrame,
                          "overlap the fitted flight")
     summary = pd.DataFrame([_scores(al, q) for q in quantities])
     return ModelComparison(float(offset), summary, al, quantities)
-
-
-def plot_model_comparison(cmp: ModelComparison, title: str = "", model_label: str = "model"):
-    """One panel per quantity: the posterior median and 90 % band over time with the model on
-    top, each panel titled with the model's inside-90 % fraction and standardized RMS; a bottom
-    panel of the standardized differences. Returns the matplotlib Figure."""
-    from fbtrack.plots.style import COMPONENT_COLOURS, METHOD_COLOURS, new_figure
-
-    qs = cmp.quantities
-    n = len(qs)
-    fig = new_figure(9.0, 2.0 * (n + 1))
-    axes = fig.subplots(n + 1, 1, sharex=True)
-    al = cmp.aligned
-    t = al["time"].to_numpy()
-    scores = cmp.summary.set_index("quantity")
-    for ax, q in zip(axes[:-1], qs, strict=True):
-        colour = COMPONENT_COLOURS.get(q, METHOD_COLOURS["estimate"])
-        ax.fill_between(t, al[f"{q}_lo90"], al[f"{q}_hi90"], color=colour, alpha=0.25, lw=0,
-                        label="fbtrack 90 %")
-        ax.plot(t, al[q], color=colour, lw=1.2, label="fbtrack median")
-        ax.plot(t, al[f"{q}_model"], color="black", lw=1.0, ls="--", label=model_label)
-        unit = "m" if q in ("x", "y", "z") else "m/s"
-        s = scores.loc[q]
-        ax.set_ylabel(f"{q} ({unit})")
-        ax.set_title(f"{q}: model inside the 90 % band {100 * s['inside90']:.0f} % of frames, "
-                     f"standardized RMS {s['z_rms']:.2f}, bias {s['bias']:+.3g} {unit}",
-                     fontsize=9, loc="left")
-        ax.legend(fontsize=7, loc="upper right", ncol=3)
-    zax = axes[-1]
-    for q in qs:
-        sd = np.maximum((al[f"{q}_hi90"] - al[f"{q}_lo90"]) / (2 * _Z90), 1e-12)
-        zax.plot(t, (al[f"{q}_model"] - al[q]) / sd, lw=0.8, label=q,
-                 color=COMPONENT_COLOURS.get(q), ls="-" if q in ("x", "y", "z") else ":")
-    zax.axhspan(-_Z90, _Z90, color="0.85", zorder=0)
-    zax.set(ylabel="(model - median) / sd", xlabel="time since insertion (s)")
-    zax.legend(fontsize=7, ncol=len(qs), loc="upper right")
-    fig.suptitle(title or f"model vs measurement (model time offset {cmp.offset:+.3f} s)")
-    return fig
-
-
-def compare_model_file(fitted: str | Path, model_path: str | Path, out_dir: str | Path | None
-                       = None, offset: float = 0.0, fit_offset: bool = False,
-                       quantities: Sequence[str] | None = None) -> Path:
-    """Compare a model trajectory file with a fitted flight and write the results.
-
-    ``fitted``: an experiment file (its ``results/trajectory.csv`` is used) or a trajectory
-    table. Writes ``model_comparison.csv`` (the summary), ``model_comparison_frames.csv`` (the
-    aligned frames) and ``model_comparison.png`` into ``out_dir`` (default: the trajectory's
-    folder), atomically; returns the summary's path.
-    """
-    from fbtrack.io.atomic import atomic_write_text
-    from fbtrack.io.tables import read_table
-    from fbtrack.plots.style import save_figure
-
-    fitted = Path(fitted)
-    if fitted.suffix.lower() == ".toml":
-        traj_path = fitted.parent / "results" / "trajectory.csv"
-        if not traj_path.is_file():
-            raise InputError("no results/trajectory.csv: run 'fbtrack fit' first", fitted)
-    else:
-        traj_path = fitted
-    trajectory = read_table(traj_path, columns=["time"])
-    model = read_model_trajectory(model_path)
-    cmp = compare_with_model(trajectory, model, quantities, offset, fit_offset)
-    out = Path(out_dir) if out_dir is not None else traj_path.parent
-    out.mkdir(parents=True, exist_ok=True)
-    summary = cmp.summary.assign(offset_s=cmp.offset)
-    atomic_write_text(out / "model_comparison_frames.csv", cmp.aligned.to_csv(index=False))
-    fig = plot_model_comparison(cmp, model_label=Path(model_path).stem)
-    save_figure(fig, out / "model_comparison.png")
-    return atomic_write_text(out / "model_comparison.csv", summary.to_csv(index=False))

@@ -6,12 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from fbtrack.analysis.model_comparison import (
-    compare_model_file,
-    compare_with_model,
-    read_model_trajectory,
-)
+from fbtrack.analysis.model_comparison import compare_with_model, read_model_trajectory
 from fbtrack.cli import main
+from fbtrack.compare import compare_model_file
 from fbtrack.errors import InputError
 
 Z90 = 1.6448536269514722
