@@ -30,7 +30,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from fbtrack.config import BoardSpec, load_experiment
+from fbtrack.board_spec import BoardSpec
+from fbtrack.config import load_experiment
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.rotation import rodrigues, rotation_vector

@@ -17,12 +17,12 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import (
     _survey_pose,
     calibrate_intrinsics,
     extrinsics_from_images,
 )
-from fbtrack.config import BoardSpec
 from fbtrack.errors import InputError
 from fbtrack.io.calibration import Calibration, write_calibration
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from fbtrack.board_spec import BoardSpec, board_spec
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.rotation import look_at_rotation, rodrigues, rotation_from_tilt
@@ -38,15 +39,37 @@ from fbtrack.schema import (
     check_keys,
 )
 
-#: Folder of the built-in model descriptions (the repository's ``models/``).
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+def _models_dir() -> Path:
+    """Where the built-in model files are: the package ``fbtrack._models``, which is the
+    repository's top-level ``models/`` folder (pyproject's ``package-dir``), shipped in the wheel
+    as package data and mapped onto the checkout by an editable install."""
+    from importlib.resources import files
+
+    try:
+        root = files("fbtrack._models")
+    except ModuleNotFoundError:
+        # An editable install made before models/ became a package: its import hook does not
+        # know fbtrack._models, but the checkout's folder is right beside the package.
+        checkout = Path(__file__).resolve().parent.parent
+        if (checkout / "pyproject.toml").is_file() and (checkout / "models").is_dir():
+            return checkout / "models"
+        raise
+    # Installed as plain files (a wheel, or a checkout): a real folder, so paths can be handed
+    # to open() and shown to the user.
+    return Path(str(root))
+
+
+#: Folder of the built-in model descriptions (``tunnels/``, ``rigs/``, ``samples/``): the
+#: repository's ``models/``, or its copy inside an installed fbtrack (``fbtrack/_models``).
+MODELS_DIR = _models_dir()
 
 
 def builtin_model(relative: str) -> Path:
     """Path of a built-in model file, e.g. ``builtin_model("tunnels/csiro_vwt.toml")``."""
     path = MODELS_DIR / relative
     if not path.is_file():
-        raise InputError("built-in model file not found (is fbtrack installed with -e?)", path)
+        raise InputError(f"built-in model file not found in {MODELS_DIR} (fbtrack installed "
+                         "without its package data? reinstall it)", path)
     return path
 
 
@@ -439,20 +462,18 @@ class CalibrationKit:
     ``board``); ``survey_jig``: per camera, the centre (3,) m in the tunnel frame where the
     survey jig holds that board (default: the twin's CSIRO placements,
     :func:`fbtrack.synth.boards.surveyed_board_pose`). Boards are
-    :class:`fbtrack.config.BoardSpec`.
+    :class:`fbtrack.board_spec.BoardSpec`.
     """
 
-    board: Any = None
-    survey_boards: dict[str, Any] = field(default_factory=dict)
+    board: BoardSpec | None = None
+    survey_boards: dict[str, BoardSpec] = field(default_factory=dict)
     survey_jig: dict[str, np.ndarray] = field(default_factory=dict)
 
-    def intrinsics_board(self) -> Any:
+    def intrinsics_board(self) -> BoardSpec:
         """The hand-held board (a BoardSpec)."""
-        from fbtrack.config import BoardSpec
-
         return self.board if self.board is not None else BoardSpec(10, 7, 0.025)
 
-    def survey_board(self, camera: str) -> Any:
+    def survey_board(self, camera: str) -> BoardSpec:
         """The board ``camera`` photographs at its surveyed pose (a BoardSpec)."""
         return self.survey_boards.get(camera, self.intrinsics_board())
 
@@ -549,8 +570,6 @@ def load_rig(path: str | Path | None = None) -> Rig:
 def _calibration_kit(r: _Reader, path: Path, cameras: tuple[str, ...]) -> CalibrationKit:
     """A rig file's ``[calibration]``: ``board``, ``[calibration.survey_board.<cam>]`` (keys
     left out come from ``board``) and ``[calibration.survey_jig.<cam>] centre`` (m)."""
-    from fbtrack.config import board_spec
-
     kit = r.table("calibration", required=False)
     board = (board_spec(kit.data["board"], "calibration.board", path)
              if "board" in kit.data else None)

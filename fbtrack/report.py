@@ -105,7 +105,7 @@ def _read_detections(results: Path, experiment: Path) -> pd.DataFrame:
 def _read_fan(exp: Experiment) -> pd.DataFrame | None:
     if exp.fan_log is None or not exp.fan_log.is_file():
         return None
-    from fbtrack.io.logclock import experiment_fan_log
+    from fbtrack.experiment_logs import experiment_fan_log
 
     log = experiment_fan_log(exp)   # on its declared clock and unit: s since insertion, %
     return pd.DataFrame({"time": log.times, "fan": log.settings})

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
+from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import (
     INTRINSIC_NAMES,
     calibrate_experiment,
@@ -23,7 +24,6 @@ from fbtrack.calibrate import (
     intrinsics_covariance,
     object_points,
 )
-from fbtrack.config import BoardSpec
 from fbtrack.errors import InputError
 from fbtrack.geometry.rotation import rodrigues, rotation_vector
 from fbtrack.io.calibration import read_calibration

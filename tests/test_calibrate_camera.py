@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from fbtrack.board_spec import BoardSpec
 from fbtrack.cli import main
-from fbtrack.config import BoardSpec
 from fbtrack.errors import InputError
 from fbtrack.io.calibration import read_calibration, read_calibrations
 from fbtrack.models import load_rig, load_tunnel

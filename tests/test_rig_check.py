@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import (
     RIG_TOLERANCE,
     CalibrationWarning,
@@ -23,7 +24,7 @@ from fbtrack.calibrate import (
     extrinsics_from_images,
     rescaled_camera,
 )
-from fbtrack.config import BoardSpec, load_experiment
+from fbtrack.config import load_experiment
 from fbtrack.detect import camera_at_size
 from fbtrack.errors import InputError
 from fbtrack.geometry.rotation import rotation_vector

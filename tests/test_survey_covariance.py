@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 from scipy.stats import chi2
 
+from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import CORNER_ERROR, board_object_points, extrinsics_from_corners, find_board
-from fbtrack.config import BoardSpec
 from fbtrack.geometry.rotation import rodrigues
 from fbtrack.models import load_rig, load_tunnel
 from fbtrack.synth import boards as B

@@ -21,13 +21,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import (
     calibrate_intrinsics,
     extrinsics_from_image,
     find_board,
     object_points,
 )
-from fbtrack.config import BoardSpec
 from fbtrack.geometry.rotation import rodrigues
 from fbtrack.models import load_rig, load_tunnel
 from fbtrack.synth import boards as B

@@ -122,7 +122,7 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
     table = _read_detections(det_path)
     if experiment is not None and fan_log is not None:
         # The fan log on its declared clock and unit, checked to cover the run.
-        from fbtrack.io.logclock import experiment_fan_log
+        from fbtrack.experiment_logs import experiment_fan_log
 
         fan_log = experiment_fan_log(exp, table)
     if fan_log is None and model == "drag":

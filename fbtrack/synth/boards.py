@@ -47,7 +47,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fbtrack.config import BoardSpec
+from fbtrack.board_spec import BoardSpec
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.rotation import rodrigues, rotation_vector
 from fbtrack.geometry.tunnel import Tunnel

@@ -11,13 +11,15 @@ import pytest
 
 from fbtrack.config import load_experiment
 from fbtrack.errors import InputError
+from fbtrack.experiment_logs import (
+    environment_seconds,
+    experiment_fan_log,
+    lights_off_since_insertion,
+)
 from fbtrack.io.logclock import (
     ClockTies,
     clock_to_insertion,
-    environment_seconds,
-    experiment_fan_log,
     fan_log_since_insertion,
-    lights_off_since_insertion,
     parse_timezone,
 )
 from fbtrack.models import builtin_model

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
+from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import canonical_corner_order, find_board
-from fbtrack.config import BoardSpec
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.rotation import rodrigues
 from fbtrack.models import load_rig, load_tunnel
