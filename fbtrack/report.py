@@ -50,6 +50,7 @@ from fbtrack.config import Experiment, load_experiment
 from fbtrack.errors import InputError
 from fbtrack.io.calibration import read_calibration
 from fbtrack.io.results import read_trajectory
+from fbtrack.io.tables import read_table
 
 #: Required inputs in results/: file names and the command that makes each.
 REQUIRED = (("trajectory.csv", "fbtrack fit"), ("calibration.json", "fbtrack calibrate"))
@@ -91,13 +92,7 @@ def _read_detections(results: Path, experiment: Path) -> pd.DataFrame:
     for name in DETECTIONS:
         path = results / name
         if path.is_file():
-            try:
-                from fbtrack.io.tables import read_table
-            except ImportError:  # the shared table reader is optional here
-                read_table = None
-            if read_table is not None:
-                return read_table(path, columns=["camera", "time"])
-            return pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
+            return read_table(path, columns=["camera", "time"])
     raise InputError(f"missing detections.csv: run 'fbtrack detect {experiment}' first",
                      results / DETECTIONS[0])
 
