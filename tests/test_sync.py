@@ -387,12 +387,10 @@ def test_twin_videos(tmp_path: Path, seed: int = 0) -> None:
 
     One short scene keeps the suite fast; docs/sync-and-phase.md reports ten more (standard and
     hard presets), all exact."""
-    experiment = pytest.importorskip("fbtrack.synth.experiment")
-    try:
-        out = experiment.synthesize(tmp_path / "twin", preset="standard", seconds=1.0,
-                                    scale=0.25, seed=seed, progress=False)
-    except ImportError as exc:           # the renderer is not installed in this checkout
-        pytest.skip(f"twin renderer unavailable: {exc}")
+    from fbtrack.synth import experiment
+
+    out = experiment.synthesize(tmp_path / "twin", preset="standard", seconds=1.0,
+                                scale=0.25, seed=seed, progress=False)
     truth = json.loads((out / "truth" / "sync.json").read_text())["cameras"]
     data = json.loads(sync_experiment(out / "experiment.toml", progress=False).read_text())
     ref = data["reference"]

@@ -450,9 +450,8 @@ def test_bad_settings_raise_input_error(tunnel, rig, tmp_path):
 
 
 def test_real_physics_flight_renders(tunnel, rig, tmp_path):
-    physics = pytest.importorskip("fbtrack.synth.physics")
-    presets = pytest.importorskip("fbtrack.synth.presets")
     from fbtrack.models import load_sample
+    from fbtrack.synth import physics, presets
 
     flight = physics.simulate_flight(tunnel, load_sample(),
                                      presets.preset_settings("standard", 1.0), seed=5)
@@ -480,9 +479,8 @@ def test_the_body_is_drawn_on_a_last_frame_a_few_ulps_past_the_flight(tunnel, ri
     """-1.2 s + 66 / 30 fps is 1.0000000000000002 s: the frame is the flight's end (1 s), not
     after it; the body vanished from it before (S61's top view: a frame-difference detection of
     the vanished body in a frame the truth said had none)."""
-    physics = pytest.importorskip("fbtrack.synth.physics")
-    presets = pytest.importorskip("fbtrack.synth.presets")
     from fbtrack.models import load_sample
+    from fbtrack.synth import physics, presets
 
     flight = physics.simulate_flight(tunnel, load_sample(),
                                      presets.preset_settings("standard", 1.0), seed=5)
