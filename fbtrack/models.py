@@ -39,6 +39,7 @@ from fbtrack.schema import (
     check_keys,
 )
 
+
 def _models_dir() -> Path:
     """Where the built-in model files are: the package ``fbtrack._models``, which is the
     repository's top-level ``models/`` folder (pyproject's ``package-dir``), shipped in the wheel
