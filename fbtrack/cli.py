@@ -49,14 +49,14 @@ def _corners(text: str, option: str) -> tuple[int, int]:
 
 
 def _cmd_calibrate(a: argparse.Namespace) -> None:
-    from fbtrack.calibrate import calibrate_experiment, calibrate_folder
+    from fbtrack.calibrate import calibrate_folder
 
     if a.images is not None:
         if a.out is None:
             raise FbtrackError("calibrate --images needs --out FILE.json")
         cols, rows = _corners(a.board, "--board")
         if a.survey:
-            from fbtrack.calibrate_camera import calibrate_camera
+            from fbtrack.calibrate.one_camera import calibrate_camera
             from fbtrack.config import BoardSpec
 
             if a.survey_pose is None or a.camera is None:
@@ -71,26 +71,33 @@ def _cmd_calibrate(a: argparse.Namespace) -> None:
         print(calibrate_folder(a.images, pattern=(cols, rows), square=_length(a.square),
                                out=a.out))
     elif a.experiment is not None:
-        print(calibrate_experiment(a.experiment, progress=not a.quiet))
+        print(_stage(a, "calibrate"))
     else:
         raise FbtrackError("calibrate needs an EXPERIMENT file or --images DIR")
 
 
-def _cmd_sync(a: argparse.Namespace) -> None:
-    from fbtrack.sync import sync_experiment
+def _stage(a: argparse.Namespace, stage: str, **options) -> object:
+    """Run one stage of an experiment through the pipeline's runner (lock, upstream check,
+    manifest: docs/campaigns.md); returns what the stage returned (its output path)."""
+    from fbtrack.pipeline import run_stage
+    from fbtrack.stages import StageOptions
 
-    print(sync_experiment(a.experiment, progress=not a.quiet))
+    return run_stage(a.experiment, stage, options=StageOptions(**options),
+                     progress=not a.quiet).result
+
+
+def _cmd_sync(a: argparse.Namespace) -> None:
+    print(_stage(a, "sync"))
 
 
 def _cmd_detect(a: argparse.Namespace) -> None:
-    from fbtrack.detect import detect_experiment
-
-    print(detect_experiment(a.experiment, backend=a.backend, progress=not a.quiet))
+    print(_stage(a, "detect", backend=a.backend))
 
 
 def _cmd_fit(a: argparse.Namespace) -> None:
     from fbtrack.errors import InputError
-    from fbtrack.estimate import fit_campaign_experiments, fit_experiment
+    from fbtrack.pipeline import run_fit_together
+    from fbtrack.stages import StageOptions
 
     if len(a.experiment) > 1:
         if (a.detections is not None or a.calibration is not None or a.out is not None
@@ -98,9 +105,9 @@ def _cmd_fit(a: argparse.Namespace) -> None:
             raise InputError("a campaign (several experiments) reads each experiment's own "
                              "results and writes into them: --detections, --calibration, "
                              "--tunnel and --out are for one experiment")
-        for path in fit_campaign_experiments(a.experiment, model=a.model, mcmc=not a.no_mcmc,
-                                             progress=not a.quiet):
-            print(path)
+        for outcome in run_fit_together(a.experiment, options=StageOptions(
+                model=a.model, mcmc=not a.no_mcmc), progress=not a.quiet):
+            print(outcome.result)
         return
     overrides = {}
     if a.gravity is not None:
@@ -115,9 +122,21 @@ def _cmd_fit(a: argparse.Namespace) -> None:
         overrides["time_unit"] = a.time_unit
     if a.duplicates is not None:
         overrides["duplicates"] = a.duplicates
-    path = fit_experiment(a.experiment[0] if a.experiment else None, detections=a.detections,
-                          calibration=a.calibration, model=a.model, mcmc=not a.no_mcmc,
-                          out_dir=a.out, progress=not a.quiet, tunnel=a.tunnel, **overrides)
+    if a.experiment and a.detections is None and a.calibration is None and a.out is None \
+            and a.tunnel is None:
+        # An experiment's own fit: through the runner, so its outputs are committed as a set.
+        from fbtrack.pipeline import run_stage
+
+        path = run_stage(a.experiment[0], "fit", options=StageOptions(
+            model=a.model, mcmc=not a.no_mcmc, fit_overrides=tuple(sorted(overrides.items()))),
+            progress=not a.quiet).result
+    else:
+        from fbtrack.estimate import fit_experiment
+
+        path = fit_experiment(a.experiment[0] if a.experiment else None,
+                              detections=a.detections, calibration=a.calibration,
+                              model=a.model, mcmc=not a.no_mcmc, out_dir=a.out,
+                              progress=not a.quiet, tunnel=a.tunnel, **overrides)
     _print_fit_summary(path.parent / "fit_summary.json")
     print(path)
 
@@ -152,9 +171,7 @@ def _cmd_report(a: argparse.Namespace) -> None:
     if is_fit_folder(a.experiment):  # a fit of any rig, without an experiment file
         print(make_fit_report(a.experiment))
         return
-    from fbtrack.report import make_report
-
-    print(make_report(a.experiment))
+    print(_stage(a, "report"))
 
 
 def _cmd_compare(a: argparse.Namespace) -> None:
@@ -167,9 +184,29 @@ def _cmd_compare(a: argparse.Namespace) -> None:
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
-    from fbtrack.pipeline import run_pipeline
+    from fbtrack.pipeline import run_experiment
 
-    print(run_pipeline(a.experiment, progress=not a.quiet))
+    def say(outcome) -> None:
+        print(f"fbtrack run: {outcome.line()}", file=sys.stderr)
+
+    outcomes = run_experiment(a.experiment, progress=not a.quiet, force=a.force,
+                              until=a.until, on_stage=say)
+    print(outcomes[-1].result)
+
+
+def _cmd_batch(a: argparse.Namespace) -> None:
+    from fbtrack.campaign import Campaign
+
+    campaign = Campaign.load(a.campaign)
+    summary = campaign.run(scheduler=a.scheduler, n_workers=a.workers,
+                           threads_per_worker=a.threads, progress=not a.quiet,
+                           dry_run=a.dry_run)
+    if summary is None:   # --dry-run: the plan was printed
+        return
+    for path in summary.tables:
+        print(path)
+    if summary.failed:
+        raise SystemExit(1)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -285,11 +322,37 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--out", type=Path, default=None, help="output folder (default: results/)")
     m.set_defaults(func=_cmd_compare)
 
-    a = sub.add_parser("run", help="calibrate, sync, detect, fit and report in one go")
+    a = sub.add_parser("run", help="calibrate, sync, detect, fit and report in one go",
+                       description="Run every stage in order, skipping each one whose "
+                       "outputs are up to date (their manifest matches the content of every "
+                       "input and setting the stage reads; docs/campaigns.md).")
     a.add_argument("experiment", type=Path)
+    a.add_argument("--force", action="store_true", help="re-run every stage")
+    a.add_argument("--until", default=None, choices=["calibrate", "sync", "detect", "fit",
+                                                     "report"],
+                   help="stop after this stage")
     a.set_defaults(func=_cmd_run)
 
-    for sp in (s, d, c, y, t, f, r, a):
+    b = sub.add_parser("batch", help="run a campaign's experiments on Dask",
+                       description="Run every stage of every experiment of a campaign file on "
+                       "dask.distributed (a local cluster, or --scheduler), each stage once "
+                       "per change of what it reads; a day's runs fitted together; then the "
+                       "campaign table (docs/campaigns.md). Exit code 1 if an experiment "
+                       "failed (the others are finished).")
+    b.add_argument("campaign", type=Path, help="the campaign file (TOML)")
+    b.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a "
+                        "local cluster sized to this machine)")
+    b.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local cluster: worker processes (default: the campaign file's "
+                        "[dask] n_workers, else sized to the machine)")
+    b.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="local cluster: threads (tasks at once) per worker (default 1)")
+    b.add_argument("--dry-run", action="store_true",
+                   help="print what would run (stages out of date and why) and stop")
+    b.set_defaults(func=_cmd_batch)
+
+    for sp in (s, d, c, y, t, f, r, a, b):
         sp.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     return p
 
