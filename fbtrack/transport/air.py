@@ -272,11 +272,13 @@ class LogProfile(eqx.Module):
         u_star = KARMAN * speed / math.log((height - displacement) / roughness_length)
         return cls(u_star, roughness_length, displacement)
 
-    def speed(self, z: jax.Array | float) -> jax.Array:
-        """Mean wind speed (m/s) at height(s) ``z`` (m above the ground)."""
-        zeta = jnp.maximum((jnp.asarray(z, dtype=float) - self.displacement)
-                           / self.roughness_length, 1.0)
-        return self.friction_velocity / KARMAN * jnp.log(zeta)
+    def speed(self, z: jax.Array | np.ndarray | float) -> jax.Array | np.ndarray:
+        """Mean wind speed (m/s) at height(s) ``z`` (m above the ground); numpy in, numpy
+        out (analysis code), jax otherwise."""
+        xp = _xp(z)
+        zeta = xp.maximum((xp.asarray(z, dtype=float) - self.displacement)
+                          / self.roughness_length, 1.0)
+        return self.friction_velocity / KARMAN * xp.log(zeta)
 
 
 class PowerProfile(eqx.Module):
@@ -296,12 +298,20 @@ class PowerProfile(eqx.Module):
                 and not float(self.reference_height) > float(self.displacement)):
             raise ValueError("PowerProfile: reference_height must exceed the displacement")
 
-    def speed(self, z: jax.Array | float) -> jax.Array:
-        """Mean wind speed (m/s) at height(s) ``z`` (m above the ground)."""
-        h = jnp.asarray(z, dtype=float) - self.displacement
-        safe = jnp.where(h > 0, h, 1.0)  # no 0**alpha: its gradient is infinite
+    def speed(self, z: jax.Array | np.ndarray | float) -> jax.Array | np.ndarray:
+        """Mean wind speed (m/s) at height(s) ``z`` (m above the ground); numpy in, numpy
+        out (analysis code), jax otherwise."""
+        xp = _xp(z)
+        h = xp.asarray(z, dtype=float) - self.displacement
+        safe = xp.where(h > 0, h, 1.0)  # no 0**alpha: its gradient is infinite
         ratio = safe / (self.reference_height - self.displacement)
-        return jnp.where(h > 0, self.reference_speed * ratio ** self.exponent, 0.0)
+        return xp.where(h > 0, self.reference_speed * ratio ** self.exponent, 0.0)
+
+
+def _xp(z):
+    """numpy for numpy arrays (no jax dispatch in numpy code), jax.numpy for anything else
+    (jax arrays, tracers, Python numbers)."""
+    return np if isinstance(z, np.ndarray | np.generic) else jnp
 
 
 def _concrete(value) -> bool:
