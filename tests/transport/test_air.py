@@ -15,8 +15,6 @@ import pytest
 from scipy import stats
 
 from fbtrack.errors import InputError
-from fbtrack.estimate.dynamics import air_speed as estimator_air_speed
-from fbtrack.estimate.dynamics import lagged_fan
 from fbtrack.models import load_tunnel
 from fbtrack.transport.air import (
     KARMAN,
@@ -52,6 +50,9 @@ def test_still_and_uniform():
 
 
 def test_tunnel_matches_estimator_mapping(tunnel):
+    # imported here: the estimator is heavy, and only these two tests compare against it
+    from fbtrack.estimate.dynamics import air_speed as estimator_air_speed
+
     air = TunnelAir.from_tunnel(tunnel, 0.0, None, coefficients=COEF)
     coef = jnp.array([COEF[k] for k in ("fan_gain", "fan_offset", "core_factor", "core_slope")])
     consts = jnp.array([tunnel.side_base, 2.0 * tunnel.tan_theta, tunnel.air.z_ref, 0, 0, -1.0])
@@ -96,6 +97,8 @@ def test_tunnel_fan_piecewise_linear(tunnel):
 
 
 def test_fan_log_lag_matches_estimator(tunnel):
+    from fbtrack.estimate.dynamics import lagged_fan
+
     class Log:
         times = np.array([-2.0, 3.2, 9.75])
         settings = np.array([52.0, 57.5, 49.0])
