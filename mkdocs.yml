@@ -28,6 +28,8 @@ validation:
   anchors: warn
 exclude_docs: |
   *.py
+hooks:
+  - docs/mkdocs_hooks.py
 markdown_extensions:
   - toc:
       permalink: true
