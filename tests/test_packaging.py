@@ -111,3 +111,12 @@ def test_installed_layout_finds_its_model_files(wheel, tmp_path):
     assert got["version"] == __import__("fbtrack").__version__
     assert not got["jax"]
     assert not any(Path(p).resolve() == ROOT for p in got["sys_path"] if p)
+
+
+def test_a_checkout_reads_its_own_models_folder():
+    """From the checkout (an editable install, or the source on sys.path) the model files are
+    the top-level models/ that users edit, not a copy."""
+    from fbtrack.models import MODELS_DIR, builtin_model
+
+    assert MODELS_DIR.resolve() == ROOT / "models"
+    assert builtin_model("rigs/csiro_vwt_rig.toml") == MODELS_DIR / "rigs" / "csiro_vwt_rig.toml"
