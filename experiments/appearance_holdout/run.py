@@ -29,7 +29,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from fbtrack.synth.appearance import HELD_OUT_APPEARANCE
+# The appearance this study held out and reported on (now a tuning one). The current hold-out
+# (fbtrack.synth.appearance.HELD_OUT_APPEARANCE, 'soot') must not be scored here.
+HELD_OUT_APPEARANCE = "plume"
 
 APPEARANCES = ("twin", "splat", "splat-cylinder", HELD_OUT_APPEARANCE)   # held out last
 SIDES = ("front", "left")

@@ -14,6 +14,10 @@
 - **Camera**: motion blur (sub-frame renders averaged over the exposure), LED flicker (mains
   ripple averaged over the exposure plus a slow dimmer drift), lights-off frames, sensor noise from
   a pre-generated bank read at random offsets (cheap at full resolution).
+- **The ``soot`` flame model** (HELD OUT of all detector tuning) draws everything of the brand
+  itself (:class:`~fbtrack.synth.flames_soot.SootRenderer`: a ray-marched sooty flame and smoke
+  column coloured by Planck's law, a torn bark flake with patchy glowing char, ember streaks, a
+  rolling shutter and auto-exposure); :class:`BodyRenderer` hands it the frame.
 
 Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
 """
@@ -28,6 +32,7 @@ from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import FACES, Tunnel
 from fbtrack.synth.flames import FlameRandom, flame_emitters
+from fbtrack.synth.flames_soot import SootRenderer, flake_points
 from fbtrack.synth.scene import CameraScene, led_irradiance
 
 __all__ = [
@@ -47,10 +52,12 @@ __all__ = [
 ]
 
 
-#: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`).
-FLAME_MODELS = ("twin", "splat", "plume")
-#: Shapes of the burning body (bounding box L x W x D).
-BODY_SHAPES = ("slab", "cylinder", "bark")
+#: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``, HELD OUT:
+#: :mod:`fbtrack.synth.flames_soot`).
+FLAME_MODELS = ("twin", "splat", "plume", "soot")
+#: Shapes of the burning body (bounding box L x W x D); ``"flake"`` (a torn, bowed bark flake)
+#: is drawn by the ``soot`` model only.
+BODY_SHAPES = ("slab", "cylinder", "bark", "flake")
 
 
 @dataclass(frozen=True)
@@ -79,10 +86,11 @@ class AppearanceSettings:
     body_albedo: RGB albedo of an inert, painted body (the reference sphere); ``None`` = bark.
     crf, encoder_preset: x264 quality and speed.
     flame_model: how flame, smoke and sparks look (:data:`FLAME_MODELS`): ``"twin"`` (the
-        twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`).
-    body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"`` or
-        ``"bark"`` (a curled strip); the dims (L, W, D) are its bounding box. The reference
-        sphere stays a sphere.
+        twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`),
+        ``"soot"`` (HELD OUT; :mod:`fbtrack.synth.flames_soot`, with its own camera effects).
+    body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"``,
+        ``"bark"`` (a curled strip) or ``"flake"`` (a torn, bowed flake; ``soot`` only); the
+        dims (L, W, D) are its bounding box. The reference sphere stays a sphere.
     """
 
     noise_sigma: float = 2.5
@@ -119,6 +127,9 @@ class AppearanceSettings:
             value = getattr(self, f.name)
             if isinstance(value, int | float) and not isinstance(value, bool) and value < 0:
                 raise InputError(f"appearance setting {f.name} must be >= 0, got {value!r}")
+        if self.body_shape == "flake" and self.flame_model != "soot":
+            raise InputError("body shape 'flake' is drawn by the 'soot' flame model only, "
+                             f"not {self.flame_model!r}")
         if self.blur_samples < 1 or self.supersample < 1:
             raise InputError("appearance settings blur_samples and supersample must be >= 1")
 
@@ -138,16 +149,21 @@ PRESETS: dict[str, AppearanceSettings] = {
 
 
 #: Named appearance models: (flame model, body shape). Each is written from a physical
-#: description of a burning brand (:mod:`fbtrack.synth.flames`), not from what the detector
-#: assumes. ``"plume"`` is HELD OUT: it is never used to tune the detector (its flame, its
-#: smoke and its curled-bark body), only to report on, last (experiments/appearance_holdout).
+#: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`), not
+#: from what the detector assumes. ``"soot"`` is HELD OUT: it is never used to tune the
+#: detector (its flame, smoke, flake body, char, embers and camera effects), only to report on,
+#: last (experiments/appearance_holdout2). ``"plume"`` was held out until it was reported on
+#: (experiments/appearance_holdout); it is now a tuning appearance.
 APPEARANCES: dict[str, tuple[str, str]] = {
     "twin": ("twin", "slab"),          # the twin's own look (every figure before issue 12)
     "splat": ("splat", "slab"),        # a tall, bright, flickering flame body
     "splat-cylinder": ("splat", "cylinder"),
-    "plume": ("plume", "bark"),        # HELD OUT: whiter flame, grey smoke, sparks, bark strip
+    "plume": ("plume", "bark"),        # tuning (was held out): whiter flame, grey smoke, sparks
+    # HELD OUT: ray-marched sooty flame and dark smoke coloured by Planck's law, torn bark
+    # flake with patchy glowing char and ash, ember streaks, rolling shutter, auto-exposure.
+    "soot": ("soot", "flake"),
 }
-HELD_OUT_APPEARANCE = "plume"
+HELD_OUT_APPEARANCE = "soot"
 
 
 def parse_appearance(name: str) -> tuple[str, str]:
@@ -164,6 +180,8 @@ def parse_appearance(name: str) -> tuple[str, str]:
     else:
         default_body = ""
     body = body or default_body
+    if body == "flake" and flame != "soot":
+        raise InputError(f"appearance {name!r}: the flake body is drawn by the soot flame only")
     if flame not in FLAME_MODELS or body not in BODY_SHAPES:
         raise InputError(f"unknown appearance {name!r}: choose one of {', '.join(APPEARANCES)} "
                          f"or FLAME/BODY with FLAME in {', '.join(FLAME_MODELS)} and BODY in "
@@ -182,6 +200,9 @@ def appearance_for_preset(preset: str, appearance: str = "twin") -> AppearanceSe
     flame, body = parse_appearance(appearance)
     if base.body_albedo is not None or (flame, body) == ("twin", "slab"):
         return base
+    if flame == "soot":
+        # Its camera records at a lower x264 quality (more compression around the flame).
+        return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 6)
     return replace(base, flame_model=flame, body_shape=body)
 
 
@@ -352,6 +373,8 @@ def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, sha
         return _sphere_rim(position, 0.5 * float(np.max(dims)), camera_centre)
     if shape == "cylinder":
         return cylinder_points(position, R, dims)
+    if shape == "flake":
+        return flake_points(position, R, dims)
     if shape == "bark":
         c, rots, fd = bark_facets(dims)
         return np.concatenate([_densify(slab_corners(position + R @ c[j], R @ rots[j], fd))
@@ -666,6 +689,9 @@ class BodyRenderer:
                 n, d = tunnel.face_plane(face)
                 self.mirrors[face] = (n, d, k)
                 self.window_masks[face] = win
+        # The held-out soot model draws the whole brand (and the exposure) itself.
+        self.soot = (SootRenderer(self, settings, shape, seed)
+                     if settings.flame_model == "soot" and shape != "sphere" else None)
 
     # -- geometry per sub-frame ----------------------------------------------------------------
     def _led_dirs(self, p: np.ndarray) -> np.ndarray:
@@ -869,6 +895,9 @@ class BodyRenderer:
              ghosts: bool = True) -> None:
         """Draw the body (ghosts first, then body and flame) averaged over sub-frame ``states``
         at ``times`` (one per sub-frame) into ``frame`` (H, W, 3) uint8, in place."""
+        if self.soot is not None:
+            self.soot.draw(frame, states, times, light, ghosts)
+            return
         ss = self.s.supersample
         sigma = self.flame_sigma(states[len(states) // 2])
         if ghosts and self.s.ghost_gain > 0:
@@ -881,6 +910,9 @@ class BodyRenderer:
 
     def draw_embers(self, frame: np.ndarray, embers: list, times: np.ndarray) -> None:
         """Draw the shed embers alive at sub-frame ``times`` (n,) into ``frame``, in place."""
+        if self.soot is not None:
+            self.soot.draw_embers(frame, embers, times)
+            return
         if self.s.ember_gain <= 0:
             return
         cam = self.camera
