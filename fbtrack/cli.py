@@ -234,8 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(re-encoded, regular timestamps; default: the preset's, 0)")
     s.add_argument("--appearance", default="twin", metavar="NAME",
                    help="how the burning brand looks: twin (default), splat, splat-cylinder, "
-                        "plume (held out of the detector's tuning) or FLAME/BODY (flame twin, "
-                        "splat or plume; body slab, cylinder or bark)")
+                        "plume, soot (held out of the detector's tuning) or FLAME/BODY (flame "
+                        "twin, splat, plume or soot; body slab, cylinder, bark or flake)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR")
     s.set_defaults(func=_cmd_synth)
 
