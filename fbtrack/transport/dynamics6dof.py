@@ -162,17 +162,19 @@ def initial_state_6dof(position: Any, velocity: Any = (0.0, 0.0, 0.0),
 
 
 def energy(model: RigidBody6DOF, t: Any, y: jax.Array) -> jax.Array:
-    """Kinetic plus potential energy (J) of state(s) ``y`` (..., 13) at time ``t`` (s):
-    ``1/2 m |v|^2 + 1/2 omega . I omega - m g . x``."""
+    """Kinetic plus potential energy (J), ``1/2 m |v|^2 + 1/2 omega . I omega - m g . x``, of a
+    state ``y`` (13,) at time ``t`` (s), or of states (T, 13) at times (T,)."""
+    if jnp.ndim(t) > 0:
+        return jax.vmap(lambda tt, yy: energy(model, tt, yy))(jnp.asarray(t), y)
     m = model.burn.mass(t)
-    inertia = model.inertia(t)
-    x, v, om = y[..., :3], y[..., 3:6], y[..., 10:13]
-    return (0.5 * m * jnp.sum(v * v, -1) + 0.5 * jnp.sum(inertia * om * om, -1)
-            - m * jnp.sum(jnp.asarray(model.gravity) * x, -1))
+    x, v, om = y[:3], y[3:6], y[10:13]
+    return (0.5 * m * jnp.sum(v * v) + 0.5 * jnp.sum(model.inertia(t) * om * om)
+            - m * jnp.sum(jnp.asarray(model.gravity) * x))
 
 
 def angular_momentum(model: RigidBody6DOF, t: Any, y: jax.Array) -> jax.Array:
-    """Spin angular momentum about the centroid in the tunnel frame, ``R(q) I omega``
-    (..., 3) kg m^2/s, of state(s) ``y`` (..., 13) at time ``t`` (s)."""
-    R = quaternion_matrix(y[..., 6:10])
-    return jnp.einsum("...ij,...j->...i", R, model.inertia(t) * y[..., 10:13])
+    """Spin angular momentum about the centroid in the tunnel frame, ``R(q) I omega`` (3,)
+    kg m^2/s, of a state ``y`` (13,) at time ``t`` (s), or (T, 3) of states (T, 13) at (T,)."""
+    if jnp.ndim(t) > 0:
+        return jax.vmap(lambda tt, yy: angular_momentum(model, tt, yy))(jnp.asarray(t), y)
+    return quaternion_matrix(y[6:10]) @ (model.inertia(t) * y[10:13])
