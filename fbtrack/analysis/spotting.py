@@ -53,7 +53,8 @@ from fbtrack.io.atomic import atomic_write_text
 
 __all__ = ["VERDICTS", "VtDraws", "SpottingResult", "draws_from_quantiles",
            "draws_from_gaussian", "viable_fall_height", "travel_distance",
-           "burnout_limited_distance", "linear_decay", "burnout_time", "spotting_analysis",
+           "burnout_limited_distance", "linear_decay", "burnout_time", "default_wind",
+           "spotting_analysis",
            "spotting_from_results", "spotting_table", "write_spotting"]
 
 #: The verdicts of the linear-decay comparison.

@@ -70,12 +70,13 @@ def test_tunnel_continuity_and_gradient():
     air = TunnelAir.from_tunnel(tun, [0.0, 20.0], [40.0, 80.0],
                                 coefficients={"core_factor": 1.0, "core_slope": 0.0})
     z = np.linspace(0.0, tun.length, 9)
-    u = np.asarray(jax.vmap(lambda zz: air(5.0, jnp.array([0.0, 0.0, zz]))[2])(z))
+    u = np.asarray(air.speed(jnp.asarray(z), air.fan(5.0)))  # the call's own law, vectorised
+    assert float(air(5.0, jnp.array([0.0, 0.0, z[3]]))[2]) == pytest.approx(u[3], rel=1e-14)
     flux = u * np.asarray(tun.side(z)) ** 2
     np.testing.assert_allclose(flux, flux[0], rtol=1e-12)
     assert u[-1] / u[0] == pytest.approx((0.770 / 1.000) ** 2, rel=1e-9)  # 0.593 (physics.md)
     # du/dz = -4 u tan(theta) / s (physics.md 2.2), through jax.grad
-    dudz = jax.grad(lambda zz: air(5.0, jnp.array([0.0, 0.0, zz]))[2])(1.3)
+    dudz = jax.grad(lambda zz: air.speed(zz, 50.0))(1.3)
     s = float(tun.side(1.3))
     assert float(dudz) == pytest.approx(-4 * float(air.speed(1.3, 50.0)) * tun.tan_theta / s,
                                         rel=1e-10)
@@ -162,8 +163,9 @@ def _point_series(wind, z=10.0, t_end=3600.0, dt=0.5):
     return np.asarray(jax.jit(jax.vmap(lambda tt: wind(tt, jnp.array([2.0, -1.0, z]))))(t))
 
 
-@pytest.mark.parametrize("spectrum", ["kaimal", "von_karman"])
-def test_turbulence_intensity_and_mean(spectrum):
+def test_turbulence_intensity_and_mean(spectrum="kaimal"):
+    """Kaimal here; the von Karman draws are checked against their spectrum below (the
+    intensity is the modes' sum whatever the spectrum)."""
     prof = LogProfile.from_reference(8.0, 10.0, 0.03)
     wind = BoundaryLayerWind.turbulent(prof, jax.random.PRNGKey(3), 0.15, direction=(1.0, 1.0),
                                        spectrum=spectrum)
