@@ -194,7 +194,7 @@ def _cmd_run(a: argparse.Namespace) -> None:
     print(outcomes[-1].result)
 
 
-def _cmd_batch(a: argparse.Namespace) -> None:
+def _cmd_batch(a: argparse.Namespace) -> int:
     from fbtrack.campaign import Campaign
 
     campaign = Campaign.load(a.campaign)
@@ -202,11 +202,10 @@ def _cmd_batch(a: argparse.Namespace) -> None:
                            threads_per_worker=a.threads, progress=not a.quiet,
                            dry_run=a.dry_run)
     if summary is None:   # --dry-run: the plan was printed
-        return
+        return 0
     for path in summary.tables:
         print(path)
-    if summary.failed:
-        raise SystemExit(1)
+    return 1 if summary.failed else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -361,14 +360,14 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``fbtrack`` command; returns the exit code."""
     args = build_parser().parse_args(argv)
     try:
-        args.func(args)
+        code = args.func(args)   # a command may return an exit code (batch: 1 if a run failed)
     except FbtrackError as exc:
         print(f"fbtrack: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("fbtrack: interrupted; finished chunks are kept, rerun to resume", file=sys.stderr)
         return 130
-    return 0
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":
