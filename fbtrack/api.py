@@ -1,10 +1,11 @@
 """The notebook face of fbtrack: one experiment, its stages as methods, its results as tables.
 
 :class:`Experiment` mirrors the command line: ``exp.calibrate()`` runs what ``fbtrack calibrate
-EXPERIMENT`` runs (the same public stage function, :func:`fbtrack.calibrate.calibrate_experiment`),
-and so on for ``sync``, ``detect``, ``fit``, ``report`` and ``run``. Each stage writes its file in
-the experiment's ``results/`` folder, as the command does, so a notebook and a terminal can take
-turns on one experiment.
+EXPERIMENT`` runs, through the same runner (:func:`fbtrack.pipeline.run_stage`: the experiment's
+lock, the upstream check, the stage's manifest) and the same public stage function
+(:func:`fbtrack.calibrate.calibrate_experiment`), and so on for ``sync``, ``detect``, ``fit``,
+``report`` and ``run``. Each stage writes its files in the experiment's ``results/`` folder, as
+the command does, so a notebook and a terminal can take turns on one experiment.
 
 The results are properties read from those files at each access (a stage re-run from anywhere
 shows at once): :attr:`~Experiment.detections` and :attr:`~Experiment.trajectory` (pandas
@@ -102,21 +103,27 @@ class Experiment:
         raise InputError(f"missing {names[0]}: run '{command} {self.path}' (or "
                          f"Experiment.{method}()) first", self.results_dir / names[0])
 
-    # -- the stages (the commands' own functions) ---------------------------------------------
+    # -- the stages, through the runner the commands use ------------------------------------
+
+    def _stage(self, stage: str, progress: bool, **options: Any) -> Path:
+        """Run one stage as its command does: through :func:`fbtrack.pipeline.run_stage` (the
+        experiment's lock, the check of the upstream outputs, the stage's manifest, so that
+        ``fbtrack run`` sees the stage done), which calls the stage's public function."""
+        from fbtrack.pipeline import run_stage
+        from fbtrack.stages import StageOptions
+
+        return run_stage(self.path, stage, options=StageOptions(**options),
+                         progress=progress).result
 
     def calibrate(self, progress: bool = True) -> Path:
         """``fbtrack calibrate``: the cameras' intrinsics and surveyed poses; returns
         ``results/calibration.json`` (:func:`fbtrack.calibrate.calibrate_experiment`)."""
-        from fbtrack.calibrate import calibrate_experiment
-
-        return calibrate_experiment(self.path, progress=progress)
+        return self._stage("calibrate", progress)
 
     def sync(self, progress: bool = True) -> Path:
         """``fbtrack sync``: each camera's frame offset and the insertion frame; returns
         ``results/sync.json`` (:func:`fbtrack.sync.sync_experiment`)."""
-        from fbtrack.sync import sync_experiment
-
-        return sync_experiment(self.path, progress=progress)
+        return self._stage("sync", progress)
 
     def detect(self, backend: str = "opencv", progress: bool = True) -> Path:
         """``fbtrack detect``: the sample's 2D position and combustion phase per camera and
@@ -124,9 +131,7 @@ class Experiment:
 
         ``backend``: ``"opencv"`` or ``"kornia"`` (the ``gpu`` extra).
         """
-        from fbtrack.detect import detect_experiment
-
-        return detect_experiment(self.path, backend=backend, progress=progress)
+        return self._stage("detect", progress, backend=backend)
 
     def fit(self, model: str = "drag", mcmc: bool = True, progress: bool = True,
             **overrides: Any) -> Path:
@@ -137,23 +142,22 @@ class Experiment:
         intervals only (faster, as ``--no-mcmc``); ``overrides``: ``[estimate]`` settings over the
         experiment file's (``gravity``, ``time_unit``, ``duplicates``, ...).
         """
-        from fbtrack.estimate import fit_experiment
+        return self._stage("fit", progress, model=model, mcmc=mcmc,
+                           fit_overrides=tuple(sorted(overrides.items())))
 
-        return fit_experiment(self.path, model=model, mcmc=mcmc, progress=progress, **overrides)
-
-    def report(self) -> Path:
+    def report(self, progress: bool = True) -> Path:
         """``fbtrack report``: tables, figures and ``results/report.html``; returns the page's
         path (:func:`fbtrack.report.make_report`)."""
-        from fbtrack.report import make_report
+        return self._stage("report", progress)
 
-        return make_report(self.path)
+    def run(self, progress: bool = True, force: bool = False, until: str | None = None) -> Path:
+        """``fbtrack run``: every stage in order, each skipped while its outputs are up to date
+        (unless ``force``), stopping after ``until`` if given; returns the last stage's output
+        (:func:`fbtrack.pipeline.run_experiment`)."""
+        from fbtrack.pipeline import run_experiment
 
-    def run(self, progress: bool = True) -> Path:
-        """``fbtrack run``: every stage in order, skipping those whose output is up to date;
-        returns the report's path (:func:`fbtrack.pipeline.run_pipeline`)."""
-        from fbtrack.pipeline import run_pipeline
-
-        return run_pipeline(self.path, progress=progress)
+        outcomes = run_experiment(self.path, progress=progress, force=force, until=until)
+        return outcomes[-1].result
 
     # -- the results, read from results/ ------------------------------------------------------
 

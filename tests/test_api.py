@@ -1,18 +1,21 @@
 """fbtrack.Experiment, the notebook API: results read back as the stages wrote them (known
-numbers), the stage methods call the public stage functions of the commands, clear errors for
-missing results, and a light ``import fbtrack``."""
+numbers), the stage methods run what the commands run, clear errors for missing results, and a
+light ``import fbtrack``."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
 import pytest
 
 import fbtrack
+import fbtrack.cli
 from fbtrack.errors import InputError
 from fbtrack.io.calibration import Calibration, write_calibration
 from fbtrack.io.results import write_trajectory
@@ -134,57 +137,58 @@ def test_bad_files_are_input_errors(tmp_path):
         _ = exp.posterior
 
 
-def test_stage_methods_call_the_stage_functions(tmp_path, monkeypatch):
-    """Each method reaches the public stage function of its command (README's pipeline table)
-    with the experiment file and the method's options, and returns what it returned."""
-    import fbtrack.calibrate
-    import fbtrack.detect
-    import fbtrack.estimate
+def test_stage_methods_run_what_the_commands_run(tmp_path, monkeypatch):
+    """Each method reaches the runner the command uses (fbtrack.pipeline.run_stage, or
+    run_experiment for ``run``) with the same stage and options, and returns its result."""
     import fbtrack.pipeline
-    import fbtrack.report
-    import fbtrack.sync
+    from fbtrack.stages import StageOptions
 
-    _experiment(tmp_path)
+    path = _experiment(tmp_path)
     calls: list[tuple] = []
+    out = tmp_path / "results" / "out.file"
 
-    def fake(name):
-        def record(*args, **kwargs):
-            calls.append((name, args, kwargs))
-            return tmp_path / "results" / f"{name}.out"
-        return record
+    def run_stage(experiment, stage, *, options=None, force=True, progress=True):
+        calls.append((Path(experiment).resolve(), stage, options, progress))
+        return SimpleNamespace(result=out)
 
-    targets = [(fbtrack.calibrate, "calibrate_experiment"), (fbtrack.sync, "sync_experiment"),
-               (fbtrack.detect, "detect_experiment"), (fbtrack.estimate, "fit_experiment"),
-               (fbtrack.report, "make_report"), (fbtrack.pipeline, "run_pipeline")]
-    for module, name in targets:
-        monkeypatch.setattr(module, name, fake(name))
+    def run_experiment(experiment, *, options=None, force=False, until=None, progress=True,
+                       on_stage=None):
+        calls.append((Path(experiment).resolve(), "run", force, until, progress))
+        return [SimpleNamespace(result=out, line=lambda: "report: ran")]
+
+    monkeypatch.setattr(fbtrack.pipeline, "run_stage", run_stage)
+    monkeypatch.setattr(fbtrack.pipeline, "run_experiment", run_experiment)
     exp = fbtrack.Experiment.load(tmp_path)
-    returned = [exp.calibrate(progress=False), exp.sync(), exp.detect(backend="kornia"),
-                exp.fit(model="kinematic", mcmc=False, progress=False, gravity=(0, 0, -1)),
-                exp.report(), exp.run(progress=False)]
-    assert returned == [tmp_path / "results" / f"{n}.out" for _, n in targets]
-    assert calls == [
-        ("calibrate_experiment", (exp.path,), {"progress": False}),
-        ("sync_experiment", (exp.path,), {"progress": True}),
-        ("detect_experiment", (exp.path,), {"backend": "kornia", "progress": True}),
-        ("fit_experiment", (exp.path,), {"model": "kinematic", "mcmc": False, "progress": False,
-                                         "gravity": (0, 0, -1)}),
-        ("make_report", (exp.path,), {}),
-        ("run_pipeline", (exp.path,), {"progress": False}),
-    ]
+    returned = [exp.calibrate(progress=False), exp.sync(progress=False),
+                exp.detect(backend="kornia", progress=False),
+                exp.fit(model="kinematic", mcmc=False, progress=False, gravity=(0.0, 0.0, -1.0),
+                        time_unit="ms"),
+                exp.report(progress=False), exp.run(progress=False, force=True, until="fit")]
+    assert returned == [out] * 6
+    from_api, calls[:] = list(calls), []
+    commands = [["calibrate"], ["sync"], ["detect", "--backend", "kornia"],
+                ["fit", "--model", "kinematic", "--no-mcmc", "--gravity", "0,0,-1",
+                 "--time-unit", "ms"], ["report"], ["run", "--force", "--until", "fit"]]
+    for argv in commands:
+        assert fbtrack.cli.main([argv[0], str(path), *argv[1:], "-q"]) == 0, argv
+    assert calls == from_api
+    assert from_api[3][2] == StageOptions(model="kinematic", mcmc=False, fit_overrides=(
+        ("gravity", (0.0, 0.0, -1.0)), ("time_unit", "ms")))
+    assert [c[1] for c in from_api] == ["calibrate", "sync", "detect", "fit", "report", "run"]
 
 
 def test_importing_fbtrack_is_light():
-    code = ("import sys, fbtrack\n"
+    """``import fbtrack`` and its notebook face load no numpy, pandas or jax, so nothing can
+    switch on jax's x64 mode at import (estimation enables it at its entry points)."""
+    code = ("import os, sys, fbtrack\n"
             "light = not {'jax', 'numpy', 'pandas'} & set(sys.modules)\n"
             "fbtrack.Experiment, fbtrack.load_rig\n"
-            "no_jax = 'jax' not in sys.modules\n"
-            "import jax\n"
-            "print(light, no_jax, jax.config.jax_enable_x64, fbtrack.__version__)")
+            "print(light, 'jax' not in sys.modules, 'JAX_ENABLE_X64' not in os.environ,\n"
+            "      fbtrack.__version__)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["True", "True", "False", fbtrack.__version__]
+    assert out.stdout.split() == ["True", "True", "True", fbtrack.__version__]
     assert "Experiment" in dir(fbtrack)
     with pytest.raises(AttributeError, match="no attribute 'nothing'"):
-        fbtrack.nothing  # noqa: B018
+        _ = fbtrack.nothing
