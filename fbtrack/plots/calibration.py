@@ -19,7 +19,8 @@ import numpy as np
 from fbtrack.plots.style import new_figure, no_data, save_figure
 
 if TYPE_CHECKING:  # pragma: no cover
-    from fbtrack.calibrate import ExtrinsicResult, IntrinsicResult
+    from fbtrack.calibrate.intrinsics import IntrinsicResult
+    from fbtrack.calibrate.survey import ExtrinsicResult
 
 
 def _magnification(residuals: np.ndarray, image_width: float) -> float:
