@@ -10,7 +10,6 @@ intrinsics. The only module of the package that draws (:mod:`fbtrack.plots.calib
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +28,7 @@ from fbtrack.calibrate.survey import extrinsics_from_images, survey_poses_from_t
 from fbtrack.config import load_experiment
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
+from fbtrack.io.atomic import atomic_write_text, ensure_folder
 
 
 def _video_size(path: Path) -> tuple[int, int] | None:
@@ -77,11 +77,8 @@ def _settings(section: dict[str, Any], path: Path) -> dict[str, Any]:
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
-    return path
+    ensure_folder(path.parent)
+    return atomic_write_text(path, json.dumps(data, indent=1))
 
 
 def _rig_is_given(exp: Any) -> bool:
