@@ -122,7 +122,7 @@ def _white_reference() -> np.ndarray:
 
 @lru_cache(maxsize=1)
 def _rgb_table() -> tuple[np.ndarray, np.ndarray]:
-    temps = np.arange(300.0, 3001.0, 5.0)
+    temps = np.arange(300.0, 6001.0, 5.0)
     lam = _LAMBDA_NM
     sig = np.trapezoid(camera_response(lam)[None] * planck(lam[None, :], temps[:, None])[:, None],
                        lam * 1e-9, axis=2)
@@ -168,10 +168,9 @@ def _flake_thickness(dims: np.ndarray) -> tuple[float, float]:
 
 
 @lru_cache(maxsize=64)
-def _outline_unit(seed: int, n: int = 96) -> tuple[np.ndarray, float]:
-    """Unit outline (n, 2) in [-1, 1]^2 (u along L, w along W) of a torn flake, its area centroid
-    at the origin and touching the box on all four sides, and the area-mean of u^2 (for the
-    bow's zero)."""
+def _outline_unit(seed: int, n: int = 96) -> tuple[np.ndarray, float, float]:
+    """Unit outline (n, 2) (u along L, w along W) of a torn flake, spanning 2 x 2 with its area
+    centroid at the origin, the area-mean of u^2 (for the bow's zero) and the largest u^2."""
     rng = np.random.default_rng([seed, 4711])
     th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
     r = np.ones(n)
@@ -182,35 +181,35 @@ def _outline_unit(seed: int, n: int = 96) -> tuple[np.ndarray, float]:
     c, s = np.cos(th), np.sin(th)
     sq = (np.abs(c) ** 3 + np.abs(s) ** 3) ** (-1.0 / 3.0)
     pts = np.stack([r * sq * c, r * sq * s], axis=1)
-    for _ in range(3):                               # centre on the area centroid, then fit box
-        x, y = pts[:, 0], pts[:, 1]
-        x1, y1 = np.roll(x, -1), np.roll(y, -1)
-        cr = x * y1 - x1 * y
-        area = 0.5 * cr.sum()
-        cx, cy = ((x + x1) * cr).sum() / (6 * area), ((y + y1) * cr).sum() / (6 * area)
-        pts = pts - [cx, cy]
-        pts = pts / np.abs(pts).max(axis=0)
+    # Centre on the area centroid (the centre of mass), then scale to span 2 x 2.
+    x, y = pts[:, 0], pts[:, 1]
+    x1, y1 = np.roll(x, -1), np.roll(y, -1)
+    cr = x * y1 - x1 * y
+    area = 0.5 * cr.sum()
+    cx, cy = ((x + x1) * cr).sum() / (6 * area), ((y + y1) * cr).sum() / (6 * area)
+    pts = (pts - [cx, cy]) / (0.5 * np.ptp(pts, axis=0))
     x, y = pts[:, 0], pts[:, 1]
     x1, y1 = np.roll(x, -1), np.roll(y, -1)
     cr = x * y1 - x1 * y
     # Area mean of u^2 over the polygon (Green's theorem).
     u2 = ((x * x + x * x1 + x1 * x1) * cr).sum() / 12.0 / (0.5 * cr.sum())
-    return pts, float(u2)
+    return pts, float(u2), float((pts[:, 0] ** 2).max())
 
 
 def flake_outline(dims: np.ndarray) -> np.ndarray:
-    """The flake's outline (n, 2) in body (x, y), m: spans exactly L x W, area centroid at 0."""
-    pts, _ = _outline_unit(_proportion_seed(dims))
+    """The flake's outline (n, 2) in body (x, y), m: spans L x W, its area centroid at 0."""
+    pts, _, _ = _outline_unit(_proportion_seed(dims))
     return pts * [0.5 * float(dims[0]), 0.5 * float(dims[1])]
 
 
 def _bow(x: np.ndarray, dims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mid-surface height z (m) of the bowed flake at body x (m), and its slope dz/dx."""
-    _, u2 = _outline_unit(_proportion_seed(dims))
+    _, u2, u2_max = _outline_unit(_proportion_seed(dims))
     _, sag = _flake_thickness(dims)
     half = 0.5 * float(dims[0])
     u = x / half
-    return sag * (u * u - u2), 2 * sag * u / half
+    # Zero mean over the flake's area (its centre of mass at the origin), sag from end to middle.
+    return sag * (u * u - u2) / u2_max, 2 * sag * u / half / u2_max
 
 
 def flake_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.ndarray:
@@ -821,7 +820,7 @@ class SootRenderer:
 
     #: Auto-exposure: metering window (fraction of the width and height, centred), response
     #: time constant (s), and the gain's limits.
-    AE_WINDOW = 0.4
+    AE_WINDOW = 0.2
     AE_TAU = 0.3
     AE_LIMITS = (0.55, 1.1)
 
@@ -839,7 +838,8 @@ class SootRenderer:
         amb = self.scene.ambient[y0:y1, x0:x1].astype(np.float64).mean()
         led = self.scene.led[y0:y1, x0:x1].astype(np.float64).mean()
         self.ae_ref = (amb, led)
-        self.ae_gain = 1.0
+        self.ae_gain = 1.0          # the exposure the next frame gets
+        self.frame_gain = 1.0       # the exposure of the frame being drawn
         self.ae_time: float | None = None
 
     # -- rays ----------------------------------------------------------------------------------
@@ -1018,7 +1018,7 @@ class SootRenderer:
         m3 = m[..., None]
         # The LEDs' reflected light was scaled by the exposure already (the whole frame);
         # the light drawn here is scaled by it now, before the sensor clips.
-        out = roi * (1 - m3 * (1 - trans)) + m3 * self.ae_gain * light
+        out = roi * (1 - m3 * (1 - trans)) + m3 * self.frame_gain * light
         frame[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
     def _update_exposure(self, t: float, light: float, added: float) -> None:
@@ -1028,12 +1028,9 @@ class SootRenderer:
         target = amb + led
         metered = amb + led * light + added
         want = float(np.clip(target / max(metered, 1e-6), *self.AE_LIMITS))
-        if self.ae_time is None:
-            self.ae_gain = 1.0
-        else:
-            dt = max(t - self.ae_time, 0.0)
-            a = 1.0 - np.exp(-dt / self.AE_TAU)
-            self.ae_gain += a * (want - self.ae_gain)
+        # Before its first frame with the brand the camera ran at gain 1 (one frame earlier).
+        dt = 1.0 / self.camera.fps if self.ae_time is None else max(t - self.ae_time, 0.0)
+        self.ae_gain += (1.0 - np.exp(-dt / self.AE_TAU)) * (want - self.ae_gain)
         self.ae_time = t
 
     def draw(self, frame: np.ndarray, states: list[dict], times: np.ndarray, light: float,
@@ -1048,9 +1045,10 @@ class SootRenderer:
         # Rays ~6 mm apart for the volume, the body at 3 x 3 rays per pixel.
         block = int(np.clip(round(0.006 * k_px), 1, 6))
         body_ss = 3 if 0.05 * k_px < 60 else 2
-        # Exposure of this frame (from the picture up to the last one), on the whole frame.
-        if self.ae_gain != 1.0:
-            cv2.convertScaleAbs(frame, dst=frame, alpha=float(self.ae_gain))
+        # Exposure of this frame (from the pictures up to the last one), on the whole frame.
+        self.frame_gain = self.ae_gain
+        if self.frame_gain != 1.0:
+            cv2.convertScaleAbs(frame, dst=frame, alpha=float(self.frame_gain))
         rendered = []
         box = self._pixel_box(fr, vel, None)
         if box is not None:
@@ -1152,6 +1150,6 @@ class SootRenderer:
         if total <= 0:
             return
         add = (prof / total)[..., None] * energy[None, None, :].astype(np.float32)
-        add *= mask[y0:y1, x0:x1, None] * np.float32(self.ae_gain)
+        add *= mask[y0:y1, x0:x1, None] * np.float32(self.frame_gain)
         roi = frame[y0:y1, x0:x1].astype(np.float32) + add
         frame[y0:y1, x0:x1] = np.clip(roi + 0.5, 0, 255).astype(np.uint8)
