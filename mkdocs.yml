@@ -19,9 +19,11 @@ nav:
   - Synchronisation and phases: sync-and-phase.md
   - Estimation: estimation.md
   - Your own tunnel: own-tunnel.md
+  - Campaigns: campaigns.md
   - Command line: cli.md
   - Python API: api.md
-# Broken links and anchors are warnings, which --strict turns into a failed build.
+# Broken links and anchors are warnings, which --strict turns into a failed build. A page missing
+# from nav is still built (reported at INFO level): add it above.
 validation:
   absolute_links: warn
   unrecognized_links: warn

@@ -178,8 +178,9 @@ class Experiment:
     @property
     def detections(self) -> pd.DataFrame:
         """One row per camera and frame (``results/detections.csv`` or ``.parquet``): ``camera,
-        frame, time`` (s), ``u, v`` (px, distorted image; NaN where the sample is not seen),
-        the box, ``quality``, ``phase`` and the classifier's scores (docs/formats.md)."""
+        frame, time`` (s), ``u, v`` (px, undistorted) and ``u_raw, v_raw`` (px, the image as
+        recorded), NaN where the sample is not seen, the box, ``quality``, ``phase`` and the
+        classifier's scores (docs/formats.md)."""
         from fbtrack.io.tables import read_table
 
         return read_table(self._result("detections"), columns=["camera", "time"])

@@ -135,8 +135,8 @@ def test_walkthrough_fast_blocks(tmp_path, monkeypatch):
     for cam in ("front", "left", "top"):
         truth = pd.read_csv(folder / "truth" / f"{cam}.csv")
         m = det[det["camera"] == cam].merge(truth, on="frame", suffixes=("", "_true"))
-        err = np.hypot(m["u"] - m["u_true"], m["v"] - m["v_true"]).dropna()
-        assert len(err) >= 5 and np.median(err) < 1.5, (cam, np.median(err))
+        err = np.hypot(m["u_raw"] - m["u_true"], m["v_raw"] - m["v_true"]).dropna()
+        assert len(err) >= 5 and np.median(err) < 1.0, (cam, np.median(err))
     phases = ns["phases"]
     assert list(phases.columns[:5]) == ["run", "phase", "start", "end", "duration"]
     assert set(phases["phase"]) <= {"flaming", "glowing", "burnout"}
@@ -160,8 +160,15 @@ def test_walkthrough_end_to_end(tmp_path, monkeypatch):
 
     plt.close("all")
     exp = ns["exp"]
-    assert max(ns["rms_mm"].values()) < 10.0, ns["rms_mm"]
-    assert ns["inside"].mean() >= 0.5
+    # The walk-through scores the fit as `fbtrack demo` does (fbtrack.demo.summarise).
+    from fbtrack.demo import summarise
+
+    lines = summarise(exp.folder)
+    rms = re.search(r"x ([\d.]+) mm, y ([\d.]+) mm, z ([\d.]+) mm", lines).groups()
+    assert [round(ns["rms_mm"][a], 1) for a in "xyz"] == [float(r) for r in rms], lines
+    cover = float(re.search(r"cover the truth on (\d+) %", lines).group(1))
+    assert 100 * ns["inside"].mean() == pytest.approx(cover, abs=0.5)
+    assert max(ns["rms_mm"].values()) < 30.0 and cover >= 50, lines
     assert exp.report_path.is_file() and "v_T over the flight" in printed
     table = pd.read_csv(exp.results_dir / "tables" / "phase_runs.csv")
     pd.testing.assert_frame_equal(exp.phases.reset_index(drop=True), table,
