@@ -116,7 +116,10 @@ def test_installed_layout_finds_its_model_files(wheel, tmp_path):
 def test_a_checkout_reads_its_own_models_folder():
     """From the checkout (an editable install, or the source on sys.path) the model files are
     the top-level models/ that users edit, not a copy."""
+    import fbtrack
     from fbtrack.models import MODELS_DIR, builtin_model
 
+    if not Path(fbtrack.__file__).resolve().is_relative_to(ROOT):
+        pytest.skip("fbtrack is imported from an installed wheel, not from this checkout")
     assert MODELS_DIR.resolve() == ROOT / "models"
     assert builtin_model("rigs/csiro_vwt_rig.toml") == MODELS_DIR / "rigs" / "csiro_vwt_rig.toml"
