@@ -8,7 +8,6 @@ import os
 import shutil
 import subprocess
 import sys
-import sysconfig
 import tomllib
 import zipfile
 from pathlib import Path
@@ -27,10 +26,19 @@ def _files(folder: Path) -> set[str]:
             if p.is_file() and "__pycache__" not in p.parts and p.suffix != ".pyc"}
 
 
+def _setuptools_major() -> int:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return int(version("setuptools").split(".")[0])
+    except (PackageNotFoundError, ValueError):
+        return 0
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
-    """The wheel built (no dependencies, no build isolation: no download) from a copy of the
-    sources, so that neither a stale ``build/`` folder nor the shared tree is involved."""
+    """The wheel built (no dependencies) from a copy of the sources, so that neither a stale
+    ``build/`` folder nor the shared tree is involved."""
     tmp = tmp_path_factory.mktemp("wheel")
     src = tmp / "src"
     src.mkdir()
@@ -39,9 +47,12 @@ def wheel(tmp_path_factory) -> Path:
             shutil.copytree(ROOT / name, src / name, ignore=_JUNK)
         else:
             shutil.copy2(ROOT / name, src / name)
-    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
-                          "--no-build-isolation", "--no-cache-dir", "-q", "-w", str(tmp / "dist"),
-                          str(src)], capture_output=True, text=True, timeout=120)
+    # Without build isolation (no download) where this environment's setuptools can build it
+    # (the dev extra installs one); else pip fetches pyproject's build requirements.
+    isolation = [] if _setuptools_major() < 77 else ["--no-build-isolation"]
+    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", *isolation,
+                          "--no-cache-dir", "-q", "-w", str(tmp / "dist"), str(src)],
+                         capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
     (whl,) = (tmp / "dist").glob("fbtrack-*.whl")
     return whl
@@ -95,11 +106,13 @@ def test_installed_layout_finds_its_model_files(wheel, tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
     # -S: no site hooks (the checkout's editable finder stays out); sys.path is the target, the
-    # standard library and, last, the dependencies' folder (which holds no fbtrack of its own).
-    deps = sysconfig.get_paths()["purelib"]
+    # standard library and, last, this interpreter's folders of dependencies, less the checkout
+    # and any folder holding an fbtrack of its own.
+    deps = [p for p in sys.path if p and Path(p).is_dir() and Path(p).resolve() != ROOT
+            and not (Path(p) / "fbtrack").exists()]
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
     env["PYTHONPATH"] = str(target)
-    code = f"import sys; sys.path.append({deps!r})\n" + _PROBE
+    code = f"import sys; sys.path.extend({deps!r})\n" + _PROBE
     run = subprocess.run([sys.executable, "-S", "-c", code], cwd=cwd, env=env,
                          capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr
