@@ -23,6 +23,7 @@ except PackageNotFoundError:  # a source tree on sys.path that was never install
 # Public names -> the module that defines them, imported on first use: `import fbtrack` stays
 # light (no numpy, pandas or jax; jax's x64 switch is left alone) until a name is asked for.
 _LAZY = {
+    "Campaign": "fbtrack.campaign",
     "Experiment": "fbtrack.api",
     "Rig": "fbtrack.models",
     "Sample": "fbtrack.models",
@@ -34,6 +35,7 @@ _LAZY = {
 
 if TYPE_CHECKING:
     from fbtrack.api import Experiment
+    from fbtrack.campaign import Campaign
     from fbtrack.models import Rig, Sample, load_rig, load_sample, load_samples, load_tunnel
 
 
@@ -49,5 +51,5 @@ def __dir__() -> list[str]:  # what a notebook's tab completion offers
     return sorted(__all__)
 
 
-__all__ = ["EstimationError", "Experiment", "FbtrackError", "InputError", "Rig", "Sample",
-           "__version__", "load_rig", "load_sample", "load_samples", "load_tunnel"]
+__all__ = ["Campaign", "EstimationError", "Experiment", "FbtrackError", "InputError", "Rig",
+           "Sample", "__version__", "load_rig", "load_sample", "load_samples", "load_tunnel"]
