@@ -21,6 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
+from distributed.diagnostics.plugin import WorkerPlugin
 
 from fbtrack.config import load_experiment
 from fbtrack.io.atomic import atomic_path, atomic_write_bytes, atomic_write_text
@@ -195,3 +196,35 @@ def copy_twin(template: Path, dest: Path, name: str | None = None,
         text += f"\n[reference]\n{reference}\n"
     toml.write_text(text)
     return dest
+
+
+class FakesPlugin(WorkerPlugin):
+    """A Dask worker plugin that swaps in the fakes in every worker process (new ones too, after
+    a worker died), appending each call as ``experiment stage`` to the file ``log``; the first
+    call of ``kill`` = (experiment, stage) kills its worker (``os._exit``) once ``marker`` is
+    written, mid-stage: after the runner took the lock and marked the stage started."""
+
+    def __init__(self, log: str, kill: tuple[str, str] | None = None,
+                 marker: str | None = None) -> None:
+        self.log, self.kill, self.marker = log, kill, marker
+
+    def setup(self, worker=None) -> None:
+        import os
+
+        def wrap(stage, fake):
+            def run(*args):
+                names = ([load_experiment(p).name for p in args[0]] if stage == "fit-group"
+                         else [load_experiment(args[0]).name])
+                with open(self.log, "a") as fh:
+                    fh.write(f"{'+'.join(names)} {stage}\n")
+                if self.kill == ("+".join(names), stage) and not Path(self.marker).exists():
+                    Path(self.marker).touch()
+                    os._exit(1)
+                return fake(*args)
+            return run
+
+        for name, fake in FAKES.items():
+            spec = replace(STAGES[name], run=wrap(name, fake))
+            if name == "fit":
+                spec = replace(spec, run_group=wrap("fit-group", fake_fit_group))
+            STAGES[name] = spec

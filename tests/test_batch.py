@@ -236,3 +236,26 @@ def test_drag_characteristic_is_the_drag_balance():
     v = math.sqrt(2 * 0.004 * 9.80665 / (rho * 8e-4))
     assert drag_characteristic(v, rho) == pytest.approx(8e-4 / 0.004, rel=1e-12)
     assert math.isnan(drag_characteristic(float("nan"), rho))
+
+
+@pytest.mark.slow
+def test_a_worker_killed_mid_stage_loses_no_finished_stage(template, tmp_path):
+    """Two worker processes; the worker running a's detect dies in the middle of it (after the
+    runner took a's lock and marked detect started). Dask runs the task again on a new worker,
+    which breaks the dead worker's lock and redoes detect; nothing finished is redone and the
+    campaign completes. (The lock and the pending marker are tested fast in
+    tests/test_pipeline_failures.py.)"""
+    from distributed import Client, LocalCluster
+
+    path = _campaign(template, tmp_path)
+    log = tmp_path / "calls.log"
+    plugin = stage_fakes.FakesPlugin(str(log), ("a", "detect"), str(tmp_path / "killed"))
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster, Client(cluster) as c:
+        c.register_plugin(plugin)
+        s = Campaign.load(path).run(client=c, progress=False)
+    assert (tmp_path / "killed").exists() and s.failed == {}
+    calls = log.read_text().splitlines()
+    assert calls.count("a detect") == 2
+    assert len(calls) == 4 * 3 + 2 + 4 + 1            # every stage once, a's detect twice
+    assert not (tmp_path / "runs" / "a" / "results" / ".lock").exists()
