@@ -22,7 +22,6 @@ from __future__ import annotations
 import base64
 import html
 import json
-import os
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -39,6 +38,7 @@ from fbtrack.analysis.phases import (
 )
 from fbtrack.analysis.sample_table import measured_columns, sample_table, write_sample_table
 from fbtrack.analysis.segments import segments_from_detections
+from fbtrack.analysis.spotting import SpottingResult, spotting_from_results, write_spotting
 from fbtrack.analysis.velocity import (
     ALBINI_SLOPE,
     terminal_velocity_by_phase,
@@ -48,9 +48,11 @@ from fbtrack.analysis.velocity import (
 from fbtrack.baseline import baseline_errors, match_truth, reconstruct_baseline
 from fbtrack.config import Experiment, load_experiment
 from fbtrack.errors import InputError
+from fbtrack.io.atomic import atomic_write_text
 from fbtrack.io.calibration import read_calibration
 from fbtrack.io.results import read_trajectory
 from fbtrack.io.tables import read_table
+from fbtrack.plots.spotting import plot_spotting
 
 #: Required inputs in results/: file names and the command that makes each.
 REQUIRED = (("trajectory.csv", "fbtrack fit"), ("calibration.json", "fbtrack calibrate"))
@@ -79,6 +81,7 @@ class ReportData:
     truth: pd.DataFrame | None = None
     truth_runs: pd.DataFrame | None = None
     errors: pd.DataFrame | None = None
+    spotting: SpottingResult | None = None
     notes: list[str] = field(default_factory=list)
 
 
@@ -207,6 +210,12 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
                       phase_transitions(runs), durations, vt_by_phase, stats, distributions,
                       samples, _read_fan(exp), sync, pd.DataFrame(cal_rows), notes=notes)
 
+    if np.isfinite(trajectory["v_T"].to_numpy(float)).any():
+        try:
+            data.spotting = spotting_from_results(res, **_spotting_settings(settings, exp.path))
+        except InputError as exc:  # e.g. too few frames with v_T: the page says why
+            notes.append(f"No spotting outputs: {exc}")
+
     tdir = _truth_dir(exp)
     if tdir is not None:
         truth = pd.read_csv(tdir / "frames.csv")
@@ -250,6 +259,23 @@ def _vt_errors(trajectory: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame | 
     }])
 
 
+def _spotting_settings(settings: dict, path: Path) -> dict:
+    """``[analyse] spotting_release_heights`` (m) for :func:`spotting_from_results`; the wind is
+    its default (a log law, stated on the page)."""
+    heights = settings.get("spotting_release_heights")
+    if heights is None:
+        return {}
+    try:
+        arr = np.asarray(heights, float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError("[analyse] spotting_release_heights must be a list of heights (m), "
+                         f"got {heights!r}", path) from None
+    if arr.size == 0 or not np.all(np.isfinite(arr) & (arr > 0)):
+        raise InputError("[analyse] spotting_release_heights must be positive heights (m), "
+                         f"got {heights!r}", path)
+    return {"release_heights": arr}
+
+
 def _figures(data: ReportData, folder: Path) -> dict[str, Path]:
     from fbtrack import plots
 
@@ -281,6 +307,9 @@ def _figures(data: ReportData, folder: Path) -> dict[str, Path]:
     figs["Terminal velocity, air speed and fan"] = plots.plot_terminal_velocity(
         data.trajectory, folder / "terminal_velocity.png", truth, data.fan, data.phase_runs,
         data.vt_by_phase)
+    if data.spotting is not None:
+        figs["Spotting: v_T decay, viable fall height and travel distance"] = plot_spotting(
+            data.spotting, folder / "spotting.png")
     if truth is not None:
         figs["Position error: baseline vs estimator"] = plots.plot_position_errors(
             truth, folder / "position_errors.png", data.trajectory, data.baseline)
@@ -299,10 +328,9 @@ def _write_tables(data: ReportData, folder: Path) -> None:
     if data.errors is not None:
         tables["errors_vs_truth.csv"] = data.errors
     for name, table in tables.items():
-        path = folder / name
-        tmp = path.with_name(f".{name}.tmp{os.getpid()}")
-        table.to_csv(tmp, index=False)
-        os.replace(tmp, path)
+        atomic_write_text(folder / name, table.to_csv(index=False))
+    if data.spotting is not None:
+        write_spotting(data.spotting, folder)
     if data.samples is not None:
         write_sample_table(data.samples, folder / "sample_table.csv")
 
@@ -390,6 +418,16 @@ def render_html(data: ReportData, figures: dict[str, Path]) -> str:
               f"with its standard error (corrected for autocorrelation) against the "
               f"Tarifa/Albini burning law's {ALBINI_SLOPE:.3f} m/s<sup>2</sup>.</p>",
               _table(data.vt_by_phase, 4)]
+    if data.spotting is not None:
+        sp = data.spotting
+        parts += ["<h2>Spotting</h2>",
+                  f"<p>From the measured v_T(t) and burnout: the viable fall height (the "
+                  f"height a brand falls before it burns out, from each moment), the "
+                  f"burnout-limited travel distance in the wind {e(str(sp.wind))}, and the "
+                  f"linear-decay comparison with Tarifa/Albini's {ALBINI_SLOPE:.3f} "
+                  f"m/s<sup>2</sup>, with 90 % intervals from the fit's v_T posterior.</p>",
+                  _table(sp.table, 4), "<h3>Linear decay by phase</h3>", _table(sp.decay, 4)]
+        parts += [f"<p class='note'>{e(n)}</p>" for n in sp.notes]
     parts += ["<h2>Velocity statistics</h2>", _table(data.velocity_stats, 3,
                                                      drop=("outliers",))]
     if data.samples is not None:
@@ -418,8 +456,4 @@ def make_report(experiment: str | Path | Experiment) -> Path:
     figures = _figures(data, res / "figures")
     _write_tables(data, res / "tables")
     page = render_html(data, figures)
-    out = res / "report.html"
-    tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, out)
-    return out
+    return atomic_write_text(res / "report.html", page)

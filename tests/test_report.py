@@ -158,3 +158,21 @@ def test_missing_inputs_name_file_and_command(tmp_path, missing, command):
         make_report(folder)
     assert missing in str(info.value) and command in str(info.value)
     assert not (res / "report.html").exists()
+
+
+def test_report_spotting_against_the_closed_form(report):
+    """v_T = 4 - 0.04 t (m/s), burnout at 10 s: the viable fall height from the first frame is
+    the integral, 38 m; the glowing slope is -0.04 m/s^2 (consistent with Albini's -0.041)."""
+    folder, page = report
+    spot = pd.read_csv(folder / "results" / "tables" / "spotting.csv")
+    rows = spot.set_index("quantity")
+    assert rows.loc["burnout time", "value"] == pytest.approx(10.0, abs=1 / FPS)
+    h = rows.loc["viable fall height"]
+    assert h["value"] == pytest.approx(38.0, rel=0.01)
+    assert h["lo90"] < 38.0 < h["hi90"]
+    glowing = spot[(spot["quantity"] == "v_T slope") & (spot["phase"] == "glowing")].iloc[0]
+    assert glowing["lo90"] < -0.04 < glowing["hi90"]
+    assert glowing["verdict"] == "consistent with linear decay"
+    text = page.read_text()
+    assert "<h2>Spotting</h2>" in text and "viable fall height" in text
+    assert (folder / "results" / "figures" / "spotting.png").stat().st_size > 10_000
