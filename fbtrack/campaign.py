@@ -7,7 +7,7 @@ reference runs::
     name = "messmate-2026"      # default: the file's name
     results = "results"         # the campaign's folder (table, JAX cache), relative to the file
     fit = "day"                 # "day": a day's runs fitted together (air mapping shared); "each"
-    model = "drag"              # fit model: drag, kinematic or ballistic
+    model = "drag"              # fit model (default: each experiment's [estimate] model, else drag)
     mcmc = true
     require_reference = true    # every day needs a reference run
 
@@ -66,7 +66,16 @@ CAMPAIGN_FILE: dict[str, Any] = {
 }
 #: ``[campaign] fit``: a day's runs fitted together, or every run alone.
 FIT_MODES = ("day", "each")
-_MODELS = ("drag", "kinematic", "ballistic")
+
+
+def _models() -> tuple[str, ...]:
+    """The fit's motion models: the estimator's registry (one module per model in
+    fbtrack/estimate/models/, read without importing it), or the three built-in ones."""
+    folder = Path(__file__).parent / "estimate" / "models"
+    found = sorted(p.stem for p in folder.glob("*.py") if not p.stem.startswith("_"))
+    return tuple(found) or ("drag", "kinematic", "ballistic")
+
+
 #: Standard air (20 deg C, 101.325 kPa, 50 % RH), kg/m^3, where a run has no environment log.
 _STANDARD_AIR = (20.0, 101_325.0, 0.5)
 _G = 9.80665
@@ -210,7 +219,7 @@ class Campaign:
         name = _typed(head, "name", str, "campaign", found) or path.stem
         results = _typed(head, "results", str, "campaign", found) or f"{path.stem}-results"
         fit = _typed(head, "fit", str, "campaign", found, FIT_MODES) or "day"
-        model = _typed(head, "model", str, "campaign", found, _MODELS) or "drag"
+        model = _typed(head, "model", str, "campaign", found, _models())
         mcmc = _typed(head, "mcmc", bool, "campaign", found)
         need_ref = bool(_typed(head, "require_reference", bool, "campaign", found))
         dtab = data.get("dask", {}) if isinstance(data.get("dask", {}), dict) else {}

@@ -47,11 +47,12 @@ def version() -> str:
 @dataclass(frozen=True)
 class StageOptions:
     """Options of a stage's command that change its result (part of its settings):
-    ``backend`` of detect, ``model`` and ``mcmc`` of fit and ``fit_overrides`` (``FitSettings``
-    fields set on the command line, e.g. ``gravity``)."""
+    ``backend`` of detect, ``model`` (None: the experiment's ``[estimate] model``, else drag)
+    and ``mcmc`` of fit and ``fit_overrides`` (``FitSettings`` fields set on the command line,
+    e.g. ``gravity``)."""
 
     backend: str = "opencv"
-    model: str | None = "drag"
+    model: str | None = None
     mcmc: bool = True
     fit_overrides: tuple[tuple[str, Any], ...] = ()
 
@@ -413,7 +414,7 @@ def recorded_options(manifest: Manifest) -> StageOptions:
     if manifest.group:
         members = st.get("members") or []
         st = st.get(members[0], {}) if members else {}
-    return StageOptions(backend=st.get("backend", "opencv"), model=st.get("model", "drag"),
+    return StageOptions(backend=st.get("backend", "opencv"), model=st.get("model"),
                         mcmc=bool(st.get("mcmc", True)),
                         fit_overrides=tuple(tuple(kv) for kv in st.get("overrides", [])))
 

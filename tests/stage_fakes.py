@@ -112,7 +112,7 @@ def _fit_one(path, options, group: str = "") -> Path:
                           "du": [0.3, -0.4], "dv": [0.4, 0.3], "e": [1.0, 1.0],
                           "outlier": [False, False]})
     atomic_write_text(res / "residuals.csv", resid.to_csv(index=False))
-    summary = {"model": options.model, "run": exp.name, "n_frames": 3,
+    summary = {"model": options.model or "drag", "run": exp.name, "n_frames": 3,
                "noise_assumed": ["q_z"], "diagnostics": {"mcmc": options.mcmc},
                "globals": {"sigma_px_front": {"value": 0.5}}, "group": group}
     atomic_write_text(res / "fit_summary.json", json.dumps(summary))
