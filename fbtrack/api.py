@@ -224,9 +224,11 @@ class Experiment:
         ``occurrence``; runs shorter than ``[analyse] min_phase_duration`` (default 0.5 s) are
         merged into a neighbour (:func:`fbtrack.analysis.phases.phase_runs`)."""
         from fbtrack.analysis.phases import phase_runs, phase_series_from_detections
+        from fbtrack.analysis.settings import AnalyseSettings
 
         series = phase_series_from_detections(self.detections)
-        min_phase = float(self.config.section("analyse").get("min_phase_duration", 0.5))
+        min_phase = AnalyseSettings.from_table(self.config.section("analyse"),
+                                               self.config.path).min_phase_duration
         return phase_runs(series["time"].to_numpy(float), series["phase"].to_numpy(object),
                           min_phase)
 

@@ -38,6 +38,7 @@ from fbtrack.analysis.phases import (
 )
 from fbtrack.analysis.sample_table import measured_columns, sample_table, write_sample_table
 from fbtrack.analysis.segments import segments_from_detections
+from fbtrack.analysis.settings import AnalyseSettings
 from fbtrack.analysis.spotting import SpottingResult, spotting_from_results, write_spotting
 from fbtrack.analysis.velocity import (
     ALBINI_SLOPE,
@@ -146,9 +147,9 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
     detections = _read_detections(res, exp.path)
     trajectory = read_trajectory(traj_path)
     calibration = read_calibration(cal_path)
-    settings = exp.section("analyse")
-    min_phase = float(settings.get("min_phase_duration", 0.5))
-    top_z = float(settings.get("top_reference_z", 1.0))
+    settings = AnalyseSettings.from_table(exp.section("analyse"), exp.path)
+    min_phase = settings.min_phase_duration
+    top_z = settings.top_reference_z
     notes: list[str] = []
 
     baseline = reconstruct_baseline(detections, calibration.cameras, top_reference_z=top_z)
@@ -212,7 +213,8 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
 
     if np.isfinite(trajectory["v_T"].to_numpy(float)).any():
         try:
-            data.spotting = spotting_from_results(res, **_spotting_settings(settings, exp.path))
+            heights = settings.spotting_release_heights or None
+            data.spotting = spotting_from_results(res, release_heights=heights)
         except InputError as exc:  # e.g. too few frames with v_T: the page says why
             notes.append(f"No spotting outputs: {exc}")
 
@@ -257,23 +259,6 @@ def _vt_errors(trajectory: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame | 
         "coverage90": float(np.mean(inside[ok])),
         "rms_relative": float(np.sqrt(np.mean(rel[ok] ** 2))),
     }])
-
-
-def _spotting_settings(settings: dict, path: Path) -> dict:
-    """``[analyse] spotting_release_heights`` (m) for :func:`spotting_from_results`; the wind is
-    its default (a log law, stated on the page)."""
-    heights = settings.get("spotting_release_heights")
-    if heights is None:
-        return {}
-    try:
-        arr = np.asarray(heights, float).reshape(-1)
-    except (TypeError, ValueError):
-        raise InputError("[analyse] spotting_release_heights must be a list of heights (m), "
-                         f"got {heights!r}", path) from None
-    if arr.size == 0 or not np.all(np.isfinite(arr) & (arr > 0)):
-        raise InputError("[analyse] spotting_release_heights must be positive heights (m), "
-                         f"got {heights!r}", path)
-    return {"release_heights": arr}
 
 
 def _figures(data: ReportData, folder: Path) -> dict[str, Path]:

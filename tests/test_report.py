@@ -176,3 +176,26 @@ def test_report_spotting_against_the_closed_form(report):
     text = page.read_text()
     assert "<h2>Spotting</h2>" in text and "viable fall height" in text
     assert (folder / "results" / "figures" / "spotting.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("line, pattern", [
+    ("min_phase_durations = 0.5", r"\[analyse\].*min_phase_durations.*min_phase_duration"),
+    ("spotting_release_heights = [10.0, -2.0]", r"spotting_release_heights.*positive"),
+])
+def test_analyse_settings_are_checked(tmp_path, line, pattern):
+    """A typo or a bad value in [analyse] is an error naming the key, not silently ignored."""
+    folder = _build(tmp_path / "run", truth_dir=False)
+    with open(folder / "experiment.toml", "a") as f:
+        f.write(f"[analyse]\n{line}\n")
+    with pytest.raises(InputError, match=pattern):
+        make_report(folder / "experiment.toml")
+    assert not (folder / "results" / "report.html").exists()
+
+
+def test_analyse_release_heights_are_used(tmp_path):
+    folder = _build(tmp_path / "run", truth_dir=False)
+    with open(folder / "experiment.toml", "a") as f:
+        f.write("[analyse]\nspotting_release_heights = [5.0, 20.0]\n")
+    make_report(folder / "experiment.toml")
+    dist = pd.read_csv(folder / "results" / "tables" / "spotting_distance.csv")
+    np.testing.assert_allclose(dist["release_height"], [5.0, 20.0])
