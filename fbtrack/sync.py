@@ -32,8 +32,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -43,6 +41,7 @@ import numpy as np
 
 from fbtrack.config import settings_from_table
 from fbtrack.errors import InputError
+from fbtrack.io.atomic import atomic_write_text
 from fbtrack.io.video import VideoReader, frame_timing_report
 
 __all__ = [
@@ -954,18 +953,8 @@ class SyncResult:
 
 def write_sync(result: SyncResult, path: str | Path) -> Path:
     """Write ``sync.json`` atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(result.to_dict(), indent=1)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    # io/atomic: a unique temporary with the umask's permissions (mkstemp's are 0600).
+    return atomic_write_text(path, json.dumps(result.to_dict(), indent=1) + "\n")
 
 
 def load_sync(path: str | Path) -> SyncResult:

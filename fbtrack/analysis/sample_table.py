@@ -8,13 +8,13 @@ per phase) come from the analysis of each sample's run. Written as CSV and Markd
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from fbtrack.io.atomic import atomic_write_text
 from fbtrack.models import Sample, load_samples
 
 #: Measured columns, in order, with their units.
@@ -90,7 +90,5 @@ def write_sample_table(table: pd.DataFrame, path_csv: str | Path,
     path_md = path_csv.with_suffix(".md")
     for path, text in ((path_csv, table.to_csv(index=False)), (path_md, to_markdown(table,
                                                                                     digits))):
-        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        atomic_write_text(path, text)
     return path_csv, path_md

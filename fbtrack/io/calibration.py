@@ -26,6 +26,7 @@ import numpy as np
 
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
+from fbtrack.io.atomic import atomic_write_text
 from fbtrack.models import Rig
 
 FORMAT = "fbtrack-calibration"
@@ -86,12 +87,7 @@ def calibration_to_json(cal: Calibration) -> str:
 
 def write_calibration(cal: Calibration, path: str | Path) -> Path:
     """Write a calibration file atomically (temporary file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(calibration_to_json(cal))
-    tmp.replace(path)
-    return path
+    return atomic_write_text(path, calibration_to_json(cal))
 
 
 def read_calibration(path: str | Path) -> Calibration:

@@ -8,7 +8,6 @@ through ``pyplot``: no global backend is chosen (the library must not call
 from __future__ import annotations
 
 import io
-import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -19,6 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from fbtrack.geometry.tunnel import Tunnel
+from fbtrack.io.atomic import atomic_write_bytes
 
 #: Colours of the velocity components, as the paper's Fig. 7 (x blue, y green, z red, |v| black).
 COMPONENT_COLOURS = {"vx": "tab:blue", "vy": "tab:green", "vz": "tab:red", "speed": "black",
@@ -127,9 +127,7 @@ def save_figure(fig: Figure, path: str | Path, pdf: bool = False) -> Path:
             continue
         buf = io.BytesIO()
         fig.savefig(buf, format=fmt)
-        tmp = target.with_name(f".{target.name}.tmp{os.getpid()}")
-        tmp.write_bytes(buf.getvalue())
-        os.replace(tmp, target)
+        atomic_write_bytes(target, buf.getvalue())
     return path
 
 
