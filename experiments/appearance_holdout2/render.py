@@ -8,12 +8,13 @@ tunnel, and what does it cost to render against ``plume``?
 Method: for each seed, ``synthesize`` the standard preset, 3 s, scale 0.5, with
 ``appearance="soot"`` (and, with ``--compare``, the same seed with ``"plume"``), timing each
 run (wall and process CPU time). Then crop every camera's frame around the truth's centre at a
-flaming time and two glowing times (the middle of each phase, from ``truth/frames.csv``) and
-tile the crops (front / left / top rows, one column per seed and time) into
-``contact_sheet.png``; the truth's centre is marked by a small green tick left of each crop.
+flaming time and two glowing times that all three cameras see (``truth/frames.csv`` and the
+cameras' ``visible``) and tile the crops (front / left / top rows, a column per seed and time) into
+``contact_sheet.png``; the truth's centre is marked by a small green tick left of each crop,
+and a 3x inset (top right) shows the 40 x 40 px round it.
 The detector is not run (the appearance stays held out until the detector is final).
 
-Run: ``python experiments/appearance_holdout2/render.py OUT_DIR [--seeds 21 22] [--compare]``;
+Run: ``python experiments/appearance_holdout2/render.py OUT_DIR [--seeds 27 35] [--compare]``;
 writes ``OUT_DIR/contact_sheet.png`` and ``OUT_DIR/timing.json`` and prints the timing.
 """
 
@@ -52,16 +53,23 @@ def render(folder: Path, appearance: str, seed: int, seconds: float) -> dict:
 
 
 def phase_times(folder: Path) -> list[tuple[str, float]]:
-    """(label, time s): the middle of the flaming phase, a third and two thirds into glowing."""
+    """(label, time s): the middle of the flaming phase, a third and two thirds into the part of
+    the glowing phase that every camera sees (the body leaves the side views as it rises)."""
     frames = pd.read_csv(folder / "truth" / "frames.csv")
+    t = frames["time"].to_numpy()
+    seen = np.ones(len(t), bool)
+    for cam in CAMERAS:
+        truth = pd.read_csv(folder / "truth" / f"{cam}.csv")
+        k = np.clip(np.searchsorted(truth["time"].to_numpy(), t), 0, len(truth) - 1)
+        seen &= truth["visible"].to_numpy(bool)[k]
     out = []
-    fl = frames.loc[frames["phase"] == "flaming", "time"]
-    gl = frames.loc[frames["phase"] == "glowing", "time"]
+    fl = t[(frames["phase"] == "flaming").to_numpy() & seen]
+    gl = t[(frames["phase"] == "glowing").to_numpy() & seen]
     if len(fl):
-        out.append(("flaming", float(fl.iloc[len(fl) // 2])))
+        out.append(("flaming", float(fl[len(fl) // 2])))
     if len(gl):
-        out.append(("glowing", float(gl.iloc[len(gl) // 3])))
-        out.append(("late glowing", float(gl.iloc[2 * len(gl) // 3])))
+        out.append(("glowing", float(gl[len(gl) // 3])))
+        out.append(("later glowing", float(gl[2 * len(gl) // 3])))
     return out
 
 
@@ -104,6 +112,14 @@ def contact_sheet(folders: dict[int, Path], out: Path) -> None:
             ax.imshow(img, interpolation="nearest")
             if np.isfinite(cu):
                 ax.plot([cu - 14, cu - 8], [cv, cv], color="lime", lw=0.8)
+                # A 3x inset of the body (40 x 40 px round the centre), top right.
+                ins = ax.inset_axes([0.52, 0.66, 0.46, 0.32])
+                r0, c0 = int(round(cv)) - 20, int(round(cu)) - 20
+                ins.imshow(img[max(r0, 0):r0 + 40, max(c0, 0):c0 + 40], interpolation="nearest")
+                ins.set_xticks([])
+                ins.set_yticks([])
+                for side in ins.spines.values():
+                    side.set_color("lime")
             ax.set_xticks([])
             ax.set_yticks([])
             if i == 0:
@@ -120,7 +136,7 @@ def contact_sheet(folders: dict[int, Path], out: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("out", type=Path)
-    ap.add_argument("--seeds", type=int, nargs="+", default=[21, 22])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[27, 35])
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--compare", action="store_true", help="also render 'plume' and time it")
     a = ap.parse_args()

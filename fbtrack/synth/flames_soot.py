@@ -1042,8 +1042,8 @@ class SootRenderer:
         st, t, vel = self._mid(states, times)
         fr = self.frame_scene(st, t, light)
         k_px = self.camera.pixels_per_metre(fr.p)
-        # Rays ~6 mm apart for the volume, the body at 3 x 3 rays per pixel.
-        block = int(np.clip(round(0.006 * k_px), 1, 6))
+        # Rays ~5 mm apart for the volume, the body at 3 x 3 rays per pixel.
+        block = int(np.clip(round(0.005 * k_px), 1, 6))
         body_ss = 3 if 0.05 * k_px < 60 else 2
         # Exposure of this frame (from the pictures up to the last one), on the whole frame.
         self.frame_gain = self.ae_gain
