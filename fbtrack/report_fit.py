@@ -3,7 +3,7 @@
 A fit from another lab's detections and calibration (``fbtrack fit --detections --calibration``)
 has no videos, tunnel, fan log or sample, so the experiment report (:mod:`fbtrack.report`) has
 nothing to show beside the path. This page shows what the fit knows: the model and its physical
-globals with their intervals (g of the ballistic model, the air mapping of the drag model), the
+globals with their intervals (g of the ballistic models, the air mapping of the drag models), the
 gravity direction used, every noise scale and whether it was estimated or assumed, the MCMC
 diagnostics, the notes, the position and velocity components with their 90 % bands and each
 camera's residuals. Written to ``RESULTS_DIR/report.html`` (figures embedded).
@@ -89,7 +89,7 @@ def make_fit_report(results: str | Path) -> Path:
              f"frames; gravity along {e(str(summary.get('gravity')))} (unit vector, the "
              "calibration's frame); positions in the calibration's frame, SI units.</p>",
              "<h2>Physical globals</h2>", _table(_globals_table(summary), digits=4)]
-    if model == "ballistic" and "g" in summary.get("globals", {}):
+    if "g" in summary.get("globals", {}):  # any model that estimates g
         g = summary["globals"]["g"]
         mid = g.get("median", g.get("map"))
         band = (f"95 % interval {g['q025']:.4f} .. {g['q975']:.4f}" if "q025" in g

@@ -2,18 +2,23 @@
 
 Public API::
 
-    fit(detections, calibration, tunnel, fan_log, model="drag", mcmc=True, settings=None,
+    fit(detections, calibration, tunnel, fan_log, model=None, mcmc=True, settings=None,
         progress=True) -> FitResult
-    fit_campaign(runs: list[RunData], tunnel, model="drag", mcmc=True, settings=None,
+    fit_campaign(runs: list[RunData], tunnel, model=None, mcmc=True, settings=None,
                  progress=True) -> CampaignResult
-    fit_experiment(experiment=None, detections=None, calibration=None, model="drag",
+    fit_experiment(experiment=None, detections=None, calibration=None, model=None,
                    mcmc=True, out_dir=None, progress=True, tunnel=None, **settings)
         -> Path                                         # what `fbtrack fit` runs
-    fit_campaign_experiments([exp1, exp2, ...], model="drag", mcmc=True, progress=True)
+    fit_campaign_experiments([exp1, exp2, ...], model=None, mcmc=True, progress=True)
         -> list[Path]                                   # `fbtrack fit exp1 exp2 ...`
+    model_names() -> tuple[str, ...]; get_model(name) -> the model's class
+
+``model``: a process model of :mod:`.models` by name ("drag", "kinematic", "ballistic", ...) or
+class; None: ``FitSettings.model`` (``[estimate] model``, default "drag").
 
 Implementation modules: :mod:`.camera_jax` (pinhole + OpenCV distortion in JAX),
-:mod:`.dynamics` (drag, kinematic, ballistic), :mod:`.model` (layout, whitened residuals,
+:mod:`.models` (the process models as objects, one final class per model, and their registry),
+:mod:`.dynamics` (their shared building blocks), :mod:`.model` (layout, whitened residuals,
 priors, gauge), :mod:`.blocksolve` (the O(T) block-arrow lineax solver), :mod:`.map`
 (optimistix LM / GN), :mod:`.laplace` (marginals, log det), :mod:`.noise` (EM of the noise
 scales), :mod:`.mcmc` (emcee), :mod:`.campaign`, :mod:`.quantities`, :mod:`.outputs`,
@@ -31,10 +36,11 @@ jax.config.update("jax_enable_x64", True)
 
 from fbtrack.estimate.campaign import CampaignResult, RunData, fit_campaign  # noqa: E402
 from fbtrack.estimate.fitting import FitResult, RunFit, fit  # noqa: E402
+from fbtrack.estimate.models import get_model, model_names  # noqa: E402
 from fbtrack.estimate.settings import FitSettings  # noqa: E402
 
 __all__ = ["fit", "fit_campaign", "fit_experiment", "fit_campaign_experiments", "FitResult",
-           "RunFit", "FitSettings", "RunData", "CampaignResult"]
+           "RunFit", "FitSettings", "RunData", "CampaignResult", "model_names", "get_model"]
 
 
 def _read_detections(path: Path):
@@ -53,10 +59,11 @@ def _read_detections(path: Path):
 
 
 def _experiment_inputs(experiment=None, detections=None, calibration=None,
-                       model: str = "drag", out_dir=None, tunnel_file=None,
+                       model=None, out_dir=None, tunnel_file=None,
                        overrides: dict | None = None) -> dict:
     """What a fit of one experiment needs: ``table`` (detections), ``calibration``,
-    ``tunnel``, ``fan_log``, ``settings``, ``out`` (results folder), ``attrs`` (output
+    ``tunnel``, ``fan_log``, ``settings``, ``model`` (the process model's class: ``model``, or
+    the experiment's ``[estimate] model``), ``out`` (results folder), ``attrs`` (output
     metadata), ``name`` and ``known_v_T`` (a reference run's ``[reference]``, else None).
     ``tunnel_file``: without an experiment, a tunnel description (default: none, any rig);
     ``overrides``: ``FitSettings`` fields set from the command line (gravity, time unit, ...)."""
@@ -108,16 +115,19 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
         # Any rig: no tunnel unless one is named (no walls, no air mapping; the drag model
         # needs one). The built-in tunnel's walls once moved a small rig's path onto z = 0.
         tunnel = load_tunnel(tunnel_file) if tunnel_file is not None else None
-        if tunnel is None and model == "drag":
-            raise InputError("the drag model needs a tunnel (its air mapping): give an "
-                             "experiment file or --tunnel FILE, or fit --model kinematic or "
-                             "ballistic (any rig)", detections)
+        cls = get_model(settings.model if model is None else model)
+        if tunnel is None and cls.needs_tunnel:
+            any_rig = [n for n in model_names() if not get_model(n).needs_tunnel]
+            raise InputError(f"the {cls.name} model needs a tunnel (its air mapping): give an "
+                             "experiment file or --tunnel FILE, or fit --model "
+                             f"{' or '.join(any_rig)} (any rig)", detections)
         attrs["tunnel"] = str(tunnel_file) if tunnel_file is not None else "none (any rig)"
         cal = read_calibrations(calibration)
         out = Path(out_dir) if out_dir is not None else Path(detections).parent
         name = Path(detections).stem
     if overrides:
         settings = replace(settings, **overrides)
+    cls = get_model(settings.model if model is None else model)
     det_path = Path(detections)
     table = _read_detections(det_path)
     if experiment is not None and fan_log is not None:
@@ -125,7 +135,7 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
         from fbtrack.experiment_logs import experiment_fan_log
 
         fan_log = experiment_fan_log(exp, table)
-    if fan_log is None and model == "drag":
+    if fan_log is None and "fan" in cls.input_names:
         beside = det_path.parent / "fan_log.csv"
         if beside.is_file():
             fan_log = beside
@@ -134,15 +144,15 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
             fan_log = pd.DataFrame({"time": per_frame["time"].to_numpy(float),
                                     "fan": per_frame["fan"].to_numpy(float)})
         else:
-            raise InputError("the drag model needs a fan log: give an experiment with "
+            raise InputError(f"the {cls.name} model needs a fan log: give an experiment with "
                              "[logs] fan, put fan_log.csv beside the detections, or use "
                              "--model kinematic", det_path)
     return {"table": table, "calibration": cal, "tunnel": tunnel, "fan_log": fan_log,
-            "settings": settings, "out": out, "attrs": attrs, "name": name,
+            "settings": settings, "model": cls, "out": out, "attrs": attrs, "name": name,
             "known_v_T": known_v_T, "det_path": det_path}
 
 
-def fit_experiment(experiment=None, detections=None, calibration=None, model: str = "drag",
+def fit_experiment(experiment=None, detections=None, calibration=None, model=None,
                    mcmc: bool = True, out_dir=None, progress: bool = True, tunnel=None,
                    **overrides) -> Path:
     """Fit an experiment (or a detections table plus a calibration file, without videos) and
@@ -165,7 +175,8 @@ def fit_experiment(experiment=None, detections=None, calibration=None, model: st
 
     inp = _experiment_inputs(experiment, detections, calibration, model, out_dir, tunnel,
                              overrides)
-    result = fit(inp["table"], inp["calibration"], inp["tunnel"], inp["fan_log"], model=model,
+    result = fit(inp["table"], inp["calibration"], inp["tunnel"], inp["fan_log"],
+                 model=inp["model"],
                  mcmc=mcmc, settings=inp["settings"], progress=progress,
                  name=inp["det_path"].stem, source=str(inp["det_path"]))
     attrs = {k: str(v) for k, v in inp["attrs"].items()}
@@ -173,7 +184,7 @@ def fit_experiment(experiment=None, detections=None, calibration=None, model: st
     return write_fit(result, inp["out"], attrs=attrs)
 
 
-def fit_campaign_experiments(experiments: list, model: str = "drag", mcmc: bool = True,
+def fit_campaign_experiments(experiments: list, model=None, mcmc: bool = True,
                              progress: bool = True) -> list[Path]:
     """Fit several experiments of one campaign together (what ``fbtrack fit A B ...`` runs):
     the tunnel's air mapping shared, each run's path, v_T and cameras its own, experiments with
@@ -201,7 +212,7 @@ def fit_campaign_experiments(experiments: list, model: str = "drag", mcmc: bool 
                              "campaign shares one tunnel", e)
     runs = [RunData(i["table"], i["calibration"], i["fan_log"], i["name"], i["known_v_T"],
                     str(i["det_path"])) for i in inputs]
-    result = fit_campaign(runs, first["tunnel"], model=model, mcmc=mcmc,
+    result = fit_campaign(runs, first["tunnel"], model=first["model"], mcmc=mcmc,
                           settings=first["settings"], progress=progress)
     paths = []
     for k, i in enumerate(inputs):

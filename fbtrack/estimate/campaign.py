@@ -32,6 +32,7 @@ from fbtrack.errors import InputError
 from fbtrack.estimate.data import prepare_run
 from fbtrack.estimate.fitting import FitResult, RunFit, fit_runs
 from fbtrack.estimate.model import AIR_NAMES
+from fbtrack.estimate.models import get_model, model_names
 from fbtrack.estimate.settings import FitSettings
 from fbtrack.geometry.tunnel import AirMapping, Tunnel
 from fbtrack.io.calibration import Calibration
@@ -61,7 +62,7 @@ class RunData:
 CampaignResult = FitResult  # one FitResult with one RunFit per run and the shared globals
 
 
-def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc: bool = True,
+def fit_campaign(runs: list[RunData], tunnel: Tunnel, model=None, mcmc: bool = True,
                  settings: FitSettings | None = None, progress: bool = True,
                  air_level: str | None = None, n_air_samples: int = 400) -> CampaignResult:
     """Fit the runs with shared tunnel (air-mapping) parameters.
@@ -70,7 +71,8 @@ def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc:
     ----------
     runs: the campaign's runs; those with ``known_v_T`` are reference runs.
     tunnel: the tunnel model, whose ``air`` holds the prior of the coefficients.
-    model: process model (the cut needs ``"drag"``).
+    model: process model, a registered name or class (None: ``settings.model``; the cut needs
+        one whose globals start with the tunnel's air mapping, ``air_mapping``).
     mcmc: emcee over the coefficients (joint: of the whole campaign; cut: of the reference runs,
         which always use it when there are any, so the coefficients' correlations are kept).
     air_level: ``"joint"`` or ``"cut"`` (see the module docstring); default
@@ -87,29 +89,31 @@ def fit_campaign(runs: list[RunData], tunnel: Tunnel, model: str = "drag", mcmc:
     names = [r.name for r in runs]
     if len(set(names)) != len(names):
         raise InputError(f"campaign run names must be unique, got {names}")
+    st = settings or FitSettings()
+    cls = get_model(st.model if model is None else model)
     if air_level is None:
         air_level = settings.air_level if settings is not None else "cut"
-        if model != "drag":
+        if not cls.air_mapping:
             air_level = "joint"  # no air mapping to cut
     if air_level not in AIR_LEVELS:
         raise InputError(f"air_level must be one of {AIR_LEVELS}, got {air_level!r}")
-    st = settings or FitSettings()
-    prepared = [prepare_run(r.detections, r.calibration, tunnel, r.fan_log, model, r.name,
+    prepared = [prepare_run(r.detections, r.calibration, tunnel, r.fan_log, cls, r.name,
                             r.known_v_T, source=r.source, time_unit=st.time_unit,
                             duplicates=st.duplicates) for r in runs]
     if air_level == "joint":
-        return fit_runs(prepared, tunnel, model, mcmc, settings, progress)
-    if model != "drag":
-        raise InputError(f"air_level='cut' needs the drag model (got {model!r}): the other "
-                         "models have no air mapping")
+        return fit_runs(prepared, tunnel, cls, mcmc, settings, progress)
+    if not cls.air_mapping:
+        with_air = [n for n in model_names() if get_model(n).air_mapping]
+        raise InputError(f"air_level='cut' needs a model with the tunnel's air mapping "
+                         f"({', '.join(with_air)}; got {cls.name!r})")
     # The conditional brand fits and the reference fit are ordinary joint fits.
     inner = replace(settings, air_level="joint") if settings is not None else None
     return _fit_cut(prepared, tunnel, inner, progress, n_air_samples,
-                    settings.seed if settings else 0)
+                    settings.seed if settings else 0, cls)
 
 
 def _fit_cut(prepared: list, tunnel: Tunnel, settings: FitSettings | None, progress: bool,
-             n_samples: int, seed: int) -> CampaignResult:
+             n_samples: int, seed: int, cls) -> CampaignResult:
     """Coefficients from the prior and the reference runs; brands conditional on them."""
     rng = np.random.default_rng(seed + 7919)
     refs = [p for p in prepared if p.known_v_T is not None]
@@ -117,7 +121,7 @@ def _fit_cut(prepared: list, tunnel: Tunnel, settings: FitSettings | None, progr
     air = tunnel.air
     notes: list[str] = []
     if refs:
-        ref_fit = fit_runs(refs, tunnel, "drag", True, settings, progress)
+        ref_fit = fit_runs(refs, tunnel, cls, True, settings, progress)
         theta = np.column_stack([ref_fit.global_samples[n] for n in AIR_NAMES])
         theta = theta[rng.choice(len(theta), min(n_samples, len(theta)), replace=False)]
         globals_df = ref_fit.globals
@@ -146,8 +150,13 @@ def _fit_cut(prepared: list, tunnel: Tunnel, settings: FitSettings | None, progr
     by_name: dict[str, RunFit] = {}
     brand_fit = None
     if brands:
-        brand_fit = fit_runs(brands, replace(tunnel, air=fixed), "drag", False, settings,
+        brand_fit = fit_runs(brands, replace(tunnel, air=fixed), cls, False, settings,
                              progress)
+        # The model's own globals beyond the air mapping (none for drag) are the brands'.
+        own = brand_fit.globals[~brand_fit.globals["name"].isin(AIR_NAMES)]
+        if len(own):
+            globals_df = pd.concat([globals_df[globals_df["name"].isin(AIR_NAMES)], own],
+                                   ignore_index=True)
         for prep, rf in zip(brands, brand_fit.runs, strict=True):
             traj = propagate_air_uncertainty(rf.trajectory, prep.times, prep.fan, tunnel,
                                              fixed, theta, rng)
@@ -158,7 +167,7 @@ def _fit_cut(prepared: list, tunnel: Tunnel, settings: FitSettings | None, progr
         by_name |= {rf.name: rf for rf in ref_fit.runs}
     timings = {f"reference_{k}": v for k, v in (ref_fit.timings if ref_fit else {}).items()}
     timings |= {f"brands_{k}": v for k, v in (brand_fit.timings if brand_fit else {}).items()}
-    return FitResult(runs=[by_name[p.name] for p in prepared], model="drag",
+    return FitResult(runs=[by_name[p.name] for p in prepared], model=cls.name,
                      globals=globals_df,
                      global_samples={n: theta[:, k] for k, n in enumerate(AIR_NAMES)},
                      mcmc=ref_fit.mcmc if ref_fit is not None else None,

@@ -19,23 +19,14 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.errors import EstimationError, InputError
-from fbtrack.estimate.dynamics import (
-    ACCEL,
-    G0,
-    LOG_VT,
-    RATE,
-    STATE_DIM,
-    drag_whitening,
-    lagged_fan,
-    singer_matrices,
-)
+from fbtrack.estimate.dynamics import lagged_fan
+from fbtrack.estimate.models import get_model, model_names
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.io.calibration import Calibration
 
 __all__ = ["FanSchedule", "as_fan_schedule", "PreparedRun", "prepare_run", "triangulate",
-           "build_problem", "initial_states", "consistent_start", "with_drag_noise",
-           "gravity_direction", "detector_offset_sd",
-           "with_accel_time", "single_view_weights"]
+           "build_problem", "initial_states", "consistent_start", "gravity_direction",
+           "detector_offset_sd", "single_view_weights", "with_process"]
 
 @dataclass(frozen=True)
 class FanSchedule:
@@ -113,23 +104,27 @@ class PreparedRun:
 
 
 def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | None,
-                fan_log: Any, model: str, name: str = "run",
+                fan_log: Any, model: Any, name: str = "run",
                 known_v_T: tuple[float, float] | None = None,
                 source: str | Path | None = None, time_unit: str = "s",
                 duplicates: str = "error") -> PreparedRun:
     """Validate one run's inputs and put them on a frame grid (raises InputError /
     EstimationError with the file and the problem).
 
-    ``tunnel`` None: no tunnel (any rig; the drag model needs one). ``source``: the table's file,
+    ``model``: the process model (a registered name or class; :mod:`fbtrack.estimate.models`).
+    ``tunnel`` None: no tunnel (any rig; a model that ``needs_tunnel`` is refused).
+    ``source``: the table's file,
     named in every message. ``time_unit``, ``duplicates``: how to read a table from another
     tracker (:func:`fbtrack.estimate.detections.normalise_detections`).
     """
     from fbtrack.estimate.detections import normalise_detections
 
     src = str(source) if source is not None else "detections table"
-    if model == "drag" and tunnel is None:
-        raise InputError("the drag model needs a tunnel (its air mapping): give an experiment "
-                         "file or --tunnel FILE, or fit --model kinematic or ballistic", src)
+    cls = get_model(model)
+    if cls.needs_tunnel and tunnel is None:
+        raise InputError(f"the {cls.name} model needs a tunnel (its air mapping): give an "
+                         "experiment file or --tunnel FILE, or fit --model "
+                         f"{_any_rig_models()}", src)
     detections, read_notes = normalise_detections(detections, calibration, src, time_unit,
                                                   duplicates)
     cams = tuple(c for c in calibration.names if c in set(detections["camera"]))
@@ -214,11 +209,11 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
     box = [c for c in ("xmin", "ymin", "xmax", "ymax") if c in df.columns]
     blob = len(box) == 4 and bool(np.any(np.all(np.isfinite(df[box].to_numpy(float)), axis=1)))
     fan = np.zeros(len(times))
-    if model == "drag":
+    if "fan" in cls.input_names:
         sched = as_fan_schedule(fan_log)
         if sched is None:
-            raise InputError("the drag model needs a fan log (time, fan) or a constant setting",
-                             src)
+            raise InputError(f"the {cls.name} model needs a fan log (time, fan) or a constant "
+                             "setting", src)
         if sched.times[0] > times[0] + 1e-6:
             raise InputError(f"fan log starts at {sched.times[0]:.3f} s, after the run's first "
                              f"frame at {times[0]:.3f} s: it does not cover the run",
@@ -287,10 +282,18 @@ def _fill(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(t, t[ok], x[ok, k]) for k in range(x.shape[1])], axis=1)
 
 
-def initial_states(run: PreparedRun, tunnel: Tunnel | None, model: str) -> np.ndarray:
+def _any_rig_models() -> str:
+    """The models that need no tunnel, for messages ("kinematic or ballistic")."""
+    names = [n for n in model_names() if not get_model(n).needs_tunnel]
+    return " or ".join([", ".join(names[:-1]), names[-1]]) if len(names) > 1 else names[0]
+
+
+def initial_states(run: PreparedRun, tunnel: Tunnel | None, model: Any) -> np.ndarray:
     """Starting states (T, d) from triangulation: median-filtered, interpolated over gaps,
-    Savitzky-Golay smoothed; velocities from its derivative; log v_T from the drag balance."""
-    from scipy.ndimage import median_filter, uniform_filter1d
+    Savitzky-Golay smoothed; velocities from its derivative; the model's own states from those
+    (:meth:`~fbtrack.estimate.models.AbstractProcessModel.start_states`: e.g. log v_T from the
+    drag balance)."""
+    from scipy.ndimage import median_filter
     from scipy.signal import savgol_filter
 
     p, views = triangulate(run)
@@ -308,73 +311,11 @@ def initial_states(run: PreparedRun, tunnel: Tunnel | None, model: str) -> np.nd
     else:
         ps, v, a = p, np.gradient(p, t, axis=0) if T > 1 else np.zeros_like(p), np.zeros_like(p)
     x = np.concatenate([ps, v], axis=1)
-    if model == "drag":
-        u = np.asarray(tunnel.air_speed(ps[:, 2], run.fan))
-        vt = np.abs(u - v[:, 2]) / np.sqrt(np.clip(1.0 + a[:, 2] / G0, 0.2, 5.0))
-        vt = uniform_filter1d(np.clip(vt, 0.5, 30.0), size=min(T, 61), mode="nearest")
-        if run.known_v_T is not None:
-            vt[:] = run.known_v_T[0]
-        # log v_T, the random acceleration b (zero: GN finds it in one step), the rate of log v_T.
-        rate = np.gradient(np.log(vt), t) if T > 1 else np.zeros(T)
-        if run.known_v_T is not None:
-            rate[:] = 0.0
-        x = np.concatenate([x, np.log(vt)[:, None], np.zeros((T, 3)), rate[:, None]], axis=1)
-    return x
+    return get_model(model).start_states(x, a, run, tunnel)
 
 
-def _chain_smoother(P: np.ndarray, N: np.ndarray, c: np.ndarray, meas: np.ndarray,
-                    meas_w: np.ndarray) -> np.ndarray:
-    """Least squares over a chain of states x_t (T, k): minimise
-    ``sum_t |P_t x_{t+1} + N_t x_t - c_t|^2 + sum_t meas_w_t (x_t[0] - meas_t)^2``.
-
-    ``P``, ``N`` (T-1, k, k), ``c`` (T-1, k), ``meas``, ``meas_w`` (T,) (weight 0: no
-    measurement). The normal matrix is block-tridiagonal, i.e. banded with 2k - 1 off-diagonals,
-    so this is one O(T k^3) banded Cholesky (a linear RTS smoother)."""
-    from scipy.linalg import solveh_banded
-
-    T, k = len(meas), P.shape[-1]
-    D = np.zeros((T, k, k))
-    D[:-1] += np.einsum("tji,tjl->til", N, N)
-    D[1:] += np.einsum("tji,tjl->til", P, P)
-    D[:, 0, 0] += meas_w
-    O = np.einsum("tji,tjl->til", P, N)  # block (t+1, t)
-    rhs = np.zeros((T, k))
-    rhs[:-1] += np.einsum("tji,tj->ti", N, c)
-    rhs[1:] += np.einsum("tji,tj->ti", P, c)
-    rhs[:, 0] += meas_w * np.nan_to_num(meas)
-    # A tiny ridge, relative to the diagonal, keeps a chain without measurements solvable.
-    D += np.eye(k) * 1e-12 * np.maximum(np.abs(np.einsum("tii->t", D)), 1.0)[:, None, None]
-    u = 2 * k - 1
-    ab = np.zeros((u + 1, T * k))
-    base = np.arange(T) * k
-    for a in range(k):
-        for b in range(a, k):
-            ab[u + a - b, base + b] = D[:, a, b]
-        for b in range(k):  # upper entries of block (t, t+1): rows t k + a, columns (t+1) k + b
-            ab[u + a - k - b, base[1:] + b] = O[:, b, a]
-    return solveh_banded(ab, rhs.reshape(-1)).reshape(T, k)
-
-
-def _robust_chain(P, N, c, meas, sig) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_chain_smoother` on position measurements of sd ``sig`` m, twice: the second time
-    without the measurements more than 5 robust sd (or 5 ``sig``) off the first smooth path
-    (a wrong detection makes a wrong triangulation). Returns (states (T, k), used (T,))."""
-    ok = np.isfinite(meas)
-    w = np.where(ok, 1.0 / sig ** 2, 0.0)
-    x = _chain_smoother(P, N, c, meas, w)
-    d = np.where(ok, meas - x[:, 0], 0.0)
-    if ok.sum() > 10:
-        scale = max(1.4826 * float(np.median(np.abs(d[ok]))), sig)
-        keep = ok & (np.abs(d) < 5.0 * scale)
-        if keep.sum() >= 2 and not keep[ok].all():
-            x = _chain_smoother(P, N, c, meas, np.where(keep, 1.0 / sig ** 2, 0.0))
-            ok = keep
-    return x, ok
-
-
-def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel | None, model: str,
-                     proc_F: np.ndarray, proc_Linv: np.ndarray, q: np.ndarray,
-                     g: float, pixel_sigma: float,
+def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel | None, process,
+                     pairs: slice, theta0: np.ndarray, pixel_sigma: float,
                      down: np.ndarray | None = None) -> np.ndarray:
     """A starting path (T, d) consistent with the process model, from the triangulated one.
 
@@ -382,17 +323,13 @@ def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel | None, mo
     accelerations that the process model, whose whitened residuals have sd of micrometres per
     frame, does not believe (a whitened cost ~1e8 at 3000 frames): Gauss-Newton then spends its
     first steps making them consistent, and a longer flight needs more of them. Here, per axis,
-    the linear smoother of the same process model (the Singer transition ``proc_F`` (T-1, 3, 3,
-    3) and whitening ``proc_Linv`` of the drag model; white-noise acceleration of density ``q``
-    (3,) m^2/s^3 for the others) is run on the triangulated positions (sd ``pixel_sigma`` x
-    depth / focal length; wrong triangulations rejected and the smoother rerun): one banded
-    solve. Drag model: log v_T from the drag balance of that path (smoothed over 2 s; the known
-    v_T for a reference run, rate 0), the air mapping at its prior; then the vertical axis is
-    re-smoothed with that drag acceleration as the deterministic part, so that b is only what it
-    does not explain. ``g`` m/s^2 is the ballistic model's prior g, along the unit vector
-    ``down`` (3,). The camera and air globals start at 0 (their priors)."""
-    from scipy.ndimage import uniform_filter1d
-
+    the linear smoother of the same process model (``process``, the problem's model instance,
+    with this run's rows ``pairs`` of its per-pair arrays:
+    :meth:`~fbtrack.estimate.models.AbstractProcessModel.start_path`) is run on the
+    triangulated positions (sd ``pixel_sigma`` x depth / focal length; wrong triangulations
+    rejected and the smoother rerun): one banded solve. ``theta0`` (k,) the physical globals at
+    their prior means, gravity along the unit vector ``down`` (3,). The camera and physical
+    globals start at 0 (their priors)."""
     T = len(run.times)
     if T < 3:
         return x0
@@ -407,61 +344,13 @@ def consistent_start(run: PreparedRun, x0: np.ndarray, tunnel: Tunnel | None, mo
     depth = np.median([np.linalg.norm(p_tri[good] - run.calibration.cameras[c].centre, axis=1)
                        for c in run.cameras])
     sig = max(float(pixel_sigma) * float(depth) / float(f), 1e-4)
-    dt = np.diff(run.times)
     x = np.array(x0, float, copy=True)
-    if model == "drag":
-        def pieces(a):
-            Li, F = proc_Linv[:, a], proc_F[:, a]
-            return Li, -np.einsum("tij,tjk->tik", Li, F)
-
-        def det_c(a_det):
-            det = np.stack([dt * dt * (a_det[:-1] / 3.0 + a_det[1:] / 6.0),
-                            0.5 * dt * (a_det[:-1] + a_det[1:]), np.zeros_like(dt)], axis=1)
-            return np.einsum("tij,tj->ti", proc_Linv[:, 2], det)
-
-        for a in range(3):
-            P, N = pieces(a)
-            s, _ = _robust_chain(P, N, np.zeros((T - 1, 3)), p_tri[:, a], sig)
-            x[:, a], x[:, 3 + a], x[:, 7 + a] = s[:, 0], s[:, 1], s[:, 2]
-        if run.known_v_T is not None:
-            vt = np.full(T, float(run.known_v_T[0]))
-            rate = np.zeros(T)
-        else:
-            u = np.asarray(tunnel.air_speed(x[:, 2], run.fan), float)
-            # Drag balance of the smoothed path: b_z is (so far) the whole vertical acceleration.
-            vt = np.abs(u - x[:, 5]) / np.sqrt(np.clip(1.0 + x[:, 9] / G0, 0.2, 5.0))
-            vt = uniform_filter1d(np.clip(vt, 0.5, 30.0), size=min(T, 61), mode="nearest")
-            rate = np.gradient(np.log(vt), run.times)
-        x[:, LOG_VT], x[:, RATE] = np.log(vt), rate
-        P, N = pieces(2)
-        for _ in range(2):  # a_det depends on v_z, which the re-smoothing moves a little
-            u = np.asarray(tunnel.air_speed(x[:, 2], run.fan), float)
-            rel = u - x[:, 5]
-            a_det = G0 * (rel * np.abs(rel) / vt ** 2 - 1.0)
-            s, _ = _robust_chain(P, N, det_c(a_det), p_tri[:, 2], sig)
-            x[:, 2], x[:, 5], x[:, 9] = s[:, 0], s[:, 1], s[:, 2]
-        return x
-    # Kinematic / ballistic: white-noise acceleration, the whitening of process_residual.
-    l11, l21, l22 = np.sqrt(dt ** 3 / 3.0), 0.5 * np.sqrt(3.0 * dt), 0.5 * np.sqrt(dt)
-    for a in range(3):
-        W = np.zeros((T - 1, 2, 2))
-        W[:, 0, 0] = 1.0 / l11
-        W[:, 1, 0] = -l21 / (l11 * l22)
-        W[:, 1, 1] = 1.0 / l22
-        W /= np.sqrt(float(q[a]))
-        F = np.zeros((T - 1, 2, 2))
-        F[:, 0, 0] = F[:, 1, 1] = 1.0
-        F[:, 0, 1] = dt
-        acc = g * float(down[a]) if model == "ballistic" else 0.0
-        det = np.stack([0.5 * acc * dt * dt, acc * dt], axis=1)
-        s, _ = _robust_chain(W, -np.einsum("tij,tjk->tik", W, F),
-                             np.einsum("tij,tj->ti", W, det), p_tri[:, a], sig)
-        x[:, a], x[:, 3 + a] = s[:, 0], s[:, 1]
-    return x
+    return process.start_path(run, x, p_tri, sig, pairs, tunnel, np.asarray(theta0, float),
+                              down)
 
 
 def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunnel | None,
-                  model: str,
+                  model: Any,
                   settings, sigma: np.ndarray | None = None, q: np.ndarray | None = None,
                   qs: tuple[float, float] | None = None, refine_start: bool = True):
     """Stack one or more prepared runs into a padded :class:`~.model.Problem` and its starting
@@ -469,13 +358,15 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     frames (runs one after the other). ``refine_start``: replace each run's path ``init`` (from
     :func:`initial_states`) by :func:`consistent_start` in ``y0`` (fewer Gauss-Newton steps;
     the problem itself is the same either way). ``tunnel`` None: no walls and no air mapping
-    (kinematic and ballistic models on any rig)."""
+    (the models for any rig). ``model``: the process model's name or class; ``q``, ``qs``: its
+    starting noise densities instead of the settings' (see its ``initial``)."""
     import jax.numpy as jnp
 
     from fbtrack.estimate.model import Problem, n_globals
 
-    d = STATE_DIM[model]
-    down = gravity_direction(settings, model)
+    cls = get_model(model)
+    d = len(cls.state_names)
+    down = gravity_direction(settings, cls)
     cams = runs[0].cameras
     for r in runs:
         if r.cameras != cams:
@@ -490,8 +381,7 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     times = np.zeros(T)
     fan = np.zeros(T)
     proc_w = np.zeros(T - 1)
-    qs_arr = np.tile(np.asarray(qs if qs is not None else
-                                [settings.q_log_vt, settings.q_log_vt_rate], float), (T - 1, 1))
+    spans = []
     prior_mean = np.zeros((T, d))
     prior_w = np.zeros((T, d))
     traj0 = np.zeros((T, d))
@@ -510,16 +400,8 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
         prior_mean[k] = x0[0]
         prior_w[k, :3] = 1.0  # 1 m
         prior_w[k, 3:6] = 0.2  # 5 m/s
-        if d == STATE_DIM["drag"]:
-            prior_w[k, LOG_VT] = 1.0
-            prior_w[k, ACCEL] = 0.5  # 2 m/s^2: any release transient
-            prior_w[k, RATE] = 2.0  # 0.5 /s
-            if r.known_v_T is not None:
-                vt, sd = r.known_v_T
-                prior_mean[k, LOG_VT] = np.log(vt)
-                prior_w[k, LOG_VT] = vt / sd
-                qs_arr[k:k + n - 1] = 1e-10  # a non-burning reference: constant v_T
-                prior_w[k, RATE] = 1e4
+        cls.first_state_prior(r, prior_mean[k], prior_w[k])
+        spans.append((k, n))
         k += n
     # Padding: pinned copies of the last real state, no coupling to the real frames.
     last = traj0[k - 1]
@@ -561,22 +443,8 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
             Lcam[i, c] = np.linalg.cholesky(cov) if settings.refine_cameras else 0.0
     if sigma is None:
         sigma = np.full((n_sets, C), settings.pixel_sigma)
-    lat, ver = settings.accel_sd
-    tau = np.full(3, float(settings.accel_time[0]))
-    if q is None:
-        # Singer density from the stationary sd: sd^2 = q tau / 2.
-        q = {"drag": 2.0 * np.array([lat, lat, ver]) ** 2 / tau,
-             "kinematic": [settings.q_kinematic] * 3,
-             "ballistic": [settings.q_ballistic] * 3}[model]
-    # The white part (if any) starts at a tenth of the smooth part's velocity diffusion q tau^2.
-    qw = np.full(3, 1e-12)
-    if model == "drag" and settings.accel_white:
-        qw = 0.1 * np.asarray(q, float) * tau ** 2
-    if model == "drag":
-        proc_F, _ = singer_matrices(dt, tau)
-        proc_Linv = drag_whitening(dt, tau, q, qw)
-    else:
-        proc_F = proc_Linv = np.zeros((T - 1, 3, 3, 3))
+    process = cls.initial(dt, settings, runs, spans, q, qs)
+    glob_mean, glob_sd = cls.global_priors(tunnel, settings)
     if refine_start:
         # The start, made consistent with the process model (the first-state prior keeps the
         # unrefined x0[0], so the MAP does not depend on this).
@@ -584,21 +452,15 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
         for i, r in enumerate(runs):
             n = len(r.times)
             traj0[k:k + n] = consistent_start(
-                r, traj0[k:k + n], tunnel, model, proc_F[k:k + n - 1],
-                proc_Linv[k:k + n - 1], np.asarray(q, float), float(settings.g_prior[0]),
+                r, traj0[k:k + n], tunnel, process, slice(k, k + n - 1), glob_mean,
                 float(np.min(np.asarray(sigma)[min(i, n_sets - 1)])), down)
             k += n
         traj0[k:] = traj0[k - 1]
         prior_mean[k:] = traj0[k - 1]
     if tunnel is not None:
-        air = tunnel.air
-        air_mean = np.array([air.fan_gain, air.fan_offset, air.core_factor, air.core_slope])
-        air_sd = np.array([air.fan_gain_sd, air.fan_offset_sd, air.core_factor_sd,
-                           air.core_slope_sd])
-        shape = [tunnel.side_base, 2.0 * tunnel.tan_theta, air.z_ref]
+        shape = [tunnel.side_base, 2.0 * tunnel.tan_theta, tunnel.air.z_ref]
         walls = [tunnel.length, settings.wall_softness, 1.0 if settings.walls else 0.0]
-    else:  # any rig: no air mapping (the drag model is refused without a tunnel), no walls
-        air_mean, air_sd = np.zeros(4), np.ones(4)
+    else:  # any rig: no air mapping (a model that needs one is refused), no walls
         shape = [1.0, 0.0, 0.0]
         walls = [1.0, settings.wall_softness, 0.0]
     # consts (6,): the tunnel's shape (3,), then the unit vector of gravity (3,).
@@ -639,32 +501,31 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
         prior_mean = np.concatenate([prior_mean, z3], axis=1)
         prior_w = np.concatenate([prior_w, w_off], axis=1)
         off_a, off_s = f(off_a), f(off_s)
+    inputs = {"fan": fan}
+    inp = np.stack([inputs[n] for n in cls.input_names], axis=1) if cls.input_names else \
+        np.zeros((T, 0))
     pb = Problem(K=f(K), dist=f(dist), R0=f(R0), t0=f(t0), Lcam=f(Lcam), sigma=f(sigma),
-                 uv=f(uv), mask=f(mask), run=f(run_idx), dt=f(dt), fan=f(fan),
-                 proc_w=f(proc_w), q=f(np.asarray(q, float)), qs=f(qs_arr),
-                 proc_F=f(proc_F), proc_Linv=f(proc_Linv), qw=f(qw), tau=f(tau),
-                 prior_mean=f(prior_mean), prior_w=f(prior_w), air_mean=f(air_mean),
-                 air_sd=f(air_sd), g_prior=f(np.asarray(settings.g_prior, float)),
-                 consts=f(consts),
+                 uv=f(uv), mask=f(mask), run=f(run_idx), dt=f(dt), inputs=f(inp),
+                 proc_w=f(proc_w), process=process,
+                 prior_mean=f(prior_mean), prior_w=f(prior_w), glob_mean=f(glob_mean),
+                 glob_sd=f(glob_sd), consts=f(consts),
                  walls=f(np.array(walls, float)),
-                 huber_k=f(float(settings.huber_k)), robust=f(0.0), model=model,
+                 huber_k=f(float(settings.huber_k)), robust=f(0.0),
                  off_a=off_a, off_s=off_s, n_off=n_off,
                  cam_w=f(single_view_weights(mask)) if getattr(settings, "single_view_cut",
                                                                False) else None)
-    G = n_globals(model, n_sets, C)
+    G = n_globals(cls, n_sets, C)
     y0 = {"traj": f(traj0), "glob": jnp.zeros(G)}
     return pb, y0, np.arange(T_real)
 
 
-def gravity_direction(settings, model: str) -> np.ndarray:
+def gravity_direction(settings, model: Any) -> np.ndarray:
     """The unit vector (3,) along which gravity pulls, in the calibration's frame, from
-    ``settings.gravity`` (default the tunnel frame's -z). The drag model's flow is along z, so
-    it needs gravity along -z (within 1 deg)."""
+    ``settings.gravity`` (default the tunnel frame's -z), checked by the process model (a
+    tunnel's air flows along z, so its models need gravity along -z within 1 deg)."""
     gv = np.asarray(getattr(settings, "gravity", (0.0, 0.0, -1.0)), float)
     down = gv / np.linalg.norm(gv)
-    if model == "drag" and down[2] > -np.cos(np.deg2rad(1.0)):
-        raise InputError(f"the drag model's air flows along +z, so gravity must be along -z; "
-                         f"[estimate] gravity is {gv.tolist()}")
+    get_model(model).check_gravity(down, gv)
     return down
 
 
@@ -674,25 +535,8 @@ def single_view_weights(mask: np.ndarray) -> np.ndarray:
     return ((np.asarray(mask) > 0).sum(axis=1) >= 2).astype(float)
 
 
-def with_drag_noise(pb, q: np.ndarray, qw: np.ndarray, tau: np.ndarray | None = None):
-    """The drag problem ``pb`` with new random-acceleration densities ``q`` (smooth, m^2/s^5),
-    ``qw`` (white, m^2/s^3) and optionally correlation times ``tau`` (3,) s: the Singer
-    transitions and the whitening are recomputed (numpy, O(T))."""
+def with_process(pb, process):
+    """The problem ``pb`` with another instance of its process model (new noise arrays)."""
     import equinox as eqx
-    import jax.numpy as jnp
 
-    tau = np.asarray(pb.tau, float) if tau is None else np.asarray(tau, float)
-    dt = np.asarray(pb.dt)
-    F, _ = singer_matrices(dt, tau)
-    Linv = drag_whitening(dt, tau, q, qw)
-    return eqx.tree_at(lambda p: (p.proc_F, p.proc_Linv, p.q, p.qw, p.tau), pb,
-                       (jnp.asarray(F), jnp.asarray(Linv), jnp.asarray(q, dtype=float),
-                        jnp.asarray(qw, dtype=float), jnp.asarray(tau)))
-
-
-def with_accel_time(pb, tau_new: float):
-    """The drag problem ``pb`` with the smooth forcing's correlation time set to ``tau_new`` s,
-    its density rescaled so that its velocity diffusion ``q tau^2`` is kept."""
-    tau = np.asarray(pb.tau, float)
-    q = np.asarray(pb.q) * (tau / tau_new) ** 2
-    return with_drag_noise(pb, q, np.asarray(pb.qw), np.full(3, float(tau_new)))
+    return eqx.tree_at(lambda p: p.process, pb, process)

@@ -1,32 +1,17 @@
-"""Process models of the smoother: air speed in the tunnel, accelerations, whitened residuals.
+"""Building blocks of the process models: the tunnel's air speed, the Singer (Ornstein-Uhlenbeck)
+random acceleration's exact discretisation, white-noise acceleration, the fan log's lag.
 
-State per frame (SI): ``drag`` d = 11: position p (3) m, velocity v (3) m/s, ``s = log v_T``,
-random acceleration b (3) m/s^2, ``r = ds/dt`` 1/s; ``kinematic`` and ``ballistic`` d = 6: p, v.
+The process models themselves (state layout, globals, acceleration, residual, noise) are objects:
+:mod:`fbtrack.estimate.models` (one final class per model). These functions are what they share:
 
-- ``drag``: the acceleration is ``a_det + b``. ``a_det`` is quasi-steady drag relative to the
-  local air, vertical only, ``a_z = g ((u - v_z)|u - v_z| / v_T^2 - 1)``, with ``u(z, t)`` from
-  the air-velocity mapping and the (lagged) logged fan setting. ``b`` is what the model does not
-  know (lateral forcing, lift, turbulence, drag-model error): per axis an Ornstein-Uhlenbeck
-  process (the Singer model) ``db = -b / tau dt + sqrt(q) dW`` with correlation time ``tau`` s
-  and density q (m^2/s^5; stationary sd ``sqrt(q tau / 2)``). Real forcing is smooth (it is
-  correlated over tenths of a second), and white-noise acceleration would treat it as rough:
-  it states intervals of v about twice too wide on the twin. ``log v_T`` is a local linear
-  trend: ``ds = r dt + sqrt(q_s) dW_s``, ``dr = sqrt(q_r) dW_r``. A burning brand's v_T falls
-  steadily (the twin's: ~6 -> ~3.5 m/s in 20 s); a plain random walk would call every such
-  decline improbable and, fitted jointly, bend the air mapping to flatten it (a biased v_T
-  level), while the trend state makes a steady decline free and only penalises changes of rate.
-- ``kinematic``: white-noise acceleration on every axis.
-- ``ballistic``: constant acceleration ``g d`` with g estimated along the stated unit vector d
-  (``FitSettings.gravity``, default the frame's -z), plus white noise.
-
-Between frames t and t+1 (step dt) the deterministic acceleration is taken as linear in time,
-so it adds ``dt^2 (a0/3 + a1/6)`` to p and ``dt (a0 + a1)/2`` to v. The random part is exact:
-white-noise acceleration gives the error covariance ``q [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per
-axis; the Singer model gives the exact transition ``F(dt, tau)`` of (p, v, b) and its 3 x 3
-covariance ``q Q(dt, tau)`` (:func:`singer_matrices`), to which the drag model adds white-noise
-acceleration of density ``qw`` (rough forcing: bounces, gusts) on v: both are estimated, so the
-data say how smooth the forcing is. Every error is whitened by the Cholesky factor of its
-covariance (:func:`drag_whitening`, precomputed per frame pair).
+- :func:`air_speed`: the axis air speed ``u(z, f)`` of the tunnel's air mapping (coefficients
+  :data:`AIR_NAMES`), the same law as :meth:`fbtrack.geometry.Tunnel.air_speed`;
+- :func:`singer_matrices`: the exact transition ``F(dt, tau)`` of (p, v, b) per axis for
+  ``db = -b / tau dt + sqrt(q) dW`` and its unit-density error covariance; :func:`white_covariance`
+  the error covariance ``[[dt^3/3, dt^2/2], [dt^2/2, dt]]`` of white-noise acceleration;
+  :func:`drag_whitening` the inverse Cholesky factor of their sum ``q Q_singer + qw Q_white``
+  (smooth plus rough forcing), precomputed per frame pair;
+- :func:`lagged_fan`: the effective fan setting after the tunnel's first-order flow lag.
 """
 
 from __future__ import annotations
@@ -37,16 +22,12 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-G0 = 9.80665  # m/s^2, standard gravity (the drag model's g; the ballistic model estimates it)
-MODELS = ("drag", "kinematic", "ballistic")
-STATE_DIM = {"drag": 11, "kinematic": 6, "ballistic": 6}
-LOG_VT = 6  # index of log v_T in the drag state
-ACCEL = slice(7, 10)  # the random acceleration b in the drag state
-RATE = 10  # index of d(log v_T)/dt in the drag state
+G0 = 9.80665  # m/s^2, standard gravity (the tunnel models' g; ballistic models estimate it)
+#: The air mapping's coefficients, in the order of every ``coef`` (4,) array.
+AIR_NAMES = ("fan_gain", "fan_offset", "core_factor", "core_slope")
 
-__all__ = ["G0", "MODELS", "STATE_DIM", "LOG_VT", "ACCEL", "RATE", "air_speed", "acceleration",
-           "process_residual", "singer_matrices", "white_covariance", "drag_whitening",
-           "lagged_fan"]
+__all__ = ["G0", "AIR_NAMES", "air_speed", "singer_matrices", "white_covariance",
+           "drag_whitening", "lagged_fan"]
 
 
 def air_speed(z: jnp.ndarray, fan: jnp.ndarray, coef: jnp.ndarray, consts: jnp.ndarray
@@ -60,21 +41,6 @@ def air_speed(z: jnp.ndarray, fan: jnp.ndarray, coef: jnp.ndarray, consts: jnp.n
     s0, tan2, zref = consts[0], consts[1], consts[2]
     ratio = ((s0 + tan2 * zref) / (s0 + tan2 * z)) ** 2
     return (coef[2] + coef[3] * z) * (coef[0] * fan + coef[1]) * ratio
-
-
-def acceleration(model: str, x: jnp.ndarray, fan: jnp.ndarray, coef: jnp.ndarray,
-                 g: jnp.ndarray, consts: jnp.ndarray) -> jnp.ndarray:
-    """Deterministic acceleration (3,) m/s^2 of state ``x`` (d,) under ``model``; ``consts``
-    (6,) = the tunnel shape of :func:`air_speed` (3,), then the unit vector of gravity (3,)."""
-    zero = jnp.zeros((), x.dtype)
-    if model == "drag":
-        u = air_speed(x[2], fan, coef, consts)
-        rel = u - x[5]
-        az = G0 * (rel * jnp.abs(rel) * jnp.exp(-2.0 * x[6]) - 1.0)
-        return jnp.stack([zero, zero, az])
-    if model == "ballistic":  # g along the unit vector consts[3:6] (default the frame's -z)
-        return g * consts[3:6]
-    return jnp.zeros(3, x.dtype)
 
 
 def singer_matrices(dt: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -131,44 +97,6 @@ def drag_whitening(dt: np.ndarray, tau: np.ndarray, q: np.ndarray, qw: np.ndarra
            + np.asarray(qw, float)[None, :, None, None] * Qw[:, None])
     L = np.linalg.cholesky(cov)
     return np.linalg.inv(L)
-
-
-def process_residual(model: str, x0: jnp.ndarray, x1: jnp.ndarray, dt: jnp.ndarray,
-                     f0: jnp.ndarray, f1: jnp.ndarray, coef: jnp.ndarray, g: jnp.ndarray,
-                     consts: jnp.ndarray, q: jnp.ndarray, qs: jnp.ndarray,
-                     F: jnp.ndarray | None = None, Linv: jnp.ndarray | None = None
-                     ) -> jnp.ndarray:
-    """Whitened process residual between two frames.
-
-    ``drag``: (11,) = the three whitened components of (p, v, b) for x, y, z (component-major:
-    ``[c0_x, c0_y, c0_z, c1_x, ...]``), then log v_T (trapezoid of the rate) and its rate;
-    ``F`` (3, 3, 3) is this pair's Singer transition (:func:`singer_matrices`), ``Linv``
-    (3, 3, 3) the whitening of its error with the densities folded in (:func:`drag_whitening`;
-    ``q`` is unused), and ``qs`` (2,) the densities of log v_T (1/s) and of its rate (1/s^3).
-    ``kinematic``/``ballistic``: (6,) for p then v, ``q`` (3,) white-noise acceleration
-    densities (x, y, z), m^2/s^3.
-    """
-    a0 = acceleration(model, x0, f0, coef, g, consts)
-    a1 = acceleration(model, x1, f1, coef, g, consts)
-    sq = jnp.sqrt(q)
-    if model == "drag":
-        s0 = jnp.stack([x0[:3], x0[3:6], x0[ACCEL]], axis=-1)  # (axis, component)
-        s1 = jnp.stack([x1[:3], x1[3:6], x1[ACCEL]], axis=-1)
-        det = jnp.stack([dt * dt * (a0 / 3.0 + a1 / 6.0), 0.5 * dt * (a0 + a1),
-                         jnp.zeros_like(a0)], axis=-1)
-        e = s1 - jnp.einsum("aij,aj->ai", F, s0) - det
-        w = jnp.einsum("aij,aj->ai", Linv, e)  # (3 axes, 3 components)
-        ds = x1[LOG_VT] - x0[LOG_VT] - 0.5 * dt * (x0[RATE] + x1[RATE])
-        walk = jnp.stack([ds / jnp.sqrt(qs[0] * dt), (x1[RATE] - x0[RATE]) / jnp.sqrt(qs[1] * dt)])
-        return jnp.concatenate([w.T.reshape(-1), walk])
-    ep = x1[:3] - x0[:3] - dt * x0[3:6] - dt * dt * (a0 / 3.0 + a1 / 6.0)
-    ev = x1[3:6] - x0[3:6] - 0.5 * dt * (a0 + a1)
-    l11 = jnp.sqrt(dt ** 3 / 3.0)
-    l21 = 0.5 * jnp.sqrt(3.0 * dt)
-    l22 = 0.5 * jnp.sqrt(dt)
-    w1 = ep / l11
-    w2 = (ev - l21 * w1) / l22
-    return jnp.concatenate([w1 / sq, w2 / sq])
 
 
 def lagged_fan(times: np.ndarray, log_times: np.ndarray, log_settings: np.ndarray,

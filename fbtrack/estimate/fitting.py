@@ -16,24 +16,23 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from fbtrack.errors import EstimationError, InputError
+from fbtrack.errors import EstimationError
 from fbtrack.estimate.data import (
     PreparedRun,
     build_problem,
     initial_states,
     prepare_run,
-    with_accel_time,
+    with_process,
 )
-from fbtrack.estimate.dynamics import MODELS
 from fbtrack.estimate.laplace import laplace
 from fbtrack.estimate.map import solve_map
 from fbtrack.estimate.mcmc import McmcResult, inner_model, n_walkers, propagate, run_emcee
 from fbtrack.estimate.model import (
-    AIR_NAMES,
     camera_poses,
     physical_globals,
     whitened_reprojection,
 )
+from fbtrack.estimate.models import get_model
 from fbtrack.estimate.noise import check_noise_scales, estimate_noise, log_marginal
 from fbtrack.estimate.quantities import laplace_table, sample_table, widen_unobserved
 from fbtrack.estimate.settings import FitSettings
@@ -70,7 +69,8 @@ class FitResult:
     """Everything a fit gives.
 
     ``runs`` (one :class:`RunFit` per run; for :func:`fit` use the shortcuts ``time``,
-    ``trajectory``, ``calibration``, ``residuals``), ``model``, ``globals`` (DataFrame: name,
+    ``trajectory``, ``calibration``, ``residuals``), ``model`` (the process model's name),
+    ``globals`` (DataFrame: name,
     map, sd (Laplace), and with MCMC median, q05, q95, q025, q975), ``global_samples`` (dict of
     physical-unit samples, MCMC or Laplace draws), ``mcmc`` (:class:`McmcResult` or None:
     chain, acceptance, tau, ESS, converged), ``q`` process densities, ``map_info`` (steps,
@@ -127,36 +127,28 @@ def _global_names(pb) -> list[str]:
     for r in range(pb.n_runs):
         for c in range(pb.n_cams):
             names += [f"cam{r}_{c}_{k}" for k in ("wx", "wy", "wz", "tx", "ty", "tz")]
-    sl = pb.slices
-    if "air" in sl:
-        names += list(AIR_NAMES)
-    if "g" in sl:
-        names += ["g"]
-    return names
+    return names + list(pb.process.global_names)
 
 
-def _to_physical(pb, w: np.ndarray, names: list[str]) -> np.ndarray:
-    """Whitened values (..., k) of the sampled globals to physical units."""
-    if not names:  # a model without physical globals (kinematic)
-        return np.zeros(np.shape(w)[:-1] + (0,))
-    if names == ["g"]:
-        return float(pb.g_prior[0]) + float(pb.g_prior[1]) * w
-    return np.asarray(pb.air_mean)[None] + np.asarray(pb.air_sd)[None] * w
+def _to_physical(pb, w: np.ndarray) -> np.ndarray:
+    """Whitened values (..., k) of the process model's globals to physical units."""
+    return np.asarray(pb.glob_mean)[None] + np.asarray(pb.glob_sd)[None] * w
 
 
-def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model: str = "drag",
+def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model=None,
              mcmc: bool = True, settings: FitSettings | None = None, progress: bool = True
              ) -> FitResult:
     """Fit prepared runs jointly (shared air mapping; per-run paths and camera refinements).
-    ``tunnel`` None: any rig, no walls and no air mapping (not for the drag model)."""
+    ``model``: the process model (a registered name or class; None: ``settings.model``).
+    ``tunnel`` None: any rig, no walls and no air mapping (not for a model that needs one)."""
     settings = settings or FitSettings()
-    if model not in MODELS:
-        raise InputError(f"unknown model {model!r}; choose one of {MODELS}")
+    cls = get_model(settings.model if model is None else model)
+    model = cls.name
     timings: dict[str, float] = {}
     notes: list[str] = []
     t0 = _time.perf_counter()
-    init = [initial_states(r, tunnel, model) for r in runs]
-    pb, y0, _ = build_problem(runs, init, tunnel, model, settings)
+    init = [initial_states(r, tunnel, cls) for r in runs]
+    pb, y0, _ = build_problem(runs, init, tunnel, cls, settings)
     timings["prepare"] = _time.perf_counter() - t0
 
     _progress(progress, f"MAP over {pb.T} frames x {pb.n_cams} cameras, {pb.G} globals")
@@ -188,8 +180,10 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model: str = "drag"
         # Noise scales by EM for each candidate correlation time of the random acceleration;
         # keep the candidate with the highest Laplace marginal likelihood.
         best = None
-        for cand in settings.accel_time if model == "drag" else (tau,):
-            p0 = with_accel_time(pb, float(cand)) if model == "drag" else pb
+        cands = pb.process.correlation_times(settings)
+        for cand in cands or (tau,):
+            p0 = with_process(pb, pb.process.with_correlation_time(np.asarray(pb.dt),
+                                                                   float(cand))) if cands else pb
             nf = estimate_noise(p0, res.y, solve_em, settings.noise_iterations,
                                 update_log_vt=settings.estimate_log_vt_walk,
                                 progress=lambda m: _progress(progress, m))
@@ -211,15 +205,7 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model: str = "drag"
                            "converged": chk.converged, "log_marginal": chk.log_marginal,
                            "accel_time": tau, "status": chk.status})
         notes.extend(chk.notes)
-        fitted_q = [k for k in ("q_x", "q_y", "q_z") if chk.status.get(k, "").startswith(
-            "estimated")]
-        if model == "ballistic" and fitted_q:
-            # A free fall has no random acceleration to speak of: one the data determine is
-            # a force the model lacks (drag, lift), and g absorbs its mean along gravity.
-            notes.append("the data show accelerations the ballistic model does not explain ("
-                         + ", ".join(f"{k} = {chk.values[k]:.3g} m^2/s^3" for k in fitted_q)
-                         + " estimated): drag or lift; g is then an effective value, biased by "
-                         "that force, and its interval may miss the true g")
+        notes.extend(pb.process.noise_notes(chk.status, chk.values))
         if not chk.converged:
             notes.append(f"noise scales not converged after {nf.em_steps} EM steps and the "
                          "marginal-likelihood probes")
@@ -243,23 +229,18 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model: str = "drag"
 
     glob = np.asarray(y["glob"])
     P_glob = np.asarray(mg.P_glob)
-    sl = pb.slices
-    coef, g = (np.asarray(v) for v in physical_globals(y["glob"], pb))
-    theta_names: list[str] = []
-    theta_idx = np.zeros(0, int)
-    if "air" in sl:
-        theta_names, theta_idx = list(AIR_NAMES), np.arange(sl["air"].start, sl["air"].stop)
-    elif "g" in sl:
-        theta_names, theta_idx = ["g"], np.arange(sl["g"].start, sl["g"].stop)
+    phys_sl = pb.slices["physical"]
+    theta_map = np.asarray(physical_globals(y["glob"], pb))
+    theta_names = list(pb.process.global_names)
+    theta_idx = np.arange(phys_sl.start, phys_sl.stop)
     gl_rows = []
-    phys_map = np.ravel(_to_physical(pb, glob[theta_idx], theta_names))
+    phys_map = np.ravel(_to_physical(pb, glob[theta_idx]))
     for k, n in enumerate(theta_names):
         i = theta_idx[k]
-        sd_scale = float(pb.g_prior[1]) if n == "g" else float(pb.air_sd[k])
+        sd_scale = float(pb.glob_sd[k])
         gl_rows.append({"name": n, "map": float(phys_map[k]),
                         "sd": float(np.sqrt(P_glob[i, i])) * sd_scale,
-                        "prior_mean": float(pb.g_prior[0]) if n == "g" else float(pb.air_mean[k]),
-                        "prior_sd": sd_scale})
+                        "prior_mean": float(pb.glob_mean[k]), "prior_sd": sd_scale})
 
     mc: McmcResult | None = None
     samples_phys: dict[str, np.ndarray] = {}
@@ -281,7 +262,7 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model: str = "drag"
             notes.append(f"MCMC not converged: {mc.message} (tau {np.round(mc.tau, 1)}, "
                          f"ESS {mc.ess:.0f})")
         k_th = len(theta_names)
-        phys = np.asarray(_to_physical(pb, mc.samples[:, :k_th], theta_names)).reshape(
+        phys = np.asarray(_to_physical(pb, mc.samples[:, :k_th])).reshape(
             len(mc.samples), k_th)
         for k, n in enumerate(theta_names):
             s = phys[:, k]
@@ -316,21 +297,14 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model: str = "drag"
     elif mcmc and not len(theta_idx):
         notes.append(f"the {model} model has no physical globals to sample: Laplace intervals")
 
-    runs_out = _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names)
+    runs_out = _per_run(runs, pb, y, mg, mix, settings, tunnel)
     globals_df = pd.DataFrame(gl_rows)
-    qd = {"q_x": float(pb.q[0]), "q_y": float(pb.q[1]), "q_z": float(pb.q[2])}
-    if model == "drag":
-        qd["accel_time"] = tau
-        for a, n in enumerate("xyz"):
-            qd[f"accel_sd_{n}"] = float(np.sqrt(pb.q[a] * tau / 2.0))
-            qd[f"q_white_{n}"] = float(pb.qw[a])
-        qs = np.asarray(pb.qs)[np.asarray(pb.proc_w) > 0]
-        qd["q_log_vt"] = float(np.max(qs[:, 0])) if len(qs) else float("nan")
-        qd["q_log_vt_rate"] = float(np.max(qs[:, 1])) if len(qs) else float("nan")
+    qd = pb.process.noise_summary(tau, np.asarray(pb.proc_w))
     timings["total"] = _time.perf_counter() - t0
     return FitResult(runs_out, model, globals_df, samples_phys, mc, qd,
                      {"steps": total_steps, "cost": res.cost, "ok": res.ok, "T_padded": pb.T,
-                      "G": pb.G, "coef": coef.tolist(), "g": float(g), "noise": noise_info,
+                      "G": pb.G, "physical": dict(zip(theta_names, theta_map.tolist(),
+                                                      strict=True)), "noise": noise_info,
                       "gravity": np.asarray(pb.consts)[3:6].tolist()},
                      timings, notes)
 
@@ -382,13 +356,15 @@ def _noise_start_sd(inner, theta0: np.ndarray, walkers: int) -> np.ndarray:
     return np.clip(1.0 / np.sqrt(np.clip(curv, 1e-6, None)), 0.3, 30.0)
 
 
-def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit]:
+def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
     traj = np.asarray(y["traj"])
     P = np.asarray(mg.P)
     cross = np.asarray(mg.cross)
     P_glob = np.asarray(mg.P_glob)
-    sl = pb.slices
-    coef = np.asarray(physical_globals(y["glob"], pb)[0])
+    phys = pb.slices["physical"]
+    theta = np.asarray(physical_globals(y["glob"], pb))
+    glob_mean, glob_sd = np.asarray(pb.glob_mean), np.asarray(pb.glob_sd)
+    process = pb.process
     consts = np.asarray(pb.consts)
     R, t, delta = (np.asarray(v) for v in camera_poses(y["glob"], pb))
     e = np.asarray(whitened_reprojection(y["traj"], y["glob"], pb))
@@ -400,24 +376,20 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
         n = len(run.times)
         rows = slice(k, k + n)
         rc = ri if pb.n_runs == len(runs) else 0  # the run's camera set (0: a shared rig)
-        fan = np.asarray(pb.fan)[rows]
-        lap = laplace_table(run.times, traj[rows], P[rows], cross[rows], P_glob,
-                            sl.get("air"), np.asarray(pb.air_sd), fan, coef, consts, pb.model)
+        inputs = np.asarray(pb.inputs)[rows]
+        lap = laplace_table(run.times, traj[rows], P[rows], cross[rows], P_glob, phys, glob_sd,
+                            inputs, theta, consts, process)
         if mix is not None:
             trajs, globs, marg = mix
-            if "air" in sl:
-                coefs = np.asarray(pb.air_mean)[None] + np.asarray(pb.air_sd)[None] * globs[
-                    :, sl["air"]]
-            else:
-                coefs = np.repeat(coef[None], len(globs), axis=0)
-            table = sample_table(run.times, trajs[:, rows], np.asarray(marg.P)[rows], fan, coefs,
-                                 consts, pb.model, seed=settings.seed + ri)
+            thetas = glob_mean[None] + glob_sd[None] * globs[:, phys]
+            table = sample_table(run.times, trajs[:, rows], np.asarray(marg.P)[rows], inputs,
+                                 thetas, consts, process, seed=settings.seed + ri)
         else:
             table = lap
         if settings.walls and tunnel is not None:
             views, ray = _views_and_rays(run, rows, traj, e, R, t, pb, rc)
-            args = (traj[rows], views, ray, run.times, consts, float(tunnel.length), fan, coef,
-                    pb.model)
+            args = (traj[rows], views, ray, run.times, consts, float(tunnel.length), inputs,
+                    theta, process)
             table = widen_unobserved(table, *args)
             lap = widen_unobserved(lap, *args)
         cams = {}
@@ -446,9 +418,8 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel, theta_names) -> list[RunFit
         sd = np.sqrt(np.clip(np.diagonal(P[rows], axis1=1, axis2=2), 0, None))
         rnotes = list(run.notes)
         rnotes += disagreeing_cameras(resid)
-        if pb.model != "drag":
-            rnotes.append(f"the {pb.model} model has no terminal velocity or air speed: "
-                          "v_T and air_speed columns are NaN by design")
+        if process.absent:
+            rnotes.append(_absent_note(process))
         out.append(RunFit(run.name, run.frames, run.times, table, lap, traj[rows], sd, cal,
                           resid, {n: float(sigma[rc, c]) for c, n in enumerate(run.cameras)},
                           rnotes))
@@ -495,33 +466,48 @@ def _views_and_rays(run, rows, traj, e, R, t, pb, ri):
     return views, ray
 
 
+def _absent_note(process) -> str:
+    """The note of a model that does not estimate some reported quantities (NaN columns)."""
+    words = {"v_T": "terminal velocity", "air_speed": "air speed"}
+    return (f"the {process.name} model has no "
+            + " or ".join(words.get(n, n) for n in process.absent) + ": "
+            + " and ".join(process.absent) + (" columns are" if len(process.absent) > 1 else
+                                              " column is") + " NaN by design")
+
+
 def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | None,
-        fan_log: Any = None, model: str = "drag", mcmc: bool = True,
+        fan_log: Any = None, model: Any = None, mcmc: bool = True,
         settings: FitSettings | None = None, progress: bool = True, name: str = "run",
         source: str | None = None) -> FitResult:
-    """Fit one run: the 3D path, velocities, v_T(t) (drag model), refined cameras and the air
-    mapping, with Laplace and (``mcmc``) emcee uncertainty.
+    """Fit one run: the 3D path, velocities, the process model's globals and derived quantities
+    (v_T(t) and the air mapping of the drag model), refined cameras, with Laplace and
+    (``mcmc``) emcee uncertainty.
+
+    ``model``: the process model, a registered name (:func:`fbtrack.estimate.models.
+    model_names`) or class; None: ``settings.model`` (default ``"drag"``).
 
     ``detections``: the pipeline's table (``camera, frame, time, u_raw, v_raw, ...``) or
     another tracker's (:mod:`fbtrack.estimate.detections`; ``source`` its file, named in
     messages); ``calibration``: cameras and pose covariances; ``tunnel``: geometry and the
     air-mapping prior, or None for any rig (no walls, no air: kinematic and ballistic models,
     gravity along ``settings.gravity``); ``fan_log``: FanLog, DataFrame ``time, fan``, CSV path
-    or a constant setting (needed by ``drag``). Raises InputError / EstimationError on input
+    or a constant setting (needed by a model with a ``fan`` input). Raises InputError /
+    EstimationError on input
     that cannot give a result.
     With ``settings.air_level == "cut"`` (the default) the air mapping is the tunnel prior,
     propagated to v_T (:func:`fbtrack.estimate.campaign.fit_campaign`); no emcee is needed
     then, since nothing in the run informs the coefficients.
     """
     settings = settings or FitSettings()
-    if settings.air_level == "cut" and model == "drag":
+    cls = get_model(settings.model if model is None else model)
+    if settings.air_level == "cut" and cls.air_mapping:
         from fbtrack.estimate.campaign import RunData, fit_campaign
 
         return fit_campaign([RunData(detections, calibration, fan_log, name, source=source)],
-                            tunnel, model, mcmc, settings, progress)
-    run = prepare_run(detections, calibration, tunnel, fan_log, model, name, source=source,
+                            tunnel, cls, mcmc, settings, progress)
+    run = prepare_run(detections, calibration, tunnel, fan_log, cls, name, source=source,
                       time_unit=settings.time_unit, duplicates=settings.duplicates)
-    return fit_runs([run], tunnel, model, mcmc, settings, progress)
+    return fit_runs([run], tunnel, cls, mcmc, settings, progress)
 
 
 def with_settings(settings: FitSettings | None, **kw) -> FitSettings:

@@ -20,7 +20,6 @@ import jax.numpy as jnp
 
 from fbtrack.estimate.blocksolve import Blocks, LocalJacobians
 from fbtrack.estimate.camera_jax import pixels_from_camera_frame, so3_exp
-from fbtrack.estimate.dynamics import process_residual
 from fbtrack.estimate.model import (
     Problem,
     cauchy_scale,
@@ -80,16 +79,15 @@ def _pieces(y: dict, pb: Problem):
         Jz = Jz * pb.cam_w[:, None, None, None]
 
     # Process residuals: d/d (x_t, x_t+1, physical globals).
-    def proc_one(x0, x1, gsub, dt, f0, f1, qs, F, Li):
+    def proc_one(x0, x1, gsub, u0, u1, *pair):
         gl = jnp.concatenate([jnp.zeros(nc, dtype), gsub])
-        coef, g = physical_globals(gl, pb)
-        return process_residual(pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, pb.q, qs,
-                                F, Li)
+        return pb.process.pair_residual(x0, x1, u0, u1, physical_globals(gl, pb), pb.consts,
+                                        *pair)
 
-    ax = (0, 0, None, 0, 0, 0, 0, 0, 0)
+    pair = pb.process.pair_args(pb.dt)
+    ax = (0, 0, None, 0, 0) + (0,) * len(pair)
     J0, J1, Jgs = jax.vmap(jax.jacfwd(proc_one, argnums=(0, 1, 2)), in_axes=ax)(
-        traj[:-1], traj[1:], glob[nc:], pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs, pb.proc_F,
-        pb.proc_Linv)
+        traj[:-1], traj[1:], glob[nc:], pb.inputs[:-1], pb.inputs[1:], *pair)
     w = pb.proc_w[:, None, None]
     Jw = jax.vmap(jax.jacfwd(lambda x: wall_residuals(x[None], pb)[0]))(traj)  # (T, 4, d)
     return r, Jp, Jz, J0 * w, J1 * w, Jgs * w, Jw

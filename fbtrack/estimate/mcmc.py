@@ -1,6 +1,8 @@
 """emcee over the weakly identified physical globals with the path (and cameras) marginalised.
 
-Sampled: the air-mapping coefficients (``drag``) or g (``ballistic``), in prior-whitened units. For
+Sampled: the process model's physical globals (the air-mapping coefficients of the tunnel-drag
+models, g of the ballistic ones, ...), in prior-whitened units; a proposal the model calls
+unphysical (:meth:`~fbtrack.estimate.models.AbstractProcessModel.valid`) has no density. For
 each proposal theta the rest of the unknowns (path, v_T(t), camera refinements) are moved to their
 conditional mode by one Gauss-Newton step from the MAP with the Jacobian frozen at the MAP (one
 block-arrow factorisation shared by every walker and step), and the log posterior is the Laplace
@@ -32,7 +34,7 @@ from fbtrack.estimate.model import (
 
 jax.config.update("jax_enable_x64", True)
 
-__all__ = ["McmcResult", "InnerModel", "NoiseScales", "PROCESS_GROUPS", "noise_scales", "n_walkers",
+__all__ = ["McmcResult", "InnerModel", "NoiseScales", "noise_scales", "n_walkers",
            "inner_model", "run_emcee", "propagate"]
 
 
@@ -93,15 +95,6 @@ class NoiseScales:
         return self.map_value[None, :] * np.exp(self.step[None, :] * np.asarray(u))
 
 
-#: Process-residual rows of each noise group: the drag model's 11 rows are the whitened
-#: (p, v, b) components, component-major over (x, y, z), then log v_T and its rate; the
-#: kinematic and ballistic models' 6 rows are p then v over (x, y, z).
-PROCESS_GROUPS = {"drag": {"lateral": [0, 1, 3, 4, 6, 7], "vertical": [2, 5, 8],
-                           "log_vt": [9, 10]},
-                  "kinematic": {"lateral": [0, 1, 3, 4], "vertical": [2, 5]},
-                  "ballistic": {"lateral": [0, 1, 3, 4], "vertical": [2, 5]}}
-
-
 def inlier_rows(pb: Problem, y: dict) -> jnp.ndarray:
     """(T, C) bool: observed frames whose whitened error at ``y`` is within 2k sigma (k the
     robust threshold), the rows the pixel sigmas are estimated from (as in the noise EM); the
@@ -113,7 +106,8 @@ def inlier_rows(pb: Problem, y: dict) -> jnp.ndarray:
 
 def noise_scales(pb: Problem, y: dict) -> NoiseScales:
     """The pixel sigma of every (run, camera) with observations and one multiplier per
-    process-noise group (:data:`PROCESS_GROUPS`) with active rows, at the MAP ``y``."""
+    process-noise group of the model (``pb.process.noise_groups``: rows of its process
+    residual) with active rows, at the MAP ``y``."""
     mask = np.asarray(inlier_rows(pb, y))
     run = np.asarray(pb.run)
     sigma = np.asarray(pb.sigma, float)
@@ -126,7 +120,7 @@ def noise_scales(pb: Problem, y: dict) -> NoiseScales:
                 values.append(sigma[r, c])
                 counts.append(n)
     n_pairs = int(np.sum(np.asarray(pb.proc_w) > 0))
-    for group, rows in PROCESS_GROUPS[pb.model].items():
+    for group, rows in pb.process.noise_groups.items():
         if n_pairs:
             labels.append(("process_scale", group))
             values.append(1.0)
@@ -159,16 +153,6 @@ def _reweighted_blocks(base: Blocks, lj, leaf: dict[str, int], w_obs: jnp.ndarra
     W = W.at[1:].add(jnp.einsum("tmi,m,tmg->tig", J1, w_proc, Jp))
     C = C + jnp.einsum("tmg,m,tmh->gh", Jp, w_proc, Jp)
     return Blocks(D, B, W, C)
-
-
-def _physical_ok(coef: jnp.ndarray, g: jnp.ndarray, model: str) -> jnp.ndarray:
-    """Whether sampled globals are physical: a positive fan gain and core factor (the drag
-    model's air mapping; the other models have none, whatever their placeholder values), and a
-    positive g (the ballistic model's)."""
-    ok = g > 0 if model == "ballistic" else jnp.asarray(True)
-    if model == "drag":
-        ok = ok & (coef[0] > 0) & (coef[2] > 0)
-    return ok
 
 
 def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
@@ -219,7 +203,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
         groups = [lab[1] for lab in noise.labels if lab[0] == "process_scale"]
         proc_sel = np.zeros((len(groups), m_p))
         for j, g_name in enumerate(groups):
-            proc_sel[j, PROCESS_GROUPS[pb.model][g_name]] = 1.0
+            proc_sel[j, list(pb.process.noise_groups[g_name])] = 1.0
         proc_sel_j = jnp.asarray(proc_sel)
         step = jnp.asarray(noise.step)
         counts = jnp.asarray(noise.counts)
@@ -234,15 +218,15 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
 
     def one(theta):
         glob = y["glob"].at[ti].set(theta[:k])
-        coef, g = physical_globals(glob, pb)
-        proc = process_residuals(traj, coef, g, pb)
+        phys = physical_globals(glob, pb)
+        proc = process_residuals(traj, phys, pb)
         if noise is None:
             delta = dict(zeros, proc=proc - r_map["proc"])
             gt, gg = apply_transpose(lj, delta)
             dx, dg = solve(f_in, gt, gg[kp])
             c = (c_rest + c_obs + 0.5 * jnp.sum(theta ** 2) + 0.5 * jnp.sum(proc ** 2)
                  - 0.5 * (jnp.sum(gt * dx) + jnp.sum(gg[kp] * dg)))
-            valid = jnp.isfinite(c) & _physical_ok(coef, g, pb.model)
+            valid = jnp.isfinite(c) & pb.process.valid(phys)
             return (jnp.where(valid, -c, -jnp.inf), traj - dx, glob.at[kp].add(-dg))
         u = theta[k:]
         a = jnp.exp(-step * u)                      # s_map / s per scale
@@ -262,7 +246,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
              - 0.5 * (jnp.sum(gt * dx) + jnp.sum(gg[kp] * dg)))
         log_norm = jnp.sum(counts * jnp.log(a))      # sum of n log(s_map / s)
         lp = -c + log_norm - 0.5 * logdet(f)
-        valid = jnp.isfinite(lp) & f.ok & _physical_ok(coef, g, pb.model)
+        valid = jnp.isfinite(lp) & f.ok & pb.process.valid(phys)
         return (jnp.where(valid, lp, -jnp.inf), traj - dx, glob.at[kp].add(-dg))
 
     fn = jax.jit(jax.vmap(one))

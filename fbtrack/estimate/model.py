@@ -7,9 +7,12 @@ damping is lambda I, so this keeps the unknowns on comparable scales):
 - camera pose refinements, per run and camera: ``delta = L_c z`` with ``L_c L_c^T`` the
   calibration's ``pose_cov`` and delta = (d_omega rad, d_t m), ``R = Exp(d_omega) R0``,
   ``t = t0 + d_t``; layout ``z[(r * C + c) * 6 : ... + 6]``;
-- ``drag``: the air mapping (fan_gain, fan_offset, core_factor, core_slope) = prior mean +
-  prior sd * z (4 entries, shared by all runs of a campaign);
-- ``ballistic``: g = g_mean + g_sd * z (1 entry).
+- the process model's physical globals (``pb.process.global_names``: the air mapping's four
+  coefficients for the tunnel-drag models, g for the ballistic ones, ...) = prior mean + prior sd
+  * z (``glob_mean``, ``glob_sd``), after the cameras.
+
+The process model (:mod:`fbtrack.estimate.models`) is an object in the problem (``pb.process``):
+it owns the state layout, its globals, its acceleration and process residual, and its noise.
 
 Gauge: the tunnel frame is the calibration's (the surveyed board poses); the camera priors pin
 it, gravity in the dynamics fixes scale and the vertical. Residuals (all whitened, unit
@@ -31,11 +34,10 @@ import jax
 import jax.numpy as jnp
 
 from fbtrack.estimate.camera_jax import pixels_from_camera_frame, so3_exp
-from fbtrack.estimate.dynamics import STATE_DIM, process_residual
+from fbtrack.estimate.dynamics import AIR_NAMES
+from fbtrack.estimate.models import AbstractProcessModel, get_model
 
 jax.config.update("jax_enable_x64", True)
-
-AIR_NAMES = ("fan_gain", "fan_offset", "core_factor", "core_slope")
 
 __all__ = ["AIR_NAMES", "Problem", "residuals", "process_residuals", "wall_residuals",
            "offset_residuals", "seen_points",
@@ -43,25 +45,23 @@ __all__ = ["AIR_NAMES", "Problem", "residuals", "process_residuals", "wall_resid
            "physical_globals", "n_globals", "glob_slices", "state_dim"]
 
 
-def state_dim(model: str) -> int:
-    """State dimension d of a process model."""
-    return STATE_DIM[model]
+def state_dim(model) -> int:
+    """State dimension d of a process model (a name, class or instance)."""
+    return len(get_model(model).state_names)
 
 
-def n_globals(model: str, n_runs: int, n_cams: int) -> int:
-    """Number G of global unknowns."""
-    return n_runs * n_cams * 6 + {"drag": 4, "ballistic": 1, "kinematic": 0}[model]
+def n_globals(model, n_runs: int, n_cams: int) -> int:
+    """Number G of global unknowns: 6 pose refinements per run and camera, then the model's
+    physical globals."""
+    return n_runs * n_cams * 6 + len(get_model(model).global_names)
 
 
-def glob_slices(model: str, n_runs: int, n_cams: int) -> dict[str, slice]:
-    """Where each group of globals lives in ``glob``: ``cameras``, ``air`` or ``g``."""
+def glob_slices(model, n_runs: int, n_cams: int) -> dict[str, slice]:
+    """Where each group of globals lives in ``glob``: ``cameras`` and ``physical`` (the model's
+    globals, in ``global_names`` order; empty for a model without any)."""
     nc = n_runs * n_cams * 6
-    out = {"cameras": slice(0, nc)}
-    if model == "drag":
-        out["air"] = slice(nc, nc + 4)
-    elif model == "ballistic":
-        out["g"] = slice(nc, nc + 1)
-    return out
+    return {"cameras": slice(0, nc),
+            "physical": slice(nc, nc + len(get_model(model).global_names))}
 
 
 class Problem(eqx.Module):
@@ -71,15 +71,13 @@ class Problem(eqx.Module):
     Cameras: ``K`` (R, C, 3, 3), ``dist`` (R, C, 5), ``R0`` (R, C, 3, 3), ``t0`` (R, C, 3),
     ``Lcam`` (R, C, 6, 6) Cholesky factor of the pose covariance, ``sigma`` (R, C) px.
     Observations: ``uv`` (T, C, 2) distorted px (0 where missing), ``mask`` (T, C) 0/1,
-    ``run`` (T,) run index. Dynamics: ``dt`` (T-1,) s, ``fan`` (T,) effective fan setting %,
-    ``proc_w`` (T-1,) 0/1 (0 across runs and padding), ``q`` (3,) process densities per axis
-    (m^2/s^5 for the drag model's random acceleration, m^2/s^3 for white-noise acceleration),
-    ``qs`` (T-1, 2) densities of the log v_T walk (1/s) and of its rate (1/s^3), ``proc_F``,
-    ``proc_Linv`` (T-1, 3, 3, 3) the drag model's Singer transitions and error whitening per
-    frame pair (:func:`fbtrack.estimate.dynamics.drag_whitening`, densities ``q`` and the white
-    part ``qw`` (3,) m^2/s^3 folded in, correlation times ``tau`` (3,) s; zeros otherwise).
-    Priors: ``prior_mean``, ``prior_w`` (T, d) (whitening weight, 0 = none), ``air_mean``,
-    ``air_sd`` (4,), ``g_prior`` (2,) = (mean, sd). ``consts`` (6,) the tunnel shape (see
+    ``run`` (T,) run index. Dynamics: ``dt`` (T-1,) s, ``inputs`` (T, n_in) the process
+    model's per-frame inputs (``process.input_names``: the effective fan setting % of the
+    tunnel-drag models; (T, 0) for the others), ``proc_w`` (T-1,) 0/1 (0 across runs and
+    padding), ``process`` the process model with its noise arrays
+    (:class:`~fbtrack.estimate.models.AbstractProcessModel`).
+    Priors: ``prior_mean``, ``prior_w`` (T, d) (whitening weight, 0 = none), ``glob_mean``,
+    ``glob_sd`` (k,) of the model's physical globals. ``consts`` (6,) the tunnel shape (see
     :func:`fbtrack.estimate.dynamics.air_speed`) then the unit vector of gravity, ``walls``
     (3,) = (length m, softness m, on 1/0), ``huber_k`` the robust threshold in sigma,
     ``robust`` 0 (Huber) or 1 (Cauchy).
@@ -101,24 +99,17 @@ class Problem(eqx.Module):
     mask: jnp.ndarray
     run: jnp.ndarray
     dt: jnp.ndarray
-    fan: jnp.ndarray
+    inputs: jnp.ndarray
     proc_w: jnp.ndarray
-    q: jnp.ndarray
-    qs: jnp.ndarray
-    proc_F: jnp.ndarray
-    proc_Linv: jnp.ndarray
-    qw: jnp.ndarray
-    tau: jnp.ndarray
+    process: AbstractProcessModel
     prior_mean: jnp.ndarray
     prior_w: jnp.ndarray
-    air_mean: jnp.ndarray
-    air_sd: jnp.ndarray
-    g_prior: jnp.ndarray
+    glob_mean: jnp.ndarray
+    glob_sd: jnp.ndarray
     consts: jnp.ndarray
     walls: jnp.ndarray
     huber_k: jnp.ndarray
     robust: jnp.ndarray
-    model: str = eqx.field(static=True)
     off_a: jnp.ndarray | None = None
     off_s: jnp.ndarray | None = None
     n_off: int = eqx.field(static=True, default=0)
@@ -137,22 +128,27 @@ class Problem(eqx.Module):
         return self.K.shape[0]
 
     @property
+    def model(self) -> str:
+        """The process model's name."""
+        return self.process.name
+
+    @property
     def d(self) -> int:
-        return state_dim(self.model) + self.n_off
+        return len(self.process.state_names) + self.n_off
 
     @property
     def off(self) -> slice:
         """Where the centre offset lives in a state (empty without it)."""
-        base = state_dim(self.model)
+        base = len(self.process.state_names)
         return slice(base, base + self.n_off)
 
     @property
     def G(self) -> int:
-        return n_globals(self.model, self.n_runs, self.n_cams)
+        return n_globals(self.process, self.n_runs, self.n_cams)
 
     @property
     def slices(self) -> dict[str, slice]:
-        return glob_slices(self.model, self.n_runs, self.n_cams)
+        return glob_slices(self.process, self.n_runs, self.n_cams)
 
 
 def camera_poses(glob: jnp.ndarray, pb: Problem) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
@@ -163,12 +159,9 @@ def camera_poses(glob: jnp.ndarray, pb: Problem) -> tuple[jnp.ndarray, jnp.ndarr
     return dR @ pb.R0, pb.t0 + delta[..., 3:], delta
 
 
-def physical_globals(glob: jnp.ndarray, pb: Problem) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """(air coefficients (4,), g) in physical units from whitened ``glob``."""
-    sl = pb.slices
-    coef = pb.air_mean + pb.air_sd * glob[sl["air"]] if "air" in sl else pb.air_mean
-    g = pb.g_prior[0] + pb.g_prior[1] * glob[sl["g"]][0] if "g" in sl else pb.g_prior[0]
-    return coef, g
+def physical_globals(glob: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """The process model's globals (k,) in physical units from whitened ``glob``."""
+    return pb.glob_mean + pb.glob_sd * glob[pb.slices["physical"]]
 
 
 def seen_points(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:
@@ -244,8 +237,7 @@ def residuals(y: dict[str, jnp.ndarray], pb: Problem) -> dict[str, jnp.ndarray]:
     scale = robust_scale(jnp.sum(e * e, axis=-1), pb)
     obs = e * (scale * pb.mask)[..., None]
 
-    coef, g = physical_globals(glob, pb)
-    proc = process_residuals(traj, coef, g, pb)
+    proc = process_residuals(traj, physical_globals(glob, pb), pb)
     state_prior = (traj - pb.prior_mean) * pb.prior_w
     out = {"obs": obs, "proc": proc, "state_prior": state_prior,
            "walls": wall_residuals(traj, pb), "glob_prior": glob}
@@ -260,14 +252,13 @@ def offset_residuals(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:
     return (o[1:] - pb.off_a * o[:-1]) / pb.off_s * pb.proc_w[:, None]
 
 
-def process_residuals(traj: jnp.ndarray, coef: jnp.ndarray, g: jnp.ndarray, pb: Problem,
-                      q: jnp.ndarray | None = None) -> jnp.ndarray:
-    """Whitened process residuals (T-1, m) of a path, zero across runs and padding."""
-    q = pb.q if q is None else q
+def process_residuals(traj: jnp.ndarray, theta: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """Whitened process residuals (T-1, m) of a path with physical globals ``theta`` (k,),
+    zero across runs and padding (:meth:`AbstractProcessModel.pair_residual` per pair)."""
     proc = jax.vmap(
-        lambda x0, x1, dt, f0, f1, qs, F, Li: process_residual(
-            pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, q, qs, F, Li)
-    )(traj[:-1], traj[1:], pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs, pb.proc_F, pb.proc_Linv)
+        lambda x0, x1, u0, u1, *args: pb.process.pair_residual(
+            x0, x1, u0, u1, theta, pb.consts, *args)
+    )(traj[:-1], traj[1:], pb.inputs[:-1], pb.inputs[1:], *pb.process.pair_args(pb.dt))
     return proc * pb.proc_w[:, None]
 
 

@@ -28,7 +28,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from fbtrack.estimate.camera_jax import pixels_from_camera_frame
-from fbtrack.estimate.dynamics import process_residual
 from fbtrack.estimate.laplace import Laplace, Marginals, laplace
 from fbtrack.estimate.model import (
     Problem,
@@ -37,14 +36,12 @@ from fbtrack.estimate.model import (
     seen_points,
     whitened_reprojection,
 )
+from fbtrack.estimate.models._tunnel_drag import WHITE_OFF
 
 jax.config.update("jax_enable_x64", True)
 
 __all__ = ["em_update", "log_marginal", "estimate_noise", "NoiseFit", "WHITE_OFF",
            "check_noise_scales", "NoiseCheck"]
-
-#: White-acceleration densities below this (m^2/s^3) mean "no white part": held, not estimated.
-WHITE_OFF = 1e-9
 
 
 @jax.jit
@@ -78,14 +75,13 @@ def _expected_squares(y, pb: Problem, P, P_next, cross, P_glob):
     tr_obs = jnp.einsum("tcki,tij,tckj->tc", Jx, Pj, Jx)
     e2 = jnp.sum(e * e, axis=-1) + tr_obs
 
-    def proc(x0, x1, gl, dt, f0, f1, qs, F, Li):
-        coef, g = physical_globals(gl, pb)
-        return process_residual(pb.model, x0, x1, dt, f0, f1, coef, g, pb.consts, pb.q, qs,
-                                F, Li)
+    def proc(x0, x1, gl, u0, u1, *pair):
+        return pb.process.pair_residual(x0, x1, u0, u1, physical_globals(gl, pb), pb.consts,
+                                        *pair)
 
-    args = (traj[:-1], traj[1:], glob, pb.dt, pb.fan[:-1], pb.fan[1:], pb.qs, pb.proc_F,
-            pb.proc_Linv)
-    ax = (0, 0, None, 0, 0, 0, 0, 0, 0)
+    pair = pb.process.pair_args(pb.dt)
+    args = (traj[:-1], traj[1:], glob, pb.inputs[:-1], pb.inputs[1:], *pair)
+    ax = (0, 0, None, 0, 0) + (0,) * len(pair)
     r = jax.vmap(proc, in_axes=ax)(*args)
     J0, J1, J2 = jax.vmap(jax.jacfwd(proc, argnums=(0, 1, 2)), in_axes=ax)(*args)
     J = jnp.concatenate([J0, J1, J2], axis=2)
@@ -95,54 +91,20 @@ def _expected_squares(y, pb: Problem, P, P_next, cross, P_glob):
     row2 = jnp.concatenate([jnp.swapaxes(cross[:-1], 1, 2), jnp.swapaxes(cross[1:], 1, 2),
                             jnp.broadcast_to(P_glob, (T - 1, G, G))], axis=2)
     Pj = jnp.concatenate([row0, row1, row2], axis=1)  # (T-1, 2d+G, 2d+G)
-    # Full second moments E[w w^T] of the 9 random-acceleration components (drag) per pair;
-    # for the other models (6 white-noise components) the same layout.
-    na = 9 if pb.model == "drag" else 6
+    # Full second moments E[w w^T] of the model's random-acceleration rows per pair (the
+    # tunnel-drag models' 9 Singer components, the white-noise models' 6).
+    na = pb.process.n_accel_rows
     Ja = J[:, :na]
     W2 = r[:, :na, None] * r[:, None, :na] + jnp.einsum("tki,tij,tlj->tkl", Ja, Pj, Ja)
     r2 = r * r + jnp.einsum("tki,tij,tkj->tk", J, Pj, J)
     return e, e2, r2, W2
 
 
-def _drag_m_step(S: np.ndarray, dt: np.ndarray, tau: float, q0: float, qw0: float
-                 ) -> tuple[float, float]:
-    """Densities (q, qw) of one axis maximising ``sum_t -1/2 (log det Q_t + tr(Q_t^-1 S_t))``
-    with ``Q_t = q Q_singer(dt_t) + qw Q_white(dt_t)``; ``S`` (n, 3, 3) the expected outer
-    products of the unwhitened (p, v, b) errors, ``dt`` (n,)."""
-    from scipy.optimize import minimize
-
-    from fbtrack.estimate.dynamics import singer_matrices, white_covariance
-
-    key = np.round(dt, 9)
-    groups = []
-    for h in np.unique(key):
-        sel = key == h
-        _, Qs = singer_matrices(np.array([h]), np.full(3, tau))
-        groups.append((int(sel.sum()), S[sel].mean(0), Qs[0, 0], white_covariance([h])[0]))
-
-    def f(z):
-        a, b = np.exp(z)
-        out = 0.0
-        for n, Sg, Q1, Q2 in groups:
-            Q = a * Q1 + b * Q2
-            sign, ld = np.linalg.slogdet(Q)
-            if sign <= 0:
-                return 1e30
-            out += n * (ld + np.trace(np.linalg.solve(Q, Sg)))
-        return out
-
-    z0 = np.log([max(q0, 1e-8), max(qw0, 1e-10)])
-    sol = minimize(f, z0, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-6,
-                                                          "maxiter": 400})
-    a, b = np.exp(np.clip(sol.x, np.log([1e-8, 1e-10]), None))
-    return float(a), float(b)
-
-
 def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
-              update_log_vt: bool = False
-              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One EM step: new (sigma (R, C) px, q (3,), qs (T-1, 2), qw (3,)) for ``pb`` at the MAP
-    ``y`` (``qw`` the drag model's white-acceleration densities; zeros otherwise)."""
+              update_log_vt: bool = False) -> tuple[np.ndarray, object]:
+    """One EM step: new (sigma (R, C) px, process model) for ``pb`` at the MAP ``y``; the
+    process model updates its own scales
+    (:meth:`~fbtrack.estimate.models.AbstractProcessModel.em_update`)."""
     e, e2, r2, W2 = _expected_squares(y, pb, m.P, m.P_next, m.cross, m.P_glob)
     e, e2, r2, W2 = np.asarray(e), np.asarray(e2), np.asarray(r2), np.asarray(W2)
     mask = np.asarray(pb.mask) > 0
@@ -158,33 +120,7 @@ def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
                     # Truncating at 2k sigma drops ~1 % of a Gaussian's variance (ignored).
                     sigma[r, c] *= np.sqrt(np.mean(e2[sel, c]) / 2.0)
     w = np.asarray(pb.proc_w) > 0
-    q = np.array(pb.q, float)
-    qw = np.array(pb.qw, float)
-    if w.sum() >= 10:
-        if pb.model == "drag" and np.all(qw < WHITE_OFF):
-            for a in range(3):  # a pure scale of the whitened (p, v, b) errors
-                q[a] *= np.mean([np.mean(r2[w, 3 * c + a]) for c in range(3)])
-        elif pb.model == "drag":
-            # Unwhiten the expected moments per axis, then the two densities of each axis.
-            L = np.linalg.inv(np.asarray(pb.proc_Linv)[w])  # (n, 3 axes, 3, 3)
-            tau = np.asarray(pb.tau, float)
-            for a in range(3):
-                idx = [a, 3 + a, 6 + a]
-                Wa = W2[w][:, idx][:, :, idx]
-                S = np.einsum("nij,njk,nlk->nil", L[:, a], Wa, L[:, a])
-                q[a], qw[a] = _drag_m_step(S, np.asarray(pb.dt)[w], float(tau[a]), q[a],
-                                           qw[a])
-        else:
-            for a in range(3):
-                q[a] *= 0.5 * (np.mean(r2[w, a]) + np.mean(r2[w, 3 + a]))
-    qs = np.array(pb.qs, float)
-    if update_log_vt and pb.model == "drag":
-        free = w & (qs[:, 0] > 1e-9)  # reference runs keep their constant v_T
-        if free.sum() >= 10:
-            qs[free, 0] *= np.mean(r2[free, -2])
-            qs[free, 1] *= np.mean(r2[free, -1])
-        qs[free] = np.maximum(qs[free], 1e-9)  # a scale EM drives to zero stays representable
-    return sigma, q, qs, qw
+    return sigma, pb.process.em_update(r2, W2, w, np.asarray(pb.dt), update_log_vt)
 
 
 def log_marginal(pb: Problem, lap: Laplace) -> float:
@@ -196,12 +132,8 @@ def log_marginal(pb: Problem, lap: Laplace) -> float:
     run = np.asarray(pb.run)
     log_sig = np.log(np.asarray(pb.sigma))[run]  # (T, C)
     norm = -2.0 * float(np.sum(log_sig[n_obs]))
-    if pb.model != "drag":  # the drag model's densities are folded into proc_Linv
-        norm -= float(w.sum()) * float(np.sum(np.log(np.asarray(pb.q))))
-    if pb.model == "drag":
-        Li = np.asarray(pb.proc_Linv)[w]
-        norm += float(np.sum(np.log(np.abs(np.diagonal(Li, axis1=-2, axis2=-1)))))
-        norm -= 0.5 * float(np.sum(np.log(np.asarray(pb.qs)[w] * np.asarray(pb.dt)[w, None])))
+    for term in pb.process.log_normaliser(w, np.asarray(pb.dt)):
+        norm += term
     return -cost - 0.5 * float(lap.marg.logdet) + norm
 
 
@@ -219,46 +151,30 @@ class NoiseFit(NamedTuple):
 
 
 def _pack(pb: Problem, free: np.ndarray, update_log_vt: bool) -> np.ndarray:
-    parts = [np.log(np.asarray(pb.sigma, float)).ravel(), np.log(np.asarray(pb.q, float))]
-    if pb.model == "drag" and np.any(np.asarray(pb.qw) >= WHITE_OFF):
-        parts.append(np.log(np.asarray(pb.qw, float)))
-    if update_log_vt and free.any():
-        parts.append(np.log(np.asarray(pb.qs, float)[free][0]))
-    return np.concatenate(parts)
+    """Log pixel sigmas, then the process model's log scales (its ``pack``)."""
+    parts = [np.log(np.asarray(pb.sigma, float)).ravel()]
+    return np.concatenate(parts + pb.process.pack(free, update_log_vt))
 
 
 def _unpack(pb: Problem, theta: np.ndarray, free: np.ndarray, update_log_vt: bool) -> Problem:
-    from fbtrack.estimate.data import with_drag_noise
-
     ns = pb.sigma.size
     sigma = np.exp(theta[:ns]).reshape(pb.sigma.shape)
-    q = np.exp(theta[ns:ns + 3])
-    k = ns + 3
-    if pb.model == "drag" and np.any(np.asarray(pb.qw) >= WHITE_OFF):
-        pb = with_drag_noise(pb, q, np.exp(theta[k:k + 3]))
-        k += 3
-    elif pb.model == "drag":
-        pb = with_drag_noise(pb, q, np.asarray(pb.qw))
-    qs = np.array(pb.qs, float)
-    if update_log_vt and free.any():
-        qs[free] = np.exp(theta[k:k + 2])
-    return eqx.tree_at(lambda p: (p.sigma, p.q, p.qs), pb,
-                       (jnp.asarray(sigma), jnp.asarray(q), jnp.asarray(qs)))
+    process = pb.process.unpack(theta[ns:], np.asarray(pb.dt), free, update_log_vt)
+    return eqx.tree_at(lambda p: (p.sigma, p.process), pb, (jnp.asarray(sigma), process))
 
 
 def estimate_noise(pb: Problem, y: dict, solve: Callable, max_em: int = 30,
                    update_log_vt: bool = True, tol: float = 0.01,
                    progress: Callable[[str], None] | None = None) -> NoiseFit:
-    """Pixel sigmas, acceleration densities and (``update_log_vt``, drag) the log v_T density at
-    the maximum of the Laplace marginal likelihood.
+    """Pixel sigmas, acceleration densities and (``update_log_vt``, a model with a log v_T
+    trend) the log v_T densities at the maximum of the Laplace marginal likelihood.
 
     ``solve(pb, y0) -> MapResult`` re-solves the MAP for new scales (warm-started). SQUAREM
     cycles of two EM steps plus an extrapolation, until no scale changes by more than ``tol``
     (relative) in an EM step or ``max_em`` EM steps are spent. Returns the problem at the final
     scales and its MAP.
     """
-    update_log_vt = update_log_vt and pb.model == "drag"
-    free = (np.asarray(pb.proc_w) > 0) & (np.asarray(pb.qs)[:, 0] > 1e-9)
+    free = pb.process.trend_free(pb.proc_w)
     history: list[float] = []
     steps = [0, 0]  # EM steps, MAP solver steps
 
@@ -269,10 +185,8 @@ def estimate_noise(pb: Problem, y: dict, solve: Callable, max_em: int = 30,
         steps[1] += r.steps
         lap = laplace(r.y, p)
         lml = log_marginal(p, lap)
-        sigma, q, qs, qw = em_update(r.y, p, lap.marg, update_log_vt=update_log_vt)
-        new = eqx.tree_at(lambda pp: (pp.sigma, pp.q, pp.qs, pp.qw), p,
-                          (jnp.asarray(sigma), jnp.asarray(q), jnp.asarray(qs),
-                           jnp.asarray(qw)))
+        sigma, process = em_update(r.y, p, lap.marg, update_log_vt=update_log_vt)
+        new = eqx.tree_at(lambda pp: (pp.sigma, pp.process), p, (jnp.asarray(sigma), process))
         return _pack(new, free, update_log_vt), r, lml
 
     theta0 = _pack(pb, free, update_log_vt)
@@ -353,14 +267,8 @@ def _process_groups(pb: Problem, update_log_vt: bool, free: np.ndarray
     """Names and positions in the packed log-scale vector (:func:`_pack`) of the process-noise
     scales a probe checks one at a time."""
     ns = int(pb.sigma.size)
-    groups = [(f"q_{a}", [ns + k]) for k, a in enumerate("xyz")]
-    k = ns + 3
-    if pb.model == "drag" and np.any(np.asarray(pb.qw) >= WHITE_OFF):
-        groups += [(f"q_white_{a}", [k + j]) for j, a in enumerate("xyz")]
-        k += 3
-    if update_log_vt and free.any():
-        groups += [("q_log_vt", [k]), ("q_log_vt_rate", [k + 1])]
-    return groups
+    return [(name, [ns + k]) for k, name in enumerate(pb.process.scale_names(free,
+                                                                            update_log_vt))]
 
 
 def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
@@ -387,8 +295,7 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
     ``camera_names`` (R * C,) labels of the pixel sigmas in ``pb.sigma``'s order.
     """
     pb = nf.pb
-    update_log_vt = update_log_vt and pb.model == "drag"
-    free = (np.asarray(pb.proc_w) > 0) & (np.asarray(pb.qs)[:, 0] > 1e-9)
+    free = pb.process.trend_free(pb.proc_w)
     groups = _process_groups(pb, update_log_vt, free)
     steps = [0]
     notes: list[str] = []

@@ -1,7 +1,9 @@
 """Per-frame reported quantities and their intervals.
 
-Names (SI): ``x, y, z`` m, ``vx, vy, vz`` m/s, ``speed`` = |v| m/s, ``v_T`` m/s (drag model),
-``air_speed`` m/s (axis air speed at the brand's height, drag model). Intervals: median and the
+Names (SI): ``x, y, z`` m, ``vx, vy, vz`` m/s, ``speed`` = |v| m/s, ``v_T`` m/s and
+``air_speed`` m/s (axis air speed at the brand's height): the process model's own
+(:meth:`~fbtrack.estimate.models.AbstractProcessModel.derived`), NaN where it has none
+(``process.absent``). Intervals: median and the
 5/95 % and 2.5/97.5 % quantiles (columns ``<name>``, ``<name>_lo90``, ``<name>_hi90``,
 ``<name>_lo95``, ``<name>_hi95``).
 """
@@ -9,12 +11,9 @@ Names (SI): ``x, y, z`` m, ``vx, vy, vz`` m/s, ``speed`` = |v| m/s, ``v_T`` m/s 
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 from scipy.stats import norm
-
-from fbtrack.estimate.dynamics import air_speed
 
 jax.config.update("jax_enable_x64", True)
 
@@ -22,74 +21,55 @@ QUANTITIES = ("x", "y", "z", "vx", "vy", "vz", "speed", "v_T", "air_speed")
 LEVELS = {"": 0.5, "_lo90": 0.05, "_hi90": 0.95, "_lo95": 0.025, "_hi95": 0.975}
 
 __all__ = ["QUANTITIES", "LEVELS", "laplace_table", "sample_table", "derived",
-           "widen_unobserved"]
+           "widen_unobserved", "gaussian_columns"]
 
 
-def derived(x: np.ndarray, fan: np.ndarray, coef: np.ndarray, consts: np.ndarray,
-            model: str) -> dict[str, np.ndarray]:
-    """The nine quantities of states ``x`` (..., d) (NaN for v_T and air_speed without drag)."""
+def derived(x: np.ndarray, inputs: np.ndarray, theta: np.ndarray, consts: np.ndarray,
+            process) -> dict[str, np.ndarray]:
+    """The nine quantities of states ``x`` (..., d) with per-frame ``inputs`` (..., n_in) and
+    physical globals ``theta`` (k,): the path's, then the process model's v_T and air speed."""
     out = {n: x[..., i] for i, n in enumerate(("x", "y", "z", "vx", "vy", "vz"))}
     out["speed"] = np.linalg.norm(x[..., 3:6], axis=-1)
-    if model == "drag":
-        out["v_T"] = np.exp(x[..., 6])
-        out["air_speed"] = np.asarray(air_speed(x[..., 2], fan, coef, consts))
-    else:
-        out["v_T"] = np.full(x.shape[:-1], np.nan)
-        out["air_speed"] = np.full(x.shape[:-1], np.nan)
+    out.update(process.derived(x, inputs, theta, consts))
     return out
 
 
-def _gaussian_columns(name: str, mean: np.ndarray, sd: np.ndarray, out: dict) -> None:
+def gaussian_columns(name: str, mean: np.ndarray, sd: np.ndarray, out: dict) -> None:
+    """Median and 90 / 95 % bounds of a Gaussian (mean, sd) as columns ``name<suffix>``."""
     for suffix, p in LEVELS.items():
         out[name + suffix] = mean + norm.ppf(p) * sd
 
 
 def laplace_table(time: np.ndarray, x: np.ndarray, P: np.ndarray, cross: np.ndarray,
-                  P_glob: np.ndarray, air_idx: slice | None, air_sd: np.ndarray,
-                  fan: np.ndarray, coef: np.ndarray, consts: np.ndarray,
-                  model: str) -> pd.DataFrame:
-    """Intervals from the Gaussian (Laplace) posterior: exact for x..vz, lognormal for v_T,
-    delta method for speed and air speed (the latter with the air-mapping uncertainty)."""
+                  P_glob: np.ndarray, phys: slice, glob_sd: np.ndarray,
+                  inputs: np.ndarray, theta: np.ndarray, consts: np.ndarray,
+                  process) -> pd.DataFrame:
+    """Intervals from the Gaussian (Laplace) posterior: exact for x..vz, delta method for the
+    speed; v_T and the air speed as the process model says
+    (:meth:`~fbtrack.estimate.models.AbstractProcessModel.laplace_derived`: e.g. lognormal v_T
+    and the air speed with the air-mapping uncertainty). ``phys`` where the physical globals
+    are in ``glob``, ``glob_sd`` (k,) their prior sds, ``theta`` (k,) their values."""
     out: dict[str, np.ndarray] = {"time": time}
     sd = np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 0, None))
     for i, n in enumerate(("x", "y", "z", "vx", "vy", "vz")):
-        _gaussian_columns(n, x[:, i], sd[:, i], out)
+        gaussian_columns(n, x[:, i], sd[:, i], out)
     v = x[:, 3:6]
     sp = np.linalg.norm(v, axis=1)
     gdir = v / np.maximum(sp, 1e-12)[:, None]
     sp_sd = np.sqrt(np.einsum("ti,tij,tj->t", gdir, P[:, 3:6, 3:6], gdir))
-    _gaussian_columns("speed", sp, sp_sd, out)
-    if model == "drag":
-        for suffix, p in LEVELS.items():
-            out["v_T" + suffix] = np.exp(x[:, 6] + norm.ppf(p) * sd[:, 6])
-        u = np.asarray(air_speed(jnp.asarray(x[:, 2]), jnp.asarray(fan), jnp.asarray(coef),
-                                 jnp.asarray(consts)))
-        dz = np.asarray(jax.vmap(jax.grad(lambda z, f: air_speed(z, f, coef, consts)))(
-            jnp.asarray(x[:, 2]), jnp.asarray(fan)))
-        dc = np.asarray(jax.vmap(jax.grad(lambda c, z, f: air_speed(z, f, c, consts)),
-                                 in_axes=(None, 0, 0))(jnp.asarray(coef), jnp.asarray(x[:, 2]),
-                                                       jnp.asarray(fan)))
-        dc = dc * air_sd[None, :]  # per whitened air global
-        var = dz ** 2 * P[:, 2, 2]
-        if air_idx is not None:
-            Pa = P_glob[air_idx, air_idx]
-            ca = cross[:, 2, air_idx]
-            var = var + 2 * dz * np.einsum("ti,ti->t", ca, dc) + np.einsum(
-                "ti,ij,tj->t", dc, Pa, dc)
-        _gaussian_columns("air_speed", u, np.sqrt(np.clip(var, 0, None)), out)
-    else:
-        for suffix in LEVELS:
-            out["v_T" + suffix] = np.full(len(time), np.nan)
-            out["air_speed" + suffix] = np.full(len(time), np.nan)
+    gaussian_columns("speed", sp, sp_sd, out)
+    out.update(process.laplace_derived(x, P, cross, P_glob, phys, glob_sd, inputs, theta,
+                                       consts))
     return pd.DataFrame(out)
 
 
-def sample_table(time: np.ndarray, means: np.ndarray, P: np.ndarray, fans: np.ndarray,
-                 coefs: np.ndarray, consts: np.ndarray, model: str, draws: int = 5,
+def sample_table(time: np.ndarray, means: np.ndarray, P: np.ndarray, inputs: np.ndarray,
+                 thetas: np.ndarray, consts: np.ndarray, process, draws: int = 5,
                  seed: int = 0, chunk: int = 512) -> pd.DataFrame:
-    """Intervals from a mixture: for each of S posterior samples of the globals, the path mode
-    ``means[s]`` (S, T, d) and the conditional per-frame covariance ``P`` (T, d, d); ``draws``
-    Gaussian draws per sample and frame, all nine quantities computed per draw."""
+    """Intervals from a mixture: for each of S posterior samples of the globals (physical,
+    ``thetas`` (S, k)), the path mode ``means[s]`` (S, T, d) and the conditional per-frame
+    covariance ``P`` (T, d, d); ``draws`` Gaussian draws per sample and frame, all nine
+    quantities computed per draw (``inputs`` (T, n_in) the per-frame inputs)."""
     rng = np.random.default_rng(seed)
     S, T, d = means.shape
     L = np.linalg.cholesky(P + 1e-18 * np.eye(d))
@@ -98,15 +78,15 @@ def sample_table(time: np.ndarray, means: np.ndarray, P: np.ndarray, fans: np.nd
         b = min(T, a + chunk)
         eps = rng.standard_normal((S, draws, b - a, d))
         xs = means[:, None, a:b] + np.einsum("tij,sktj->skti", L[a:b], eps)
-        fan = np.broadcast_to(fans[None, None, a:b], xs.shape[:-1])
+        inp = np.broadcast_to(inputs[None, None, a:b], xs.shape[:-1] + inputs.shape[-1:])
         qs = {n: [] for n in QUANTITIES}
         for s in range(S):
-            dq = derived(xs[s], fan[s], coefs[s], consts, model)
+            dq = derived(xs[s], inp[s], thetas[s], consts, process)
             for n in QUANTITIES:
                 qs[n].append(dq[n])
         for n in QUANTITIES:
             arr = np.concatenate(qs[n], axis=0)  # (S * draws, b - a)
-            if model != "drag" and n in ("v_T", "air_speed"):
+            if n in process.absent:
                 for suffix in LEVELS:
                     cols[n + suffix].append(np.full(b - a, np.nan))
                 continue
@@ -120,7 +100,7 @@ def sample_table(time: np.ndarray, means: np.ndarray, P: np.ndarray, fans: np.nd
 
 def widen_unobserved(table: pd.DataFrame, x: np.ndarray, views: np.ndarray,
                      ray: np.ndarray, times: np.ndarray, consts: np.ndarray, length: float,
-                     fan: np.ndarray, coef: np.ndarray, model: str, n_grid: int = 41
+                     inputs: np.ndarray, theta: np.ndarray, process, n_grid: int = 41
                      ) -> pd.DataFrame:
     """Conservative position intervals where fewer than two cameras see the brand.
 
@@ -131,14 +111,17 @@ def widen_unobserved(table: pd.DataFrame, x: np.ndarray, views: np.ndarray,
     widened to cover every point on the ray (one view) or in the box (no view) within
     ``R = v_bound * (time to the nearest frame seen by two cameras)`` of the mode and inside the
     working section; ``v_bound`` is 1.5 x the largest speed of the frames seen by two cameras
-    (at least 0.3 m/s). v_T and the air speed (drag model) are widened by the range of
-    ``u(z')/u(z)`` over that z range (the fitted v_T follows the air speed at the assumed
-    height). A stated envelope, not a probability: never narrower than the Laplace interval.
+    (at least 0.3 m/s). v_T and the air speed are widened as the process model says
+    (:meth:`~fbtrack.estimate.models.AbstractProcessModel.widen_derived`; the tunnel-drag
+    models: by the range of ``u(z')/u(z)`` over that z range, the fitted v_T following the air
+    speed at the assumed height). A stated envelope, not a probability: never narrower than
+    the Laplace interval.
 
     ``table`` the per-frame table (changed copy returned), ``x`` (T, d) modes, ``views`` (T,)
     cameras seeing each frame (outliers not counted), ``ray`` (T, 3) unit direction of the one
     camera's ray (where ``views == 1``), ``times`` (T,) s, ``consts`` the tunnel shape (see
-    :func:`fbtrack.estimate.dynamics.air_speed`), ``length`` m, ``fan`` (T,), ``coef`` (4,).
+    :func:`fbtrack.estimate.dynamics.air_speed`), ``length`` m, ``inputs`` (T, n_in),
+    ``theta`` (k,) the physical globals, ``process`` the process model.
     """
     out = table.copy()
     good = views >= 2
@@ -175,23 +158,6 @@ def widen_unobserved(table: pd.DataFrame, x: np.ndarray, views: np.ndarray,
             col = out[n + suffix].to_numpy().copy()
             col[bad] = fn(col[bad], env[:, a])
             out[n + suffix] = col
-    if model == "drag":
-        z = x[bad, 2]
-        u0 = np.asarray(air_speed(jnp.asarray(z), jnp.asarray(fan[bad]), jnp.asarray(coef),
-                                  jnp.asarray(consts)))
-        ulo = np.asarray(air_speed(jnp.asarray(lo_env[:, 2]), jnp.asarray(fan[bad]),
-                                   jnp.asarray(coef), jnp.asarray(consts)))
-        uhi = np.asarray(air_speed(jnp.asarray(hi_env[:, 2]), jnp.asarray(fan[bad]),
-                                   jnp.asarray(coef), jnp.asarray(consts)))
-        rmin = np.minimum(ulo, uhi) / u0
-        rmax = np.maximum(ulo, uhi) / u0
-        for n in ("v_T", "air_speed"):
-            for suffix in ("_lo90", "_lo95"):
-                col = out[n + suffix].to_numpy().copy()
-                col[bad] = np.minimum(col[bad], col[bad] * rmin)
-                out[n + suffix] = col
-            for suffix in ("_hi90", "_hi95"):
-                col = out[n + suffix].to_numpy().copy()
-                col[bad] = np.maximum(col[bad], col[bad] * rmax)
-                out[n + suffix] = col
+    process.widen_derived(out, bad, x[bad, 2], lo_env[:, 2], hi_env[:, 2], inputs, theta,
+                          consts)
     return out

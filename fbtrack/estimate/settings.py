@@ -19,6 +19,10 @@ __all__ = ["FitSettings"]
 class FitSettings:
     """Tunable parts of :func:`fbtrack.estimate.fit`; defaults are physical, not tuned to a seed.
 
+    ``model``: the process model (``[estimate] model``): a name of the registry
+    (:func:`fbtrack.estimate.models.model_names`: "drag", the default, a firebrand in the
+    tunnel's air; "kinematic"; "ballistic"; ...); ``fit(model=...)`` and ``fbtrack fit --model``
+    take precedence.
     Noise: ``pixel_sigma`` px (starting value; re-estimated per camera when
     ``estimate_noise``), ``huber_k`` (robust threshold, in sigma), ``robust`` "huber" or
     "cauchy" (the final loss: the fit starts with Huber, which is convex, then switches to the
@@ -82,6 +86,7 @@ class FitSettings:
     "quality" or "nearest": several candidates of one camera and frame).
     """
 
+    model: str = "drag"
     pixel_sigma: float = 1.0
     huber_k: float = 3.0
     robust: str = "cauchy"
@@ -136,6 +141,11 @@ class FitSettings:
             raise InputError(exc.problem, path) from None
 
     def __post_init__(self) -> None:
+        from fbtrack.estimate.models import model_names
+
+        if self.model not in model_names():
+            raise InputError(f"[estimate] model must be one of {list(model_names())}, got "
+                             f"{self.model!r}")
         if self.robust not in ("huber", "cauchy"):
             raise InputError(f"[estimate] robust must be 'huber' or 'cauchy', got "
                              f"{self.robust!r}")

@@ -63,19 +63,9 @@ def simulate_flight(tunnel: Tunnel, seconds: float = 10.0, fps: float = 30.0, se
     n = int(round(seconds * fps)) + 1
     times = np.arange(n) / fps
     h = 1.0 / (fps * substeps)
-    if model == "ballistic":
-        p = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 1.9])
-        v = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), rng.uniform(0.5, 1.0)])
-        pos, vel = [], []
-        for _ in range(n):
-            pos.append(p.copy())
-            vel.append(v.copy())
-            for _ in range(substeps):
-                p = p + h * v + 0.5 * h * h * np.array([0, 0, -G0])
-                v = v + h * np.array([0, 0, -G0])
-        zeros = np.zeros(n)
-        return SimFlight(times, np.array(pos), np.array(vel), zeros, zeros, zeros,
-                         pd.DataFrame({"time": [0.0], "fan": [0.0]}), air, G0)
+    other = _OTHER_FLIGHTS.get(model)  # the default: a brand hovering in the tunnel
+    if other is not None:
+        return other(rng, times, h, substeps, air)
 
     # Terminal velocity history on the fine grid.
     n_fine = (n - 1) * substeps + 1
@@ -266,3 +256,25 @@ def calibration_about_centres(cameras: dict[str, Camera], rotation_sd: float, ce
         cams[name] = cam.with_pose(R0, -R0 @ centre0)
         covs[name] = pose_covariance(cams[name], rotation_sd, centre_sd)
     return Calibration(cams, covs)
+
+
+def _dropped_sphere(rng: np.random.Generator, times: np.ndarray, h: float, substeps: int,
+                    air: AirMapping) -> SimFlight:
+    """A sphere released near the top of the window in still air (no fan, no drag)."""
+    n = len(times)
+    p = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 1.9])
+    v = np.array([rng.normal(0, 0.1), rng.normal(0, 0.1), rng.uniform(0.5, 1.0)])
+    pos, vel = [], []
+    for _ in range(n):
+        pos.append(p.copy())
+        vel.append(v.copy())
+        for _ in range(substeps):
+            p = p + h * v + 0.5 * h * h * np.array([0, 0, -G0])
+            v = v + h * np.array([0, 0, -G0])
+    zeros = np.zeros(n)
+    return SimFlight(times, np.array(pos), np.array(vel), zeros, zeros, zeros,
+                     pd.DataFrame({"time": [0.0], "fan": [0.0]}), air, G0)
+
+
+#: Flights other than the hovering brand, by ``simulate_flight``'s ``model``.
+_OTHER_FLIGHTS = {"ballistic": _dropped_sphere}

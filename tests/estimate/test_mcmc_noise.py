@@ -37,7 +37,7 @@ def _problem(tunnel, rig, seed, outliers):
     nf = estimate_noise(pb, res.y, solve, st.noise_iterations)
     pb = nf.pb
     y = solve(pb, nf.res.y).y
-    air = np.arange(pb.slices["air"].start, pb.slices["air"].stop)
+    air = np.arange(pb.slices["physical"].start, pb.slices["physical"].stop)
     return pb, y, laplace(y, pb), air, solve
 
 
