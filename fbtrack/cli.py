@@ -141,6 +141,27 @@ def _cmd_fit(a: argparse.Namespace) -> None:
     print(path)
 
 
+def _fit_models() -> dict[str, str]:
+    """The estimator's registered motion models (fbtrack.estimate.models: one module per model,
+    named after it) and the first line of each module's docstring, read without importing them
+    (the registry imports jax; the parser must stay quick). ``fit`` checks the name again against
+    the registry itself."""
+    import ast
+
+    import fbtrack
+
+    folder = Path(fbtrack.__file__).parent / "estimate" / "models"
+    out = {}
+    for path in sorted(folder.glob("*.py")):
+        if path.stem.startswith("_"):
+            continue
+        doc = ast.get_docstring(ast.parse(path.read_text())) or ""
+        first = doc.split("\n\n")[0].replace("\n", " ")
+        out[path.stem] = first.split(": ", 1)[-1].rstrip(".")
+    default = "drag"
+    return dict(sorted(out.items(), key=lambda kv: (kv[0] != default, kv[0])))
+
+
 def _print_fit_summary(summary: Path) -> None:
     """The fit's physical globals (g of the ballistic model, the air mapping) and which noise
     scales were estimated or assumed, on stderr (stdout keeps the one path)."""
@@ -284,9 +305,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a detections table (CSV/Parquet) instead of the experiment's")
     f.add_argument("--calibration", type=Path, nargs="+", default=None,
                    help="a calibration JSON, or one per camera (merged)")
-    f.add_argument("--model", default="drag", choices=["drag", "kinematic", "ballistic"],
-                   help="drag (a firebrand in the tunnel's air; needs a tunnel and a fan log), "
-                        "kinematic (white-noise acceleration) or ballistic (g estimated)")
+    models = _fit_models()
+    f.add_argument("--model", default=None, choices=list(models),
+                   help="the motion model (default: the experiment's [estimate] model, else "
+                        "drag): " + "; ".join(f"{n}: {d}" for n, d in models.items()))
     f.add_argument("--tunnel", type=Path, default=None,
                    help="without an experiment file: a tunnel description (TOML); default none "
                         "(any rig: no walls, no air mapping)")

@@ -46,6 +46,13 @@ def test_the_experiment_file_names_the_model(tmp_path):
         FitSettings.from_mapping({"model": "balistic"}, exp)
 
 
+def test_the_cli_lists_the_registry(capsys):
+    from fbtrack.cli import _fit_models
+
+    assert list(_fit_models()) == list(model_names())
+    assert all(_fit_models().values())
+
+
 # --- the refactor preserved the fits ------------------------------------------------------
 
 def _baseline_arrays(tunnel, rig) -> dict[str, np.ndarray]:
