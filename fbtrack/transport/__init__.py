@@ -12,7 +12,9 @@ Public API (re-exported from private-by-convention implementation modules):
 - model files: :func:`load_transport_model`, :func:`builtin_transport`;
 - states: :func:`initial_state_3dof`, :func:`initial_state_6dof`;
 - solving: :func:`simulate`, :func:`simulate_ensemble` (:func:`vary`, :func:`stack`,
-  :func:`member`), :class:`TransportResult`.
+  :func:`member`), :class:`TransportResult`;
+- fitting a 3-DOF model to a measured path: :func:`fit_3dof`, :class:`FlightData`,
+  :class:`TransportFit`.
 
 Air fields of the tunnel and the atmosphere live in :mod:`fbtrack.transport.air`; any callable
 ``air(t, x) -> u`` works (still air by default; the minimal uniform field the dynamics use is
@@ -29,6 +31,7 @@ from fbtrack.transport.dynamics6dof import (
     initial_state_6dof,
 )
 from fbtrack.transport.ensemble import member, simulate_ensemble, stack, vary
+from fbtrack.transport.fit import FlightData, TransportFit, fit_3dof
 from fbtrack.transport.integrate import SOLVERS, TransportResult, simulate
 from fbtrack.transport.modelfile import (
     TransportModelFile,
@@ -42,4 +45,5 @@ __all__ = [
     "RigidBody6DOF", "initial_state_6dof", "energy", "angular_momentum",
     "simulate", "simulate_ensemble", "vary", "stack", "member", "SOLVERS", "TransportResult",
     "TransportModelFile", "load_transport_model", "builtin_transport",
+    "FlightData", "TransportFit", "fit_3dof",
 ]

@@ -1,9 +1,8 @@
 """Integrated flights against closed forms, conservation laws, each other, and finite differences.
 
-JIT compiles dominate the time here, so every test uses one of five compiled solves: ensembles
-of three 3-DOF members (both batch modes) and one 6-DOF body, all with RK4 fixed steps (11 save
-times, ``MAX_STEPS``), the 6-DOF body with adaptive Tsit5 (41 save times), and one reverse-mode
-gradient.
+JIT compiles dominate the time here, so every test uses one of four compiled solves: an
+ensemble of three 3-DOF members and one 6-DOF body, both with RK4 fixed steps (11 save times,
+``MAX_STEPS``), the 6-DOF body with adaptive Tsit5 (41 save times), and one reverse-mode gradient.
 The 6-DOF body is always a slab with its cross-flow reference axis along its length (body x):
 asymmetric inertia for the torque-free tests, a rod-like axis for the broadside test.
 """
@@ -79,22 +78,23 @@ def _points(cds, masses=(0.015, 0.015, 0.015), burn: BurnLaw | None = None,
                 tuple(np.asarray(v, float) for v in (cds, masses, masses, masses)))
 
 
-def _ensemble(points: PointMass3DOF, y0: np.ndarray, air: tuple = AIR, batch: str = "state"):
+def _ensemble(points: PointMass3DOF, y0: np.ndarray, air: tuple = AIR):
     return simulate_ensemble(points, y0, np.linspace(0.0, 10.0, 11), UniformAir(air),
-                             solver="rk4", dt=1e-3, max_steps=MAX_STEPS, batch=batch)
+                             solver="rk4", dt=1e-3, max_steps=MAX_STEPS)
 
 
 def test_terminal_velocity_and_fall_match_the_closed_form_for_each_member() -> None:
     """Still air, constant mass: v(t) = v_T tanh(g t/v_T), z(t) = z0 - v_T^2/g ln cosh(g t/v_T)
     with v_T = sqrt(2 m g/(rho C_d A)), for each member of a vmapped ensemble (different C_d,
-    mass and start height), the whole solve vmapped (``batch="solver"``; the broadside test
-    below uses the stacked-state batch); RK4 at 1 ms is exact to ~1e-12 here."""
+    mass and start height); RK4 at 1 ms is exact to ~1e-12 here. (The other batch mode,
+    ``"solver"``, is checked bit for bit against this one by the benchmark; a test of its own
+    would cost one more compile.)"""
     cds, masses, area = np.array([0.8, 1.2, 1.6]), np.array([0.015, 0.009, 0.027]), 0.0045
     points = _points(cds, masses)
     z0 = np.array([2.0, 0.5, 1.0])
     y0 = np.zeros((3, 6))
     y0[:, 2] = z0
-    res = _ensemble(points, y0, air=(0.0, 0.0, 0.0), batch="solver")
+    res = _ensemble(points, y0, air=(0.0, 0.0, 0.0))
     assert res.ys.shape == (3, 11, 6) and res.mass.shape == (3, 11)
     v_T = np.sqrt(2 * masses * GRAVITY / (RHO * cds * area))
     np.testing.assert_allclose(np.asarray(jax.vmap(lambda m: m.terminal_velocity(0.0))(points)),
