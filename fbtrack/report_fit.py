@@ -15,6 +15,7 @@ import html
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from fbtrack.errors import InputError
@@ -95,6 +96,13 @@ def make_fit_report(results: str | Path) -> Path:
         band = (f"95 % interval {g['q025']:.4f} .. {g['q975']:.4f}" if "q025" in g
                 else f"Laplace sd {g.get('sd', float('nan')):.4f}")
         parts.append(f"<p><b>g = {mid:.4f} m/s<sup>2</sup></b> ({band}).</p>")
+    vt = traj["v_T"].to_numpy(float) if "v_T" in traj else np.zeros(0)
+    if len(vt) and np.all(np.isfinite(vt)) and np.ptp(vt) == 0:
+        # A terminal velocity from the globals (still-air drag: sqrt(g / k)), one per flight.
+        row = traj.iloc[0]
+        parts.append(f"<p><b>v<sub>T</sub> = {vt[0]:.3f} m/s</b> (95 % interval "
+                     f"{row['v_T_lo95']:.3f} .. {row['v_T_hi95']:.3f}; from the model's "
+                     "globals, the same for every frame).</p>")
     parts += ["<h2>Noise scales</h2>",
               "<p class='meta'>'assumed': the data cannot determine the scale; the value used "
               "is stated (the largest the data allow, so intervals are not too narrow).</p>",

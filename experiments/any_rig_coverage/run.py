@@ -5,12 +5,16 @@ frame whose "down" is random (stated to the fit, as a lab states its frame), hal
 with quadratic drag (``v_T`` 15-40 m/s: a ball, whose drag the ballistic model's white-noise
 acceleration must absorb), seen by 2-6 cameras with free names (:func:`random_rig`), pixel
 noise 0.5-3 px, a calibration whose pose errors are drawn from the covariance it states
-(rotation 0.03-0.15 deg, centre 1-5 mm). Fitted with ``fbtrack.estimate.fit(..., tunnel=None,
-model="ballistic")`` and emcee over g. Reported: the fraction of seeds whose 90 % / 95 % g
-interval holds the true g, and of frames whose 90 % / 95 % position intervals hold the truth
-(per axis), overall and per class (no drag / drag), with binomial standard errors.
+(rotation 0.03-0.15 deg, centre 1-5 mm). Fitted with ``fbtrack.estimate.fit(..., tunnel=None)``
+and emcee over the model's globals: ``model="ballistic"`` (g) for the throws without drag,
+``"still_air_drag"`` (g and the drag coefficient k = g / v_T^2) for those with drag
+(``--drag-model ballistic``: the ballistic model for every throw, the first study). Reported: the
+fraction of seeds whose 90 % / 95 % g (and k, v_T) interval holds the truth, and of frames whose
+90 % / 95 % position intervals hold the truth (per axis), overall and per class (no drag /
+drag), with binomial standard errors.
 
-Results are appended per seed to ``results.jsonl`` (a rerun resumes where it stopped); the
+Results are appended per seed to ``--log`` (default ``results.jsonl``; a rerun resumes where it
+stopped; ``--reuse FILE`` takes the seeds of an earlier log fitted with the same model); the
 summary is written to ``summary.json`` and a figure to ``coverage.png``.
 
     python experiments/any_rig_coverage/run.py --seeds 200
@@ -38,7 +42,7 @@ from fbtrack.estimate.simulate_throw import (
 HERE = Path(__file__).resolve().parent
 
 
-def one_seed(seed: int) -> dict:
+def one_seed(seed: int, drag_model: str = "still_air_drag") -> dict:
     """Draw, fit and score one setup (see the module docstring)."""
     rng = np.random.default_rng(10_000 + seed)
     drag = bool(seed % 2)
@@ -55,11 +59,23 @@ def one_seed(seed: int) -> dict:
     det = detections_from_rig(throw, cams, pixel_sd=pixel_sd, seed=seed)
     settings = FitSettings(gravity=tuple(throw.down), target_ess=600, min_steps=200,
                            max_seconds=30.0, seed=seed)
+    model = drag_model if drag else "ballistic"
     t0 = time.perf_counter()
-    res = fit(det, cal, None, model="ballistic", settings=settings, progress=False,
+    res = fit(det, cal, None, model=model, settings=settings, progress=False,
               name=f"seed{seed}")
     seconds = time.perf_counter() - t0
-    g = res.globals.set_index("name").loc["g"]
+    gl = res.globals.set_index("name")
+    g = gl.loc["g"]
+    extra = {}
+    if "drag_k" in gl.index:  # still-air drag: the coefficient and v_T = sqrt(g / k)
+        k, k_true = gl.loc["drag_k"], throw.g / v_T ** 2
+        row0 = res.trajectory.iloc[0]
+        extra = {"k_true": k_true, "k_median": float(k["median"]),
+                 "k_in90": bool(k["q05"] <= k_true <= k["q95"]),
+                 "k_in95": bool(k["q025"] <= k_true <= k["q975"]),
+                 "v_T_median": float(row0["v_T"]),
+                 "v_T_in90": bool(row0["v_T_lo90"] <= v_T <= row0["v_T_hi90"]),
+                 "v_T_in95": bool(row0["v_T_lo95"] <= v_T <= row0["v_T_hi95"])}
     tr = res.trajectory
     idx = np.searchsorted(throw.times, tr["time"].to_numpy() - 1e-9)
     truth = throw.position[idx]
@@ -69,7 +85,7 @@ def one_seed(seed: int) -> dict:
             inside = (tr[f"{a}_lo{lev}"] <= truth[:, k]) & (truth[:, k] <= tr[f"{a}_hi{lev}"])
             cov[f"{a}_{lev}"] = float(inside.mean())
     err = tr[["x", "y", "z"]].to_numpy() - truth
-    return {"seed": seed, "drag": drag, "v_T": v_T, "n_cameras": n_cams,
+    return {"seed": seed, "drag": drag, "model": model, "v_T": v_T, "n_cameras": n_cams,
             "pixel_sd": pixel_sd, "g_true": throw.g, "g_median": float(g["median"]),
             "g_q05": float(g["q05"]), "g_q95": float(g["q95"]), "g_q025": float(g["q025"]),
             "g_q975": float(g["q975"]), "g_in90": bool(g["q05"] <= throw.g <= g["q95"]),
@@ -78,7 +94,7 @@ def one_seed(seed: int) -> dict:
             "coverage": cov, "noise_assumed": sorted(
                 k for k, v in res.map_info["noise"]["status"].items() if v == "assumed"),
             "mcmc_converged": bool(res.diagnostics.get("converged", False)),
-            "seconds": seconds}
+            "seconds": seconds, **extra}
 
 
 def _rate(flags) -> dict:
@@ -95,6 +111,11 @@ def summarise(rows: list[dict]) -> dict:
         if not sel:
             continue
         d = {"g_90": _rate([r["g_in90"] for r in sel]), "g_95": _rate([r["g_in95"] for r in sel])}
+        for key in ("k_in90", "k_in95", "v_T_in90", "v_T_in95"):
+            flags = [r[key] for r in sel if key in r]
+            if flags:
+                d[key.replace("_in", "_")] = _rate(flags)
+        d["models"] = sorted({r.get("model", "ballistic") for r in sel})
         for key in ("x_90", "y_90", "z_90", "x_95", "y_95", "z_95"):
             v = np.array([r["coverage"][key] for r in sel])
             d[f"pos_{key}"] = {"mean": float(v.mean()), "se": float(v.std() / np.sqrt(len(v)))}
@@ -134,18 +155,33 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=200)
     p.add_argument("--first", type=int, default=0)
     p.add_argument("--out", type=Path, default=HERE)
+    p.add_argument("--log", default="results.jsonl", help="per-seed results file (in --out)")
+    p.add_argument("--drag-model", default="still_air_drag",
+                   help="the model fitted to the throws with drag (default still_air_drag)")
+    p.add_argument("--reuse", type=Path, default=None,
+                   help="an earlier results file: its seeds fitted with the model this run "
+                        "would use are taken as they are (the fits are deterministic)")
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
-    log = a.out / "results.jsonl"
+    log = a.out / a.log
     done = {}
     if log.is_file():
         for line in log.read_text().splitlines():
             r = json.loads(line)
             done[r["seed"]] = r
+    if a.reuse is not None:
+        for line in a.reuse.read_text().splitlines():
+            r = json.loads(line)
+            r.setdefault("model", "ballistic")  # logs before the model was recorded
+            want = a.drag_model if r["drag"] else "ballistic"
+            if r["seed"] not in done and r["model"] == want:
+                done[r["seed"]] = r
+                with log.open("a") as f:
+                    f.write(json.dumps(r) + "\n")
     for seed in range(a.first, a.first + a.seeds):
         if seed in done:
             continue
-        r = one_seed(seed)
+        r = one_seed(seed, a.drag_model)
         done[seed] = r
         with log.open("a") as f:
             f.write(json.dumps(r) + "\n")

@@ -57,7 +57,11 @@ def test_every_model_fits_any_rig_through_the_command_line(tmp_path, capsys, mod
     traj = pd.read_csv(tmp_path / model / "trajectory.csv")
     assert np.all(_rms(traj, throw) < 0.004), _rms(traj, throw)
     summary = json.loads((tmp_path / model / "fit_summary.json").read_text())
+    assert summary["model"] == model
     assert summary["gravity"] == [0.0, 0.0, -1.0]
+    assert traj["v_T"].isna().all() and traj["air_speed"].isna().all()  # neither model has them
+    if not summary["globals"].get("g"):  # kinematic: no physical globals, Laplace intervals
+        assert any("no physical globals to sample" in n for n in summary["notes"])
     assert "gravity along [0.0, 0.0, -1.0]" in err
     assert set(summary["noise_status"]) >= {f"pixel_sigma_{n}" for n in NAMES}
     assert main(["report", str(tmp_path / model)]) == 0
