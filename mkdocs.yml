@@ -20,6 +20,7 @@ nav:
   - Estimation: estimation.md
   - Your own tunnel: own-tunnel.md
   - Campaigns: campaigns.md
+  - Transport models and spotting: transport.md
   - Command line: cli.md
   - Python API: api.md
 # Broken links and anchors are warnings, which --strict turns into a failed build. A page missing
