@@ -17,8 +17,7 @@ Public API (re-exported from private-by-convention implementation modules):
   :class:`TransportFit`.
 
 Air fields of the tunnel and the atmosphere live in :mod:`fbtrack.transport.air`; any callable
-``air(t, x) -> u`` works (still air by default; the minimal uniform field the dynamics use is
-:class:`fbtrack.transport.dynamics3dof.UniformAir`).
+``air(t, x) -> u`` works (still air, :class:`fbtrack.transport.air.StillAir`, by default).
 """
 
 from fbtrack.transport.burning import BurnLaw

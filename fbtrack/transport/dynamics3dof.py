@@ -16,7 +16,10 @@ the full relative velocity, which is the same at hover.
 
 An air field is any callable ``air(t, x) -> u`` with ``t`` a scalar (s), ``x`` (3,) tunnel-frame
 position (m) and ``u`` (3,) air velocity (m/s), jax-traceable (an equinox Module is a pytree,
-so its parameters can be differentiated and vmapped too); :class:`UniformAir` is the trivial one.
+so its parameters can be differentiated and vmapped too); the fields live in
+:mod:`fbtrack.transport.air` (:class:`~fbtrack.transport.air.StillAir`,
+:class:`~fbtrack.transport.air.UniformAir`, ...; ``UniformAir`` is re-exported here for old
+imports).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from fbtrack.physics import GRAVITY
+from fbtrack.transport.air import UniformAir
 from fbtrack.transport.burning import BurnLaw, as_leaf
 from fbtrack.transport.coefficients import _safe_norm
 
@@ -49,19 +53,6 @@ def mean_projected_area(dims: Any) -> Any:
     (Cauchy's formula; the twin's drag area, :func:`fbtrack.synth.burning.mean_projected_area`)."""
     L, W, D = dims[0], dims[1], dims[2]
     return 0.5 * (L * W + L * D + W * D)
-
-
-class UniformAir(eqx.Module):
-    """Air moving at one constant velocity everywhere: ``u(t, x) = velocity`` (3,) m/s.
-
-    ``UniformAir()`` is still air; ``UniformAir((0, 0, 6.0))`` a uniform 6 m/s up-flow.
-    """
-
-    velocity: Any = eqx.field(converter=as_leaf, default=(0.0, 0.0, 0.0))
-
-    def __call__(self, t: Any, x: Any) -> jax.Array:
-        """Air velocity (3,) m/s at time ``t`` (s) and position ``x`` (3,) m."""
-        return jnp.asarray(self.velocity) + 0.0 * x
 
 
 class PointMass3DOF(eqx.Module):

@@ -30,7 +30,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from fbtrack.transport.dynamics3dof import UniformAir
+from fbtrack.transport.air import StillAir
 from fbtrack.transport.integrate import (
     SOLVERS,
     TransportResult,
@@ -149,7 +149,7 @@ def simulate_ensemble(models: Any, y0: Any, ts: Any, air: Any = None, *,
     if batch not in ("state", "solver"):
         raise ValueError(f"batch must be 'state' or 'solver', got {batch!r}")
     models = _to_float64(models)
-    air = _to_float64(air if air is not None else UniformAir())
+    air = _to_float64(air if air is not None else StillAir())
     y0 = jnp.asarray(y0, dtype=jnp.float64)
     if y0.ndim == 1:
         y0 = jnp.broadcast_to(y0, (n, y0.shape[0]))

@@ -38,8 +38,9 @@ import numpy as np
 import optimistix as optx
 
 from fbtrack.errors import InputError
+from fbtrack.transport.air import StillAir
 from fbtrack.transport.burning import BurnLaw
-from fbtrack.transport.dynamics3dof import PointMass3DOF, UniformAir
+from fbtrack.transport.dynamics3dof import PointMass3DOF
 from fbtrack.transport.integrate import enable_x64, simulate
 
 __all__ = ["FlightData", "TransportFit", "fit_3dof", "PARAMETERS"]
@@ -244,7 +245,7 @@ def fit_3dof(data: FlightData, model: PointMass3DOF, air: Any = None, *,
         Levenberg-Marquardt tolerances and step limit.
     """
     enable_x64()
-    air = air if air is not None else UniformAir()
+    air = air if air is not None else StillAir()
     t = jnp.asarray(data.times)
     k = len(data.times)
     b = model.burn

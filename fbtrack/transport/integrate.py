@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fbtrack.transport.dynamics3dof import UniformAir
+from fbtrack.transport.air import StillAir
 
 __all__ = ["RK4", "SOLVERS", "ADAPTIVE", "TransportResult", "simulate", "solver_order",
            "enable_x64"]
@@ -216,7 +216,7 @@ def simulate(model: Any, y0: Any, ts: Any, air: Any = None, *, solver: str | Non
         raise ValueError(f"adjoint must be 'reverse' or 'forward', got {adjoint!r}")
     solver, max_steps = check_options(model, ts, solver, dt, max_steps, t0)
     model = _to_float64(model)
-    air = _to_float64(air if air is not None else UniformAir())
+    air = _to_float64(air if air is not None else StillAir())
     y0 = jnp.asarray(y0, dtype=jnp.float64)
     ts = jnp.asarray(ts, dtype=jnp.float64)
     if y0.shape != (model.n_state,):
