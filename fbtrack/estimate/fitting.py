@@ -203,6 +203,7 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model=None,
         total_steps += res.steps
         noise_info.update({"em_steps": nf.em_steps, "em_converged": nf.converged,
                            "converged": chk.converged, "log_marginal": chk.log_marginal,
+                           "log_marginal_best": chk.log_marginal_best,
                            "accel_time": tau, "status": chk.status})
         notes.extend(chk.notes)
         notes.extend(pb.process.noise_notes(chk.status, chk.values))

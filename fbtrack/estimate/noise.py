@@ -250,7 +250,10 @@ class NoiseCheck(NamedTuple):
     ``status`` per scale name (``"estimated"``, ``"estimated (bounded on one side)"`` or
     ``"assumed"``), ``values`` per scale name (px for pixel sigmas, the density otherwise),
     ``converged`` (EM converged and no probe found a higher marginal likelihood), the log
-    marginal likelihood there, notes for the fit summary and the MAP solver steps spent."""
+    marginal likelihood there, notes for the fit summary, the MAP solver steps spent, and
+    ``log_marginal_best``: the highest log marginal likelihood met (EM's scales or a probe's),
+    before assumed scales are moved to the wide end of their intervals: the type-II maximum
+    likelihood evidence, what models are compared by."""
 
     pb: Problem
     res: object
@@ -260,6 +263,7 @@ class NoiseCheck(NamedTuple):
     log_marginal: float
     notes: list
     map_steps: int
+    log_marginal_best: float = float("nan")
 
 
 def _process_groups(pb: Problem, update_log_vt: bool, free: np.ndarray
@@ -373,6 +377,7 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
     if not walked:
         converged = converged or all(
             max(p[0] for p in pr.values()) <= lml + PROBE_GAIN for pr in probes.values())
+    lml_best = max([lml] + [v[0] for pr in probes.values() for v in pr.values()])
     for name, idx in groups:
         pr = probes[name]
         flat_up = pr[1.0][0] > lml - DETERMINED_DROP
@@ -406,7 +411,7 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
         progress("noise scales: " + ", ".join(f"{k} {v}" for k, v in status.items()))
     pb_out = _unpack(pb, theta, free, update_log_vt)
     return NoiseCheck(pb_out, res, status, _values(pb_out, theta, camera_names, groups),
-                      converged, lml, notes, steps[0])
+                      converged, lml, notes, steps[0], float(lml_best))
 
 
 def _values(pb: Problem, theta: np.ndarray, camera_names: list[str],
