@@ -3,8 +3,10 @@
 ``trajectory.csv``: column ``time`` (s since insertion) and, for each of ``x, y, z`` (m),
 ``vx, vy, vz, speed`` (m/s), ``v_T`` (m/s, terminal velocity) and ``air_speed`` (m/s, axial air
 speed at the sample): ``<name>`` (posterior median), ``<name>_lo90``, ``<name>_hi90`` (5 % and
-95 % quantiles) and ``<name>_lo95``, ``<name>_hi95`` (2.5 % and 97.5 %). Quantities a model does
-not estimate are NaN columns, so the column set is always the same.
+95 % quantiles) and ``<name>_lo95``, ``<name>_hi95`` (2.5 % and 97.5 %). Quantities a motion
+model does not estimate (its ``absent``, :mod:`fbtrack.estimate.models`: v_T and air speed of
+the kinematic and ballistic models) are NaN columns, so the column set is always the same; which
+model a file holds is its ``model`` attribute (and ``fit_summary.json``'s ``model``).
 
 ``posterior.nc``: the same numbers as a CF-1.8 discrete-sampling-geometry file,
 ``featureType = "trajectory"``, incomplete multidimensional representation: dimensions
