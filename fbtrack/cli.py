@@ -196,12 +196,14 @@ def _cmd_report(a: argparse.Namespace) -> None:
 
 
 def _cmd_compare(a: argparse.Namespace) -> None:
-    from fbtrack.compare import compare_model_file
+    from fbtrack.compare import compare_experiment_model
 
-    path = compare_model_file(a.fitted, a.model, out_dir=a.out, offset=a.offset,
-                              fit_offset=a.fit_offset)
-    print(Path(path).read_text().rstrip())
-    print(path)
+    res = compare_experiment_model(a.fitted, a.model, out_dir=a.out, offset=a.offset,
+                                   fit_offset=a.fit_offset, stride=a.stride)
+    print(res.summary.read_text().rstrip())
+    if res.verdict is not None:
+        print(res.verdict)
+    print(res.summary)
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
@@ -330,12 +332,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "--detections ... --out DIR: any rig, no experiment file)")
     r.set_defaults(func=_cmd_report)
 
-    m = sub.add_parser("compare", help="score a flight model's trajectory (6-DOF, 3-DOF) "
-                                       "against the fitted flight and its intervals")
+    m = sub.add_parser("compare", help="score a flight model (fbtrack's 3-DOF fitted to the "
+                                       "flight, or a trajectory file) against the fitted "
+                                       "flight and its intervals")
     m.add_argument("fitted", type=Path, help="experiment file or a trajectory table")
-    m.add_argument("--model", type=Path, required=True,
-                   help="the model's trajectory: CSV/Parquet with time and x, y, z, vx, vy, "
-                        "vz, speed or v_T (SI, tunnel frame)")
+    m.add_argument("--model", required=True,
+                   help="'3dof': fit fbtrack's 3-DOF transport model to the flight (needs the "
+                        "experiment file), simulate it, say whether it agrees; or the model's "
+                        "trajectory: CSV/Parquet with time and x, y, z, vx, vy, vz, speed or "
+                        "v_T (SI, tunnel frame)")
+    m.add_argument("--stride", type=int, default=1,
+                   help="3dof: fit every N-th frame (about the smoother's correlation time; "
+                        "the trajectory's intervals are marginal)")
     m.add_argument("--offset", type=float, default=0.0,
                    help="seconds added to the model's time (default 0: t = 0 at insertion)")
     m.add_argument("--fit-offset", action="store_true",
