@@ -31,18 +31,45 @@ from fbtrack.transport.dynamics3dof import PointMass3DOF
 from fbtrack.transport.fit import PARAMETERS, FlightData, TransportFit, fit_3dof
 from fbtrack.transport.integrate import enable_x64, simulate
 
-__all__ = ["Z_RMS_MAX", "INSIDE90_MIN", "fit_to_trajectory", "model_table",
-           "parameters_table", "verdict"]
+__all__ = ["Z_RMS_MAX", "INSIDE90_MIN", "CHI2_RESTART", "fit_with_restarts",
+           "fit_to_trajectory", "model_table", "parameters_table", "verdict"]
 
 #: The verdict's bounds (module docstring).
 Z_RMS_MAX = 2.0
 INSIDE90_MIN = 0.5
+#: A fit whose chi^2 per datum exceeds this is tried again from other starts (a local minimum:
+#: e.g. flame-out pushed late, the flaming exponential standing in for the whole burn).
+CHI2_RESTART = 1.5
+#: Restart phases as fractions of the flight's duration (flame-out, burnout), with the built-in
+#: bark law's char and ash fractions (0.24, 0.05).
+RESTARTS = ((0.2, 0.7), (0.1, 0.5), (0.3, 0.9))
+
+
+def fit_with_restarts(data: FlightData, model: PointMass3DOF, air: Any,
+                      guess: dict[str, float] | None = None, dt: float = 0.005,
+                      chi2_restart: float = CHI2_RESTART) -> TransportFit:
+    """:func:`fit_3dof` from ``guess``; if its chi^2 per datum exceeds ``chi2_restart``, again
+    from each of :data:`RESTARTS` (C_d kept from ``guess``) until one does not, keeping the
+    lowest chi^2. A model that cannot fit the data (chi^2 per datum >> 1 from every start)
+    costs four fits."""
+    best = fit_3dof(data, model, air, guess=guess, dt=dt)
+    span = float(data.times[-1] - data.times[0])
+    for f_flame, f_burn in RESTARTS:
+        if float(best.chi2) / best.n_data <= chi2_restart:
+            break
+        start = dict(guess or {}) | {"t_flame_out": f_flame * span,
+                                     "t_burnout": f_burn * span, "char_fraction": 0.24,
+                                     "ash_fraction": 0.05}
+        again = fit_3dof(data, model, air, guess=start, dt=dt)
+        if float(again.chi2) < float(best.chi2):
+            best = again
+    return best
 
 
 def fit_to_trajectory(trajectory: pd.DataFrame, model: PointMass3DOF, air: Any, *,
                       stride: int = 1, guess: dict[str, float] | None = None,
                       dt: float = 0.005) -> TransportFit:
-    """Fit ``model``'s drag and burning parameters (:func:`fbtrack.transport.fit.fit_3dof`) to
+    """Fit ``model``'s drag and burning parameters (:func:`fit_with_restarts`) to
     an estimator trajectory table (``time`` s since insertion; ``x, y, z`` m with their
     ``_lo90``/``_hi90``), every ``stride``-th row from insertion on (t >= 0: before it the brand
     is not in the air the model flies in). ``air``: the air field (e.g.
@@ -65,7 +92,7 @@ def fit_to_trajectory(trajectory: pd.DataFrame, model: PointMass3DOF, air: Any, 
             g = float(np.linalg.norm(np.asarray(model.gravity)))
             start["cd"] = 2.0 * g * float(model.burn.m0) / (float(model.rho)
                                                              * float(model.area0) * v0**2)
-    return fit_3dof(data, model, air, guess=start or None, dt=dt)
+    return fit_with_restarts(data, model, air, guess=start or None, dt=dt)
 
 
 def model_table(fit: TransportFit, times: Any, air: Any, dt: float = 0.005) -> pd.DataFrame:
