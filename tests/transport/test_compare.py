@@ -108,9 +108,9 @@ def test_3dof_fitted_to_its_own_flight_agrees(tmp_path: Path, capsys) -> None:
 
 @pytest.mark.slow
 def test_a_lateral_wobble_the_3dof_model_cannot_make_disagrees(tmp_path: Path) -> None:
-    """A 1 cm, 0.5 Hz wobble in x (four fits with the restarts, 12 s after the fast test has
-    compiled, 80 s alone on this shared machine; the rule itself is
-    test_verdict_rule's): the axial-air 3-DOF model cannot follow it, x fails, y does not."""
+    """A 1 cm, 0.5 Hz wobble in x (four fits with the restarts: 12 s after the fast test has
+    compiled, longer alone; the rule itself is test_verdict_rule's): the axial-air 3-DOF model
+    cannot follow it, x fails, y does not."""
     out = compare_experiment_model(_experiment(tmp_path / "wobble", wobble=0.01), "3dof")
     assert out.verdict.startswith("3dof disagrees: ") and "fails on x" in out.verdict
     assert "y" not in out.verdict.split("fails on ")[1]
