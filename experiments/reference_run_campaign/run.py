@@ -88,6 +88,18 @@ def score_brand(res, brand: RunData, truth: pd.DataFrame) -> dict[str, float]:
     for lvl in (90, 95):
         inside = (m[f"v_T_lo{lvl}"] <= m["v_T_true"]) & (m["v_T_true"] <= m[f"v_T_hi{lvl}"])
         out[f"v_T_cover{lvl}"] = float(inside.mean())
+    # Every other per-frame quantity too: an interval that always holds the truth (coverage
+    # near 1) is as wrong as one that misses (issue 12: none above 0.98 on average).
+    for q in ("x", "y", "z", "vx", "vy", "vz"):
+        if f"{q}_lo90" in m and f"{q}_true" in m:
+            tq = m[f"{q}_true"]
+            out[f"{q}_cover90"] = float(((m[f"{q}_lo90"] <= tq) & (tq <= m[f"{q}_hi90"])).mean())
+            out[f"{q}_rms_mm"] = 1e3 * float(np.sqrt(np.mean((m[q] - tq) ** 2)))
+            # The run's mean standardised error: calibration errors are one draw per run, so
+            # per-frame coverage is nearly 0 or 1 per run and a few runs say little; this
+            # z-score is ~N(0, 1) over runs where the intervals are honest.
+            sd = (m[f"{q}_hi90"] - m[f"{q}_lo90"]) / (2 * 1.6448536269514722)
+            out[f"{q}_zbar"] = float(np.mean((m[q] - tq) / sd))
     return out
 
 
@@ -183,6 +195,15 @@ def summarise(df: pd.DataFrame) -> dict:
               "v_T_width95_pct": float(g["v_T_width95_pct"].median()),
               "v_T_cover90": float(np.average(g["v_T_cover90"], weights=g["frames"])),
               "v_T_cover95": float(np.average(g["v_T_cover95"], weights=g["frames"])),
+              **{f"{q}_cover90": float(np.average(g[f"{q}_cover90"], weights=g["frames"]))
+                 for q in ("x", "y", "z", "vx", "vy", "vz") if f"{q}_cover90" in g},
+              # Over runs: the rms of the runs' mean z-scores (1 where honest; the standard
+              # error of that rms is about 1 / sqrt(2 n) for n runs) and the share of runs whose
+              # mean error lies within +-1.645 (0.90 where honest).
+              **{f"{q}_zbar_rms": float(np.sqrt(np.mean(g[f"{q}_zbar"] ** 2)))
+                 for q in ("x", "y", "z", "vx", "vy", "vz") if f"{q}_zbar" in g},
+              **{f"{q}_runs_within90": float((g[f"{q}_zbar"].abs() <= 1.6448536269514722).mean())
+                 for q in ("x", "y", "z", "vx", "vy", "vz") if f"{q}_zbar" in g},
               "fit_s_mean": float(g["fit_s"].mean())}
         out[key] = s
     w, wo = (df[df["reference"] == k].set_index("seed") for k in (True, False))
