@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+import fbtrack
 from fbtrack.errors import FbtrackError
 
 
@@ -234,7 +235,7 @@ def _cmd_batch(a: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser (exposed for the docs and the tests)."""
     p = argparse.ArgumentParser(prog="fbtrack", description=__doc__.splitlines()[0])
-    p.add_argument("--version", action="version", version="fbtrack 0.1.0")
+    p.add_argument("--version", action="version", version=f"fbtrack {fbtrack.__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="render a synthetic twin experiment with ground truth")
