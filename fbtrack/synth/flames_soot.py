@@ -289,7 +289,7 @@ def _body_sdf(q: np.ndarray, dims: np.ndarray, shape: str, field: _OutlineField 
                       np.hypot(q[:, 1], q[:, 2]) - r], axis=1)
         return np.linalg.norm(np.maximum(a, 0.0), axis=1) + np.minimum(a.max(axis=1), 0.0)
     if shape == "bark":
-        from fbtrack.synth.appearance import bark_facets
+        from fbtrack.synth.body_shapes import bark_facets
 
         c, rots, fd = bark_facets(dims)
         return np.min([_box_sdf((q - c[j]) @ rots[j], 0.5 * fd) for j in range(len(c))], axis=0)
