@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -66,6 +67,7 @@ from fbtrack.detect.occlusion import (
     occluded_points,
     ray_midpoints,
 )
+from fbtrack.detect.plume import lit_smoke, plume_members, warm_core_centre, warm_pixels
 from fbtrack.detect.reflections import (
     ghost_curve,
     ghost_positions,
@@ -175,6 +177,23 @@ class DetectParams:
         ``"waist"`` is the detector before issue 12 (the cue always; the same ``u_sd, v_sd``).
     edge_standoff: the largest stand-off of a flame's luminous zone upstream of the body, in
         sample sizes (the flame sheet on the windward face, blurred).
+    plume_rules: issue 12's rules that tell the body from its plume, from what physics
+        guarantees (:mod:`fbtrack.detect.plume`): the flame, smoke and sparks go downstream, so
+        a side view's global search drops a candidate lying in another's plume, its
+        background difference adds to the moving body no pixel upstream of it nor far across
+        (:meth:`CameraTracker._refine`) and, with no frame difference, no second blob; the
+        top view takes a blob larger than the body can show, or one of lit smoke, at its warm
+        core, and states a wide ``u_sd, v_sd`` where none shows
+        (:meth:`CameraTracker._core_centre`). False: the detector before them.
+    plume_reach: how far downstream of the body (sample sizes) a bright thing on its line
+        along the flow is taken for its plume: a flame of 1-3 sample sizes and the smoke
+        from its tip.
+    plume_angle: the plume's half-angle (rad) about the flow: a turbulent plume spreads at about
+        0.12 rad (Morton-Taylor-Turner, 6/5 of an entrainment constant of 0.1), doubled and more
+        for the sway and puffing of the flame and the meander of its smoke.
+    core_area: a top-view blob larger than this many times the body's largest view (px^2) is
+        the body under a diffuse plume, and its centre its warm core's (4: the envelope flame
+        wraps the body, seen along the flow at most twice the body's extent across).
     noise_fraction: a pixel whose difference exceeds the threshold in more than this fraction of
         the background frames (flickering LEDs, hot pixels) is ignored.
     reflection_cameras: cameras whose window reflections are predicted and rejected.
@@ -227,6 +246,10 @@ class DetectParams:
     flame_correction: bool = True
     body_model: str = "edge"
     edge_standoff: float = 0.1
+    plume_rules: bool = True
+    plume_reach: float = 8.0
+    plume_angle: float = 0.3
+    core_area: float = 4.0
     noise_fraction: float = 0.1
     reflection_cameras: tuple[str, ...] = ("top",)
     velocity_gain: float = 0.5
@@ -279,6 +302,10 @@ class DetectParams:
             raise InputError("[detect] core_pixels must be in 1..9 (of a pixel's 3 x 3)", path)
         if not 0 < params.velocity_gain <= 1:
             raise InputError("[detect] velocity_gain must be in (0, 1]", path)
+        if params.plume_reach <= 0 or not 0 < params.plume_angle < 1.5 or params.core_area < 1:
+            raise InputError("[detect] plume_reach must be > 0 (sample sizes), plume_angle in "
+                             "(0, 1.5) rad and core_area >= 1 (times the body's largest view)",
+                             path)
         if params.body_model not in ("edge", "waist"):
             raise InputError(f"[detect] body_model must be 'edge' or 'waist', got "
                              f"{params.body_model!r}", path)
@@ -420,6 +447,7 @@ class CameraTracker:
         self._edge_flame = upstream_edge_offset(self.dims, params.edge_standoff * sample_size)
         self._edge_bare = upstream_edge_offset(self.dims, 0.0)
         self._centre_spread: tuple[float, float, np.ndarray | None] | None = None
+        self._core_box: tuple[float, float, float, float] | None = None
         # The largest area (m^2) a slab shows: its face areas' root sum of squares (the body
         # seen along the diagonal of the faces' normals).
         self.largest_view = float(np.sqrt(large_face**2 + small_face**2
@@ -804,6 +832,10 @@ class CameraTracker:
             high = masks[1]
             bg_blobs = [b for b in bg_blobs if _core_pixels(b, high, roi) >= max(
                 3, 0.1 * b.n_pixels)]
+        if p.plume_rules and not self._along_flow:
+            # Among the moving blobs only: a static change the running background has not
+            # learnt (smoke it learnt, left upstream of the body) would make the body its plume.
+            blobs = self._drop_plume_blobs(blobs, pred, point, join)
         from_background = False
         if blobs:
             scores = [blob_score(b, pred, radius, expected) for b in blobs]
@@ -811,7 +843,17 @@ class CameraTracker:
             if bg_blobs:
                 bg_scores = [blob_score(b, pred, radius, expected) for b in bg_blobs]
                 best_bg = bg_blobs[int(np.argmax(bg_scores))]
-                if max(bg_scores) > max(scores) and not _overlap(best_bg.box, main.box, join + 1):
+                # A side view's moving blob of a quarter of the smallest face or more, at the
+                # predicted body (within half its diagonal), is the body's edges (plume_rules),
+                # unless it lies in the plume of the background difference's best: that one
+                # (perhaps smoke the running background learnt) does not replace it.
+                ppm = self._ppm(pred, point)
+                moving_body = p.plume_rules and not self._along_flow and \
+                    main.n_pixels >= 0.25 * self.small_face * ppm**2 and \
+                    float(np.hypot(*(main.centre - pred))) <= 0.5 * self.diagonal * ppm + join \
+                    and not self._in_plume_of(main, best_bg, pred, point)
+                if max(bg_scores) > max(scores) and not moving_body and \
+                        not _overlap(best_bg.box, main.box, join + 1):
                     # The frame difference's best is noise or an ember beside the body.
                     blobs, scores, from_background = bg_blobs, bg_scores, True
         elif bg_blobs:
@@ -821,6 +863,11 @@ class CameraTracker:
             return None, False
         main = blobs[int(np.argmax(scores))]
         kept = reject_embers(blobs, main, p.ember_fraction)
+        if from_background and p.plume_rules and not self._along_flow:
+            # The background difference shows the whole body in one blob; another of it
+            # nearby is not the body's (a patch of smoke the running background learnt, left
+            # upstream of it as it moved on) and would move the upstream edge off the body.
+            kept = [main]
         pts = np.concatenate([b.points for b in kept])
         centre, keep = iterative_centroid(pts, main.centre, radius, p.min_radius_factor * size,
                                           p.k_sigma)
@@ -828,17 +875,40 @@ class CameraTracker:
         box = bounding_box(pts)
         whole = from_background       # pts cover the whole body (and flame), not moving edges
         if bg is not None and not from_background:
-            refined = self._refine(bg_blobs, box, join)
+            if p.plume_rules:
+                ppm = self._ppm(centre, point)
+                # Moving pixels fewer than a quarter of the smallest face are a sliver of the
+                # body's edges (a slow, dark body), no measure of its extent: no cut is
+                # anchored on them.
+                moving = pts if len(pts) >= 0.25 * self.small_face * ppm**2 else None
+                refined = self._refine(bg_blobs, box, join, self.diagonal * ppm,
+                                       self._flow_direction(centre, point), moving)
+                if moving is None and refined is not None and \
+                        len(refined) > 2.0 * self.largest_view * ppm**2:
+                    # Nor is a background blob larger than twice the body's largest view
+                    # (the depth unknown, its flame, motion smear) beside such a sliver the
+                    # body: the sliver's centre stands.
+                    refined = None
+            else:
+                refined = self._refine(bg_blobs, box, join)
             if refined is not None:
                 pts = refined
                 centre = pts.mean(axis=0)
                 box = bounding_box(pts)
                 whole = True
         self._centre_spread = None
+        self._core_box = None
         if whole and p.flame_correction:
             up = self._flow_direction(centre, point)
             if up is not None:
                 centre = self._body_centre(curr, pts, up)
+            elif p.plume_rules:
+                centre = self._core_centre(curr, pts, centre, point, roi, allowed)
+                if self._core_box is not None:
+                    # The body's box joins the blob's: the running background keeps it out.
+                    cb = self._core_box
+                    box = (min(box[0], cb[0]), min(box[1], cb[1]), max(box[2], cb[2]),
+                           max(box[3], cb[3]))
         quality = float(np.clip(max(scores) * (0.7 if from_background else 1.0), 0.0, 1.0))
         size_px = size
         if self.vis.box_visible(box, pad=self.vis.step + 1):
@@ -846,11 +916,56 @@ class CameraTracker:
         found, cut = self._partial(centre, box, pts, quality, point)
         return (self._centre_sd(found, size_px) if found is not None else None), cut
 
+    def _in_plume_of(self, blob: Blob, source: Blob, pred: np.ndarray,
+                     point: np.ndarray | None) -> bool:
+        """Whether ``blob`` lies in ``source``'s plume (a side view; ``plume_reach``,
+        ``plume_angle``, :func:`~fbtrack.detect.plume.plume_members`)."""
+        up = self._flow_direction(pred, point)
+        if up is None:
+            return False
+        ppm = self._ppm(pred, point)
+        return bool(plume_members(np.array([source.centre, blob.centre]), [up, None],
+                                  0.5 * self.diagonal * ppm,
+                                  self.params.plume_reach * self.sample_size * ppm,
+                                  self.params.plume_angle)[1])
+
+    def _drop_plume_blobs(self, blobs: list[Blob], pred: np.ndarray, point: np.ndarray | None,
+                          join: int) -> list[Blob]:
+        """A side view's candidate blobs less those lying in another's plume
+        (:func:`~fbtrack.detect.plume.plume_members`, ``plume_reach``, ``plume_angle``): apart
+        from it (not within ``join`` px of its box: a flame joined to its body stays with it),
+        downstream of it, and no larger than it is over ``ember_fraction`` (a speck upstream
+        does not make the body its plume), with the other of at least half the smallest face
+        (an ember is not a body). A bright smoke patch above a dim body would otherwise win its
+        score."""
+        if len(blobs) < 2:
+            return blobs
+        ppm = self._ppm(pred, point)
+        up = self._flow_direction(pred, point)
+        if up is None:
+            return blobs
+        size = self.sample_size * ppm
+        min_body = 0.5 * self.small_face * ppm**2
+        drop = set()
+        for i, b in enumerate(blobs):
+            if b.n_pixels < min_body:
+                continue
+            for j, c in enumerate(blobs):
+                if j == i or j in drop or _overlap(c.box, b.box, join + 1) or \
+                        c.n_pixels * self.params.ember_fraction > b.n_pixels:
+                    continue
+                if plume_members(np.array([b.centre, c.centre]), [up, None],
+                                 0.5 * self.diagonal * ppm, self.params.plume_reach * size,
+                                 self.params.plume_angle)[1]:
+                    drop.add(j)
+        return [b for k, b in enumerate(blobs) if k not in drop]
+
     def _centre_sd(self, found: _Found, size_px: float) -> _Found:
         """``found`` with its centre's 1-sigma (px) set: the spread the body-centre step gave
         (a side view's body under a flame), else a sub-pixel floor (0.5 px and 2 % of the
         sample size: blur, noise and the body's own asymmetry); a cut body, whose centre is
-        completed from its seen part, a quarter of the sample size."""
+        completed from its seen part, a quarter of the sample size; a blob of fewer pixels
+        than a quarter of the smallest face (``plume_rules``), half the sample size."""
         floor = float(np.hypot(0.5, 0.02 * size_px))
         if found.partial:
             found.sd_along = found.sd_across = float(np.hypot(floor, 0.25 * size_px))
@@ -862,6 +977,12 @@ class CameraTracker:
             found.flow = flow
         else:
             found.sd_along = found.sd_across = floor
+        ppm = size_px / max(self.sample_size, 1e-12)
+        if self.params.plume_rules and found.n_pixels < 0.25 * self.small_face * ppm**2:
+            # Fewer pixels than a quarter of the smallest face: a spark, an ember or a sliver
+            # of the body's edge, which cannot say where the body's centre is.
+            found.sd_along = max(found.sd_along, 0.5 * size_px)
+            found.sd_across = max(found.sd_across, 0.5 * size_px)
         return found
 
     def _body_centre(self, curr: Frame, pts: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -888,6 +1009,58 @@ class CameraTracker:
             max_body_pixels=2.0 * self.largest_view * ppm2,
             luma_offset=16.0 if scale < 1.0 else 0.0, luma_scale=scale)
         return self._check_body_centre(centre, method, pts, up, max_half)
+
+    def _core_centre(self, curr: Frame, pts: np.ndarray, centre: np.ndarray,
+                     point: np.ndarray | None, roi: Roi, near: np.ndarray) -> np.ndarray:
+        """The body's centre (2,) px in the top view (the flow along the line of sight: the
+        plume rises towards the camera over the body), given the chosen blob ``pts`` (N, 2)
+        and its mean ``centre``.
+
+        The blob is the body (its mean kept) unless it is larger than the body with its
+        flame can show (``core_area`` times the body's largest view, px^2 at the blob) or lit
+        smoke and nothing else (:func:`~fbtrack.detect.plume.lit_smoke`). Then the body is the
+        compact warm core (:func:`~fbtrack.detect.plume.warm_core_centre`: glowing char or the
+        flame over the body, which smoke cannot give) among ``near`` (h, w) bool, the pixels
+        of ``roi`` within the search radius: its centroid, with a spread of a quarter of the
+        sample size (the flame sways about the body and leans with the perspective), and its
+        box in ``_core_box``. Where no warm core shows (smoke hides the body), the blob's mean
+        with the blob's own RMS radius (at least half the sample size) as its spread: the
+        picture cannot place the body better (``_centre_spread``)."""
+        ppm2 = self._ppm(centre, point) ** 2
+        top = self.params.core_area * self.largest_view * ppm2
+        size_px = self.sample_size * float(np.sqrt(ppm2))
+        x0, y0, x1, y1 = roi
+        pu, pv = pts[:, 0].astype(int) - x0, pts[:, 1].astype(int) - y0
+        ok = (pu >= 0) & (pv >= 0) & (pu < x1 - x0) & (pv < y1 - y0)
+        blob = np.zeros((y1 - y0, x1 - x0), bool)
+        blob[pv[ok], pu[ok]] = True
+        bgr = curr.bgr(roi)
+        # The wall: the region's pixels away from the blob (the brand's light is a small
+        # part of the rest; smoke is as grey as the wall).
+        wall = cv2.dilate(blob.view(np.uint8), np.ones((5, 5), np.uint8)) == 0
+        warm_blob = warm_pixels(blob, bgr, wall)
+        bg = self.backend.background
+        if warm_blob is None or bg is None:
+            return centre
+        b = bg[y0:y1, x0:x1].astype(np.float32) * np.float32(self._gain(curr))
+        smoke = lit_smoke(blob, bgr, curr.luma[y0:y1, x0:x1], b, warm_blob, wall,
+                          brighter=10.0 * self.backend.luma_scale)
+        if smoke < 0.5 * self.small_face * ppm2 and len(pts) <= top:
+            return centre
+        # The warm core is looked for over the whole search region, not only among the pixels
+        # that differ from the running background: a glowing body that hovered while the
+        # track was on its smoke may have been learnt into it.
+        warm = warm_pixels(near | blob, bgr, wall)
+        core = None if warm is None else warm_core_centre(
+            warm, (x0, y0), 0.5 * self.small_face * ppm2, top)
+        if core is not None:
+            self._centre_spread = (0.25 * size_px, 0.25 * size_px, None)
+            self._core_box = core[1]
+            return core[0]
+        rms = float(np.sqrt(np.mean(np.sum((pts - centre) ** 2, axis=1))))
+        sd = max(rms, 0.5 * size_px)
+        self._centre_spread = (sd, sd, None)
+        return centre
 
     def _check_body_centre(self, centre: np.ndarray, method: str, pts: np.ndarray,
                            up: np.ndarray, max_half: float) -> np.ndarray:
@@ -975,17 +1148,54 @@ class CameraTracker:
         return _Found(centre, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
                       partial=True), False
 
-    def _refine(self, bg_blobs: list[Blob], box: tuple[float, ...], join: int
-                ) -> np.ndarray | None:
+    def _refine(self, bg_blobs: list[Blob], box: tuple[float, ...], join: int,
+                reach: float = np.inf, up: np.ndarray | None = None,
+                moving: np.ndarray | None = None) -> np.ndarray | None:
         """Pixels of the body from the background difference: the blobs (``bg_blobs``, embers
         and ghosts already removed) that overlap the frame-difference box (grown by ``join``),
-        minus embers."""
+        minus embers.
+
+        Where the flow's image direction ``up`` (2,) is known (side views; ``plume_rules``),
+        only the pixels that can be the moving body's or its plume's, from the frame
+        difference's own pixels ``moving`` (N, 2) px (the moving body's edges): none farther
+        upstream than ``join`` px beyond their upstream edge (the brand's flame and smoke go
+        downstream) unless all of those lie within ``reach`` px (the body's diagonal) of it and
+        within their span across the flow, give or take ``join`` px and a quarter of ``reach``
+        (the body's own end, which a dark, slow or hovering body may not show in the frame
+        difference), and, where the blobs reach across the flow
+        farther than ``reach`` px beyond them, none farther across than ``join`` px beyond
+        their extent. What lies beyond is not the brand: a change it left behind (smoke or haze the
+        running background learnt, or kept out around the body while the wall around it
+        changed) or a wall the smoke veils; it would pull the centre, and the upstream edge
+        the side views' centre rests on, off the body."""
         over = [b for b in bg_blobs if _overlap(b.box, box, join + 1)]
         if not over:
             return None
         main = max(over, key=lambda b: b.n_pixels)
         over = reject_embers(over, main, self.params.ember_fraction)
-        return np.concatenate([b.points for b in over])
+        pts = np.concatenate([b.points for b in over])
+        if up is not None and moving is not None and len(moving):
+            a = np.asarray(up, float) / max(float(np.hypot(*up)), 1e-12)
+            n = np.array([-a[1], a[0]])
+            s_pts, t_pts, t_mov = pts @ a, pts @ n, moving @ n
+            edge = float(np.quantile(moving @ a, 0.01))
+            lo, hi = float(t_mov.min()), float(t_mov.max())
+            near = s_pts >= edge - join
+            below = ~near
+            # Upstream of the moving edges may lie only the body's own end (a dark body's tip,
+            # a hovering body whose flame alone flickers): within a diagonal and within the
+            # moving pixels' span across the flow (a quarter diagonal of slack: a slow body's
+            # frame difference shows only part of its edges). Anything wider is not the body.
+            slack = join + 0.25 * reach
+            if below.any() and s_pts[below].min() >= edge - reach and \
+                    t_pts[below].min() >= lo - slack and t_pts[below].max() <= hi + slack:
+                near[:] = True
+            if t_pts.min() < lo - reach or t_pts.max() > hi + reach:
+                near &= (t_pts >= lo - join) & (t_pts <= hi + join)
+            if not near.any():
+                return None
+            pts = pts[near]
+        return pts
 
     def _search(self, prev: Frame, curr: Frame) -> tuple[_Found | None, bool]:
         """Global search on block means; a chain of consistent candidates starts a track."""
@@ -1023,6 +1233,16 @@ class CameraTracker:
             cands = [(uv, s * (lv / max(top_level, 1.0)) ** 2, lv) for uv, s, lv in cands]
         if self.reflections and len(cands) > 1:
             cands = self._drop_ghost_candidates(cands, radius)
+        if p.plume_rules and not self._along_flow and len(cands) > 1:
+            # The brand's flame and smoke lie downstream of it: of two candidates on one line
+            # along the flow the upstream one is the body (a bright flame tip or smoke patch
+            # above a dim body would otherwise start the track).
+            ppm = size / max(self.sample_size, 1e-12)
+            drop = plume_members(np.array([c[0] for c in cands]),
+                                 [self._flow_direction(c[0], None) for c in cands],
+                                 0.5 * self.diagonal * ppm, p.plume_reach * size,
+                                 p.plume_angle)
+            cands = [c for c, d in zip(cands, drop, strict=True) if not d]
         # Extend chains (gap of at most one frame), start new ones, drop stale ones.
         k = curr.index
         chains = [c for c in st.chains if k - c["frames"][-1] <= 2]

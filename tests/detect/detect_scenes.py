@@ -69,12 +69,27 @@ def make_scene(camera_name: str = "front", n_frames: int = 90, seed: int = 0,
                noise: float = 2.0, path: np.ndarray | None = None,
                body_level: tuple[int, int, int] = (40, 150, 250),
                dark_from: int | None = None,
-               dark_level: tuple[int, int, int] = (35, 40, 75)) -> Scene:
+               dark_level: tuple[int, int, int] = (35, 40, 75),
+               smoke: float = 0.0, smoke_level: float = 170.0, smoke_length: float = 0.35,
+               smoke_from: float = 0.05,
+               meander: float = 0.15, sparks: float = 0.0,
+               patch: tuple[int, tuple[int, int, int, int], float, int] | None = None
+               ) -> Scene:
     """Render ``pre_frames`` lit frames without the sample, then ``n_frames`` with it.
 
     ``dark_from``: from this frame after insertion on, the body is drawn in ``dark_level`` (BGR:
     a glowing body, darker than the section behind it) without a flame, as after the flaming
-    phase."""
+    phase.
+
+    Issue 12's plume (all off by default): ``smoke`` > 0 draws a grey smoke plume of that peak
+    opacity downstream of the body (+z, in front of it: the top camera sees it over the body),
+    lit to grey level ``smoke_level``, from ``smoke_from`` m above the body over ``smoke_length`` m,
+    spreading at 0.15 rad and meandering sideways by ``meander`` times the height (at 0.8 Hz);
+    ``sparks`` (per frame) sheds tiny incandescent sparks from the body that rise at 2-4 m/s
+    for 0.4 s; ``patch`` = (frame after insertion, (u0, v0, u1, v1) px, grey level, frames):
+    from that frame on, a static rectangle of the wall fades to that level over that many
+    frames (a change too slow for the frame difference, which the running background has not
+    learnt yet)."""
     rng = np.random.default_rng(seed)
     rig = load_rig().scaled(scale)
     tunnel = load_tunnel()
@@ -95,6 +110,10 @@ def make_scene(camera_name: str = "front", n_frames: int = 90, seed: int = 0,
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
                         for sz in (-1, 1)]) * half
     ember_list: list[list[np.ndarray]] = []  # [position (3,), velocity (3,)]
+    spark_list: list[list[np.ndarray]] = []  # [position (3,), velocity (3,), age (1,)]
+    # The plume's own generator: the scenes without one draw the same numbers as before.
+    plume_rng = np.random.default_rng([seed, 12])
+    meander_phase = plume_rng.uniform(0, 2 * np.pi, 2)
     frames, rows, positions = [], [], []
     bank = rng.normal(0, noise, (4, h, w, 3)).astype(np.int16)
     bg8 = background.astype(np.uint8)
@@ -145,6 +164,38 @@ def make_scene(camera_name: str = "front", n_frames: int = 90, seed: int = 0,
             ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
             ell = fl + np.c_[r * rng.uniform(0.5, 0.9) * np.cos(ang), 0.6 * r * np.sin(ang)]
             draw(img, ell, np.array([120.0, 230.0, 255.0]), float(rng.uniform(0.4, 0.9)))
+        if smoke > 0:
+            # Puffs downstream, in front of the body (drawn after it), spreading and
+            # thinning, the plume's axis swaying sideways.
+            sway = np.sin(2 * np.pi * 0.8 * t + meander_phase)
+            for dz in np.linspace(smoke_from, smoke_from + smoke_length, 8):
+                c3 = p + np.array([meander * dz * sway[0], meander * dz * sway[1], dz])
+                r = (0.015 + 0.15 * dz) * cam.pixels_per_metre(c3)
+                c = cam.project(c3[None, :])[0]
+                if not np.all(np.isfinite(c)):
+                    continue
+                ang = np.linspace(0, 2 * np.pi, 20, endpoint=False)
+                ell = c + np.c_[r * np.cos(ang), r * np.sin(ang)]
+                fade = 1.0 - 0.7 * (dz - smoke_from) / smoke_length
+                draw(img, ell, np.full(3, smoke_level), smoke * fade)
+        if sparks > 0:
+            for _ in range(int(plume_rng.poisson(sparks))):
+                spark_list.append([p + plume_rng.normal(0, 0.01, 3),
+                                   np.r_[plume_rng.normal(0, 0.3, 2),
+                                         plume_rng.uniform(2.0, 4.0)], np.zeros(1)])
+            for sp in spark_list:
+                sp[0] = sp[0] + sp[1] / fps
+                sp[2] += 1.0 / fps
+                q = cam.project(sp[0][None, :])[0]
+                if np.all(np.isfinite(q)) and cam.in_image(q[None, :], 2)[0] and \
+                        seen[int(q[1]), int(q[0])]:
+                    img[int(q[1]), int(q[0])] = (120, 230, 255)
+            spark_list = [sp for sp in spark_list if sp[2][0] < 0.4]
+        if patch is not None and i >= patch[0]:
+            u0, v0, u1, v1 = patch[1]
+            wgt = min(1.0, (i - patch[0] + 1) / max(patch[3], 1))
+            img[v0:v1, u0:u1] = np.clip(img[v0:v1, u0:u1] * (1 - wgt) + patch[2] * wgt, 0,
+                                        255).astype(np.uint8)
         if embers:
             if rng.random() < 0.25:
                 ember_list.append([p.copy(), rng.normal(0, 0.6, 3)])

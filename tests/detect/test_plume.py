@@ -1,0 +1,222 @@
+"""The body, not its plume (issue 12, :mod:`fbtrack.detect.plume`): what physics guarantees --
+the flame, smoke and sparks go downstream; smoke is grey, glowing char red-orange -- tells the
+body from the bright things it gives off. Closed forms on the helpers, then small rendered
+scenes (numbers against the truth), each also run with ``plume_rules = False`` (the detector
+before) to show the scene is a real test."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from detect_scenes import centre_errors, make_scene, sample_dims
+
+from fbtrack.detect import (
+    CameraTracker,
+    DetectParams,
+    array_frames,
+    make_backend,
+    visibility_map,
+)
+from fbtrack.detect.background import RunningBackground, build_background
+from fbtrack.detect.plume import lit_smoke, plume_members, warm_core_centre, warm_pixels
+from fbtrack.detect.tracker import coarse_factor_for
+
+GLOW = (20, 50, 190)          # BGR: a glowing body, red-orange char
+
+
+def run_tracker(scene, params: DetectParams, running: bool = False) -> pd.DataFrame:
+    """The tracker over a scene's frames (no video codec); ``running``: with the running
+    background (as ``detect_camera`` has it)."""
+    size, small, large = sample_dims()
+    frames = list(array_frames(scene.frames))
+    bg, noise = build_background(iter(frames[:scene.insertion_frame]), 20, 0.1)
+    cam = scene.camera
+    f = coarse_factor_for(size * cam.pixels_per_metre(np.array([0, 0, 1.0])))
+    be = make_backend("opencv", 20, 20, f, bg)
+    tracker = CameraTracker(cam, scene.tunnel, size, small, large, params, be,
+                            visibility_map(cam, scene.tunnel), noise,
+                            background=RunningBackground(bg, params.background_every)
+                            if running else None)
+    rows = [tracker.step(frames[k - 1], frames[k])
+            for k in range(scene.insertion_frame, len(frames))]
+    return pd.DataFrame(rows)
+
+
+def size_px(scene) -> float:
+    return sample_dims()[0] * scene.camera.pixels_per_metre(np.array([0, 0, 1.0]))
+
+
+# -- closed forms ----------------------------------------------------------------------------
+def test_plume_members_keeps_the_upstream_one():
+    up = np.array([0.0, -2.0])                     # +z is up the image (v decreasing)
+    uv = np.array([[100.0, 200.0],                 # the body
+                   [104.0, 150.0],                 # 50 px downstream, 4 px across: its plume
+                   [100.0, 260.0],                 # upstream: not the body's plume
+                   [160.0, 150.0],                 # 60 px across at 50 px: outside the cone
+                   [100.0, 40.0]])                 # 160 px downstream: beyond the reach
+    out = plume_members(uv, [up] * 5, half_width=5.0, reach=100.0, angle=0.3)
+    # The body lies downstream of the upstream point (60 px, on axis): it is that one's plume
+    # too; of the chain only the most upstream point is left.
+    assert out.tolist() == [True, True, False, False, False]
+    # Across the flow the cone is half_width + tan(angle) * distance: 5 + 15.5 px at 50 px.
+    edge = np.array([[0.0, 0.0], [20.4, -50.0], [20.6, -50.0]])
+    assert plume_members(edge, [up] * 3, 5.0, 100.0, 0.3).tolist() == [False, True, False]
+    # A camera looking along the flow (no direction) has no plume line.
+    assert not plume_members(uv, [None] * 5, 5.0, 100.0, 0.3).any()
+
+
+def _crop():
+    """A grey wall (70), a lit grey smoke disc (170) and a red-orange body rectangle beside
+    it, and the blob that covers both."""
+    h, w = 60, 80
+    bgr = np.full((h, w, 3), 70, np.uint8)
+    yy, xx = np.mgrid[:h, :w]
+    disc = (xx - 45) ** 2 + (yy - 30) ** 2 <= 15 ** 2
+    bgr[disc] = 170
+    body = (xx >= 20) & (xx < 30) & (yy >= 25) & (yy < 31)      # centre (24.5, 27.5)
+    bgr[body] = GLOW
+    blob = disc | body
+    wall = ~np.pad(blob, 3)[3:-3, 3:-3] & ~blob
+    return bgr, blob, body, disc, wall
+
+
+def test_warm_core_is_the_red_body_not_the_grey_smoke():
+    bgr, blob, body, disc, wall = _crop()
+    warm = warm_pixels(blob, bgr, wall)
+    assert warm is not None
+    assert warm[body].mean() > 0.9 and warm[disc & ~body].sum() == 0
+    got = warm_core_centre(warm, (100, 200), 20, 200)
+    assert got is not None
+    centre, box = got
+    assert np.allclose(centre, [124.5, 227.5], atol=0.6)          # the body's centroid, full px
+    assert box == (120.0, 225.0, 129.0, 230.0)
+    # Outside the area bounds (a speck, a flame too big to be over the body): no core.
+    assert warm_core_centre(warm, (0, 0), 100, 200) is None
+    assert warm_core_centre(warm, (0, 0), 1, 30) is None
+    # The smoke's pixels are lit smoke; the body's are not.
+    luma = bgr.mean(axis=2)
+    background = np.full(luma.shape, 70.0)
+    # (less the disc's pixels beside the body: chroma bleeds a pixel across 4:2:0 blocks)
+    assert 0.98 * disc.sum() < lit_smoke(disc, bgr, luma, background, warm, wall) <= disc.sum()
+    assert lit_smoke(body, bgr, luma, background, warm, wall) == 0
+    # Too little to judge: None.
+    assert warm_pixels(np.zeros_like(blob), bgr, wall) is None
+
+
+# -- scenes ----------------------------------------------------------------------------------
+def _bright_plume_over_dim_body(seed: int):
+    """A side view: a dim glowing body rising at 0.3 m/s and drifting sideways, a bright,
+    dense smoke plume above it (brighter than the body, moving with it): the global search and
+    the tracker's frame difference see both."""
+    n = 40
+    t = np.arange(n) / 30.0
+    rng = np.random.default_rng(seed)
+    x0, y0 = rng.uniform(-0.1, 0.1, 2)
+    path = np.c_[x0 + 0.05 * np.sin(2 * t), np.full(n, y0), 0.9 + 0.3 * t]
+    return make_scene("front", n_frames=n, seed=seed, path=path, embers=False, flicker=False,
+                      dark_from=0, dark_level=GLOW, smoke=0.8, smoke_level=200.0,
+                      smoke_from=0.15, smoke_length=0.3)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_search_starts_the_track_on_the_body_not_its_plume(seed):
+    """Seeds where the global search sees the body and its plume as two candidates (on others
+    its coarse blocks join them and the track starts on the pair, as before, moving onto the
+    body within about 15 frames)."""
+    scene = _bright_plume_over_dim_body(seed)
+    size = size_px(scene)
+    err, merged = centre_errors(run_tracker(scene, DetectParams()), scene.truth)
+    assert len(err) >= 0.8 * int(merged["visible"].sum())
+    assert err[0] < 0.25 * size and np.all(err < size) and np.median(err) < 0.1 * size
+    # The premise: the detector before these rules starts the track on the plume.
+    err0, _ = centre_errors(run_tracker(scene, DetectParams(plume_rules=False)), scene.truth)
+    assert err0[0] > 1.5 * size
+
+
+def test_spark_far_from_the_body_is_not_tracked():
+    """Sparks shed by a flaming body rise 2-4 m/s faster than it, far beyond the search radius
+    within a few frames; none is ever the detection, and no track starts on one."""
+    scene = make_scene("left", n_frames=60, seed=3, embers=False, flicker=True, sparks=3.0)
+    rows = run_tracker(scene, DetectParams(flame_correction=False))
+    err, merged = centre_errors(rows, scene.truth)
+    assert len(err) >= 0.85 * int(merged["visible"].sum())
+    assert np.sum(err > 0.5 * size_px(scene)) == 0
+    det = np.isfinite(merged["u_raw"].to_numpy(float))
+    assert not np.any(det & ~merged["visible"].to_numpy(bool))
+
+
+def test_top_view_centre_is_the_glowing_body_under_its_smoke():
+    """The top view looks down the flow: a glowing body's smoke wisp rises towards the camera
+    and shows as a grey glow over and beside it, far larger than the body. The centre is the
+    body's warm core, stated with a quarter of the sample size; without the rule it is the
+    glow's centre."""
+    scene = make_scene("top", n_frames=40, seed=2, embers=False, flicker=False, dark_from=0,
+                       dark_level=GLOW, smoke=0.3, smoke_level=190.0, meander=0.3)
+    size = size_px(scene)
+    rows = run_tracker(scene, DetectParams())
+    err, merged = centre_errors(rows, scene.truth)
+    assert len(err) >= 0.9 * int(merged["visible"].sum())
+    assert np.median(err) < 0.1 * size and np.percentile(err, 90) < 0.3 * size
+    cored = merged["u_sd"].to_numpy(float) > 0.2 * size
+    assert cored.mean() > 0.5                                  # the rule was needed
+    err0, _ = centre_errors(run_tracker(scene, DetectParams(plume_rules=False)), scene.truth)
+    assert np.median(err0) > 3 * np.median(err) and np.median(err0) > 0.25 * size
+
+
+def test_top_view_states_a_wide_spread_where_smoke_hides_the_body():
+    """Dense smoke right over a dark (burnt-out) body: no warm core shows; the centre is the
+    glow's, and its stated 1-sigma covers the error instead of claiming a pixel."""
+    scene = make_scene("top", n_frames=40, seed=5, embers=False, flicker=False, dark_from=0,
+                       dark_level=(40, 40, 45), smoke=0.7, smoke_level=190.0, meander=0.3)
+    size = size_px(scene)
+    rows = run_tracker(scene, DetectParams())
+    err, merged = centre_errors(rows, scene.truth)
+    det = np.isfinite(merged["u_raw"].to_numpy(float)) & merged["visible"].to_numpy(bool)
+    sd = np.hypot(merged["u_sd"], merged["v_sd"]).to_numpy(float)[det]
+    assert np.median(sd) >= 0.5 * size
+    assert np.mean(err <= 2.0 * sd) > 0.9
+    rows0 = run_tracker(scene, DetectParams(plume_rules=False))
+    sd0 = np.hypot(rows0["u_sd"], rows0["v_sd"]).to_numpy(float)
+    assert np.nanmedian(sd0) < 0.1 * size                     # before: a confident wrong centre
+
+
+def test_a_change_left_upstream_does_not_pull_the_side_view_centre():
+    """A side view's body rising past a patch of wall that changes just below it (smoke the
+    running background learnt and then lost, or kept out around the body while the wall
+    changed): the background difference joins it to the body, whose upstream edge the centre
+    rests on; the moving body's own edges bound it, and the track stays with the body."""
+    n = 40
+    t = np.arange(n) / 30.0
+    path = np.c_[np.full(n, 0.05), np.zeros(n), 0.85 + 0.5 * t]
+    scene = make_scene("front", n_frames=n, seed=1, path=path, embers=False, flicker=True)
+    first = scene.truth.iloc[15]
+    size = size_px(scene)
+    # Right where the body was at frame 15, wider than it (as a smoke plume is): a patch of
+    # wall that changes over 5 frames (too slowly for the frame difference).
+    u0, v0 = int(first.u - 1.25 * size), int(first.v - 0.2 * size)
+    patch = (12, (u0, v0, u0 + int(2.5 * size), v0 + int(0.6 * size)), 140.0, 5)
+    scene = make_scene("front", n_frames=n, seed=1, path=path, embers=False, flicker=True,
+                       patch=patch)
+    merged = centre_errors(run_tracker(scene, DetectParams()), scene.truth)[1]
+    e = np.hypot(merged["u_raw"] - merged["u_true"], merged["v_raw"] - merged["v_true"])
+    e = e.to_numpy(float)
+    # While the body's trailing edge still crosses the patch the centre is pulled by at most
+    # a sample size; once past, it is back on the body.
+    assert np.all(e[12:] < size) and np.all(e[24:] < 0.25 * size)
+    m0 = centre_errors(run_tracker(scene, DetectParams(plume_rules=False)), scene.truth)[1]
+    e0 = np.hypot(m0["u_raw"] - m0["u_true"], m0["v_raw"] - m0["v_true"]).to_numpy(float)
+    assert np.all(e0[-5:] > 2 * size)                 # before: the track stays on the patch
+
+
+def test_plume_settings_are_validated_and_in_the_fingerprint(tmp_path):
+    p = DetectParams.from_dict({"plume_rules": False, "plume_reach": 6.0})
+    assert not p.plume_rules and p.plume_reach == 6.0
+    assert p.fingerprint() != DetectParams().fingerprint()
+    from fbtrack.errors import InputError
+
+    for bad in ({"plume_reach": 0}, {"plume_angle": 2.0}, {"core_area": 0.5},
+                {"plume_rules": 1}):
+        with pytest.raises(InputError) as exc:
+            DetectParams.from_dict(bad, tmp_path / "experiment.toml")
+        assert "experiment.toml" in str(exc.value)
