@@ -17,6 +17,7 @@ nav:
   - File formats: formats.md
   - Calibration: calibration.md
   - Synchronisation and phases: sync-and-phase.md
+  - "Detection: the body, not its plume": detection.md
   - Estimation: estimation.md
   - Your own tunnel: own-tunnel.md
   - Campaigns: campaigns.md
