@@ -53,10 +53,15 @@ def test_the_law_is_drag_on_the_relative_air_plus_a_lift_across_it(tunnel):
     k = G0 / vt ** 2
     want = k * jnp.linalg.norm(w) * w - jnp.array([0.0, 0.0, G0])
     np.testing.assert_allclose(lift.acceleration(x, fan, th, consts), want, rtol=1e-12)
-    # The lift (c_L = 0.5) is perpendicular to w and lies in the plane of w and its cross-flow
-    # part; c_L > 0 pushes along the lateral motion (less than quadratic drag across the flow).
+    # The lift (c_L = 0.5) is perpendicular to w and lies in the plane of w and the body's glide
+    # across the flow; c_L > 0 pushes along the lateral motion (less lateral damping), and
+    # c_L = 1 cancels the drag of that motion, never the air's lateral part.
+    glide = jnp.array([x[3], x[4], 0.0])
     extra = lift.acceleration(x, fan, th.at[4].set(0.5), consts) - lift.acceleration(
         x, fan, th, consts)
     assert abs(float(extra @ w)) < 1e-12 * float(jnp.linalg.norm(extra) * jnp.linalg.norm(w))
-    assert abs(float(jnp.linalg.det(jnp.stack([extra, w, w.at[2].set(0.0)])))) < 1e-12
+    assert abs(float(jnp.linalg.det(jnp.stack([extra, w, glide])))) < 1e-12
     assert float(extra[0]) * float(x[3]) > 0
+    still = x.at[3].set(0.0)  # no glide: no lift, whatever c_L (the lateral air still drags)
+    np.testing.assert_allclose(lift.acceleration(still, fan, th.at[4].set(0.5), consts),
+                               lift.acceleration(still, fan, th, consts), atol=1e-15)

@@ -6,16 +6,17 @@ by continuity (an axisymmetric flow slowing as the section widens), a lateral ve
 ``u_lat = -(r / 2) du/dz`` outwards from the axis (r = (x, y)). The relative air velocity is
 ``w = (u_lat - v_xy, u - v_z)`` and the acceleration
 
-    a = (g / v_T^2) |w| (w - c_L P_w h) - g e_z + b,
+    a = (g / v_T^2) |w| (w + c_L P_w h) - g e_z + b,
 
-``h = (w_x, w_y, 0)`` the cross-flow part of w and ``P_w h = h - (h.w^) w^`` its component
-perpendicular to w: the lift of a tumbling plate lies perpendicular to the relative wind, in the
-plane of the wind and the direction the body glides across it; the body's orientation is not
-observed, so its size is one coefficient ``c_L`` (global ``lift``, prior N(0, 0.5)): the ratio
-of the lift to the cross-flow drag (``c_L`` > 0: the body glides on along its lateral motion,
-a drag reduced across the flow; < 0: more than quadratic drag across it). ``b`` and the log v_T
-trend are the tunnel-drag family's (:mod:`._tunnel_drag`): what the law still lacks (the lift's
-sign changing as the body tumbles, turbulence).
+``h = (v_x, v_y, 0)`` the body's glide across the flow and ``P_w h = h - (h.w^) w^`` its
+component perpendicular to w: the lift of a tumbling (autorotating) plate lies perpendicular to
+the relative wind, in the plane of the wind and the direction the body glides; the body's
+orientation is not observed, so its size is one coefficient ``c_L`` (global ``lift``, prior
+N(0, 0.5)): the lift per unit of cross-flow drag on the body's own lateral motion (``c_L`` > 0:
+the body glides on along its lateral motion, less lateral damping; 1 cancels it; < 0: more).
+The lift is referred to the body's glide, not to the lateral air, so it cannot cancel the air
+field. ``b`` and the log v_T trend are the tunnel-drag family's (:mod:`._tunnel_drag`): what
+the law still lacks (the lift's sign changing as the body tumbles, turbulence).
 
 With ``c_L = 0`` and no lateral motion this is :mod:`.drag`'s vertical law; beside it the
 lateral drag ``-(g / v_T^2) |w| v_xy`` is now physics, not forcing. Compared with ``drag`` by the
@@ -90,11 +91,11 @@ class DragLateralLift(AbstractTunnelDragModel):
     def acceleration(self, x, u, theta, consts):
         w = air_velocity(x[:3], u[0], theta[:4], consts) - x[3:6]
         wm = jnp.sqrt(jnp.sum(w * w) + _EPS * _EPS)
-        h = w * jnp.array([1.0, 1.0, 0.0], w.dtype)
+        h = x[3:6] * jnp.array([1.0, 1.0, 0.0], w.dtype)  # the glide across the flow
         w_hat = w / wm
         perp = h - jnp.sum(h * w_hat) * w_hat
         rate = G0 * jnp.exp(-2.0 * x[LOG_VT]) * wm
-        return rate * (w - theta[4] * perp) - jnp.array([0.0, 0.0, G0], w.dtype)
+        return rate * (w + theta[4] * perp) - jnp.array([0.0, 0.0, G0], w.dtype)
 
     def valid(self, theta):
         return air_valid(theta)
