@@ -16,7 +16,7 @@ frames seen by two or more cameras.
         [--no-outflow]
 
 Writes ``output/per_seed.csv``, ``output/summary.json`` and ``evidence.png``. ``--no-outflow``
-(an ablation, into ``output_no_outflow/``): the lift model with the air's lateral part set to
+(an ablation, into ``output/no_outflow/``): the lift model with the air's lateral part set to
 zero, to tell what the evidence says about the lateral air from what it says about the lateral
 drag and lift.
 """
@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="ablation: the lift model without the air's lateral part")
     a = ap.parse_args(argv)
     if a.out is None:
-        a.out = HERE / ("output_no_outflow" if a.no_outflow else "output")
+        a.out = HERE / "output" / ("no_outflow" if a.no_outflow else "")
     if a.no_outflow:
         import jax.numpy as jnp
 
