@@ -215,7 +215,9 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
         try:
             heights = settings.spotting_release_heights or None
             data.spotting = spotting_from_results(res, release_heights=heights)
-        except InputError as exc:  # e.g. too few frames with v_T: the page says why
+        except (InputError, ValueError) as exc:
+            # e.g. too few frames with v_T, or burnout at the first frame (nothing left to
+            # fall): the page says why instead of failing the whole report.
             notes.append(f"No spotting outputs: {exc}")
 
     tdir = _truth_dir(exp)

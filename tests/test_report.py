@@ -199,3 +199,15 @@ def test_analyse_release_heights_are_used(tmp_path):
     make_report(folder / "experiment.toml")
     dist = pd.read_csv(folder / "results" / "tables" / "spotting_distance.csv")
     np.testing.assert_allclose(dist["release_height"], [5.0, 20.0])
+
+
+def test_report_when_burnout_is_the_first_frame(tmp_path):
+    """A record that is burnout from its start leaves nothing to fall: the page says so
+    instead of failing (the spotting table needs burning time after the release)."""
+    folder = _build(tmp_path / "run", truth_dir=False)
+    det = pd.read_csv(folder / "results" / "detections.csv")
+    det["phase"] = "burnout"
+    det.to_csv(folder / "results" / "detections.csv", index=False)
+    page = make_report(folder / "experiment.toml").read_text()
+    assert "No spotting outputs" in page
+    assert not (folder / "results" / "tables" / "spotting.csv").exists()
