@@ -333,7 +333,9 @@ class TrackState:
     average ``[width, height, n_pixels]`` (px) of the whole (uncut) detections, to complete a
     body cut by a mount or the image edge; ``pending``: ``[frame, u, v]`` of the local
     re-acquisition's unconfirmed finds; ``hidden_loss``: the track was lost where the camera
-    cannot see (behind a mount, out of the image), so the search's frames are occluded.
+    cannot see (behind a mount, out of the image), so the search's frames are occluded;
+    ``still``: ``[frames, u, v]``, how many frames in a row the detection has not moved a tenth
+    of the sample size from ``(u, v)`` (side views, ``plume_rules``; None: no detection).
     """
 
     mode: str = "search"
@@ -346,6 +348,7 @@ class TrackState:
     ref: list[float] | None = None
     pending: list[list[float]] = field(default_factory=list)
     hidden_loss: bool = False
+    still: list[float] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -448,6 +451,7 @@ class CameraTracker:
         self._edge_bare = upstream_edge_offset(self.dims, 0.0)
         self._centre_spread: tuple[float, float, np.ndarray | None] | None = None
         self._core_box: tuple[float, float, float, float] | None = None
+        self._static = False             # this frame's blob is a static change, not the body
         # The largest area (m^2) a slab shows: its face areas' root sum of squares (the body
         # seen along the diagonal of the faces' normals).
         self.largest_view = float(np.sqrt(large_face**2 + small_face**2
@@ -554,6 +558,7 @@ class CameraTracker:
             pred = np.asarray(st.uv) + np.asarray(st.vel) * gap
         found: _Found | None = None
         cut = False
+        self._static = False
         self._radius = None
         self._keep_out = None
         self._ghosts, self._ghost_gap = [], 0.0
@@ -585,10 +590,40 @@ class CameraTracker:
                     # the image), the background is kept out around the searched region.
                     pred, cut = coasted, False
                     self._keep_out = local
+        if found is not None:
+            found = self._unless_static(found)
+        else:
+            st.still = None
         row = self._row(curr, found, cut, pred, point)
         self._update(k, found, pred, cut)
         self._update_background(curr, found, pred)
         return row
+
+    def _unless_static(self, found: _Found) -> _Found | None:
+        """``found``, or None where it is a static change of the scene, not the body (side
+        views, ``plume_rules``): its centre has not moved a tenth of the sample size (its
+        pixels' noise) for twice ``background_every`` frames (0.67 s at the defaults; the
+        running background would have learnt a static change by then, had the tracker not
+        kept it out around what it takes for the body). A burning brand is never that still
+        in a side view: it tumbles, oscillates about its equilibrium height (a ~4 s period,
+        decimetres) and drifts; a patch of smoke or haze the background learnt and the
+        tracker now protects, or the flicker of a bright wall where the brand left the
+        window, is. Its pixels are then no longer kept out of the background, which learns
+        them. Off with ``search_background`` (a sample that never moves, as a test object)."""
+        st, p = self.state, self.params
+        if not (p.plume_rules and not self._along_flow and p.background_every) or \
+                p.search_background:
+            return found
+        u, v = float(found.centre[0]), float(found.centre[1])
+        if st.still is None or float(np.hypot(u - st.still[1], v - st.still[2])) >= 0.1 * (
+                self.sample_size * self._ppm(found.centre, None)):
+            st.still = [1.0, u, v]
+        else:
+            st.still[0] += 1.0
+        if st.still[0] >= 2 * p.background_every:
+            self._static = True
+            return None
+        return found
 
     def _search_radius(self, uv: np.ndarray, point: np.ndarray | None) -> float:
         """Search radius (px) after ``misses`` frames without a detection: grows with the time
@@ -659,7 +694,8 @@ class CameraTracker:
             r = self._sizes(g, None)[0]
             boxes.append((g[0] - r, g[1] - r, g[0] + r, g[1] + r))
         k = curr.index
-        centres = [c for c in (pred, self._keep_out) if c is not None]
+        # A static change taken for the body is not kept out: the background learns it.
+        centres = [c for c in (pred, self._keep_out) if c is not None and not self._static]
         centres += [np.asarray(c["uv"][-1]) for c in self.state.chains
                     if k - c["frames"][-1] <= 2]
         for c in centres:

@@ -209,6 +209,33 @@ def test_a_change_left_upstream_does_not_pull_the_side_view_centre():
     assert np.all(e0[-5:] > 2 * size)                 # before: the track stays on the patch
 
 
+def test_a_static_change_is_not_tracked_once_the_body_has_left():
+    """The body rises out of the window's top; a patch of wall where it left keeps changing
+    from the background (smoke the running background learnt, kept out around the body):
+    the tracker stays on it while it can be the body, and lets it go once it has not moved
+    for twice ``background_every`` frames, as no burning brand stays that still."""
+    n = 70
+    t = np.arange(n) / 30.0
+    path = np.c_[np.full(n, 0.05), np.zeros(n), 1.2 + 1.0 * t]
+    scene = make_scene("front", n_frames=n, seed=2, path=path, embers=False, flicker=True)
+    vis = scene.truth["visible"].to_numpy(bool)
+    last = int(np.nonzero(vis)[0][-1])
+    assert 15 < last < n - 30                                 # the premise: it leaves
+    size = size_px(scene)
+    r = scene.truth.iloc[last - 3]
+    u0, v0 = int(r.u - 1.25 * size), int(r.v - 0.3 * size)
+    patch = (last - 6, (u0, v0, u0 + int(2.5 * size), v0 + int(0.6 * size)), 140.0, 5)
+    scene = make_scene("front", n_frames=n, seed=2, path=path, embers=False, flicker=True,
+                       patch=patch)
+    params = DetectParams()
+    det = np.isfinite(run_tracker(scene, params, running=True)["u_raw"].to_numpy(float))
+    assert int((det & ~vis).sum()) <= 2 * params.background_every + 2
+    assert not det[-15:].any()
+    det0 = np.isfinite(run_tracker(scene, DetectParams(plume_rules=False), running=True)
+                       ["u_raw"].to_numpy(float))
+    assert det0[~vis].all()                                    # before: tracked for good
+
+
 def test_plume_settings_are_validated_and_in_the_fingerprint(tmp_path):
     p = DetectParams.from_dict({"plume_rules": False, "plume_reach": 6.0})
     assert not p.plume_rules and p.plume_reach == 6.0
