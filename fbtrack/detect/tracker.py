@@ -1000,8 +1000,7 @@ class CameraTracker:
         """``found`` with its centre's 1-sigma (px) set: the spread the body-centre step gave
         (a side view's body under a flame), else a sub-pixel floor (0.5 px and 2 % of the
         sample size: blur, noise and the body's own asymmetry); a cut body, whose centre is
-        completed from its seen part, a quarter of the sample size; a blob of fewer pixels
-        than a quarter of the smallest face (``plume_rules``), half the sample size."""
+        completed from its seen part, a quarter of the sample size."""
         floor = float(np.hypot(0.5, 0.02 * size_px))
         if found.partial:
             found.sd_along = found.sd_across = float(np.hypot(floor, 0.25 * size_px))
@@ -1013,12 +1012,6 @@ class CameraTracker:
             found.flow = flow
         else:
             found.sd_along = found.sd_across = floor
-        ppm = size_px / max(self.sample_size, 1e-12)
-        if self.params.plume_rules and found.n_pixels < 0.25 * self.small_face * ppm**2:
-            # Fewer pixels than a quarter of the smallest face: a spark, an ember or a sliver
-            # of the body's edge, which cannot say where the body's centre is.
-            found.sd_along = max(found.sd_along, 0.5 * size_px)
-            found.sd_across = max(found.sd_across, 0.5 * size_px)
         return found
 
     def _body_centre(self, curr: Frame, pts: np.ndarray, up: np.ndarray) -> np.ndarray:
