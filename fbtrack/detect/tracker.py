@@ -184,7 +184,9 @@ class DetectParams:
         (:meth:`CameraTracker._refine`) and, with no frame difference, no second blob; the
         top view takes a blob larger than the body can show, or one of lit smoke, at its warm
         core, and states a wide ``u_sd, v_sd`` where none shows
-        (:meth:`CameraTracker._core_centre`). False: the detector before them.
+        (:meth:`CameraTracker._core_centre`). False (the default, until the rules hold on
+        every twin tunnel: on, the compact tunnel's end-to-end fit moved 0.27 m RMS in y,
+        tests/synth/test_second_tunnel.py): the detector before them.
     plume_reach: how far downstream of the body (sample sizes) a bright thing on its line
         along the flow is taken for its plume: a flame of 1-3 sample sizes and the smoke
         from its tip.
@@ -246,7 +248,7 @@ class DetectParams:
     flame_correction: bool = True
     body_model: str = "edge"
     edge_standoff: float = 0.1
-    plume_rules: bool = True
+    plume_rules: bool = False  # opt-in: on, the second tunnel's end-to-end y RMS is 0.27 m
     plume_reach: float = 8.0
     plume_angle: float = 0.3
     core_area: float = 4.0

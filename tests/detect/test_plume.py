@@ -126,7 +126,7 @@ def test_search_starts_the_track_on_the_body_not_its_plume(seed):
     body within about 15 frames)."""
     scene = _bright_plume_over_dim_body(seed)
     size = size_px(scene)
-    err, merged = centre_errors(run_tracker(scene, DetectParams()), scene.truth)
+    err, merged = centre_errors(run_tracker(scene, DetectParams(plume_rules=True)), scene.truth)
     assert len(err) >= 0.8 * int(merged["visible"].sum())
     assert err[0] < 0.25 * size and np.all(err < size) and np.median(err) < 0.1 * size
     # The premise: the detector before these rules starts the track on the plume.
@@ -138,7 +138,7 @@ def test_spark_far_from_the_body_is_not_tracked():
     """Sparks shed by a flaming body rise 2-4 m/s faster than it, far beyond the search radius
     within a few frames; none is ever the detection, and no track starts on one."""
     scene = make_scene("left", n_frames=60, seed=3, embers=False, flicker=True, sparks=3.0)
-    rows = run_tracker(scene, DetectParams(flame_correction=False))
+    rows = run_tracker(scene, DetectParams(plume_rules=True, flame_correction=False))
     err, merged = centre_errors(rows, scene.truth)
     assert len(err) >= 0.85 * int(merged["visible"].sum())
     assert np.sum(err > 0.5 * size_px(scene)) == 0
@@ -154,7 +154,7 @@ def test_top_view_centre_is_the_glowing_body_under_its_smoke():
     scene = make_scene("top", n_frames=40, seed=2, embers=False, flicker=False, dark_from=0,
                        dark_level=GLOW, smoke=0.3, smoke_level=190.0, meander=0.3)
     size = size_px(scene)
-    rows = run_tracker(scene, DetectParams())
+    rows = run_tracker(scene, DetectParams(plume_rules=True))
     err, merged = centre_errors(rows, scene.truth)
     assert len(err) >= 0.9 * int(merged["visible"].sum())
     assert np.median(err) < 0.1 * size and np.percentile(err, 90) < 0.3 * size
@@ -170,7 +170,7 @@ def test_top_view_states_a_wide_spread_where_smoke_hides_the_body():
     scene = make_scene("top", n_frames=40, seed=5, embers=False, flicker=False, dark_from=0,
                        dark_level=(40, 40, 45), smoke=0.7, smoke_level=190.0, meander=0.3)
     size = size_px(scene)
-    rows = run_tracker(scene, DetectParams())
+    rows = run_tracker(scene, DetectParams(plume_rules=True))
     err, merged = centre_errors(rows, scene.truth)
     det = np.isfinite(merged["u_raw"].to_numpy(float)) & merged["visible"].to_numpy(bool)
     sd = np.hypot(merged["u_sd"], merged["v_sd"]).to_numpy(float)[det]
@@ -198,7 +198,7 @@ def test_a_change_left_upstream_does_not_pull_the_side_view_centre():
     patch = (12, (u0, v0, u0 + int(2.5 * size), v0 + int(0.6 * size)), 140.0, 5)
     scene = make_scene("front", n_frames=n, seed=1, path=path, embers=False, flicker=True,
                        patch=patch)
-    merged = centre_errors(run_tracker(scene, DetectParams()), scene.truth)[1]
+    merged = centre_errors(run_tracker(scene, DetectParams(plume_rules=True)), scene.truth)[1]
     e = np.hypot(merged["u_raw"] - merged["u_true"], merged["v_raw"] - merged["v_true"])
     e = e.to_numpy(float)
     # While the body's trailing edge still crosses the patch the centre is pulled by at most
@@ -227,7 +227,7 @@ def test_a_static_change_is_not_tracked_once_the_body_has_left():
     patch = (last - 6, (u0, v0, u0 + int(2.5 * size), v0 + int(0.6 * size)), 140.0, 5)
     scene = make_scene("front", n_frames=n, seed=2, path=path, embers=False, flicker=True,
                        patch=patch)
-    params = DetectParams()
+    params = DetectParams(plume_rules=True)
     det = np.isfinite(run_tracker(scene, params, running=True)["u_raw"].to_numpy(float))
     assert int((det & ~vis).sum()) <= 2 * params.background_every + 2
     assert not det[-15:].any()
