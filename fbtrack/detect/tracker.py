@@ -184,9 +184,7 @@ class DetectParams:
         (:meth:`CameraTracker._refine`) and, with no frame difference, no second blob; the
         top view takes a blob larger than the body can show, or one of lit smoke, at its warm
         core, and states a wide ``u_sd, v_sd`` where none shows
-        (:meth:`CameraTracker._core_centre`). False (the default, until the rules hold on
-        every twin tunnel: on, the compact tunnel's end-to-end fit moved 0.27 m RMS in y,
-        tests/synth/test_second_tunnel.py): the detector before them.
+        (:meth:`CameraTracker._core_centre`). False: the detector before them.
     plume_reach: how far downstream of the body (sample sizes) a bright thing on its line
         along the flow is taken for its plume: a flame of 1-3 sample sizes and the smoke
         from its tip.
@@ -248,7 +246,7 @@ class DetectParams:
     flame_correction: bool = True
     body_model: str = "edge"
     edge_standoff: float = 0.1
-    plume_rules: bool = False  # opt-in: on, the second tunnel's end-to-end y RMS is 0.27 m
+    plume_rules: bool = True
     plume_reach: float = 8.0
     plume_angle: float = 0.3
     core_area: float = 4.0
@@ -940,7 +938,7 @@ class CameraTracker:
             up = self._flow_direction(centre, point)
             if up is not None:
                 centre = self._body_centre(curr, pts, up)
-            elif p.plume_rules:
+            elif p.plume_rules and self._along_flow:
                 centre = self._core_centre(curr, pts, centre, point, roi, allowed)
                 if self._core_box is not None:
                     # The body's box joins the blob's: the running background keeps it out.
@@ -1048,12 +1046,14 @@ class CameraTracker:
         and its mean ``centre``.
 
         The blob is the body (its mean kept) unless it is larger than the body with its
-        flame can show (``core_area`` times the body's largest view, px^2 at the blob) or lit
-        smoke and nothing else (:func:`~fbtrack.detect.plume.lit_smoke`). Then the body is the
+        flame can show (``core_area`` times the body's largest view, px^2 at the blob) or holds
+        more lit smoke (:func:`~fbtrack.detect.plume.lit_smoke`) than the whole body could show
+        (a white, non-burning reference body is as grey, but compact). Then the body is the
         compact warm core (:func:`~fbtrack.detect.plume.warm_core_centre`: glowing char or the
         flame over the body, which smoke cannot give) among ``near`` (h, w) bool, the pixels
-        of ``roi`` within the search radius: its centroid, with a spread of a quarter of the
-        sample size (the flame sways about the body and leans with the perspective), and its
+        of ``roi`` within the search radius: its centroid, with a spread of a tenth of the
+        sample size (the flame over the body sways and leans with the perspective by about
+        that much: a 0.15 m flame 0.2 m off the axis seen from 2 m leans 7 mm), and its
         box in ``_core_box``. Where no warm core shows (smoke hides the body), the blob's mean
         with the blob's own RMS radius (at least half the sample size) as its spread: the
         picture cannot place the body better (``_centre_spread``)."""
@@ -1076,7 +1076,9 @@ class CameraTracker:
         b = bg[y0:y1, x0:x1].astype(np.float32) * np.float32(self._gain(curr))
         smoke = lit_smoke(blob, bgr, curr.luma[y0:y1, x0:x1], b, warm_blob, wall,
                           brighter=10.0 * self.backend.luma_scale)
-        if smoke < 0.5 * self.small_face * ppm2 and len(pts) <= top:
+        # Lit smoke counts where there is more of it than the whole body could show: a white
+        # (non-burning) reference body is as grey, but compact.
+        if smoke < self.largest_view * ppm2 and len(pts) <= top:
             return centre
         # The warm core is looked for over the whole search region, not only among the pixels
         # that differ from the running background: a glowing body that hovered while the
@@ -1085,7 +1087,7 @@ class CameraTracker:
         core = None if warm is None else warm_core_centre(
             warm, (x0, y0), 0.5 * self.small_face * ppm2, top)
         if core is not None:
-            self._centre_spread = (0.25 * size_px, 0.25 * size_px, None)
+            self._centre_spread = (0.1 * size_px, 0.1 * size_px, None)
             self._core_box = core[1]
             return core[0]
         rms = float(np.sqrt(np.mean(np.sum((pts - centre) ** 2, axis=1))))

@@ -149,7 +149,7 @@ def test_spark_far_from_the_body_is_not_tracked():
 def test_top_view_centre_is_the_glowing_body_under_its_smoke():
     """The top view looks down the flow: a glowing body's smoke wisp rises towards the camera
     and shows as a grey glow over and beside it, far larger than the body. The centre is the
-    body's warm core, stated with a quarter of the sample size; without the rule it is the
+    body's warm core, stated with a tenth of the sample size; without the rule it is the
     glow's centre."""
     scene = make_scene("top", n_frames=40, seed=2, embers=False, flicker=False, dark_from=0,
                        dark_level=GLOW, smoke=0.3, smoke_level=190.0, meander=0.3)
@@ -158,10 +158,23 @@ def test_top_view_centre_is_the_glowing_body_under_its_smoke():
     err, merged = centre_errors(rows, scene.truth)
     assert len(err) >= 0.9 * int(merged["visible"].sum())
     assert np.median(err) < 0.1 * size and np.percentile(err, 90) < 0.3 * size
-    cored = merged["u_sd"].to_numpy(float) > 0.2 * size
-    assert cored.mean() > 0.5                                  # the rule was needed
+    # The rule was needed: the core's stated 1-sigma (a tenth of the sample size) above the
+    # floor (0.5 px and 2 % of the size).
+    cored = merged["u_sd"].to_numpy(float) > 0.07 * size
+    assert cored.mean() > 0.5
     err0, _ = centre_errors(run_tracker(scene, DetectParams(plume_rules=False)), scene.truth)
     assert np.median(err0) > 3 * np.median(err) and np.median(err0) > 0.25 * size
+
+
+def test_a_white_reference_body_is_not_taken_for_smoke():
+    """A non-burning white body (the reference ball's look: grey, brighter than the wall) is
+    as grey as lit smoke but compact: the top view keeps its centre and its sub-pixel 1-sigma."""
+    scene = make_scene("top", n_frames=30, seed=2, embers=False, flicker=False, dark_from=0,
+                       dark_level=(200, 200, 200))
+    size = size_px(scene)
+    err, merged = centre_errors(run_tracker(scene, DetectParams()), scene.truth)
+    assert len(err) >= 0.9 * int(merged["visible"].sum()) and np.median(err) < 0.1 * size
+    assert np.nanmax(merged["u_sd"].to_numpy(float)) < 0.05 * size
 
 
 def test_top_view_states_a_wide_spread_where_smoke_hides_the_body():
