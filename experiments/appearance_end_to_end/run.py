@@ -49,7 +49,10 @@ SIDES = ("front", "left")
 PHASES = ("flaming", "glowing")
 AXES = ("x", "y", "z")
 COVERED = ("x", "y", "z", "vx", "vy", "vz")
-HELD_OUT = "plume"
+#: The held-out appearance of a run (``--held-out``; reported last and marked). ``plume`` was the
+#: first report's (seeds 901-905); it has since been tuned on (``tuning/``), so it is not
+#: held out any more.
+HELD_OUT: str | None = None
 # issue 12's must-show targets
 TARGET_2D_PX = 3.0
 TARGET_Z_BIAS_MM = 3.0
@@ -62,9 +65,18 @@ def fbtrack_cli() -> list[str]:
     return [str(exe)] if exe.is_file() else ["fbtrack"]
 
 
-def render(folder: Path, appearance: str, seed: int, seconds: float) -> float:
+def render(folder: Path, appearance: str, seed: int, seconds: float,
+           cache: Path | None = None) -> float:
+    """Render the run into ``folder`` (skipped where it exists); with ``cache``, render once
+    into ``cache/<folder name>`` and copy that (without results) into ``folder``, so runs of
+    two detector versions share one rendering."""
     if (folder / "experiment.toml").is_file() and (folder / "truth" / "frames.csv").is_file():
         return 0.0
+    if cache is not None:
+        t_r = render(cache / folder.name, appearance, seed, seconds)
+        shutil.copytree(cache / folder.name, folder, dirs_exist_ok=True,
+                        ignore=shutil.ignore_patterns("results"))
+        return t_r
     t = time.perf_counter()
     subprocess.run(fbtrack_cli() + ["synth", str(folder), "--preset", "standard",
                                     "--seconds", str(seconds), "--scale", "0.5",
@@ -245,12 +257,19 @@ def checks(s: dict) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--appearances", nargs="+", default=["twin", HELD_OUT])
+    ap.add_argument("--appearances", nargs="+", default=["twin", "plume"])
+    ap.add_argument("--held-out", default=None,
+                    help="the appearance held out of all tuning: reported last and marked")
     ap.add_argument("--seeds", type=int, nargs="+", default=[901, 902, 903, 904, 905])
     ap.add_argument("--seconds", type=float, default=8.0)
     ap.add_argument("--work", type=Path, default=Path("/tmp/appearance_end_to_end"))
     ap.add_argument("--results", type=Path, default=HERE)
+    ap.add_argument("--render-cache", type=Path, default=None,
+                    help="render each run once here and copy it into --work (two detector "
+                         "versions on one rendering)")
     a = ap.parse_args()
+    global HELD_OUT
+    HELD_OUT = a.held_out
     warnings.filterwarnings("ignore")
     apps = [x for x in a.appearances if x != HELD_OUT] + \
         [x for x in a.appearances if x == HELD_OUT]          # held out last
@@ -268,7 +287,7 @@ def main() -> None:
         frames, errs = [], []
         for seed in a.seeds:
             folder = a.work / f"{app}_s{seed}"
-            t_r = render(folder, app, seed, a.seconds)
+            t_r = render(folder, app, seed, a.seconds, a.render_cache)
             t_d = detect(folder)
             t_f = fit(folder)
             row, m, e = score(folder, app, seed)
