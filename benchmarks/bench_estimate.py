@@ -3,9 +3,12 @@
 their ratios, Laplace marginals, emcee to the target ESS, peak memory.
 
     python benchmarks/bench_estimate.py [--frames 3000] [--mcmc-seconds 20] [--ess 1000]
+        [--model drag]
 
-Synthetic flights from :mod:`fbtrack.estimate.simulate` (drag model, 1 px noise, dropouts,
-occlusion gaps, outliers). Timings are wall-clock on whatever machine runs it.
+Synthetic flights from :mod:`fbtrack.estimate.simulate` (a brand in the tunnel, 1 px noise,
+dropouts, occlusion gaps, outliers), fitted with ``--model`` (a registered motion model,
+:mod:`fbtrack.estimate.models`; default drag). Timings are wall-clock on whatever machine runs
+it.
 """
 
 from __future__ import annotations
@@ -34,14 +37,14 @@ def _case(frames: int, seed: int):
     return tunnel, flight, det, cal
 
 
-def _map_setup(frames: int, seed: int, settings) -> dict:
+def _map_setup(frames: int, seed: int, settings, model: str = "drag") -> dict:
     """Build one flight's problem and compile (first solve, timed with its compilation)."""
     from fbtrack.estimate.data import build_problem, initial_states, prepare_run
     from fbtrack.estimate.map import solve_map
 
     tunnel, flight, det, cal = _case(frames, seed)
-    run = prepare_run(det, cal, tunnel, flight.fan_log, "drag")
-    pb, y0, _ = build_problem([run], [initial_states(run, tunnel, "drag")], tunnel, "drag",
+    run = prepare_run(det, cal, tunnel, flight.fan_log, model)
+    pb, y0, _ = build_problem([run], [initial_states(run, tunnel, model)], tunnel, model,
                               settings)
     t = time.perf_counter()
     res = solve_map(pb, y0, settings.solver, settings.rtol, settings.atol)
@@ -95,14 +98,15 @@ def main(argv=None) -> None:
     p.add_argument("--centre-offset", choices=("auto", "on", "off"), default="auto",
                    help="the centre-offset states (auto: off here, point detections; on: "
                         "3 more states per frame, as for a blob detector's output)")
+    p.add_argument("--model", default="drag", help="the motion model fitted (default drag)")
     a = p.parse_args(argv)
     from fbtrack.estimate import FitSettings, fit
 
-    out: dict = {"benchmark": "estimate", "centre_offset": a.centre_offset}
+    out: dict = {"benchmark": "estimate", "centre_offset": a.centre_offset, "model": a.model}
     for solver in a.solvers.split(","):
         settings = FitSettings(pad_multiple=128, solver=solver, centre_offset=a.centre_offset)
-        c1 = _map_setup(a.frames, a.seed, settings)
-        c2 = _map_setup(2 * a.frames, a.seed + 1, settings)
+        c1 = _map_setup(a.frames, a.seed, settings, a.model)
+        c2 = _map_setup(2 * a.frames, a.seed + 1, settings, a.model)
         # Interleaved, so that both sizes see the same load on a shared machine.
         for _ in range(a.repeats):
             _time_once(c1, settings)
@@ -121,7 +125,7 @@ def main(argv=None) -> None:
         return
     tunnel, flight, det, cal = _case(a.mcmc_frames, a.seed + 2)
     t = time.perf_counter()
-    res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
+    res = fit(det, cal, tunnel, flight.fan_log, model=a.model, mcmc=True, progress=False,
               settings=FitSettings(target_ess=a.ess, max_seconds=a.mcmc_seconds,
                                    air_level="joint"))  # emcee over the air mapping
     out["fit_with_mcmc"] = {"frames": a.mcmc_frames, "total_s": time.perf_counter() - t,
