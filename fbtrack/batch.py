@@ -18,7 +18,8 @@
    depends on it is skipped, everything else goes on (a day's fit goes on without a run whose
    detections failed, unless that was the day's only reference run and one is required);
 5. collects the campaign table (:func:`fbtrack.campaign.campaign_table`) and writes it as
-   Parquet and CSV, atomically.
+   Parquet and CSV, atomically, then the campaign report (:mod:`fbtrack.campaign_report`; a
+   report that fails is said, the campaign's outcome stands).
 
 Each task runs the stage through :func:`fbtrack.pipeline.run_stage`, which checks again on the
 worker that the stage is not up to date (a task that a killed worker had finished is not redone:
@@ -387,7 +388,8 @@ def plan_campaign(campaign: Campaign, cfg: WorkerConfig | None = None
 class BatchSummary:
     """A campaign run: every stage's :class:`TaskResult`, ``failed`` (experiment -> what
     failed), the campaign ``table`` and the files it was written to (``tables``), the wall
-    time (s), the number of tasks run, and the Dask dashboard's address (if a cluster ran)."""
+    time (s), the number of tasks run, the Dask dashboard's address (if a cluster ran) and the
+    campaign report's page (``report``; None if it failed)."""
 
     results: list[TaskResult]
     failed: dict[str, str]
@@ -396,6 +398,7 @@ class BatchSummary:
     seconds: float
     n_tasks: int
     dashboard: str | None = None
+    report: Path | None = None
 
     def ran(self, stage: str | None = None) -> list[TaskResult]:
         """The results of tasks that ran a stage (of ``stage``, if given)."""
@@ -536,7 +539,13 @@ def run_campaign(campaign: Campaign, scheduler: str | None = None, client: Any =
 
     table = campaign_table(campaign, failed)
     paths = _write_table(table, campaign.table_paths)
+    report = None
+    try:
+        report = campaign.report(table)
+        _say(f"fbtrack batch: campaign report {report}")
+    except Exception as exc:  # the table is written: a report that fails is said, not raised
+        _say(f"fbtrack batch: no campaign report ({type(exc).__name__}: {exc})")
     for name, why in failed.items():
         _say(f"fbtrack batch: {name} FAILED ({why})")
     return BatchSummary(results, failed, table, paths, time.perf_counter() - t0, len(tasks),
-                        dashboard)
+                        dashboard, report)

@@ -32,7 +32,8 @@ failed when the campaign runs, and the others go on.
 :meth:`Campaign.run` runs every stage of every experiment on Dask (:mod:`fbtrack.batch`) and
 writes :attr:`Campaign.table` (one row per experiment: the sample, phase durations, v_T per
 phase with its 90 % interval, the drag characteristic C_d A / m, the fit's quality) as Parquet
-and CSV in the campaign's folder.
+and CSV in the campaign's folder, then :meth:`Campaign.report` (the campaign report: one HTML
+page of the cross-sample science, :mod:`fbtrack.campaign_report`).
 """
 
 from __future__ import annotations
@@ -316,6 +317,20 @@ class Campaign:
         return run_campaign(self, scheduler=scheduler, client=client, n_workers=n_workers,
                             threads_per_worker=threads_per_worker, progress=progress,
                             dry_run=dry_run)
+
+    @property
+    def report_path(self) -> Path:
+        """Where :meth:`report` writes the campaign page."""
+        return self.folder / "campaign_report.html"
+
+    def report(self, table: pd.DataFrame | None = None, force: bool = False) -> Path:
+        """Write the campaign report: one self-contained HTML page of the cross-sample
+        science, linking each experiment's report (:func:`fbtrack.campaign_report.
+        make_campaign_report`; ``table``: the campaign table, default read now; a page made
+        from the same inputs is kept unless ``force``). Returns its path."""
+        from fbtrack.campaign_report import make_campaign_report
+
+        return make_campaign_report(self, table, force=force)
 
     @property
     def table(self) -> pd.DataFrame:

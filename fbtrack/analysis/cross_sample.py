@@ -84,10 +84,10 @@ PERIODS = ("flight", *PHASES)
 #: Sample properties v_T is set against: column -> (label with units, the exponent of v_T that
 #: the drag balance predicts, or NaN).
 PREDICTORS = {
-    "wet mass (kg)": ("wet mass (kg)", float("nan")),
-    "size (m)": ("size: longest dimension (m)", float("nan")),
+    "wet mass (kg)": ("wet mass M_w (kg)", float("nan")),
+    "size (m)": ("longest dimension (m)", float("nan")),
     "AR1 (L/W)": ("aspect ratio L/W", float("nan")),
-    "surface density (kg/m2)": ("surface density M_w / (L W) (kg/m2)", 0.5),
+    "surface density (kg/m2)": ("M_w / (L W) (kg/m²)", 0.5),
 }
 _NO_LOG = "not applied: no environment log"
 
@@ -565,9 +565,10 @@ def velocity_time_table(results: Sequence[ExperimentResults], level: float = LEV
     """Fig. 9 across samples: per experiment, the time (s) spent in each speed bin (m/s) and
     its smoothed curve, with the sample's ``visible (s)`` (time counted) and ``flight (s)``;
     then the mean over samples as experiment ``"mean"`` with a Student-t interval per bin
-    (``time_smoothed_lo90/hi90 (s)``). Each sample's distribution is its report's
-    (``tables/velocity_time.csv``, run ``estimate``: frames seen by both side views) where
-    present, else every trajectory frame's ``speed`` (``source`` says which)."""
+    (``time_smoothed_lo90/hi90 (s)``, its lower end clipped at 0 s). Each sample's
+    distribution is its report's (``tables/velocity_time.csv``, run ``estimate``: frames seen
+    by both side views) where present, else every trajectory frame's ``speed`` (``source``
+    says which)."""
     parts = []
     for r in results:
         d, source = None, ""
@@ -596,6 +597,7 @@ def velocity_time_table(results: Sequence[ExperimentResults], level: float = LEV
     rows = []
     for centre, g in out.groupby("bin_centre (m/s)", sort=True):
         m, lo, hi = mean_interval(g["time_smoothed (s)"], level)
+        lo = max(lo, 0.0) if np.isfinite(lo) else lo   # a time is not negative
         rows.append({"experiment": "mean", "bin_lo (m/s)": g["bin_lo (m/s)"].iloc[0],
                      "bin_hi (m/s)": g["bin_hi (m/s)"].iloc[0], "bin_centre (m/s)": centre,
                      "time (s)": float(g["time (s)"].mean()), "time_smoothed (s)": m,

@@ -1,0 +1,108 @@
+"""The campaign report (fbtrack.campaign_report): one self-contained HTML page over the fake
+campaign of tests/test_cross_sample.py (five samples and a reference run), made by
+``Campaign.report()`` and by ``fbtrack batch`` at its end."""
+
+from __future__ import annotations
+
+import base64
+import re
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from test_cross_sample import SAMPLES, make_campaign, true_vt
+
+import fbtrack
+from fbtrack import batch
+from fbtrack.campaign import Campaign
+from fbtrack.campaign_report import inputs_digest
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory) -> tuple[Campaign, batch.BatchSummary]:
+    """``fbtrack batch`` on the fake campaign, every stage up to date (an empty plan: no
+    cluster), so that its end makes the table and the page (``Campaign.report``)."""
+    root = tmp_path_factory.mktemp("camp")
+    campaign = fbtrack.Campaign.load(make_campaign(root))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(batch, "plan_campaign", lambda c, cfg=None: ([], []))
+        summary = campaign.run(progress=False)
+    return campaign, summary
+
+
+@pytest.fixture(scope="module")
+def page(made) -> tuple[Campaign, Path, str]:
+    campaign, summary = made
+    return campaign, summary.report, summary.report.read_text(encoding="utf-8")
+
+
+def test_the_page_is_self_contained_and_links_each_experiments_report(page):
+    campaign, path, text = page
+    assert path == campaign.report_path == campaign.folder / "campaign_report.html"
+    assert "http://" not in text and "https://" not in text
+    assert "<script" not in text and "<link" not in text
+    srcs = re.findall(r"src=['\"]([^'\"]*)['\"]", text)
+    assert len(srcs) == 7 and all(s.startswith("data:image/png;base64,") for s in srcs)
+    for s in srcs:      # every figure decodes to a PNG
+        assert base64.b64decode(s.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    hrefs = re.findall(r"href=['\"]([^'\"]*)['\"]", text)
+    # Every experiment's own report, relative to the page, and nothing else.
+    assert len(hrefs) == len(SAMPLES) + 1
+    for h in hrefs:
+        assert not Path(h).is_absolute() and h.endswith("report.html")
+        assert (path.parent / h).resolve().is_file()
+    assert "../runs/a/results/report.html" in hrefs
+
+
+def test_the_page_holds_every_sample_and_its_numbers(page):
+    campaign, path, text = page
+    for name in SAMPLES:
+        assert f"<td>{name}</td>" in text and f"S{name}" in text
+        assert f"{true_vt(name):.4g}" in text         # its v_T, as the tables print it
+    assert "a reference run (not a sample)" in text   # ref: listed, linked, left out
+    assert "not applied to c, e" in text               # the density correction, by name
+    for fig in ("Fig. 9", "Fig. 10", "Fig. 8", "C_d A / m", "standard air"):
+        assert fig in text
+    # The tables beside the page are the page's.
+    t1 = pd.read_csv(campaign.folder / "tables" / "cross_sample_table1.csv")
+    assert list(t1["experiment"]) == list(SAMPLES)
+    assert (campaign.folder / "figures" / "velocity_time_across.png").is_file()
+
+
+def test_fbtrack_batch_writes_the_report_at_its_end(made):
+    campaign, summary = made
+    assert summary.report == campaign.report_path and summary.report.is_file()
+    assert list(summary.table["experiment"]) == [*SAMPLES, "ref"]
+    assert "<td>ok</td>" in summary.report.read_text()
+
+
+def test_a_report_that_fails_does_not_fail_the_campaign(made, monkeypatch, capsys):
+    campaign, _ = made
+    monkeypatch.setattr(batch, "plan_campaign", lambda c, cfg=None: ([], []))
+
+    def broken(self, table=None):
+        raise ValueError("no figures today")
+
+    monkeypatch.setattr(Campaign, "report", broken)
+    summary = campaign.run(progress=False)
+    assert summary.report is None and summary.tables[0].is_file()
+    assert "no campaign report (ValueError: no figures today)" in capsys.readouterr().err
+
+
+def test_an_unchanged_campaign_keeps_its_page_and_an_edit_is_seen(made):
+    campaign, summary = made
+    page = summary.report
+    before = page.stat()
+    assert campaign.report(summary.table) == page
+    after = page.stat()
+    assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
+    key = inputs_digest(campaign, summary.table)
+    assert f"<meta name='fbtrack-inputs' content='{key}'>" in page.read_text()
+    vt = campaign.runs[0].path.parent / "results" / "tables" / "vt_by_phase.csv"
+    text = vt.read_text()
+    try:
+        vt.write_text(text.replace("flaming", "flaming", 1) + "\n")
+        assert inputs_digest(campaign, summary.table) != key
+    finally:
+        vt.write_text(text)
+    assert inputs_digest(campaign, summary.table) == key
