@@ -51,19 +51,16 @@ from fbtrack.detect.backends import (
     video_frames,
 )
 from fbtrack.detect.background import RunningBackground, build_background
+from fbtrack.detect.chunks import track_camera
 from fbtrack.detect.difference import luma_threshold
 from fbtrack.detect.occlusion import VisibilityMap, occluded_points, visibility_map
+from fbtrack.detect.params import DetectParams
 from fbtrack.detect.repeats import ChangeMeter, mark_repeats
-from fbtrack.detect.tracker import (
-    CameraTracker,
-    DetectParams,
-    TrackState,
-    coarse_factor_for,
-    track_camera,
-)
+from fbtrack.detect.tracker import CameraTracker, TrackState, coarse_factor_for
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import Tunnel
+from fbtrack.geometry.views import camera_at_size, triangulate
 
 __all__ = [
     "BACKENDS", "Backend", "CameraTracker", "DETECTION_COLUMNS", "DetectParams", "Frame",
@@ -81,47 +78,6 @@ DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmi
                      "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
                      "ymax_und", "repeated", "u_sd", "v_sd")
 SIDE_FIRST = ("front", "left", "top")
-
-
-# ---------------------------------------------------------------------------------------------
-# Geometry helpers
-# ---------------------------------------------------------------------------------------------
-def camera_at_size(camera: Camera, size: tuple[int, int]) -> Camera:
-    """The camera with intrinsics rescaled to an image ``size`` (w, h) (pixel centres kept).
-
-    Only a pure rescale: a video of another aspect ratio than its calibration (a crop) raises
-    an InputError naming the camera and both sizes (:func:`fbtrack.calibrate.rescaled_camera`).
-    """
-    from fbtrack.calibrate import rescaled_camera
-
-    return rescaled_camera(camera, size)
-
-
-def triangulate(cameras: list[Camera], uv: list[np.ndarray]) -> np.ndarray:
-    """Linear (DLT) triangulation of undistorted pixels.
-
-    ``uv[i]`` (N, 2) are undistorted px in ``cameras[i]`` (NaN where unseen); returns (N, 3) m,
-    NaN where fewer than two cameras see the point.
-    """
-    n = len(uv[0])
-    rows = np.zeros((n, 2 * len(cameras), 4))
-    seen = np.zeros((n, len(cameras)), bool)
-    for i, (cam, q) in enumerate(zip(cameras, uv, strict=True)):
-        P = cam.K @ np.c_[cam.R_cam_tunnel, cam.t_cam_tunnel]
-        q = np.asarray(q, float)
-        ok = np.all(np.isfinite(q), axis=1)
-        seen[:, i] = ok
-        qq = np.where(ok[:, None], q, 0.0)
-        rows[:, 2 * i] = (qq[:, 0:1] * P[2][None, :] - P[0][None, :]) * ok[:, None]
-        rows[:, 2 * i + 1] = (qq[:, 1:2] * P[2][None, :] - P[1][None, :]) * ok[:, None]
-    out = np.full((n, 3), np.nan)
-    good = seen.sum(axis=1) >= 2
-    if good.any():
-        _, _, vt = np.linalg.svd(rows[good])
-        X = vt[:, -1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out[good] = X[:, :3] / X[:, 3:4]
-    return out
 
 
 def undistort_rows(df: pd.DataFrame, camera: Camera) -> pd.DataFrame:
