@@ -39,7 +39,8 @@ from fbtrack.io.atomic import atomic_write_text, ensure_folder
 if TYPE_CHECKING:
     from fbtrack.campaign import Campaign
 
-__all__ = ["REPORT_NAME", "inputs_digest", "make_campaign_report", "render_campaign_html"]
+__all__ = ["REPORT_NAME", "failed_runs", "inputs_digest", "make_campaign_report",
+           "render_campaign_html"]
 
 #: The page's file name in the campaign folder.
 REPORT_NAME = "campaign_report.html"
@@ -178,6 +179,15 @@ def render_campaign_html(campaign: Campaign, cs: CrossSample, figures: dict[str,
     return "\n".join(parts)
 
 
+def failed_runs(table: pd.DataFrame) -> dict[str, str]:
+    """Experiment -> its error, for the campaign table's failed runs (their results on disk
+    may be an earlier run's: the cross-sample tables leave them out)."""
+    if "status" not in table:
+        return {}
+    return {str(r["experiment"]): "" if pd.isna(r.get("error")) else str(r["error"])
+            for _, r in table[table["status"] == "failed"].iterrows()}
+
+
 def inputs_digest(campaign: Campaign, table: pd.DataFrame) -> str:
     """The hex SHA-256 of what the page is made from: fbtrack's version, the campaign file,
     the campaign table (which holds each sample's dimensions, mass and air density) and, per
@@ -227,7 +237,7 @@ def make_campaign_report(campaign: Campaign, table: pd.DataFrame | None = None,
     page_path = folder / REPORT_NAME
     if not force and _up_to_date(page_path, key):
         return page_path
-    cs = cross_sample(campaign, include_reference)
+    cs = cross_sample(campaign, include_reference, failed_runs(table))
     from fbtrack.plots.cross_sample import plot_cross_sample
 
     figures = plot_cross_sample(cs, folder / "figures")

@@ -14,8 +14,9 @@ from test_cross_sample import SAMPLES, make_campaign, true_vt
 
 import fbtrack
 from fbtrack import batch
+from fbtrack.analysis.cross_sample import cross_sample
 from fbtrack.campaign import Campaign
-from fbtrack.campaign_report import inputs_digest
+from fbtrack.campaign_report import failed_runs, inputs_digest
 
 
 @pytest.fixture(scope="module")
@@ -106,3 +107,14 @@ def test_an_unchanged_campaign_keeps_its_page_and_an_edit_is_seen(made):
     finally:
         vt.write_text(text)
     assert inputs_digest(campaign, summary.table) == key
+
+
+def test_a_run_that_failed_now_is_left_out_of_the_cross_sample_tables(made):
+    campaign, summary = made
+    table = summary.table.copy()
+    table.loc[table["experiment"] == "c", ["status", "error"]] = ["failed", "fit: diverged"]
+    failed = failed_runs(table)
+    assert failed == {"c": "fit: diverged"}
+    cs = cross_sample(campaign, failed=failed)
+    assert cs.left_out == {"c": "failed: fit: diverged", "ref": "a reference run (not a sample)"}
+    assert "c" not in set(cs.drag["experiment"]) and len(cs.samples) == len(SAMPLES) - 1

@@ -183,23 +183,27 @@ def read_experiment_results(experiment: str | Path, name: str | None = None, day
         notes.append("no trajectory (trajectory.csv: run 'fbtrack fit')")
     runs = _read_csv(lay.table("phase_runs"), notes, "phase table (run 'fbtrack report')")
     vt = _read_csv(lay.table("vt_by_phase"), notes, "v_T per phase (run 'fbtrack report')")
-    dist = lay.table("velocity_time")
-    dist_table = pd.read_csv(dist) if dist.is_file() else None
+    dist_table = _read_csv(lay.table("velocity_time"), [], "velocity-time table")
     rho, source = environment_air_density(exp.environment_log)
     return ExperimentResults(name or exp.name, day, reference, exp.sample, traj, runs, vt,
                              dist_table, rho, source,
                              lay.report if lay.report.is_file() else None, notes)
 
 
-def read_campaign_results(campaign: Campaign, include_reference: bool = False
+def read_campaign_results(campaign: Campaign, include_reference: bool = False,
+                          failed: dict[str, str] | None = None
                           ) -> tuple[list[ExperimentResults], dict[str, str]]:
     """The results of a campaign's experiments (its order), and those left out with why (a
     file that cannot be read, a reference run unless ``include_reference``: a reference body
-    is not a bark sample)."""
+    is not a bark sample; ``failed``: experiment -> what failed in the campaign's run, whose
+    results on disk may be an earlier run's)."""
     out: list[ExperimentResults] = []
     left: dict[str, str] = {}
+    failed = failed or {}
     for run in campaign.runs:
         why = _left_out(run, include_reference)
+        if not why and run.name in failed:
+            why = f"failed: {failed[run.name]}"
         if why:
             left[run.name] = why
             continue
@@ -577,7 +581,8 @@ def velocity_time_table(results: Sequence[ExperimentResults], level: float = LEV
             if len(est):
                 d, source = est.drop(columns=["run", "visible_time"], errors="ignore"), \
                     "report (both side views)"
-        if d is None and r.trajectory is not None and "speed" in r.trajectory:
+        if d is None and r.trajectory is not None and "speed" in r.trajectory and \
+                np.isfinite(r.trajectory["speed"].to_numpy(float)).any():
             d = velocity_time_distribution(r.trajectory["speed"].to_numpy(float),
                                            r.frame_interval)
             source = "trajectory (every frame)"
@@ -713,13 +718,15 @@ class CrossSample:
 
 
 def cross_sample(source: Campaign | Sequence[ExperimentResults],
-                 include_reference: bool = False) -> CrossSample:
+                 include_reference: bool = False,
+                 failed: dict[str, str] | None = None) -> CrossSample:
     """Every cross-sample table of a campaign (its experiments' results, reference runs left
-    out unless ``include_reference``) or of a list of :class:`ExperimentResults`."""
+    out unless ``include_reference``, and the ``failed`` ones: experiment -> what failed) or
+    of a list of :class:`ExperimentResults`."""
     if isinstance(source, Sequence):
         results, left = list(source), {}
     else:
-        results, left = read_campaign_results(source, include_reference)
+        results, left = read_campaign_results(source, include_reference, failed)
     drag = drag_table(results)
     points, fits = size_dependence(results, drag)
     phases = phase_table(results)
