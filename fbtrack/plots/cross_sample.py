@@ -16,7 +16,6 @@ from pathlib import Path
 import matplotlib as mpl
 import numpy as np
 import pandas as pd
-from matplotlib.ticker import NullFormatter, ScalarFormatter
 
 from fbtrack.analysis.cross_sample import (
     PERIODS,
@@ -188,9 +187,9 @@ def plot_velocity_box_across(box: pd.DataFrame, path: str | Path, title: str | N
 def plot_vt_against_sample(points: pd.DataFrame, fits: pd.DataFrame, path: str | Path,
                            periods: Sequence[str] = ("flight", "flaming"),
                            title: str | None = None, pdf: bool = False) -> Path:
-    """v_T (m/s, with its 90 % interval) against each predictor of the sample (log-log), per
-    period, with the power-law fit v_T = a x^b and its exponent's 90 % interval in the
-    legend."""
+    """v_T (m/s, with its 90 % interval) against each predictor of the sample, per period,
+    with the power-law fit v_T = a x^b (fitted in logs, drawn on linear axes) and its
+    exponent's 90 % interval in the legend."""
     fig = new_figure(12.0, 3.8)
     axes = fig.subplots(1, len(PREDICTORS), squeeze=False)[0]
     for ax, (col, (label, _)) in zip(axes, PREDICTORS.items(), strict=True):
@@ -219,11 +218,6 @@ def plot_vt_against_sample(points: pd.DataFrame, fits: pd.DataFrame, path: str |
         if not drawn:
             no_data(ax)
             continue
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        for axis in (ax.xaxis, ax.yaxis):   # plain numbers on the log axes
-            axis.set_major_formatter(ScalarFormatter())
-            axis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(label)
         ax.legend(fontsize=6)
     axes[0].set_ylabel("v_T (m/s)")
