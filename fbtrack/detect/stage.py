@@ -1,0 +1,280 @@
+"""The detection stage: per camera and frame, where the sample is in the image, and its phase.
+
+``detect_experiment(experiment)`` reads the experiment's videos, ``results/sync.json`` (insertion
+frame per camera) and ``results/calibration.json`` (the rig description when there is none), runs
+the paper's detector made robust (:mod:`fbtrack.detect.tracker`) on each camera -- the side views
+first, then the top view with the side views' 3D estimate for its reflection filter -- marks frames
+where the geometry says the camera cannot see the sample as occluded, undistorts the detections,
+classifies the combustion phase (:mod:`fbtrack.detect.phase`) and writes ``results/detections.csv``
+and ``results/detections.parquet`` atomically.
+
+Columns (one row per camera and frame from insertion to the end of that camera's video):
+``camera, frame, time, u, v, u_raw, v_raw, xmin, ymin, xmax, ymax, n_pixels, quality, occluded,
+phase, score_flaming, score_glowing, score_burnout`` then ``xmin_und, ymin_und, xmax_und,
+ymax_und, repeated, u_sd, v_sd`` (docs/formats.md). ``time``: s since insertion on the
+synchronised clock (from the container timestamps); ``u, v``: undistorted centre (px); ``u_raw,
+v_raw`` and ``xmin..ymax``: as recorded (distorted) px; ``*_und``: the box undistorted (extent
+of its undistorted corners and edge midpoints); NaN when there is no detection; ``quality`` 0..1;
+``occluded``: the camera cannot see the sample there (no detection is invented); ``repeated``:
+the frame's picture is the previous frame's again, re-encoded with a regular timestamp (a frame
+lost in the camera, :mod:`fbtrack.detect.repeats`): its detection columns are NaN; ``u_sd,
+v_sd``: the detector's own 1-sigma (px) of its centre along u and v, larger along the flow
+where a flame hides the body's top (:class:`~fbtrack.detect.params.DetectParams`
+``body_model``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import warnings
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from fbtrack.detect.backends import BACKENDS, probe_video
+from fbtrack.detect.camera_pass import (
+    CameraSetup,
+    detect_camera,
+    frame_predictor,
+    refill_camera,
+    setup_camera,
+)
+from fbtrack.detect.cross_view import occlusion_pass, points_by_key, scene_key
+from fbtrack.detect.params import DetectParams
+from fbtrack.detect.tracker import Features
+from fbtrack.errors import InputError
+from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.views import camera_at_size
+
+if TYPE_CHECKING:
+    from fbtrack.config import Experiment
+    from fbtrack.detect.phase import PhaseParams
+
+__all__ = ["DETECTION_COLUMNS", "SIDE_FIRST", "detect_experiment"]
+
+#: ``classify(features, fps, params) -> phases`` (:func:`fbtrack.detect.phase.classify_phases`).
+Classifier = Callable[..., pd.DataFrame]
+
+DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmin", "ymin",
+                     "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
+                     "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
+                     "ymax_und", "repeated", "u_sd", "v_sd")
+SIDE_FIRST = ("front", "left", "top")
+
+
+# ---------------------------------------------------------------------------------------------
+# Experiment inputs
+# ---------------------------------------------------------------------------------------------
+def _read_sync(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise InputError("synchronisation file not found (run 'fbtrack sync' first)", path)
+    try:
+        data = json.loads(path.read_text())
+        cams = data["cameras"]
+        for c in cams.values():
+            int(c["insertion_frame"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"malformed sync file ({exc})", path) from None
+    return data
+
+
+def _load_cameras(exp: Experiment) -> dict[str, Camera]:
+    path = exp.results_dir / "calibration.json"
+    if path.is_file():
+        from fbtrack.io.calibration import read_calibration
+
+        return dict(read_calibration(path).cameras)
+    warnings.warn(f"{path}: no calibration file, using the rig description's cameras",
+                  stacklevel=3)
+    return dict(exp.rig.cameras)
+
+
+def _face_areas(exp: Experiment, params: DetectParams) -> tuple[float, float, float]:
+    """(size, smallest face area, largest face area) of the sample, m and m^2."""
+    if params.sample_size is not None:
+        s = params.sample_size
+        return s, 0.2 * s * s, 0.5 * s * s
+    if exp.sample is None:
+        raise InputError("no sample in [models] and no detect.sample_size: the detector needs "
+                         "the sample size", exp.path)
+    a = exp.sample.face_areas
+    return exp.sample.size, min(a), max(a)
+
+
+def _phase_functions(params: DetectParams, path: Path
+                     ) -> tuple[Features | None, Classifier | None, PhaseParams | None]:
+    """(colour_features, classify_phases, phase params) from :mod:`fbtrack.detect.phase`, or
+    Nones when that module is not available."""
+    try:
+        from fbtrack.detect import phase as phase_mod
+    except ImportError:
+        warnings.warn("fbtrack.detect.phase is not available: no combustion phase", stacklevel=3)
+        return None, None, None
+    features = getattr(phase_mod, "colour_features", None)
+    classify = getattr(phase_mod, "classify_phases", None)
+    pp = None
+    cls = getattr(phase_mod, "PhaseParams", None)
+    if cls is not None:
+        try:
+            pp = cls.from_dict(params.phase) if hasattr(cls, "from_dict") else cls(**params.phase)
+        except InputError:
+            raise
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"[detect.phase]: {exc}", path) from None
+    return features, classify, pp
+
+
+def _merge_phase(df: pd.DataFrame, classify: Classifier | None, phase_params: PhaseParams | None,
+                 fps: float) -> pd.DataFrame:
+    feat_cols = [c for c in df.columns if c.startswith("feat_")]
+    df = df.copy()
+    df["phase"] = None
+    for s in ("score_flaming", "score_glowing", "score_burnout"):
+        df[s] = np.nan
+    if classify is None or not feat_cols:
+        return df
+    feats = df[["camera", "frame", "time"] + feat_cols].rename(
+        columns={c: c[len("feat_"):] for c in feat_cols})
+    try:
+        phases = classify(feats, fps, phase_params)
+    except InputError:
+        raise
+    except Exception as exc:  # a classifier problem leaves the detections usable
+        warnings.warn(f"phase classification failed: {exc}", stacklevel=3)
+        return df
+    if phases is None or len(phases) == 0:
+        return df
+    ph = phases.copy()
+    ph["_key"] = scene_key(ph["time"], fps)
+    ph = ph.drop_duplicates("_key").set_index("_key")
+    keys = scene_key(df["time"], fps)
+    for col in ("phase", "score_flaming", "score_glowing", "score_burnout"):
+        if col in ph.columns:
+            df[col] = ph[col].reindex(keys).to_numpy()
+    return df
+
+
+def _atomic_table(df: pd.DataFrame, csv_path: Path, parquet_path: Path) -> None:
+    tmp_csv = csv_path.with_name(csv_path.name + ".tmp")
+    tmp_pq = parquet_path.with_name(parquet_path.name + ".tmp")
+    df.to_csv(tmp_csv, index=False)
+    df.to_parquet(tmp_pq, index=False)
+    os.replace(tmp_pq, parquet_path)
+    os.replace(tmp_csv, csv_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# The experiment
+# ---------------------------------------------------------------------------------------------
+def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
+                      progress: bool = True, settings: dict[str, Any] | None = None) -> Path:
+    """Detect the sample in every camera of an experiment; returns ``results/detections.csv``.
+
+    ``settings``: ``[detect]`` keys that override the experiment file's (benchmarks, tests).
+
+    Needs ``results/sync.json`` (``fbtrack sync``); uses ``results/calibration.json`` when it
+    exists (else the rig description). Finished chunks in ``results/.detect_chunks/`` make a
+    killed run resumable. Bad input (missing or corrupt video, a video shorter than the others,
+    malformed settings) raises :class:`InputError` naming the file; nothing is half-written.
+    """
+    from fbtrack.config import load_experiment
+
+    if backend not in BACKENDS:
+        raise InputError(f"unknown detection backend {backend!r} (choose from {BACKENDS})")
+    exp = load_experiment(experiment_path)
+    params = DetectParams.from_dict({**(exp.section("detect") or {}), **(settings or {})},
+                                    exp.path)
+    if not exp.videos:
+        raise InputError("no [videos] in the experiment file", exp.path)
+    results = exp.results_dir
+    sync = _read_sync(results / "sync.json")
+    cams = _load_cameras(exp)
+    dims = _face_areas(exp, params)
+    metas = {}
+    for cam, video in exp.videos.items():
+        if cam not in sync["cameras"]:
+            raise InputError(f"camera {cam!r} is not in the sync file", results / "sync.json")
+        if cam not in cams:
+            raise InputError(f"camera {cam!r} has no calibration", results / "calibration.json")
+        metas[cam] = probe_video(video)
+        expected = sync["cameras"][cam].get("n_frames")
+        if expected is not None and metas[cam].n_frames < int(expected):
+            raise InputError(f"video has {metas[cam].n_frames} frames but sync.json recorded "
+                             f"{int(expected)} (truncated file?)", video)
+    fps = float(sync.get("fps") or next(iter(metas.values())).fps or 30.0)
+    post = {c: metas[c].n_frames - int(sync["cameras"][c]["insertion_frame"]) for c in metas}
+    longest = max(post.values())
+    for c, n in post.items():
+        if longest - n > params.max_length_mismatch * fps:
+            raise InputError(f"video is shorter than the others: {n} frames after insertion, "
+                             f"the longest has {longest}", exp.videos[c])
+    features, classify, phase_params = _phase_functions(params, exp.path)
+    results.mkdir(parents=True, exist_ok=True)
+    chunk_dir = results / ".detect_chunks"
+    tables: dict[str, pd.DataFrame] = {}
+    setups: dict[str, CameraSetup] = {}
+    sized = {c: camera_at_size(cams[c], metas[c].size) for c in metas}
+    order = [c for c in SIDE_FIRST if c in exp.videos] + [c for c in exp.videos
+                                                           if c not in SIDE_FIRST]
+    def start_setup(cam: str) -> Future[CameraSetup]:
+        s = sync["cameras"][cam]
+        lit = s.get("lit_first")
+        return pool.submit(setup_camera, exp.videos[cam], sized[cam], exp.tunnel, dims[0],
+                           params, int(s["insertion_frame"]), backend,
+                           int(lit) if lit is not None else None, meta=metas[cam])
+
+    with ThreadPoolExecutor(1, thread_name_prefix="fbtrack-setup") as pool:
+        pending = start_setup(order[0]) if order else None
+        for i, cam in enumerate(order):
+            s = sync["cameras"][cam]
+            predictor = None
+            sides = [c for c in tables if c != cam]
+            if cam in params.reflection_cameras and len(sides) >= 2:
+                predictor = frame_predictor(points_by_key(tables, sized, sides, fps),
+                                             metas[cam].pts, int(s["insertion_frame"]), fps)
+            setups[cam] = pending.result()
+            # The next camera's set-up (its background window decoding) runs while this one
+            # tracks: the tracker leaves the decoder's core part of the time.
+            pending = start_setup(order[i + 1]) if i + 1 < len(order) else None
+            lit = s.get("lit_first")
+            cam_params = params
+            if params.refill and len(exp.videos) >= 3 and predictor is None and \
+                    "search_every" not in (exp.section("detect") or {}) | (settings or {}):
+                cam_params = replace(params, search_every=2)
+            tables[cam] = detect_camera(
+                exp.videos[cam], sized[cam], exp.tunnel, dims, cam_params,
+                int(s["insertion_frame"]),
+                chunk_dir, backend=backend, lit_first=int(lit) if lit is not None else None,
+                predictor=predictor, features=features, progress=progress,
+                n_frames=metas[cam].n_frames, setup=setups[cam])
+    if params.refill and len(tables) >= 3:
+        # The views the others did not guide (the side views): look again where they lost
+        # the sample while the other two saw it.
+        for cam in order:
+            if cam in params.reflection_cameras:
+                continue
+            others = [c for c in order if c != cam]
+            s = sync["cameras"][cam]
+            lit = s.get("lit_first")
+            tables[cam] = refill_camera(
+                exp.videos[cam], sized[cam], exp.tunnel, dims, params, int(s["insertion_frame"]),
+                tables[cam], points_by_key(tables, sized, others, fps), fps, chunk_dir,
+                backend=backend, lit_first=int(lit) if lit is not None else None,
+                features=features, setup=setups[cam])
+    occlusion_pass(tables, sized, exp.tunnel, fps)
+    df = pd.concat([tables[c] for c in order], ignore_index=True)
+    df = _merge_phase(df, classify, phase_params, fps)
+    df["occluded"] = df["occluded"].astype(bool)
+    df["n_pixels"] = df["n_pixels"].astype(int)
+    df["repeated"] = df["repeated"].fillna(False).astype(bool) if "repeated" in df.columns \
+        else False
+    df = df[list(DETECTION_COLUMNS)]
+    csv_path = results / "detections.csv"
+    _atomic_table(df, csv_path, results / "detections.parquet")
+    return csv_path
