@@ -63,6 +63,7 @@ from fbtrack.detect.occlusion import (
 from fbtrack.detect.params import DetectParams
 from fbtrack.detect.plume import lit_smoke, plume_members, warm_core_centre, warm_pixels
 from fbtrack.detect.reflections import (
+    Ghost,
     ghost_curve,
     ghost_positions,
     inside_footprint,
@@ -73,8 +74,8 @@ from fbtrack.detect.reflections import (
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import Tunnel
 
-__all__ = ["GHOST_STEP", "RAW_COLUMNS", "CameraTracker", "Features", "Predictor", "TrackState",
-           "coarse_factor_for"]
+__all__ = ["GHOST_STEP", "RAW_COLUMNS", "CameraTracker", "Features", "FrameContext", "Predictor",
+           "TrackState", "coarse_factor_for"]
 
 #: Frame index -> the sample's 3D estimate (3,) m in the tunnel frame, or None where unknown
 #: (the top view's tracker predicts from the side views).
@@ -144,6 +145,33 @@ class _Found:
     sd_along: float | None = None
     sd_across: float | None = None
     flow: np.ndarray | None = None
+
+
+@dataclass
+class FrameContext:
+    """What one frame's processing learns and its later steps read: made anew by
+    :meth:`CameraTracker.step` for every frame and passed to the helpers that set or read it
+    (nothing of it outlives the frame; what does is in :class:`TrackState`).
+
+    ``static``: the frame's blob is a static change of the scene, not the body
+    (:meth:`CameraTracker._unless_static`); ``radius``: the local search radius (px), None
+    for the normal one; ``keep_out``: the centre (2,) px of the region searched for a lost
+    sample, kept out of the running background; ``ghosts``: the predicted reflections of the
+    prediction, ``ghost_gap`` (px) their thinning for the background's keep-out boxes (0: none);
+    ``cut_hidden``: the frame's cut body has its centre out of sight; ``centre_spread``: the
+    body-centre step's ``(sd_along, sd_across, flow)`` (px, px, unit (2,) or None) for the
+    row's ``u_sd, v_sd`` (None: the sub-pixel floor); ``core_box``: the top view's warm core's
+    box (xmin, ymin, xmax, ymax) px, joined to the blob's.
+    """
+
+    static: bool = False
+    radius: float | None = None
+    keep_out: np.ndarray | None = None
+    ghosts: list[Ghost] = field(default_factory=list)
+    ghost_gap: float = 0.0
+    cut_hidden: bool = False
+    centre_spread: tuple[float, float, np.ndarray | None] | None = None
+    core_box: tuple[float, float, float, float] | None = None
 
 
 def _uv_sd(found: _Found) -> tuple[float, float]:
@@ -222,9 +250,6 @@ class CameraTracker:
         # 1st and 99th percentiles, with and without a flame's stand-off (the sample's size only).
         self._edge_flame = upstream_edge_offset(self.dims, params.edge_standoff * sample_size)
         self._edge_bare = upstream_edge_offset(self.dims, 0.0)
-        self._centre_spread: tuple[float, float, np.ndarray | None] | None = None
-        self._core_box: tuple[float, float, float, float] | None = None
-        self._static = False             # this frame's blob is a static change, not the body
         # The largest area (m^2) a slab shows: its face areas' root sum of squares (the body
         # seen along the diagonal of the faces' normals).
         self.largest_view = float(np.sqrt(large_face**2 + small_face**2
@@ -235,14 +260,7 @@ class CameraTracker:
         self._ppm_cache: dict[tuple[int, int], float] = {}
         w, h = camera.image_size
         self._along_flow = self._flow_direction(np.array([0.5 * w, 0.5 * h]), None) is None
-        # This frame's local search radius (px) and the region kept out of the background.
-        self._radius: float | None = None
-        self._keep_out: np.ndarray | None = None
-        # This frame's ghosts and the thinning gap (px) for the background's keep-out boxes.
-        self._ghosts: list = []            # this frame's predicted reflections (Ghost)
-        self._ghost_gap = 0.0              # px: their thinning for the keep-out (0: none)
         self._buffers = [np.empty(0, np.float32) for _ in range(3)]
-        self._cut_hidden = False         # this frame's cut body has its centre out of sight
         init = params.init.get(camera.name)
         if init is not None and state is None:
             self.state = TrackState(mode="track", uv=[init[0], init[1]], last_frame=-1)
@@ -265,7 +283,7 @@ class CameraTracker:
             self._ppm_cache[key] = self.camera.pixels_per_metre(p)
         return self._ppm_cache[key]
 
-    def _ghosts_at(self, uv: np.ndarray, point: np.ndarray | None) -> list:
+    def _ghosts_at(self, uv: np.ndarray, point: np.ndarray | None) -> list[Ghost]:
         """Predicted reflections of a sample seen at pixel ``uv``: of the 3D estimate when there
         is one, else of the points of the pixel's ray at heights ``GHOST_STEP`` apart over the
         whole section (its depth unknown, the reflection lies somewhere on that curve; a few
@@ -274,23 +292,23 @@ class CameraTracker:
             return ghost_positions(point, self.tunnel, self.camera)
         return ghost_curve(uv, self.tunnel, self.camera, GHOST_STEP)
 
-    def _keep_out_ghosts(self) -> list[np.ndarray]:
+    def _keep_out_ghosts(self, ctx: FrameContext) -> list[np.ndarray]:
         """This frame's ghost pixels kept out of the background: a curve's points (the depth
-        unknown) thinned to about a sample size apart (``_ghost_gap`` px, the keep-out boxes are a
-        sample size across); a 3D point's ghosts (gap 0) as they are."""
-        if not self._ghost_gap or len(self._ghosts) < 2:
-            return [g.uv for g in self._ghosts]
+        unknown) thinned to about a sample size apart (``ctx.ghost_gap`` px, the keep-out boxes
+        are a sample size across); a 3D point's ghosts (gap 0) as they are."""
+        if not ctx.ghost_gap or len(ctx.ghosts) < 2:
+            return [g.uv for g in ctx.ghosts]
         # Greedy in order: a point is kept when every kept one is at least the gap away. The
         # pairwise distances once (the same float64 hypot as point by point), the loop on floats.
-        uv = np.array([g.uv for g in self._ghosts], float)
+        uv = np.array([g.uv for g in ctx.ghosts], float)
         dist = np.hypot(uv[:, None, 0] - uv[None, :, 0], uv[:, None, 1] - uv[None, :, 1]).tolist()
-        gap = self._ghost_gap
+        gap = ctx.ghost_gap
         kept = [0]
         for i in range(1, len(uv)):
             row = dist[i]
             if min(row[j] for j in kept) >= gap:
                 kept.append(i)
-        return [self._ghosts[i].uv for i in kept]
+        return [ctx.ghosts[i].uv for i in kept]
 
     def _flow_direction(self, uv: np.ndarray, point: np.ndarray | None) -> np.ndarray | None:
         """Image direction (2,) of the tunnel's +z at a pixel (cached on a 32 px grid), or None
@@ -331,15 +349,11 @@ class CameraTracker:
             pred = np.asarray(st.uv) + np.asarray(st.vel) * gap
         found: _Found | None = None
         cut = False
-        self._static = False
-        self._radius = None
-        self._keep_out = None
-        self._ghosts, self._ghost_gap = [], 0.0
-        self._cut_hidden = False
+        ctx = FrameContext()
         if pred is not None:
             st.last_pred = [float(pred[0]), float(pred[1])]
-            radius = self._search_radius(pred, point) if st.misses else None
-            found, cut = self._track(prev, curr, pred, point, radius)
+            radius = self._search_radius(pred, point, ctx) if st.misses else None
+            found, cut = self._track(prev, curr, pred, point, radius, ctx=ctx)
         else:
             local, coasted = self._reacquire_at(k)
             if local is not None:
@@ -347,7 +361,7 @@ class CameraTracker:
                 # everywhere (a fast one reappears elsewhere).
                 st.last_pred = [float(coasted[0]), float(coasted[1])]
                 found, cut = self._track(prev, curr, local, None,
-                                         self._search_radius(local, None))
+                                         self._search_radius(local, None, ctx), ctx=ctx)
                 if found is not None and not self._confirmed(k, found.centre, local):
                     found = None         # wait for it on the next frames (a stray blob)
                 if found is not None:
@@ -356,23 +370,23 @@ class CameraTracker:
             # Long lost (out of view), the global search may run on every n-th frame only: the
             # cross-view pass (refill) recovers the frames between.
             if found is None and (st.misses < p.lost_frames or k % max(p.search_every, 1) == 0):
-                found, cut = self._search(prev, curr)
+                found, cut = self._search(prev, curr, ctx)
             if found is None:
                 if local is not None:
                     # The occlusion flag follows the coasted position (behind a mount, out of
                     # the image), the background is kept out around the searched region.
                     pred, cut = coasted, False
-                    self._keep_out = local
+                    ctx.keep_out = local
         if found is not None:
-            found = self._unless_static(found)
+            found = self._unless_static(found, ctx)
         else:
             st.still = None
         row = self._row(curr, found, cut, pred, point)
-        self._update(k, found, pred, cut)
-        self._update_background(curr, found, pred)
+        self._update(k, found, pred, cut, ctx)
+        self._update_background(curr, found, pred, ctx)
         return row
 
-    def _unless_static(self, found: _Found) -> _Found | None:
+    def _unless_static(self, found: _Found, ctx: FrameContext) -> _Found | None:
         """``found``, or None where it is a static change of the scene, not the body (side
         views, ``plume_rules``): its centre has not moved a tenth of the sample size (its
         pixels' noise) for twice ``background_every`` frames (0.67 s at the defaults; the
@@ -394,18 +408,20 @@ class CameraTracker:
         else:
             st.still[0] += 1.0
         if st.still[0] >= 2 * p.background_every:
-            self._static = True
+            ctx.static = True
             return None
         return found
 
-    def _search_radius(self, uv: np.ndarray, point: np.ndarray | None) -> float:
+    def _search_radius(self, uv: np.ndarray, point: np.ndarray | None,
+                       ctx: FrameContext) -> float:
         """Search radius (px) after ``misses`` frames without a detection: grows with the time
-        since the last detection (the sample's motion is less known), capped."""
+        since the last detection (the sample's motion is less known), capped; kept in
+        ``ctx.radius`` for the background's keep-out."""
         p = self.params
         size, radius, _, _ = self._sizes(uv, point)
         grown = radius + p.search_growth * size * self.state.misses
-        self._radius = float(min(max(grown, radius), max(p.max_search_factor * size, radius)))
-        return self._radius
+        ctx.radius = float(min(max(grown, radius), max(p.max_search_factor * size, radius)))
+        return ctx.radius
 
     def _confirmed(self, k: int, uv: np.ndarray, near: np.ndarray) -> bool:
         """Whether a local re-acquisition at ``uv`` (px, frame ``k``) is confirmed: found on
@@ -448,7 +464,7 @@ class CameraTracker:
         return self.running.gain(curr)
 
     def _update_background(self, curr: Frame, found: _Found | None,
-                           pred: np.ndarray | None) -> None:
+                           pred: np.ndarray | None, ctx: FrameContext) -> None:
         """Fold the frame into the running background, keeping out where the sample is (or may
         be: around the prediction, and the global search's candidates)."""
         rb = self.running
@@ -461,14 +477,14 @@ class CameraTracker:
             m = 0.5 * self._sizes(found.centre, None)[0]
             x0, y0, x1, y1 = found.box
             boxes.append((x0 - m, y0 - m, x1 + m, y1 + m))
-        for g in self._keep_out_ghosts():
+        for g in self._keep_out_ghosts(ctx):
             # A reflection that lingers (the sample hovering) must not be learnt either: the
             # screen would differ from the background where it was, once it moves on.
             r = self._sizes(g, None)[0]
             boxes.append((g[0] - r, g[1] - r, g[0] + r, g[1] + r))
         k = curr.index
         # A static change taken for the body is not kept out: the background learns it.
-        centres = [c for c in (pred, self._keep_out) if c is not None and not self._static]
+        centres = [c for c in (pred, ctx.keep_out) if c is not None and not ctx.static]
         centres += [np.asarray(c["uv"][-1]) for c in self.state.chains
                     if k - c["frames"][-1] <= 2]
         for c in centres:
@@ -476,8 +492,8 @@ class CameraTracker:
                 # Where the sample may be: while it is lost, the whole local search region,
                 # so a sample the tracker cannot see is not learnt as background.
                 r = self._sizes(c, None)[0]
-                if found is None and self._radius:
-                    r = max(r, self._radius)
+                if found is None and ctx.radius:
+                    r = max(r, ctx.radius)
                 boxes.append((c[0] - r, c[1] - r, c[0] + r, c[1] + r))
         if rb.update(curr, boxes):
             self.backend.set_background(rb.background)
@@ -503,7 +519,7 @@ class CameraTracker:
 
     def _candidate_blobs(self, mask: np.ndarray, roi: Roi, curr: Frame, pred: np.ndarray,
                          radius: float, join: int, min_pix: float,
-                         ghosts: list | None, allowed: np.ndarray | None = None,
+                         ghosts: list[Ghost] | None, allowed: np.ndarray | None = None,
                          curve: bool = False) -> list[Blob]:
         """Blobs of ``mask`` (h, w) bool on ``roi`` among the :meth:`_candidate_region` pixels
         (passed
@@ -599,8 +615,13 @@ class CameraTracker:
         return self._buffers[slot][:n].reshape(shape)
 
     def _track(self, prev: Frame, curr: Frame, pred: np.ndarray,
-               point: np.ndarray | None, radius: float | None = None
-               ) -> tuple[_Found | None, bool]:
+               point: np.ndarray | None, radius: float | None = None, *,
+               ctx: FrameContext | None = None) -> tuple[_Found | None, bool]:
+        """The sample near the prediction ``pred`` (2,) px (of the 3D estimate ``point`` (3,)
+        m when there is one) within ``radius`` px (None: the normal radius): the detection, or
+        None, and whether the body is cut where the camera cannot see. ``ctx``: the frame's
+        context (a fresh one when None)."""
+        ctx = FrameContext() if ctx is None else ctx
         p = self.params
         size, radius0, min_pix, join = self._sizes(pred, point)
         radius = radius0 if radius is None else float(radius)
@@ -611,8 +632,8 @@ class CameraTracker:
         if self.reflections:
             ghosts = self._ghosts_at(pred, point)
             # Thinned for the background's keep-out boxes only when the background is updated.
-            self._ghosts = ghosts
-            self._ghost_gap = self._sizes(pred, None)[0] if point is None else 0.0
+            ctx.ghosts = ghosts
+            ctx.ghost_gap = self._sizes(pred, None)[0] if point is None else 0.0
         diff = self.backend.diff_roi(prev, curr, roi)
         allowed = self._candidate_region(roi, pred, radius)
         blobs = self._candidate_blobs(diff, roi, curr, pred, radius, join, min_pix, ghosts,
@@ -705,25 +726,26 @@ class CameraTracker:
                 centre = pts.mean(axis=0)
                 box = bounding_box(pts)
                 whole = True
-        self._centre_spread = None
-        self._core_box = None
+        ctx.centre_spread = None
+        ctx.core_box = None
         if whole and p.flame_correction:
             up = self._flow_direction(centre, point)
             if up is not None:
-                centre = self._body_centre(curr, pts, up)
+                centre = self._body_centre(curr, pts, up, ctx)
             elif p.plume_rules and self._along_flow:
-                centre = self._core_centre(curr, pts, centre, point, roi, allowed)
-                if self._core_box is not None:
+                centre = self._core_centre(curr, pts, centre, point, roi, allowed, ctx)
+                if ctx.core_box is not None:
                     # The body's box joins the blob's: the running background keeps it out.
-                    cb = self._core_box
+                    cb = ctx.core_box
                     box = (min(box[0], cb[0]), min(box[1], cb[1]), max(box[2], cb[2]),
                            max(box[3], cb[3]))
         quality = float(np.clip(max(scores) * (0.7 if from_background else 1.0), 0.0, 1.0))
         size_px = size
         if self.vis.box_visible(box, pad=self.vis.step + 1):
-            return self._centre_sd(_Found(centre, box, len(pts), quality, pts), size_px), False
-        found, cut = self._partial(centre, box, pts, quality, point)
-        return (self._centre_sd(found, size_px) if found is not None else None), cut
+            return self._centre_sd(_Found(centre, box, len(pts), quality, pts), size_px,
+                                   ctx), False
+        found, cut = self._partial(centre, box, pts, quality, point, ctx=ctx)
+        return (self._centre_sd(found, size_px, ctx) if found is not None else None), cut
 
     def _in_plume_of(self, blob: Blob, source: Blob, pred: np.ndarray,
                      point: np.ndarray | None) -> bool:
@@ -769,7 +791,7 @@ class CameraTracker:
                     drop.add(j)
         return [b for k, b in enumerate(blobs) if k not in drop]
 
-    def _centre_sd(self, found: _Found, size_px: float) -> _Found:
+    def _centre_sd(self, found: _Found, size_px: float, ctx: FrameContext) -> _Found:
         """``found`` with its centre's 1-sigma (px) set: the spread the body-centre step gave
         (a side view's body under a flame), else a sub-pixel floor (0.5 px and 2 % of the
         sample size: blur, noise and the body's own asymmetry); a cut body, whose centre is
@@ -778,8 +800,8 @@ class CameraTracker:
         if found.partial:
             found.sd_along = found.sd_across = float(np.hypot(floor, 0.25 * size_px))
             return found
-        if self._centre_spread is not None:
-            along, across, flow = self._centre_spread
+        if ctx.centre_spread is not None:
+            along, across, flow = ctx.centre_spread
             found.sd_along = float(np.hypot(floor, along))
             found.sd_across = float(np.hypot(floor, across))
             found.flow = flow
@@ -787,7 +809,8 @@ class CameraTracker:
             found.sd_along = found.sd_across = floor
         return found
 
-    def _body_centre(self, curr: Frame, pts: np.ndarray, up: np.ndarray) -> np.ndarray:
+    def _body_centre(self, curr: Frame, pts: np.ndarray, up: np.ndarray,
+                     ctx: FrameContext) -> np.ndarray:
         """The body's centre (2,) px in a whole blob ``pts`` (N, 2) that may include its flame
         (:func:`~fbtrack.detect.filters.flame_free_centre`: the pixels hiding a bright
         background, the blob's waist when it emits, else its mean)."""
@@ -810,10 +833,11 @@ class CameraTracker:
             max_half=max_half, min_body_pixels=0.5 * self.small_face * ppm2,
             max_body_pixels=2.0 * self.largest_view * ppm2,
             luma_offset=16.0 if scale < 1.0 else 0.0, luma_scale=scale)
-        return self._check_body_centre(centre, method, pts, up, max_half)
+        return self._check_body_centre(centre, method, pts, up, max_half, ctx)
 
     def _core_centre(self, curr: Frame, pts: np.ndarray, centre: np.ndarray,
-                     point: np.ndarray | None, roi: Roi, near: np.ndarray) -> np.ndarray:
+                     point: np.ndarray | None, roi: Roi, near: np.ndarray,
+                     ctx: FrameContext) -> np.ndarray:
         """The body's centre (2,) px in the top view (the flow along the line of sight: the
         plume rises towards the camera over the body), given the chosen blob ``pts`` (N, 2)
         and its mean ``centre``.
@@ -827,9 +851,9 @@ class CameraTracker:
         of ``roi`` within the search radius: its centroid, with a spread of a tenth of the
         sample size (the flame over the body sways and leans with the perspective by about
         that much: a 0.15 m flame 0.2 m off the axis seen from 2 m leans 7 mm), and its
-        box in ``_core_box``. Where no warm core shows (smoke hides the body), the blob's mean
+        box in ``ctx.core_box``. Where no warm core shows (smoke hides the body), the blob's mean
         with the blob's own RMS radius (at least half the sample size) as its spread: the
-        picture cannot place the body better (``_centre_spread``)."""
+        picture cannot place the body better (``ctx.centre_spread``)."""
         ppm2 = self._ppm(centre, point) ** 2
         top = self.params.core_area * self.largest_view * ppm2
         size_px = self.sample_size * float(np.sqrt(ppm2))
@@ -860,29 +884,29 @@ class CameraTracker:
         core = None if warm is None else warm_core_centre(
             warm, (x0, y0), 0.5 * self.small_face * ppm2, top)
         if core is not None:
-            self._centre_spread = (0.1 * size_px, 0.1 * size_px, None)
-            self._core_box = core[1]
+            ctx.centre_spread = (0.1 * size_px, 0.1 * size_px, None)
+            ctx.core_box = core[1]
             return core[0]
         rms = float(np.sqrt(np.mean(np.sum((pts - centre) ** 2, axis=1))))
         sd = max(rms, 0.5 * size_px)
-        self._centre_spread = (sd, sd, None)
+        ctx.centre_spread = (sd, sd, None)
         return centre
 
     def _check_body_centre(self, centre: np.ndarray, method: str, pts: np.ndarray,
-                           up: np.ndarray, max_half: float) -> np.ndarray:
+                           up: np.ndarray, max_half: float, ctx: FrameContext) -> np.ndarray:
         """The body cue's ``centre`` checked against the blob's upstream edge and the sample's
         size (:func:`~fbtrack.detect.filters.checked_body_centre`); its spread is kept in
-        ``_centre_spread`` for the row's ``u_sd, v_sd``."""
+        ``ctx.centre_spread`` for the row's ``u_sd, v_sd``."""
         centre, along, across = checked_body_centre(
             centre, method, pts, up, max_half, self._edge_flame if method != "mean" else
             self._edge_bare, self.sample_size, keep_cue=self.params.body_model == "waist")
         k = float(np.hypot(*up))
-        self._centre_spread = (along, across, np.asarray(up, float) / max(k, 1e-12))
+        ctx.centre_spread = (along, across, np.asarray(up, float) / max(k, 1e-12))
         return centre
 
     def _partial(self, centre: np.ndarray, box: tuple[float, float, float, float],
-                 pts: np.ndarray, quality: float, point: np.ndarray | None = None
-                 ) -> tuple[_Found | None, bool]:
+                 pts: np.ndarray, quality: float, point: np.ndarray | None = None, *,
+                 ctx: FrameContext | None = None) -> tuple[_Found | None, bool]:
         """A blob cut by a mount, the beam or the image edge: the body goes on behind. Where
         the recent whole body's extent (:attr:`TrackState.ref`) exceeds what is seen on an axis
         cut on one side, the centre moves that way by half the missing extent. If that centre,
@@ -892,7 +916,9 @@ class CameraTracker:
         (lower-quality) detection; else it is occluded.
         With a 3D estimate ``point`` measured by other views, the frame is occluded when that
         point, or one a tenth of the sample size from it along an axis, is hidden from this
-        camera."""
+        camera. Where the centre is out of sight, ``ctx.cut_hidden`` is set (``ctx``: the
+        frame's context, a fresh one when None)."""
+        ctx = FrameContext() if ctx is None else ctx
         ref = self.state.ref
         frac = self.params.partial_fraction
         if ref is None or not frac:
@@ -939,7 +965,7 @@ class CameraTracker:
             probes = point[None, :] + 0.1 * self.sample_size * np.vstack(
                 [np.zeros(3), np.eye(3), -np.eye(3)])
             if occluded_points(self.camera, self.tunnel, probes).any():
-                self._cut_hidden = True
+                ctx.cut_hidden = True
                 return None, True
             return _Found(completed, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
                           partial=True), False
@@ -948,7 +974,7 @@ class CameraTracker:
         far = float(np.hypot(*reach))
         deep = centre + reach + (reach / far * margin if far > 0 else 0.0)
         if self.vis.code_at(np.stack([completed, probe, deep])).min() != VISIBLE:
-            self._cut_hidden = self._unseen(completed) or self._unseen(probe) or self._unseen(deep)
+            ctx.cut_hidden = self._unseen(completed) or self._unseen(probe) or self._unseen(deep)
             return None, True
         centre = completed
         return _Found(centre, box, len(pts), quality * float(min(seen, 1.0)) * 0.5, pts,
@@ -1003,7 +1029,8 @@ class CameraTracker:
             pts = pts[near]
         return pts
 
-    def _search(self, prev: Frame, curr: Frame) -> tuple[_Found | None, bool]:
+    def _search(self, prev: Frame, curr: Frame, ctx: FrameContext
+                ) -> tuple[_Found | None, bool]:
         """Global search on block means; a chain of consistent candidates starts a track."""
         st, p = self.state, self.params
         f = self.backend.coarse_factor
@@ -1074,7 +1101,7 @@ class CameraTracker:
             return None, False
         best = max(ready, key=lambda c: c["score"])
         uv = np.asarray(best["uv"][-1])
-        found, cut = self._track(prev, curr, uv, None)
+        found, cut = self._track(prev, curr, uv, None, ctx=ctx)
         if found is not None:
             n = len(best["frames"])
             first = np.asarray(best["uv"][0])
@@ -1139,7 +1166,7 @@ class CameraTracker:
         return True
 
     def _update(self, k: int, found: _Found | None, pred: np.ndarray | None,
-                cut: bool = False) -> None:
+                cut: bool, ctx: FrameContext) -> None:
         st, p = self.state, self.params
         if found is not None:
             if st.mode == "track" and st.uv is not None and st.last_frame >= 0:
@@ -1162,7 +1189,7 @@ class CameraTracker:
             # Whether the latest miss was where the camera cannot see (kept into the search when
             # the track is dropped). A cut body alone does not say so: the top view's sample
             # crossing the beam is seen again at once.
-            st.hidden_loss = bool(hidden or (cut and (self._cut_hidden or (
+            st.hidden_loss = bool(hidden or (cut and (ctx.cut_hidden or (
                 st.uv is not None and self._unseen(
                     np.asarray(st.uv) + np.asarray(st.vel) * p.coast_frames)))))
             if st.misses >= p.lost_frames or (hidden and st.misses >= 2):
