@@ -7,8 +7,13 @@ Ten seeded renders of the twin, each with the board slid and turned a little on 
 pixel phase, so a new detector bias), calibrated with the true intrinsics: the normalised errors
 of the camera centre under the stated covariance must have a chi-square within its bounds, and
 the pre-issue-13 least-squares pose with its linearised white-noise covariance must not (so this
-test can fail). On these seeds (2026-12-24): sum of the squared Mahalanobis distances 34.6 now,
-94.2 before, against chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~9 s.
+test can fail). On these seeds: sum of the squared Mahalanobis distances 19.1 with the pixel
+locking in the corner covariance (34.6 without it, 2026-12-24), 94.2 before issue 13, against
+chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~9 s.
+
+The pixel locking itself (:func:`fbtrack.calibrate.survey.pixel_lock_fraction`, the locked term
+of :func:`fbtrack.calibrate.survey.survey_corner_covariance`) against synthetic errors of a known
+locked fraction.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from scipy.stats import chi2
 
 from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import CORNER_ERROR, board_object_points, extrinsics_from_corners, find_board
+from fbtrack.calibrate.survey import pixel_lock_fraction, survey_corner_covariance
 from fbtrack.geometry.rotation import rodrigues
 from fbtrack.models import load_rig, load_tunnel
 from fbtrack.synth import boards as B
@@ -86,3 +92,91 @@ def test_flat_top_board_centre_covariance_is_honest():
     assert lo < sum(m2_new) < hi, (sum(m2_new), lo, hi, m2_new)
     # The covariance before issue 13 is too small on the same photos.
     assert sum(m2_old) > hi, (sum(m2_old), m2_old)
+
+
+def _grid_phases(n: int, step: float, rng: np.random.Generator, turn: float = 0.0
+                 ) -> np.ndarray:
+    """Sub-pixel phases (n, 2) of a face-on 9-column grid of ``step`` px squares turned by
+    ``turn`` rad in the image, at a random offset."""
+    k = np.arange(n)
+    x, y = k % 9 - 4.0, k // 9 - 2.5
+    c, s = np.cos(turn), np.sin(turn)
+    uv = step * np.c_[c * x - s * y, s * x + c * y] + rng.uniform(0, 1, 2)
+    return np.mod(uv, 1.0)
+
+
+def test_pixel_lock_fraction_recovers_a_known_fraction():
+    rng = np.random.default_rng(3)
+    n, sd = 54, np.full(54, 0.05)
+    est = {0.0: [], 0.5: [], 0.85: []}
+    for lam in est:
+        for _ in range(200):
+            ph = _grid_phases(n, 10.7, rng)
+            amp = np.sqrt(2 * lam) * 0.05   # a cos(.) of amplitude A has variance A^2 / 2
+            shift = rng.uniform(0, 2 * np.pi, 2)
+            locked = amp * np.cos(2 * np.pi * ph + shift)
+            res = locked + np.sqrt(1 - lam) * 0.05 * rng.standard_normal((n, 2))
+            est[lam].append(pixel_lock_fraction(res, sd, ph, np.zeros(n, int))[0])
+    for lam, e in est.items():
+        mean = np.mean(e, axis=0)
+        assert np.all(np.abs(mean - lam) < 0.05), (lam, mean)
+    # Independent errors: no locking claimed, on average within chance.
+    assert np.mean(est[0.0]) < 0.03
+    # Too few corners: the safe side (independent errors).
+    small = pixel_lock_fraction(res[:8], sd[:8], ph[:8], np.zeros(8, int))
+    assert np.all(small == 0.0)
+
+
+def test_locked_covariance_keeps_each_corners_variance_and_cancels_on_smooth_fields():
+    rng = np.random.default_rng(4)
+    n = 54
+    ph = _grid_phases(n, 10.7, rng)
+    model = CORNER_ERROR["chessboard"]
+    square, ids, zeros = np.full(n, 10.7), np.arange(n), np.zeros(n, int)
+    white = survey_corner_covariance(model, square, ids, zeros, zeros)
+    lock = np.full((n, 2), 0.8)
+    locked = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph, lock=lock)
+    assert np.allclose(np.diag(locked), np.diag(white))       # same total per corner
+    assert np.all(np.linalg.eigvalsh(locked) > 0)
+    # Two corners at one phase share their locked error; half a period apart it is opposite.
+    i, j = 0, 1
+    ph2 = ph.copy()
+    ph2[j] = ph2[i]
+    same = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph2, lock=lock)
+    ph2[j] = np.mod(ph2[i] + 0.5, 1.0)
+    opposite = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph2, lock=lock)
+    common = white[0, 2]
+    assert np.isclose(same[0, 2] - common, 0.8 * white[0, 0], rtol=1e-9)
+    assert np.isclose(opposite[0, 2] - common, -0.8 * white[0, 0], rtol=1e-9)
+    # The covariance is that of sampled errors: one a cos + b sin of each coordinate's phase
+    # for the whole board (a, b ~ N(0, lock sd^2)), plus the rest of the white model.
+    sd = model.sd(10.7)
+    ab = rng.standard_normal((4000, 2, 2)) * np.sqrt(0.8) * sd
+    locked_err = (ab[:, None, :, 0] * np.cos(2 * np.pi * ph)[None]
+                  + ab[:, None, :, 1] * np.sin(2 * np.pi * ph)[None]).reshape(4000, -1)
+    rest = white - 0.8 * sd ** 2 * np.eye(2 * n)
+    e = locked_err + rng.multivariate_normal(np.zeros(2 * n), rest, 4000)
+    k = np.arange(n)
+    x = (k % 9 - 4.0) / 4.0
+    f = np.zeros(2 * n)
+    f[0::2] = x ** 2 - np.mean(x ** 2)
+    f[1::2] = x * (k // 9 - 2.5) / 2.5
+    assert abs(np.var(e @ f) / (f @ locked @ f) - 1) < 0.1, (np.var(e @ f), f @ locked @ f)
+    # A smooth field over the board (x^2 in u, x y in v: the keystone that pins a face-on
+    # board's tilt) sees what the phases make of the locked error: on a grid turned 0.05 rad
+    # they sweep the period and it averages out (a quarter of independent errors' variance);
+    # turned 0.1 rad, 10.7 px squares shift 1.07 px a row, every column's corners are nearly
+    # at one phase and it adds up (1.8x).
+    ratios = []
+    for turn in (0.05, 0.1):
+        ph_t = _grid_phases(n, 10.7, np.random.default_rng(4), turn)
+        L = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph_t, lock=lock)
+        ratios.append((f @ L @ f) / (f @ white @ f))
+    assert ratios[0] < 0.4 and ratios[1] > 1.3, ratios
+    # The lock is taken out of the per-corner bias, never out of the sensor noise.
+    over = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph,
+                                    lock=np.ones((n, 2)))
+    own = (1 - model.noise_fraction ** 2) * (1 - model.common(10.7))
+    expect = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph,
+                                      lock=np.full((n, 2), own))
+    assert np.allclose(over, expect)

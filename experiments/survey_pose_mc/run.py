@@ -25,9 +25,9 @@ from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import (
     calibrate_intrinsics,
     extrinsics_from_image,
-    find_board,
     object_points,
 )
+from fbtrack.calibrate.boards import detect_board
 from fbtrack.geometry.rotation import rodrigues
 from fbtrack.models import load_rig, load_tunnel
 from fbtrack.synth import boards as B
@@ -119,16 +119,55 @@ def run_coverage(args) -> dict:
     return results
 
 
+#: The ChArUco board of the corner study: OpenCV's layout, markers 3/4 of a square.
+CHARUCO = BoardSpec(10, 7, 0.025, "charuco", 0.01875, "DICT_4X4_50")
+
+
+def fit_corner_model(rows: list[dict], power: float | None = None) -> dict:
+    """``sd(s) = floor + small * s ** -power`` (px) fitted to each photo's mean square corner
+    error against its median square ``s`` (px) by maximum likelihood, each photo's mean square
+    a scaled chi-square about ``sd(s)^2`` (minimising ``sum(log sd^2 + rms^2 / sd^2)``: a model
+    of the RMS, as the band RMS are), from 0.022 / 1.5 / 1.7;
+    ``power`` fixed where given (the three constants trade off against each other), and the
+    RMS per band of square size, measured and fitted."""
+    from scipy.optimize import minimize
+    s = np.array([r["square_px"] for r in rows])
+    ms = np.array([r["rms_px"] for r in rows]) ** 2
+
+    def sd(p: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return np.exp(p[0]) + np.exp(p[1]) * s ** -(p[2] if power is None else power)
+
+    x0 = np.log([0.022, 1.5]).tolist() + ([1.7] if power is None else [])
+    fit = minimize(lambda p: float(np.sum(2 * np.log(sd(p, s)) + ms / sd(p, s) ** 2)), x0,
+                   method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000})
+    out = {"floor_px": float(np.exp(fit.x[0])), "small_px": float(np.exp(fit.x[1])),
+           "small_power": float(fit.x[2]) if power is None else power,
+           "relative_ms_scatter": float(np.std(ms / sd(fit.x, s) ** 2 - 1.0)), "n": len(rows),
+           "bands": []}
+    for lo, hi in BANDS:
+        sel = (s >= lo) & (s < hi)
+        if sel.any():
+            out["bands"].append([lo, hi, int(sel.sum()), float(np.sqrt(ms[sel].mean())),
+                                 float(np.sqrt(np.mean(sd(fit.x, s[sel]) ** 2)))])
+    return out
+
+
+#: Bands of square size (px) the corner study reports.
+BANDS = ((6, 9), (9, 14), (14, 22), (22, 35), (35, 65))
+
+
 def run_corners(args) -> dict:
-    """Corner error against truth: squares 6-64 px, tilts 0-45 deg, defocus 0.4-0.9 px."""
-    board = BoardSpec()
+    """Corner error against truth: squares 6-64 px, tilts 0-45 deg, defocus 0.4-0.9 px;
+    chessboard (``findChessboardCornersSB`` + ``cornerSubPix``) or, with ``--pattern charuco``,
+    :data:`CHARUCO` (``CharucoDetector``, whatever part of the board it finds)."""
+    board = CHARUCO if args.pattern == "charuco" else BoardSpec()
     obj = object_points(board.inner_corners, board.square)
-    out = {}
+    out: dict = {}
     for scale in args.scales:
         cam = load_rig().scaled(scale)["front"]
         rng = np.random.default_rng(args.seed + int(10 * scale))
         w, h = cam.image_size
-        rows = []
+        rows, missed = [], 0
         while len(rows) < args.draws:
             s = float(np.exp(rng.uniform(np.log(6), np.log(64))))
             tilt, phi = np.deg2rad(rng.uniform(0, 45)), rng.uniform(0, 2 * np.pi)
@@ -141,22 +180,36 @@ def run_corners(args) -> dict:
                 continue
             img = B.render_board_image(cam, board, R, t, rng, blur=float(rng.uniform(0.4, 0.9)),
                                        background=B._background_image(rng, (w, h), level=0.18))
-            c = find_board(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), board.inner_corners)
-            if c is None:
+            found = detect_board(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), board)
+            if found is None:
+                missed += 1
                 continue
+            c, ids = found
             truth = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, cam.K, cam.dist)[0]
-            e = c - truth.reshape(-1, 2)
-            sq = float(np.median(np.linalg.norm(np.diff(truth.reshape(6, 9, 2), axis=1), axis=2)))
+            truth = truth.reshape(-1, 2)
+            e = c - truth[ids]
+            ny, nx = board.inner_corners[1], board.inner_corners[0]
+            sq = float(np.median(np.linalg.norm(np.diff(truth.reshape(ny, nx, 2), axis=1),
+                                                axis=2)))
             rows.append({"square_px": sq, "rms_px": float(np.sqrt(np.mean(e ** 2))),
-                         "mean_px": e.mean(axis=0).tolist()})
+                         "mean_px": e.mean(axis=0).tolist(), "n_corners": int(len(ids))})
         out[str(scale)] = rows
-        for lo, hi in ((6, 9), (9, 14), (14, 22), (22, 35), (35, 65)):
+        out[f"fit@{scale}"] = fit_corner_model(rows)
+        out[f"fit17@{scale}"] = fit_corner_model(rows, power=1.7)
+        out[f"missed@{scale}"] = missed
+        print(f"scale {scale}: {len(rows)} photos ({missed} not found), fit "
+              f"{out[f'fit@{scale}']}, with power 1.7 {out[f'fit17@{scale}']}")
+        for lo, hi in BANDS:
             sel = [r for r in rows if lo <= r["square_px"] < hi]
             if sel:
                 print(f"scale {scale} squares {lo}-{hi} px: rms "
                       f"{np.sqrt(np.mean([r['rms_px'] ** 2 for r in sel])):.3f} px, board mean "
                       f"{np.sqrt(np.mean([np.square(r['mean_px']) for r in sel])):.4f} px "
                       f"(n={len(sel)})")
+    every = [r for k, v in out.items() if not k.startswith(("fit", "missed")) for r in v]
+    out["fit"] = fit_corner_model(every)
+    out["fit17"] = fit_corner_model(every, power=1.7)
+    print(f"both resolutions: fit {out['fit']}, with power 1.7 {out['fit17']}")
     return out
 
 
@@ -198,6 +251,8 @@ def main() -> None:
     p.add_argument("--cases", type=lambda s: s.split(","), default=list(CASES))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--corners", action="store_true", help="measure the corner error instead")
+    p.add_argument("--pattern", choices=("chessboard", "charuco"), default="chessboard",
+                   help="the corner study's board")
     p.add_argument("--out", default=str(Path(__file__).parent / "output"))
     p.add_argument("--tag", default="")
     args = p.parse_args()
@@ -205,7 +260,8 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     if args.corners:
         res = run_corners(args)
-        (out / f"corners{args.tag}.json").write_text(json.dumps(res, indent=1))
+        name = "corners" if args.pattern == "chessboard" else "corners_charuco"
+        (out / f"{name}{args.tag}.json").write_text(json.dumps(res, indent=1))
         return
     res = run_coverage(args)
     (out / f"coverage{args.tag}.json").write_text(json.dumps(res, indent=1))

@@ -159,9 +159,15 @@ class CornerErrorModel:
     ~88 %. A photo whose residuals are larger than this model predicts (a real lens, a worse
     print) scales the model up (see :func:`survey_corner_covariance`), never down.
 
-    ChArUco corners (``cv2.aruco.CharucoDetector``) were not measured by this study; their RMS
-    on the twin's boards is 0.06-0.1 px against the chessboard's 0.03-0.04 px
-    (``docs/calibration.md``), so their model is the chessboard's doubled.
+    ChArUco corners (``cv2.aruco.CharucoDetector``, :data:`CHARUCO_ERROR`) were measured the
+    same way (``run.py --corners --pattern charuco``: 60 + 60 photos of a 10 x 7 board, markers
+    3/4 of a square, ``DICT_4X4_50``): below ~14 px squares the markers are mostly not found
+    (65 of 125 and 45 of 105 tries missed); RMS per coordinate 14-22 px 0.202 / 0.208 (half /
+    full resolution), 22-35 px 0.068 / 0.053, 35-65 px 0.044 / 0.042 (board mean 0.06, 0.01,
+    0.009 px), steeper than the chessboard's: maximum likelihood on the photos' mean squares
+    gives ``0.035 + 2.1e4 s^-4.07`` (bands 0.23, 0.071, 0.040; with the chessboard's power 1.7
+    the best fit misses them, 0.17, 0.087, 0.042). The old rule, the chessboard's doubled,
+    claimed 0.066 px at 14-22 px: 3x too small.
     """
 
     floor_px: float = 0.022
@@ -191,9 +197,12 @@ class CornerErrorModel:
 
 #: The corner detector's error per board pattern (see :class:`CornerErrorModel` for how it was
 #: measured): the one place the survey covariance takes it from.
+#: ChArUco's corners by ``cv2.aruco.CharucoDetector`` (measured: see :class:`CornerErrorModel`;
+#: the common and noise parts are the chessboard's, not measured apart).
+CHARUCO_ERROR = CornerErrorModel(floor_px=0.035, small_px=2.1e4, small_power=4.07)
 CORNER_ERROR: dict[str, CornerErrorModel] = {
     "chessboard": CornerErrorModel(),
-    "charuco": CornerErrorModel().scaled(2.0),
+    "charuco": CHARUCO_ERROR,
 }
 
 
@@ -216,7 +225,9 @@ def local_square_px(corners: np.ndarray, ids: np.ndarray, board: BoardSpec) -> n
 
 
 def survey_corner_covariance(model: CornerErrorModel, square_px: np.ndarray, ids: np.ndarray,
-                             photo: np.ndarray, pose_group: np.ndarray) -> np.ndarray:
+                             photo: np.ndarray, pose_group: np.ndarray,
+                             phase: np.ndarray | None = None,
+                             lock: np.ndarray | None = None) -> np.ndarray:
     """Covariance (2N, 2N) px^2 of N detected corners' errors, in the order of a flattened
     (N, 2) residual array (u0, v0, u1, v1, ...), by :class:`CornerErrorModel`.
 
@@ -224,6 +235,14 @@ def survey_corner_covariance(model: CornerErrorModel, square_px: np.ndarray, ids
     ``photo`` (N,) which photo it is from, ``pose_group`` (N,) which board pose that photo
     shows: the bias is shared by the same corner in photos of one pose (and its common part by
     every corner of one pose), the noise by nothing.
+
+    ``phase`` (N, 2) each corner's sub-pixel phase (its u, v modulo 1 px) and ``lock`` (N, 2)
+    the fraction of its variance per coordinate that is **pixel-locked**
+    (:func:`pixel_lock_fraction`): that part of the bias is one function of the corner's own
+    sub-pixel phase for every corner of one pose, ``a_c cos(2 pi phi_c) + b_c sin(2 pi phi_c)``
+    per coordinate c, so two corners' locked errors have the covariance
+    ``lock sd_i sd_j cos(2 pi (phi_i - phi_j))``. It is taken out of the per-corner bias (at
+    most all of it); without ``phase`` there is none.
     """
     sd = model.sd(square_px)
     ids, photo, group = (np.asarray(a).reshape(-1) for a in (ids, photo, pose_group))
@@ -234,10 +253,58 @@ def survey_corner_covariance(model: CornerErrorModel, square_px: np.ndarray, ids
     for g in np.unique(group):
         rho[group == g] = model.common(float(np.median(square_px[group == g])))
     nf2 = model.noise_fraction ** 2
-    corr = (nf2 * same_photo_corner
-            + (1.0 - nf2) * ((1.0 - rho[:, None]) * same_corner + rho[:, None] * same_group))
-    C = corr * sd[:, None] * sd[None, :]
-    return np.kron(C, np.eye(2))
+    own = (1.0 - nf2) * (1.0 - rho)  # the per-corner bias's share of the variance
+    out = np.zeros((2 * len(sd), 2 * len(sd)))
+    for c in range(2):
+        lam = (np.zeros(len(sd)) if phase is None or lock is None
+               else np.clip(np.asarray(lock, float)[:, c], 0.0, own))
+        corr = (nf2 * same_photo_corner + (1.0 - nf2) * rho[:, None] * same_group
+                + (own - lam)[:, None] * same_corner)
+        if phase is not None and lock is not None:
+            ph = 2.0 * np.pi * np.asarray(phase, float)[:, c]
+            corr = corr + (np.sqrt(lam[:, None] * lam[None, :]) * same_group
+                           * np.cos(ph[:, None] - ph[None, :]))
+        out[c::2, c::2] = corr * sd[:, None] * sd[None, :]
+    return out
+
+
+def pixel_lock_fraction(residuals: np.ndarray, sd: np.ndarray, phase: np.ndarray,
+                        group: np.ndarray, min_corners: int = 12) -> np.ndarray:
+    """Each corner's pixel-locked fraction of its error variance per coordinate (N, 2), as its
+    pose's residuals show it.
+
+    ``cornerSubPix`` on a few pixels of a sampled, blurred saddle is biased by a periodic
+    function of the corner's sub-pixel phase ("pixel locking"): on the twin's face-on board
+    (10.7 px squares) the first harmonic of a coordinate's own phase explains 84 % of its error
+    variance (the second adds 1.5 %); on the top camera's jig (tilted 40 deg) 68 % of v's and
+    12 % of u's. A pose fit hardly absorbs such a rough pattern, so it stays in the residuals:
+    per pose group and coordinate the normalised residuals ``z = r / sd`` (``residuals``
+    (N, 2) px, ``sd`` (N,) px the model's 1-sigma) are regressed on ``(1, cos 2 pi phi,
+    sin 2 pi phi)`` (``phase`` (N, 2), px modulo 1); the locked fraction is the first harmonic's
+    variance ``(a^2 + b^2) / 2`` less what independent errors would put there by chance
+    (``2 var(z) / n``), over ``var(z)``, in [0, 1]. A group of fewer than ``min_corners`` corners
+    gets 0 (independent errors, the safe side).
+    """
+    res = np.asarray(residuals, float).reshape(-1, 2)
+    sd = np.asarray(sd, float).reshape(-1)
+    ph = 2.0 * np.pi * np.asarray(phase, float).reshape(-1, 2)
+    group = np.asarray(group).reshape(-1)
+    out = np.zeros((len(res), 2))
+    for g in np.unique(group):
+        sel = group == g
+        n = int(sel.sum())
+        if n < min_corners:
+            continue
+        for c in range(2):
+            z = res[sel, c] / sd[sel]
+            X = np.c_[np.ones(n), np.cos(ph[sel, c]), np.sin(ph[sel, c])]
+            coef = np.linalg.lstsq(X, z, rcond=None)[0]
+            var = float(np.mean((z - z.mean()) ** 2))
+            if var <= 0:
+                continue
+            locked = 0.5 * float(coef[1] ** 2 + coef[2] ** 2) - 2.0 * var / n
+            out[sel, c] = float(np.clip(locked / var, 0.0, 1.0))
+    return out
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -428,7 +495,10 @@ def _corner_cov(corners: np.ndarray, ids: np.ndarray, board: BoardSpec,
     for p in np.unique(photo):
         sel = photo == p
         square[sel] = local_square_px(corners[sel], ids[sel], board)
-    cov = survey_corner_covariance(model, square, ids, photo, group)
+    # The detector's pixel locking, as this photo's residuals show it (see pixel_lock_fraction).
+    phase = np.mod(np.asarray(corners, float), 1.0)
+    lock = pixel_lock_fraction(res, model.sd(square), phase, group)
+    cov = survey_corner_covariance(model, square, ids, photo, group, phase=phase, lock=lock)
     H_trace = np.trace(N_inv @ (Jp.T @ cov @ Jp))
     expected = float(np.trace(cov) - H_trace)
     sd_rms = float(np.sqrt(np.trace(cov) / (2 * n)))
@@ -437,13 +507,16 @@ def _corner_cov(corners: np.ndarray, ids: np.ndarray, board: BoardSpec,
     return cov, {"model": "CornerErrorModel", "square_px": float(np.median(square)),
                  "square_px_range": [float(square.min()), float(square.max())],
                  "model_sd_px": sd_rms, "common_fraction": model.common(np.median(square)),
-                 "scale": scale, "sigma_px": scale * sd_rms, "residual_sigma_px": sigma_res}
+                 "scale": scale, "sigma_px": scale * sd_rms, "residual_sigma_px": sigma_res,
+                 "pixel_lock": np.round(lock.mean(axis=0), 4).tolist()}
 
 
 #: A survey placement is called nearly singular when the posterior centre sd exceeds this
 #: fraction of the camera's distance from the board, or the exact likelihood's covariance
 #: exceeds the linearised one by :data:`DEGENERATE_SD_RATIO` (the pose is then not Gaussian).
-DEGENERATE_CENTRE_FRACTION = 0.01
+#: 0.5 %: a jig board 2-6 m away pins the centre to 0.03-0.1 % of the distance, the top
+#: camera's flat board on the screen (5.6 m) to 0.5-1 % (40 mm squares, half resolution).
+DEGENERATE_CENTRE_FRACTION = 0.005
 DEGENERATE_SD_RATIO = 1.5
 
 
@@ -508,7 +581,7 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
     the estimate is too small exactly when the estimate is most tilted), and the pose reported
     is that likelihood's mean, the corners' covariance the one about it (on a well-tilted board
     both are the least-squares fit's and its linearised covariance); where it exceeds the
-    linearised one by more than 1.5x, or the centre's sd exceeds 1 % of the distance, a warning
+    linearised one by more than 1.5x, or the centre's sd exceeds 0.5 % of the distance, a warning
     says that one placement nearly leaves the pose undetermined. ``information`` in the result
     has the diagnostics. ``intrinsics_cov``
     (9, 9) of (fx, fy, cx, cy, k1, k2, p1, p2, k3) is propagated through the PnP sensitivity
