@@ -15,7 +15,7 @@ background, the coarse block-averaged difference for the global search):
 
 The difference to the background is computed on the region of interest on the CPU by both
 backends: the background is a running estimate the tracker updates as the video goes
-(:class:`fbtrack.detect.tracker.RunningBackground`), compared at each frame's LED gain.
+(:class:`fbtrack.detect.background.RunningBackground`), compared at each frame's LED gain.
 """
 
 from __future__ import annotations
@@ -427,7 +427,7 @@ class Backend:
                               ) -> np.ndarray | None:
         """``|curr - gain * background|`` on ``roi``, (h, w) uint8 (gain 1) or float32 luma
         levels, or None without a background. ``gain``: the frame's LED gain relative to the
-        background (:meth:`fbtrack.detect.tracker.RunningBackground.gain`), so flicker and
+        background (:meth:`fbtrack.detect.background.RunningBackground.gain`), so flicker and
         dimmer drift of the lit walls do not show up as differences."""
         if self.background is None:
             return None

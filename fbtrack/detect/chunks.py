@@ -11,11 +11,11 @@ uninterrupted one.
 
 from __future__ import annotations
 
+import io
 import json
-import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -25,35 +25,41 @@ from fbtrack.detect.params import DetectParams
 from fbtrack.detect.repeats import ChangeMeter
 from fbtrack.detect.tracker import RAW_COLUMNS, CameraTracker, TrackState
 from fbtrack.errors import InputError
+from fbtrack.io.atomic import atomic_path, atomic_write_bytes, atomic_write_text, ensure_folder
 
 __all__ = ["track_camera"]
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+class FrameSource(Protocol):
+    """An open reader of a camera's frames (:class:`~fbtrack.detect.camera_pass.CameraSetup`'s
+    ``stream``): :meth:`tail` gives the frames from the tracking pass's first previous frame on."""
+
+    def tail(self) -> Iterator[Frame]: ...
+
+    def close(self) -> None: ...
 
 
 def _write_chunk(chunk_dir: Path, start: int, rows: list[dict[str, Any]], state: TrackState,
                  fingerprint: str, arrays: dict[str, np.ndarray] | None = None) -> None:
+    """Write one finished chunk: its rows, the running background's ``arrays`` at its end (or
+    None) and, last, the state file that marks it finished. Each file is written atomically
+    (:mod:`fbtrack.io.atomic`: a unique temporary, renamed; nothing left on a failure), so two
+    runs writing one chunk do not collide and a killed run leaves no half-written chunk."""
     df = pd.DataFrame(rows)
-    tmp = chunk_dir / f"chunk_{start:07d}.parquet.tmp"
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, chunk_dir / f"chunk_{start:07d}.parquet")
+    with atomic_path(chunk_dir / f"chunk_{start:07d}.parquet") as tmp:
+        df.to_parquet(tmp, index=False)
     if arrays is not None:
         # The running background at the chunk's end; only the newest one is needed to resume.
-        with open(chunk_dir / f"chunk_{start:07d}.bg.npz.tmp", "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(chunk_dir / f"chunk_{start:07d}.bg.npz.tmp",
-                   chunk_dir / f"chunk_{start:07d}.bg.npz")
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        atomic_write_bytes(chunk_dir / f"chunk_{start:07d}.bg.npz", buf.getvalue())
         for old in chunk_dir.glob("chunk_*.bg.npz"):
             if old.name != f"chunk_{start:07d}.bg.npz":
                 old.unlink(missing_ok=True)
     # The state file is written last: its presence marks the chunk as finished.
-    _atomic_write_bytes(chunk_dir / f"chunk_{start:07d}.json", json.dumps(
+    atomic_write_text(chunk_dir / f"chunk_{start:07d}.json", json.dumps(
         {"fingerprint": fingerprint, "start": start, "n_rows": len(rows),
-         "state": state.to_json()}).encode())
+         "state": state.to_json()}))
 
 
 def _finished_chunks(chunk_dir: Path, first: int, stop: int, size: int, fingerprint: str
@@ -86,7 +92,7 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
                  CameraTracker], start: int, stop: int, chunk_dir: str | Path,
                  fingerprint: str, params: DetectParams, backend: Backend,
                  progress: bool = True, pts: np.ndarray | None = None,
-                 source: Any = None) -> pd.DataFrame:
+                 source: FrameSource | None = None) -> pd.DataFrame:
     """Detect in frames ``start <= index < stop`` of ``video``, resumably.
 
     ``tracker_factory(state)`` builds the camera's tracker (from a saved state when resuming).
@@ -102,8 +108,7 @@ def track_camera(video: str | Path, tracker_factory: Callable[[TrackState | None
     """
     from tqdm.auto import tqdm
 
-    chunk_dir = Path(chunk_dir)
-    chunk_dir.mkdir(parents=True, exist_ok=True)
+    chunk_dir = ensure_folder(chunk_dir)
     size = params.chunk_frames
     parts, resume_at, state, arrays = _finished_chunks(chunk_dir, start, stop, size, fingerprint)
     tracker = tracker_factory(state)

@@ -26,7 +26,6 @@ where a flame hides the body's top (:class:`~fbtrack.detect.params.DetectParams`
 from __future__ import annotations
 
 import json
-import os
 import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -51,6 +50,7 @@ from fbtrack.detect.tracker import Features
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.views import camera_at_size
+from fbtrack.io.atomic import atomic_path, ensure_folder
 
 if TYPE_CHECKING:
     from fbtrack.config import Experiment
@@ -160,13 +160,15 @@ def _merge_phase(df: pd.DataFrame, classify: Classifier | None, phase_params: Ph
     return df
 
 
-def _atomic_table(df: pd.DataFrame, csv_path: Path, parquet_path: Path) -> None:
-    tmp_csv = csv_path.with_name(csv_path.name + ".tmp")
-    tmp_pq = parquet_path.with_name(parquet_path.name + ".tmp")
-    df.to_csv(tmp_csv, index=False)
-    df.to_parquet(tmp_pq, index=False)
-    os.replace(tmp_pq, parquet_path)
-    os.replace(tmp_csv, csv_path)
+def _write_tables(df: pd.DataFrame, csv_path: Path, parquet_path: Path) -> None:
+    """Write the detections table as CSV and Parquet, each atomically (:mod:`fbtrack.io.atomic`:
+    a unique temporary per writer, so two runs on one experiment do not collide; nothing is left
+    on a failure, a full disk or a read-only folder is an :class:`OutputError`). Both are written
+    before either is renamed; the Parquet file is renamed first, the CSV (the stage's output)
+    last."""
+    with atomic_path(csv_path) as tmp_csv, atomic_path(parquet_path) as tmp_pq:
+        df.to_csv(tmp_csv, index=False)
+        df.to_parquet(tmp_pq, index=False)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -215,7 +217,7 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
             raise InputError(f"video is shorter than the others: {n} frames after insertion, "
                              f"the longest has {longest}", exp.videos[c])
     features, classify, phase_params = _phase_functions(params, exp.path)
-    results.mkdir(parents=True, exist_ok=True)
+    ensure_folder(results)
     chunk_dir = results / ".detect_chunks"
     tables: dict[str, pd.DataFrame] = {}
     setups: dict[str, CameraSetup] = {}
@@ -276,5 +278,5 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
         else False
     df = df[list(DETECTION_COLUMNS)]
     csv_path = results / "detections.csv"
-    _atomic_table(df, csv_path, results / "detections.parquet")
+    _write_tables(df, csv_path, results / "detections.parquet")
     return csv_path
