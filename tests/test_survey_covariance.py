@@ -7,9 +7,9 @@ Ten seeded renders of the twin, each with the board slid and turned a little on 
 pixel phase, so a new detector bias), calibrated with the true intrinsics: the normalised errors
 of the camera centre under the stated covariance must have a chi-square within its bounds, and
 the pre-issue-13 least-squares pose with its linearised white-noise covariance must not (so this
-test can fail). On these seeds: sum of the squared Mahalanobis distances 19.1 with the pixel
-locking in the corner covariance (34.6 without it, 2026-12-24), 94.2 before issue 13, against
-chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~9 s.
+test can fail). On these seeds (2026-12-24): sum of the squared Mahalanobis distances 34.6 now
+(19.1 with the pixel locking in the covariance, which is measured but not used), 94.2 before,
+against chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~9 s.
 
 The pixel locking itself (:func:`fbtrack.calibrate.survey.pixel_lock_fraction`, the locked term
 of :func:`fbtrack.calibrate.survey.survey_corner_covariance`) against synthetic errors of a known

@@ -495,10 +495,12 @@ def _corner_cov(corners: np.ndarray, ids: np.ndarray, board: BoardSpec,
     for p in np.unique(photo):
         sel = photo == p
         square[sel] = local_square_px(corners[sel], ids[sel], board)
-    # The detector's pixel locking, as this photo's residuals show it (see pixel_lock_fraction).
+    # The detector's pixel locking (pixel_lock_fraction) is measured and reported but not put
+    # into the covariance: with it (issue 13, seeds 1) the flat board stayed at 98 % and the
+    # jig boards at full resolution fell to 80-85 % (docs/calibration.md).
     phase = np.mod(np.asarray(corners, float), 1.0)
     lock = pixel_lock_fraction(res, model.sd(square), phase, group)
-    cov = survey_corner_covariance(model, square, ids, photo, group, phase=phase, lock=lock)
+    cov = survey_corner_covariance(model, square, ids, photo, group)
     H_trace = np.trace(N_inv @ (Jp.T @ cov @ Jp))
     expected = float(np.trace(cov) - H_trace)
     sd_rms = float(np.sqrt(np.trace(cov) / (2 * n)))
@@ -514,9 +516,7 @@ def _corner_cov(corners: np.ndarray, ids: np.ndarray, board: BoardSpec,
 #: A survey placement is called nearly singular when the posterior centre sd exceeds this
 #: fraction of the camera's distance from the board, or the exact likelihood's covariance
 #: exceeds the linearised one by :data:`DEGENERATE_SD_RATIO` (the pose is then not Gaussian).
-#: 0.5 %: a jig board 2-6 m away pins the centre to 0.03-0.1 % of the distance, the top
-#: camera's flat board on the screen (5.6 m) to 0.5-1 % (40 mm squares, half resolution).
-DEGENERATE_CENTRE_FRACTION = 0.005
+DEGENERATE_CENTRE_FRACTION = 0.01
 DEGENERATE_SD_RATIO = 1.5
 
 
@@ -581,7 +581,7 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
     the estimate is too small exactly when the estimate is most tilted), and the pose reported
     is that likelihood's mean, the corners' covariance the one about it (on a well-tilted board
     both are the least-squares fit's and its linearised covariance); where it exceeds the
-    linearised one by more than 1.5x, or the centre's sd exceeds 0.5 % of the distance, a warning
+    linearised one by more than 1.5x, or the centre's sd exceeds 1 % of the distance, a warning
     says that one placement nearly leaves the pose undetermined. ``information`` in the result
     has the diagnostics. ``intrinsics_cov``
     (9, 9) of (fx, fy, cx, cy, k1, k2, p1, p2, k3) is propagated through the PnP sensitivity
