@@ -513,7 +513,9 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
                  huber_k=f(float(settings.huber_k)), robust=f(0.0),
                  off_a=off_a, off_s=off_s, n_off=n_off,
                  cam_w=f(single_view_weights(mask)) if getattr(settings, "single_view_cut",
-                                                               False) else None)
+                                                               False) else None,
+                 obs_rho=f(np.full((n_sets, C), float(settings.pixel_rho)))
+                 if getattr(settings, "error_model", "white") == "ar1" else None)
     G = n_globals(cls, n_sets, C)
     y0 = {"traj": f(traj0), "glob": jnp.zeros(G)}
     return pb, y0, np.arange(T_real)

@@ -204,7 +204,8 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model=None,
         noise_info.update({"em_steps": nf.em_steps, "em_converged": nf.converged,
                            "converged": chk.converged, "log_marginal": chk.log_marginal,
                            "log_marginal_best": chk.log_marginal_best,
-                           "accel_time": tau, "status": chk.status})
+                           "accel_time": tau, "status": chk.status,
+                           "error_model": settings.error_model, "values": chk.values})
         notes.extend(chk.notes)
         notes.extend(pb.process.noise_notes(chk.status, chk.values))
         if not chk.converged:
@@ -403,7 +404,9 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
             covs[cname] = Lc @ P_glob[gi:gi + 6, gi:gi + 6] @ Lc.T
         cal = Calibration(cams, covs, dict(run.calibration.intrinsics_sd),
                           {n: {"refined_delta": delta[rc, c].tolist(),
-                               "sigma_px": float(sigma[rc, c])}
+                               "sigma_px": float(sigma[rc, c]),
+                               **({} if pb.obs_rho is None else
+                                  {"error_rho": float(np.asarray(pb.obs_rho)[rc, c])})}
                            for c, n in enumerate(run.cameras)})
         res_rows = []
         er = e[rows]

@@ -22,6 +22,7 @@ from fbtrack.estimate.blocksolve import Blocks, LocalJacobians
 from fbtrack.estimate.camera_jax import pixels_from_camera_frame, so3_exp
 from fbtrack.estimate.model import (
     Problem,
+    ar1_masks,
     cauchy_scale,
     huber_scale,
     physical_globals,
@@ -45,6 +46,18 @@ def _obs_pc(pc, K, dist, uv, m, sig, k, robust):
     return e * (scale * m)
 
 
+def _obs_pair(pc1, pc0, K, dist, uv1, uv0, m, sig, rho, k, robust):
+    """Whitened, robustified AR(1) innovation (2,) of a camera's pixel error at a frame from
+    the camera-frame points of that frame ``pc1`` and the one before ``pc0`` (as in
+    :func:`fbtrack.estimate.model.observation_residuals`)."""
+    e1 = (pixels_from_camera_frame(pc1, K, dist) - uv1) / sig
+    e0 = (pixels_from_camera_frame(pc0, K, dist) - uv0) / sig
+    eta = jnp.where(m > 0, (e1 - rho * e0) / jnp.sqrt(1.0 - rho * rho), 0.0)
+    s = jnp.sum(eta * eta)
+    scale = jnp.where(robust > 0, cauchy_scale(s, k), huber_scale(s, k))
+    return eta * (scale * m)
+
+
 def _pose(zc, R0, t0, Lc):
     delta = Lc @ zc
     return so3_exp(delta[:3]) @ R0, t0 + delta[3:]
@@ -54,7 +67,9 @@ def _pieces(y: dict, pb: Problem):
     """Residuals and the structured (nonzero) Jacobian pieces: ``Jp`` (T, C, 2, 3) obs by
     position, ``Jz`` (T, C, 2, 6) obs by the frame's camera globals, ``J0, J1`` (T-1, m, d)
     and ``Jgs`` (T-1, m, G - 6 R C) process residuals by the two states and the physical
-    globals (masked), ``Jw`` (T, 4, d) walls."""
+    globals (masked), ``Jw`` (T, 4, d) walls, and ``ar``: None for white pixel errors, else
+    the AR(1) innovations' pieces ``(Ja0, Ja1, Jaz)``: (T-1, C, 2, 3) by the earlier and the
+    later frame's position and (T-1, C, 2, 6) by the camera globals."""
     traj, glob = y["traj"], y["glob"]
     C, R = pb.n_cams, pb.n_runs
     nc = R * C * 6
@@ -70,13 +85,32 @@ def _pieces(y: dict, pb: Problem):
     p = seen_points(traj, pb)
     pc = jnp.einsum("tcij,tj->tci", Rf, p) + tf
     dpc = jnp.einsum("tcijk,tj->tcik", dR[run], p) + dt_[run]  # (T, C, 3, 6)
+    first = pb.mask if pb.obs_rho is None else ar1_masks(pb)[0]
     Jpc = jax.vmap(jax.vmap(jax.jacfwd(_obs_pc), in_axes=(0, 0, 0, 0, 0, 0, None, None)),
                    in_axes=(0, 0, 0, 0, 0, 0, None, None))(
-        pc, pb.K[run], pb.dist[run], pb.uv, pb.mask, pb.sigma[run], pb.huber_k, pb.robust)
+        pc, pb.K[run], pb.dist[run], pb.uv, first, pb.sigma[run], pb.huber_k, pb.robust)
     Jp = jnp.einsum("tcki,tcij->tckj", Jpc, Rf)  # (T, C, 2, 3)
     Jz = jnp.einsum("tcki,tcij->tckj", Jpc, dpc)  # (T, C, 2, 6)
-    if pb.cam_w is not None:  # the single-view cut (see model.predicted_pixels)
-        Jz = Jz * pb.cam_w[:, None, None, None]
+    cw = pb.cam_w if pb.cam_w is not None else None
+    if cw is not None:  # the single-view cut (see model.predicted_pixels)
+        Jz = Jz * cw[:, None, None, None]
+    ar = None
+    if pb.obs_rho is not None:
+        _, cont = ar1_masks(pb)
+        r1 = run[1:]
+        ax = (0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
+        Jq1, Jq0 = jax.vmap(jax.vmap(jax.jacfwd(_obs_pair, argnums=(0, 1)), in_axes=ax),
+                            in_axes=ax)(
+            pc[1:], pc[:-1], pb.K[r1], pb.dist[r1], pb.uv[1:], pb.uv[:-1], cont,
+            pb.sigma[r1], pb.obs_rho[r1], pb.huber_k, pb.robust)
+        Ja0 = jnp.einsum("tcki,tcij->tckj", Jq0, Rf[:-1])
+        Ja1 = jnp.einsum("tcki,tcij->tckj", Jq1, Rf[1:])
+        Jz0 = jnp.einsum("tcki,tcij->tckj", Jq0, dpc[:-1])
+        Jz1 = jnp.einsum("tcki,tcij->tckj", Jq1, dpc[1:])
+        if cw is not None:
+            Jz0 = Jz0 * cw[:-1, None, None, None]
+            Jz1 = Jz1 * cw[1:, None, None, None]
+        ar = (Ja0, Ja1, Jz0 + Jz1)
 
     # Process residuals: d/d (x_t, x_t+1, physical globals).
     def proc_one(x0, x1, gsub, u0, u1, *pair):
@@ -90,7 +124,27 @@ def _pieces(y: dict, pb: Problem):
         traj[:-1], traj[1:], glob[nc:], pb.inputs[:-1], pb.inputs[1:], *pair)
     w = pb.proc_w[:, None, None]
     Jw = jax.vmap(jax.jacfwd(lambda x: wall_residuals(x[None], pb)[0]))(traj)  # (T, 4, d)
-    return r, Jp, Jz, J0 * w, J1 * w, Jgs * w, Jw
+    return r, Jp, Jz, J0 * w, J1 * w, Jgs * w, Jw, ar
+
+
+def _seen_full(Jpos: jnp.ndarray, pb: Problem, d: int) -> jnp.ndarray:
+    """Pixel rows' Jacobian by the whole state (n, m, d) from the one by the seen point
+    ``Jpos`` (n, m, 3): the position's columns, and the centre offset's where there is one
+    (the cameras see p + o)."""
+    n, m = Jpos.shape[:2]
+    X = jnp.zeros((n, m, d), Jpos.dtype).at[:, :, :3].set(Jpos)
+    if pb.n_off:
+        X = X.at[:, :, pb.off].set(Jpos)
+    return X
+
+
+def _camera_border(Jpos: jnp.ndarray, Jz: jnp.ndarray, onehot: jnp.ndarray) -> jnp.ndarray:
+    """``J_pos^T J_cam`` of pixel rows laid out in the camera globals: (n, 3, R C 6) from
+    ``Jpos`` (n, C, 2, 3), ``Jz`` (n, C, 2, 6) and each row's run ``onehot`` (n, R)."""
+    n = Jpos.shape[0]
+    Wc = _btm(Jpos, Jz)  # (n, C, 3, 6)
+    Wcam = onehot[:, :, None, None, None] * Wc[:, None]  # (n, R, C, 3, 6)
+    return jnp.moveaxis(Wcam, 3, 1).reshape(n, 3, -1)
 
 
 def _offset_pieces(pb: Problem):
@@ -118,7 +172,7 @@ def direct_normal(y: dict, pb: Problem):
     nc = R * C * 6
     ng = G - nc
     dtype = traj.dtype
-    r, Jp, Jz, J0, J1, Jgs, Jw = _pieces(y, pb)
+    r, Jp, Jz, J0, J1, Jgs, Jw, ar = _pieces(y, pb)
     ro = r["obs"]  # (T, C, 2)
     rp = r["proc"]  # (T-1, m)
     pw2 = pb.prior_w ** 2
@@ -141,17 +195,32 @@ def direct_normal(y: dict, pb: Problem):
         B = B.at[:, o, o].add((a0 * a1)[:, :, None] * eye3)
     # Border: each frame's camera block, then the physical globals from the process.
     onehot = (pb.run[:, None] == jnp.arange(R)[None, :]).astype(dtype)  # (T, R)
-    Wc = _btm(Jp, Jz)  # (T, C, 3, 6)
-    Wcam = onehot[:, :, None, None, None] * Wc[:, None]  # (T, R, C, 3, 6)
-    Wcam = jnp.moveaxis(Wcam, 3, 1).reshape(T, 3, nc)
+    Wcam = _camera_border(Jp, Jz, onehot)  # (T, 3, nc)
     zg = jnp.zeros((1, d, ng), dtype)
     Wphys = jnp.concatenate([_btm(J0, Jgs), zg]) + jnp.concatenate([zg, _btm(J1, Jgs)])
     Wc_full = jnp.zeros((T, d, nc), dtype).at[:, :3, :].set(Wcam)
     if pb.n_off:
         Wc_full = Wc_full.at[:, o, :].set(Wcam)
+    if ar is not None:
+        # AR(1) innovations couple a camera's pixels at t and t+1: blocks D, B, the camera
+        # border from both frames, and a per-camera block in C.
+        Ja0, Ja1, Jaz = ar
+        X0 = _seen_full(Ja0.reshape(T - 1, C * 2, 3), pb, d)
+        X1 = _seen_full(Ja1.reshape(T - 1, C * 2, 3), pb, d)
+        D = D + jnp.concatenate([_btm(X0, X0), z]) + jnp.concatenate([z, _btm(X1, X1)])
+        B = B + _btm(X0, X1)
+        oh1 = onehot[1:]
+        zc = jnp.zeros((1, 3, nc), dtype)
+        Wa = (jnp.concatenate([_camera_border(Ja0, Jaz, oh1), zc])
+              + jnp.concatenate([zc, _camera_border(Ja1, Jaz, oh1)]))  # (T, 3, nc)
+        Wc_full = Wc_full.at[:, :3, :].add(Wa)
+        if pb.n_off:
+            Wc_full = Wc_full.at[:, o, :].add(Wa)
     W = jnp.concatenate([Wc_full, Wphys], axis=2)
     # Global block: camera blocks (per run and camera), physical globals, the unit prior.
     Cz = jnp.einsum("tr,tckj,tckl->rcjl", onehot, Jz, Jz)  # (R, C, 6, 6)
+    if ar is not None:
+        Cz = Cz + jnp.einsum("tr,tckj,tckl->rcjl", oh1, Jaz, Jaz)
     Cm = jnp.zeros((G, G), dtype)
     for i in range(R):
         for c in range(C):
@@ -170,6 +239,12 @@ def direct_normal(y: dict, pb: Problem):
     bt = bt + jnp.concatenate([jnp.einsum("tki,tk->ti", J0, rp), zt]) + jnp.concatenate(
         [zt, jnp.einsum("tki,tk->ti", J1, rp)])
     gz = jnp.einsum("tr,tckj,tck->rcj", onehot, Jz, ro).reshape(nc)
+    if ar is not None:
+        ra = r["obs_ar"]  # (T-1, C, 2)
+        ga = (jnp.concatenate([jnp.einsum("tmi,tm->ti", X0, ra.reshape(T - 1, -1)), zt])
+              + jnp.concatenate([zt, jnp.einsum("tmi,tm->ti", X1, ra.reshape(T - 1, -1))]))
+        bt = bt + ga
+        gz = gz + jnp.einsum("tr,tckj,tck->rcj", oh1, Jaz, ra).reshape(nc)
     bg = r["glob_prior"] + jnp.concatenate([gz, jnp.einsum("tmg,tm->g", Jgs, rp)])
     return r, Blocks(D, B, W, Cm), bt, bg
 
@@ -189,7 +264,7 @@ def direct_local_jacobians(y: dict, pb: Problem) -> tuple[dict, LocalJacobians]:
     nc = R * C * 6
     dtype = traj.dtype
     run = pb.run
-    r, Jp, Jz, J0, J1, Jgs, Jw = _pieces(y, pb)
+    r, Jp, Jz, J0, J1, Jgs, Jw, ar = _pieces(y, pb)
     Jx_obs = jnp.concatenate([Jp.reshape(T, C * 2, 3), jnp.zeros((T, C * 2, d - 3), dtype)],
                              axis=2)
     if pb.n_off:
@@ -211,6 +286,15 @@ def direct_local_jacobians(y: dict, pb: Problem) -> tuple[dict, LocalJacobians]:
         "state_prior": ("frame", (Jx_prior, jnp.zeros((T, d, G), dtype))),
         "walls": ("frame", (Jw, jnp.zeros((T, Jw.shape[1], G), dtype))),
     }
+    if ar is not None:
+        Ja0, Ja1, Jaz = ar
+        sel_a = onehot[1:, None, None, :, None, None] * jnp.eye(C, dtype=dtype)[
+            None, :, None, None, :, None]
+        Jg_ar = (sel_a * Jaz[:, :, :, None, None, :]).reshape(T - 1, C * 2, nc)
+        parts["obs_ar"] = ("pair", (_seen_full(Ja0.reshape(T - 1, C * 2, 3), pb, d),
+                                    _seen_full(Ja1.reshape(T - 1, C * 2, 3), pb, d),
+                                    jnp.concatenate([Jg_ar, jnp.zeros((T - 1, C * 2, G - nc),
+                                                                      dtype)], axis=2)))
     if pb.n_off:
         a0, a1 = _offset_pieces(pb)
         sel = jnp.zeros((3, d), dtype).at[:, pb.off].set(jnp.eye(3, dtype=dtype))

@@ -40,7 +40,8 @@ from fbtrack.estimate.models import AbstractProcessModel, get_model
 jax.config.update("jax_enable_x64", True)
 
 __all__ = ["AIR_NAMES", "Problem", "residuals", "process_residuals", "wall_residuals",
-           "offset_residuals", "seen_points",
+           "offset_residuals", "seen_points", "observation_residuals", "ar1_masks",
+           "ar1_innovations",
            "robust_scale", "camera_poses",
            "physical_globals", "n_globals", "glob_slices", "state_dim"]
 
@@ -87,6 +88,10 @@ class Problem(eqx.Module):
     ``cam_w`` (T,) 1/0 (None: all 1): whether a frame's reprojection residuals inform the camera
     globals (see :func:`predicted_pixels`; 0 for frames seen by fewer than two cameras when
     ``FitSettings.single_view_cut``).
+    ``obs_rho`` (R, C) or None: the pixel errors' AR(1) coefficient per run and camera
+    (``FitSettings.error_model = "ar1"``; None: white errors). ``sigma`` is then the errors'
+    stationary sd, and the reprojection residuals are the AR(1)'s innovations
+    (:func:`observation_residuals`).
     """
 
     K: jnp.ndarray
@@ -114,6 +119,7 @@ class Problem(eqx.Module):
     off_s: jnp.ndarray | None = None
     n_off: int = eqx.field(static=True, default=0)
     cam_w: jnp.ndarray | None = None
+    obs_rho: jnp.ndarray | None = None
 
     @property
     def T(self) -> int:
@@ -229,17 +235,55 @@ def wall_residuals(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:
     return on * jnp.maximum(d, 0.0) / soft
 
 
+def ar1_masks(pb: Problem) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Where the AR(1) pixel errors start afresh and where they continue: ``first`` (T, C) 1/0,
+    a detection whose camera did not see the previous frame of the same run (its error has the
+    stationary distribution), and ``cont`` (T-1, C) 1/0, pair t -> t+1 both seen by the camera
+    in one run (the innovation ``(e_t+1 - rho e_t) / sqrt(1 - rho^2)`` is the residual). A gap
+    restarts the chain (the e_t-2 link of a missed frame is dropped: a little information lost,
+    never invented)."""
+    m = pb.mask
+    cont = m[1:] * m[:-1] * (pb.proc_w[:, None] > 0)
+    first = m.at[1:].multiply(1.0 - cont)
+    return first, cont
+
+
+def ar1_innovations(e: jnp.ndarray, pb: Problem) -> jnp.ndarray:
+    """Whitened innovations (T-1, C, 2) of the AR(1) pixel errors from the errors ``e``
+    (T, C, 2) in stationary sd units (masked), zero where the chain does not continue."""
+    _, cont = ar1_masks(pb)
+    rho = pb.obs_rho[pb.run[1:]]  # (T-1, C)
+    eta = (e[1:] - rho[..., None] * e[:-1]) / jnp.sqrt(1.0 - rho * rho)[..., None]
+    return jnp.where(cont[..., None] > 0, eta, 0.0)
+
+
+def observation_residuals(traj: jnp.ndarray, glob: jnp.ndarray, pb: Problem
+                          ) -> dict[str, jnp.ndarray]:
+    """Whitened, robustified reprojection residuals: ``{"obs": (T, C, 2)}`` for white errors;
+    with AR(1) errors (``pb.obs_rho``) ``obs`` holds the detections where a camera's chain
+    starts and ``obs_ar`` (T-1, C, 2) the innovations of those that continue it. The robust
+    loss acts on each row's squared norm (an innovation, under AR(1): a gross error spoils its
+    own row and the next, both down-weighted)."""
+    e = whitened_reprojection(traj, glob, pb)
+    e = jnp.where(pb.mask[..., None] > 0, e, 0.0)  # no term (and no gradient) where missing
+    if pb.obs_rho is None:
+        scale = robust_scale(jnp.sum(e * e, axis=-1), pb)
+        return {"obs": e * (scale * pb.mask)[..., None]}
+    first, cont = ar1_masks(pb)
+    e0 = e * first[..., None]
+    scale = robust_scale(jnp.sum(e0 * e0, axis=-1), pb)
+    eta = ar1_innovations(e, pb)
+    scale_ar = robust_scale(jnp.sum(eta * eta, axis=-1), pb)
+    return {"obs": e0 * (scale * first)[..., None],
+            "obs_ar": eta * (scale_ar * cont)[..., None]}
+
+
 def residuals(y: dict[str, jnp.ndarray], pb: Problem) -> dict[str, jnp.ndarray]:
     """All whitened residuals of the model as a pytree (the least-squares function)."""
     traj, glob = y["traj"], y["glob"]
-    e = whitened_reprojection(traj, glob, pb)
-    e = jnp.where(pb.mask[..., None] > 0, e, 0.0)  # no term (and no gradient) where missing
-    scale = robust_scale(jnp.sum(e * e, axis=-1), pb)
-    obs = e * (scale * pb.mask)[..., None]
-
     proc = process_residuals(traj, physical_globals(glob, pb), pb)
     state_prior = (traj - pb.prior_mean) * pb.prior_w
-    out = {"obs": obs, "proc": proc, "state_prior": state_prior,
+    out = {**observation_residuals(traj, glob, pb), "proc": proc, "state_prior": state_prior,
            "walls": wall_residuals(traj, pb), "glob_prior": glob}
     if pb.n_off:
         out["offset_proc"] = offset_residuals(traj, pb)

@@ -100,17 +100,119 @@ def _expected_squares(y, pb: Problem, P, P_next, cross, P_glob):
     return e, e2, r2, W2
 
 
+@jax.jit
+def _expected_cross(y, pb: Problem, P_next, cross, P_glob):
+    """``E[e_t+1 . e_t]`` (T-1, C): the posterior expectation of the product of a camera's
+    whitened pixel errors at neighbouring frames (summed over u and v), the AR(1) M-step's
+    cross moment: the MAP product plus ``tr(J_t+1 Cov([s_t+1, g], [s_t, g]) J_t^T)``."""
+    traj, glob = y["traj"], y["glob"]
+
+    def e_frame(p, gl, r):
+        R, t, _ = camera_poses(gl, pb)
+        pc = jnp.einsum("cij,j->ci", R[r], p) + t[r]
+        return pixels_from_camera_frame(pc, pb.K[r], pb.dist[r]) / pb.sigma[r][:, None]
+
+    e = whitened_reprojection(traj, glob, pb)
+    Jp, Jg = jax.vmap(jax.jacfwd(e_frame, argnums=(0, 1)), in_axes=(0, None, 0))(
+        seen_points(traj, pb), glob, pb.run)
+    if pb.cam_w is not None:
+        Jg = Jg * pb.cam_w[:, None, None, None]
+    Jx = jnp.concatenate([Jp, Jg], axis=-1)  # (T, C, 2, 3 + G)
+    A = jnp.zeros((3, traj.shape[1]), traj.dtype).at[:, :3].set(jnp.eye(3))
+    if pb.n_off:
+        A = A.at[:, pb.off].set(jnp.eye(3))
+    T = traj.shape[0]
+    # Cov([s_t+1, g], [s_t, g]) with Cov(x_t+1, x_t) = P_next[t]^T.
+    ss = jnp.einsum("ia,tba,jb->tij", A, P_next, A)
+    sg = jnp.einsum("ia,tag->tig", A, cross[1:])
+    gs = jnp.swapaxes(jnp.einsum("ia,tag->tig", A, cross[:-1]), 1, 2)
+    top = jnp.concatenate([ss, sg], axis=2)
+    bot = jnp.concatenate([gs, jnp.broadcast_to(P_glob, (T - 1,) + P_glob.shape)], axis=2)
+    M = jnp.concatenate([top, bot], axis=1)
+    tr = jnp.einsum("tcki,tij,tckj->tc", Jx[1:], M, Jx[:-1])
+    return jnp.sum(e[1:] * e[:-1], axis=-1) + tr
+
+
+#: Range of the AR(1) coefficient of the pixel errors the M-step searches (a grid of 0.005):
+#: above 0.95 the errors would be a slow walk the process model should explain instead.
+RHO_RANGE = (-0.5, 0.95)
+
+
+def ar1_m_step(F: float, n_first: int, S00: float, S11: float, S01: float, n_pairs: int,
+               rho_fixed: float | None = None) -> tuple[float, float]:
+    """Stationary AR(1) variance (px^2) and coefficient maximising the expected complete-data
+    log likelihood of a camera's pixel errors, from the expected moments over its chains'
+    first detections (``F`` = sum E|e|^2 over ``n_first`` detections) and over its continued
+    pairs (``S00``, ``S11``, ``S01`` = sums of E|e_t|^2, E|e_t+1|^2, E[e_t+1 . e_t] over
+    ``n_pairs`` pairs), each detection two coordinates. For a coefficient rho the variance is
+    ``(F + (S11 - 2 rho S01 + rho^2 S00) / (1 - rho^2)) / N`` (N = 2 (n_first + n_pairs)),
+    and rho minimises ``N log var + 2 n_pairs log(1 - rho^2)`` (on a grid), unless
+    ``rho_fixed`` is given (then only the variance)."""
+    N = 2.0 * (n_first + n_pairs)
+    rho = (np.arange(RHO_RANGE[0], RHO_RANGE[1] + 1e-9, 0.005) if rho_fixed is None
+           else np.array([rho_fixed], float))
+    var = (F + (S11 - 2.0 * rho * S01 + rho * rho * S00) / (1.0 - rho * rho)) / N
+    obj = N * np.log(np.maximum(var, 1e-300)) + 2.0 * n_pairs * np.log(1.0 - rho * rho)
+    i = int(np.argmin(obj))
+    return float(var[i]), float(rho[i])
+
+
+def _ar1_update(y: dict, pb: Problem, m: Marginals, e: np.ndarray, e2: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """New (sigma (R, C) px, rho (R, C)) of AR(1) pixel errors: :func:`ar1_m_step` per run and
+    camera over the inliers (within twice the robust threshold); a detection after an outlier
+    counts as a chain's first. Fewer than :data:`MIN_PIXEL_TERMS` detections (pairs) keep the
+    sigma (the coefficient)."""
+    ec = np.asarray(_expected_cross(y, pb, m.P_next, m.cross, m.P_glob))
+    from fbtrack.estimate.model import ar1_masks
+
+    first, cont = (np.asarray(a) > 0 for a in ar1_masks(pb))
+    mask = np.asarray(pb.mask) > 0
+    run = np.asarray(pb.run)
+    k = float(pb.huber_k)
+    inl = mask & (np.sum(e * e, axis=-1) <= (2 * k) ** 2)
+    pair = cont & inl[1:] & inl[:-1]
+    start = inl & first
+    start[1:] |= inl[1:] & cont & ~inl[:-1]
+    sigma = np.array(pb.sigma, float)
+    rho = np.array(pb.obs_rho, float)
+    for r in range(sigma.shape[0]):
+        for c in range(sigma.shape[1]):
+            s0 = start[:, c] & (run == r)
+            p0 = pair[:, c] & (run[1:] == r)
+            n_f, n_p = int(s0.sum()), int(p0.sum())
+            if n_f + n_p < MIN_PIXEL_TERMS:
+                continue
+            s2 = sigma[r, c] ** 2  # the moments are in units of the current sigma
+            F = s2 * float(np.sum(e2[s0, c]))
+            S00 = s2 * float(np.sum(e2[:-1][p0, c]))
+            S11 = s2 * float(np.sum(e2[1:][p0, c]))
+            S01 = s2 * float(np.sum(ec[p0, c]))
+            # Too few pairs for a coefficient: the sigma only, at the coefficient held.
+            fixed = float(rho[r, c]) if n_p < MIN_PIXEL_TERMS else None
+            var, rho[r, c] = ar1_m_step(F, n_f, S00, S11, S01, n_p, fixed)
+            sigma[r, c] = np.sqrt(var)
+    return sigma, rho
+
+
 def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
-              update_log_vt: bool = False) -> tuple[np.ndarray, object]:
-    """One EM step: new (sigma (R, C) px, process model) for ``pb`` at the MAP ``y``; the
-    process model updates its own scales
-    (:meth:`~fbtrack.estimate.models.AbstractProcessModel.em_update`)."""
+              update_log_vt: bool = False) -> tuple[np.ndarray, object, np.ndarray | None]:
+    """One EM step: new (sigma (R, C) px, process model, rho (R, C) or None) for ``pb`` at the
+    MAP ``y``; the process model updates its own scales
+    (:meth:`~fbtrack.estimate.models.AbstractProcessModel.em_update`); with AR(1) pixel
+    errors (``pb.obs_rho``) the sigmas and coefficients come from :func:`_ar1_update`."""
     e, e2, r2, W2 = _expected_squares(y, pb, m.P, m.P_next, m.cross, m.P_glob)
     e, e2, r2, W2 = np.asarray(e), np.asarray(e2), np.asarray(r2), np.asarray(W2)
     mask = np.asarray(pb.mask) > 0
     run = np.asarray(pb.run)
     k = float(pb.huber_k)
     sigma = np.array(pb.sigma, float)
+    w = np.asarray(pb.proc_w) > 0
+    if pb.obs_rho is not None:
+        rho = np.asarray(pb.obs_rho, float)
+        if update_pixels:
+            sigma, rho = _ar1_update(y, pb, m, e, e2)
+        return sigma, pb.process.em_update(r2, W2, w, np.asarray(pb.dt), update_log_vt), rho
     if update_pixels:
         inlier = mask & (np.sum(e * e, axis=-1) <= (2 * k) ** 2)
         for r in range(sigma.shape[0]):
@@ -119,8 +221,7 @@ def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
                 if sel.sum() >= 10:
                     # Truncating at 2k sigma drops ~1 % of a Gaussian's variance (ignored).
                     sigma[r, c] *= np.sqrt(np.mean(e2[sel, c]) / 2.0)
-    w = np.asarray(pb.proc_w) > 0
-    return sigma, pb.process.em_update(r2, W2, w, np.asarray(pb.dt), update_log_vt)
+    return sigma, pb.process.em_update(r2, W2, w, np.asarray(pb.dt), update_log_vt), None
 
 
 def log_marginal(pb: Problem, lap: Laplace) -> float:
@@ -132,6 +233,13 @@ def log_marginal(pb: Problem, lap: Laplace) -> float:
     run = np.asarray(pb.run)
     log_sig = np.log(np.asarray(pb.sigma))[run]  # (T, C)
     norm = -2.0 * float(np.sum(log_sig[n_obs]))
+    if pb.obs_rho is not None:
+        # An innovation's whitening scale is sigma sqrt(1 - rho^2), per coordinate.
+        from fbtrack.estimate.model import ar1_masks
+
+        cont = np.asarray(ar1_masks(pb)[1]) > 0
+        rho = np.asarray(pb.obs_rho)[run[1:]]
+        norm -= float(np.sum(np.log1p(-rho[cont] ** 2)))
     for term in pb.process.log_normaliser(w, np.asarray(pb.dt)):
         norm += term
     return -cost - 0.5 * float(lap.marg.logdet) + norm
@@ -151,14 +259,22 @@ class NoiseFit(NamedTuple):
 
 
 def _pack(pb: Problem, free: np.ndarray, update_log_vt: bool) -> np.ndarray:
-    """Log pixel sigmas, then the process model's log scales (its ``pack``)."""
+    """Log pixel sigmas, then the process model's log scales (its ``pack``), then (AR(1)
+    pixel errors) the coefficients as ``arctanh(rho)``."""
     parts = [np.log(np.asarray(pb.sigma, float)).ravel()]
-    return np.concatenate(parts + pb.process.pack(free, update_log_vt))
+    parts += pb.process.pack(free, update_log_vt)
+    if pb.obs_rho is not None:
+        parts.append(np.arctanh(np.asarray(pb.obs_rho, float)).ravel())
+    return np.concatenate(parts)
 
 
 def _unpack(pb: Problem, theta: np.ndarray, free: np.ndarray, update_log_vt: bool) -> Problem:
     ns = pb.sigma.size
     sigma = np.exp(theta[:ns]).reshape(pb.sigma.shape)
+    if pb.obs_rho is not None:
+        rho = np.tanh(theta[-ns:]).reshape(pb.sigma.shape)
+        theta = theta[:-ns]
+        pb = eqx.tree_at(lambda p: p.obs_rho, pb, jnp.asarray(rho))
     process = pb.process.unpack(theta[ns:], np.asarray(pb.dt), free, update_log_vt)
     return eqx.tree_at(lambda p: (p.sigma, p.process), pb, (jnp.asarray(sigma), process))
 
@@ -185,8 +301,10 @@ def estimate_noise(pb: Problem, y: dict, solve: Callable, max_em: int = 30,
         steps[1] += r.steps
         lap = laplace(r.y, p)
         lml = log_marginal(p, lap)
-        sigma, process = em_update(r.y, p, lap.marg, update_log_vt=update_log_vt)
+        sigma, process, rho = em_update(r.y, p, lap.marg, update_log_vt=update_log_vt)
         new = eqx.tree_at(lambda pp: (pp.sigma, pp.process), p, (jnp.asarray(sigma), process))
+        if rho is not None:
+            new = eqx.tree_at(lambda pp: pp.obs_rho, new, jnp.asarray(rho))
         return _pack(new, free, update_log_vt), r, lml
 
     theta0 = _pack(pb, free, update_log_vt)
@@ -330,6 +448,20 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
                          f"(< {MIN_PIXEL_TERMS}) cannot estimate it")
     for i, n in enumerate(camera_names):
         status[f"pixel_sigma_{n}"] = "assumed" if held[i] else "estimated"
+    if pb.obs_rho is not None:
+        from fbtrack.estimate.model import ar1_masks
+
+        cont = np.asarray(ar1_masks(pb)[1]) > 0
+        pairs = np.array([[int(np.sum(cont[run[1:] == r, c])) for c in range(C)]
+                          for r in range(R)]).ravel()
+        for i, n in enumerate(camera_names):
+            if pairs[i] < MIN_PIXEL_TERMS:
+                status[f"pixel_rho_{n}"] = "assumed"
+                notes.append(f"AR(1) coefficient of camera {n}'s pixel errors assumed at "
+                             f"{float(np.asarray(pb.obs_rho).ravel()[i]):.3g}: {pairs[i]} "
+                             f"consecutive detections (< {MIN_PIXEL_TERMS}) cannot estimate it")
+            else:
+                status[f"pixel_rho_{n}"] = "estimated"
 
     lml, res = evaluate(theta, y)
     converged = bool(nf.converged)
@@ -418,6 +550,9 @@ def _values(pb: Problem, theta: np.ndarray, camera_names: list[str],
             groups: list[tuple[str, list[int]]]) -> dict[str, float]:
     """Scale values by name: pixel sigmas (px) and the probed process densities."""
     out = {f"pixel_sigma_{n}": float(np.exp(theta[i])) for i, n in enumerate(camera_names)}
+    if pb.obs_rho is not None:
+        rho = np.asarray(pb.obs_rho, float).ravel()
+        out.update({f"pixel_rho_{n}": float(rho[i]) for i, n in enumerate(camera_names)})
     for name, idx in groups:
         out[name] = float(np.exp(theta[idx[0]]))
     return out

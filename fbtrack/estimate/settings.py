@@ -12,6 +12,9 @@ from fbtrack.config import settings_from_table
 from fbtrack.errors import InputError
 from fbtrack.estimate.detections import DUPLICATE_RULES, TIME_UNITS
 
+#: The pixel-error models (``[estimate] error_model``).
+ERROR_MODELS = ("white", "ar1")
+
 __all__ = ["FitSettings"]
 
 
@@ -79,6 +82,14 @@ class FitSettings:
     not something the data can estimate. "auto" turns it on for detections that carry blob
     boxes (``xmin, ymin, xmax, ymax``: a blob detector's output) and off for point detections.
 
+    Pixel errors (``error_model``): ``"white"`` (independent from frame to frame) or
+    ``"ar1"``: each camera's errors an AR(1) in time with stationary sd ``pixel_sigma`` and
+    coefficient rho per run and camera, learnt with the sigmas by the noise EM from
+    ``pixel_rho`` (a flame that leans for several frames, flicker, a partly cut body make
+    errors that persist; taken as independent they tell the smoother more than they know about
+    velocities and less about the slow wander of a position). The reprojection residuals are
+    then the AR(1)'s innovations; a gap in a camera's detections restarts its chain.
+
     Any rig: ``gravity`` (3,) the direction gravity pulls in the calibration's frame (default
     the tunnel frame's -z; the ballistic model's g acts along it, the drag model needs -z).
     Tables from other trackers (:mod:`fbtrack.estimate.detections`): ``time_unit`` of the
@@ -127,6 +138,8 @@ class FitSettings:
     gravity: tuple[float, ...] = (0.0, 0.0, -1.0)
     time_unit: str = "s"
     duplicates: str = "error"
+    error_model: str = "white"
+    pixel_rho: float = 0.0
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], path: str | Path | None = None
@@ -179,5 +192,15 @@ class FitSettings:
         if self.duplicates not in DUPLICATE_RULES:
             raise InputError(f"[estimate] duplicates must be one of {list(DUPLICATE_RULES)}, "
                              f"got {self.duplicates!r}")
+        if self.error_model not in ERROR_MODELS:
+            raise InputError(f"[estimate] error_model must be one of {list(ERROR_MODELS)}, "
+                             f"got {self.error_model!r}")
+        if not -0.5 <= self.pixel_rho <= 0.95:
+            raise InputError(f"[estimate] pixel_rho must be in [-0.5, 0.95] (the AR(1) "
+                             f"coefficient of the pixel errors), got {self.pixel_rho}")
+        if self.mcmc_noise and self.error_model == "ar1":
+            raise InputError("[estimate] mcmc_noise samples white pixel errors' sigmas only; "
+                             "with error_model = 'ar1' leave it off (the sigmas and "
+                             "coefficients come from the noise EM)")
         if len(self.accel_time) < 1 or not all(x > 0 for x in self.accel_time):
             raise InputError("[estimate] accel_time must be one or more times > 0 s")

@@ -127,13 +127,15 @@ def simulate_flight(tunnel: Tunnel, seconds: float = 10.0, fps: float = 30.0, se
 def detections_from_flight(flight: SimFlight, cameras: dict[str, Camera], seed: int = 0,
                            pixel_sd: float = 1.0, dropout: float = 0.05,
                            gap_seconds: float = 1.0, outlier_fraction: float = 0.005,
-                           tunnel: Tunnel | None = None) -> pd.DataFrame:
+                           tunnel: Tunnel | None = None, pixel_rho: float = 0.0
+                           ) -> pd.DataFrame:
     """A detections table (one row per camera and frame) of the true path.
 
-    Pixel noise ``pixel_sd`` px, random ``dropout`` fraction, one occlusion gap of
-    ``gap_seconds`` per camera at a random time, ``outlier_fraction`` gross outliers (30-80 px
-    off). If ``tunnel`` is given its windows and occluders hide what they hide. Missing
-    detections are NaN rows (``occluded`` True for the gap and the hidden ones).
+    Pixel noise ``pixel_sd`` px (stationary sd; an AR(1) in time with coefficient
+    ``pixel_rho`` per camera and coordinate, white at 0), random ``dropout`` fraction, one
+    occlusion gap of ``gap_seconds`` per camera at a random time, ``outlier_fraction`` gross
+    outliers (30-80 px off). If ``tunnel`` is given its windows and occluders hide what they
+    hide. Missing detections are NaN rows (``occluded`` True for the gap and the hidden ones).
     """
     rng = np.random.default_rng(seed + 7919)
     T = len(flight.times)
@@ -148,7 +150,12 @@ def detections_from_flight(flight: SimFlight, cameras: dict[str, Camera], seed: 
             g0 = rng.uniform(0, max(flight.times[-1] - gap_seconds, 0))
             occluded |= (flight.times >= g0) & (flight.times < g0 + gap_seconds)
         drop = rng.random(T) < dropout
-        noisy = uv + rng.normal(0, pixel_sd, uv.shape)
+        noise = rng.normal(0, pixel_sd, uv.shape)
+        if pixel_rho:
+            innov = np.sqrt(1.0 - pixel_rho ** 2)
+            for t in range(1, T):
+                noise[t] = pixel_rho * noise[t - 1] + innov * noise[t]
+        noisy = uv + noise
         bad = rng.random(T) < outlier_fraction
         off = rng.uniform(30, 80, (T, 2)) * rng.choice([-1, 1], (T, 2))
         noisy[bad] += off[bad]

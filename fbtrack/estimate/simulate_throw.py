@@ -107,14 +107,22 @@ def random_rig(throw: Throw, n_cameras: int, seed: int = 0,
 
 
 def detections_from_rig(throw: Throw, cameras: dict[str, Camera], pixel_sd: float = 1.0,
-                        seed: int = 0, dropout: float = 0.05) -> pd.DataFrame:
+                        seed: int = 0, dropout: float = 0.05, pixel_rho: float = 0.0
+                        ) -> pd.DataFrame:
     """Detections (``camera, frame, time, u_raw, v_raw``; NaN where the object is outside the
-    image or dropped out) with Gaussian pixel noise of ``pixel_sd`` px."""
+    image or dropped out) with Gaussian pixel noise of ``pixel_sd`` px (stationary sd; an AR(1)
+    from frame to frame with coefficient ``pixel_rho`` per camera and coordinate, white at
+    0)."""
     rng = np.random.default_rng(seed + 11)
     rows = []
     T = len(throw.times)
     for name, cam in cameras.items():
-        uv = cam.project(throw.position) + rng.normal(0, pixel_sd, (T, 2))
+        noise = rng.normal(0, pixel_sd, (T, 2))
+        if pixel_rho:
+            innov = np.sqrt(1.0 - pixel_rho ** 2)
+            for k in range(1, T):
+                noise[k] = pixel_rho * noise[k - 1] + innov * noise[k]
+        uv = cam.project(throw.position) + noise
         miss = ~cam.in_image(uv) | (rng.random(T) < dropout)
         uv[miss] = np.nan
         rows.append(pd.DataFrame({"camera": name, "frame": np.arange(T), "time": throw.times,

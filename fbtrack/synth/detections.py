@@ -20,7 +20,8 @@ def detections_from_truth(flight, rig: Rig, tunnel: Tunnel, seconds: float | Non
                           seed: int = 0, pixel_sd: float = 1.0, dropout: float = 0.03,
                           outlier_fraction: float = 0.005, outlier_px: tuple[float, float] = (
                               25.0, 80.0),
-                          insertion_frames: dict[str, int] | None = None) -> pd.DataFrame:
+                          insertion_frames: dict[str, int] | None = None,
+                          pixel_rho: float = 0.0) -> pd.DataFrame:
     """A detections table (pipeline columns) of a twin flight seen by ``rig``.
 
     Parameters
@@ -28,7 +29,9 @@ def detections_from_truth(flight, rig: Rig, tunnel: Tunnel, seconds: float | Non
     flight: :class:`fbtrack.synth.physics.Flight`.
     rig: the true cameras (``TwinRun.rig``).
     seconds: length to sample (default: the whole flight), frames at ``rig.fps``.
-    pixel_sd: 1-sigma isotropic pixel noise, px.
+    pixel_sd: 1-sigma isotropic pixel noise, px (stationary sd).
+    pixel_rho: the noise's AR(1) coefficient from frame to frame, per camera and coordinate
+    (0: white).
     dropout: fraction of visible frames with no detection.
     outlier_fraction: fraction of detections replaced by a gross error of ``outlier_px`` px.
     insertion_frames: per camera, the video frame of insertion (default 0).
@@ -46,7 +49,12 @@ def detections_from_truth(flight, rig: Rig, tunnel: Tunnel, seconds: float | Non
     for name, cam in rig.cameras.items():
         uv = cam.project(p)
         visible = cam.in_image(uv) & tunnel.visible_from(p, cam.centre)
-        noisy = uv + rng.normal(0.0, pixel_sd, uv.shape)
+        noise = rng.normal(0.0, pixel_sd, uv.shape)
+        if pixel_rho:
+            innov = np.sqrt(1.0 - pixel_rho ** 2)
+            for k in range(1, len(t)):
+                noise[k] = pixel_rho * noise[k - 1] + innov * noise[k]
+        noisy = uv + noise
         bad = rng.random(len(t)) < outlier_fraction
         off = rng.uniform(*outlier_px, (len(t), 2)) * rng.choice([-1.0, 1.0], (len(t), 2))
         noisy[bad] += off[bad]

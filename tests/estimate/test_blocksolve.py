@@ -103,9 +103,12 @@ def test_singular_matrix_is_flagged_not_nan():
     assert not bool(jax.jit(factorize)(blocks).ok)
 
 
-def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16, offset="auto"):
+def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16, offset="auto",
+                  ar1=False):
     """A short simulated flight (one or two runs) as a Problem at a perturbed point
-    (``offset``: the centre-offset setting; "on" adds its 3 states per frame)."""
+    (``offset``: the centre-offset setting; "on" adds its 3 states per frame; ``ar1``: AR(1)
+    pixel errors with a different coefficient per run and camera, some detections dropped so
+    that chains restart)."""
     import equinox as eqx
 
     from fbtrack.estimate import FitSettings
@@ -125,23 +128,31 @@ def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16, offset="aut
                               model, FitSettings(pad_multiple=pad, centre_offset=offset))
     pb = eqx.tree_at(lambda p: p.robust, pb, jnp.asarray(1.0))  # Cauchy: the scale matters
     rng = np.random.default_rng(3)
+    if ar1:
+        rho = rng.uniform(-0.3, 0.9, size=np.asarray(pb.sigma).shape)
+        mask = np.asarray(pb.mask).copy()
+        mask[rng.random(mask.shape) < 0.15] = 0.0
+        pb = eqx.tree_at(lambda p: (p.obs_rho, p.mask), pb, (jnp.asarray(rho), jnp.asarray(mask)),
+                         is_leaf=lambda x: x is None)
     y = {"traj": y0["traj"] + 1e-3 * rng.standard_normal(y0["traj"].shape),
          "glob": jnp.asarray(0.5 * rng.standard_normal(y0["glob"].shape))}
     return pb, y
 
 
-@pytest.mark.parametrize("model,n_runs,offset", [("drag", 2, "auto"), ("kinematic", 1, "auto"),
-                                                ("ballistic", 1, "auto"), ("drag", 2, "on")])
-def test_direct_jacobians_equal_the_probes(tunnel, rig, model, n_runs, offset):
+@pytest.mark.parametrize("model,n_runs,offset,ar1", [
+    ("drag", 2, "auto", False), ("kinematic", 1, "auto", False), ("ballistic", 1, "auto", False),
+    ("drag", 2, "on", False), ("drag", 2, "on", True), ("ballistic", 1, "auto", True)])
+def test_direct_jacobians_equal_the_probes(tunnel, rig, model, n_runs, offset, ar1):
     """The structured Jacobian (no probes) equals the generic probes, and its normal equations
-    the generic blocks, to rounding: every model, two runs (per-run cameras), Cauchy loss, and
-    the drag model with the centre offset's 3 states."""
+    the generic blocks, to rounding: every model, two runs (per-run cameras), Cauchy loss, the
+    drag model with the centre offset's 3 states, and AR(1) pixel errors (innovations coupling
+    neighbouring frames, chains restarting at gaps)."""
     import equinox as eqx
 
     from fbtrack.estimate.jacobian import direct_local_jacobians, direct_normal
     from fbtrack.estimate.laplace import normal_blocks
 
-    pb, y = _real_problem(tunnel, rig, model, n_runs, offset=offset)
+    pb, y = _real_problem(tunnel, rig, model, n_runs, offset=offset, ar1=ar1)
     assert pb.d == y["traj"].shape[1] == (14 if offset == "on" else pb.d)
 
     @eqx.filter_jit
@@ -150,6 +161,7 @@ def test_direct_jacobians_equal_the_probes(tunnel, rig, model, n_runs, offset):
 
     (blocks, r, lj), lj2, (_, b3, bt, bg) = both(y, pb)
     assert lj.kinds == lj2.kinds
+    assert ("obs_ar" in r) == ar1 and (not ar1 or float(jnp.max(jnp.abs(r["obs_ar"]))) > 0)
     assert_structured_matches(lj, lj2, blocks, b3)
     gt, gg = apply_transpose(lj, r)
     np.testing.assert_allclose(bt, gt, rtol=1e-10, atol=1e-12 * float(jnp.max(jnp.abs(gt))))
