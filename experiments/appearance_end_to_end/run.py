@@ -66,19 +66,19 @@ def fbtrack_cli() -> list[str]:
 
 
 def render(folder: Path, appearance: str, seed: int, seconds: float,
-           cache: Path | None = None) -> float:
+           cache: Path | None = None, preset: str = "standard") -> float:
     """Render the run into ``folder`` (skipped where it exists); with ``cache``, render once
     into ``cache/<folder name>`` and copy that (without results) into ``folder``, so runs of
     two detector versions share one rendering."""
     if (folder / "experiment.toml").is_file() and (folder / "truth" / "frames.csv").is_file():
         return 0.0
     if cache is not None:
-        t_r = render(cache / folder.name, appearance, seed, seconds)
+        t_r = render(cache / folder.name, appearance, seed, seconds, preset=preset)
         shutil.copytree(cache / folder.name, folder, dirs_exist_ok=True,
                         ignore=shutil.ignore_patterns("results"))
         return t_r
     t = time.perf_counter()
-    subprocess.run(fbtrack_cli() + ["synth", str(folder), "--preset", "standard",
+    subprocess.run(fbtrack_cli() + ["synth", str(folder), "--preset", preset,
                                     "--seconds", str(seconds), "--scale", "0.5",
                                     "--seed", str(seed), "--appearance", appearance,
                                     "--overwrite", "-q"], check=True)
@@ -98,7 +98,7 @@ def detect(folder: Path) -> float:
     return time.perf_counter() - t
 
 
-def fit(folder: Path) -> float:
+def fit(folder: Path, error_model: str = "white") -> float:
     from fbtrack.estimate import fit_experiment
 
     out = folder / "results" / "trajectory.csv"
@@ -106,7 +106,8 @@ def fit(folder: Path) -> float:
                                                  "detections.csv").stat().st_mtime:
         return 0.0
     t = time.perf_counter()
-    fit_experiment(folder / "experiment.toml", mcmc=False, progress=False)
+    fit_experiment(folder / "experiment.toml", mcmc=False, progress=False,
+                   **({} if error_model == "white" else {"error_model": error_model}))
     return time.perf_counter() - t
 
 
@@ -267,6 +268,9 @@ def main() -> None:
     ap.add_argument("--render-cache", type=Path, default=None,
                     help="render each run once here and copy it into --work (two detector "
                          "versions on one rendering)")
+    ap.add_argument("--preset", default="standard", help="the twin's preset (standard, hard)")
+    ap.add_argument("--error-model", default="white", choices=("white", "ar1"),
+                    help="the fit's pixel-error model ([estimate] error_model)")
     a = ap.parse_args()
     global HELD_OUT
     HELD_OUT = a.held_out
@@ -286,15 +290,17 @@ def main() -> None:
     for app in apps:
         frames, errs = [], []
         for seed in a.seeds:
-            folder = a.work / f"{app}_s{seed}"
-            t_r = render(folder, app, seed, a.seconds, a.render_cache)
+            tag = "" if a.preset == "standard" else f"_{a.preset}"
+            folder = a.work / f"{app}{tag}_s{seed}"
+            t_r = render(folder, app, seed, a.seconds, a.render_cache, a.preset)
             t_d = detect(folder)
-            t_f = fit(folder)
+            t_f = fit(folder, a.error_model)
             row, m, e = score(folder, app, seed)
             frames.append(m)
             errs.append(e)
             if (app, seed, a.seconds) not in done:
-                row = {**row, "seconds": a.seconds, "preset": "standard", "scale": 0.5,
+                row = {**row, "seconds": a.seconds, "preset": a.preset, "scale": 0.5,
+                       "error_model": a.error_model,
                        "wall_s": {"render": round(t_r, 1), "detect": round(t_d, 1),
                                   "fit": round(t_f, 1)}}
                 with jsonl.open("a") as f:
@@ -304,7 +310,8 @@ def main() -> None:
         s = summarise(app, frames, errs)
         s["targets_met"] = checks(s)
         summary.append(s)
-    result = {"preset": "standard", "scale": 0.5, "seconds": a.seconds, "seeds": a.seeds,
+    result = {"preset": a.preset, "scale": 0.5, "error_model": a.error_model,
+              "seconds": a.seconds, "seeds": a.seeds,
               "scoring": "true views >= 2; phase from truth/frames.csv", "held_out": HELD_OUT,
               "targets": {"side_2d_median_px": TARGET_2D_PX, "abs_z_bias_mm": TARGET_Z_BIAS_MM,
                           "rms_mm_per_axis": TARGET_RMS_MM, "cover90": TARGET_COVER},
