@@ -35,8 +35,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 from fbtrack.estimate.campaign import CampaignResult, RunData, fit_campaign  # noqa: E402
-from fbtrack.estimate.fitting import FitResult, RunFit, fit  # noqa: E402
+from fbtrack.estimate.fitting import FitResult, RunFit  # noqa: E402
 from fbtrack.estimate.models import get_model, model_names  # noqa: E402
+from fbtrack.estimate.one_run import fit  # noqa: E402
 from fbtrack.estimate.settings import FitSettings  # noqa: E402
 
 __all__ = ["fit", "fit_campaign", "fit_experiment", "fit_campaign_experiments", "FitResult",

@@ -1,7 +1,8 @@
 """The fit: data -> MAP -> noise EM -> Laplace -> (emcee) -> per-frame intervals.
 
-:func:`fit` is one run; :func:`fit_runs` is the shared core that also serves campaigns (several
-runs stacked, each with its own path and camera refinements, the tunnel's air mapping shared).
+:func:`fit_runs` is the shared core of one run's fit (:func:`fbtrack.estimate.one_run.fit`) and
+of campaigns (several runs stacked, each with its own path and camera refinements, the tunnel's
+air mapping shared; :mod:`fbtrack.estimate.campaign`).
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ from fbtrack.estimate.data import (
     PreparedRun,
     build_problem,
     initial_states,
-    prepare_run,
     with_process,
 )
 from fbtrack.estimate.laplace import laplace
@@ -39,7 +39,7 @@ from fbtrack.estimate.settings import FitSettings
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.io.calibration import Calibration
 
-__all__ = ["FitResult", "RunFit", "fit", "fit_runs"]
+__all__ = ["FitResult", "RunFit", "fit_runs"]
 
 
 @dataclass
@@ -477,41 +477,6 @@ def _absent_note(process) -> str:
             + " or ".join(words.get(n, n) for n in process.absent) + ": "
             + " and ".join(process.absent) + (" columns are" if len(process.absent) > 1 else
                                               " column is") + " NaN by design")
-
-
-def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | None,
-        fan_log: Any = None, model: Any = None, mcmc: bool = True,
-        settings: FitSettings | None = None, progress: bool = True, name: str = "run",
-        source: str | None = None) -> FitResult:
-    """Fit one run: the 3D path, velocities, the process model's globals and derived quantities
-    (v_T(t) and the air mapping of the drag model), refined cameras, with Laplace and
-    (``mcmc``) emcee uncertainty.
-
-    ``model``: the process model, a registered name (:func:`fbtrack.estimate.models.
-    model_names`) or class; None: ``settings.model`` (default ``"drag"``).
-
-    ``detections``: the pipeline's table (``camera, frame, time, u_raw, v_raw, ...``) or
-    another tracker's (:mod:`fbtrack.estimate.detections`; ``source`` its file, named in
-    messages); ``calibration``: cameras and pose covariances; ``tunnel``: geometry and the
-    air-mapping prior, or None for any rig (no walls, no air: kinematic and ballistic models,
-    gravity along ``settings.gravity``); ``fan_log``: FanLog, DataFrame ``time, fan``, CSV path
-    or a constant setting (needed by a model with a ``fan`` input). Raises InputError /
-    EstimationError on input
-    that cannot give a result.
-    With ``settings.air_level == "cut"`` (the default) the air mapping is the tunnel prior,
-    propagated to v_T (:func:`fbtrack.estimate.campaign.fit_campaign`); no emcee is needed
-    then, since nothing in the run informs the coefficients.
-    """
-    settings = settings or FitSettings()
-    cls = get_model(settings.model if model is None else model)
-    if settings.air_level == "cut" and cls.air_mapping:
-        from fbtrack.estimate.campaign import RunData, fit_campaign
-
-        return fit_campaign([RunData(detections, calibration, fan_log, name, source=source)],
-                            tunnel, cls, mcmc, settings, progress)
-    run = prepare_run(detections, calibration, tunnel, fan_log, cls, name, source=source,
-                      time_unit=settings.time_unit, duplicates=settings.duplicates)
-    return fit_runs([run], tunnel, cls, mcmc, settings, progress)
 
 
 def with_settings(settings: FitSettings | None, **kw) -> FitSettings:
