@@ -17,7 +17,7 @@
 4. isolates failures: a task never raises; a failed stage is reported with its error and what
    depends on it is skipped, everything else goes on (a day's fit goes on without a run whose
    detections failed, unless that was the day's only reference run and one is required);
-5. collects the campaign table (:func:`fbtrack.campaign.campaign_table`) and writes it as
+5. collects the campaign table (:func:`fbtrack.campaign_table.campaign_table`) and writes it as
    Parquet and CSV, atomically, then the campaign report (:mod:`fbtrack.campaign_report`; a
    report that fails is said, the campaign's outcome stands).
 
@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from fbtrack.campaign_report import make_campaign_report
+from fbtrack.campaign_table import campaign_table
 from fbtrack.errors import FbtrackError
 from fbtrack.io.atomic import atomic_path, atomic_write_text, ensure_folder
 from fbtrack.io.manifest import digest
@@ -55,7 +57,7 @@ from fbtrack.stages import (
 if TYPE_CHECKING:
     import pandas as pd
 
-    from fbtrack.campaign import Campaign
+    from fbtrack.campaign_file import CampaignFile
 
 log = logging.getLogger(__name__)
 
@@ -278,7 +280,7 @@ def _key(stage: str, who: str, token: Any) -> str:
     return f"fbtrack-{stage}-{safe}-{digest(token)[:16]}"
 
 
-def plan_campaign(campaign: Campaign, cfg: WorkerConfig | None = None
+def plan_campaign(campaign: CampaignFile, cfg: WorkerConfig | None = None
                   ) -> tuple[list[PlannedTask], list[TaskResult]]:
     """The tasks to run (in dependency order) and the outcomes known already (stages up to
     date, experiments whose file cannot be read)."""
@@ -426,7 +428,7 @@ def _say(text: str, bar: Any = None) -> None:
         print(text, file=sys.stderr)
 
 
-def _start_client(campaign: Campaign, scheduler: str | None, n_workers: int | None,
+def _start_client(campaign: CampaignFile, scheduler: str | None, n_workers: int | None,
                   threads_per_worker: int | None, cache_root: Path
                   ) -> tuple[Any, Any, WorkerConfig]:
     """(client, local cluster or None, the tasks' worker config)."""
@@ -494,7 +496,7 @@ def _write_table(table: pd.DataFrame, paths: tuple[Path, Path]) -> tuple[Path, P
     return pq, csv
 
 
-def run_campaign(campaign: Campaign, scheduler: str | None = None, client: Any = None,
+def run_campaign(campaign: CampaignFile, scheduler: str | None = None, client: Any = None,
                  n_workers: int | None = None, threads_per_worker: int | None = None,
                  progress: bool = True, dry_run: bool = False) -> BatchSummary | None:
     """Run a campaign (module docstring); returns its :class:`BatchSummary` (None with
@@ -535,13 +537,11 @@ def run_campaign(campaign: Campaign, scheduler: str | None = None, client: Any =
         _say(f"fbtrack batch: every stage of the {len(campaign.runs)} experiment(s) is up to "
              "date")
     failed = _failures(results)
-    from fbtrack.campaign import campaign_table
-
     table = campaign_table(campaign, failed)
     paths = _write_table(table, campaign.table_paths)
     report = None
     try:
-        report = campaign.report(table)
+        report = make_campaign_report(campaign, table)
         _say(f"fbtrack batch: campaign report {report}")
     except Exception as exc:  # the table is written: a report that fails is said, not raised
         _say(f"fbtrack batch: no campaign report ({type(exc).__name__}: {exc})")

@@ -34,10 +34,11 @@ from fbtrack.analysis.cross_sample import (
     write_tables,
 )
 from fbtrack.analysis.velocity import ALBINI_SLOPE
+from fbtrack.campaign_table import campaign_table
 from fbtrack.io.atomic import atomic_write_text, ensure_folder
 
 if TYPE_CHECKING:
-    from fbtrack.campaign import Campaign
+    from fbtrack.campaign_file import CampaignFile
 
 __all__ = ["REPORT_NAME", "failed_runs", "inputs_digest", "make_campaign_report",
            "render_campaign_html"]
@@ -79,7 +80,7 @@ def _link(report: Path | None, page_folder: Path) -> str:
     return f"<a href='{html.escape(rel, quote=True)}'>report</a>"
 
 
-def _experiments(campaign: Campaign, cs: CrossSample, table: pd.DataFrame | None,
+def _experiments(campaign: CampaignFile, cs: CrossSample, table: pd.DataFrame | None,
                  page_folder: Path) -> str:
     """The experiments with their status and a link to each one's own report."""
     from fbtrack.results_layout import ResultsLayout
@@ -117,7 +118,7 @@ def _experiments(campaign: Campaign, cs: CrossSample, table: pd.DataFrame | None
     return "\n".join(rows)
 
 
-def render_campaign_html(campaign: Campaign, cs: CrossSample, figures: dict[str, Path],
+def render_campaign_html(campaign: CampaignFile, cs: CrossSample, figures: dict[str, Path],
                          table: pd.DataFrame | None = None,
                          page_folder: Path | None = None) -> str:
     """The campaign page (one string: figures embedded, experiment reports linked relative to
@@ -188,7 +189,7 @@ def failed_runs(table: pd.DataFrame) -> dict[str, str]:
             for _, r in table[table["status"] == "failed"].iterrows()}
 
 
-def inputs_digest(campaign: Campaign, table: pd.DataFrame) -> str:
+def inputs_digest(campaign: CampaignFile, table: pd.DataFrame) -> str:
     """The hex SHA-256 of what the page is made from: fbtrack's version, the campaign file,
     the campaign table (which holds each sample's dimensions, mass and air density) and, per
     experiment, its file, the results the cross-sample analysis reads and whether its report
@@ -224,7 +225,7 @@ def _up_to_date(page: Path, key: str) -> bool:
     return _META.format(key) in head
 
 
-def make_campaign_report(campaign: Campaign, table: pd.DataFrame | None = None,
+def make_campaign_report(campaign: CampaignFile, table: pd.DataFrame | None = None,
                          include_reference: bool = False, force: bool = False) -> Path:
     """Write the campaign page with its figures and tables (module docstring); ``table``: the
     campaign table (statuses and errors; default read now). A page made from the same inputs
@@ -232,7 +233,7 @@ def make_campaign_report(campaign: Campaign, table: pd.DataFrame | None = None,
     page's path."""
     folder = ensure_folder(campaign.folder)
     if table is None:
-        table = campaign.table
+        table = campaign_table(campaign)
     key = inputs_digest(campaign, table)
     page_path = folder / REPORT_NAME
     if not force and _up_to_date(page_path, key):

@@ -81,10 +81,10 @@ def test_a_report_that_fails_does_not_fail_the_campaign(made, monkeypatch, capsy
     campaign, _ = made
     monkeypatch.setattr(batch, "plan_campaign", lambda c, cfg=None: ([], []))
 
-    def broken(self, table=None):
+    def broken(campaign, table=None):
         raise ValueError("no figures today")
 
-    monkeypatch.setattr(Campaign, "report", broken)
+    monkeypatch.setattr(batch, "make_campaign_report", broken)
     summary = campaign.run(progress=False)
     assert summary.report is None and summary.tables[0].is_file()
     assert "no campaign report (ValueError: no figures today)" in capsys.readouterr().err

@@ -63,7 +63,7 @@ from fbtrack.models import Sample
 from fbtrack.results_layout import ResultsLayout
 
 if TYPE_CHECKING:
-    from fbtrack.campaign import Campaign, CampaignRun
+    from fbtrack.campaign_file import CampaignFile, CampaignRun
 
 __all__ = [
     "CrossSample", "ExperimentResults", "G", "LEVEL", "RHO_STANDARD", "cross_sample",
@@ -190,7 +190,7 @@ def read_experiment_results(experiment: str | Path, name: str | None = None, day
                              lay.report if lay.report.is_file() else None, notes)
 
 
-def read_campaign_results(campaign: Campaign, include_reference: bool = False,
+def read_campaign_results(campaign: CampaignFile, include_reference: bool = False,
                           failed: dict[str, str] | None = None
                           ) -> tuple[list[ExperimentResults], dict[str, str]]:
     """The results of a campaign's experiments (its order), and those left out with why (a
@@ -717,7 +717,7 @@ class CrossSample:
                 "cross_sample_trend_comparison": self.trend_comparison}
 
 
-def cross_sample(source: Campaign | Sequence[ExperimentResults],
+def cross_sample(source: CampaignFile | Sequence[ExperimentResults],
                  include_reference: bool = False,
                  failed: dict[str, str] | None = None) -> CrossSample:
     """Every cross-sample table of a campaign (its experiments' results, reference runs left
