@@ -10,12 +10,9 @@ Names (SI): ``x, y, z`` m, ``vx, vy, vz`` m/s, ``speed`` = |v| m/s, ``v_T`` m/s 
 
 from __future__ import annotations
 
-import jax
 import numpy as np
 import pandas as pd
 from scipy.stats import norm
-
-jax.config.update("jax_enable_x64", True)
 
 QUANTITIES = ("x", "y", "z", "vx", "vy", "vz", "speed", "v_T", "air_speed")
 LEVELS = {"": 0.5, "_lo90": 0.05, "_hi90": 0.95, "_lo95": 0.025, "_hi95": 0.975}
@@ -114,8 +111,11 @@ def widen_unobserved(table: pd.DataFrame, x: np.ndarray, views: np.ndarray,
     (at least 0.3 m/s). v_T and the air speed are widened as the process model says
     (:meth:`~fbtrack.estimate.models.AbstractProcessModel.widen_derived`; the tunnel-drag
     models: by the range of ``u(z')/u(z)`` over that z range, the fitted v_T following the air
-    speed at the assumed height). A stated envelope, not a probability: never narrower than
-    the Laplace interval.
+    speed at the assumed height). Velocities likewise: within ``v_bound`` of the mode along the
+    ray (one view: the depth's rate is not observed) or along each axis (no view), and the
+    speed over those velocities (measured on rendered twin runs: with one top view above the
+    side windows the Laplace v_z interval held the truth on 0.16-0.30 of the frames). A stated
+    envelope, not a probability: never narrower than the Laplace interval.
 
     ``table`` the per-frame table (changed copy returned), ``x`` (T, d) modes, ``views`` (T,)
     cameras seeing each frame (outliers not counted), ``ray`` (T, 3) unit direction of the one
@@ -157,6 +157,33 @@ def widen_unobserved(table: pd.DataFrame, x: np.ndarray, views: np.ndarray,
                                 ("_hi90", np.maximum, hi_env), ("_hi95", np.maximum, hi_env)):
             col = out[n + suffix].to_numpy().copy()
             col[bad] = fn(col[bad], env[:, a])
+            out[n + suffix] = col
+    # Velocities: seen by one camera, the rate along its ray is the depth's rate, which the
+    # data do not give either; seen by none, every component. The same stated bound: within
+    # v_bound of the mode along the ray (one view) or along each axis (no view).
+    v0 = x[bad, 3:6]
+    vel = np.empty((len(bad), 3 * n_grid, 3))
+    v_along = v0[:, None, :] + (v_bound * lam)[None, :, None] * ray[bad][:, None, :]
+    v_box = np.repeat(v0[:, None, :], 3 * n_grid, axis=1)
+    for a in range(3):
+        v_box[:, a * n_grid:(a + 1) * n_grid, a] += v_bound * lam[None, :]
+    vel[one] = np.concatenate([v_along, v_along, v_along], axis=1)[one]
+    vel[~one] = v_box[~one]
+    v_lo, v_hi = vel.min(axis=1), vel.max(axis=1)
+    sp = np.linalg.norm(vel, axis=2)
+    sp_lo, sp_hi = sp.min(axis=1), sp.max(axis=1)
+    if not one.all():  # the box around the mode: speeds from its nearest to its far corner
+        gap = np.maximum(np.abs(v0) - v_bound, 0.0)
+        sp_lo = np.where(one, sp_lo, np.linalg.norm(gap, axis=1))
+        sp_hi = np.where(one, sp_hi, np.linalg.norm(np.abs(v0) + v_bound, axis=1))
+    for n, lo, hi in (("vx", v_lo[:, 0], v_hi[:, 0]), ("vy", v_lo[:, 1], v_hi[:, 1]),
+                      ("vz", v_lo[:, 2], v_hi[:, 2]), ("speed", sp_lo, sp_hi)):
+        if n + "_lo90" not in out:
+            continue
+        for suffix, fn, env in (("_lo90", np.minimum, lo), ("_lo95", np.minimum, lo),
+                                ("_hi90", np.maximum, hi), ("_hi95", np.maximum, hi)):
+            col = out[n + suffix].to_numpy().copy()
+            col[bad] = fn(col[bad], env)
             out[n + suffix] = col
     process.widen_derived(out, bad, x[bad, 2], lo_env[:, 2], hi_env[:, 2], inputs, theta,
                           consts)

@@ -231,3 +231,11 @@ def test_single_view_stretch_stays_inside_and_is_honest(tunnel, rig):
     assert np.median(width_x[~inside]) < 0.005  # seen by two or more: sharp
     xt = flight.position[fr, 0]
     assert np.mean((tr["x_lo90"] <= xt) & (xt <= tr["x_hi90"])) > 0.9
+    # The depth's rate is not observed either: v_x wide there, covering the truth (0.88: the
+    # burst's 8 frames count as two views, and the false x they give is believed and carried
+    # by the dynamics into the frames around them).
+    vwidth = (tr["vx_hi90"] - tr["vx_lo90"]).to_numpy()
+    assert np.median(vwidth[mid]) > 0.3 and np.median(vwidth[~inside]) < 0.1
+    vt = flight.velocity[fr, 0]
+    one_view = inside & ~((tt >= 5.0 - 1e-6) & (tt < 5.0 + 8 / 30 + 1e-6))
+    assert np.mean(((tr["vx_lo90"] <= vt) & (vt <= tr["vx_hi90"]))[one_view]) > 0.8
