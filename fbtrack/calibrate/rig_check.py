@@ -16,9 +16,9 @@ import numpy as np
 from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate.intrinsics import IntrinsicResult
 from fbtrack.calibrate.survey import ExtrinsicResult
-from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.rotation import rotation_vector
+from fbtrack.geometry.views import camera_at_size
 
 
 @dataclass(frozen=True)
@@ -248,29 +248,9 @@ def check_rig(cameras: dict[str, SurveyedCamera], rig: Any,
 
 def rescaled_camera(camera: Camera, size: tuple[int, int], what: str = "the video") -> Camera:
     """The camera with its intrinsics rescaled to an image ``size`` (w, h) px, pixel centres kept
-    (``u' + 0.5 = (u + 0.5) * w' / w``).
+    (``u' + 0.5 = (u + 0.5) * w' / w``); a size of another aspect ratio raises an
+    :class:`InputError` naming the camera and both sizes.
 
-    Only a pure rescale is allowed: a size of another aspect ratio (a crop, or a sensor mode that
-    drops rows) moves the principal point by an unknown amount, so it raises an
-    :class:`InputError` naming the camera and both sizes. Sizes agree in aspect when each is
-    within 1 px of the other scaled by the width's ratio (or the height's).
-    """
-    w, h = camera.image_size
-    W, H = int(size[0]), int(size[1])
-    if (w, h) == (W, H):
-        return camera
-    if abs(H - h * W / w) > 1.0 and abs(W - w * H / h) > 1.0:
-        raise InputError(
-            f"camera {camera.name!r}: {what} is {W}x{H} px but its calibration photos are "
-            f"{w}x{h} px, another aspect ratio ({W / H:.3f} vs {w / h:.3f}): a cropped image "
-            "cannot be mapped onto the calibration; calibrate the camera at the video's size "
-            "(or record the video at the photos' size)")
-    from dataclasses import replace
-
-    K = camera.K.copy()
-    sx, sy = W / w, H / h
-    K[0, 0] *= sx
-    K[1, 1] *= sy
-    K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return replace(camera, K=K, image_size=(W, H))
+    The calibration's name for :func:`fbtrack.geometry.views.camera_at_size`, which holds the
+    rule (one source of truth for the calibration check and the detector)."""
+    return camera_at_size(camera, size, what)
