@@ -1,0 +1,323 @@
+"""Fitting a 6-DOF transport model's aerodynamic coefficients to one measured flight (the
+centre's path only: the orientation is not measured).
+
+The model is a :class:`~fbtrack.transport.dynamics6dof.RigidBody6DOF` with the cross-flow law
+(:class:`~fbtrack.transport.coefficients.CrossFlow`); its mass, size, burning law, inertia law,
+air density and air field are known (the sample was weighed and measured, the tunnel's air
+fitted). Free, on log scales (all positive):
+
+==============  =====================================================================
+``ca0``         axial-force coefficient along the reference axis (a slab's face-on drag)
+``cn90``        normal-force coefficient across it (a slab's edge-on drag)
+``cm1``         moment amplitude, ``C_m = cm1 sin(2 alpha)`` (turns the face to the wind)
+``damping_cd``  strip drag coefficient of the rotational damping
+==============  =====================================================================
+
+any subset of them (``free``; the others held at the model's values), and the initial state as
+nuisance parameters: position ``x0`` (3) m, velocity ``v0`` (3) m/s, the orientation as a
+rotation vector ``rv`` (3) rad applied to a reference quaternion (``q0 = q_ref (x) q(rv)``, so
+the parameterisation is regular near the start) and the body angular velocity ``om0`` (3)
+rad/s: 12 nuisance parameters.
+
+The whitened residuals ``L^-1 (p_model(t_k) - p_k)`` (``L L^T`` the data covariance, as
+:func:`fbtrack.transport.fit.fit_3dof`) are minimised with optimistix's Levenberg-Marquardt
+(forward-mode derivatives through diffrax, RK4 at a fixed step); the Laplace covariance is
+``(J^T J)^-1`` at the optimum. A tumbling body's path depends strongly on its initial
+orientation and spin, and the least-squares surface has many local minima:
+:func:`fit_6dof_restarts` runs several starts (given, or drawn around a guess) and keeps the
+lowest chi^2. The log evidence of the Laplace approximation (:attr:`Fit6DOF.log_evidence`, with
+stated flat priors) lets a 6-DOF fit be compared with a 3-DOF one on the same data.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from fbtrack.errors import InputError
+from fbtrack.transport.air import StillAir
+from fbtrack.transport.coefficients import CrossFlow
+from fbtrack.transport.dynamics6dof import RigidBody6DOF, quaternion_multiply
+from fbtrack.transport.fit import FlightData, _whiten, _whitening
+from fbtrack.transport.integrate import enable_x64, simulate
+
+__all__ = ["AERO", "NUISANCE", "Fit6DOF", "fit_6dof", "fit_6dof_restarts", "aero_values",
+           "with_aero", "model_table_6dof", "parameters_table_6dof"]
+
+#: The aerodynamic parameters a 6-DOF fit can free, in order.
+AERO = ("ca0", "cn90", "cm1", "damping_cd")
+#: The nuisance parameters (initial state), in order.
+NUISANCE = ("x0", "y0", "z0", "vx0", "vy0", "vz0", "rvx", "rvy", "rvz", "omx0", "omy0", "omz0")
+
+
+def aero_values(model: RigidBody6DOF) -> dict[str, float]:
+    """The model's :data:`AERO` values by name (its law must be :class:`CrossFlow`)."""
+    _check_model(model)
+    a = model.aero
+    return {"ca0": float(a.ca0), "cn90": float(a.cn90), "cm1": float(a.cm1),
+            "damping_cd": float(model.damping_cd)}
+
+
+def with_aero(model: RigidBody6DOF, values: dict[str, Any]) -> RigidBody6DOF:
+    """``model`` with some :data:`AERO` values replaced (jax-traceable)."""
+    out = model
+    for name, v in values.items():
+        if name == "damping_cd":
+            out = eqx.tree_at(lambda m: m.damping_cd, out, v)
+        elif name in ("ca0", "cn90", "cm1"):
+            out = eqx.tree_at(lambda m, n=name: getattr(m.aero, n), out, v)
+        else:
+            raise ValueError(f"unknown aerodynamic parameter {name!r} (known: {AERO})")
+    return out
+
+
+def _check_model(model: Any) -> None:
+    if not isinstance(model, RigidBody6DOF) or not isinstance(model.aero, CrossFlow):
+        raise InputError("a 6-DOF fit needs a RigidBody6DOF with the cross-flow coefficient "
+                         "law (coefficients = 'crossflow')")
+
+
+class _Problem(eqx.Module):
+    base: RigidBody6DOF
+    air: Any
+    q_ref: jax.Array
+    t: jax.Array
+    observed: jax.Array
+    whitening: jax.Array
+    free: tuple[str, ...] = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    steps: int = eqx.field(static=True)
+
+
+def _rotvec_quaternion(rv: jax.Array) -> jax.Array:
+    """Unit quaternion (4,) of a rotation vector (3,) with finite derivatives at rv = 0 (the
+    fit's start: ``sqrt`` of the squared angle has an infinite slope there)."""
+    n2 = jnp.sum(rv * rv)
+    small = n2 < 1e-12
+    angle = jnp.sqrt(jnp.where(small, 1.0, n2))
+    w = jnp.where(small, 1.0 - n2 / 8.0, jnp.cos(0.5 * angle))
+    k = jnp.where(small, 0.5 - n2 / 48.0, jnp.sin(0.5 * angle) / angle)
+    return jnp.concatenate([w[None], k * rv])
+
+
+def _split(theta: jax.Array, pb: _Problem) -> tuple[RigidBody6DOF, jax.Array]:
+    nf = len(pb.free)
+    model = with_aero(pb.base, {n: jnp.exp(theta[i]) for i, n in enumerate(pb.free)})
+    s = theta[nf:]
+    q = quaternion_multiply(pb.q_ref, _rotvec_quaternion(s[6:9]))
+    return model, jnp.concatenate([s[0:6], q, s[9:12]])
+
+
+def _residuals(theta: jax.Array, pb: _Problem) -> jax.Array:
+    model, y0 = _split(theta, pb)
+    res = simulate(model, y0, pb.t, pb.air, solver="rk4", dt=pb.dt, max_steps=pb.steps,
+                   adjoint="forward")
+    r = _whiten(pb.whitening, res.position - pb.observed)
+    # A start that tumbles out of range can overflow: a large finite residual, not a NaN.
+    return jnp.where(jnp.isfinite(r), r, 1e6)
+
+
+@eqx.filter_jit
+def _laplace(theta: jax.Array, pb: _Problem) -> tuple[jax.Array, jax.Array, jax.Array]:
+    jac = jax.jacfwd(_residuals)(theta, pb)
+    r = _residuals(theta, pb)
+    h = jac.T @ jac
+    return jnp.linalg.pinv(h, hermitian=True), jnp.sum(r * r), jnp.linalg.slogdet(h)[1]
+
+
+@eqx.filter_jit
+def _solve(theta0: jax.Array, pb: _Problem, rtol: float, atol: float, max_steps: int):
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    sol = optx.least_squares(_residuals, solver, theta0, args=pb, max_steps=max_steps,
+                             throw=False)
+    return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
+
+
+class Fit6DOF(eqx.Module):
+    """A 6-DOF fit. ``names``: the free aerodynamic parameters then :data:`NUISANCE`;
+    ``values`` (P,) natural units (coefficients; m, m/s, rad, rad/s); ``theta`` (P,) the fitted
+    scale (log for the coefficients) and ``theta_covariance`` (P, P) its Laplace covariance;
+    ``covariance`` (P, P) and ``sd`` (P,) of ``values`` (delta method); ``model`` the fitted
+    :class:`RigidBody6DOF`; ``y0`` (13,) the fitted initial state at ``t0`` (s); ``chi2``,
+    ``n_data``; ``log_det_information`` (log det J^T J on the fitted scale); ``converged``;
+    ``num_steps`` of the chosen start; ``starts_chi2`` every start's chi^2."""
+
+    names: tuple[str, ...] = eqx.field(static=True)
+    free: tuple[str, ...] = eqx.field(static=True)
+    values: jax.Array
+    theta: jax.Array
+    theta_covariance: jax.Array
+    covariance: jax.Array
+    sd: jax.Array
+    model: RigidBody6DOF
+    y0: jax.Array
+    t0: jax.Array
+    chi2: jax.Array
+    n_data: int = eqx.field(static=True)
+    log_det_information: jax.Array
+    converged: jax.Array
+    num_steps: jax.Array
+    starts_chi2: tuple[float, ...] = eqx.field(static=True, default=())
+
+    def value(self, name: str) -> float:
+        """A parameter's fitted value (natural units)."""
+        return float(self.values[self.names.index(name)])
+
+    def interval(self, name: str, level: float = 0.90) -> tuple[float, float]:
+        """Central Laplace interval at ``level``: on the log scale for a coefficient
+        (asymmetric in natural units), as it is for a nuisance parameter."""
+        from scipy.stats import norm
+
+        i = self.names.index(name)
+        half = float(norm.ppf(0.5 + level / 2)) * float(jnp.sqrt(self.theta_covariance[i, i]))
+        th = float(self.theta[i])
+        if name in self.free:
+            return float(np.exp(th - half)), float(np.exp(th + half))
+        return th - half, th + half
+
+    def log_evidence(self, prior_widths: Any) -> float:
+        """Laplace log marginal likelihood of the data (up to the data's own normalising
+        constant, which is the same for every model fitted to the same data):
+        ``-chi2/2 + P/2 log(2 pi) - 1/2 log det(J^T J) - sum log(prior width)``, with flat
+        priors of the given widths (P,) on the fitted scale (log for the coefficients)."""
+        w = np.broadcast_to(np.asarray(prior_widths, float), (len(self.names),))
+        p = len(self.names)
+        return float(-0.5 * self.chi2 + 0.5 * p * np.log(2 * np.pi)
+                     - 0.5 * self.log_det_information - np.sum(np.log(w)))
+
+
+def fit_6dof(data: FlightData, model: RigidBody6DOF, air: Any = None, *, y0: Any,
+             free: tuple[str, ...] = AERO, guess: dict[str, float] | None = None,
+             dt: float = 0.004, rtol: float = 1e-8, atol: float = 1e-8,
+             max_steps: int = 200) -> Fit6DOF:
+    """Fit the free aerodynamic coefficients and the initial state (module docstring) of
+    ``model`` to ``data`` from one start.
+
+    Parameters
+    ----------
+    data:
+        The measured path (:class:`~fbtrack.transport.fit.FlightData`); the fit starts at
+        ``data.times[0]``.
+    model:
+        A :class:`RigidBody6DOF` with the cross-flow law: everything but the ``free``
+        coefficients is held; those are the start unless ``guess`` gives them.
+    air:
+        Air field ``air(t, x)`` (default still air).
+    y0:
+        The starting initial state (13,) at ``data.times[0]`` (its quaternion is the
+        reference ``q_ref`` of the fitted rotation vector).
+    free:
+        The coefficients to fit (a subset of :data:`AERO`).
+    dt:
+        RK4 step (s); take it below a tenth of the fastest rotation period.
+    rtol, atol, max_steps:
+        Levenberg-Marquardt tolerances and step limit.
+    """
+    return fit_6dof_restarts(data, model, air, starts=[y0], free=free, guesses=[guess or {}],
+                             dt=dt, rtol=rtol, atol=atol, max_steps=max_steps)
+
+
+def fit_6dof_restarts(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
+                      starts: list[Any], free: tuple[str, ...] = AERO,
+                      guesses: list[dict[str, float]] | None = None, dt: float = 0.004,
+                      rtol: float = 1e-8, atol: float = 1e-8,
+                      max_steps: int = 200) -> Fit6DOF:
+    """:func:`fit_6dof` from several starts, keeping the lowest chi^2.
+
+    ``starts``: initial states (13,) at ``data.times[0]``, one per start; ``guesses``: the
+    coefficient starts (by name), one per start or one for all (default the model's). Every
+    start shares one compilation (the reference quaternion is an argument, not a constant).
+    """
+    enable_x64()
+    _check_model(model)
+    free = tuple(free)
+    bad = [n for n in free if n not in AERO]
+    if bad or not free or len(set(free)) != len(free):
+        raise ValueError(f"free must be distinct names from {AERO}, got {free}")
+    if not starts:
+        raise ValueError("need at least one start")
+    guesses = guesses or [{}]
+    if len(guesses) == 1:
+        guesses = guesses * len(starts)
+    if len(guesses) != len(starts):
+        raise ValueError(f"{len(guesses)} guesses for {len(starts)} starts")
+    air = air if air is not None else StillAir()
+    k = len(data.times)
+    steps = int(np.ceil((data.times[-1] - data.times[0]) / dt * (1 + 1e-9))) + 2
+    base = aero_values(model)
+    best = None
+    chis = []
+    for y_start, guess in zip(starts, guesses, strict=True):
+        y_start = np.asarray(y_start, float)
+        if y_start.shape != (13,):
+            raise ValueError(f"a start must be a 6-DOF state (13,), got {y_start.shape}")
+        unknown = set(guess) - set(AERO)
+        if unknown:
+            raise ValueError(f"unknown parameter(s) in guess: {sorted(unknown)}")
+        start = {**base, **guess}
+        if any(start[n] <= 0 for n in free):
+            raise ValueError(f"guess: the free coefficients must be > 0, got {start}")
+        q_ref = y_start[6:10] / np.linalg.norm(y_start[6:10])
+        pb = _Problem(base=model, air=air, q_ref=jnp.asarray(q_ref), t=jnp.asarray(data.times),
+                      observed=jnp.asarray(data.positions),
+                      whitening=_whitening(data.covariance, k), free=free, dt=float(dt),
+                      steps=steps)
+        theta0 = jnp.asarray(np.concatenate([np.log([start[n] for n in free]), y_start[0:6],
+                                             np.zeros(3), y_start[10:13]]))
+        theta, ok, n_steps = _solve(theta0, pb, rtol, atol, max_steps)
+        cov_theta, chi2, logdet = _laplace(theta, pb)
+        chis.append(float(chi2))
+        if best is None or float(chi2) < float(best[2]):
+            best = (theta, cov_theta, chi2, logdet, ok, n_steps, pb)
+    theta, cov_theta, chi2, logdet, ok, n_steps, pb = best
+    nf = len(free)
+    values = jnp.concatenate([jnp.exp(theta[:nf]), theta[nf:]])
+    jac = jnp.diag(jnp.concatenate([jnp.exp(theta[:nf]), jnp.ones(len(NUISANCE))]))
+    cov = jac @ cov_theta @ jac.T
+    fitted, y0 = _split(theta, pb)
+    return Fit6DOF(names=free + NUISANCE, free=free, values=values, theta=theta,
+                   theta_covariance=cov_theta, covariance=cov,
+                   sd=jnp.sqrt(jnp.clip(jnp.diag(cov), 0.0)), model=fitted, y0=y0,
+                   t0=jnp.asarray(data.times[0]), chi2=chi2, n_data=3 * k,
+                   log_det_information=logdet, converged=jnp.asarray(ok), num_steps=n_steps,
+                   starts_chi2=tuple(chis))
+
+
+def model_table_6dof(fit: Fit6DOF, times: Any, air: Any, dt: float = 0.004) -> Any:
+    """The fitted 6-DOF flight at ``times`` (T,) s (>= ``fit.t0``) as a model table: ``time,
+    x, y, z, vx, vy, vz, speed`` (m, m/s) and ``tilt_deg`` (angle of the reference axis from
+    the vertical), as :func:`fbtrack.analysis.model_comparison.read_model_trajectory` returns
+    a file."""
+    import pandas as pd
+
+    from fbtrack.transport.dynamics6dof import quaternion_matrix
+
+    enable_x64()
+    t = np.asarray(times, float)
+    res = simulate(fit.model, fit.y0, t, air, solver="rk4", dt=dt, t0=float(fit.t0))
+    p, v = np.asarray(res.position), np.asarray(res.velocity)
+    axis = np.asarray(quaternion_matrix(res.quaternion))[:, :, fit.model.axis]
+    return pd.DataFrame({"time": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "vx": v[:, 0],
+                         "vy": v[:, 1], "vz": v[:, 2], "speed": np.linalg.norm(v, axis=1),
+                         "tilt_deg": np.degrees(np.arccos(np.clip(np.abs(axis[:, 2]), 0, 1)))})
+
+
+def parameters_table_6dof(fit: Fit6DOF, level: float = 0.90) -> Any:
+    """One row per fitted parameter (``name, value, sd, lo, hi, level``; the interval of
+    :meth:`Fit6DOF.interval`), then ``chi2``, ``n_data`` and ``converged`` rows (value only)."""
+    import pandas as pd
+
+    rows = []
+    for i, name in enumerate(fit.names):
+        lo, hi = fit.interval(name, level)
+        rows.append({"name": name, "value": float(fit.values[i]), "sd": float(fit.sd[i]),
+                     "lo": lo, "hi": hi, "level": level})
+    rows += [{"name": "chi2", "value": float(fit.chi2)},
+             {"name": "n_data", "value": float(fit.n_data)},
+             {"name": "converged", "value": float(bool(fit.converged))}]
+    return pd.DataFrame(rows)
