@@ -24,10 +24,11 @@ from fbtrack.analysis.cross_sample import (
     ExperimentResults,
 )
 from fbtrack.analysis.phases import PHASES
-from fbtrack.analysis.velocity import ALBINI_SLOPE, VELOCITY_COLUMNS, box_stats
+from fbtrack.analysis.velocity import ALBINI_SLOPE, VELOCITY_COLUMNS
 from fbtrack.plots.style import (
     COMPONENT_COLOURS,
     PHASE_COLOURS,
+    box_plot,
     new_figure,
     no_data,
     save_figure,
@@ -86,35 +87,6 @@ def plot_velocity_time_across(table: pd.DataFrame, path: str | Path, title: str 
     return save_figure(fig, path, pdf)
 
 
-def _bxp(ax, data: Mapping[str, np.ndarray], colours: Sequence[str], labels: Sequence[str],
-         dots: bool = False) -> None:
-    stats, pos, cols = [], [], []
-    for i, (key, c) in enumerate(zip(data, colours, strict=True)):
-        s = box_stats(data[key])
-        if s["n"] == 0:
-            continue
-        stats.append({"med": s["median"], "q1": s["q1"], "q3": s["q3"],
-                      "whislo": s["whisker_lo"], "whishi": s["whisker_hi"],
-                      "fliers": s["outliers"], "label": labels[i]})
-        pos.append(i)
-        cols.append(c)
-    if not stats:
-        no_data(ax)
-        return
-    art = ax.bxp(stats, positions=pos, patch_artist=True, widths=0.6,
-                 medianprops={"color": "tab:orange", "lw": 1.5},
-                 flierprops={"markersize": 3, "alpha": 0.6})
-    for patch, c in zip(art["boxes"], cols, strict=True):
-        patch.set_facecolor(c)
-        patch.set_alpha(0.5)
-    if dots:
-        rng = np.random.default_rng(0)   # fixed jitter: the figure is reproducible
-        for i, key in enumerate(data):
-            v = np.asarray(data[key], float)
-            ax.plot(i + rng.uniform(-0.12, 0.12, len(v)), v, "k.", ms=4, alpha=0.7)
-    ax.set_xticks(range(len(labels)), labels)
-
-
 def plot_phases_across(phases: pd.DataFrame, path: str | Path,
                        frame_times: Mapping[str, np.ndarray] | None = None,
                        title: str | None = None, pdf: bool = False) -> Path:
@@ -130,17 +102,17 @@ def plot_phases_across(phases: pd.DataFrame, path: str | Path,
         for ax in axes:
             no_data(ax)
     else:
-        _bxp(axes[0], {p: np.nan_to_num(phases[f"{p} (s)"].to_numpy(float)) for p in PHASES},
+        box_plot(axes[0], {p: np.nan_to_num(phases[f"{p} (s)"].to_numpy(float)) for p in PHASES},
              cols, PHASES, dots=True)
         axes[0].set_ylabel("duration (s)")
         axes[0].set_title("Phase duration per sample")
-        _bxp(axes[1], {p: phases[f"{p} start (s)"].to_numpy(float) for p in PHASES}, cols,
+        box_plot(axes[1], {p: phases[f"{p} start (s)"].to_numpy(float) for p in PHASES}, cols,
              PHASES, dots=True)
         axes[1].set_ylabel("first start (s since insertion)")
         axes[1].set_title("Phase start per sample")
         if frame_times:
             present = [p for p in PHASES if p in frame_times]
-            _bxp(axes[2], {p: frame_times[p] for p in present},
+            box_plot(axes[2], {p: frame_times[p] for p in present},
                  [PHASE_COLOURS[p] for p in present], present)
             axes[2].set_ylabel("time since insertion (s)")
             axes[2].set_title("Time of frames in each phase")

@@ -9,8 +9,9 @@ import pandas as pd
 from matplotlib.patches import Patch
 
 from fbtrack.analysis.phases import PHASES
-from fbtrack.analysis.velocity import box_stats
-from fbtrack.plots.style import PHASE_COLOURS, new_figure, no_data, save_figure
+from fbtrack.plots.style import PHASE_COLOURS, box_plot, new_figure, no_data, save_figure
+
+_NONE = np.empty(0)
 
 
 def shade_phases(ax, runs: pd.DataFrame, alpha: float = 0.12) -> None:
@@ -68,34 +69,10 @@ def plot_phase_durations(summary: pd.DataFrame, path: str | Path,
     if frame_times:
         panels.append(("time since insertion (s)", frame_times, "Time of frames in each phase"))
     for ax, (ylabel, data, sub) in zip(axes, panels, strict=True):
-        stats, colours, pos = [], [], []
-        for i, p in enumerate(PHASES):
-            if p not in data:
-                continue
-            s = box_stats(data[p])
-            if s["n"] == 0:
-                continue
-            stats.append({"med": s["median"], "q1": s["q1"], "q3": s["q3"],
-                          "whislo": s["whisker_lo"], "whishi": s["whisker_hi"],
-                          "fliers": s["outliers"], "label": p})
-            colours.append(PHASE_COLOURS[p])
-            pos.append(i)
-        if not stats:
-            no_data(ax)
+        # Every phase keeps its place (an absent one is empty); dots on the per-run panel.
+        if not box_plot(ax, {p: data.get(p, _NONE) for p in PHASES},
+                        [PHASE_COLOURS[p] for p in PHASES], PHASES, dots=data is panels[0][1]):
             continue
-        art = ax.bxp(stats, positions=pos, patch_artist=True, widths=0.6,
-                     medianprops={"color": "tab:orange", "lw": 1.5},
-                     flierprops={"markersize": 3, "alpha": 0.6})
-        for patch, c in zip(art["boxes"], colours, strict=True):
-            patch.set_facecolor(c)
-            patch.set_alpha(0.5)
-        if data is panels[0][1]:
-            rng = np.random.default_rng(0)  # fixed jitter: the figure is reproducible
-            for i, p in enumerate(PHASES):
-                if p in data:
-                    v = np.asarray(data[p], float)
-                    ax.plot(i + rng.uniform(-0.12, 0.12, len(v)), v, "k.", ms=4, alpha=0.7)
-        ax.set_xticks(range(len(PHASES)), PHASES)
         ax.set_ylabel(ylabel)
         ax.set_title(sub)
     fig.suptitle(title or "Combustion phases across runs")

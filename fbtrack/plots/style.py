@@ -8,7 +8,7 @@ through ``pyplot``: no global backend is chosen (the library must not call
 from __future__ import annotations
 
 import io
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from fbtrack.analysis.velocity import box_stats
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.io.atomic import atomic_write_bytes
 
@@ -134,3 +135,39 @@ def save_figure(fig: Figure, path: str | Path, pdf: bool = False) -> Path:
 def no_data(ax, message: str = "no data") -> None:
     """Mark an empty panel."""
     ax.text(0.5, 0.5, message, transform=ax.transAxes, ha="center", va="center", color="0.4")
+
+
+def box_plot(ax, data: Mapping[str, np.ndarray], colours: Sequence[str], labels: Sequence[str],
+             dots: bool = False) -> bool:
+    """Box plots on ``ax`` of each array of ``data`` (key -> values, at x = its index; an empty
+    one leaves its place free), filled with ``colours`` (one per key), ticks ``labels`` (one
+    per key): 25-75 %, the median in orange, whiskers and outliers by
+    :func:`fbtrack.analysis.velocity.box_stats`; ``dots``: every value as a jittered dot
+    (a fixed seed: the figure is reproducible). No value at all: "no data" on the panel and
+    False (no ticks set)."""
+    stats, pos, cols = [], [], []
+    for i, (key, c) in enumerate(zip(data, colours, strict=True)):
+        s = box_stats(data[key])
+        if s["n"] == 0:
+            continue
+        stats.append({"med": s["median"], "q1": s["q1"], "q3": s["q3"],
+                      "whislo": s["whisker_lo"], "whishi": s["whisker_hi"],
+                      "fliers": s["outliers"], "label": labels[i]})
+        pos.append(i)
+        cols.append(c)
+    if not stats:
+        no_data(ax)
+        return False
+    art = ax.bxp(stats, positions=pos, patch_artist=True, widths=0.6,
+                 medianprops={"color": "tab:orange", "lw": 1.5},
+                 flierprops={"markersize": 3, "alpha": 0.6})
+    for patch, c in zip(art["boxes"], cols, strict=True):
+        patch.set_facecolor(c)
+        patch.set_alpha(0.5)
+    if dots:
+        rng = np.random.default_rng(0)   # fixed jitter: the figure is reproducible
+        for i, key in enumerate(data):
+            v = np.asarray(data[key], float)
+            ax.plot(i + rng.uniform(-0.12, 0.12, len(v)), v, "k.", ms=4, alpha=0.7)
+    ax.set_xticks(range(len(labels)), labels)
+    return True
