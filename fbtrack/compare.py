@@ -2,7 +2,7 @@
 figure (the numbers are :mod:`fbtrack.analysis.model_comparison`'s, the figure
 :mod:`fbtrack.plots.model_comparison`'s). The model is a trajectory file someone else simulated
 (:func:`compare_model_file`) or a transport model fbtrack fits to the flight itself
-(:func:`compare_transport_model`: ``3dof``), judged "agrees" / "disagrees"
+(:func:`compare_transport_model`: ``3dof`` or ``6dof``), judged "agrees" / "disagrees"
 (:func:`fbtrack.transport.compare.verdict`)."""
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def compare_model_file(fitted: str | Path, model_path: str | Path, out_dir: str 
 
 
 #: Transport models ``fbtrack compare --model`` fits itself (anything else is a trajectory file).
-TRANSPORT_MODELS = ("3dof",)
+TRANSPORT_MODELS = ("3dof", "6dof")
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,8 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
                             stride: int = 1) -> ComparisonFiles:
     """Fit a transport model to an experiment's fitted flight, simulate it and score it.
 
-    The 3-DOF model (:mod:`fbtrack.transport.compare`) is fitted to ``results/trajectory.csv``
+    The 3-DOF model (:mod:`fbtrack.transport.compare`; ``6dof``: the slab of
+    :func:`_fit_6dof`, :mod:`fbtrack.transport.fit6dof`) is fitted to ``results/trajectory.csv``
     (posterior medians, the 90 % intervals as the data's sd, every ``stride``-th frame) in the
     tunnel air of the experiment's fan log; the fitted flight is compared with the measurement
     on every quantity both have (x, y, z, vx, vy, vz, speed, v_T; or ``quantities``) by
@@ -166,9 +167,13 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
     trajectory = read_table(traj_path, columns=["time", "x", "y", "z"])
     t_end = float(trajectory["time"].max())
     air = _tunnel_air(exp, t_end)
-    fit = tc.fit_to_trajectory(trajectory, _start_model(exp, t_end), air, stride=stride)
     times = trajectory["time"].to_numpy(float)
-    model_tab = tc.model_table(fit, times[times >= float(fit_start(trajectory))], air)
+    if kind == "6dof":
+        fit, model_tab, params = _fit_6dof(exp, trajectory, air, t_end, stride)
+    else:
+        fit = tc.fit_to_trajectory(trajectory, _start_model(exp, t_end), air, stride=stride)
+        model_tab = tc.model_table(fit, times[times >= float(fit_start(trajectory))], air)
+        params = tc.parameters_table(fit)
     cmp = compare_with_model(trajectory, model_tab, quantities)
     word, evidence = tc.verdict(cmp.summary)
     line = f"{kind} {word}: {evidence}"
@@ -176,7 +181,7 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
     out.mkdir(parents=True, exist_ok=True)
     written = [
         atomic_write_text(out / f"transport_fit_{kind}.csv",
-                          tc.parameters_table(fit).to_csv(index=False)),
+                          params.to_csv(index=False)),
         atomic_write_text(out / f"model_trajectory_{kind}.csv", model_tab.to_csv(index=False)),
         atomic_write_text(out / "model_comparison_frames.csv", cmp.aligned.to_csv(index=False)),
         atomic_write_text(out / "model_comparison_verdict.txt", line + "\n"),
@@ -188,6 +193,46 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
     written.append(out / "model_comparison.png")
     s = atomic_write_text(out / "model_comparison.csv", summary.to_csv(index=False))
     return ComparisonFiles(s, line, (s, *written))
+
+
+def _fit_6dof(exp, trajectory, air, t_end: float, stride: int):
+    """(fit, model table, parameters table) of the 6-DOF slab (:mod:`fbtrack.transport.fit6dof`)
+    fitted to the trajectory: the sample's box and wet mass, the 3-DOF start's burning law, the
+    built-in ``bark_slab_6dof`` coefficients as the start, and six starts of the unmeasured
+    orientation and spin (face-on, and tilted 0.3 rad about body x or y, each without spin and
+    spinning 6 rad/s about body y); the lowest chi^2 is kept."""
+    import numpy as np
+
+    from fbtrack.transport import RigidBody6DOF, builtin_transport
+    from fbtrack.transport.dynamics6dof import quaternion_from_rotvec
+    from fbtrack.transport.fit import FlightData
+    from fbtrack.transport.fit6dof import (
+        fit_6dof_restarts,
+        model_table_6dof,
+        parameters_table_6dof,
+    )
+
+    s = exp.sample
+    m3 = _start_model(exp, t_end)
+    ref = builtin_transport("bark_slab_6dof").model
+    model = RigidBody6DOF(burn=m3.burn, dims0=(s.L, s.W, s.D), aero=ref.aero,
+                          area_ref0=s.L * s.W, length_ref0=max(s.L, s.W, s.D), rho=m3.rho,
+                          damping_cd=ref.damping_cd, shape="slab", axis=2)
+    rows = trajectory[trajectory["time"] >= 0.0].reset_index(drop=True)
+    if len(rows) < 3 * stride:
+        raise InputError(f"the trajectory has {len(rows)} frames at or after insertion: too "
+                         "few to fit a transport model")
+    data = FlightData.from_trajectory(rows, stride=stride)
+    v0 = (data.positions[1] - data.positions[0]) / (data.times[1] - data.times[0])
+    starts = []
+    for rv in ((0.0, 0.0, 0.0), (0.3, 0.0, 0.0), (0.0, 0.3, 0.0)):
+        for om in ((0.0, 0.0, 0.0), (0.0, 6.0, 0.0)):
+            q = np.asarray(quaternion_from_rotvec(np.asarray(rv)))
+            starts.append(np.concatenate([data.positions[0], v0, q, om]))
+    fit = fit_6dof_restarts(data, model, air, starts=starts)
+    times = rows["time"].to_numpy(float)
+    table = model_table_6dof(fit, times[times >= float(fit.t0)], air)
+    return fit, table, parameters_table_6dof(fit)
 
 
 def fit_start(trajectory) -> float:
