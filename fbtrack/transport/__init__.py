@@ -14,7 +14,8 @@ Public API (re-exported from private-by-convention implementation modules):
 - solving: :func:`simulate`, :func:`simulate_ensemble` (:func:`vary`, :func:`stack`,
   :func:`member`), :class:`TransportResult`;
 - fitting a 3-DOF model to a measured path: :func:`fit_3dof`, :class:`FlightData`,
-  :class:`TransportFit`.
+  :class:`TransportFit`; a 6-DOF model's coefficients: :func:`fit_6dof`,
+  :func:`fit_6dof_restarts`, :class:`Fit6DOF` (:mod:`fbtrack.transport.fit6dof`).
 
 Air fields of the tunnel and the atmosphere live in :mod:`fbtrack.transport.air`; any callable
 ``air(t, x) -> u`` works (still air, :class:`fbtrack.transport.air.StillAir`, by default).
@@ -31,6 +32,7 @@ from fbtrack.transport.dynamics6dof import (
 )
 from fbtrack.transport.ensemble import member, simulate_ensemble, stack, vary
 from fbtrack.transport.fit import FlightData, TransportFit, fit_3dof
+from fbtrack.transport.fit6dof import Fit6DOF, fit_6dof, fit_6dof_restarts
 from fbtrack.transport.integrate import SOLVERS, TransportResult, simulate
 from fbtrack.transport.modelfile import (
     TransportModelFile,
@@ -44,5 +46,5 @@ __all__ = [
     "RigidBody6DOF", "initial_state_6dof", "energy", "angular_momentum",
     "simulate", "simulate_ensemble", "vary", "stack", "member", "SOLVERS", "TransportResult",
     "TransportModelFile", "load_transport_model", "builtin_transport",
-    "FlightData", "TransportFit", "fit_3dof",
+    "FlightData", "TransportFit", "fit_3dof", "Fit6DOF", "fit_6dof", "fit_6dof_restarts",
 ]
