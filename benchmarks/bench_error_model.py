@@ -56,10 +56,11 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     import jax
 
-    jax.config.update("jax_enable_x64", True)
+    from fbtrack._jax import enable_x64
     from fbtrack.estimate.laplace import laplace
     from fbtrack.estimate.map import solve_map
 
+    enable_x64()
     cases = {m: _problem(a.frames, a.seed, a.rho, m) for m in ("white", "ar1")}
     out: dict = {"benchmark": "error_model", "frames": a.frames, "rho": a.rho}
     times: dict = {m: {"map": [], "laplace": [], "steps": None} for m in cases}

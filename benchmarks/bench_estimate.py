@@ -100,7 +100,10 @@ def main(argv=None) -> None:
                         "3 more states per frame, as for a blob detector's output)")
     p.add_argument("--model", default="drag", help="the motion model fitted (default drag)")
     a = p.parse_args(argv)
+    from fbtrack._jax import enable_x64
     from fbtrack.estimate import FitSettings, fit
+
+    enable_x64()
 
     out: dict = {"benchmark": "estimate", "centre_offset": a.centre_offset, "model": a.model}
     for solver in a.solvers.split(","):

@@ -16,10 +16,6 @@ import argparse
 import json
 import time
 
-import jax
-
-jax.config.update("jax_enable_x64", True)
-
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -29,11 +25,13 @@ def main(argv=None) -> None:
 
     from bench_estimate import _case  # the same synthetic flight as the MAP benchmark
 
+    from fbtrack._jax import enable_x64
     from fbtrack.estimate.data import build_problem, initial_states, prepare_run
     from fbtrack.estimate.map import solve_map
     from fbtrack.estimate.noise import check_noise_scales, estimate_noise
     from fbtrack.estimate.settings import FitSettings
 
+    enable_x64()
     st = FitSettings()
     tunnel, flight, det, cal = _case(a.frames, a.seed)
     run = prepare_run(det, cal, tunnel, flight.fan_log, "drag")

@@ -30,15 +30,12 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-import jax
-
-jax.config.update("jax_enable_x64", True)
-
-from fbtrack.estimate.campaign import CampaignResult, RunData, fit_campaign  # noqa: E402
-from fbtrack.estimate.fitting import FitResult, RunFit  # noqa: E402
-from fbtrack.estimate.models import get_model, model_names  # noqa: E402
-from fbtrack.estimate.one_run import fit  # noqa: E402
-from fbtrack.estimate.settings import FitSettings  # noqa: E402
+from fbtrack._jax import enable_x64
+from fbtrack.estimate.campaign import CampaignResult, RunData, fit_campaign
+from fbtrack.estimate.fitting import FitResult, RunFit
+from fbtrack.estimate.models import get_model, model_names
+from fbtrack.estimate.one_run import fit
+from fbtrack.estimate.settings import FitSettings
 
 __all__ = ["fit", "fit_campaign", "fit_experiment", "fit_campaign_experiments", "FitResult",
            "RunFit", "FitSettings", "RunData", "CampaignResult", "model_names", "get_model"]
@@ -170,6 +167,7 @@ def fit_experiment(experiment=None, detections=None, calibration=None, model=Non
     ``[reference]`` table is used by campaigns (:func:`fit_campaign_experiments`); alone, a
     reference run is fitted like any other (its v_T estimated, a check of the stated one).
     """
+    enable_x64()
     import numpy as np
 
     from fbtrack.estimate.outputs import write_fit
@@ -193,6 +191,7 @@ def fit_campaign_experiments(experiments: list, model=None, mcmc: bool = True,
     Tunnel and ``[estimate]`` settings are the first experiment's; every experiment must name
     the same tunnel. Each run's results go to its own results folder (as ``fbtrack fit``), the
     shared coefficients' posterior in each; returns the ``trajectory.csv`` paths in order."""
+    enable_x64()
     import numpy as np
 
     from fbtrack.errors import InputError

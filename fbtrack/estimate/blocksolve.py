@@ -23,8 +23,6 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import lineax as lx
 
-jax.config.update("jax_enable_x64", True)
-
 #: Frames per iteration of the O(T) scans (unrolling amortises the loop overhead on CPU).
 UNROLL = 2
 

@@ -11,8 +11,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-jax.config.update("jax_enable_x64", True)
-
 __all__ = ["hat", "so3_exp", "refine_pose", "project", "pixels_from_camera_frame",
            "project_cameras"]
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from fbtrack._jax import enable_x64
 from fbtrack.errors import InputError
 from fbtrack.estimate.data import prepare_run
 from fbtrack.estimate.fitting import FitResult, RunFit, fit_runs
@@ -84,6 +85,7 @@ def fit_campaign(runs: list[RunData], tunnel: Tunnel, model=None, mcmc: bool = T
     A :class:`~fbtrack.estimate.fitting.FitResult` whose ``runs`` holds each run's trajectory
     and refined cameras (in the order given) and whose ``globals`` are the shared coefficients.
     """
+    enable_x64()
     if not runs:
         raise InputError("a campaign needs at least one run")
     names = [r.name for r in runs]

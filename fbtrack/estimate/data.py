@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from fbtrack._jax import enable_x64
 from fbtrack.errors import EstimationError, InputError
 from fbtrack.estimate.dynamics import lagged_fan
 from fbtrack.estimate.models import get_model, model_names
@@ -360,6 +361,7 @@ def build_problem(runs: list[PreparedRun], init: list[np.ndarray], tunnel: Tunne
     the problem itself is the same either way). ``tunnel`` None: no walls and no air mapping
     (the models for any rig). ``model``: the process model's name or class; ``q``, ``qs``: its
     starting noise densities instead of the settings' (see its ``initial``)."""
+    enable_x64()
     import jax.numpy as jnp
 
     from fbtrack.estimate.model import Problem, n_globals

@@ -16,11 +16,8 @@ The process models themselves (state layout, globals, acceleration, residual, no
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-
-jax.config.update("jax_enable_x64", True)
 
 G0 = 9.80665  # m/s^2, standard gravity (the tunnel models' g; ballistic models estimate it)
 #: The air mapping's coefficients, in the order of every ``coef`` (4,) array.

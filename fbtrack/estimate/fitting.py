@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from fbtrack._jax import enable_x64
 from fbtrack.errors import EstimationError
 from fbtrack.estimate.data import (
     PreparedRun,
@@ -141,6 +142,7 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model=None,
     """Fit prepared runs jointly (shared air mapping; per-run paths and camera refinements).
     ``model``: the process model (a registered name or class; None: ``settings.model``).
     ``tunnel`` None: any rig, no walls and no air mapping (not for a model that needs one)."""
+    enable_x64()
     settings = settings or FitSettings()
     cls = get_model(settings.model if model is None else model)
     model = cls.name

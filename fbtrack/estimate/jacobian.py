@@ -31,8 +31,6 @@ from fbtrack.estimate.model import (
     wall_residuals,
 )
 
-jax.config.update("jax_enable_x64", True)
-
 __all__ = ["direct_local_jacobians", "direct_normal"]
 
 

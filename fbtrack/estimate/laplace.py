@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
+from fbtrack._jax import enable_x64
 from fbtrack.estimate.blocksolve import (
     Blocks,
     Factor,
@@ -28,8 +29,6 @@ from fbtrack.estimate.blocksolve import (
     logdet,
 )
 from fbtrack.estimate.model import Problem, residuals
-
-jax.config.update("jax_enable_x64", True)
 
 __all__ = ["Marginals", "Laplace", "normal_blocks", "marginals", "laplace", "frame_sd"]
 
@@ -48,6 +47,7 @@ class Marginals(NamedTuple):
 
 def normal_blocks(y: dict, pb: Problem) -> tuple[Blocks, dict, LocalJacobians]:
     """Blocks of ``J^T J`` at ``y``, the residuals there and the local Jacobians."""
+    enable_x64()
     r, lin = jax.linearize(lambda yy: residuals(yy, pb), y)
     T, d = y["traj"].shape
     G = y["glob"].shape[0]
@@ -106,6 +106,7 @@ def _laplace(y, pb):
 
 def laplace(y: dict, pb: Problem) -> Laplace:
     """Factor, marginals, blocks and local Jacobians of the Gauss-Newton posterior at ``y``."""
+    enable_x64()
     return Laplace(*_laplace(y, pb))
 
 

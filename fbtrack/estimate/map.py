@@ -30,11 +30,10 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from fbtrack._jax import enable_x64
 from fbtrack.estimate.blocksolve import BlockArrowNormal, factorize, solve
 from fbtrack.estimate.jacobian import direct_normal
 from fbtrack.estimate.model import Problem, residuals
-
-jax.config.update("jax_enable_x64", True)
 
 __all__ = ["MapResult", "solve_map", "BlockGaussNewton", "GN_TOL"]
 
@@ -164,6 +163,7 @@ def solve_map(pb: Problem, y0: dict, solver: str = "auto", rtol: float = 1e-7,
     the same start if Gauss-Newton does not converge to a finite cost). ``tol`` is
     Gauss-Newton's (RMS step in posterior-sd units, :class:`BlockGaussNewton`); ``rtol`` and
     ``atol`` are Levenberg-Marquardt's (optimistix's Cauchy test)."""
+    enable_x64()
     if solver == "auto":
         res = solve_map(pb, y0, "gn", rtol, atol, max_steps, tol)
         if res.ok and np.isfinite(res.cost):

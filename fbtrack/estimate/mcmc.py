@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fbtrack._jax import enable_x64
 from fbtrack.estimate.blocksolve import Blocks, apply_transpose, factorize, logdet, solve
 from fbtrack.estimate.laplace import Laplace, Marginals, marginals
 from fbtrack.estimate.model import (
@@ -31,8 +32,6 @@ from fbtrack.estimate.model import (
     process_residuals,
     whitened_reprojection,
 )
-
-jax.config.update("jax_enable_x64", True)
 
 __all__ = ["McmcResult", "InnerModel", "NoiseScales", "noise_scales", "n_walkers",
            "inner_model", "run_emcee", "propagate"]
@@ -174,6 +173,7 @@ def inner_model(pb: Problem, y: dict, lap: Laplace, theta_idx: np.ndarray,
     ``n log a`` of its n rows and ``-1/2 log det H(theta)`` (no longer constant). Pixel sigmas
     scale the inlier rows only (:func:`inlier_rows`); outliers keep their MAP robust loss.
     """
+    enable_x64()
     G = pb.G
     theta_idx = np.asarray(theta_idx, int)
     keep = np.setdiff1d(np.arange(G), theta_idx)
@@ -265,6 +265,7 @@ def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walke
               chunk: int = 100) -> McmcResult:
     """Run emcee until ESS >= ``target_ess`` and the chain is >= 50 tau long (or the step/time
     budget ends; then ``converged`` is False and ``message`` says why)."""
+    enable_x64()
     ndim = len(theta0)
     walkers = n_walkers(walkers, ndim)
     rng = np.random.default_rng(seed)
@@ -340,6 +341,7 @@ def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walke
 def propagate(inner: InnerModel, thetas: np.ndarray, batch: int = 8
               ) -> tuple[np.ndarray, np.ndarray]:
     """Conditional modes (S, T, d) and globals (S, G) for posterior samples ``thetas`` (S, k)."""
+    enable_x64()
     S = len(thetas)
     pad = (-S) % batch
     th = np.concatenate([thetas, np.repeat(thetas[-1:], pad, axis=0)]) if pad else thetas

@@ -37,8 +37,6 @@ from fbtrack.estimate.camera_jax import pixels_from_camera_frame, so3_exp
 from fbtrack.estimate.dynamics import AIR_NAMES
 from fbtrack.estimate.models import AbstractProcessModel, get_model
 
-jax.config.update("jax_enable_x64", True)
-
 __all__ = ["AIR_NAMES", "Problem", "residuals", "process_residuals", "wall_residuals",
            "offset_residuals", "seen_points", "observation_residuals", "ar1_masks",
            "ar1_innovations",

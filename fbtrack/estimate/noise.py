@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fbtrack._jax import enable_x64
 from fbtrack.estimate.camera_jax import pixels_from_camera_frame
 from fbtrack.estimate.laplace import Laplace, Marginals, laplace
 from fbtrack.estimate.model import (
@@ -37,8 +38,6 @@ from fbtrack.estimate.model import (
     whitened_reprojection,
 )
 from fbtrack.estimate.models._tunnel_drag import WHITE_OFF
-
-jax.config.update("jax_enable_x64", True)
 
 __all__ = ["em_update", "log_marginal", "estimate_noise", "NoiseFit", "WHITE_OFF",
            "check_noise_scales", "NoiseCheck"]
@@ -201,6 +200,7 @@ def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
     MAP ``y``; the process model updates its own scales
     (:meth:`~fbtrack.estimate.models.AbstractProcessModel.em_update`); with AR(1) pixel
     errors (``pb.obs_rho``) the sigmas and coefficients come from :func:`_ar1_update`."""
+    enable_x64()
     e, e2, r2, W2 = _expected_squares(y, pb, m.P, m.P_next, m.cross, m.P_glob)
     e, e2, r2, W2 = np.asarray(e), np.asarray(e2), np.asarray(r2), np.asarray(W2)
     mask = np.asarray(pb.mask) > 0
@@ -227,6 +227,7 @@ def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
 def log_marginal(pb: Problem, lap: Laplace) -> float:
     """Laplace log marginal likelihood of the noise scales (up to a constant that does not depend
     on them): ``-cost - 1/2 log det H - sum log(whitening scales)`` at the MAP of ``lap``."""
+    enable_x64()
     cost = 0.5 * sum(float(jnp.sum(v * v)) for v in jax.tree_util.tree_leaves(lap.residuals))
     w = np.asarray(pb.proc_w) > 0
     n_obs = np.asarray(pb.mask) > 0
@@ -290,6 +291,7 @@ def estimate_noise(pb: Problem, y: dict, solve: Callable, max_em: int = 30,
     (relative) in an EM step or ``max_em`` EM steps are spent. Returns the problem at the final
     scales and its MAP.
     """
+    enable_x64()
     free = pb.process.trend_free(pb.proc_w)
     history: list[float] = []
     steps = [0, 0]  # EM steps, MAP solver steps
@@ -416,6 +418,7 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
 
     ``camera_names`` (R * C,) labels of the pixel sigmas in ``pb.sigma``'s order.
     """
+    enable_x64()
     pb = nf.pb
     free = pb.process.trend_free(pb.proc_w)
     groups = _process_groups(pb, update_log_vt, free)

@@ -12,6 +12,7 @@ from typing import Any
 
 import pandas as pd
 
+from fbtrack._jax import enable_x64
 from fbtrack.estimate.campaign import RunData, fit_campaign
 from fbtrack.estimate.data import prepare_run
 from fbtrack.estimate.fitting import FitResult, fit_runs
@@ -46,6 +47,7 @@ def fit(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | Non
     propagated to v_T (:func:`fbtrack.estimate.campaign.fit_campaign`); no emcee is needed
     then, since nothing in the run informs the coefficients.
     """
+    enable_x64()
     settings = settings or FitSettings()
     cls = get_model(settings.model if model is None else model)
     if settings.air_level == "cut" and cls.air_mapping:

@@ -19,10 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fbtrack._jax import enable_x64
 from fbtrack.estimate.camera_jax import hat, project, so3_exp
 from fbtrack.geometry.camera import Camera
-
-jax.config.update("jax_enable_x64", True)
 
 __all__ = ["pose_posterior", "centre_covariance", "line_of_sight_frame"]
 
@@ -46,6 +45,7 @@ def pose_posterior(cameras: dict[str, Camera], pose_cov: dict[str, np.ndarray],
     detects each frame; ``pose_cov``: the calibration's prior (6, 6) per camera; ``sigma_px``:
     detection noise, px (one value or per camera).
     """
+    enable_x64()
     names = list(cameras)
     C = len(names)
     sig = np.array([sigma_px[n] if isinstance(sigma_px, dict) else sigma_px for n in names],
@@ -85,6 +85,7 @@ def centre_covariance(camera: Camera, pose_cov: np.ndarray) -> np.ndarray:
     """Covariance (3, 3) m^2 of a camera's centre in the tunnel frame from the covariance (6, 6)
     of its pose refinement (d_omega, d_t) about ``camera``: ``d_c = -R^T [t]_x d_omega - R^T
     d_t`` (the inverse of :func:`fbtrack.estimate.simulate.pose_covariance`)."""
+    enable_x64()
     R = np.asarray(camera.R_cam_tunnel, float)
     t = np.asarray(camera.t_cam_tunnel, float)
     J = np.hstack([-R.T @ np.asarray(hat(jnp.asarray(t))), -R.T])

@@ -7,6 +7,7 @@ compilation.
 import numpy as np
 import pytest
 
+from fbtrack._jax import enable_x64
 from fbtrack.estimate.simulate import (
     calibration_with_errors,
     detections_from_flight,
@@ -15,6 +16,9 @@ from fbtrack.estimate.simulate import (
 )
 from fbtrack.models import load_rig, load_tunnel
 
+# The public fits switch JAX to float64 themselves; these tests also call the internals
+# (residuals, Jacobians, the block solver) directly, so float64 is on before any of them runs.
+enable_x64()
 
 @pytest.fixture(scope="session")
 def tunnel():
