@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fbtrack._jax import enable_x64
 from fbtrack.errors import InputError
 
 __all__ = ["KARMAN", "AbstractAirField", "StillAir", "UniformAir", "TunnelAir", "LogProfile",
@@ -46,10 +47,6 @@ __all__ = ["KARMAN", "AbstractAirField", "StillAir", "UniformAir", "TunnelAir", 
 KARMAN = 0.41
 #: Order of the tunnel mapping's coefficients (as the estimator's ``AIR_NAMES``).
 AIR_COEFFICIENTS = ("fan_gain", "fan_offset", "core_factor", "core_slope")
-
-
-def _x64() -> None:
-    jax.config.update("jax_enable_x64", True)
 
 
 class AbstractAirField(eqx.Module):
@@ -126,7 +123,7 @@ class TunnelAir(AbstractAirField):
         knots ``fan_times`` (K,) s, ``fan_settings`` (K,) % (one number alone: a constant
         setting), with the tunnel's mapping coefficients or, by name, ``coefficients`` (e.g. a
         fit's posterior: :func:`air_coefficients_from_fit`)."""
-        _x64()
+        enable_x64()
         if fan_settings is None:  # a constant setting
             fan_times, fan_settings = np.zeros(1), np.atleast_1d(np.asarray(fan_times, float))
         t = np.atleast_1d(np.asarray(fan_times, float))
@@ -488,7 +485,7 @@ class BoundaryLayerWind(AbstractAirField):
         along-wind length ``length_scale`` (default IEC 61400-1: ``8.1 * 0.7 * min(height,
         60)`` m). See :meth:`FourierTurbulence.generate`; traceable in ``key`` and ``intensity``
         (``jax.vmap`` over seeds builds an ensemble of fields)."""
-        _x64()
+        enable_x64()
         if length_scale is None:
             length_scale = 8.1 * 0.7 * min(float(height), 60.0)
         uc = profile.speed(height)

@@ -43,6 +43,10 @@ __all__ = ["RigidBody6DOF", "initial_state_6dof", "quaternion_multiply", "quater
            "quaternion_from_rotvec", "energy", "angular_momentum"]
 
 
+# The twin's numpy quaternions (fbtrack.synth.physics) are the same formulas on purpose, not a
+# copy to merge: these are traced, differentiated and integrated inside diffrax, while the twin
+# stays free of JAX (its prefix products update numpy arrays in place). One convention, pinned
+# by tests/transport/test_quaternions.py, which checks the two agree.
 def quaternion_multiply(a: jax.Array, b: jax.Array) -> jax.Array:
     """Hamilton product ``a (x) b`` of quaternions (..., 4), scalar first."""
     aw, ax, ay, az = jnp.moveaxis(a, -1, 0)

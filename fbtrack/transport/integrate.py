@@ -32,16 +32,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from fbtrack._jax import enable_x64  # re-exported: every public entry point calls it
 from fbtrack.transport.air import StillAir
 
 __all__ = ["RK4", "SOLVERS", "ADAPTIVE", "TransportResult", "simulate", "solver_order",
            "enable_x64"]
-
-
-def enable_x64() -> None:
-    """Switch JAX to float64 (idempotent); called by every public entry point."""
-    if not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
 
 
 _rk4_tableau = diffrax.ButcherTableau(

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from fbtrack._jax import enable_x64
 from fbtrack.errors import InputError
 from fbtrack.models import load_tunnel
 from fbtrack.transport.air import (
@@ -29,7 +30,7 @@ from fbtrack.transport.air import (
     lagged_fan_knots,
 )
 
-jax.config.update("jax_enable_x64", True)
+enable_x64()  # before the module's arrays are made
 
 COEF = {"fan_gain": 0.21, "fan_offset": -0.3, "core_factor": 0.97, "core_slope": 0.004}
 
