@@ -498,9 +498,11 @@ def _write_table(table: pd.DataFrame, paths: tuple[Path, Path]) -> tuple[Path, P
 
 def run_campaign(campaign: CampaignFile, scheduler: str | None = None, client: Any = None,
                  n_workers: int | None = None, threads_per_worker: int | None = None,
-                 progress: bool = True, dry_run: bool = False) -> BatchSummary | None:
+                 progress: bool = True, dry_run: bool = False,
+                 report: bool = True) -> BatchSummary | None:
     """Run a campaign (module docstring); returns its :class:`BatchSummary` (None with
-    ``dry_run``, which prints the plan: each task with why it runs)."""
+    ``dry_run``, which prints the plan: each task with why it runs). ``report`` False: no
+    campaign report at the end (the summary's ``report`` is None; the table is written)."""
     t0 = time.perf_counter()
     ensure_folder(campaign.folder)
     cache_root = campaign.folder / "jax-cache"
@@ -539,13 +541,14 @@ def run_campaign(campaign: CampaignFile, scheduler: str | None = None, client: A
     failed = _failures(results)
     table = campaign_table(campaign, failed)
     paths = _write_table(table, campaign.table_paths)
-    report = None
-    try:
-        report = make_campaign_report(campaign, table)
-        _say(f"fbtrack batch: campaign report {report}")
-    except Exception as exc:  # the table is written: a report that fails is said, not raised
-        _say(f"fbtrack batch: no campaign report ({type(exc).__name__}: {exc})")
+    page = None
+    if report:
+        try:
+            page = make_campaign_report(campaign, table)
+            _say(f"fbtrack batch: campaign report {page}")
+        except Exception as exc:  # the table is written: a failed report is said, not raised
+            _say(f"fbtrack batch: no campaign report ({type(exc).__name__}: {exc})")
     for name, why in failed.items():
         _say(f"fbtrack batch: {name} FAILED ({why})")
     return BatchSummary(results, failed, table, paths, time.perf_counter() - t0, len(tasks),
-                        dashboard, report)
+                        dashboard, page)

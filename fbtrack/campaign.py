@@ -61,14 +61,15 @@ class Campaign(CampaignFile):
     # -- running --------------------------------------------------------------------------------
     def run(self, scheduler: str | None = None, client: Any = None, n_workers: int | None = None,
             threads_per_worker: int | None = None, progress: bool = True,
-            dry_run: bool = False) -> BatchSummary | None:
+            dry_run: bool = False, report: bool = True) -> BatchSummary | None:
         """Run every stage of every experiment that is not up to date, on Dask
-        (:func:`fbtrack.batch.run_campaign`), and write the campaign table. ``client``: an
-        existing ``distributed.Client``; ``scheduler``: an address; neither: a local
-        cluster. Returns the :class:`~fbtrack.batch.BatchSummary` (None for ``dry_run``)."""
+        (:func:`fbtrack.batch.run_campaign`), and write the campaign table, then the campaign
+        report (:meth:`report`) unless ``report`` is False. ``client``: an existing
+        ``distributed.Client``; ``scheduler``: an address; neither: a local cluster. Returns
+        the :class:`~fbtrack.batch.BatchSummary` (None for ``dry_run``)."""
         return run_campaign(self, scheduler=scheduler, client=client, n_workers=n_workers,
                             threads_per_worker=threads_per_worker, progress=progress,
-                            dry_run=dry_run)
+                            dry_run=dry_run, report=report)
 
     @property
     def report_path(self) -> Path:

@@ -78,7 +78,9 @@ def test_campaign_runs_isolates_a_broken_run_and_reruns_only_what_changed(
     good = fan_c.read_text()
     fan_c.write_text("time;fan\nnot a log\n")
 
-    s1 = camp.run(client=client, progress=False)
+    # The campaign report is tested in tests/test_campaign_report.py: not drawn here.
+    s1 = camp.run(client=client, progress=False, report=False)
+    assert s1.report is None and not camp.report_path.exists()
     assert set(s1.failed) == {"c", "c-ref"} and "fan" in s1.failed["c"]
     assert s1.failed["c-ref"] == s1.failed["c"]          # they were fitted together
     stages = {(n, st) for n, st in calls}
@@ -95,19 +97,19 @@ def test_campaign_runs_isolates_a_broken_run_and_reruns_only_what_changed(
     # Fixed: only its day's fit and the two reports run.
     fan_c.write_text(good)
     calls.clear()
-    s2 = camp.run(client=client, progress=False)
+    s2 = camp.run(client=client, progress=False, report=False)
     assert s2.failed == {} and sorted(calls) == [("c", "report"), ("c+c-ref", "fit-group"),
                                                  ("c-ref", "report")]
     # Nothing changed: no task (and no cluster would be started).
     calls.clear()
-    s3 = Campaign.load(camp.path).run(progress=False)
+    s3 = Campaign.load(camp.path).run(progress=False, report=False)
     assert calls == [] and s3.n_tasks == 0 and s3.failed == {}
     assert {r.action for r in s3.results} == {"up to date"}
 
     # a's fan log edited: its day's fit again, and a's report (r's fit came out the same).
     _edit(tmp_path / "runs" / "a" / "logs" / "fan.csv", "32.7", "36.0")
     calls.clear()
-    s4 = camp.run(client=client, progress=False)
+    s4 = camp.run(client=client, progress=False, report=False)
     assert sorted(calls) == [("a", "report"), ("a+r", "fit-group")]
     (fit,) = s4.ran("fit")
     assert fit.reason == ("a: out of date (a: logs/fan.csv changed); "
@@ -152,7 +154,7 @@ def test_each_run_alone_and_a_failed_detect_keeps_the_day_going(template, tmp_pa
     from fbtrack.stages import STAGES
 
     monkeypatch.setitem(STAGES, "detect", replace(STAGES["detect"], run=detect))
-    s = Campaign.load(path).run(client=client, progress=False)
+    s = Campaign.load(path).run(client=client, progress=False, report=False)
     assert set(s.failed) == {"c"} and "videos/top.mp4: video is not a video" in s.failed["c"]
     assert ("c-ref", "fit") in calls and ("a+r", "fit-group") in calls
     fit = next(r for r in s.results if r.stage == "fit" and "c-ref" in r.experiments)
@@ -160,7 +162,7 @@ def test_each_run_alone_and_a_failed_detect_keeps_the_day_going(template, tmp_pa
     # fit = "each": every run fitted alone (a's day fit is out of date for that).
     _edit(path, 'name = "spring"', 'name = "spring"\nfit = "each"')
     calls.clear()
-    Campaign.load(path).run(client=client, progress=False)
+    Campaign.load(path).run(client=client, progress=False, report=False)
     assert ("a", "fit") in calls and ("r", "fit") in calls
 
 
@@ -209,7 +211,7 @@ def test_a_corrupt_experiment_file_is_reported_not_refused(template, tmp_path, m
     _edit(tmp_path / "runs" / "c" / "experiment.toml", "[videos]", "[vidoes]")
     camp = Campaign.load(path)
     assert "unknown table [vidoes]" in camp.runs[2].error
-    s = camp.run(client=client, progress=False)
+    s = camp.run(client=client, progress=False, report=False)
     assert set(s.failed) == {"c"} and "vidoes" in s.failed["c"]
     assert ("c-ref", "fit") in calls and ("a", "report") in calls
 
@@ -253,7 +255,7 @@ def test_a_worker_killed_mid_stage_loses_no_finished_stage(template, tmp_path):
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=":0") as cluster, Client(cluster) as c:
         c.register_plugin(plugin)
-        s = Campaign.load(path).run(client=c, progress=False)
+        s = Campaign.load(path).run(client=c, progress=False, report=False)
     assert (tmp_path / "killed").exists() and s.failed == {}
     calls = log.read_text().splitlines()
     assert calls.count("a detect") == 2
