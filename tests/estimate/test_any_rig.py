@@ -51,8 +51,12 @@ def test_every_model_fits_any_rig_through_the_command_line(tmp_path, capsys, mod
     throw, _, cal, det = _scene(seed=3)
     assert throw.position[:, 2].min() < -0.1 or np.abs(throw.position[:, :2]).max() > 0.6
     d, c = _write(tmp_path, cal, det)
+    # Ballistic with Laplace intervals: emcee on its g is checked (with fewer steps) in
+    # test_gravity_along_a_stated_direction; this test is the command line's path. The
+    # kinematic model has nothing to sample, so it asks for emcee (and is told so).
+    no_mcmc = ["--no-mcmc"] if model == "ballistic" else []
     assert main(["fit", "--detections", d, "--calibration", c, "--model", model, "--out",
-                 str(tmp_path / model), "--quiet"]) == 0
+                 str(tmp_path / model), "--quiet", *no_mcmc]) == 0
     err = capsys.readouterr().err
     traj = pd.read_csv(tmp_path / model / "trajectory.csv")
     assert np.all(_rms(traj, throw) < 0.004), _rms(traj, throw)
@@ -69,10 +73,9 @@ def test_every_model_fits_any_rig_through_the_command_line(tmp_path, capsys, mod
     assert "pixel_sigma_north-west" in page and page.count("<img") == 3
     if model == "ballistic":
         assert "g = " in page
-        g = summary["globals"]["g"]
-        assert g["q025"] <= throw.g <= g["q975"], g
-        assert g["q975"] - g["q025"] < 0.5
-        assert summary["diagnostics"]["acceptance"] > 0.2  # emcee moved (no NaN densities)
+        g = summary["globals"]["g"]     # Laplace: MAP and sd; the 95 % interval from them
+        assert abs(g["map"] - throw.g) <= 1.96 * g["sd"], g
+        assert 2 * 1.96 * g["sd"] < 0.5
         assert "fbtrack fit: g = " in err
 
 
@@ -94,6 +97,7 @@ def test_gravity_along_a_stated_direction(tmp_path):
     res = fit(det, cal, None, model="ballistic", settings=st, progress=False)
     g = res.globals.set_index("name").loc["g"]
     assert g["q025"] <= throw.g <= g["q975"], g
+    assert res.mcmc.acceptance > 0.2  # emcee moved (no NaN densities)
     assert res.map_info["gravity"] == pytest.approx(list(throw.down))
     wrong = fit(det, cal, None, model="ballistic", mcmc=False, progress=False,
                 settings=FitSettings())
