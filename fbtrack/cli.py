@@ -333,17 +333,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "--detections ... --out DIR: any rig, no experiment file)")
     r.set_defaults(func=_cmd_report)
 
-    m = sub.add_parser("compare", help="score a flight model (fbtrack's 3-DOF fitted to the "
-                                       "flight, or a trajectory file) against the fitted "
-                                       "flight and its intervals")
+    m = sub.add_parser("compare", help="score a flight model (fbtrack's 3-DOF or 6-DOF "
+                                       "fitted to the flight, or a trajectory file) against "
+                                       "the fitted flight and its intervals")
     m.add_argument("fitted", type=Path, help="experiment file or a trajectory table")
     m.add_argument("--model", required=True,
-                   help="'3dof': fit fbtrack's 3-DOF transport model to the flight (needs the "
+                   help="'3dof' or '6dof': fit fbtrack's 3-DOF point mass or 6-DOF slab "
+                        "(from six orientation and spin starts) to the flight (needs the "
                         "experiment file), simulate it, say whether it agrees; or the model's "
                         "trajectory: CSV/Parquet with time and x, y, z, vx, vy, vz, speed or "
                         "v_T (SI, tunnel frame)")
     m.add_argument("--stride", type=int, default=1,
-                   help="3dof: fit every N-th frame (about the smoother's correlation time; "
+                   help="3dof/6dof: fit every N-th frame (about the smoother's correlation time; "
                         "the trajectory's intervals are marginal)")
     m.add_argument("--offset", type=float, default=0.0,
                    help="seconds added to the model's time (default 0: t = 0 at insertion)")
