@@ -32,6 +32,7 @@ from fbtrack.estimate.camera_jax import pixels_from_camera_frame
 from fbtrack.estimate.laplace import Laplace, Marginals, laplace
 from fbtrack.estimate.model import (
     Problem,
+    ar1_masks,
     camera_poses,
     physical_globals,
     seen_points,
@@ -163,8 +164,6 @@ def _ar1_update(y: dict, pb: Problem, m: Marginals, e: np.ndarray, e2: np.ndarra
     counts as a chain's first. Fewer than :data:`MIN_PIXEL_TERMS` detections (pairs) keep the
     sigma (the coefficient)."""
     ec = np.asarray(_expected_cross(y, pb, m.P_next, m.cross, m.P_glob))
-    from fbtrack.estimate.model import ar1_masks
-
     first, cont = (np.asarray(a) > 0 for a in ar1_masks(pb))
     mask = np.asarray(pb.mask) > 0
     run = np.asarray(pb.run)
@@ -236,8 +235,6 @@ def log_marginal(pb: Problem, lap: Laplace) -> float:
     norm = -2.0 * float(np.sum(log_sig[n_obs]))
     if pb.obs_rho is not None:
         # An innovation's whitening scale is sigma sqrt(1 - rho^2), per coordinate.
-        from fbtrack.estimate.model import ar1_masks
-
         cont = np.asarray(ar1_masks(pb)[1]) > 0
         rho = np.asarray(pb.obs_rho)[run[1:]]
         norm -= float(np.sum(np.log1p(-rho[cont] ** 2)))
@@ -452,8 +449,6 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
     for i, n in enumerate(camera_names):
         status[f"pixel_sigma_{n}"] = "assumed" if held[i] else "estimated"
     if pb.obs_rho is not None:
-        from fbtrack.estimate.model import ar1_masks
-
         cont = np.asarray(ar1_masks(pb)[1]) > 0
         pairs = np.array([[int(np.sum(cont[run[1:] == r, c])) for c in range(C)]
                           for r in range(R)]).ravel()
