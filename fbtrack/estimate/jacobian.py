@@ -89,7 +89,7 @@ def _pieces(y: dict, pb: Problem):
         pc, pb.K[run], pb.dist[run], pb.uv, first, pb.sigma[run], pb.huber_k, pb.robust)
     Jp = jnp.einsum("tcki,tcij->tckj", Jpc, Rf)  # (T, C, 2, 3)
     Jz = jnp.einsum("tcki,tcij->tckj", Jpc, dpc)  # (T, C, 2, 6)
-    cw = pb.cam_w if pb.cam_w is not None else None
+    cw = pb.cam_w
     if cw is not None:  # the single-view cut (see model.predicted_pixels)
         Jz = Jz * cw[:, None, None, None]
     ar = None
