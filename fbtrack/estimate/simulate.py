@@ -18,6 +18,7 @@ import pandas as pd
 
 from fbtrack.estimate.dynamics import G0, lagged_fan
 from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.pixel_noise import ar1_noise
 from fbtrack.geometry.tunnel import AirMapping, Tunnel
 
 __all__ = ["SimFlight", "simulate_flight", "detections_from_flight", "perturb_cameras", "draw_air",
@@ -151,10 +152,7 @@ def detections_from_flight(flight: SimFlight, cameras: dict[str, Camera], seed: 
             occluded |= (flight.times >= g0) & (flight.times < g0 + gap_seconds)
         drop = rng.random(T) < dropout
         noise = rng.normal(0, pixel_sd, uv.shape)
-        if pixel_rho:
-            innov = np.sqrt(1.0 - pixel_rho ** 2)
-            for t in range(1, T):
-                noise[t] = pixel_rho * noise[t - 1] + innov * noise[t]
+        noise = ar1_noise(noise, pixel_rho)
         noisy = uv + noise
         bad = rng.random(T) < outlier_fraction
         off = rng.uniform(30, 80, (T, 2)) * rng.choice([-1, 1], (T, 2))

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.pixel_noise import ar1_noise
 from fbtrack.geometry.rotation import look_at_rotation, rodrigues
 
 __all__ = ["Throw", "thrown_flight", "random_rig", "detections_from_rig", "rotated_frame"]
@@ -118,10 +119,7 @@ def detections_from_rig(throw: Throw, cameras: dict[str, Camera], pixel_sd: floa
     T = len(throw.times)
     for name, cam in cameras.items():
         noise = rng.normal(0, pixel_sd, (T, 2))
-        if pixel_rho:
-            innov = np.sqrt(1.0 - pixel_rho ** 2)
-            for k in range(1, T):
-                noise[k] = pixel_rho * noise[k - 1] + innov * noise[k]
+        noise = ar1_noise(noise, pixel_rho)
         uv = cam.project(throw.position) + noise
         miss = ~cam.in_image(uv) | (rng.random(T) < dropout)
         uv[miss] = np.nan

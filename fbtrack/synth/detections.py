@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from fbtrack.geometry.pixel_noise import ar1_noise
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.models import Rig
 
@@ -50,10 +51,7 @@ def detections_from_truth(flight, rig: Rig, tunnel: Tunnel, seconds: float | Non
         uv = cam.project(p)
         visible = cam.in_image(uv) & tunnel.visible_from(p, cam.centre)
         noise = rng.normal(0.0, pixel_sd, uv.shape)
-        if pixel_rho:
-            innov = np.sqrt(1.0 - pixel_rho ** 2)
-            for k in range(1, len(t)):
-                noise[k] = pixel_rho * noise[k - 1] + innov * noise[k]
+        noise = ar1_noise(noise, pixel_rho)
         noisy = uv + noise
         bad = rng.random(len(t)) < outlier_fraction
         off = rng.uniform(*outlier_px, (len(t), 2)) * rng.choice([-1.0, 1.0], (len(t), 2))
