@@ -31,7 +31,9 @@ import pandas as pd
 
 from fbtrack.analysis.phases import (
     PHASES,
+    bounds_against_truth,
     phase_durations,
+    phase_run_bounds,
     phase_runs,
     phase_series_from_detections,
     phase_transitions,
@@ -138,6 +140,16 @@ def _coverage(trajectory: pd.DataFrame, truth: pd.DataFrame, names: tuple[str, .
     return out
 
 
+def _bound_settings(exp: Experiment) -> dict[str, float]:
+    """The classifier's hysteresis thresholds and time resolution (half its score smoothing)
+    from the experiment's ``[detect.phase]``, for the phase bounds."""
+    from fbtrack.detect.phase import PhaseParams
+
+    table = exp.section("detect").get("phase") or {}
+    p = PhaseParams.from_dict(table, exp.path) if table else PhaseParams()
+    return {"enter": p.enter, "exit": p.exit, "resolution": p.smooth_seconds / 2.0}
+
+
 def collect(experiment: str | Path | Experiment) -> ReportData:
     """Read the results folder and compute every table of the report."""
     exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
@@ -154,9 +166,10 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
 
     baseline = reconstruct_baseline(detections, calibration.cameras, top_reference_z=top_z)
     segments = segments_from_detections(detections)
-    series = phase_series_from_detections(detections)
+    series = phase_series_from_detections(detections, evidence=True)
     runs = phase_runs(series["time"].to_numpy(float), series["phase"].to_numpy(object),
                       min_phase)
+    runs = phase_run_bounds(runs, series, **_bound_settings(exp), flicker=min_phase)
     if len(series) == 0:
         notes.append("The detections carry no combustion phase; phase tables are empty.")
     t = trajectory["time"].to_numpy(float)
@@ -394,10 +407,25 @@ def render_html(data: ReportData, figures: dict[str, Path]) -> str:
               "<p>A segment (the paper's rule) runs from the first to the last frame seen by "
               "both side views; runs seen by one side view only, or none, between them.</p>",
               _table(data.segments)]
-    parts += ["<h2>Combustion phases</h2>", _table(data.phase_runs),
+    parts += ["<h2>Combustion phases</h2>",
+              "<p>Each run's start and end (s) with bounds <code>(lo, hi]</code>: the change "
+              "lies after the last frame clearly in the old phase and at or before the first "
+              "clearly in the new one (seen by a camera, its score out of the classifier's "
+              "hysteresis band), widened by the classifier's time resolution; "
+              "<code>*_unseen</code> counts the frames inside no camera saw (the change is "
+              "anywhere in such a gap), <code>*_unclear</code> those seen but ambiguous. "
+              "Durations' bounds follow; the record's first and last instants are fixed. "
+              "These are bounds by the classifier's own evidence, not probability "
+              "intervals.</p>", _table(data.phase_runs),
               "<h3>Totals</h3>", _table(pd.DataFrame([data.durations]))]
     if data.truth_runs is not None:
         parts += ["<h3>Truth</h3>", _table(pd.DataFrame([phase_durations(data.truth_runs)]))]
+        if "start_lo" in data.phase_runs and len(data.phase_runs):
+            vs = bounds_against_truth(data.phase_runs, data.truth_runs)
+            cols = ["phase", "occurrence", "start_lo", "start_hi", "truth_start",
+                    "start_inside", "duration_lo", "duration_hi", "truth_duration",
+                    "duration_inside"]
+            parts += ["<h3>Bounds against truth</h3>", _table(vs[cols])]
     parts += ["<h3>Transitions</h3>", _table(data.transitions)]
     parts += ["<h2>Terminal velocity per phase</h2>",
               f"<p>Median v_T over each phase's frames, the spread of v_T within the phase (5 to "
