@@ -10,6 +10,11 @@ from typing import Any
 
 import numpy as np
 
+from fbtrack.analysis.air import (
+    DEFAULT_HUMIDITY_SD,
+    DEFAULT_PRESSURE_SD,
+    DEFAULT_TEMPERATURE_SD,
+)
 from fbtrack.config import settings_from_table
 
 __all__ = ["AnalyseSettings"]
@@ -31,11 +36,18 @@ class AnalyseSettings:
     side view sees the brand (the baseline only).
     ``spotting_release_heights``: m; the release heights of the spotting table's travel
     distances (empty: twelve heights up to 1.25 times the viable fall height).
+    ``air_temperature_sd`` (K), ``air_pressure_sd`` (Pa), ``air_humidity_sd`` (fraction
+    0..1): 1-sigma accuracy of the environment log's sensors, for the air density's
+    uncertainty (default: the CS215 / CS100 datasheets' accuracy as rectangular 1-sigma,
+    :mod:`fbtrack.analysis.air`).
     """
 
     min_phase_duration: float = 0.5
     top_reference_z: float = 1.0
     spotting_release_heights: tuple[float, ...] = ()
+    air_temperature_sd: float = DEFAULT_TEMPERATURE_SD
+    air_pressure_sd: float = DEFAULT_PRESSURE_SD
+    air_humidity_sd: float = DEFAULT_HUMIDITY_SD
 
     @classmethod
     def from_table(cls, table: dict[str, Any] | None, path: str | Path | None = None
