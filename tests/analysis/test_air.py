@@ -52,10 +52,10 @@ def test_partials_match_finite_differences(state):
 def test_dry_air_by_hand():
     # rho = p / (R_d T) for dry air, so sd/rho = sqrt((sd_p/p)^2 + (sd_T/T)^2):
     # 100 kPa, 20 C, +-50 Pa, +-0.5 K: rho = 1e5 / (287.05 * 293.15) = 1.188372 kg/m^3,
-    # sd/rho = sqrt(5e-4^2 + (0.5/293.15)^2) = 1.77742e-3.
+    # sd/rho = sqrt(5e-4^2 + (0.5/293.15)^2) = 1.77739e-3.
     rho, sd = density_sd(20.0, 100_000.0, 0.0, 0.5, 50.0, 0.0)
     assert rho == pytest.approx(1.188372, rel=1e-6)
-    assert sd / rho == pytest.approx(1.77742e-3, rel=1e-5)
+    assert sd / rho == pytest.approx(1.77739e-3, rel=1e-5)
     # Humidity's sensitivity at RH = 0 is p_sat (1/R_v - 1/R_d) / T (vapour is lighter).
     d_rh = density_partials(20.0, 100_000.0, 0.0)[2]
     p_sat = 611.21 * math.exp((18.678 - 20 / 234.5) * (20 / 277.14))
