@@ -17,8 +17,15 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from fbtrack.analysis.air import (
+    DEFAULT_HUMIDITY_SD,
+    DEFAULT_PRESSURE_SD,
+    DEFAULT_TEMPERATURE_SD,
+    density_sd,
+)
 from fbtrack.analysis.cross_sample import (
     RHO_STANDARD,
+    bounded_median_interval,
     cross_sample,
     median_interval,
     power_law_fit,
@@ -176,20 +183,40 @@ def test_drag_characteristic_and_standard_air_against_hand_calculations(cs):
             assert r["g/v_T^2_hi90 (1/m)"] == pytest.approx(g / (v - HALF) ** 2, rel=1e-12)
             rho = hand_density(*env) if env is not None else RHO_STANDARD
             assert r["rho_air (kg/m3)"] == pytest.approx(rho, rel=1e-9)
-            assert r["CdA/m (m2/kg)"] == pytest.approx(2 * g / (rho * v ** 2), rel=1e-9)
-            assert r["CdA/m_lo90 (m2/kg)"] == pytest.approx(2 * g / (rho * (v + HALF) ** 2),
-                                                            rel=1e-9)
-            assert r["CdA/m_hi90 (m2/kg)"] == pytest.approx(2 * g / (rho * (v - HALF) ** 2),
-                                                            rel=1e-9)
+            c = 2 * g / (rho * v ** 2)
+            assert r["CdA/m (m2/kg)"] == pytest.approx(c, rel=1e-9)
             if env is None:
+                # Standard air assumed: no density uncertainty, v_T's interval alone.
+                assert math.isnan(r["rho_air_sd (kg/m3)"])
+                assert r["CdA/m_lo90 (m2/kg)"] == pytest.approx(2 * g / (rho * (v + HALF) ** 2),
+                                                                rel=1e-9)
+                assert r["CdA/m_hi90 (m2/kg)"] == pytest.approx(2 * g / (rho * (v - HALF) ** 2),
+                                                                rel=1e-9)
                 assert math.isnan(r["v_T_std (m/s)"])
                 assert r["density_correction"] == "not applied: no environment log"
                 assert r["rho_air_source"].startswith("standard air assumed")
             else:
+                # The steady logs' density uncertainty is the sensors' (CS215 / CS100 defaults,
+                # fbtrack.analysis.air), combined with v_T's in logs: a = -2, b = -1 for
+                # C_d A / m, a = 1, b = 1/2 for v_T in standard air.
+                _, sd = density_sd(env[0], 100 * env[1], env[2] / 100, DEFAULT_TEMPERATURE_SD,
+                                   DEFAULT_PRESSURE_SD, DEFAULT_HUMIDITY_SD)
+                assert r["rho_air_sd (kg/m3)"] == pytest.approx(sd, rel=1e-6)
+                assert r["rho_air_hi90 (kg/m3)"] == pytest.approx(rho + 1.644854 * sd, rel=1e-6)
+                z = 1.6448536
+                up = math.hypot(2 * math.log(v / (v - HALF)), z * sd / rho)
+                down = math.hypot(2 * math.log((v + HALF) / v), z * sd / rho)
+                assert r["CdA/m_hi90 (m2/kg)"] == pytest.approx(c * math.exp(up), rel=1e-6)
+                assert r["CdA/m_lo90 (m2/kg)"] == pytest.approx(c * math.exp(-down), rel=1e-6)
                 f = math.sqrt(hand_density(*env) / 1.204)
                 assert r["v_T_std (m/s)"] == pytest.approx(v * f, rel=1e-9)
-                assert r["v_T_std_lo90 (m/s)"] == pytest.approx((v - HALF) * f, rel=1e-9)
-                assert r["v_T_std_hi90 (m/s)"] == pytest.approx((v + HALF) * f, rel=1e-9)
+                half = z * 0.5 * sd / rho
+                assert r["v_T_std_lo90 (m/s)"] == pytest.approx(
+                    v * f * math.exp(-math.hypot(math.log(v / (v - HALF)), half)), rel=1e-6)
+                assert r["v_T_std_hi90 (m/s)"] == pytest.approx(
+                    v * f * math.exp(math.hypot(math.log((v + HALF) / v), half)), rel=1e-6)
+                # A per-mille effect beside v_T's own 5 %: wider, but barely.
+                assert 0 < (v - HALF) * f - r["v_T_std_lo90 (m/s)"] < 1e-4
     # Sample a's air (25 C, 950 hPa, 40 %: p_sat 3169 Pa, p_v 1268 Pa) is thinner than
     # standard: 93732 / (287.05 * 298.15) + 1268 / (461.5 * 298.15) = 1.0952 + 0.0092 kg/m^3,
     # so v_T in standard air is lower by sqrt(1.1044 / 1.204) = 0.9578.
@@ -332,3 +359,61 @@ def test_velocity_distributions_and_boxes_across_samples(cs):
     box = cs.velocity_box.set_index(["experiment", "component"])
     assert box.loc[("a", "speed"), "median (m/s)"] == pytest.approx(0.55)
     assert box.loc[("a", "vz"), "q3 (m/s)"] > 0 > box.loc[("a", "vz"), "q1 (m/s)"]
+
+
+def test_bounded_median_interval_closed_form_and_containment():
+    x = np.arange(1.0, 21.0)
+    med, lo, hi, cover, mmin, mmax = bounded_median_interval(x, x - 0.5, x + 1.0)
+    # n = 20: ranks 6 and 15 (as median_interval's), of the lower and the upper bounds.
+    assert (med, lo, hi) == (10.5, 5.5, 16.0)
+    assert cover == pytest.approx(1 - 2 * stats.binom.cdf(5, 20, 0.5))
+    assert (mmin, mmax) == (10.0, 11.5)
+    # Whatever the true values inside their bounds, their own interval lies inside this one.
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        truth = rng.uniform(x - 0.5, x + 1.0)
+        _, tlo, thi, _ = median_interval(truth)
+        assert lo <= tlo and thi <= hi
+    # No bounds (NaN): the nominal interval.
+    nan = np.full(20, np.nan)
+    assert bounded_median_interval(x, nan, nan)[:3] == median_interval(x)[:3]
+
+
+def test_phase_bounds_flow_into_the_phase_tables(tmp_path):
+    """Five samples whose phase runs carry bounds (each change 1 frame + 0.1 s either side,
+    one with a 10-frame gap at its glowing start): the per-sample bounds and the median's
+    interval taking them in."""
+    from fbtrack.analysis.cross_sample import ExperimentResults, phase_statistics, phase_table
+    from fbtrack.analysis.phases import phase_run_bounds
+
+    results = []
+    for name in SAMPLES:
+        t, labels, _ = _series(name)
+        seen = np.ones(len(t), int)
+        if name == "b":
+            seen[200:210] = 0                    # the last 10 flaming frames unseen
+        s = pd.DataFrame({"time": t, "phase": labels, "n_seen": seen})
+        runs = phase_run_bounds(phase_runs(t, labels, 0.5), s, resolution=0.1)
+        results.append(ExperimentResults(name, sample=None, phase_runs=runs))
+    ph = phase_table(results).set_index("experiment")
+    a = ph.loc["a"]
+    assert a["glowing (s)"] == pytest.approx(540 * DT)
+    # glowing: each end in (last frame of the old phase - 0.1 s, first of the new + 0.1 s].
+    assert a["glowing_lo (s)"] == pytest.approx(540 * DT - DT - 0.2)
+    assert a["glowing_hi (s)"] == pytest.approx(540 * DT + DT + 0.2)
+    assert a["glowing start_lo (s)"] == pytest.approx(180 * DT - DT - 0.1)
+    assert a["glowing start_hi (s)"] == pytest.approx(180 * DT + 0.1)
+    b = ph.loc["b"]
+    assert b["glowing start_lo (s)"] == pytest.approx(199 * DT - 0.1)     # the gap: 11 frames
+    st = phase_statistics(phase_table(results)).set_index(["phase", "quantity"])
+    g = st.loc[("glowing", "start")]
+    starts = np.array([ph.loc[n, "glowing start (s)"] for n in SAMPLES])
+    lows = np.array([ph.loc[n, "glowing start_lo (s)"] for n in SAMPLES])
+    highs = np.array([ph.loc[n, "glowing start_hi (s)"] for n in SAMPLES])
+    # Five samples: [min, max] of the nominal values, and of the bounds.
+    assert g["median_lo90_nominal"] == pytest.approx(starts.min())
+    assert g["median_lo90"] == pytest.approx(lows.min())
+    assert g["median_hi90"] == pytest.approx(highs.max())
+    assert g["median_min"] == pytest.approx(np.median(lows))
+    assert g["bounds"] == 5
+    assert g["mean_lo90"] == pytest.approx(g["mean_lo90_nominal"] - np.mean(starts - lows))

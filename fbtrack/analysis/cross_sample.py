@@ -32,6 +32,17 @@ Conventions:
   :func:`fbtrack.physics.air_density`); a run without an environment log gets no correction
   (NaN, and ``density_correction`` says "not applied: no environment log"), and its
   ``C_d A / m`` is computed in standard air, said in ``rho_air_source``.
+- The air density's own uncertainty (:mod:`fbtrack.analysis.air`: the log's sensors and its
+  variation, ``rho_air_sd``) widens the intervals of v_T in standard air and of C_d A / m,
+  combined with v_T's in logs (:func:`fbtrack.analysis.air.combined_interval`); g / v_T^2
+  needs no density and keeps v_T's exactly. A run in assumed standard air gets no density
+  uncertainty (its air is not known at all: the note says so).
+- Phase durations and starts carry each run's bounds (:func:`fbtrack.analysis.phases.
+  phase_run_bounds`, ``<name>_lo`` / ``<name>_hi``; NaN where the run's ``phase_runs.csv``
+  has none, from an older fbtrack). Across samples the median's 90 % interval takes them in:
+  its ends are the order statistics of the lower bounds (low end) and of the upper bounds
+  (high end), which contain the interval the true values would give, so the coverage stays
+  at least ``median_coverage``; the nominal one is beside it.
 - Intervals of a statistic across samples: the median's distribution-free interval (order
   statistics, exact binomial coverage ``>= 90 %``, stated in ``median_coverage``; none below 5
   samples), the mean's Student-t interval, a proportion's Clopper-Pearson interval, a slope's
@@ -50,6 +61,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _stats
 
+from fbtrack.analysis.air import AirDensity, SensorAccuracy, combined_interval
 from fbtrack.analysis.phases import PHASES, phase_durations
 from fbtrack.analysis.velocity import (
     ALBINI_SLOPE,
@@ -66,7 +78,8 @@ if TYPE_CHECKING:
     from fbtrack.campaign_file import CampaignFile, CampaignRun
 
 __all__ = [
-    "CrossSample", "ExperimentResults", "G", "LEVEL", "RHO_STANDARD", "cross_sample",
+    "CrossSample", "ExperimentResults", "G", "LEVEL", "RHO_STANDARD", "bounded_median_interval",
+    "cross_sample", "environment_air",
     "drag_table", "median_interval", "phase_statistics", "phase_table", "power_law_fit",
     "read_campaign_results", "read_experiment_results", "sample_table_measured",
     "size_dependence", "trend_comparison", "trend_table", "velocity_box_table",
@@ -100,7 +113,7 @@ class ExperimentResults:
     ``velocity_time``: the report's tables (None if absent); ``air_density``: kg/m^3 from the
     environment log (None without one); ``air_source``: where it came from, or why there is
     none; ``report``: the experiment's ``report.html`` (None if absent); ``notes``: what was
-    missing."""
+    missing; ``air``: the density with its uncertainty (:mod:`fbtrack.analysis.air`)."""
 
     name: str
     day: str = ""
@@ -114,6 +127,8 @@ class ExperimentResults:
     air_source: str = "no environment log"
     report: Path | None = None
     notes: list[str] = field(default_factory=list)
+    #: The density with its uncertainty (None without a usable environment log).
+    air: AirDensity | None = None
 
     @property
     def sample_id(self) -> str:
@@ -146,21 +161,21 @@ def _read_csv(path: Path, notes: list[str], what: str) -> pd.DataFrame | None:
         raise InputError(f"cannot read {what}: {exc}", path) from None
 
 
-def environment_air_density(environment_log: Path | None) -> tuple[float | None, str]:
-    """(kg/m^3 or None, where it came from or why there is none): the mean air state of a
-    TOA5 environment log (:func:`fbtrack.estimate.reference.air_state_from_log`, the room
-    sensors preferred) as a density (:func:`fbtrack.physics.air_density`)."""
+def environment_air(environment_log: Path | None, accuracy: SensorAccuracy | None = None
+                    ) -> tuple[AirDensity | None, str]:
+    """(the density with its uncertainty or None, where it came from or why there is none):
+    the mean air state of a TOA5 environment log (the room sensors preferred) as a density,
+    with the sensors' ``accuracy`` and the log's variation
+    (:func:`fbtrack.analysis.air.air_density_from_log`)."""
     if environment_log is None:
         return None, "no environment log"
     if not Path(environment_log).is_file():
         return None, f"no environment log (missing {environment_log})"
-    from fbtrack.estimate.reference import air_state_from_log
-    from fbtrack.physics import air_density
+    from fbtrack.analysis.air import air_density_from_log
 
     try:
-        t, p, rh = air_state_from_log(environment_log)
-        return air_density(t, p, rh), (f"environment log ({t:.1f} C, {p / 1000:.2f} kPa, "
-                                       f"{100 * rh:.0f} % RH)")
+        air = air_density_from_log(environment_log, accuracy)
+        return air, air.describe()
     except FbtrackError as exc:
         return None, f"no usable environment log ({exc})"
 
@@ -184,10 +199,17 @@ def read_experiment_results(experiment: str | Path, name: str | None = None, day
     runs = _read_csv(lay.table("phase_runs"), notes, "phase table (run 'fbtrack report')")
     vt = _read_csv(lay.table("vt_by_phase"), notes, "v_T per phase (run 'fbtrack report')")
     dist_table = _read_csv(lay.table("velocity_time"), [], "velocity-time table")
-    rho, source = environment_air_density(exp.environment_log)
+    from fbtrack.analysis.settings import AnalyseSettings
+
+    accuracy = SensorAccuracy.from_settings(
+        AnalyseSettings.from_table(exp.section("analyse"), exp.path))
+    air, source = environment_air(exp.environment_log, accuracy)
+    if runs is not None and len(runs) and "start_lo" not in runs:
+        notes.append("phase runs without bounds (phase_runs.csv from an older fbtrack: run "
+                     "'fbtrack report' again)")
     return ExperimentResults(name or exp.name, day, reference, exp.sample, traj, runs, vt,
-                             dist_table, rho, source,
-                             lay.report if lay.report.is_file() else None, notes)
+                             dist_table, air.rho if air is not None else None, source,
+                             lay.report if lay.report.is_file() else None, notes, air)
 
 
 def read_campaign_results(campaign: CampaignFile, include_reference: bool = False,
@@ -301,17 +323,33 @@ def _inverse_square(v: float, scale: float) -> float:
     return scale / v ** 2 if np.isfinite(v) and v > 0 else float("nan")
 
 
+def _interval_or_ends(q: float, v: float, lo: float, hi: float, rel: float, a: float,
+                      b: float, inverse_scale: float | None = None, factor: float = 1.0
+                      ) -> tuple[float, float]:
+    """q's 90 % interval with the density's relative sd ``rel``
+    (:func:`fbtrack.analysis.air.combined_interval`); where v_T's interval is not usable,
+    NaN; with ``rel`` 0 it is the formula at v_T's ends (``inverse_scale / v^2`` or
+    ``factor v``)."""
+    if rel > 0:
+        return combined_interval(q, v, lo, hi, rel, a, b)
+    if inverse_scale is not None:
+        return _inverse_square(hi, inverse_scale), _inverse_square(lo, inverse_scale)
+    return lo * factor, hi * factor
+
+
 def drag_table(results: Sequence[ExperimentResults]) -> pd.DataFrame:
     """One row per experiment and period (``flight``, then each phase with a v_T): v_T with its
-    interval, the air density used and where it came from, ``g/v_T^2 (1/m)`` (= rho C_d A /
-    (2 m)), ``CdA/m (m2/kg)`` (= 2 g / (rho v_T^2)) and v_T in standard air, each with its 90 %
-    interval from v_T's (module docstring); ``density_correction`` says whether the standard-air
-    correction was applied."""
+    interval, the air density used (with its 1-sigma and 90 % interval) and where it came
+    from, ``g/v_T^2 (1/m)`` (= rho C_d A / (2 m)), ``CdA/m (m2/kg)`` (= 2 g / (rho v_T^2)) and
+    v_T in standard air, each with its 90 % interval: g/v_T^2's from v_T's, the other two also
+    with the density's uncertainty (module docstring); ``density_correction`` says whether
+    the standard-air correction was applied."""
     rows = []
     for r in results:
         vts = _period_vt(r)
         rho = r.air_density
         rho_used = rho if rho is not None else RHO_STANDARD
+        rel = r.air.rel_sd if (r.air is not None and rho is not None) else 0.0
         for period in PERIODS:
             if period not in vts:
                 continue
@@ -320,17 +358,25 @@ def drag_table(results: Sequence[ExperimentResults]) -> pd.DataFrame:
                                    "period": period, "v_T (m/s)": v, "v_T_lo90 (m/s)": lo,
                                    "v_T_hi90 (m/s)": hi}
             row["rho_air (kg/m3)"] = rho_used
+            sd = rel * rho_used if rho is not None else float("nan")
+            row |= {"rho_air_sd (kg/m3)": sd,
+                    "rho_air_lo90 (kg/m3)": rho_used - 1.6448536269514722 * sd,
+                    "rho_air_hi90 (kg/m3)": rho_used + 1.6448536269514722 * sd}
             row["rho_air_source"] = (r.air_source if rho is not None else
                                      f"standard air assumed ({r.air_source})")
-            # f decreases with v_T: the interval's ends swap.
-            for col, scale in (("g/v_T^2 (1/m)", G), ("CdA/m (m2/kg)", 2 * G / rho_used)):
-                row[col] = _inverse_square(v, scale)
-                row[col.replace(" (", "_lo90 (")] = _inverse_square(hi, scale)
-                row[col.replace(" (", "_hi90 (")] = _inverse_square(lo, scale)
+            # g / v_T^2 decreases with v_T: the interval's ends swap.
+            row["g/v_T^2 (1/m)"] = _inverse_square(v, G)
+            row["g/v_T^2_lo90 (1/m)"] = _inverse_square(hi, G)
+            row["g/v_T^2_hi90 (1/m)"] = _inverse_square(lo, G)
+            c = _inverse_square(v, 2 * G / rho_used)
+            row["CdA/m (m2/kg)"] = c
+            row["CdA/m_lo90 (m2/kg)"], row["CdA/m_hi90 (m2/kg)"] = _interval_or_ends(
+                c, v, lo, hi, rel, -2.0, -1.0, 2 * G / rho_used)
             if rho is not None:
                 f = math.sqrt(rho / RHO_STANDARD)
-                row |= {"v_T_std (m/s)": v * f, "v_T_std_lo90 (m/s)": lo * f,
-                        "v_T_std_hi90 (m/s)": hi * f,
+                q_lo, q_hi = _interval_or_ends(v * f, v, lo, hi, rel, 1.0, 0.5, None, f)
+                row |= {"v_T_std (m/s)": v * f, "v_T_std_lo90 (m/s)": q_lo,
+                        "v_T_std_hi90 (m/s)": q_hi,
                         "density_correction": f"applied: sqrt(rho/{RHO_STANDARD}) = {f:.4f}"}
             else:
                 row |= {"v_T_std (m/s)": float("nan"), "v_T_std_lo90 (m/s)": float("nan"),
@@ -356,9 +402,8 @@ def sample_table_measured(results: Sequence[ExperimentResults],
     measured columns beside it: phase durations (s) and re-flaming runs, v_T per phase and of
     the flight (m/s) with 90 % intervals, dv_T/dt of the glowing phase (m/s^2) with its 90 %
     interval, C_d A / m of the flight (m^2/kg) and the flight's v_T in standard air (m/s),
-    each with its interval. Phase durations are counted from the classifier's labels: they
-    carry no interval of their own (their spread across samples is in
-    :func:`phase_statistics`)."""
+    each with its interval. Phase durations are counted from the classifier's labels, with
+    their bounds beside (``<phase>_lo (s)``, ``<phase>_hi (s)``: :func:`phase_table`)."""
     drag = drag_table(results) if drag is None else drag
     trends = trend_table(results)
     rows = []
@@ -366,7 +411,9 @@ def sample_table_measured(results: Sequence[ExperimentResults],
         row: dict[str, Any] = {"experiment": r.name, **_sample_columns(r.sample)}
         if r.phase_runs is not None:
             d = phase_durations(r.phase_runs)
-            row |= {f"{p} (s)": d[p] for p in PHASES}
+            for p in PHASES:
+                row |= {f"{p} (s)": d[p], f"{p}_lo (s)": d.get(f"{p}_lo", float("nan")),
+                        f"{p}_hi (s)": d.get(f"{p}_hi", float("nan"))}
             row["re-flaming (runs)"] = d["n_reflaming"]
         mine = drag[drag["experiment"] == r.name].set_index("period") if len(drag) else None
         for period in ("flight", *PHASES):
@@ -461,20 +508,30 @@ def size_dependence(results: Sequence[ExperimentResults],
 # --------------------------------------------------------------------------------------------
 
 def phase_table(results: Sequence[ExperimentResults]) -> pd.DataFrame:
-    """One row per experiment with phases: each phase's total duration (s), its first start
-    (s since insertion; NaN if never), the number of its runs, re-flaming runs (a flaming run
-    after a glowing or burnout run) and the total (s)."""
+    """One row per experiment with phases: each phase's total duration (s) with its bounds
+    (``<phase>_lo (s)``, ``<phase>_hi (s)``: the sums of its runs' bounds), its first start (s
+    since insertion; NaN if never) with the bounds of that run's start, the number of its
+    runs, re-flaming runs (a flaming run after a glowing or burnout run) and the total (s).
+    The bounds are NaN where the run's phase table has none."""
     rows = []
+    nan = float("nan")
     for r in results:
         runs = r.phase_runs
         if runs is None:
             continue
         d = phase_durations(runs)
+        bounded = "start_lo" in runs
         row: dict[str, Any] = {"experiment": r.name, "sample": r.sample_id}
         for p in PHASES:
             sel = runs[runs["phase"] == p]
             row[f"{p} (s)"] = d[p]
-            row[f"{p} start (s)"] = float(sel["start"].min()) if len(sel) else float("nan")
+            row[f"{p}_lo (s)"] = d.get(f"{p}_lo", nan)
+            row[f"{p}_hi (s)"] = d.get(f"{p}_hi", nan)
+            first = sel.iloc[int(np.argmin(sel["start"].to_numpy(float)))] if len(sel) else None
+            row[f"{p} start (s)"] = float(first["start"]) if first is not None else nan
+            for end in ("lo", "hi"):
+                row[f"{p} start_{end} (s)"] = (float(first[f"start_{end}"])
+                                               if first is not None and bounded else nan)
             row[f"{p} runs"] = int(d[f"n_{p}_runs"])
         row["re-flaming (runs)"] = int(d["n_reflaming"])
         row["total (s)"] = d["total"]
@@ -482,28 +539,76 @@ def phase_table(results: Sequence[ExperimentResults]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def bounded_median_interval(values: Sequence[float], lower: Sequence[float],
+                            upper: Sequence[float], level: float = LEVEL
+                            ) -> tuple[float, float, float, float, float, float]:
+    """(median, lo, hi, coverage, median_min, median_max) across samples whose values are each
+    known only within ``[lower_i, upper_i]``: the 90 % interval's low end is the order
+    statistic of the lower bounds, its high end that of the upper bounds (the same ranks as
+    :func:`median_interval`'s), so it contains the interval the true values would give and
+    its coverage is at least ``coverage``; ``median_min`` / ``median_max``: the medians of the
+    lower and of the upper bounds (where the median itself may lie). A sample without bounds
+    (NaN) counts as exactly known."""
+    x = np.asarray(values, float)
+    lo_b = np.asarray(lower, float)
+    hi_b = np.asarray(upper, float)
+    ok = np.isfinite(x)
+    x, lo_b, hi_b = x[ok], lo_b[ok], hi_b[ok]
+    lo_b = np.where(np.isfinite(lo_b), np.minimum(lo_b, x), x)
+    hi_b = np.where(np.isfinite(hi_b), np.maximum(hi_b, x), x)
+    med, _, _, cover = median_interval(x, level)
+    _, lo, _, _ = median_interval(lo_b, level)
+    _, _, hi, _ = median_interval(hi_b, level)
+    nan = float("nan")
+    if not len(x):
+        return nan, nan, nan, nan, nan, nan
+    return med, lo, hi, cover, float(np.median(lo_b)), float(np.median(hi_b))
+
+
 def phase_statistics(phases: pd.DataFrame, level: float = LEVEL) -> pd.DataFrame:
     """Across samples, per phase and quantity (``duration``: the phase's total, ``start``: its
-    first start, both s): box-plot numbers (:func:`fbtrack.analysis.velocity.box_stats`), the
-    median with its distribution-free interval (``median_lo90``, ``median_hi90``,
-    ``median_coverage``) and the mean with its Student-t interval; then a row ``re-flaming``:
-    the samples that re-flamed, as a proportion with its Clopper-Pearson interval
-    (``mean`` ... columns) and the runs counted (``re-flaming runs``)."""
+    first start, both s): box-plot numbers (:func:`fbtrack.analysis.velocity.box_stats`) of
+    the nominal values; the median with its distribution-free 90 % interval taking in each
+    sample's bounds (``median_lo90``, ``median_hi90``: :func:`bounded_median_interval`,
+    coverage at least ``median_coverage``), the range the median itself may have
+    (``median_min``, ``median_max``) and the interval of the nominal values alone
+    (``median_lo90_nominal``, ``median_hi90_nominal``); the mean with its Student-t interval
+    widened by the samples' mean bound offsets (``mean_lo90``, ``mean_hi90``; the nominal
+    ones beside); ``bounds``: how many samples had bounds. Then a row ``re-flaming``: the
+    samples that re-flamed, as a proportion with its Clopper-Pearson interval (``mean`` ...
+    columns) and the runs counted (``re-flaming runs``)."""
     rows = []
     if not len(phases):
         return pd.DataFrame()
     for p in PHASES:
-        for quantity, col in (("duration", f"{p} (s)"), ("start", f"{p} start (s)")):
+        for quantity, col, lo_col, hi_col in (
+                ("duration", f"{p} (s)", f"{p}_lo (s)", f"{p}_hi (s)"),
+                ("start", f"{p} start (s)", f"{p} start_lo (s)", f"{p} start_hi (s)")):
             x = phases[col].to_numpy(float)
+            nan_col = np.full(len(x), np.nan)
+            xl = phases[lo_col].to_numpy(float) if lo_col in phases else nan_col
+            xh = phases[hi_col].to_numpy(float) if hi_col in phases else nan_col
             if quantity == "duration":   # a phase that never happened lasted 0 s
-                x = np.where(np.isfinite(x), x, 0.0)
+                never = ~np.isfinite(x)
+                x = np.where(never, 0.0, x)
+                xl, xh = np.where(never, 0.0, xl), np.where(never, 0.0, xh)
             b = box_stats(x)
-            med, lo, hi, cover = median_interval(x, level)
+            _, nlo, nhi, _ = median_interval(x, level)
+            med, lo, hi, cover, mmin, mmax = bounded_median_interval(x, xl, xh, level)
             m, mlo, mhi = mean_interval(x, level)
+            fin = np.isfinite(x)
+            down = float(np.mean(np.where(np.isfinite(xl), x - xl, 0.0)[fin])) if fin.any() \
+                else float("nan")
+            up = float(np.mean(np.where(np.isfinite(xh), xh - x, 0.0)[fin])) if fin.any() \
+                else float("nan")
             rows.append({"phase": p, "quantity": quantity, "unit": "s", "n": b["n"],
                          "median": med, "median_lo90": lo, "median_hi90": hi,
-                         "median_coverage": cover, "mean": m, "mean_lo90": mlo,
-                         "mean_hi90": mhi, "q1": b["q1"], "q3": b["q3"],
+                         "median_coverage": cover, "median_min": mmin, "median_max": mmax,
+                         "median_lo90_nominal": nlo, "median_hi90_nominal": nhi,
+                         "mean": m, "mean_lo90": mlo - down, "mean_hi90": mhi + up,
+                         "mean_lo90_nominal": mlo, "mean_hi90_nominal": mhi,
+                         "bounds": int(np.sum(np.isfinite(xl) & np.isfinite(xh) & fin)),
+                         "q1": b["q1"], "q3": b["q3"],
                          "whisker_lo": b["whisker_lo"], "whisker_hi": b["whisker_hi"],
                          "n_outliers": b["n_outliers"]})
     k = int((phases["re-flaming (runs)"] > 0).sum())
