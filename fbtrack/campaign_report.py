@@ -140,8 +140,9 @@ def render_campaign_html(campaign: CampaignFile, cs: CrossSample, figures: dict[
     parts += ["<h2>Figures</h2>"] + [_img(p, c) for c, p in figures.items()]
     parts += ["<h2>Samples (Table 1) with the measured columns</h2>",
               "<p>The sample's own columns (the paper's units) from its sample file, the "
-              "measured ones beside them: phase durations (s, from the classifier's labels: "
-              "no interval of their own) and re-flaming runs, v_T per phase and over the "
+              "measured ones beside them: phase durations (s, from the classifier's labels, "
+              "with each run's bounds <code>_lo</code> / <code>_hi</code>) and re-flaming "
+              "runs, v_T per phase and over the "
               f"flight (median over the frames, interval: the median of the per-frame {lvl} "
               "bounds), the glowing phase's dv_T/dt, C_d A / m and v_T in standard air.</p>",
               _table(cs.samples)]
@@ -152,18 +153,31 @@ def render_campaign_html(campaign: CampaignFile, cs: CrossSample, figures: dict[
               f"<code>rho_air_source</code> says). v_T in standard air ({RHO_STANDARD} "
               f"kg/m&sup3;: dry, 20 C, 101.325 kPa) is v_T &radic;(&rho; / {RHO_STANDARD}), "
               "only where there is an environment log (<code>density_correction</code>). "
-              "Intervals: v_T's quantiles through each (monotone) formula.</p>",
+              "Intervals: g / v_T&sup2; is v_T's quantiles through the formula; C_d A / m and "
+              "v_T in standard air also carry the air density's own uncertainty "
+              "(<code>rho_air_sd</code>: the log's sensors, CS215 / CS100 datasheet accuracy "
+              "unless <code>[analyse] air_*_sd</code> says otherwise, and the log's variation), "
+              "combined with v_T's in logs; a run in assumed standard air has none.</p>",
               _table(cs.drag)]
     parts += ["<h2>v_T against the sample</h2>",
               "<p>Power law v_T = a x<sup>b</sup> across samples (least squares in logs, "
               f"Student-t {lvl} intervals); the drag balance at fixed C_d predicts b = 0.5 "
               "for the surface density M_w / (L W).</p>", _table(cs.size_fits)]
-    parts += ["<h2>Combustion phases across samples</h2>", _table(cs.phases),
+    parts += ["<h2>Combustion phases across samples</h2>",
+              "<p>Per sample each phase's total duration and first start (s) with bounds "
+              "(<code>_lo</code>, <code>_hi</code>): where the classifier's own evidence puts "
+              "each change (frames no camera saw, ambiguous scores, merged flicker, the "
+              "classifier's resolution; each experiment's report shows them per run).</p>",
+              _table(cs.phases),
               "<h3>Statistics across samples</h3>",
-              f"<p>Median with its distribution-free {lvl} interval (order statistics; "
-              "<code>median_coverage</code>: its exact coverage, none below 5 samples), mean "
-              "with its Student-t interval, box-plot numbers; re-flaming: the fraction of "
-              "samples that re-flamed (Clopper-Pearson interval) and the runs counted.</p>",
+              f"<p>Median with its distribution-free {lvl} interval taking in each sample's "
+              "bounds (the order statistics of the lower bounds for its low end, of the upper "
+              "bounds for its high end: <code>median_coverage</code>, its exact coverage, is "
+              "kept; none below 5 samples), the median's own range from the bounds "
+              "(<code>median_min</code>, <code>median_max</code>), the nominal interval "
+              "beside; mean with its Student-t interval widened by the mean bound; box-plot "
+              "numbers of the nominal values; re-flaming: the fraction of samples that "
+              "re-flamed (Clopper-Pearson interval) and the runs counted.</p>",
               _table(cs.phase_stats)]
     parts += ["<h2>Trend of v_T(t) per phase</h2>",
               "<p>Each sample's least-squares slope of v_T on time over the phase's frames "

@@ -30,24 +30,41 @@ def _read_csv(path: Path) -> pd.DataFrame | None:
     return pd.read_csv(path) if path.is_file() else None
 
 
-def _air_density(exp: Any) -> tuple[float, str]:
-    """(kg/m^3, where it came from): the environment log's mean state, else standard air."""
+def _air_density(exp: Any) -> tuple[float, float, str]:
+    """(kg/m^3, its 1-sigma, where it came from): the environment log's mean state with its
+    uncertainty (the sensors' accuracy of ``[analyse]`` and the log's variation,
+    :mod:`fbtrack.analysis.air`), else standard air (1-sigma 0: assumed, not known)."""
     from fbtrack.physics import air_density
 
     if exp.environment_log is not None and exp.environment_log.is_file():
-        from fbtrack.estimate.reference import air_state_from_log
+        from fbtrack.analysis.air import SensorAccuracy, air_density_from_log
+        from fbtrack.analysis.settings import AnalyseSettings
 
         try:
-            return air_density(*air_state_from_log(exp.environment_log)), "environment log"
+            acc = SensorAccuracy.from_settings(
+                AnalyseSettings.from_table(exp.section("analyse"), exp.path))
+            air = air_density_from_log(exp.environment_log, acc)
+            return air.rho, air.rho_sd, "environment log"
         except FbtrackError:
             pass
-    return air_density(*_STANDARD_AIR), "standard air (20 C, 101.325 kPa, 50 %)"
+    return air_density(*_STANDARD_AIR), 0.0, "standard air (20 C, 101.325 kPa, 50 %)"
 
 
 def drag_characteristic(v_T: float, rho: float, g: float = _G) -> float:
     """C_d A / m (m^2/kg) of a body falling at terminal velocity ``v_T`` (m/s) in air of
     density ``rho`` (kg/m^3): the drag balance m g = rho C_d A v_T^2 / 2."""
     return 2.0 * g / (rho * v_T ** 2) if v_T > 0 and math.isfinite(v_T) else float("nan")
+
+
+def _cda_interval(c: float, v: float, v_lo: float, v_hi: float, rho: float, rel: float
+                  ) -> tuple[float, float]:
+    """C_d A / m's 90 % interval: v_T's ends through the formula, widened by the density's
+    relative 1-sigma ``rel`` (:func:`fbtrack.analysis.air.combined_interval`)."""
+    if rel > 0:
+        from fbtrack.analysis.air import combined_interval
+
+        return combined_interval(c, v, v_lo, v_hi, rel, -2.0, -1.0)
+    return drag_characteristic(v_hi, rho), drag_characteristic(v_lo, rho)
 
 
 def _fit_quality(layout: Any) -> dict[str, Any]:
@@ -92,22 +109,29 @@ def experiment_row(run: CampaignRun) -> dict[str, Any]:
     runs = _read_csv(lay.table("phase_runs"))
     if runs is not None:
         d = phase_durations(runs)
-        row |= {f"{p}_s": d.get(p) for p in PHASES}
-        row |= {"total_s": d.get("total"), "n_reflaming": d.get("n_reflaming"),
-                "glowing_start_s": d.get("glowing_start"),
-                "burnout_start_s": d.get("burnout_start")}
-    rho, source = _air_density(exp)
-    row |= {"air_density": rho, "air_density_source": source}
+        nan = float("nan")
+        for p in PHASES:    # the bounds: NaN where phase_runs.csv has none (older fbtrack)
+            row |= {f"{p}_s": d.get(p), f"{p}_s_lo": d.get(f"{p}_lo", nan),
+                    f"{p}_s_hi": d.get(f"{p}_hi", nan)}
+        row |= {"total_s": d.get("total"), "n_reflaming": d.get("n_reflaming")}
+        for p in ("glowing", "burnout"):
+            row |= {f"{p}_start_s": d.get(f"{p}_start"),
+                    f"{p}_start_s_lo": d.get(f"{p}_start_lo", nan),
+                    f"{p}_start_s_hi": d.get(f"{p}_start_hi", nan)}
+    rho, rho_sd, source = _air_density(exp)
+    rel = rho_sd / rho
+    row |= {"air_density": rho, "air_density_sd": rho_sd, "air_density_source": source}
     vt = _read_csv(lay.table("vt_by_phase"))
     if vt is not None:
         for _, r in vt.iterrows():
             p = r["phase"]
             row |= {f"v_T_{p}": r["v_T_median"], f"v_T_{p}_lo90": r["v_T_lo90"],
                     f"v_T_{p}_hi90": r["v_T_hi90"], f"dv_T_dt_{p}": r["slope"]}
-            # C_d A / m falls as v_T rises: the interval's ends swap.
-            row |= {f"CdA_m_{p}": drag_characteristic(r["v_T_median"], rho),
-                    f"CdA_m_{p}_lo90": drag_characteristic(r["v_T_hi90"], rho),
-                    f"CdA_m_{p}_hi90": drag_characteristic(r["v_T_lo90"], rho)}
+            # C_d A / m falls as v_T rises (the interval's ends swap) and carries the
+            # density's uncertainty, combined with v_T's in logs.
+            c = drag_characteristic(r["v_T_median"], rho)
+            lo, hi = _cda_interval(c, r["v_T_median"], r["v_T_lo90"], r["v_T_hi90"], rho, rel)
+            row |= {f"CdA_m_{p}": c, f"CdA_m_{p}_lo90": lo, f"CdA_m_{p}_hi90": hi}
     traj = _read_csv(lay.trajectory)
     if traj is not None and np.isfinite(traj["v_T"]).any():
         row |= {"v_T": float(np.nanmedian(traj["v_T"])),
@@ -119,10 +143,12 @@ def experiment_row(run: CampaignRun) -> dict[str, Any]:
 
 def campaign_table(campaign: CampaignFile, failures: dict[str, str] | None = None) -> pd.DataFrame:
     """One row per experiment (the campaign's order): ``experiment, day, reference``, the
-    sample (SI), phase durations (s), v_T per phase (m/s: median, 90 % interval, slope),
-    ``CdA_m_<phase>`` (C_d A / m, m^2/kg, with its interval), the air density used (kg/m^3)
-    and the fit's quality (model, frames, pixel noise and residual RMS per camera, outlier
-    fraction, noise scales assumed); ``status`` (``ok`` / ``failed``) and ``error``
+    sample (SI), phase durations and first starts (s) with their bounds (``_lo``, ``_hi``:
+    :func:`fbtrack.analysis.phases.phase_run_bounds`), v_T per phase (m/s: median, 90 %
+    interval, slope), ``CdA_m_<phase>`` (C_d A / m, m^2/kg, with its 90 % interval, the air
+    density's uncertainty included), the air density used (kg/m^3) with its 1-sigma
+    ``air_density_sd`` and the fit's quality (model, frames, pixel noise and residual RMS per
+    camera, outlier fraction, noise scales assumed); ``status`` (``ok`` / ``failed``) and ``error``
     (``failures``: experiment name -> what failed)."""
     failures = dict(failures or {})
     rows = []

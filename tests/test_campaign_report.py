@@ -118,3 +118,35 @@ def test_a_run_that_failed_now_is_left_out_of_the_cross_sample_tables(made):
     cs = cross_sample(campaign, failed=failed)
     assert cs.left_out == {"c": "failed: fit: diverged", "ref": "a reference run (not a sample)"}
     assert "c" not in set(cs.drag["experiment"]) and len(cs.samples) == len(SAMPLES) - 1
+
+
+def test_the_campaign_table_carries_the_phase_bounds_and_the_densitys_uncertainty(made):
+    import math
+
+    from test_cross_sample import DT, HALF
+
+    from fbtrack.analysis.air import combined_interval, density_sd
+
+    _, summary = made
+    t = summary.table.set_index("experiment")
+    # "a": a steady environment log (25 C, 950 hPa, 40 %): the sensors' uncertainty alone.
+    a = t.loc["a"]
+    rho, sd = density_sd(25.0, 95_000.0, 0.4, 0.4 / math.sqrt(3), 100 / math.sqrt(3),
+                         0.04 / math.sqrt(3))
+    assert a["air_density"] == pytest.approx(rho) and a["air_density_sd"] == pytest.approx(sd)
+    v = true_vt("a")
+    c = 2 * 9.80665 / (rho * v * v)
+    lo, hi = combined_interval(c, v, v - HALF, v + HALF, sd / rho, -2.0, -1.0)
+    assert a["CdA_m_flaming_lo90"] == pytest.approx(lo) and a["CdA_m_flaming_hi90"] == \
+        pytest.approx(hi)
+    assert hi > 2 * 9.80665 / (rho * (v - HALF) ** 2)      # wider than v_T's alone
+    assert math.isnan(a["flaming_s_lo"])                   # its runs carry no bounds
+    # "c": no environment log (standard air, no density uncertainty); bounded runs:
+    # flaming 240 frames, its end in (frame 239 - 0.1 s, frame 240 + 0.1 s].
+    c_row = t.loc["c"]
+    assert c_row["air_density_sd"] == 0.0
+    assert c_row["flaming_s"] == pytest.approx(240 * DT)
+    assert c_row["flaming_s_lo"] == pytest.approx(239 * DT - 0.1)
+    assert c_row["flaming_s_hi"] == pytest.approx(240 * DT + 0.1)
+    assert c_row["glowing_start_s_lo"] == pytest.approx(239 * DT - 0.1)
+    assert c_row["burnout_start_s_hi"] == pytest.approx(960 * DT + 0.1)

@@ -93,7 +93,9 @@ def _series(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def make_experiment(root: Path, name: str, velocity_table: bool = False) -> Path:
     """A fake experiment folder: its experiment and sample files, an environment log (TOA5)
-    where SAMPLES gives one, and results/ as the fit and report leave them."""
+    where SAMPLES gives one, and results/ as the fit and report leave them (sample "c"'s phase
+    runs with their bounds, each change 1 frame + 0.1 s, the others' as an older fbtrack left
+    them, without)."""
     w, d, m, _, env = SAMPLES[name]
     folder = root / name
     (folder / "logs").mkdir(parents=True)
@@ -124,6 +126,10 @@ def make_experiment(root: Path, name: str, velocity_table: bool = False) -> Path
          "v_T": {"median": v, "lo90": v - HALF, "hi90": v + HALF}}
     write_trajectory(res, t, q)
     runs = phase_runs(t, labels, 0.5)
+    if name == "c":     # its report was made by this fbtrack: its runs carry their bounds
+        from fbtrack.analysis.phases import phase_run_bounds
+
+        runs = phase_run_bounds(runs, pd.DataFrame({"time": t, "phase": labels}))
     vt = terminal_velocity_by_phase(t, v, labels, v - HALF, v + HALF)
     atomic_write_text(res / "tables" / "phase_runs.csv", runs.to_csv(index=False))
     atomic_write_text(res / "tables" / "vt_by_phase.csv", vt.to_csv(index=False))
@@ -267,7 +273,11 @@ def test_phase_statistics_across_samples(cs):
     assert g["median_hi90"] == pytest.approx(durations.max())
     assert g["median_coverage"] == pytest.approx(1 - 2 / 32)
     half = stats.t.ppf(0.95, 4) * durations.std(ddof=1) / math.sqrt(5)
-    assert g["mean_lo90"] == pytest.approx(durations.mean() - half)
+    assert g["mean_lo90_nominal"] == pytest.approx(durations.mean() - half)
+    # One sample (c) has bounds, 1 frame + 0.1 s below at each end of its glowing run: the
+    # mean's interval is widened by their mean over the five samples.
+    assert g["mean_lo90"] == pytest.approx(durations.mean() - half - (DT + 0.2) / 5)
+    assert g["bounds"] == 1
     re = st.loc[("re-flaming", "fraction of samples")]
     assert re["mean"] == pytest.approx(0.2) and re["re-flaming runs"] == 1
     # Clopper-Pearson for 1 of 5 at 90 %: [1 - 0.95^(1/5), 1 - 0.05^(1/5)] (closed forms of
