@@ -87,13 +87,27 @@ def plot_velocity_time_across(table: pd.DataFrame, path: str | Path, title: str 
     return save_figure(fig, path, pdf)
 
 
+def _bound_bars(ax, phases: pd.DataFrame, lo_col: str, hi_col: str) -> None:
+    """Each sample's bounds as a thin grey bar beside phase ``i``'s box (x = i + 0.36 ...)."""
+    for i, p in enumerate(PHASES):
+        lo_name, hi_name = lo_col.format(p=p), hi_col.format(p=p)
+        if lo_name not in phases or hi_name not in phases:
+            continue
+        lo, hi = phases[lo_name].to_numpy(float), phases[hi_name].to_numpy(float)
+        ok = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
+        xs = i + 0.36 + 0.1 * np.arange(len(ok)) / max(len(ok), 1)
+        ax.vlines(xs, lo[ok], hi[ok], colors="0.35", lw=1.2)
+
+
 def plot_phases_across(phases: pd.DataFrame, path: str | Path,
                        frame_times: Mapping[str, np.ndarray] | None = None,
                        title: str | None = None, pdf: bool = False) -> Path:
     """Fig. 10 across samples: box plots of each phase's duration per sample and of its first
-    start (s since insertion; each sample a dot), and of the times of every frame in each phase
-    pooled over samples (the paper's quantity; re-flaming frames are its flaming outliers); the
-    re-flaming runs counted in the title."""
+    start (s since insertion; each sample a dot, its bounds from
+    :func:`fbtrack.analysis.phases.phase_run_bounds` a grey bar right of the box where the
+    table has them), and of the times of every frame in each phase pooled over samples (the
+    paper's quantity; re-flaming frames are its flaming outliers); the re-flaming runs counted
+    in the title."""
     n_panels = 3 if frame_times else 2
     fig = new_figure(3.6 * n_panels + 0.4, 4.0)
     axes = fig.subplots(1, n_panels, squeeze=False)[0]
@@ -104,10 +118,12 @@ def plot_phases_across(phases: pd.DataFrame, path: str | Path,
     else:
         box_plot(axes[0], {p: np.nan_to_num(phases[f"{p} (s)"].to_numpy(float)) for p in PHASES},
              cols, PHASES, dots=True)
+        _bound_bars(axes[0], phases, "{p}_lo (s)", "{p}_hi (s)")
         axes[0].set_ylabel("duration (s)")
         axes[0].set_title("Phase duration per sample")
         box_plot(axes[1], {p: phases[f"{p} start (s)"].to_numpy(float) for p in PHASES}, cols,
              PHASES, dots=True)
+        _bound_bars(axes[1], phases, "{p} start_lo (s)", "{p} start_hi (s)")
         axes[1].set_ylabel("first start (s since insertion)")
         axes[1].set_title("Phase start per sample")
         if frame_times:
