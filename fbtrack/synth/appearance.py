@@ -14,10 +14,15 @@
 - **Camera**: motion blur (sub-frame renders averaged over the exposure), LED flicker (mains
   ripple averaged over the exposure plus a slow dimmer drift), lights-off frames, sensor noise from
   a pre-generated bank read at random offsets (cheap at full resolution).
-- **The ``soot`` flame model** (HELD OUT of all detector tuning) draws everything of the brand
-  itself (:class:`~fbtrack.synth.flames_soot.SootRenderer`: a ray-marched sooty flame and smoke
-  column coloured by Planck's law, a torn bark flake with patchy glowing char, ember streaks, a
-  rolling shutter and auto-exposure); :class:`BodyRenderer` hands it the frame.
+- **The ``soot`` flame model** (a tuning appearance since its held-out report) draws everything
+  of the brand itself (:class:`~fbtrack.synth.flames_soot.SootRenderer`: a ray-marched sooty
+  flame and smoke column coloured by Planck's law, a torn bark flake with patchy glowing char,
+  ember streaks, a rolling shutter and auto-exposure); :class:`BodyRenderer` hands it the frame.
+- **The ``ribbon`` flame model** (HELD OUT of all detector and estimator tuning) likewise draws
+  the whole brand (:class:`~fbtrack.synth.flames_ribbon.RibbonRenderer`: a twisted stringybark
+  strip, laminar edge flames with a blue base, a travelling smouldering front, fibre sparks)
+  and its own camera (:class:`~fbtrack.synth.flames_ribbon.RibbonSensor`: tone curve,
+  vignetting, fixed-pattern noise, hot pixels; another x264 setting).
 
 Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
 """
@@ -31,8 +36,9 @@ import numpy as np
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import FACES, Tunnel
-from fbtrack.synth.body_shapes import bark_facets
+from fbtrack.synth.body_shapes import bark_facets, strip_points
 from fbtrack.synth.flames import FlameRandom, flame_emitters
+from fbtrack.synth.flames_ribbon import RibbonRenderer, RibbonSensor
 from fbtrack.synth.flames_soot import SootRenderer, flake_points
 from fbtrack.synth.scene import CameraScene, led_irradiance
 
@@ -53,12 +59,13 @@ __all__ = [
 ]
 
 
-#: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``, HELD OUT:
-#: :mod:`fbtrack.synth.flames_soot`).
-FLAME_MODELS = ("twin", "splat", "plume", "soot")
+#: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``:
+#: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``, HELD OUT: :mod:`fbtrack.synth.flames_ribbon`).
+FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon")
 #: Shapes of the burning body (bounding box L x W x D); ``"flake"`` (a torn, bowed bark flake)
-#: is drawn by the ``soot`` model only.
-BODY_SHAPES = ("slab", "cylinder", "bark", "flake")
+#: is drawn by the ``soot`` model only, ``"strip"`` (a long, twisted stringybark strip) by the
+#: ``ribbon`` model only (and the ``ribbon`` model draws only it).
+BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip")
 
 
 @dataclass(frozen=True)
@@ -88,10 +95,12 @@ class AppearanceSettings:
     crf, encoder_preset: x264 quality and speed.
     flame_model: how flame, smoke and sparks look (:data:`FLAME_MODELS`): ``"twin"`` (the
         twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`),
-        ``"soot"`` (HELD OUT; :mod:`fbtrack.synth.flames_soot`, with its own camera effects).
+        ``"soot"`` (:mod:`fbtrack.synth.flames_soot`, with its own camera effects), ``"ribbon"``
+        (HELD OUT; :mod:`fbtrack.synth.flames_ribbon`, with its own camera).
     body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"``,
-        ``"bark"`` (a curled strip) or ``"flake"`` (a torn, bowed flake; ``soot`` only); the
-        dims (L, W, D) are its bounding box. The reference sphere stays a sphere.
+        ``"bark"`` (a curled strip), ``"flake"`` (a torn, bowed flake; ``soot`` only) or
+        ``"strip"`` (a twisted stringybark strip; ``ribbon`` only); the dims (L, W, D) are its
+        bounding box. The reference sphere stays a sphere.
     """
 
     noise_sigma: float = 2.5
@@ -131,6 +140,10 @@ class AppearanceSettings:
         if self.body_shape == "flake" and self.flame_model != "soot":
             raise InputError("body shape 'flake' is drawn by the 'soot' flame model only, "
                              f"not {self.flame_model!r}")
+        if (self.body_shape == "strip") != (self.flame_model == "ribbon"):
+            raise InputError("the 'ribbon' flame model draws the body shape 'strip' only (and "
+                             f"only it draws that), not {self.flame_model!r} on "
+                             f"{self.body_shape!r}")
         if self.blur_samples < 1 or self.supersample < 1:
             raise InputError("appearance settings blur_samples and supersample must be >= 1")
 
@@ -150,21 +163,28 @@ PRESETS: dict[str, AppearanceSettings] = {
 
 
 #: Named appearance models: (flame model, body shape). Each is written from a physical
-#: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`), not
-#: from what the detector assumes. ``"soot"`` is HELD OUT: it is never used to tune the
-#: detector (its flame, smoke, flake body, char, embers and camera effects), only to report on,
-#: last (experiments/appearance_holdout2). ``"plume"`` was held out until it was reported on
-#: (experiments/appearance_holdout); it is now a tuning appearance.
+#: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`,
+#: :mod:`~.flames_ribbon`), not from what the detector assumes. ``"ribbon"`` is HELD OUT: it is
+#: never used to tune the detector or the estimator (its strip body, edge flames, smouldering
+#: front, fibre sparks and camera), only to report on, last. ``"soot"`` was held out until it
+#: was reported on (experiments/appearance_end_to_end README, "Held-out report: soot"), and
+#: ``"plume"`` before it (experiments/appearance_holdout); both are now tuning appearances
+#: (SEEN).
 APPEARANCES: dict[str, tuple[str, str]] = {
     "twin": ("twin", "slab"),          # the twin's own look (every figure before issue 12)
     "splat": ("splat", "slab"),        # a tall, bright, flickering flame body
     "splat-cylinder": ("splat", "cylinder"),
     "plume": ("plume", "bark"),        # tuning (was held out): whiter flame, grey smoke, sparks
-    # HELD OUT: ray-marched sooty flame and dark smoke coloured by Planck's law, torn bark
-    # flake with patchy glowing char and ash, ember streaks, rolling shutter, auto-exposure.
+    # Tuning (was held out; reported on): ray-marched sooty flame and dark smoke coloured by
+    # Planck's law, torn bark flake with patchy glowing char and ash, ember streaks, rolling
+    # shutter, auto-exposure.
     "soot": ("soot", "flake"),
+    # HELD OUT: a twisted stringybark strip with laminar edge flames (blue base, sooty yellow
+    # above, partial extinction), a smouldering front travelling along it, ash, fibre sparks;
+    # another camera (tone curve, vignetting, fixed-pattern noise, hot pixels, x264 setting).
+    "ribbon": ("ribbon", "strip"),
 }
-HELD_OUT_APPEARANCE = "soot"
+HELD_OUT_APPEARANCE = "ribbon"
 
 
 def parse_appearance(name: str) -> tuple[str, str]:
@@ -183,6 +203,9 @@ def parse_appearance(name: str) -> tuple[str, str]:
     body = body or default_body
     if body == "flake" and flame != "soot":
         raise InputError(f"appearance {name!r}: the flake body is drawn by the soot flame only")
+    if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "strip") != (flame == "ribbon"):
+        raise InputError(f"appearance {name!r}: the ribbon flame is drawn on the strip body only "
+                         "(and the strip by the ribbon flame only)")
     if flame not in FLAME_MODELS or body not in BODY_SHAPES:
         raise InputError(f"unknown appearance {name!r}: choose one of {', '.join(APPEARANCES)} "
                          f"or FLAME/BODY with FLAME in {', '.join(FLAME_MODELS)} and BODY in "
@@ -204,6 +227,11 @@ def appearance_for_preset(preset: str, appearance: str = "twin") -> AppearanceSe
     if flame == "soot":
         # Its camera records at a lower x264 quality (more compression around the flame).
         return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 6)
+    if flame == "ribbon":
+        # Its camera's encoder: a faster x264 preset (fewer coding tools: blockier) at a
+        # slightly lower quality.
+        return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 3,
+                       encoder_preset="superfast")
     return replace(base, flame_model=flame, body_shape=body)
 
 
@@ -352,6 +380,8 @@ def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, sha
         return cylinder_points(position, R, dims)
     if shape == "flake":
         return flake_points(position, R, dims)
+    if shape == "strip":
+        return strip_points(position, R, dims)
     if shape == "bark":
         c, rots, fd = bark_facets(dims)
         return np.concatenate([_densify(slab_corners(position + R @ c[j], R @ rots[j], fd))
@@ -669,6 +699,11 @@ class BodyRenderer:
         # The held-out soot model draws the whole brand (and the exposure) itself.
         self.soot = (SootRenderer(self, settings, shape, seed)
                      if settings.flame_model == "soot" and shape != "sphere" else None)
+        # So does the held-out ribbon model, and its camera processes every whole frame.
+        self.ribbon = (RibbonRenderer(self, settings, shape, seed)
+                       if settings.flame_model == "ribbon" and shape != "sphere" else None)
+        self.sensor = (RibbonSensor(camera, seed) if settings.flame_model == "ribbon"
+                       else None)
 
     # -- geometry per sub-frame ----------------------------------------------------------------
     def _led_dirs(self, p: np.ndarray) -> np.ndarray:
@@ -875,6 +910,9 @@ class BodyRenderer:
         if self.soot is not None:
             self.soot.draw(frame, states, times, light, ghosts)
             return
+        if self.ribbon is not None:
+            self.ribbon.draw(frame, states, times, light, ghosts)
+            return
         ss = self.s.supersample
         sigma = self.flame_sigma(states[len(states) // 2])
         if ghosts and self.s.ghost_gain > 0:
@@ -885,10 +923,19 @@ class BodyRenderer:
         composite_layers(frame, self.layers(states, times, light), self.scene.aperture, None,
                          1.0, ss, sigma)
 
+    def finish(self, frame: np.ndarray) -> None:
+        """The appearance's own camera processing of a whole frame (H, W, 3), in place, before
+        the sensor noise: the ``ribbon`` camera's response; nothing for the other looks."""
+        if self.sensor is not None:
+            self.sensor.apply(frame)
+
     def draw_embers(self, frame: np.ndarray, embers: list, times: np.ndarray) -> None:
         """Draw the shed embers alive at sub-frame ``times`` (n,) into ``frame``, in place."""
         if self.soot is not None:
             self.soot.draw_embers(frame, embers, times)
+            return
+        if self.ribbon is not None:
+            self.ribbon.draw_embers(frame, embers, times)
             return
         if self.s.ember_gain <= 0:
             return

@@ -1,12 +1,17 @@
 """Body shapes the twin draws that are more than a box: a curled bark strip as flat facets
-(used by :mod:`fbtrack.synth.appearance` and :mod:`fbtrack.synth.flames_soot`). Body frame:
-x along the strip's length, y across it, z through its thickness; m."""
+(used by :mod:`fbtrack.synth.appearance` and :mod:`fbtrack.synth.flames_soot`; body frame:
+x along the strip's length, y across it, z through its thickness; m), and the long, thin,
+twisted stringybark strip of the ``ribbon`` appearance (:func:`strip_surface`; its length
+along body x, its curl and twist spanning the box's y and z)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import lru_cache
+
 import numpy as np
 
-__all__ = ["bark_facets"]
+__all__ = ["StripSurface", "bark_facets", "strip_points", "strip_surface"]
 
 
 def bark_facets(dims: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -31,3 +36,139 @@ def bark_facets(dims: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, n
     rots = np.stack([ex, tang, norm], axis=2)             # columns: facet axes in the body
     seg = 2 * alpha * radius / k * 1.08                   # slight overlap: no gaps
     return centres, rots, np.array([L, seg, thick])
+
+
+# ---------------------------------------------------------------------------------------------
+# The stringybark strip (the ``ribbon`` appearance)
+# ---------------------------------------------------------------------------------------------
+#: Grid of the strip's mid-surface: points along its length and across its width.
+STRIP_N_LENGTH, STRIP_N_WIDTH = 41, 9
+
+
+@dataclass(frozen=True)
+class StripSurface:
+    """A long, thin, curled and twisted stringybark strip in its bounding box (body frame, m).
+
+    ``mid`` (n_l, n_w, 3): the mid-surface on the grid of ``s`` (n_l,) in [-1, 1] along the
+    length (body x) and ``w`` (n_w,) in [-1, 1] across the width; ``normal`` (n_l, n_w, 3) unit
+    normals of the mid-surface; ``along`` and ``across`` (n_l, n_w, 3) unit tangents along s and
+    w; ``thickness`` m (the two faces lie at +-thickness/2 along the normal). The strip's area
+    centroid (its centre of mass: uniform thickness and density) is the origin.
+    """
+
+    s: np.ndarray
+    w: np.ndarray
+    mid: np.ndarray
+    normal: np.ndarray
+    along: np.ndarray
+    across: np.ndarray
+    thickness: float
+
+    def shell(self) -> np.ndarray:
+        """The two faces' grid points (2, n_l, n_w, 3): [0] at +normal, [1] at -normal."""
+        off = 0.5 * self.thickness * self.normal
+        return np.stack([self.mid + off, self.mid - off])
+
+
+def _strip_seed(ratios: tuple[float, float]) -> int:
+    import zlib
+
+    return zlib.crc32(f"strip:{ratios[0]:.6f}:{ratios[1]:.6f}".encode())
+
+
+@lru_cache(maxsize=64)
+def _unit_strip(ratios: tuple[float, float]) -> StripSurface:
+    """The strip of length 1 for box proportions (W / L, D / L): drawn from a seed of the
+    proportions (constant as the body shrinks self-similarly), so that the renderer and the
+    truth's silhouette build the same strip."""
+    wr, dr = ratios
+    rng = np.random.default_rng([_strip_seed(ratios), 1207])
+    n_l, n_w = STRIP_N_LENGTH, STRIP_N_WIDTH
+    s = np.linspace(-1.0, 1.0, n_l)
+    w = np.linspace(-1.0, 1.0, n_w)
+    # Ribbon bark sheds in strips 4-8 times longer than wide (Hall et al. 2015's "ribbon"
+    # samples), 2-4 mm thick, curling and twisting as they dry and char.
+    aspect = float(rng.uniform(4.5, 7.5))
+    half_w = 0.5 / aspect
+    thick = float(np.clip(rng.uniform(0.02, 0.035), 0.0, 0.35 * dr))
+    # Twist about the length (90-180 degrees end to end), a sideways S-curve and a bow.
+    theta = float(rng.uniform(0, np.pi)) + float(rng.choice([-1, 1])) * rng.uniform(0.8, 1.6) * s
+    side = np.sin(np.pi * float(rng.uniform(0.5, 0.9)) * s + float(rng.uniform(-0.4, 0.4)))
+    bow = s * s + float(rng.uniform(-0.25, 0.25)) * s**3
+    # The width tapers and frays towards the torn ends.
+    taper = 1.0 - 0.45 * np.clip((np.abs(s) - 0.7) / 0.3, 0.0, 1.0) ** 2
+    fray = 1.0 + 0.06 * np.sin(7.3 * s + rng.uniform(0, 2 * np.pi))
+    hw = (half_w * taper * fray)[:, None]
+    cup = float(rng.uniform(0.1, 0.2)) * (2 * half_w)         # cupped across the width
+    ew = np.stack([np.zeros(n_l), np.cos(theta), np.sin(theta)], axis=1)[:, None, :]
+    en = np.stack([np.zeros(n_l), -np.sin(theta), np.cos(theta)], axis=1)[:, None, :]
+    centre = np.stack([0.5 * s, side, bow], axis=1)[:, None, :]
+    # Centre line first at unit amplitude; the sideways and bow amplitudes are then set so
+    # that the strip (with its thickness) fills the box's W and D.
+    ww = w[None, :, None]
+    flat = hw[..., None] * ww * ew + cup * (w[None, :, None] ** 2 - 1.0 / 3.0) * en
+
+    def build(a_y: float, a_z: float) -> tuple[np.ndarray, ...]:
+        mid = flat + centre * np.array([1.0, a_y, a_z])
+        d_s = np.gradient(mid, s, axis=0)
+        d_w = np.gradient(mid, w, axis=1)
+        nrm = np.cross(d_s, d_w)
+        nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+        return mid, nrm, d_s, d_w
+
+    def extent(a_y: float, a_z: float, axis: int) -> float:
+        mid, nrm, _, _ = build(a_y, a_z)
+        faces = np.concatenate([mid + 0.5 * thick * nrm, mid - 0.5 * thick * nrm])
+        return float(np.ptp(faces[..., axis]))
+
+    a_y = _solve_amplitude(lambda a: extent(a, 0.0, 1), wr)
+    a_z = _solve_amplitude(lambda a: extent(a_y, a, 2), dr)
+    mid, nrm, d_s, d_w = build(a_y, a_z)
+    along = d_s / np.linalg.norm(d_s, axis=-1, keepdims=True)
+    across = d_w / np.linalg.norm(d_w, axis=-1, keepdims=True)
+    # The area centroid (the centre of mass) at the origin.
+    mid = mid - _surface_centroid(mid)
+    return StripSurface(s, w, mid, nrm, along, across, thick)
+
+
+def _solve_amplitude(extent, target: float) -> float:
+    """The amplitude a >= 0 at which ``extent(a)`` (increasing) reaches ``target`` (bisection;
+    0 when the strip alone already spans it)."""
+    if extent(0.0) >= target:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    while extent(hi) < target:
+        hi *= 2.0
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if extent(mid) < target else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def _surface_centroid(grid: np.ndarray) -> np.ndarray:
+    """Area centroid (3,) of a gridded surface (n, m, 3), from its triangles."""
+    a, b = grid[:-1, :-1], grid[1:, :-1]
+    c, d = grid[1:, 1:], grid[:-1, 1:]
+    tri = [(a, b, c), (a, c, d)]
+    area = [0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=-1) for p, q, r in tri]
+    cent = [(p + q + r) / 3.0 for p, q, r in tri]
+    total = sum(float(x.sum()) for x in area)
+    return sum((x[..., None] * c).sum(axis=(0, 1)) for x, c in zip(area, cent, strict=True)
+               ) / total
+
+
+def strip_surface(dims: np.ndarray) -> StripSurface:
+    """The stringybark strip of the body of bounding box ``dims`` (L, W, D) (3,) m (see
+    :class:`StripSurface`): its length L along body x; the box's W and D are spanned by its
+    curl, twist and bow (with its thickness). Built for the proportions and scaled by L."""
+    L, W, D = (float(x) for x in dims)
+    unit = _unit_strip((round(W / L, 6), round(D / L, 6)))
+    return StripSurface(unit.s, unit.w, unit.mid * L, unit.normal, unit.along, unit.across,
+                        unit.thickness * L)
+
+
+def strip_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """3-D points (N, 3) in the tunnel frame of the strip's two faces: the convex hull of their
+    projections is the hull of the strip's silhouette."""
+    pts = strip_surface(dims).shell().reshape(-1, 3)
+    return np.asarray(position, float) + pts @ np.asarray(R, float).T

@@ -8,7 +8,8 @@ For every frame ``k`` (exposure centred on scene time ``timing.start_time + k / 
    ``blur_samples`` sub-frames across the exposure (motion blur): its reflections in the side
    windows first, then the body and flame, all clipped to the pixels that really see into the
    section; then the shed embers;
-3. sensor noise; then the frame is encoded (H.264, pts ``k / fps``).
+3. the appearance's own camera response (the ``ribbon`` look's tone curve, vignetting,
+   fixed-pattern noise), sensor noise; then the frame is encoded (H.264, pts ``k / fps``).
 
 Optionally (``repeated``) some frames are a recorder's repeats: the camera lost the frame and
 the recorder filled its slot with the previous picture, encoded again by the same writer with
@@ -298,6 +299,7 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
                     li += 1
                 if embers:
                     body.draw_embers(frame, embers, t + offsets)
+                body.finish(frame)           # the look's own camera response (ribbon only)
                 noise.apply(frame)
                 if k in repeat:
                     writer.write(shown)      # the previous picture again (kept for a run)
