@@ -28,9 +28,10 @@ import pandas as pd
 
 from fbtrack.errors import InputError
 from fbtrack.transport.dynamics3dof import PointMass3DOF
-from fbtrack.transport.fit import PARAMETERS, FlightData, TransportFit, fit_3dof
+from fbtrack.transport.fit import FlightData, TransportFit, fit_3dof, parameters_table
 from fbtrack.transport.integrate import enable_x64, simulate
 
+# parameters_table is fit.py's (one table for the 3-DOF and 6-DOF fits), re-exported here.
 __all__ = ["Z_RMS_MAX", "INSIDE90_MIN", "CHI2_RESTART", "fit_with_restarts",
            "fit_to_trajectory", "model_table", "parameters_table", "verdict"]
 
@@ -107,32 +108,6 @@ def model_table(fit: TransportFit, times: Any, air: Any, dt: float = 0.005) -> p
     return pd.DataFrame({"time": t, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2], "vx": v[:, 0],
                          "vy": v[:, 1], "vz": v[:, 2], "speed": np.linalg.norm(v, axis=1),
                          "v_T": vt})
-
-
-def parameters_table(fit: TransportFit, level: float = 0.90) -> pd.DataFrame:
-    """One row per fitted parameter: ``name, value, sd, lo, hi`` (natural units; ``lo``/``hi``
-    the central Laplace interval at ``level`` on the fitted scale, :meth:`TransportFit.interval`)
-    and ``level``; then the fit's ``chi2``, ``n_data`` and ``converged`` as rows of their own
-    (value only)."""
-    rows = []
-    for i, name in enumerate(fit.names):
-        if name in PARAMETERS:
-            lo, hi = fit.interval(name, level)
-        else:  # initial state: fitted as it is, the interval symmetric
-            half = _z(level) * float(fit.sd[i])
-            lo, hi = float(fit.values[i]) - half, float(fit.values[i]) + half
-        rows.append({"name": name, "value": float(fit.values[i]), "sd": float(fit.sd[i]),
-                     "lo": lo, "hi": hi, "level": level})
-    rows += [{"name": "chi2", "value": float(fit.chi2)},
-             {"name": "n_data", "value": float(fit.n_data)},
-             {"name": "converged", "value": float(bool(fit.converged))}]
-    return pd.DataFrame(rows)
-
-
-def _z(level: float) -> float:
-    from scipy.stats import norm
-
-    return float(norm.ppf(0.5 + level / 2))
 
 
 def verdict(summary: pd.DataFrame, z_rms_max: float = Z_RMS_MAX,

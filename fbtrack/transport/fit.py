@@ -43,7 +43,7 @@ from fbtrack.transport.burning import BurnLaw
 from fbtrack.transport.dynamics3dof import PointMass3DOF
 from fbtrack.transport.integrate import enable_x64, simulate
 
-__all__ = ["FlightData", "TransportFit", "fit_3dof", "PARAMETERS"]
+__all__ = ["FlightData", "TransportFit", "fit_3dof", "PARAMETERS", "parameters_table"]
 
 #: The natural parameters of a fit, in order (then x0 (3) and v0 (3)).
 PARAMETERS = ("cd", "t_flame_out", "t_burnout", "char_fraction", "ash_fraction")
@@ -284,3 +284,23 @@ def fit_3dof(data: FlightData, model: PointMass3DOF, air: Any = None, *,
                         chi2=chi2, n_data=3 * k, theta=theta,
                         theta_covariance=cov_theta,
                         converged=jnp.asarray(sol.result == optx.RESULTS.successful))
+
+
+def parameters_table(fit: Any, level: float = 0.90) -> Any:
+    """One row per fitted parameter of a 3-DOF (:class:`TransportFit`) or 6-DOF
+    (:class:`fbtrack.transport.fit6dof.Fit6DOF`) fit: ``name, value, sd, lo, hi, level``
+    (natural units; ``lo``/``hi`` the fit's central Laplace interval at ``level`` on its fitted
+    scale, ``fit.interval``: asymmetric where the scale is a log or logit, symmetric for the
+    initial state); then the fit's ``chi2``, ``n_data`` and ``converged`` as rows of their own
+    (value only). The table ``fbtrack compare --model 3dof|6dof`` writes."""
+    import pandas as pd
+
+    rows = []
+    for i, name in enumerate(fit.names):
+        lo, hi = fit.interval(name, level)
+        rows.append({"name": name, "value": float(fit.values[i]), "sd": float(fit.sd[i]),
+                     "lo": lo, "hi": hi, "level": level})
+    rows += [{"name": "chi2", "value": float(fit.chi2)},
+             {"name": "n_data", "value": float(fit.n_data)},
+             {"name": "converged", "value": float(bool(fit.converged))}]
+    return pd.DataFrame(rows)

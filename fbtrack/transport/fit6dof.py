@@ -43,11 +43,12 @@ from fbtrack.errors import InputError
 from fbtrack.transport.air import StillAir
 from fbtrack.transport.coefficients import CrossFlow
 from fbtrack.transport.dynamics6dof import RigidBody6DOF, quaternion_multiply
-from fbtrack.transport.fit import FlightData, _whiten, _whitening
+from fbtrack.transport.fit import FlightData, _whiten, _whitening, parameters_table
 from fbtrack.transport.integrate import enable_x64, simulate
 
-__all__ = ["AERO", "NUISANCE", "Fit6DOF", "fit_6dof", "fit_6dof_restarts", "aero_values",
-           "with_aero", "model_table_6dof", "parameters_table_6dof"]
+__all__ = ["AERO", "NUISANCE", "SPIN_AXES", "Fit6DOF", "fit_6dof", "fit_6dof_restarts",
+           "fit_6dof_search", "search_starts", "uniform_orientations", "aero_values",
+           "with_aero", "model_table_6dof", "parameters_table", "parameters_table_6dof"]
 
 #: The aerodynamic parameters a 6-DOF fit can free, in order.
 AERO = ("ca0", "cn90", "cm1", "damping_cd")
@@ -89,6 +90,7 @@ class _Problem(eqx.Module):
     t: jax.Array
     observed: jax.Array
     whitening: jax.Array
+    mask: jax.Array
     free: tuple[str, ...] = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     steps: int = eqx.field(static=True)
@@ -117,13 +119,15 @@ def _residuals(theta: jax.Array, pb: _Problem) -> jax.Array:
     model, y0 = _split(theta, pb)
     res = simulate(model, y0, pb.t, pb.air, solver="rk4", dt=pb.dt, max_steps=pb.steps,
                    adjoint="forward")
-    r = _whiten(pb.whitening, res.position - pb.observed)
+    # The mask (3K,) keeps the whitened residuals of a prefix of the path (a screening stage of
+    # fit_6dof_search); the whitening is lower triangular, so the kept ones are the prefix's own.
+    r = pb.mask * _whiten(pb.whitening, res.position - pb.observed)
     # A start that tumbles out of range can overflow: a large finite residual, not a NaN.
     return jnp.where(jnp.isfinite(r), r, 1e6)
 
 
-@eqx.filter_jit
 def _laplace(theta: jax.Array, pb: _Problem) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(Laplace covariance (J^T J)^-1 (P, P), chi^2, log det J^T J) at ``theta``."""
     jac = jax.jacfwd(_residuals)(theta, pb)
     r = _residuals(theta, pb)
     h = jac.T @ jac
@@ -132,10 +136,14 @@ def _laplace(theta: jax.Array, pb: _Problem) -> tuple[jax.Array, jax.Array, jax.
 
 @eqx.filter_jit
 def _solve(theta0: jax.Array, pb: _Problem, rtol: float, atol: float, max_steps: int):
+    """LM from ``theta0``, and the Laplace approximation where it ended: one compilation for
+    both (the Jacobian at the end costs about one LM step; compiling it apart cost more)."""
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     sol = optx.least_squares(_residuals, solver, theta0, args=pb, max_steps=max_steps,
                              throw=False)
-    return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
+    cov, chi2, logdet = _laplace(sol.value, pb)
+    return (sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"], chi2,
+            cov, logdet)
 
 
 class Fit6DOF(eqx.Module):
@@ -174,7 +182,7 @@ class Fit6DOF(eqx.Module):
         from scipy.stats import norm
 
         i = self.names.index(name)
-        half = float(norm.ppf(0.5 + level / 2)) * float(jnp.sqrt(self.theta_covariance[i, i]))
+        half = float(norm.ppf(0.5 + level / 2)) * float(np.sqrt(self.theta_covariance[i, i]))
         th = float(self.theta[i])
         if name in self.free:
             return float(np.exp(th - half)), float(np.exp(th + half))
@@ -231,14 +239,118 @@ def fit_6dof_restarts(data: FlightData, model: RigidBody6DOF, air: Any = None, *
 
     ``starts``: initial states (13,) at ``data.times[0]``, one per start; ``guesses``: the
     coefficient starts (by name), one per start or one for all (default the model's). Every
-    start shares one compilation (the reference quaternion is an argument, not a constant).
+    start shares one compilation (the reference quaternion is an argument, not a constant);
+    the Laplace covariance is computed for the chosen start only.
     """
     enable_x64()
+    free = _check_free(model, free)
+    thetas, problems = _starts(data, model, air, starts, guesses, free, dt)
+    best = None
+    chis = []
+    for theta0, pb in zip(thetas, problems, strict=True):
+        out = _solve(theta0, pb, rtol, atol, max_steps)
+        chis.append(float(out[3]))
+        if best is None or chis[-1] < float(best[0][3]):
+            best = (out, pb)
+    return _result(*best, free, tuple(chis))
+
+
+#: The spin starts of :func:`fit_6dof_search`, body rad/s per unit ``spin``: none, about the
+#: body's x axis and about its y axis (for a slab about its normal z: the two tumbling axes; with
+#: orientations over all of SO(3), a body's symmetries cover the opposite senses).
+SPIN_AXES = ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+
+
+def uniform_orientations(n: int, seed: int = 0) -> np.ndarray:
+    """``n`` unit quaternions (n, 4), scalar first (>= 0), drawn uniformly over SO(3)
+    (Shoemake's method, seeded)."""
+    if n < 1:
+        raise ValueError(f"need at least one orientation, got {n}")
+    u1, u2, u3 = np.random.default_rng([seed, 6107]).random((3, n))
+    a, b = np.sqrt(1.0 - u1), np.sqrt(u1)
+    q = np.stack([a * np.sin(2 * np.pi * u2), a * np.cos(2 * np.pi * u2),
+                  b * np.sin(2 * np.pi * u3), b * np.cos(2 * np.pi * u3)], 1)
+    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
+
+
+def search_starts(data: FlightData, n_orientations: int = 24, spin: float = 6.0,
+                  spin_axes: tuple[tuple[float, float, float], ...] = SPIN_AXES,
+                  seed: int = 0) -> list[np.ndarray]:
+    """Initial states (13,) that know nothing of the orientation: the data's first position
+    and finite-difference velocity, each of :func:`uniform_orientations` (``n_orientations``)
+    with each body rate ``spin * axis`` (rad/s) of ``spin_axes``: ``n_orientations *
+    len(spin_axes)`` starts."""
+    p = data.positions
+    v = (p[1] - p[0]) / (data.times[1] - data.times[0])
+    return [np.concatenate([p[0], v, q, spin * np.asarray(ax, float)])
+            for q in uniform_orientations(n_orientations, seed) for ax in spin_axes]
+
+
+def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
+                    starts: list[Any] | None = None, n_orientations: int = 24,
+                    spin: float = 6.0, seed: int = 0, free: tuple[str, ...] = AERO,
+                    guess: dict[str, float] | None = None, screen: float = 0.35,
+                    screen_steps: int = 40, keep: int = 3, dt: float = 0.004,
+                    rtol: float = 1e-8, atol: float = 1e-8,
+                    max_steps: int = 200) -> Fit6DOF:
+    """A 6-DOF fit whose starts do not know the orientation: screened on a prefix of the path,
+    the best few carried on to all of it, the lowest chi^2 kept.
+
+    1. Every start (default :func:`search_starts`: ``n_orientations`` orientations uniform over
+       SO(3) times the :data:`SPIN_AXES` spins of ``spin`` rad/s, the coefficients at
+       ``guess`` or the model's) is fitted for at most ``screen_steps`` Levenberg-Marquardt
+       steps to the first ``screen`` fraction of the flight's duration (a tumbling path's
+       dependence on the initial attitude is nearly linear early, chaotic later: a wrong start
+       that matches the whole path is rare, one that matches its beginning is not).
+    2. The ``keep`` starts with the lowest prefix chi^2 are fitted to the whole path from where
+       they ended (all parameters), up to ``max_steps`` steps; the lowest whole-path chi^2 is
+       the fit, with its Laplace covariance.
+
+    Both stages share one compilation with :func:`fit_6dof` (the prefix is a mask on the
+    whitened residuals). ``starts_chi2`` of the result: the whole-path chi^2 of the kept
+    starts, in the order kept (lowest prefix chi^2 first).
+    """
+    enable_x64()
+    free = _check_free(model, free)
+    if not 0.0 < screen <= 1.0:
+        raise ValueError(f"screen must be a fraction of the flight in (0, 1], got {screen}")
+    if keep < 1:
+        raise ValueError(f"keep must be >= 1, got {keep}")
+    if starts is None:
+        starts = search_starts(data, n_orientations, spin, seed=seed)
+    thetas, problems = _starts(data, model, air, starts, [guess or {}], free, dt)
+    t = data.times
+    prefix = np.repeat(t <= t[0] + screen * (t[-1] - t[0]), 3).astype(float)
+    screened = []
+    for theta0, pb in zip(thetas, problems, strict=True):
+        short = eqx.tree_at(lambda p: p.mask, pb, jnp.asarray(prefix))
+        theta, _, _, chi2, _, _ = _solve(theta0, short, rtol, atol, screen_steps)
+        screened.append((float(chi2) if np.isfinite(float(chi2)) else np.inf, theta, pb))
+    order = np.argsort([c for c, _, _ in screened], kind="stable")[:keep]
+    best = None
+    chis = []
+    for i in order:
+        _, theta1, pb = screened[i]
+        out = _solve(theta1, pb, rtol, atol, max_steps)
+        chis.append(float(out[3]))
+        if best is None or chis[-1] < float(best[0][3]):
+            best = (out, pb)
+    return _result(*best, free, tuple(chis))
+
+
+def _check_free(model: Any, free: tuple[str, ...]) -> tuple[str, ...]:
     _check_model(model)
     free = tuple(free)
     bad = [n for n in free if n not in AERO]
     if bad or not free or len(set(free)) != len(free):
         raise ValueError(f"free must be distinct names from {AERO}, got {free}")
+    return free
+
+
+def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
+            guesses: list[dict[str, float]] | None, free: tuple[str, ...],
+            dt: float) -> tuple[list[jax.Array], list[_Problem]]:
+    """Checked (theta0 (P,), problem) per start: the problem differs only in ``q_ref``."""
     if not starts:
         raise ValueError("need at least one start")
     guesses = guesses or [{}]
@@ -250,8 +362,11 @@ def fit_6dof_restarts(data: FlightData, model: RigidBody6DOF, air: Any = None, *
     k = len(data.times)
     steps = int(np.ceil((data.times[-1] - data.times[0]) / dt * (1 + 1e-9))) + 2
     base = aero_values(model)
-    best = None
-    chis = []
+    common = {"base": model, "air": air, "t": jnp.asarray(data.times),
+              "observed": jnp.asarray(data.positions),
+              "whitening": _whitening(data.covariance, k), "mask": jnp.ones(3 * k),
+              "free": free, "dt": float(dt), "steps": steps}
+    thetas, problems = [], []
     for y_start, guess in zip(starts, guesses, strict=True):
         y_start = np.asarray(y_start, float)
         if y_start.shape != (13,):
@@ -263,29 +378,36 @@ def fit_6dof_restarts(data: FlightData, model: RigidBody6DOF, air: Any = None, *
         if any(start[n] <= 0 for n in free):
             raise ValueError(f"guess: the free coefficients must be > 0, got {start}")
         q_ref = y_start[6:10] / np.linalg.norm(y_start[6:10])
-        pb = _Problem(base=model, air=air, q_ref=jnp.asarray(q_ref), t=jnp.asarray(data.times),
-                      observed=jnp.asarray(data.positions),
-                      whitening=_whitening(data.covariance, k), free=free, dt=float(dt),
-                      steps=steps)
-        theta0 = jnp.asarray(np.concatenate([np.log([start[n] for n in free]), y_start[0:6],
-                                             np.zeros(3), y_start[10:13]]))
-        theta, ok, n_steps = _solve(theta0, pb, rtol, atol, max_steps)
-        cov_theta, chi2, logdet = _laplace(theta, pb)
-        chis.append(float(chi2))
-        if best is None or float(chi2) < float(best[2]):
-            best = (theta, cov_theta, chi2, logdet, ok, n_steps, pb)
-    theta, cov_theta, chi2, logdet, ok, n_steps, pb = best
+        problems.append(_Problem(q_ref=jnp.asarray(q_ref), **common))
+        thetas.append(jnp.asarray(np.concatenate([np.log([start[n] for n in free]),
+                                                  y_start[0:6], np.zeros(3), y_start[10:13]])))
+    return thetas, problems
+
+
+def _result(out: tuple, pb: _Problem, free: tuple[str, ...], chis: tuple[float, ...]) -> Fit6DOF:
+    """The :class:`Fit6DOF` of a :func:`_solve` output (numpy for the small algebra: each
+    eager jax operation would compile on its own)."""
+    theta, ok, n_steps, chi2, cov_theta, logdet = out
+    th, cov_th = np.asarray(theta), np.asarray(cov_theta)
     nf = len(free)
-    values = jnp.concatenate([jnp.exp(theta[:nf]), theta[nf:]])
-    jac = jnp.diag(jnp.concatenate([jnp.exp(theta[:nf]), jnp.ones(len(NUISANCE))]))
-    cov = jac @ cov_theta @ jac.T
-    fitted, y0 = _split(theta, pb)
-    return Fit6DOF(names=free + NUISANCE, free=free, values=values, theta=theta,
-                   theta_covariance=cov_theta, covariance=cov,
-                   sd=jnp.sqrt(jnp.clip(jnp.diag(cov), 0.0)), model=fitted, y0=y0,
-                   t0=jnp.asarray(data.times[0]), chi2=chi2, n_data=3 * k,
-                   log_det_information=logdet, converged=jnp.asarray(ok), num_steps=n_steps,
-                   starts_chi2=tuple(chis))
+    scale = np.concatenate([np.exp(th[:nf]), np.ones(len(NUISANCE))])
+    values = np.concatenate([np.exp(th[:nf]), th[nf:]])
+    cov = scale[:, None] * cov_th * scale[None, :]
+    model = with_aero(pb.base, {n: np.exp(th[i]) for i, n in enumerate(free)})
+    q = np.asarray(pb.q_ref)
+    rv = th[nf + 6:nf + 9]
+    angle = float(np.linalg.norm(rv))
+    dq = (np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * rv / angle]) if angle > 0
+          else np.array([1.0, 0.0, 0.0, 0.0]))
+    qw, qv, dw, dv = q[0], q[1:], dq[0], dq[1:]
+    q0 = np.concatenate([[qw * dw - qv @ dv], qw * dv + dw * qv + np.cross(qv, dv)])
+    y0 = np.concatenate([th[nf:nf + 6], q0, th[nf + 9:nf + 12]])
+    return Fit6DOF(names=free + NUISANCE, free=free, values=values, theta=th,
+                   theta_covariance=cov_th, covariance=cov,
+                   sd=np.sqrt(np.clip(np.diag(cov), 0.0, None)), model=model, y0=y0,
+                   t0=np.asarray(pb.t[0]), chi2=np.asarray(chi2), n_data=int(pb.observed.size),
+                   log_det_information=np.asarray(logdet), converged=np.asarray(ok),
+                   num_steps=np.asarray(n_steps), starts_chi2=chis)
 
 
 def model_table_6dof(fit: Fit6DOF, times: Any, air: Any, dt: float = 0.004) -> Any:
@@ -307,17 +429,6 @@ def model_table_6dof(fit: Fit6DOF, times: Any, air: Any, dt: float = 0.004) -> A
                          "tilt_deg": np.degrees(np.arccos(np.clip(np.abs(axis[:, 2]), 0, 1)))})
 
 
-def parameters_table_6dof(fit: Fit6DOF, level: float = 0.90) -> Any:
-    """One row per fitted parameter (``name, value, sd, lo, hi, level``; the interval of
-    :meth:`Fit6DOF.interval`), then ``chi2``, ``n_data`` and ``converged`` rows (value only)."""
-    import pandas as pd
-
-    rows = []
-    for i, name in enumerate(fit.names):
-        lo, hi = fit.interval(name, level)
-        rows.append({"name": name, "value": float(fit.values[i]), "sd": float(fit.sd[i]),
-                     "lo": lo, "hi": hi, "level": level})
-    rows += [{"name": "chi2", "value": float(fit.chi2)},
-             {"name": "n_data", "value": float(fit.n_data)},
-             {"name": "converged", "value": float(bool(fit.converged))}]
-    return pd.DataFrame(rows)
+#: The parameters table of a 6-DOF fit: :func:`fbtrack.transport.fit.parameters_table`, the
+#: one function for both models (kept under this name for existing callers).
+parameters_table_6dof = parameters_table

@@ -1,0 +1,71 @@
+"""The 6-DOF fit, fast: a 1 s simulated noisy path of a tumbling slab (30 points) is enough for
+the face-on drag and the moment; the fit recovers all four coefficients inside their 90 %
+intervals, and the two the path resolves (ca0, cm1) move out of reach of the start. The 2 s
+case with tighter checks is test_fit6dof.py (slow)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fbtrack.transport import BurnLaw, CrossFlow, RigidBody6DOF, initial_state_6dof, simulate
+from fbtrack.transport.air import UniformAir
+from fbtrack.transport.dynamics6dof import quaternion_from_rotvec
+from fbtrack.transport.fit import FlightData, parameters_table
+from fbtrack.transport.fit6dof import AERO, NUISANCE, fit_6dof, with_aero
+
+TRUE = {"ca0": 1.17, "cn90": 0.45, "cm1": 0.30, "damping_cd": 10.0}
+GUESS = {"ca0": 1.05, "cn90": 0.5, "cm1": 0.27, "damping_cd": 8.0}   # 10-20 % off
+SD = 0.002        # m, position noise per axis
+DT = 0.005        # s, RK4 step of the truth and the fit (a tenth of the ~0.1 s flutter)
+
+
+@pytest.fixture(scope="module")
+def case():
+    m0, dims = 0.0156, (0.10, 0.06, 0.025)
+    model = RigidBody6DOF(burn=BurnLaw.from_phases(m0, 0.24 * m0, 0.05 * m0, 7.0, 28.0),
+                          dims0=dims, aero=CrossFlow(ca0=1.17, cn90=0.45, cm1=0.30),
+                          area_ref0=dims[0] * dims[1], length_ref0=dims[0], rho=1.12,
+                          damping_cd=10.0)
+    air = UniformAir((0.0, 0.0, 7.0))
+    y0 = initial_state_6dof([0.05, 0.0, 0.5], [0.0, 0.0, 0.0],
+                            quaternion_from_rotvec([0.3, 0.0, 0.0]), [0.0, 6.0, 0.0])
+    t = np.arange(0.0, 1.0, 1 / 30)
+    path = np.asarray(simulate(model, y0, t, air, solver="rk4", dt=DT).position)
+    noisy = path + np.random.default_rng(5).normal(0.0, SD, path.shape)
+    data = FlightData.from_sd(t, noisy, SD)
+    y_start = np.asarray(y0).copy()
+    y_start[0:3] = noisy[0]
+    y_start[10:13] += [0.3, -0.3, 0.2]
+    return fit_6dof(data, with_aero(model, GUESS), air, y0=y_start, dt=DT)
+
+
+def test_short_path_recovers_the_coefficients(case):
+    fit = case
+    assert bool(fit.converged)
+    assert fit.names == AERO + NUISANCE and fit.n_data == 90
+    # The noise's chi^2: 90 data, 16 parameters (5-95 % of chi^2_74: 55-95).
+    assert 50.0 < float(fit.chi2) < 100.0
+    for name in AERO:
+        lo, hi = fit.interval(name, 0.90)
+        assert lo <= TRUE[name] <= hi, (name, lo, fit.value(name), hi)
+    # ca0 and cm1 are resolved: their intervals (about +-12 %) exclude the start.
+    for name in ("ca0", "cm1"):
+        lo, hi = fit.interval(name, 0.90)
+        assert not lo <= GUESS[name] <= hi and (hi - lo) / TRUE[name] < 0.3, (name, lo, hi)
+
+
+def test_parameters_table_is_the_fits_intervals(case):
+    fit = case
+    par = parameters_table(fit).set_index("name")
+    assert list(par.index) == list(fit.names) + ["chi2", "n_data", "converged"]
+    for name in ("cm1", "rvx", "omy0"):
+        lo, hi = fit.interval(name, 0.90)
+        assert par.loc[name, "value"] == pytest.approx(fit.value(name))
+        assert (par.loc[name, "lo"], par.loc[name, "hi"]) == pytest.approx((lo, hi))
+    # A coefficient's interval is symmetric on the log scale, a nuisance one as it is.
+    v, lo, hi = par.loc["cm1", ["value", "lo", "hi"]]
+    assert np.log(v / lo) == pytest.approx(np.log(hi / v))
+    v, lo, hi = par.loc["omy0", ["value", "lo", "hi"]]
+    assert v - lo == pytest.approx(hi - v)
+    assert par.loc["converged", "value"] == 1.0
