@@ -18,6 +18,7 @@ nav:
   - Calibration: calibration.md
   - Synchronisation and phases: sync-and-phase.md
   - "Detection: the body, not its plume": detection.md
+  - The twin's appearance models: twin.md
   - Estimation: estimation.md
   - Your own tunnel: own-tunnel.md
   - Campaigns: campaigns.md

@@ -257,8 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(re-encoded, regular timestamps; default: the preset's, 0)")
     s.add_argument("--appearance", default="twin", metavar="NAME",
                    help="how the burning brand looks: twin (default), splat, splat-cylinder, "
-                        "plume, soot (held out of the detector's tuning) or FLAME/BODY (flame "
-                        "twin, splat, plume or soot; body slab, cylinder, bark or flake)")
+                        "plume, soot, ribbon (held out of the detector's tuning) or FLAME/BODY "
+                        "(flame twin, splat, plume, soot or ribbon; body slab, cylinder, bark, "
+                        "flake or strip)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR")
     s.set_defaults(func=_cmd_synth)
 

@@ -428,9 +428,9 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
         it. A run's own draws other than the air mapping do not depend on it. The air seed
         ``s`` gives the same mapping as the run seed ``s``.
     appearance: how the burning brand looks (:data:`fbtrack.synth.appearance.APPEARANCES`:
-        ``twin``, ``splat``, ``splat-cylinder``, ``plume``, ``soot`` (held out of all detector
-        tuning), or ``FLAME/BODY``); the flight, the truth and every other file do not depend on it
-        (``truth/<camera>.csv`` u, v stay the body's centre projected).
+        ``twin``, ``splat``, ``splat-cylinder``, ``plume``, ``soot``, ``ribbon`` (held out of
+        all detector tuning), or ``FLAME/BODY``); the flight, the truth and every other file do
+        not depend on it (``truth/<camera>.csv`` u, v stay the body's centre projected).
     """
     from fbtrack.synth.appearance import parse_appearance
     parse_appearance(appearance)

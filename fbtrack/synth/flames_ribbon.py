@@ -555,6 +555,12 @@ class RibbonRenderer:
         bss = 1
         order = np.nonzero(ok)[0]
         if len(order):
+            q_uv = uvq[order].reshape(-1, 2)
+            inside = ((q_uv[:, 0].max() >= x0 - 1) & (q_uv[:, 0].min() <= x1)
+                      & (q_uv[:, 1].max() >= y0 - 1) & (q_uv[:, 1].min() <= y1))
+            if not inside:
+                order = order[:0]              # the strip is off the image: its flame only
+        if len(order):
             # The body on its own supersampled box: at least 8 x 8 samples per pixel, since
             # the polygon fill grows every quad by half a sample all round (1/16 px at 8).
             q_uv = uvq[order].reshape(-1, 2)
@@ -562,7 +568,10 @@ class RibbonRenderer:
             by0 = max(y0, int(np.floor(q_uv[:, 1].min())) - 1)
             bx1 = min(x1, int(np.ceil(q_uv[:, 0].max())) + 2)
             by1 = min(y1, int(np.ceil(q_uv[:, 1].max())) + 2)
-            bw, bh = bx1 - bx0, by1 - by0
+            bw, bh = max(bx1 - bx0, 1), max(by1 - by0, 1)
+            bx1, by1 = bx0 + bw, by0 + bh
+            if bx1 > x1 or by1 > y1:
+                bx0, by0 = min(bx0, x1 - bw), min(by0, y1 - bh)
             bss = int(max(1, min(max(ss, 8), 1200 // max(bw, bh, 1))))
             W, H = bw * bss, bh * bss
             ids = np.full((H, W), -1.0, np.float32)

@@ -336,3 +336,21 @@ def test_seeded_determinism(setup):
     a, b, c = draw(8), draw(8), draw(9)
     assert np.array_equal(a, b)
     assert np.abs(a - c).max() > 20
+
+
+def test_a_strip_at_the_image_edge_draws(setup):
+    """A burning strip partly or wholly off the image (with its reflections) draws without
+    error and changes no pixel outside the frame's aperture."""
+    body = _renderer(setup, "front")
+    cam = body.camera
+    w, h = cam.image_size
+    for uv in ([-3, h / 2], [w + 2, h / 2], [w / 2, -2], [w / 2, h + 3], [0.3, 0.2],
+               [w - 0.6, h - 0.5]):
+        ray = cam.ray(np.array([uv], float))[0]
+        st = dict(_state(1, 0.8, 0.3, "flaming"), position=cam.centre + ray * (2.2 / ray[1]))
+        bg = body.scene.background(1.0)
+        frame = bg.copy()
+        times = 0.3 + np.linspace(-0.006, 0.006, body.s.blur_samples)
+        body.draw(frame, [st] * len(times), times, 1.0)
+        dark = ~body.scene.aperture & (body.scene.window_face < 0)
+        assert np.array_equal(frame[dark], bg[dark])
