@@ -1,0 +1,211 @@
+"""The 6-DOF fit on simulated (not rendered) paths of the twin experiment's slab: (1) do starts
+that do not know the orientation (:func:`fbtrack.transport.fit6dof.fit_6dof_search`) recover the
+coefficients as well as starts told the orientation to 0.15 rad (as ``run.py``'s)? (2) is
+``cm1``'s bias on the rendered runs the estimator's smoothing: a fit to the estimator's path of
+a simulated (truth-projected, not rendered) flight against a fit to the true path plus white
+noise of the same size?
+
+    python experiments/transport_6dof_twin/simulated.py starts --seeds 1 2 3 4 > starts.jsonl
+    python experiments/transport_6dof_twin/simulated.py smoother --seeds 2 1 > smoother.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+TRUE = {"ca0": 1.17, "cn90": 0.45, "cm1": 0.30, "damping_cd": 10.0}
+START = {"ca0": 1.0, "cn90": 0.6, "cm1": 0.22, "damping_cd": 7.0}
+
+
+def slab_case(seed: int, seconds: float, sd: float):
+    """A slab (the slow test's: 15.6 g, 10 x 6 x 2.5 cm, burning) in 7 m/s uniform upflow,
+    inserted at rest tilted 0.3 rad about a random horizontal axis, spinning 6 rad/s about body
+    y (+ N(0, 0.5) per axis); its path at 30 fps plus white noise ``sd`` m."""
+    from fbtrack.transport import BurnLaw, CrossFlow, RigidBody6DOF, initial_state_6dof, simulate
+    from fbtrack.transport.air import UniformAir
+    from fbtrack.transport.dynamics6dof import quaternion_from_rotvec
+    from fbtrack.transport.fit import FlightData
+
+    m0, dims = 0.0156, (0.10, 0.06, 0.025)
+    model = RigidBody6DOF(burn=BurnLaw.from_phases(m0, 0.24 * m0, 0.05 * m0, 7.0, 28.0),
+                          dims0=dims, aero=CrossFlow(ca0=TRUE["ca0"], cn90=TRUE["cn90"],
+                                                     cm1=TRUE["cm1"]),
+                          area_ref0=dims[0] * dims[1], length_ref0=dims[0], rho=1.12,
+                          damping_cd=TRUE["damping_cd"])
+    air = UniformAir((0.0, 0.0, 7.0))
+    rng = np.random.default_rng([seed, 7201])
+    ax = rng.uniform(0, 2 * np.pi)
+    y0 = initial_state_6dof([0.05, 0.0, 0.5], [0.0, 0.0, 0.0],
+                            quaternion_from_rotvec(0.3 * np.array([np.cos(ax), np.sin(ax), 0])),
+                            np.array([0.0, 6.0, 0.0]) + rng.normal(0, 0.5, 3))
+    t = np.arange(0.0, seconds, 1 / 30)
+    path = np.asarray(simulate(model, y0, t, air, solver="rk4", dt=0.004).position)
+    noisy = path + rng.normal(0.0, sd, path.shape)
+    return model, air, np.asarray(y0), FlightData.from_sd(t, noisy, sd)
+
+
+def informed_starts(data, y_true0, seed: int, n: int = 4):
+    """run.py's starts: the true orientation turned by a random 0.15 rad, the true body rate
+    + N(0, 1.5 rad/s), the data's first position and finite-difference velocity."""
+    from fbtrack.transport.dynamics6dof import quaternion_from_rotvec, quaternion_multiply
+
+    rng = np.random.default_rng([seed, 8104])
+    v0 = (data.positions[1] - data.positions[0]) / (data.times[1] - data.times[0])
+    out = []
+    for _ in range(n):
+        q = quaternion_multiply(y_true0[6:10],
+                                quaternion_from_rotvec(rng.normal(0.0, 0.15 / np.sqrt(3), 3)))
+        out.append(np.concatenate([data.positions[0], v0, np.asarray(q),
+                                   y_true0[10:13] + rng.normal(0.0, 1.5, 3)]))
+    return out
+
+
+def score(fit, tag: str) -> dict:
+    out = {f"chi2_{tag}": float(fit.chi2), "n_data": fit.n_data,
+           f"converged_{tag}": bool(fit.converged)}
+    for name in fit.free:
+        lo, hi = fit.interval(name, 0.90)
+        out |= {f"{name}_{tag}": fit.value(name), f"{name}_lo_{tag}": lo,
+                f"{name}_hi_{tag}": hi, f"{name}_in90_{tag}": bool(lo <= TRUE[name] <= hi)}
+    return out
+
+
+def starts_case(seed: int, seconds: float, sd: float, n_orientations: int, keep: int) -> dict:
+    from fbtrack.transport.fit6dof import fit_6dof_restarts, fit_6dof_search, with_aero
+
+    model, air, y0, data = slab_case(seed, seconds, sd)
+    start = with_aero(model, START)
+    out: dict = {"seed": seed, "seconds": seconds, "sd": sd, "n_orientations": n_orientations,
+                 "keep": keep}
+    t = time.perf_counter()
+    fit = fit_6dof_restarts(data, start, air, starts=informed_starts(data, y0, seed),
+                            dt=0.004, max_steps=400)
+    out |= score(fit, "informed") | {"informed_s": time.perf_counter() - t}
+    t = time.perf_counter()
+    fit = fit_6dof_search(data, start, air, n_orientations=n_orientations, keep=keep,
+                          seed=seed, dt=0.004, max_steps=400)
+    out |= score(fit, "search") | {"search_s": time.perf_counter() - t,
+                                   "search_kept_chi2": fit.starts_chi2}
+    return out
+
+
+def simulated_folder(seed: int, rendered: Path, work: Path, pixel_sd: float) -> tuple[Path, dict]:
+    """The rendered run's folder with its detections replaced by the truth's
+    (:func:`fbtrack.synth.detections.detections_from_truth`: the true centre projected through
+    the true cameras, ``pixel_sd`` px noise, the default dropouts and outliers), estimated by
+    :func:`fbtrack.estimate.fit_experiment` (Laplace). Returns (folder, truth facts of
+    ``run.render``)."""
+    import json
+    import shutil
+
+    from run import render, truth_model
+
+    from fbtrack.estimate import fit_experiment
+    from fbtrack.models import load_tunnel
+    from fbtrack.synth.detections import detections_from_truth
+    from fbtrack.synth.experiment import write_oracle_inputs
+    from fbtrack.transport.twin import twin_flight
+
+    truth = render(rendered, seed, 5.0)            # the rendered run exists: simulated only
+    folder = work / f"sim_s{seed}"
+    if not (folder / "results" / "trajectory.csv").is_file():
+        shutil.rmtree(folder, ignore_errors=True)
+        shutil.copytree(rendered, folder, ignore=shutil.ignore_patterns(
+            "results", "calibration", "videos", "model_*.csv"))
+        write_oracle_inputs(folder)
+        run = truth["run"]
+        _, schedule, _ = truth_model(run)
+        tunnel = load_tunnel()
+        flight = twin_flight(truth["result"], schedule, run.settings, tunnel, run.air,
+                             [(0.0, truth["fan"])], seed=seed)
+        sync = json.loads((folder / "truth" / "sync.json").read_text())
+        ins = {c: v["insertion_frame"] for c, v in sync["cameras"].items()}
+        det = detections_from_truth(flight, run.rig, tunnel, seed=seed, pixel_sd=pixel_sd,
+                                    insertion_frames=ins)
+        det.to_csv(folder / "results" / "detections.csv", index=False)
+        t = time.perf_counter()
+        fit_experiment(folder / "experiment.toml", mcmc=False, progress=False)
+        truth["estimate_s"] = time.perf_counter() - t
+    return folder, truth
+
+
+def smoother_case(seed: int, rendered_root: Path, work: Path, stride: int,
+                  pixel_sd: float) -> dict:
+    """cm1 (and the other coefficients) from three measured paths of one flight, each fitted
+    as run.py fits (informed starts, stride 3, the trajectory's 90 % widths / 3.29 as sd):
+    ``sim``: the estimator's path from the truth's detections (no rendering: the smoother and
+    the camera geometry only); ``white``: the true path at the same times plus white noise of
+    the estimator's sd; ``white_small``: the same with the estimator's sd / 3 (its actual
+    error level on these runs)."""
+    import pandas as pd
+    from run import START as RUN_START
+
+    from fbtrack.transport.fit import FlightData
+    from fbtrack.transport.fit6dof import fit_6dof_restarts, with_aero
+
+    folder, truth = simulated_folder(seed, rendered_root / f"s{seed}", work, pixel_sd)
+    model, air, res = truth["model"], truth["air"], truth["result"]
+    ts, ys = np.asarray(res.ts), np.asarray(res.ys)
+    out: dict = {"seed": seed, "stride": stride, "pixel_sd": pixel_sd,
+                 "estimate_s": truth.get("estimate_s", 0.0)}
+    traj = pd.read_csv(folder / "results" / "trajectory.csv")
+    traj = traj[traj["time"] >= 0.0].reset_index(drop=True)
+    sim = FlightData.from_trajectory(traj, stride=stride)
+    true_at = np.stack([np.interp(sim.times, ts, ys[:, i]) for i in range(3)], 1)
+    sd = np.sqrt(np.stack([sim.covariance[:, i, i] for i in range(3)], 1))
+    err = traj[["x", "y", "z"]].to_numpy() - np.stack(
+        [np.interp(traj["time"], ts, ys[:, i]) for i in range(3)], 1)
+    out["sim_rms_mm"] = [float(1000 * np.sqrt(np.mean(err[:, i] ** 2))) for i in range(3)]
+    out["sim_sd_mm"] = [float(1000 * np.median(sd[:, i])) for i in range(3)]
+    rng = np.random.default_rng([seed, 7301])
+    cases = {"sim": sim,
+             "white": FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape) * sd,
+                                         sd),
+             "white_small": FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape)
+                                               * sd / 3, sd / 3)}
+    for tag, data in cases.items():
+        k0 = int(np.argmin(np.abs(ts - data.times[0])))
+        t = time.perf_counter()
+        fit = fit_6dof_restarts(data, with_aero(model, RUN_START), air,
+                                starts=informed_starts(data, ys[k0], seed), max_steps=400)
+        out |= score(fit, tag) | {f"{tag}_s": time.perf_counter() - t}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("what", choices=["starts", "smoother"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
+    p.add_argument("--seconds", type=float, default=2.0)
+    p.add_argument("--sd", type=float, default=0.002)
+    p.add_argument("--orientations", type=int, default=24)
+    p.add_argument("--keep", type=int, default=3)
+    p.add_argument("--stride", type=int, default=3)
+    p.add_argument("--pixel-sd", type=float, default=1.0)
+    p.add_argument("--rendered", type=Path, default=Path("/tmp/transport_6dof_twin"))
+    p.add_argument("--work", type=Path, default=Path("/tmp/transport_6dof_sim"))
+    a = p.parse_args(argv)
+    warnings.filterwarnings("ignore")
+    from fbtrack.transport.integrate import enable_x64
+
+    enable_x64()
+    for seed in a.seeds:
+        if a.what == "starts":
+            row = starts_case(seed, a.seconds, a.sd, a.orientations, a.keep)
+        else:
+            row = smoother_case(seed, a.rendered, a.work, a.stride, a.pixel_sd)
+        print(json.dumps(row), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
