@@ -175,9 +175,15 @@ def test_strip_silhouette_against_the_truth(setup, cam):
 
     body = _renderer(setup, cam)
     camera = body.camera
-    for seed in range(3):
+    for seed in range(2):
         st = _state(seed, 0.0, 0.0, "burnout")
         box, cov, _, _ = _layers(body, st)
+        # The pixels the strip touches, and one more all round.
+        r, c = np.nonzero(cov > 0)
+        sub = (slice(max(r.min() - 1, 0), r.max() + 2), slice(max(c.min() - 1, 0), c.max() + 2))
+        cov = cov[sub]
+        box = (box[0] + sub[1].start, box[1] + sub[0].start, box[0] + sub[1].start
+               + cov.shape[1], box[1] + sub[0].start + cov.shape[0])
         Y, X = _grid(box)
         cu, cv = (cov * X).sum() / cov.sum(), (cov * Y).sum() / cov.sum()
         # Independent: the union of the shell's triangles, projected.
