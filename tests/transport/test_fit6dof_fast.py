@@ -12,7 +12,15 @@ from fbtrack.transport import BurnLaw, CrossFlow, RigidBody6DOF, initial_state_6
 from fbtrack.transport.air import UniformAir
 from fbtrack.transport.dynamics6dof import quaternion_from_rotvec
 from fbtrack.transport.fit import FlightData, parameters_table
-from fbtrack.transport.fit6dof import AERO, NUISANCE, fit_6dof, with_aero
+from fbtrack.transport.fit6dof import (
+    AERO,
+    NUISANCE,
+    fit_6dof,
+    fit_6dof_search,
+    search_starts,
+    uniform_orientations,
+    with_aero,
+)
 
 TRUE = {"ca0": 1.17, "cn90": 0.45, "cm1": 0.30, "damping_cd": 10.0}
 GUESS = {"ca0": 1.05, "cn90": 0.5, "cm1": 0.27, "damping_cd": 8.0}   # 10-20 % off
@@ -37,11 +45,12 @@ def case():
     y_start = np.asarray(y0).copy()
     y_start[0:3] = noisy[0]
     y_start[10:13] += [0.3, -0.3, 0.2]
-    return fit_6dof(data, with_aero(model, GUESS), air, y0=y_start, dt=DT)
+    fit = fit_6dof(data, with_aero(model, GUESS), air, y0=y_start, dt=DT)
+    return fit, data, air, y_start
 
 
 def test_short_path_recovers_the_coefficients(case):
-    fit = case
+    fit = case[0]
     assert bool(fit.converged)
     assert fit.names == AERO + NUISANCE and fit.n_data == 90
     # The noise's chi^2: 90 data, 16 parameters (5-95 % of chi^2_74: 55-95).
@@ -56,7 +65,7 @@ def test_short_path_recovers_the_coefficients(case):
 
 
 def test_parameters_table_is_the_fits_intervals(case):
-    fit = case
+    fit = case[0]
     par = parameters_table(fit).set_index("name")
     assert list(par.index) == list(fit.names) + ["chi2", "n_data", "converged"]
     for name in ("cm1", "rvx", "omy0"):
@@ -69,3 +78,26 @@ def test_parameters_table_is_the_fits_intervals(case):
     v, lo, hi = par.loc["omy0", ["value", "lo", "hi"]]
     assert v - lo == pytest.approx(hi - v)
     assert par.loc["converged", "value"] == 1.0
+
+
+def test_search_screens_the_starts_and_keeps_the_best(case):
+    """fit_6dof_search on the same data from a start of random attitude spinning about body x
+    and the fixture's start, keeping one: the start carried on from the prefix (0.4 s; both
+    reach the same prefix optimum here, chi^2 18.27) must end at the fixture's optimum
+    (screen_steps = the fit's max_steps: the same compilation)."""
+    fit, data, air, y_start = case
+    wrong = search_starts(data, n_orientations=1, seed=3)
+    assert len(wrong) == 3 and np.allclose(wrong[1][10:13], [6.0, 0.0, 0.0])
+    found = fit_6dof_search(data, with_aero(fit.model, GUESS), air, starts=[wrong[1], y_start],
+                            keep=1, screen=0.4, screen_steps=200, dt=DT)
+    assert len(found.starts_chi2) == 1
+    assert float(found.chi2) == pytest.approx(float(fit.chi2), rel=1e-6)
+    assert found.value("cm1") == pytest.approx(fit.value("cm1"), rel=1e-4)
+
+
+def test_uniform_orientations_are_uniform():
+    q = uniform_orientations(4000, seed=1)
+    assert np.allclose(np.linalg.norm(q, axis=1), 1.0) and np.all(q[:, 0] >= 0)
+    # The body z axis they rotate to is uniform on the sphere: E[n_z] = 0, E[n_z^2] = 1/3.
+    nz = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+    assert abs(nz.mean()) < 0.03 and abs((nz**2).mean() - 1 / 3) < 0.02
