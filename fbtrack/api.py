@@ -222,15 +222,15 @@ class Experiment:
         """Runs of one combustion phase from the detections, as the report's
         ``tables/phase_runs.csv``: ``run, phase, start, end, duration`` (s), ``n_frames``,
         ``occurrence``; runs shorter than ``[analyse] min_phase_duration`` (default 0.5 s) are
-        merged into a neighbour (:func:`fbtrack.analysis.phases.phase_runs`)."""
-        from fbtrack.analysis.phases import phase_runs, phase_series_from_detections
+        merged into a neighbour (:func:`fbtrack.analysis.phases.phase_runs`); each run's
+        bounds beside (:func:`fbtrack.analysis.phases.bounded_phase_runs`)."""
+        from fbtrack.analysis.phases import bounded_phase_runs
         from fbtrack.analysis.settings import AnalyseSettings
 
-        series = phase_series_from_detections(self.detections)
         min_phase = AnalyseSettings.from_table(self.config.section("analyse"),
                                                self.config.path).min_phase_duration
-        return phase_runs(series["time"].to_numpy(float), series["phase"].to_numpy(object),
-                          min_phase)
+        return bounded_phase_runs(self.detections, min_phase,
+                                  self.config.section("detect").get("phase"), self.config.path)
 
     @property
     def report_path(self) -> Path:

@@ -31,9 +31,9 @@ import pandas as pd
 
 from fbtrack.analysis.phases import (
     PHASES,
+    bounded_phase_runs,
     bounds_against_truth,
     phase_durations,
-    phase_run_bounds,
     phase_runs,
     phase_series_from_detections,
     phase_transitions,
@@ -140,16 +140,6 @@ def _coverage(trajectory: pd.DataFrame, truth: pd.DataFrame, names: tuple[str, .
     return out
 
 
-def _bound_settings(exp: Experiment) -> dict[str, float]:
-    """The classifier's hysteresis thresholds and time resolution (half its score smoothing)
-    from the experiment's ``[detect.phase]``, for the phase bounds."""
-    from fbtrack.detect.phase import PhaseParams
-
-    table = exp.section("detect").get("phase") or {}
-    p = PhaseParams.from_dict(table, exp.path) if table else PhaseParams()
-    return {"enter": p.enter, "exit": p.exit, "resolution": p.smooth_seconds / 2.0}
-
-
 def collect(experiment: str | Path | Experiment) -> ReportData:
     """Read the results folder and compute every table of the report."""
     exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
@@ -166,10 +156,9 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
 
     baseline = reconstruct_baseline(detections, calibration.cameras, top_reference_z=top_z)
     segments = segments_from_detections(detections)
-    series = phase_series_from_detections(detections, evidence=True)
-    runs = phase_runs(series["time"].to_numpy(float), series["phase"].to_numpy(object),
-                      min_phase)
-    runs = phase_run_bounds(runs, series, **_bound_settings(exp), flicker=min_phase)
+    series = phase_series_from_detections(detections)
+    runs = bounded_phase_runs(detections, min_phase, exp.section("detect").get("phase"),
+                              exp.path)
     if len(series) == 0:
         notes.append("The detections carry no combustion phase; phase tables are empty.")
     t = trajectory["time"].to_numpy(float)

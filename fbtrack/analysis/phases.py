@@ -36,6 +36,7 @@ cameras shows as scores in the band, not separately.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -396,3 +397,22 @@ def phase_series_from_detections(detections: pd.DataFrame, prefer: str = "top",
     merged = pd.concat([pref, other[~other.index.isin(pref.index)]]).sort_index()
     return pd.DataFrame({"time": times.reindex(merged.index).to_numpy(float),
                          "phase": merged.to_numpy(object)})
+
+
+def bounded_phase_runs(detections: pd.DataFrame, min_duration: float = 0.5,
+                       phase_settings: Mapping[str, object] | None = None,
+                       path: str | Path | None = None) -> pd.DataFrame:
+    """The phase runs of a detections table with their bounds, as the report writes them
+    (``tables/phase_runs.csv``): :func:`phase_runs` of :func:`phase_series_from_detections`
+    (runs shorter than ``min_duration`` s merged) and :func:`phase_run_bounds` with the
+    classifier's ``enter``/``exit`` and half its ``smooth_seconds`` as resolution, from the
+    experiment's ``[detect.phase]`` table ``phase_settings`` (defaults without one; ``path``
+    names the file in errors)."""
+    from fbtrack.detect.phase import PhaseParams
+
+    p = PhaseParams.from_dict(phase_settings, path) if phase_settings else PhaseParams()
+    series = phase_series_from_detections(detections, evidence=True)
+    runs = phase_runs(series["time"].to_numpy(float), series["phase"].to_numpy(object),
+                      min_duration)
+    return phase_run_bounds(runs, series, p.enter, p.exit, p.smooth_seconds / 2.0,
+                            flicker=min_duration)
