@@ -7,6 +7,7 @@ noise of the same size?
 
     python experiments/transport_6dof_twin/simulated.py starts --seeds 1 2 3 4 > starts.jsonl
     python experiments/transport_6dof_twin/simulated.py smoother --seeds 2 1 > smoother.jsonl
+    python experiments/transport_6dof_twin/simulated.py pixels --seeds 2 1 > pixels.jsonl
 """
 
 from __future__ import annotations
@@ -181,9 +182,44 @@ def smoother_case(seed: int, rendered_root: Path, work: Path, stride: int,
     return out
 
 
+def pixels_case(seed: int, rendered_root: Path, work: Path, stride: int,
+                pixel_sd: float) -> dict:
+    """cm1 from the 2D detections through the (oracle) cameras instead of the estimator's
+    path (:class:`fbtrack.transport.fit6dof.PixelData`, every ``stride``-th frame, gross errors
+    gated at 10 px from the estimator path's projection, informed starts as run.py's):
+    ``pix_sim`` the truth's detections (``pixel_sd`` px, the sd they were made with),
+    ``pix_rendered`` the detector's on the rendered run (sd ``pixel_sd`` assumed; its chi^2
+    says how far off)."""
+    import pandas as pd
+    from run import START as RUN_START
+
+    from fbtrack.io.calibration import read_calibration
+    from fbtrack.transport.fit6dof import PixelData, fit_6dof_restarts, with_aero
+
+    sim_folder, truth = simulated_folder(seed, rendered_root / f"s{seed}", work, pixel_sd)
+    model, air, res = truth["model"], truth["air"], truth["result"]
+    ts, ys = np.asarray(res.ts), np.asarray(res.ys)
+    out: dict = {"seed": seed, "stride": stride, "pixel_sd": pixel_sd}
+    for tag, folder in (("pix_sim", sim_folder), ("pix_rendered", rendered_root / f"s{seed}")):
+        r = folder / "results"
+        traj = pd.read_csv(r / "trajectory.csv")
+        traj = traj[traj["time"] >= 0.0].reset_index(drop=True)
+        det = pd.read_csv(r / "detections.csv")
+        data = PixelData.from_detections(det, read_calibration(r / "calibration.json"),
+                                         sd_px=pixel_sd, t_min=float(traj["time"].iloc[0]),
+                                         path=traj, stride=stride)
+        k0 = int(np.argmin(np.abs(ts - data.times[0])))
+        t = time.perf_counter()
+        fit = fit_6dof_restarts(data, with_aero(model, RUN_START), air,
+                                starts=informed_starts(data, ys[k0], seed), max_steps=400)
+        out |= score(fit, tag) | {f"{tag}_s": time.perf_counter() - t,
+                                  f"{tag}_detections": len(data.uv)}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=["starts", "smoother"])
+    p.add_argument("what", choices=["starts", "smoother", "pixels"])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     p.add_argument("--seconds", type=float, default=2.0)
     p.add_argument("--sd", type=float, default=0.002)
@@ -201,8 +237,10 @@ def main(argv: list[str] | None = None) -> int:
     for seed in a.seeds:
         if a.what == "starts":
             row = starts_case(seed, a.seconds, a.sd, a.orientations, a.keep)
-        else:
+        elif a.what == "smoother":
             row = smoother_case(seed, a.rendered, a.work, a.stride, a.pixel_sd)
+        else:
+            row = pixels_case(seed, a.rendered, a.work, a.stride, a.pixel_sd)
         print(json.dumps(row), flush=True)
     return 0
 

@@ -31,6 +31,7 @@ stated flat priors) lets a 6-DOF fit be compared with a 3-DOF one on the same da
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import equinox as eqx
@@ -46,7 +47,7 @@ from fbtrack.transport.dynamics6dof import RigidBody6DOF, quaternion_multiply
 from fbtrack.transport.fit import FlightData, _whiten, _whitening, parameters_table
 from fbtrack.transport.integrate import enable_x64, simulate
 
-__all__ = ["AERO", "NUISANCE", "SPIN_AXES", "Fit6DOF", "fit_6dof", "fit_6dof_restarts",
+__all__ = ["AERO", "NUISANCE", "SPIN_AXES", "PixelData", "Fit6DOF", "fit_6dof", "fit_6dof_restarts",
            "fit_6dof_search", "search_starts", "uniform_orientations", "aero_values",
            "with_aero", "model_table_6dof", "parameters_table", "parameters_table_6dof"]
 
@@ -91,9 +92,93 @@ class _Problem(eqx.Module):
     observed: jax.Array
     whitening: jax.Array
     mask: jax.Array
+    row_times: jax.Array
     free: tuple[str, ...] = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     steps: int = eqx.field(static=True)
+    pixels: Any = None
+
+
+class _Pixels(eqx.Module):
+    """Per detection (N,): the index of its save time, its camera's K (N, 3, 3) px and pose
+    R (N, 3, 3), t (N, 3) m (``p_cam = R p + t``)."""
+
+    time_index: jax.Array
+    K: jax.Array
+    R: jax.Array
+    t: jax.Array
+
+    def project(self, positions: jax.Array) -> jax.Array:
+        """Undistorted pixels (N, 2) of the model's positions (T, 3) at the detections."""
+        pc = jnp.einsum("nij,nj->ni", self.R, positions[self.time_index]) + self.t
+        xy = pc[:, :2] / pc[:, 2:3]
+        return jnp.einsum("nij,nj->ni", self.K[:, :2, :2], xy) + self.K[:, :2, 2]
+
+
+@dataclass(frozen=True)
+class PixelData:
+    """A flight as its 2D detections, to fit the model through the cameras instead of to the
+    estimator's smoothed path: ``times`` (K,) s the distinct detection times (the model's save
+    times); per detection (N,): ``time_index`` into ``times``, ``camera_index`` into the
+    cameras, ``uv`` (N, 2) undistorted pixels (pinhole with the camera's K), ``sd`` (N,) px;
+    per camera (C,): ``K`` (C, 3, 3) px, ``R`` (C, 3, 3) and ``t`` (C, 3) m with
+    ``p_cam = R p_tunnel + t``; ``cameras`` their names."""
+
+    times: np.ndarray
+    time_index: np.ndarray
+    camera_index: np.ndarray
+    uv: np.ndarray
+    sd: np.ndarray
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    cameras: tuple[str, ...] = ()
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Not measured: a starting position and velocity come from ``start_path`` (K, 3)."""
+        if self.start_path is None:
+            raise InputError("pixel data: give start_path (the estimator's path) for the "
+                             "starts' position and velocity")
+        return self.start_path
+
+    start_path: np.ndarray | None = None
+
+    @classmethod
+    def from_detections(cls, detections: Any, calibration: Any, *, sd_px: float = 1.0,
+                        t_min: float = 0.0, path: Any = None, gate_px: float = 10.0,
+                        stride: int = 1) -> PixelData:
+        """From a detections table (``camera, time, u, v``; undistorted pixels, NaN where
+        nothing was detected) and a :class:`fbtrack.io.calibration.Calibration`: the rows at
+        ``time >= t_min`` on every ``stride``-th distinct time, isotropic ``sd_px``. ``path``:
+        the estimator's trajectory table (``time, x, y, z``): detections more than
+        ``gate_px`` from its projection are dropped as gross errors (an ember, a ghost), and
+        it gives the starts' position and velocity (:attr:`positions`)."""
+        det = detections[np.isfinite(detections["u"]) & np.isfinite(detections["v"])
+                         & (detections["time"] >= t_min)]
+        names = tuple(n for n in calibration.names if n in set(det["camera"]))
+        if not names:
+            raise InputError("pixel data: no detection of a calibrated camera")
+        times = np.unique(det["time"].to_numpy(float))[::stride]
+        det = det[np.isin(det["time"].to_numpy(float), times)]
+        cams = [calibration.cameras[n] for n in names]
+        K = np.stack([c.K for c in cams])
+        R = np.stack([c.R_cam_tunnel for c in cams])
+        t = np.stack([c.t_cam_tunnel for c in cams])
+        ci = np.array([names.index(c) for c in det["camera"]])
+        ti = np.searchsorted(times, det["time"].to_numpy(float))
+        uv = det[["u", "v"]].to_numpy(float)
+        start = None
+        if path is not None:
+            start = np.stack([np.interp(times, path["time"], path[c]) for c in "xyz"], 1)
+            pc = np.einsum("nij,nj->ni", R[ci], start[ti]) + t[ci]
+            pred = np.einsum("nij,nj->ni", K[ci][:, :2, :2], pc[:, :2] / pc[:, 2:3])
+            pred += K[ci][:, :2, 2]
+            keep = np.linalg.norm(uv - pred, axis=1) <= gate_px
+            ci, ti, uv = ci[keep], ti[keep], uv[keep]
+        return cls(times=times, time_index=ti, camera_index=ci, uv=uv,
+                   sd=np.full(len(uv), float(sd_px)), K=K, R=R, t=t, cameras=names,
+                   start_path=start)
 
 
 def _rotvec_quaternion(rv: jax.Array) -> jax.Array:
@@ -119,9 +204,13 @@ def _residuals(theta: jax.Array, pb: _Problem) -> jax.Array:
     model, y0 = _split(theta, pb)
     res = simulate(model, y0, pb.t, pb.air, solver="rk4", dt=pb.dt, max_steps=pb.steps,
                    adjoint="forward")
-    # The mask (3K,) keeps the whitened residuals of a prefix of the path (a screening stage of
-    # fit_6dof_search); the whitening is lower triangular, so the kept ones are the prefix's own.
-    r = pb.mask * _whiten(pb.whitening, res.position - pb.observed)
+    if pb.pixels is None:
+        # The mask (3K,) keeps the whitened residuals of a prefix of the path (a screening stage
+        # of fit_6dof_search); the whitening is lower triangular: the kept ones are the prefix's.
+        r = pb.mask * _whiten(pb.whitening, res.position - pb.observed)
+    else:   # detections (N, 2) px: whitening (N,) is 1 / sd
+        uv = pb.pixels.project(res.position)
+        r = pb.mask * ((uv - pb.observed) * pb.whitening[:, None]).reshape(-1)
     # A start that tumbles out of range can overflow: a large finite residual, not a NaN.
     return jnp.where(jnp.isfinite(r), r, 1e6)
 
@@ -320,7 +409,7 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
         starts = search_starts(data, n_orientations, spin, seed=seed)
     thetas, problems = _starts(data, model, air, starts, [guess or {}], free, dt)
     t = data.times
-    prefix = np.repeat(t <= t[0] + screen * (t[-1] - t[0]), 3).astype(float)
+    prefix = (np.asarray(problems[0].row_times) <= t[0] + screen * (t[-1] - t[0])).astype(float)
     screened = []
     for theta0, pb in zip(thetas, problems, strict=True):
         short = eqx.tree_at(lambda p: p.mask, pb, jnp.asarray(prefix))
@@ -362,9 +451,19 @@ def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
     k = len(data.times)
     steps = int(np.ceil((data.times[-1] - data.times[0]) / dt * (1 + 1e-9))) + 2
     base = aero_values(model)
-    common = {"base": model, "air": air, "t": jnp.asarray(data.times),
-              "observed": jnp.asarray(data.positions),
-              "whitening": _whitening(data.covariance, k), "mask": jnp.ones(3 * k),
+    if isinstance(data, PixelData):
+        obs = {"observed": jnp.asarray(data.uv), "whitening": jnp.asarray(1.0 / data.sd),
+               "mask": jnp.ones(data.uv.size),
+               "row_times": jnp.asarray(np.repeat(data.times[data.time_index], 2)),
+               "pixels": _Pixels(time_index=jnp.asarray(data.time_index),
+                                 K=jnp.asarray(data.K[data.camera_index]),
+                                 R=jnp.asarray(data.R[data.camera_index]),
+                                 t=jnp.asarray(data.t[data.camera_index]))}
+    else:
+        obs = {"observed": jnp.asarray(data.positions),
+               "whitening": _whitening(data.covariance, k), "mask": jnp.ones(3 * k),
+               "row_times": jnp.asarray(np.repeat(data.times, 3))}
+    common = {"base": model, "air": air, "t": jnp.asarray(data.times), **obs,
               "free": free, "dt": float(dt), "steps": steps}
     thetas, problems = [], []
     for y_start, guess in zip(starts, guesses, strict=True):

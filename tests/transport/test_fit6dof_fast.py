@@ -101,3 +101,35 @@ def test_uniform_orientations_are_uniform():
     # The body z axis they rotate to is uniform on the sphere: E[n_z] = 0, E[n_z^2] = 1/3.
     nz = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
     assert abs(nz.mean()) < 0.03 and abs((nz**2).mean() - 1 / 3) < 0.02
+
+
+def test_pixel_data_projects_as_the_cameras_and_gates_gross_errors():
+    """PixelData (the 6-DOF fit through the cameras): its projection is the cameras'
+    undistorted pinhole one, and a detection 40 px off the path is dropped at the 10 px gate."""
+    import pandas as pd
+
+    from fbtrack.io.calibration import Calibration
+    from fbtrack.models import load_rig
+    from fbtrack.transport.fit6dof import PixelData, _Pixels
+    from fbtrack.transport.integrate import enable_x64
+
+    enable_x64()                            # as the fits do at their entry
+    cal = Calibration.from_rig(load_rig())
+    t = np.arange(6) / 30.0
+    path = np.stack([0.01 * np.sin(5 * t), 0.02 * t, 0.5 + 0.1 * t], 1)
+    rows = []
+    for name, cam in cal.cameras.items():
+        uv = cam.undistort_pixels(cam.project(path))
+        rows += [{"camera": name, "time": tk, "u": u, "v": v}
+                 for tk, (u, v) in zip(t, uv, strict=True)]
+    det = pd.DataFrame(rows)
+    det.loc[4, "u"] += 40.0                 # a gross error (camera 0, time 4)
+    det.loc[7, ["u", "v"]] = np.nan         # nothing detected
+    traj = pd.DataFrame({"time": t, "x": path[:, 0], "y": path[:, 1], "z": path[:, 2]})
+    data = PixelData.from_detections(det, cal, sd_px=1.5, path=traj)
+    n_cam = len(cal.cameras)
+    assert len(data.uv) == 6 * n_cam - 2 and np.all(data.sd == 1.5)
+    assert np.allclose(data.positions, path)
+    pix = _Pixels(time_index=data.time_index, K=data.K[data.camera_index],
+                  R=data.R[data.camera_index], t=data.t[data.camera_index])
+    assert np.max(np.abs(np.asarray(pix.project(path)) - data.uv)) < 1e-6
