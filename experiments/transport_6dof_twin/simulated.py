@@ -8,6 +8,7 @@ noise of the same size?
     python experiments/transport_6dof_twin/simulated.py starts --seeds 1 2 3 4 > starts.jsonl
     python experiments/transport_6dof_twin/simulated.py smoother --seeds 2 1 > smoother.jsonl
     python experiments/transport_6dof_twin/simulated.py pixels --seeds 2 1 > pixels.jsonl
+    python experiments/transport_6dof_twin/simulated.py gain --seeds 2 1 > gain.jsonl
 """
 
 from __future__ import annotations
@@ -217,9 +218,39 @@ def pixels_case(seed: int, rendered_root: Path, work: Path, stride: int,
     return out
 
 
+def gain_case(seed: int, rendered_root: Path, work: Path) -> dict:
+    """How much of the flight's fast motion the estimator's path keeps: per axis, the truth's
+    high-pass part ``h`` (minus a 0.5 s quadratic Savitzky-Golay smooth of itself) and the
+    gain ``<e - s, h> / <h, h>`` of the estimate ``e`` (same smooth ``s`` removed), on the
+    rendered run and on the simulated-detections run (``simulated_folder``, if made)."""
+    import pandas as pd
+    from run import render
+    from scipy.signal import savgol_filter
+
+    truth = render(rendered_root / f"s{seed}", seed, 5.0)
+    res = truth["result"]
+    ts, pos = np.asarray(res.ts), np.asarray(res.position)
+    out: dict = {"seed": seed}
+    for tag, folder in (("rendered", rendered_root / f"s{seed}"), ("sim", work / f"sim_s{seed}")):
+        f = folder / "results" / "trajectory.csv"
+        if not f.is_file():
+            continue
+        traj = pd.read_csv(f)
+        traj = traj[traj["time"] >= 0.0]
+        tt = traj["time"].to_numpy(float)
+        for i, q in enumerate("xyz"):
+            tr = np.interp(tt, ts, pos[:, i])
+            smooth = savgol_filter(tr, 15, 2)
+            h, he = tr - smooth, traj[q].to_numpy(float) - smooth
+            out |= {f"{q}_hp_rms_mm": float(1000 * h.std()),
+                    f"{q}_gain_{tag}": float(he @ h / (h @ h)),
+                    f"{q}_err_rms_mm_{tag}": float(1000 * np.sqrt(np.mean((he - h) ** 2)))}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=["starts", "smoother", "pixels"])
+    p.add_argument("what", choices=["starts", "smoother", "pixels", "gain"])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     p.add_argument("--seconds", type=float, default=2.0)
     p.add_argument("--sd", type=float, default=0.002)
@@ -237,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     for seed in a.seeds:
         if a.what == "starts":
             row = starts_case(seed, a.seconds, a.sd, a.orientations, a.keep)
+        elif a.what == "gain":
+            row = gain_case(seed, a.rendered, a.work)
         elif a.what == "smoother":
             row = smoother_case(seed, a.rendered, a.work, a.stride, a.pixel_sd)
         else:

@@ -24,8 +24,16 @@ The whitened residuals ``L^-1 (p_model(t_k) - p_k)`` (``L L^T`` the data covaria
 (forward-mode derivatives through diffrax, RK4 at a fixed step); the Laplace covariance is
 ``(J^T J)^-1`` at the optimum. A tumbling body's path depends strongly on its initial
 orientation and spin, and the least-squares surface has many local minima:
-:func:`fit_6dof_restarts` runs several starts (given, or drawn around a guess) and keeps the
-lowest chi^2. The log evidence of the Laplace approximation (:attr:`Fit6DOF.log_evidence`, with
+:func:`fit_6dof_restarts` runs several given starts and keeps the lowest chi^2;
+:func:`fit_6dof_search` needs no knowledge of the orientation (starts uniform over SO(3) times
+spin axes, screened on a prefix of the path, the best few carried on to all of it).
+
+The data are the estimator's path (:class:`~fbtrack.transport.fit.FlightData`) or the 2D
+detections through the cameras (:class:`PixelData`): the estimator's smoother passes only ~5 %
+of a tumbling slab's few-mm lateral flutter (experiments/transport_6dof_twin), the signature
+that sets ``cm1``, so a fit to its path sees a calmer flight than the cameras did.
+
+The log evidence of the Laplace approximation (:attr:`Fit6DOF.log_evidence`, with
 stated flat priors) lets a 6-DOF fit be compared with a 3-DOF one on the same data.
 """
 
