@@ -1,0 +1,43 @@
+"""Suite-wide set-up: JAX's persistent compilation cache, shared by the xdist workers and by the
+interpreters the tests start.
+
+Most of the suite's time is XLA compiling the same fits (the same problem shapes) in several
+test files, which the workers would otherwise each compile again, and in subprocesses (a fresh
+interpreter, the command line) that start with an empty in-memory cache. The cache lives under
+the repository's ``.pytest_cache`` (ignored by git), in a folder per CPU kind (XLA refuses
+executables built for other CPU features), so a clean clone's first run fills it and shares it
+within that run, and later runs load from it. The environment variables are set before any test
+module imports JAX, and are inherited by subprocesses; a ``JAX_COMPILATION_CACHE_DIR`` already
+set is kept. Caching changes no number: a loaded executable is the one XLA compiled.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+from fbtrack.batch import cpu_tag
+
+_CACHE = Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-compilation" / cpu_tag()
+_SETTINGS = {
+    "JAX_COMPILATION_CACHE_DIR": str(_CACHE),
+    # Every compilation worth a file (the default 1 s leaves out the many 0.1-1 s ones a fit
+    # makes); a load is a few milliseconds.
+    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.1",
+    # A size limit turns on JAX's file lock, so a worker never reads an entry another worker
+    # is still writing (the whole suite's cache is ~100 MB).
+    "JAX_COMPILATION_CACHE_MAX_SIZE": str(4 << 30),
+}
+for _key, _value in _SETTINGS.items():
+    os.environ.setdefault(_key, _value)
+Path(os.environ["JAX_COMPILATION_CACHE_DIR"]).mkdir(parents=True, exist_ok=True)
+
+if "jax" in sys.modules:  # a plugin imported JAX before this file: its config read the env already
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+    jax.config.update("jax_compilation_cache_max_size",
+                      int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]))
