@@ -25,11 +25,14 @@ from fbtrack.estimate.data import (
     initial_states,
     with_process,
 )
+from fbtrack.estimate.gross_errors import mixture_starts
 from fbtrack.estimate.laplace import laplace
 from fbtrack.estimate.map import solve_map
 from fbtrack.estimate.mcmc import McmcResult, inner_model, n_walkers, propagate, run_emcee
 from fbtrack.estimate.model import (
+    Problem,
     camera_poses,
+    outlier_density,
     physical_globals,
     whitened_reprojection,
 )
@@ -166,12 +169,29 @@ def fit_runs(runs: list[PreparedRun], tunnel: Tunnel | None, model=None,
 
     res = solve(pb, y0)
     total_steps = res.steps
-    if settings.robust == "cauchy":
+    if settings.robust in ("cauchy", "mixture"):
         # Huber's convex loss first (a safe start), then the redescending loss from there.
         pb = eqx.tree_at(lambda p: p.robust, pb, jnp.asarray(1.0))
         res = solve(pb, res.y)
         total_steps += res.steps
+    if settings.robust == "mixture":
+        # Then the gross-error mixture, each camera's rate starting at its prior mean.
+        pb = eqx.tree_at(lambda p: p.out_pi, pb,
+                         jnp.full(np.shape(pb.sigma), float(settings.outlier_rate)),
+                         is_leaf=lambda x: x is None)
+        res = solve(pb, res.y)
+        total_steps += res.steps
     noise_info: dict[str, Any] = {}
+    if (settings.robust == "mixture" and settings.estimate_noise
+            and settings.noise_iterations >= 2):
+        # Which cameras see the body: several starts where a camera's gross-error rate is high.
+        nf_start, start_notes, noise_info["gross_error_starts"] = mixture_starts(
+            pb, res.y, solve_em, list(runs[0].cameras),
+            update_log_vt=settings.estimate_log_vt_walk,
+            progress=lambda m: _progress(progress, m))
+        pb, res = nf_start.pb, nf_start.res
+        total_steps += nf_start.map_steps
+        notes.extend(start_notes)
     tau = float(settings.accel_time[0])
     if not (settings.estimate_noise and settings.noise_iterations >= 2):
         status = {f"pixel_sigma_{n}": "assumed" for n in _sigma_labels(runs, pb)}
@@ -408,7 +428,9 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
                           {n: {"refined_delta": delta[rc, c].tolist(),
                                "sigma_px": float(sigma[rc, c]),
                                **({} if pb.obs_rho is None else
-                                  {"error_rho": float(np.asarray(pb.obs_rho)[rc, c])})}
+                                  {"error_rho": float(np.asarray(pb.obs_rho)[rc, c])}),
+                               **({} if pb.out_pi is None else
+                                  {"outlier_rate": float(np.asarray(pb.out_pi)[rc, c])})}
                            for c, n in enumerate(run.cameras)})
         res_rows = []
         er = e[rows]
@@ -419,11 +441,14 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
                 "frame": run.frames[ok], "time": run.times[ok], "camera": cname,
                 "du": ec[:, 0] * sigma[rc, c], "dv": ec[:, 1] * sigma[rc, c],
                 "e": np.linalg.norm(ec, axis=1),
-                "outlier": np.linalg.norm(ec, axis=1) > float(pb.huber_k)}))
+                "outlier": outlier_flags(ec, pb, rc, c)}))
         resid = pd.concat(res_rows, ignore_index=True) if res_rows else pd.DataFrame()
         sd = np.sqrt(np.clip(np.diagonal(P[rows], axis1=1, axis2=2), 0, None))
         rnotes = list(run.notes)
         rnotes += disagreeing_cameras(resid)
+        rnotes += inflated_sigmas({n: float(sigma[rc, c]) for c, n in enumerate(run.cameras)},
+                                  {n: int(run.mask[:, c].sum())
+                                   for c, n in enumerate(run.cameras)})
         if process.absent:
             rnotes.append(_absent_note(process))
         out.append(RunFit(run.name, run.frames, run.times, table, lap, traj[rows], sd, cal,
@@ -433,9 +458,55 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
     return out
 
 
+def mixture_threshold(pb: Problem, ri: int) -> np.ndarray:
+    """(C,) squared whitened error beyond which a detection of run ``ri`` is more likely not of
+    the body than of it, under the gross-error mixture: ``-2 log c``."""
+    cden = np.asarray(outlier_density(pb))[ri]
+    return -2.0 * np.log(np.maximum(cden, 1e-300))
+
+
+def outlier_flags(ec: np.ndarray, pb: Problem, ri: int, c: int) -> np.ndarray:
+    """(n,) bool: which of camera ``c``'s whitened errors ``ec`` (n, 2) in run ``ri`` are gross:
+    beyond the robust threshold k, or, with the gross-error mixture, more likely not of the
+    body (inlier responsibility below one half)."""
+    if pb.out_pi is None:
+        return np.linalg.norm(ec, axis=1) > float(pb.huber_k)
+    return np.sum(ec * ec, axis=1) >= mixture_threshold(pb, ri)[c]
+
+
 #: A camera more of whose detections than this lie beyond the robust threshold disagrees with
 #: the others (Gaussian errors put 1.1 % of a camera's 2D errors beyond 3 sigma).
 DISAGREE_FRACTION = 0.10
+
+
+#: A camera's pixel sigma this many times the median of the run's other cameras (and above
+#: :data:`INFLATED_MIN_PX`) is not a noisier lens: the noise EM has widened it to swallow
+#: detections that disagree with the others, so the camera is in effect ignored.
+INFLATED_RATIO = 10.0
+INFLATED_MIN_PX = 5.0
+
+
+def inflated_sigmas(sigma: dict[str, float], counts: dict[str, int],
+                    min_detections: int = 10) -> list[str]:
+    """Notes naming each camera (with at least ``min_detections``) whose pixel sigma ``sigma``
+    (px, by camera) is :data:`INFLATED_RATIO` times the median of the others' and above
+    :data:`INFLATED_MIN_PX`: under the Cauchy loss a long track on another blob pulls the
+    sigma up until the camera's detections all fit, and no residual is then an outlier; the
+    positions rest on the other cameras, whose own tracks may be wrong too."""
+    notes = []
+    for cam, s in sigma.items():
+        others = [v for k, v in sigma.items() if k != cam and counts.get(k, 0) >= min_detections]
+        if counts.get(cam, 0) < min_detections or not others:
+            continue
+        ref = float(np.median(others))
+        if s > INFLATED_MIN_PX and s > INFLATED_RATIO * ref:
+            notes.append(f"camera {cam}: its pixel sigma came out {s:.3g} px, {s / ref:.0f}x "
+                         f"the other cameras' ({ref:.3g} px): its detections disagree with "
+                         "theirs and the fit in effect ignores it (a detector following "
+                         "another blob, or a wrong calibration); check its detections, or "
+                         "fit with [estimate] robust = \"mixture\", which sets gross "
+                         "errors aside without widening the sigma")
+    return notes
 
 
 def disagreeing_cameras(residuals: pd.DataFrame, min_detections: int = 20) -> list[str]:
@@ -461,7 +532,10 @@ def _views_and_rays(run, rows, traj, e, R, t, pb, ri):
     """Cameras that really see each frame (detections within twice the robust threshold) and,
     for frames seen by one, the unit direction of its ray through the mode (T, 3)."""
     er = e[rows]
-    ok = run.mask & (np.linalg.norm(er, axis=-1) <= 2.0 * float(pb.huber_k))
+    if pb.out_pi is not None:  # the mixture: detections more likely of the body than not
+        ok = run.mask & (np.sum(er * er, axis=-1) < mixture_threshold(pb, ri)[None, :])
+    else:
+        ok = run.mask & (np.linalg.norm(er, axis=-1) <= 2.0 * float(pb.huber_k))
     views = ok.sum(axis=1)
     ray = np.zeros((len(run.times), 3))
     for c in range(len(run.cameras)):

@@ -23,10 +23,11 @@ from fbtrack.estimate.camera_jax import pixels_from_camera_frame, so3_exp
 from fbtrack.estimate.model import (
     Problem,
     ar1_masks,
-    cauchy_scale,
-    huber_scale,
+    loss_scale,
+    outlier_density,
     physical_globals,
     residuals,
+    robust_code,
     seen_points,
     wall_residuals,
 )
@@ -34,17 +35,17 @@ from fbtrack.estimate.model import (
 __all__ = ["direct_local_jacobians", "direct_normal"]
 
 
-def _obs_pc(pc, K, dist, uv, m, sig, k, robust):
+def _obs_pc(pc, K, dist, uv, m, sig, c, k, robust):
     """Whitened, robustified reprojection residual (2,) of a camera-frame point ``pc`` (as in
     :func:`fbtrack.estimate.model.residuals`)."""
     e = (pixels_from_camera_frame(pc, K, dist) - uv) / sig
     e = jnp.where(m > 0, e, 0.0)
     s = jnp.sum(e * e)
-    scale = jnp.where(robust > 0, cauchy_scale(s, k), huber_scale(s, k))
+    scale = loss_scale(s, k, robust, c)
     return e * (scale * m)
 
 
-def _obs_pair(pc1, pc0, K, dist, uv1, uv0, m, sig, rho, k, robust):
+def _obs_pair(pc1, pc0, K, dist, uv1, uv0, m, sig, rho, c, k, robust):
     """Whitened, robustified AR(1) innovation (2,) of a camera's pixel error at a frame from
     the camera-frame points of that frame ``pc1`` and the one before ``pc0`` (as in
     :func:`fbtrack.estimate.model.observation_residuals`)."""
@@ -52,7 +53,7 @@ def _obs_pair(pc1, pc0, K, dist, uv1, uv0, m, sig, rho, k, robust):
     e0 = (pixels_from_camera_frame(pc0, K, dist) - uv0) / sig
     eta = jnp.where(m > 0, (e1 - rho * e0) / jnp.sqrt(1.0 - rho * rho), 0.0)
     s = jnp.sum(eta * eta)
-    scale = jnp.where(robust > 0, cauchy_scale(s, k), huber_scale(s, k))
+    scale = loss_scale(s, k, robust, c)
     return eta * (scale * m)
 
 
@@ -84,9 +85,11 @@ def _pieces(y: dict, pb: Problem):
     pc = jnp.einsum("tcij,tj->tci", Rf, p) + tf
     dpc = jnp.einsum("tcijk,tj->tcik", dR[run], p) + dt_[run]  # (T, C, 3, 6)
     first = pb.mask if pb.obs_rho is None else ar1_masks(pb)[0]
-    Jpc = jax.vmap(jax.vmap(jax.jacfwd(_obs_pc), in_axes=(0, 0, 0, 0, 0, 0, None, None)),
-                   in_axes=(0, 0, 0, 0, 0, 0, None, None))(
-        pc, pb.K[run], pb.dist[run], pb.uv, first, pb.sigma[run], pb.huber_k, pb.robust)
+    cden = outlier_density(pb)[run]  # (T, C): the gross-error mixture's density ratio
+    code = robust_code(pb)
+    Jpc = jax.vmap(jax.vmap(jax.jacfwd(_obs_pc), in_axes=(0, 0, 0, 0, 0, 0, 0, None, None)),
+                   in_axes=(0, 0, 0, 0, 0, 0, 0, None, None))(
+        pc, pb.K[run], pb.dist[run], pb.uv, first, pb.sigma[run], cden, pb.huber_k, code)
     Jp = jnp.einsum("tcki,tcij->tckj", Jpc, Rf)  # (T, C, 2, 3)
     Jz = jnp.einsum("tcki,tcij->tckj", Jpc, dpc)  # (T, C, 2, 6)
     cw = pb.cam_w
@@ -96,11 +99,11 @@ def _pieces(y: dict, pb: Problem):
     if pb.obs_rho is not None:
         _, cont = ar1_masks(pb)
         r1 = run[1:]
-        ax = (0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
+        ax = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
         Jq1, Jq0 = jax.vmap(jax.vmap(jax.jacfwd(_obs_pair, argnums=(0, 1)), in_axes=ax),
                             in_axes=ax)(
             pc[1:], pc[:-1], pb.K[r1], pb.dist[r1], pb.uv[1:], pb.uv[:-1], cont,
-            pb.sigma[r1], pb.obs_rho[r1], pb.huber_k, pb.robust)
+            pb.sigma[r1], pb.obs_rho[r1], cden[1:], pb.huber_k, code)
         Ja0 = jnp.einsum("tcki,tcij->tckj", Jq0, Rf[:-1])
         Ja1 = jnp.einsum("tcki,tcij->tckj", Jq1, Rf[1:])
         Jz0 = jnp.einsum("tcki,tcij->tckj", Jq0, dpc[:-1])

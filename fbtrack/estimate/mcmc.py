@@ -28,6 +28,7 @@ from fbtrack.estimate.blocksolve import Blocks, apply_transpose, factorize, logd
 from fbtrack.estimate.laplace import Laplace, Marginals, marginals
 from fbtrack.estimate.model import (
     Problem,
+    inlier_rows_of,
     physical_globals,
     process_residuals,
     whitened_reprojection,
@@ -96,11 +97,11 @@ class NoiseScales:
 
 def inlier_rows(pb: Problem, y: dict) -> jnp.ndarray:
     """(T, C) bool: observed frames whose whitened error at ``y`` is within 2k sigma (k the
-    robust threshold), the rows the pixel sigmas are estimated from (as in the noise EM); the
+    robust threshold; with the gross-error mixture, inlier responsibility above one half), the
+    rows the pixel sigmas are estimated from (as in the noise EM); the
     others are outliers, whose robust loss is held fixed when a sigma is sampled."""
     e = whitened_reprojection(y["traj"], y["glob"], pb)
-    s = jnp.sum(e * e, axis=-1)
-    return (pb.mask > 0) & (s <= (2.0 * pb.huber_k) ** 2)
+    return (pb.mask > 0) & inlier_rows_of(jnp.sum(e * e, axis=-1), pb)
 
 
 def noise_scales(pb: Problem, y: dict) -> NoiseScales:

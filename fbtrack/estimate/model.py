@@ -40,7 +40,8 @@ from fbtrack.estimate.models import AbstractProcessModel, get_model
 __all__ = ["AIR_NAMES", "Problem", "residuals", "process_residuals", "wall_residuals",
            "offset_residuals", "seen_points", "observation_residuals", "ar1_masks",
            "ar1_innovations",
-           "robust_scale", "camera_poses",
+           "robust_scale", "mixture_scale", "outlier_density", "loss_scale", "robust_code",
+           "inlier_rows_of", "camera_poses",
            "physical_globals", "n_globals", "glob_slices", "state_dim"]
 
 
@@ -80,6 +81,10 @@ class Problem(eqx.Module):
     :func:`fbtrack.estimate.dynamics.air_speed`) then the unit vector of gravity, ``walls``
     (3,) = (length m, softness m, on 1/0), ``huber_k`` the robust threshold in sigma,
     ``robust`` 0 (Huber) or 1 (Cauchy).
+    ``out_pi`` (R, C) or None: the gross-error mixture (``FitSettings.robust = "mixture"``):
+    the probability that a camera's detection is not of the body at all (another blob, smoke,
+    a reflection), placed anywhere in its image with equal density; the loss is then the
+    mixture's (:func:`mixture_scale`), which replaces Huber's and Cauchy's.
     Centre offset (``n_off`` = 3, else 0; see :func:`seen_points`): the last 3 states are the
     offset o (m) of the point the cameras see from the body's centre, an AR(1) per pair and
     axis ``o1 = off_a o0 + off_s w`` (``off_a``, ``off_s`` (T-1, 3), 1 and m).
@@ -118,6 +123,7 @@ class Problem(eqx.Module):
     n_off: int = eqx.field(static=True, default=0)
     cam_w: jnp.ndarray | None = None
     obs_rho: jnp.ndarray | None = None
+    out_pi: jnp.ndarray | None = None
 
     @property
     def T(self) -> int:
@@ -217,9 +223,59 @@ def cauchy_scale(s: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(s < 1e-8, 1.0 - 0.25 * s / k2, jnp.sqrt(k2 * jnp.log1p(safe / k2) / safe))
 
 
+def mixture_scale(s: jnp.ndarray, c: jnp.ndarray) -> jnp.ndarray:
+    """``sqrt(L(s) / s)`` for the gross-error mixture's loss on the squared whitened norm s of a
+    2D error: ``-log p(e)`` of ``(1 - pi) N(e; 0, sigma^2 I) + pi / A`` up to its value at 0,
+    times 2, ``L(s) = 2 [log(1 + c) - log(exp(-s / 2) + c)]``, with ``c`` the outlier density
+    relative to the inlier's peak (:func:`outlier_density`). ``L ~ s / (1 + c)`` for inliers;
+    it levels off at ``2 log((1 + c) / c)`` beyond ``s = -2 log c``, so a gross error has no pull
+    on the path and, unlike a Cauchy loss, none on the pixel sigma either (its term does not
+    depend on sigma). ``dL/ds`` is the detection's inlier responsibility."""
+    safe = jnp.maximum(s, 1e-12)
+    loss = 2.0 * (jnp.log1p(c) - jnp.logaddexp(-0.5 * safe, jnp.log(c)))
+    return jnp.where(s < 1e-8, jnp.sqrt(1.0 / (1.0 + c)), jnp.sqrt(jnp.maximum(loss, 0.0) / safe))
+
+
+def outlier_density(pb: Problem) -> jnp.ndarray:
+    """``c`` (R, C) of the gross-error mixture: ``pi / (1 - pi) * 2 pi sigma^2 / A``, the density
+    of a detection placed anywhere in the camera's image (area A px^2, taken as ``4 c_x c_y``
+    from the intrinsics) relative to the peak of the inlier's Gaussian (sigma px). Zeros
+    without the mixture."""
+    if pb.out_pi is None:
+        return jnp.zeros_like(pb.sigma)
+    area = 4.0 * pb.K[..., 0, 2] * pb.K[..., 1, 2]
+    return pb.out_pi / (1.0 - pb.out_pi) * 2.0 * jnp.pi * pb.sigma ** 2 / area
+
+
+def loss_scale(s: jnp.ndarray, k: jnp.ndarray, robust: jnp.ndarray, c: jnp.ndarray
+               ) -> jnp.ndarray:
+    """The residual scale of a robust loss: ``robust`` 0 Huber (threshold k), 1 Cauchy (k), 2 the
+    gross-error mixture (density ratio c, :func:`mixture_scale`)."""
+    return jnp.where(robust > 1.5, mixture_scale(s, jnp.maximum(c, 1e-300)),
+                     jnp.where(robust > 0, cauchy_scale(s, k), huber_scale(s, k)))
+
+
+def robust_code(pb: Problem) -> jnp.ndarray:
+    """The loss code :func:`loss_scale` takes: 2 with the mixture, else ``pb.robust``."""
+    return jnp.asarray(2.0) if pb.out_pi is not None else pb.robust
+
+
 def robust_scale(s: jnp.ndarray, pb: Problem) -> jnp.ndarray:
-    """The robust loss of the problem (``pb.robust``: 0 Huber, 1 Cauchy) as a residual scale."""
-    return jnp.where(pb.robust > 0, cauchy_scale(s, pb.huber_k), huber_scale(s, pb.huber_k))
+    """The robust loss of the problem as a residual scale for rows (T, C) (or (T-1, C)):
+    Huber, Cauchy or, with ``pb.out_pi``, the gross-error mixture."""
+    c = outlier_density(pb)[pb.run[-s.shape[0]:]]
+    return loss_scale(s, pb.huber_k, robust_code(pb), c)
+
+
+def inlier_rows_of(s: jnp.ndarray, pb: Problem):
+    """(T, C) bool of squared whitened norms ``s`` (T, C): the detections taken as of the body,
+    whose terms the pixel sigmas are estimated from. With the mixture those whose inlier
+    responsibility is above one half (``s < -2 log c``); otherwise within twice the robust
+    threshold. (Masking is the caller's.)"""
+    if pb.out_pi is not None:
+        c = outlier_density(pb)[pb.run[-s.shape[0]:]]
+        return s < -2.0 * jnp.log(jnp.maximum(c, 1e-300))
+    return s <= (2.0 * pb.huber_k) ** 2
 
 
 def wall_residuals(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:

@@ -34,6 +34,7 @@ from fbtrack.estimate.model import (
     Problem,
     ar1_masks,
     camera_poses,
+    outlier_density,
     physical_globals,
     seen_points,
     whitened_reprojection,
@@ -193,12 +194,52 @@ def _ar1_update(y: dict, pb: Problem, m: Marginals, e: np.ndarray, e2: np.ndarra
     return sigma, rho
 
 
+#: Beta(1, OUTLIER_PRIOR_B) prior on a camera's gross-error rate (prior mean 1/20): the
+#: mixture's M-step is its posterior mode, so a camera with few detections keeps a small rate.
+OUTLIER_PRIOR_B = 19.0
+#: The gross-error rate is kept within these bounds (an EM step cannot push it to 0 or 1).
+OUTLIER_BOUNDS = (1e-4, 0.9)
+
+
+def outlier_responsibility(e2: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Inlier responsibility ``exp(-s/2) / (exp(-s/2) + c)`` of each detection from its expected
+    squared whitened error ``e2`` and the mixture's density ratio ``c`` (same shape)."""
+    return 0.5 * (1.0 - np.tanh(0.5 * (0.5 * e2 + np.log(np.maximum(c, 1e-300)))))
+
+
+def _mixture_update(pb: Problem, e2: np.ndarray) -> tuple[np.ndarray, None, np.ndarray]:
+    """New (sigma (R, C) px, None, pi (R, C)) of the gross-error mixture: each detection's
+    inlier responsibility w from its expected squared error (:func:`outlier_responsibility`),
+    then per run and camera ``sigma^2 = sum w E|e|^2 / (2 sum w)`` and the rate's posterior mode
+    under its Beta prior; a camera with fewer than :data:`MIN_PIXEL_TERMS` detections keeps
+    both."""
+    mask = np.asarray(pb.mask) > 0
+    run = np.asarray(pb.run)
+    sigma = np.array(pb.sigma, float)
+    pi = np.array(pb.out_pi, float)
+    c = np.asarray(outlier_density(pb))[run]  # (T, C)
+    w = outlier_responsibility(e2, c)
+    for r in range(sigma.shape[0]):
+        for cam in range(sigma.shape[1]):
+            sel = mask[:, cam] & (run == r)
+            n = int(sel.sum())
+            if n < MIN_PIXEL_TERMS:
+                continue
+            ws = w[sel, cam]
+            if ws.sum() > 1.0:
+                sigma[r, cam] *= np.sqrt(np.sum(ws * e2[sel, cam]) / (2.0 * ws.sum()))
+            pi[r, cam] = np.clip((n - ws.sum()) / (n + OUTLIER_PRIOR_B - 1.0), *OUTLIER_BOUNDS)
+    return sigma, None, pi
+
+
 def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
-              update_log_vt: bool = False) -> tuple[np.ndarray, object, np.ndarray | None]:
-    """One EM step: new (sigma (R, C) px, process model, rho (R, C) or None) for ``pb`` at the
-    MAP ``y``; the process model updates its own scales
+              update_log_vt: bool = False
+              ) -> tuple[np.ndarray, object, np.ndarray | None, np.ndarray | None]:
+    """One EM step: new (sigma (R, C) px, process model, rho (R, C) or None, pi (R, C) or
+    None) for ``pb`` at the MAP ``y``; the process model updates its own scales
     (:meth:`~fbtrack.estimate.models.AbstractProcessModel.em_update`); with AR(1) pixel
-    errors (``pb.obs_rho``) the sigmas and coefficients come from :func:`_ar1_update`."""
+    errors (``pb.obs_rho``) the sigmas and coefficients come from :func:`_ar1_update`, with the
+    gross-error mixture (``pb.out_pi``) the sigmas and rates from :func:`_mixture_update`."""
     enable_x64()
     e, e2, r2, W2 = _expected_squares(y, pb, m.P, m.P_next, m.cross, m.P_glob)
     e, e2, r2, W2 = np.asarray(e), np.asarray(e2), np.asarray(r2), np.asarray(W2)
@@ -207,12 +248,16 @@ def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
     k = float(pb.huber_k)
     sigma = np.array(pb.sigma, float)
     w = np.asarray(pb.proc_w) > 0
-    if pb.obs_rho is not None:
-        rho = np.asarray(pb.obs_rho, float)
-        if update_pixels:
-            sigma, rho = _ar1_update(y, pb, m, e, e2)
-        return sigma, pb.process.em_update(r2, W2, w, np.asarray(pb.dt), update_log_vt), rho
-    if update_pixels:
+    process = pb.process.em_update(r2, W2, w, np.asarray(pb.dt), update_log_vt)
+    rho = None if pb.obs_rho is None else np.asarray(pb.obs_rho, float)
+    pi = None if pb.out_pi is None else np.asarray(pb.out_pi, float)
+    if not update_pixels:
+        return sigma, process, rho, pi
+    if rho is not None:
+        sigma, rho = _ar1_update(y, pb, m, e, e2)
+    elif pi is not None:
+        sigma, _, pi = _mixture_update(pb, e2)
+    else:
         inlier = mask & (np.sum(e * e, axis=-1) <= (2 * k) ** 2)
         for r in range(sigma.shape[0]):
             for c in range(sigma.shape[1]):
@@ -220,7 +265,7 @@ def em_update(y: dict, pb: Problem, m: Marginals, update_pixels: bool = True,
                 if sel.sum() >= 10:
                     # Truncating at 2k sigma drops ~1 % of a Gaussian's variance (ignored).
                     sigma[r, c] *= np.sqrt(np.mean(e2[sel, c]) / 2.0)
-    return sigma, pb.process.em_update(r2, W2, w, np.asarray(pb.dt), update_log_vt), None
+    return sigma, process, rho, pi
 
 
 def log_marginal(pb: Problem, lap: Laplace) -> float:
@@ -238,6 +283,15 @@ def log_marginal(pb: Problem, lap: Laplace) -> float:
         cont = np.asarray(ar1_masks(pb)[1]) > 0
         rho = np.asarray(pb.obs_rho)[run[1:]]
         norm -= float(np.sum(np.log1p(-rho[cont] ** 2)))
+    if pb.out_pi is not None:
+        # The mixture's normaliser per detection: log((1 - pi) (1 + c)) on top of -2 log sigma
+        # (an outlier's term, -log(pi / A), then does not depend on sigma), and the rates'
+        # Beta(1, B) prior.
+        pi = np.asarray(pb.out_pi, float)
+        c = np.asarray(outlier_density(pb))
+        per = (np.log1p(-pi) + np.log1p(c))[run]
+        norm += float(np.sum(per[n_obs]))
+        norm += (OUTLIER_PRIOR_B - 1.0) * float(np.sum(np.log1p(-pi)))
     for term in pb.process.log_normaliser(w, np.asarray(pb.dt)):
         norm += term
     return -cost - 0.5 * float(lap.marg.logdet) + norm
@@ -258,17 +312,25 @@ class NoiseFit(NamedTuple):
 
 def _pack(pb: Problem, free: np.ndarray, update_log_vt: bool) -> np.ndarray:
     """Log pixel sigmas, then the process model's log scales (its ``pack``), then (AR(1)
-    pixel errors) the coefficients as ``arctanh(rho)``."""
+    pixel errors) the coefficients as ``arctanh(rho)``, then (the gross-error mixture) the
+    rates as ``logit(pi)``."""
     parts = [np.log(np.asarray(pb.sigma, float)).ravel()]
     parts += pb.process.pack(free, update_log_vt)
     if pb.obs_rho is not None:
         parts.append(np.arctanh(np.asarray(pb.obs_rho, float)).ravel())
+    if pb.out_pi is not None:
+        pi = np.asarray(pb.out_pi, float).ravel()
+        parts.append(np.log(pi) - np.log1p(-pi))
     return np.concatenate(parts)
 
 
 def _unpack(pb: Problem, theta: np.ndarray, free: np.ndarray, update_log_vt: bool) -> Problem:
     ns = pb.sigma.size
     sigma = np.exp(theta[:ns]).reshape(pb.sigma.shape)
+    if pb.out_pi is not None:
+        pi = np.clip(1.0 / (1.0 + np.exp(-theta[-ns:])), *OUTLIER_BOUNDS)
+        theta = theta[:-ns]
+        pb = eqx.tree_at(lambda p: p.out_pi, pb, jnp.asarray(pi.reshape(pb.sigma.shape)))
     if pb.obs_rho is not None:
         rho = np.tanh(theta[-ns:]).reshape(pb.sigma.shape)
         theta = theta[:-ns]
@@ -300,10 +362,12 @@ def estimate_noise(pb: Problem, y: dict, solve: Callable, max_em: int = 30,
         steps[1] += r.steps
         lap = laplace(r.y, p)
         lml = log_marginal(p, lap)
-        sigma, process, rho = em_update(r.y, p, lap.marg, update_log_vt=update_log_vt)
+        sigma, process, rho, pi = em_update(r.y, p, lap.marg, update_log_vt=update_log_vt)
         new = eqx.tree_at(lambda pp: (pp.sigma, pp.process), p, (jnp.asarray(sigma), process))
         if rho is not None:
             new = eqx.tree_at(lambda pp: pp.obs_rho, new, jnp.asarray(rho))
+        if pi is not None:
+            new = eqx.tree_at(lambda pp: pp.out_pi, new, jnp.asarray(pi))
         return _pack(new, free, update_log_vt), r, lml
 
     theta0 = _pack(pb, free, update_log_vt)
@@ -461,6 +525,15 @@ def check_noise_scales(nf: NoiseFit, solve: Callable, camera_names: list[str],
             else:
                 status[f"pixel_rho_{n}"] = "estimated"
 
+    if pb.out_pi is not None:
+        pis = np.asarray(pb.out_pi, float).ravel()
+        for i, n in enumerate(camera_names):
+            status[f"outlier_rate_{n}"] = "assumed" if held[i] else "estimated"
+            if held[i]:
+                notes.append(f"gross-error rate of camera {n} assumed at {pis[i]:.3g}: "
+                             f"{counts.ravel()[i]} detections (< {MIN_PIXEL_TERMS}) cannot "
+                             "estimate it")
+
     lml, res = evaluate(theta, y)
     converged = bool(nf.converged)
 
@@ -551,6 +624,9 @@ def _values(pb: Problem, theta: np.ndarray, camera_names: list[str],
     if pb.obs_rho is not None:
         rho = np.asarray(pb.obs_rho, float).ravel()
         out.update({f"pixel_rho_{n}": float(rho[i]) for i, n in enumerate(camera_names)})
+    if pb.out_pi is not None:
+        pi = np.asarray(pb.out_pi, float).ravel()
+        out.update({f"outlier_rate_{n}": float(pi[i]) for i, n in enumerate(camera_names)})
     for name, idx in groups:
         out[name] = float(np.exp(theta[idx[0]]))
     return out

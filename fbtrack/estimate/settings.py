@@ -12,6 +12,8 @@ from fbtrack.config import settings_from_table
 from fbtrack.errors import InputError
 from fbtrack.estimate.detections import DUPLICATE_RULES, TIME_UNITS
 
+#: The robust losses of the reprojection terms (``[estimate] robust``).
+ROBUST_LOSSES = ("huber", "cauchy", "mixture")
 #: The pixel-error models (``[estimate] error_model``).
 ERROR_MODELS = ("white", "ar1")
 
@@ -27,9 +29,16 @@ class FitSettings:
     tunnel's air; "kinematic"; "ballistic"; ...); ``fit(model=...)`` and ``fbtrack fit --model``
     take precedence.
     Noise: ``pixel_sigma`` px (starting value; re-estimated per camera when
-    ``estimate_noise``), ``huber_k`` (robust threshold, in sigma), ``robust`` "huber" or
-    "cauchy" (the final loss: the fit starts with Huber, which is convex, then switches to the
-    redescending Cauchy loss, under which a gross error has almost no pull). ``walls``: keep the
+    ``estimate_noise``), ``huber_k`` (robust threshold, in sigma), ``robust`` "huber",
+    "cauchy" or "mixture" (the final loss: the fit starts with Huber, which is convex, then
+    switches to the redescending Cauchy loss, under which a gross error has almost no pull on
+    the path; "mixture" goes on to a gross-error mixture: each detection is of the body, with
+    the camera's Gaussian pixel error, or with probability ``outlier_rate`` (a prior mean,
+    learnt per run and camera by the noise EM) not of it at all, anywhere in the image. Under a
+    Cauchy loss a track on the wrong blob still pulls the camera's pixel sigma up, by up to
+    k^2 per detection against 1 of an inlier, until the camera is ignored at a sigma of
+    hundreds of px and nothing is flagged; the mixture's outlier term does not depend on the
+    sigma). ``walls``: keep the
     brand inside the working section (a hinge of ``wall_softness`` m on the distance beyond a
     wall, the screen or the exit; positions are reported inside). Drag model: the random
     acceleration (what the drag law does not explain) is an Ornstein-Uhlenbeck process per axis
@@ -140,6 +149,7 @@ class FitSettings:
     duplicates: str = "error"
     error_model: str = "white"
     pixel_rho: float = 0.0
+    outlier_rate: float = 0.05
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], path: str | Path | None = None
@@ -159,9 +169,17 @@ class FitSettings:
         if self.model not in model_names():
             raise InputError(f"[estimate] model must be one of {list(model_names())}, got "
                              f"{self.model!r}")
-        if self.robust not in ("huber", "cauchy"):
-            raise InputError(f"[estimate] robust must be 'huber' or 'cauchy', got "
+        if self.robust not in ROBUST_LOSSES:
+            raise InputError(f"[estimate] robust must be one of {list(ROBUST_LOSSES)}, got "
                              f"{self.robust!r}")
+        if not 0.0 < self.outlier_rate < 0.5:
+            raise InputError(f"[estimate] outlier_rate must be in (0, 0.5) (the prior share "
+                             f"of a camera's detections that are not of the body), got "
+                             f"{self.outlier_rate}")
+        if self.robust == "mixture" and self.error_model == "ar1":
+            raise InputError("[estimate] robust = 'mixture' with error_model = 'ar1': the "
+                             "gross-error mixture is built for white pixel errors; use "
+                             "robust = 'cauchy' with the AR(1) errors")
         if not self.wall_softness > 0:
             raise InputError("[estimate] wall_softness must be > 0")
         if self.air_level not in ("joint", "cut"):

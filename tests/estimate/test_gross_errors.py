@@ -1,0 +1,153 @@
+"""The gross-error mixture (``[estimate] robust = "mixture"``): its loss in closed form, an
+outlier's term independent of the pixel sigma (what the Cauchy loss gets wrong), the EM
+M-step against a simulated mixture, and a thrown ball whose one camera tracks a ghost."""
+
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fbtrack._jax import enable_x64
+from fbtrack.errors import InputError
+from fbtrack.estimate import FitSettings, fit
+from fbtrack.estimate.model import cauchy_scale, mixture_scale, outlier_density
+from fbtrack.estimate.noise import OUTLIER_PRIOR_B, _mixture_update, outlier_responsibility
+from fbtrack.estimate.simulate import calibration_about_centres
+from fbtrack.estimate.simulate_throw import detections_from_rig, random_rig, thrown_flight
+
+CX, CY = 672.0, 380.0  # a half-resolution camera: image area 4 cx cy px^2
+
+
+def _fake_problem(sigma, pi, T=1, C=1):
+    K = np.zeros((1, C, 3, 3))
+    K[..., 0, 2], K[..., 1, 2] = CX, CY
+    return SimpleNamespace(K=jnp.asarray(K), sigma=jnp.full((1, C), float(sigma)),
+                           out_pi=jnp.full((1, C), float(pi)), mask=jnp.ones((T, C)),
+                           run=jnp.zeros(T, int))
+
+
+def test_mixture_loss_in_closed_form():
+    enable_x64()
+    c = 3e-7
+    s = jnp.asarray([0.0, 1e-9, 0.5, 4.0, 20.0, 40.0, 400.0, 1e4])
+    L = np.asarray(mixture_scale(s, c)) ** 2 * np.asarray(s)
+    exact = 2.0 * (np.log1p(c) - np.log(np.exp(-np.asarray(s) / 2.0) + c))
+    np.testing.assert_allclose(L[2:], exact[2:], rtol=1e-10)
+    # Quadratic near zero (s / (1 + c)), and level beyond -2 log c: 2 log((1 + c) / c).
+    assert float(mixture_scale(jnp.asarray(0.0), c)) == pytest.approx(1 / np.sqrt(1 + c))
+    assert L[-1] == pytest.approx(2.0 * np.log((1 + c) / c), rel=1e-9)
+    # dL/ds is the inlier responsibility exp(-s/2) / (exp(-s/2) + c).
+    dL = jax.vmap(jax.grad(lambda x: mixture_scale(x, c) ** 2 * x))(s[2:])
+    np.testing.assert_allclose(np.asarray(dL), outlier_responsibility(np.asarray(s[2:]), c),
+                               rtol=1e-8, atol=1e-15)
+
+
+def test_an_outliers_term_does_not_depend_on_the_pixel_sigma():
+    """-log p of a detection 400 px off is -log(pi / A) at any sigma under the mixture (its loss
+    plus its normaliser, as the Laplace marginal likelihood counts them); under the Cauchy loss
+    the same term falls by about k^2 - 2 nats per e-fold of sigma, which pulls sigmas up."""
+    enable_x64()
+    pi, err = 0.05, 400.0
+    area = 4 * CX * CY
+    out = []
+    for sigma in (1.0, 5.0, 25.0):
+        c = float(outlier_density(_fake_problem(sigma, pi))[0, 0])
+        assert c == pytest.approx(pi / (1 - pi) * 2 * np.pi * sigma ** 2 / area)
+        s = (err / sigma) ** 2
+        loss = float(mixture_scale(jnp.asarray(s), c)) ** 2 * s / 2.0
+        norm = np.log1p(-pi) - 2 * np.log(sigma) + np.log1p(c) - np.log(2 * np.pi)
+        out.append(loss - norm)
+    np.testing.assert_allclose(out, -np.log(pi / area), rtol=1e-9)
+    k = 3.0
+    cauchy = [float(cauchy_scale(jnp.asarray((err / sg) ** 2), k)) ** 2 * (err / sg) ** 2 / 2
+              + 2 * np.log(sg) for sg in (1.0, np.e)]
+    assert cauchy[0] - cauchy[1] == pytest.approx(k * k - 2.0, abs=0.05)
+
+
+def test_m_step_recovers_a_simulated_mixture():
+    """2000 detections, 20 % of them anywhere in the image, the rest with 2 px errors: from
+    sigma 1 px and rate 0.05 the M-step's fixed point is within sampling error of the truth."""
+    rng = np.random.default_rng(3)
+    n, frac, sd = 2000, 0.2, 2.0
+    err = rng.normal(0, sd, (n, 2))
+    bad = rng.random(n) < frac
+    err[bad] = rng.uniform([-CX, -CY], [CX, CY], (int(bad.sum()), 2))
+    sigma, pi = 1.0, 0.05
+    for _ in range(60):
+        pb = _fake_problem(sigma, pi, T=n)
+        e2 = (np.sum(err ** 2, axis=1) / sigma ** 2)[:, None]
+        new_sigma, _, new_pi = _mixture_update(pb, e2)
+        sigma, pi = float(new_sigma[0, 0]), float(new_pi[0, 0])
+    assert sigma == pytest.approx(sd, rel=0.05)
+    # The posterior mode under Beta(1, B): (n_out) / (n + B - 1); a few uniform draws land
+    # inside the inlier core and count as inliers.
+    assert pi == pytest.approx(bad.sum() / (n + OUTLIER_PRIOR_B - 1), abs=0.02)
+
+
+def test_mixture_with_ar1_errors_is_refused():
+    with pytest.raises(InputError, match="mixture"):
+        FitSettings(robust="mixture", error_model="ar1")
+    with pytest.raises(InputError, match="outlier_rate"):
+        FitSettings(robust="mixture", outlier_rate=0.7)
+
+
+def _ghost_case(seed=9, share=0.35):
+    """A thrown ball (1 s at 60 fps, three cameras, 1.5 px white errors) whose camera ``a``
+    detector, from 40 % of its frames on and for ``share`` of them, is stuck where the ball was
+    then (a ghost in the difference image; 0.3 px jitter)."""
+    throw = thrown_flight(seconds=1.0, fps=60.0, seed=seed)
+    cams = random_rig(throw, 3, seed=seed, names=["a", "b", "c"])
+    cal = calibration_about_centres(cams, np.deg2rad(0.05), 0.002, seed)
+    det = detections_from_rig(throw, cams, pixel_sd=1.5, seed=seed)
+    rows = det.index[(det.camera == "a") & np.isfinite(det.u_raw)]
+    k0 = int(0.4 * len(rows))
+    ghost = rows[k0:k0 + int(share * len(rows))]
+    rng = np.random.default_rng(1)
+    det.loc[ghost, "u_raw"] = det.loc[rows[k0], "u_raw"] + rng.normal(0, 0.3, len(ghost))
+    det.loc[ghost, "v_raw"] = det.loc[rows[k0], "v_raw"] + rng.normal(0, 0.3, len(ghost))
+    return throw, cal, det, len(ghost) / len(rows)
+
+
+@pytest.mark.slow  # four starts of a fit (about a minute on an idle core); the pieces above
+def test_a_ghost_track_is_set_aside_learnt_and_named():
+    throw, cal, det, share = _ghost_case()
+    f = fit(det, cal, None, model="ballistic", mcmc=False, progress=False,
+            settings=FitSettings(robust="mixture"))
+    noise = f.map_info["noise"]
+    vals, status = noise["values"], noise["status"]
+    # Camera a's sigma is its real detections' (1.5 px), not inflated by the ghost; its rate
+    # is the ghost's share less the first ghost frames, which are still near the ball.
+    assert 1.2 <= vals["pixel_sigma_a"] <= 2.0, vals
+    assert 0.5 * share <= vals["outlier_rate_a"] <= share + 0.05, (vals, share)
+    assert vals["outlier_rate_b"] < 0.05 and vals["outlier_rate_c"] < 0.05, vals
+    assert status["outlier_rate_a"] == "estimated"
+    # The high rate started the fit again without each camera; the kept start is named.
+    starts = noise["gross_error_starts"]
+    assert set(starts["starts"]) == {"all cameras", "without camera a", "without camera b",
+                                     "without camera c"}
+    assert any("camera a:" in n and "disagree" in n for n in f.runs[0].notes)
+    # The path: as a clean fit of this rig (1.4 / 4.6 / 2.4 mm RMS), g within its interval.
+    run = f.runs[0]
+    tr = throw.position[run.frames]
+    rms = [float(np.sqrt(np.mean((run.trajectory[q].to_numpy() - tr[:, i]) ** 2))) * 1e3
+           for i, q in enumerate("xyz")]
+    assert max(rms) < 7.0, rms
+    g = f.globals.set_index("name").loc["g"]
+    assert abs(g["map"] - 9.81) < 2.5 * g["sd"] + 0.01, g
+
+
+def test_a_sigma_widened_to_swallow_another_blob_is_named():
+    from fbtrack.estimate.fitting import inflated_sigmas
+
+    counts = {"front": 200, "left": 40, "top": 230}
+    # soot seed 901's Cauchy fit: the front camera's sigma 240 px against 6.8 and 0.7 px
+    # (their median 3.75 px).
+    notes = inflated_sigmas({"front": 240.0, "left": 6.8, "top": 0.71}, counts)
+    assert len(notes) == 1 and notes[0].startswith("camera front:") and "64x" in notes[0]
+    # A merely noisier camera (x4), a small sigma (3 px) or too few detections: no note.
+    assert inflated_sigmas({"front": 4.0, "left": 1.0, "top": 1.0}, counts) == []
+    assert inflated_sigmas({"front": 3.0, "left": 0.1, "top": 0.1}, counts) == []
+    assert inflated_sigmas({"front": 240.0, "left": 1.0, "top": 1.0},
+                           {**counts, "front": 5}) == []
