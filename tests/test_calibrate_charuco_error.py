@@ -55,3 +55,37 @@ def test_charuco_corner_error_model_matches_rendered_boards():
         assert 0.6 * sd < rms < 1.6 * sd, (square_px, rms, sd)
         if square_px == 18.0:
             assert rms > 2.0 * 2.0 * float(chess.sd(square_px)), (rms, chess.sd(square_px))
+
+
+def test_charuco_noise_part_matches_rerendered_boards():
+    """ChArUco's noise part (the scatter of each corner over re-renders of one photo, new sensor
+    noise each time) against the model's ``noise_fraction ** 2`` of the variance: two poses at
+    ~28 px squares, 4 renders each; measured 0.43 +- 0.03 of the variance where the chessboard's
+    is 0.12, so the test can fail."""
+    cam = load_rig().scaled(0.5)["front"]
+    obj = object_points(BOARD.inner_corners, BOARD.square)
+    w, h = cam.image_size
+    rng = np.random.default_rng(28)
+    fractions = []
+    for pose in range(2):
+        R = rodrigues(np.array([0, 0, rng.uniform(-0.3, 0.3)])) @ rodrigues(
+            np.deg2rad(rng.uniform(0, 30)) * np.array([np.cos(pose), np.sin(pose), 0]))
+        uv = np.array([rng.uniform(0.4, 0.6) * w, rng.uniform(0.4, 0.6) * h])
+        t = (np.linalg.solve(cam.K, np.r_[uv, 1.0]) * cam.K[0, 0] * BOARD.square / 28.0
+             - R @ B.board_centre(BOARD))
+        truth = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, cam.K, cam.dist)[0].reshape(-1, 2)
+        background = B._background_image(rng, (w, h), level=0.18)
+        errs: dict[int, list] = {}
+        for k in range(4):
+            img = B.render_board_image(cam, BOARD, R, t, np.random.default_rng(100 * pose + k),
+                                       blur=0.6, background=background)
+            found = detect_board(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), BOARD)
+            assert found is not None
+            for c, i in zip(*found, strict=True):
+                errs.setdefault(int(i), []).append(c - truth[i])
+        e = np.array([v for v in errs.values() if len(v) == 4])    # (corners, renders, 2)
+        noise = np.sum((e - e.mean(axis=1, keepdims=True)) ** 2) / (e.size - e[:, 0].size)
+        fractions.append(noise / np.mean(e ** 2))
+    model, chess = CORNER_ERROR["charuco"], CORNER_ERROR["chessboard"]
+    assert 0.5 * model.noise_fraction ** 2 < np.mean(fractions) < 1.5 * model.noise_fraction ** 2
+    assert np.mean(fractions) > 2.0 * chess.noise_fraction ** 2, fractions

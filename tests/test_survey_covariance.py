@@ -7,9 +7,9 @@ Ten seeded renders of the twin, each with the board slid and turned a little on 
 pixel phase, so a new detector bias), calibrated with the true intrinsics: the normalised errors
 of the camera centre under the stated covariance must have a chi-square within its bounds, and
 the pre-issue-13 least-squares pose with its linearised white-noise covariance must not (so this
-test can fail). On these seeds (2026-12-24): sum of the squared Mahalanobis distances 34.6 now
-(19.1 with the pixel locking in the covariance, which is measured but not used), 94.2 before,
-against chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~9 s.
+test can fail). On these seeds (2026-12-24): sum of the squared Mahalanobis distances 20.9 now
+(the pixel-locked covariance and the residuals' maximum-likelihood scale; 34.6 with the white
+per-corner model), 94.2 before, against chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~9 s.
 
 The pixel locking itself (:func:`fbtrack.calibrate.survey.pixel_lock_fraction`, the locked term
 of :func:`fbtrack.calibrate.survey.survey_corner_covariance`) against synthetic errors of a known
@@ -180,3 +180,55 @@ def test_locked_covariance_keeps_each_corners_variance_and_cancels_on_smooth_fie
     expect = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph,
                                       lock=np.full((n, 2), own))
     assert np.allclose(over, expect)
+
+
+def _scale_of(corners: np.ndarray, obj: np.ndarray, board: BoardSpec) -> tuple[float, float]:
+    """The corner model's scale as the survey fit sets it (:func:`fbtrack.calibrate.survey.
+    _corner_cov` on the least-squares PnP's residuals), and the unweighted residuals' RMS over
+    the model's sd."""
+    from fbtrack.calibrate.survey import _corner_cov
+    _, rv, tv = cv2.solvePnP(obj, corners, CAM.K, DIST)
+    rv, tv = cv2.solvePnPRefineLM(obj, corners, CAM.K, DIST, rv, tv)
+    proj, jac = cv2.projectPoints(obj, rv, tv, CAM.K, DIST)
+    res, Jp = corners - proj.reshape(-1, 2), jac[:, :6]
+    n = len(obj)
+    model = CORNER_ERROR["chessboard"]
+    _, info = _corner_cov(corners, np.arange(n), board, model, res, Jp,
+                          np.linalg.inv(Jp.T @ Jp), np.zeros(n, int), np.zeros(n, int), 0.0)
+    return info["scale"], float(np.sqrt(np.sum(res ** 2) / (2 * n - 6)) / info["model_sd_px"])
+
+
+def test_residual_scale_is_the_likelihoods_not_the_locked_patterns():
+    """The corner model is scaled up by the chi-square per degree of freedom of the generalised
+    least-squares residuals (its maximum-likelihood scale): corners twice as noisy as the model
+    everywhere ask for ~2x; a locked pattern 1.5x the model's variance over the rest at the
+    model's level (a face-on, square-on board locking harder than the model's boards) asks for
+    ~1x, where the unweighted residuals said ~1.3x and scaled the rest with them (seed 8:
+    2.05, 1.12 and 1.31)."""
+    board = BoardSpec(square=0.04)
+    R_tb, t_tb = B.surveyed_board_pose("top", load_tunnel(), board, placement="window")
+    obj = board_object_points(board)
+    R, t = B.survey_camera_board_pose(CAM, R_tb, t_tb)
+    truth = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, CAM.K, DIST)[0].reshape(-1, 2)
+    model = CORNER_ERROR["chessboard"]
+    sd = float(model.sd(10.7))
+    own = (1 - model.noise_fraction ** 2) * (1 - model.common(10.7))
+    rng = np.random.default_rng(8)
+    n = len(obj)
+    white, locked, ratio = [], [], []
+    for _ in range(5):
+        white.append(_scale_of(truth + 2.0 * sd * rng.standard_normal((n, 2)), obj, board)[0])
+        # The locked error a function of the corner's detected phase (a fixed point: its
+        # slope 2 pi amp ~ 0.5 < 1), so that the model's phases are the pattern's.
+        amp = np.sqrt(2 * 1.5) * sd
+        shift = rng.uniform(0, 2 * np.pi, 2)
+        rest = truth + np.sqrt(1 - own) * sd * rng.standard_normal((n, 2))
+        c = rest.copy()
+        for _ in range(40):
+            c = rest + amp * np.cos(2 * np.pi * np.mod(c, 1.0) + shift)
+        k, q = _scale_of(c, obj, board)
+        locked.append(k)
+        ratio.append(q)
+    assert 1.7 < np.mean(white) < 2.3, white
+    assert np.mean(locked) < 1.2, locked
+    assert np.mean(ratio) > 1.25, ratio    # what the unweighted residuals would have asked

@@ -157,7 +157,8 @@ class CornerErrorModel:
     camera, flat board on the screen, 6.7 and 10.7 px squares) differ by 0.026 and 0.017 px RMS
     where the total error is 0.066 and 0.054 px: sensor noise is ~12 % of the variance, the bias
     ~88 %. A photo whose residuals are larger than this model predicts (a real lens, a worse
-    print) scales the model up (see :func:`survey_corner_covariance`), never down.
+    print) scales the model up (by the chi-square of its generalised least-squares residuals per
+    degree of freedom, see :func:`extrinsics_from_corners`), never down.
 
     ChArUco corners (``cv2.aruco.CharucoDetector``, :data:`CHARUCO_ERROR`) were measured the
     same way (``run.py --corners --pattern charuco``: 60 + 60 photos of a 10 x 7 board, markers
@@ -197,9 +198,16 @@ class CornerErrorModel:
 
 #: The corner detector's error per board pattern (see :class:`CornerErrorModel` for how it was
 #: measured): the one place the survey covariance takes it from.
-#: ChArUco's corners by ``cv2.aruco.CharucoDetector`` (measured: see :class:`CornerErrorModel`;
-#: the common and noise parts are the chessboard's, not measured apart).
-CHARUCO_ERROR = CornerErrorModel(floor_px=0.035, small_px=2.1e4, small_power=4.07)
+#: ChArUco's corners by ``cv2.aruco.CharucoDetector`` (measured: see :class:`CornerErrorModel`).
+#: Its noise part measured apart (``experiments/survey_pose_mc/README.md``: 4 poses x 5 re-renders
+#: at 18, 28 and 45 px squares, front camera at half resolution): the re-renders' scatter about
+#: each corner's mean is 0.40 +- 0.09, 0.43 +- 0.03 and 0.38 +- 0.09 of the variance (the
+#: chessboard's 0.12), so sqrt(0.4). Its common part (from the photos' board mean) is 0.02 +-
+#: 0.02 and 0.004 +- 0.004 of the variance at 14-22 and 22-35 px (the chessboard's model: 0.020,
+#: 0.010) and 0.021 +- 0.005 at 35-65 px (model 0.004): one shift of the board, which the PnP
+#: absorbs in a rotation; the chessboard's is kept.
+CHARUCO_ERROR = CornerErrorModel(floor_px=0.035, small_px=2.1e4, small_power=4.07,
+                                 noise_fraction=0.63)
 CORNER_ERROR: dict[str, CornerErrorModel] = {
     "chessboard": CornerErrorModel(),
     "charuco": CHARUCO_ERROR,
@@ -495,28 +503,40 @@ def _corner_cov(corners: np.ndarray, ids: np.ndarray, board: BoardSpec,
     for p in np.unique(photo):
         sel = photo == p
         square[sel] = local_square_px(corners[sel], ids[sel], board)
-    # The detector's pixel locking (pixel_lock_fraction) is measured and reported but not put
-    # into the covariance: with it (issue 13, seeds 1) the flat board stayed at 98 % and the
-    # jig boards at full resolution fell to 80-85 % (docs/calibration.md).
+    # The detector's pixel locking (issue 13): most of a face-on board's corner error is a
+    # periodic function of each corner's sub-pixel phase, measured from the photo's own
+    # residuals and given its covariance; on a regular grid it averages out of the smooth
+    # fields that pin the pose (on the top camera's flat board this covariance reproduced the
+    # white-weighted fit's error to 2 %, and weighting by it halved that error).
     phase = np.mod(np.asarray(corners, float), 1.0)
     lock = pixel_lock_fraction(res, model.sd(square), phase, group)
-    cov = survey_corner_covariance(model, square, ids, photo, group)
-    H_trace = np.trace(N_inv @ (Jp.T @ cov @ Jp))
-    expected = float(np.trace(cov) - H_trace)
+    cov = survey_corner_covariance(model, square, ids, photo, group, phase=phase, lock=lock)
+    # The residuals scale the model up by its maximum-likelihood scale: the chi-square of the
+    # generalised least-squares residuals per degree of freedom. The unweighted ratio
+    # SSR / E[SSR] is decided by the largest-variance part of the error, the locked pattern,
+    # whose amplitude varies from board to board (a face-on, square-on board locks harder than
+    # the model's random boards) but hardly reaches the pose; it scaled the rest with it.
+    r = np.asarray(res, float).reshape(-1)
+    chol = np.linalg.cholesky(cov)
+    Jw = np.linalg.solve(chol, Jp)
+    rw = np.linalg.solve(chol, r)
+    rw = rw - Jw @ np.linalg.lstsq(Jw, rw, rcond=None)[0]
+    chi2_dof = float(rw @ rw) / max(2 * n - Jp.shape[1], 1)
     sd_rms = float(np.sqrt(np.trace(cov) / (2 * n)))
-    scale = max(1.0, float(np.sqrt(ssr / max(expected, 1e-300))), float(sigma_floor) / sd_rms)
+    scale = max(1.0, float(np.sqrt(chi2_dof)), float(sigma_floor) / sd_rms)
     cov = scale ** 2 * cov
     return cov, {"model": "CornerErrorModel", "square_px": float(np.median(square)),
                  "square_px_range": [float(square.min()), float(square.max())],
                  "model_sd_px": sd_rms, "common_fraction": model.common(np.median(square)),
-                 "scale": scale, "sigma_px": scale * sd_rms, "residual_sigma_px": sigma_res,
+                 "scale": scale, "chi2_dof": chi2_dof, "sigma_px": scale * sd_rms,
+                 "residual_sigma_px": sigma_res,
                  "pixel_lock": np.round(lock.mean(axis=0), 4).tolist()}
 
 
 #: A survey placement is called nearly singular when the posterior centre sd exceeds this
 #: fraction of the camera's distance from the board, or the exact likelihood's covariance
 #: exceeds the linearised one by :data:`DEGENERATE_SD_RATIO` (the pose is then not Gaussian).
-DEGENERATE_CENTRE_FRACTION = 0.01
+DEGENERATE_CENTRE_FRACTION = 0.005
 DEGENERATE_SD_RATIO = 1.5
 
 
@@ -571,9 +591,11 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
 
     The corners' error: with ``corner_error`` (what :func:`extrinsics_from_image` passes: the
     detector's :data:`CORNER_ERROR` for the board's pattern), :func:`survey_corner_covariance`
-    at each corner's local square size in px, scaled up by ``k = max(1, sqrt(SSR / E[SSR]),
-    sigma_floor / model rms)`` where the residuals are larger than the model predicts
-    (``E[SSR] = tr((I - H) cov)``, H the PnP's hat matrix); without it (corners known to carry
+    at each corner's local square size in px with the pixel-locked part measured from the
+    photo's residuals (:func:`pixel_lock_fraction`), scaled up by ``k = max(1, sqrt(chi2 /
+    (2N - 6)), sigma_floor / model rms)`` where the residuals are larger than the model
+    predicts (``chi2`` of the generalised least-squares residuals under that covariance: its
+    maximum-likelihood scale); without it (corners known to carry
     independent noise only), sigma from the PnP residuals (``sum r^2 / (2N - 6)``), at least
     ``sigma_floor`` px. The corners' part of the covariance is then the exact likelihood's over
     the board's tilt, not one linearisation (:func:`_pose_posterior`: a nearly face-on board's
@@ -581,7 +603,7 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
     the estimate is too small exactly when the estimate is most tilted), and the pose reported
     is that likelihood's mean, the corners' covariance the one about it (on a well-tilted board
     both are the least-squares fit's and its linearised covariance); where it exceeds the
-    linearised one by more than 1.5x, or the centre's sd exceeds 1 % of the distance, a warning
+    linearised one by more than 1.5x, or the centre's sd exceeds 0.5 % of the distance, a warning
     says that one placement nearly leaves the pose undetermined. ``information`` in the result
     has the diagnostics. ``intrinsics_cov``
     (9, 9) of (fx, fy, cx, cy, k1, k2, p1, p2, k3) is propagated through the PnP sensitivity
