@@ -30,9 +30,7 @@ from fbtrack.estimate.laplace import laplace
 from fbtrack.estimate.map import solve_map
 from fbtrack.estimate.mcmc import McmcResult, inner_model, n_walkers, propagate, run_emcee
 from fbtrack.estimate.model import (
-    Problem,
     camera_poses,
-    outlier_density,
     physical_globals,
     whitened_reprojection,
 )
@@ -441,7 +439,7 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
                 "frame": run.frames[ok], "time": run.times[ok], "camera": cname,
                 "du": ec[:, 0] * sigma[rc, c], "dv": ec[:, 1] * sigma[rc, c],
                 "e": np.linalg.norm(ec, axis=1),
-                "outlier": outlier_flags(ec, pb, rc, c)}))
+                "outlier": np.linalg.norm(ec, axis=1) > float(pb.huber_k)}))
         resid = pd.concat(res_rows, ignore_index=True) if res_rows else pd.DataFrame()
         sd = np.sqrt(np.clip(np.diagonal(P[rows], axis1=1, axis2=2), 0, None))
         rnotes = list(run.notes)
@@ -456,22 +454,6 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
                           rnotes))
         k += n
     return out
-
-
-def mixture_threshold(pb: Problem, ri: int) -> np.ndarray:
-    """(C,) squared whitened error beyond which a detection of run ``ri`` is more likely not of
-    the body than of it, under the gross-error mixture: ``-2 log c``."""
-    cden = np.asarray(outlier_density(pb))[ri]
-    return -2.0 * np.log(np.maximum(cden, 1e-300))
-
-
-def outlier_flags(ec: np.ndarray, pb: Problem, ri: int, c: int) -> np.ndarray:
-    """(n,) bool: which of camera ``c``'s whitened errors ``ec`` (n, 2) in run ``ri`` are gross:
-    beyond the robust threshold k, or, with the gross-error mixture, more likely not of the
-    body (inlier responsibility below one half)."""
-    if pb.out_pi is None:
-        return np.linalg.norm(ec, axis=1) > float(pb.huber_k)
-    return np.sum(ec * ec, axis=1) >= mixture_threshold(pb, ri)[c]
 
 
 #: A camera more of whose detections than this lie beyond the robust threshold disagrees with
@@ -532,10 +514,7 @@ def _views_and_rays(run, rows, traj, e, R, t, pb, ri):
     """Cameras that really see each frame (detections within twice the robust threshold) and,
     for frames seen by one, the unit direction of its ray through the mode (T, 3)."""
     er = e[rows]
-    if pb.out_pi is not None:  # the mixture: detections more likely of the body than not
-        ok = run.mask & (np.sum(er * er, axis=-1) < mixture_threshold(pb, ri)[None, :])
-    else:
-        ok = run.mask & (np.linalg.norm(er, axis=-1) <= 2.0 * float(pb.huber_k))
+    ok = run.mask & (np.linalg.norm(er, axis=-1) <= 2.0 * float(pb.huber_k))
     views = ok.sum(axis=1)
     ray = np.zeros((len(run.times), 3))
     for c in range(len(run.cameras)):

@@ -41,6 +41,7 @@ __all__ = ["AIR_NAMES", "Problem", "residuals", "process_residuals", "wall_resid
            "offset_residuals", "seen_points", "observation_residuals", "ar1_masks",
            "ar1_innovations",
            "robust_scale", "mixture_scale", "outlier_density", "loss_scale", "robust_code",
+           "mixture_cut",
            "inlier_rows_of", "camera_poses",
            "physical_globals", "n_globals", "glob_slices", "state_dim"]
 
@@ -223,36 +224,49 @@ def cauchy_scale(s: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(s < 1e-8, 1.0 - 0.25 * s / k2, jnp.sqrt(k2 * jnp.log1p(safe / k2) / safe))
 
 
-def mixture_scale(s: jnp.ndarray, c: jnp.ndarray) -> jnp.ndarray:
+def mixture_scale(s: jnp.ndarray, c: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
     """``sqrt(L(s) / s)`` for the gross-error mixture's loss on the squared whitened norm s of a
-    2D error: ``-log p(e)`` of ``(1 - pi) N(e; 0, sigma^2 I) + pi / A`` up to its value at 0,
-    times 2, ``L(s) = 2 [log(1 + c) - log(exp(-s / 2) + c)]``, with ``c`` the outlier density
-    relative to the inlier's peak (:func:`outlier_density`). ``L ~ s / (1 + c)`` for inliers;
-    it levels off at ``2 log((1 + c) / c)`` beyond ``s = -2 log c``, so a gross error has no pull
-    on the path and, unlike a Cauchy loss, none on the pixel sigma either (its term does not
-    depend on sigma). ``dL/ds`` is the detection's inlier responsibility."""
+    2D error: ``-log p(e)`` of ``(1 - pi) f(e) + pi / A``, up to its value at 0, times 2, with
+    ``f`` the Cauchy core (the density ``~ (1 + s / k^2)^(-k^2 / 2)`` whose ``-log`` is the
+    Cauchy loss) and ``c`` the outlier density relative to the core's peak
+    (:func:`outlier_density`): ``L(s) = 2 [log(1 + c) - log((1 + s / k^2)^(-k^2 / 2) + c)]``.
+    For ``c -> 0`` this is the Cauchy loss ``k^2 log(1 + s / k^2)``; it levels off at
+    ``2 log((1 + c) / c)`` beyond ``s = k^2 (c^(-2 / k^2) - 1)``, so a gross error has no
+    pull on the path and, unlike under the Cauchy loss, none on the pixel sigma either (its
+    term does not depend on sigma). ``dL/ds`` is the core's IRLS weight times the detection's
+    responsibility."""
     safe = jnp.maximum(s, 1e-12)
-    loss = 2.0 * (jnp.log1p(c) - jnp.logaddexp(-0.5 * safe, jnp.log(c)))
+    log_core = -0.5 * k * k * jnp.log1p(safe / (k * k))
+    loss = 2.0 * (jnp.log1p(c) - jnp.logaddexp(log_core, jnp.log(c)))
     return jnp.where(s < 1e-8, jnp.sqrt(1.0 / (1.0 + c)), jnp.sqrt(jnp.maximum(loss, 0.0) / safe))
 
 
 def outlier_density(pb: Problem) -> jnp.ndarray:
-    """``c`` (R, C) of the gross-error mixture: ``pi / (1 - pi) * 2 pi sigma^2 / A``, the density
-    of a detection placed anywhere in the camera's image (area A px^2, taken as ``4 c_x c_y``
-    from the intrinsics) relative to the peak of the inlier's Gaussian (sigma px). Zeros
-    without the mixture."""
+    """``c`` (R, C) of the gross-error mixture: ``pi / (1 - pi) * Z / A``, the density of a
+    detection placed anywhere in the camera's image (area A px^2, taken as ``4 c_x c_y`` from
+    the intrinsics) relative to the peak of the Cauchy core, whose normaliser is
+    ``Z = 2 pi sigma^2 k^2 / (k^2 - 2)`` px^2. Zeros without the mixture."""
     if pb.out_pi is None:
         return jnp.zeros_like(pb.sigma)
     area = 4.0 * pb.K[..., 0, 2] * pb.K[..., 1, 2]
-    return pb.out_pi / (1.0 - pb.out_pi) * 2.0 * jnp.pi * pb.sigma ** 2 / area
+    k2 = pb.huber_k * pb.huber_k
+    core = 2.0 * jnp.pi * pb.sigma ** 2 * k2 / (k2 - 2.0)
+    return pb.out_pi / (1.0 - pb.out_pi) * core / area
 
 
 def loss_scale(s: jnp.ndarray, k: jnp.ndarray, robust: jnp.ndarray, c: jnp.ndarray
                ) -> jnp.ndarray:
     """The residual scale of a robust loss: ``robust`` 0 Huber (threshold k), 1 Cauchy (k), 2 the
-    gross-error mixture (density ratio c, :func:`mixture_scale`)."""
-    return jnp.where(robust > 1.5, mixture_scale(s, jnp.maximum(c, 1e-300)),
+    gross-error mixture with a Cauchy core (k; density ratio c, :func:`mixture_scale`)."""
+    return jnp.where(robust > 1.5, mixture_scale(s, jnp.maximum(c, 1e-300), k),
                      jnp.where(robust > 0, cauchy_scale(s, k), huber_scale(s, k)))
+
+
+def mixture_cut(c: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
+    """Squared whitened norm beyond which a detection is more likely a gross error than of the
+    body under the mixture: where the Cauchy core falls to ``c``, ``k^2 (c^(-2/k^2) - 1)``."""
+    k2 = k * k
+    return k2 * jnp.expm1(-2.0 / k2 * jnp.log(jnp.maximum(c, 1e-300)))
 
 
 def robust_code(pb: Problem) -> jnp.ndarray:
@@ -268,14 +282,15 @@ def robust_scale(s: jnp.ndarray, pb: Problem) -> jnp.ndarray:
 
 
 def inlier_rows_of(s: jnp.ndarray, pb: Problem):
-    """(T, C) bool of squared whitened norms ``s`` (T, C): the detections taken as of the body,
-    whose terms the pixel sigmas are estimated from. With the mixture those whose inlier
-    responsibility is above one half (``s < -2 log c``); otherwise within twice the robust
-    threshold. (Masking is the caller's.)"""
+    """(T, C) bool of squared whitened norms ``s`` (T, C): the detections the pixel sigmas are
+    estimated from, those within twice the robust threshold (and, with the mixture, more
+    likely of the body than not: always so within 2k for any sensible rate). (Masking is the
+    caller's.)"""
+    inside = s <= (2.0 * pb.huber_k) ** 2
     if pb.out_pi is not None:
         c = outlier_density(pb)[pb.run[-s.shape[0]:]]
-        return s < -2.0 * jnp.log(jnp.maximum(c, 1e-300))
-    return s <= (2.0 * pb.huber_k) ** 2
+        inside = inside & (s < mixture_cut(c, pb.huber_k))
+    return inside
 
 
 def wall_residuals(traj: jnp.ndarray, pb: Problem) -> jnp.ndarray:

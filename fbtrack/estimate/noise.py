@@ -201,24 +201,30 @@ OUTLIER_PRIOR_B = 19.0
 OUTLIER_BOUNDS = (1e-4, 0.9)
 
 
-def outlier_responsibility(e2: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Inlier responsibility ``exp(-s/2) / (exp(-s/2) + c)`` of each detection from its expected
-    squared whitened error ``e2`` and the mixture's density ratio ``c`` (same shape)."""
-    return 0.5 * (1.0 - np.tanh(0.5 * (0.5 * e2 + np.log(np.maximum(c, 1e-300)))))
+def outlier_responsibility(e2: np.ndarray, c: np.ndarray, k: float) -> np.ndarray:
+    """Responsibility of the body for each detection, ``f / (f + c)`` with ``f = (1 + s /
+    k^2)^(-k^2 / 2)`` the mixture's Cauchy core at the expected squared whitened error ``e2``
+    and ``c`` its density ratio (:func:`~fbtrack.estimate.model.outlier_density`; same shape)."""
+    log_f = -0.5 * k * k * np.log1p(np.maximum(e2, 0.0) / (k * k))
+    return 0.5 * (1.0 - np.tanh(0.5 * (np.log(np.maximum(c, 1e-300)) - log_f)))
 
 
 def _mixture_update(pb: Problem, e2: np.ndarray) -> tuple[np.ndarray, None, np.ndarray]:
     """New (sigma (R, C) px, None, pi (R, C)) of the gross-error mixture: each detection's
-    inlier responsibility w from its expected squared error (:func:`outlier_responsibility`),
-    then per run and camera ``sigma^2 = sum w E|e|^2 / (2 sum w)`` and the rate's posterior mode
-    under its Beta prior; a camera with fewer than :data:`MIN_PIXEL_TERMS` detections keeps
-    both."""
+    responsibility r (:func:`outlier_responsibility`), then per run and camera the sigma as the
+    white model's M-step (over the detections within twice the robust threshold) weighted by r,
+    ``sigma^2 = sum r E|e|^2 / (2 sum r)``, and the rate as the posterior mode under its Beta
+    prior, ``(n - sum r) / (n + B - 1)``; a camera with fewer than :data:`MIN_PIXEL_TERMS`
+    detections keeps both. On clean detections r is 1 within 2k and this is the white
+    model's step."""
     mask = np.asarray(pb.mask) > 0
     run = np.asarray(pb.run)
+    k = float(pb.huber_k)
     sigma = np.array(pb.sigma, float)
     pi = np.array(pb.out_pi, float)
     c = np.asarray(outlier_density(pb))[run]  # (T, C)
-    w = outlier_responsibility(e2, c)
+    w = outlier_responsibility(e2, c, k)
+    core = e2 <= (2 * k) ** 2
     for r in range(sigma.shape[0]):
         for cam in range(sigma.shape[1]):
             sel = mask[:, cam] & (run == r)
@@ -226,8 +232,10 @@ def _mixture_update(pb: Problem, e2: np.ndarray) -> tuple[np.ndarray, None, np.n
             if n < MIN_PIXEL_TERMS:
                 continue
             ws = w[sel, cam]
-            if ws.sum() > 1.0:
-                sigma[r, cam] *= np.sqrt(np.sum(ws * e2[sel, cam]) / (2.0 * ws.sum()))
+            inl = sel & core[:, cam]
+            wi = w[inl, cam]
+            if wi.sum() >= MIN_PIXEL_TERMS:
+                sigma[r, cam] *= np.sqrt(np.sum(wi * e2[inl, cam]) / (2.0 * wi.sum()))
             pi[r, cam] = np.clip((n - ws.sum()) / (n + OUTLIER_PRIOR_B - 1.0), *OUTLIER_BOUNDS)
     return sigma, None, pi
 

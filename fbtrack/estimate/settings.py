@@ -176,6 +176,9 @@ class FitSettings:
             raise InputError(f"[estimate] outlier_rate must be in (0, 0.5) (the prior share "
                              f"of a camera's detections that are not of the body), got "
                              f"{self.outlier_rate}")
+        if self.robust == "mixture" and not self.huber_k > 1.5:
+            raise InputError(f"[estimate] robust = 'mixture' needs huber_k > 1.5 (its Cauchy "
+                             f"core's scale; k^2 > 2 for a proper density), got {self.huber_k}")
         if self.robust == "mixture" and self.error_model == "ar1":
             raise InputError("[estimate] robust = 'mixture' with error_model = 'ar1': the "
                              "gross-error mixture is built for white pixel errors; use "

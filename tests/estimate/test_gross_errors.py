@@ -12,7 +12,7 @@ import pytest
 from fbtrack._jax import enable_x64
 from fbtrack.errors import InputError
 from fbtrack.estimate import FitSettings, fit
-from fbtrack.estimate.model import cauchy_scale, mixture_scale, outlier_density
+from fbtrack.estimate.model import cauchy_scale, mixture_cut, mixture_scale, outlier_density
 from fbtrack.estimate.noise import OUTLIER_PRIOR_B, _mixture_update, outlier_responsibility
 from fbtrack.estimate.simulate import calibration_about_centres
 from fbtrack.estimate.simulate_throw import detections_from_rig, random_rig, thrown_flight
@@ -20,28 +20,35 @@ from fbtrack.estimate.simulate_throw import detections_from_rig, random_rig, thr
 CX, CY = 672.0, 380.0  # a half-resolution camera: image area 4 cx cy px^2
 
 
-def _fake_problem(sigma, pi, T=1, C=1):
+def _fake_problem(sigma, pi, T=1, C=1, k=3.0):
     K = np.zeros((1, C, 3, 3))
     K[..., 0, 2], K[..., 1, 2] = CX, CY
     return SimpleNamespace(K=jnp.asarray(K), sigma=jnp.full((1, C), float(sigma)),
                            out_pi=jnp.full((1, C), float(pi)), mask=jnp.ones((T, C)),
-                           run=jnp.zeros(T, int))
+                           run=jnp.zeros(T, int), huber_k=jnp.asarray(k))
 
 
 def test_mixture_loss_in_closed_form():
     enable_x64()
-    c = 3e-7
-    s = jnp.asarray([0.0, 1e-9, 0.5, 4.0, 20.0, 40.0, 400.0, 1e4])
-    L = np.asarray(mixture_scale(s, c)) ** 2 * np.asarray(s)
-    exact = 2.0 * (np.log1p(c) - np.log(np.exp(-np.asarray(s) / 2.0) + c))
+    c, k = 3e-7, 3.0
+    s = jnp.asarray([0.0, 1e-9, 0.5, 4.0, 20.0, 40.0, 400.0, 1e5, 1e7])
+    sn = np.asarray(s)
+    L = np.asarray(mixture_scale(s, c, k)) ** 2 * sn
+    core = (1 + sn / k ** 2) ** (-k ** 2 / 2)
+    exact = 2.0 * (np.log1p(c) - np.log(core + c))
     np.testing.assert_allclose(L[2:], exact[2:], rtol=1e-10)
-    # Quadratic near zero (s / (1 + c)), and level beyond -2 log c: 2 log((1 + c) / c).
-    assert float(mixture_scale(jnp.asarray(0.0), c)) == pytest.approx(1 / np.sqrt(1 + c))
-    assert L[-1] == pytest.approx(2.0 * np.log((1 + c) / c), rel=1e-9)
-    # dL/ds is the inlier responsibility exp(-s/2) / (exp(-s/2) + c).
-    dL = jax.vmap(jax.grad(lambda x: mixture_scale(x, c) ** 2 * x))(s[2:])
-    np.testing.assert_allclose(np.asarray(dL), outlier_responsibility(np.asarray(s[2:]), c),
-                               rtol=1e-8, atol=1e-15)
+    # The Cauchy loss k^2 log(1 + s / k^2) where the core dominates (up to c's share) ...
+    cauchy = np.asarray(cauchy_scale(s, k)) ** 2 * sn
+    np.testing.assert_allclose(L[2:5], cauchy[2:5], atol=2e-4)
+    # ... quadratic near zero (s / (1 + c)), level far out: 2 log((1 + c) / c).
+    assert float(mixture_scale(jnp.asarray(0.0), c, k)) == pytest.approx(1 / np.sqrt(1 + c))
+    assert L[-1] == pytest.approx(2.0 * np.log((1 + c) / c), rel=1e-6)
+    assert float(mixture_cut(jnp.asarray(c), k)) == pytest.approx(k ** 2 * (c ** (-2 / k ** 2)
+                                                                            - 1))
+    # dL/ds is the core's IRLS weight 1 / (1 + s / k^2) times the responsibility f / (f + c).
+    dL = jax.vmap(jax.grad(lambda x: mixture_scale(x, c, k) ** 2 * x))(s[2:])
+    want = outlier_responsibility(sn[2:], c, k) / (1 + sn[2:] / k ** 2)
+    np.testing.assert_allclose(np.asarray(dL), want, rtol=1e-7, atol=1e-15)
 
 
 def test_an_outliers_term_does_not_depend_on_the_pixel_sigma():
@@ -49,18 +56,18 @@ def test_an_outliers_term_does_not_depend_on_the_pixel_sigma():
     plus its normaliser, as the Laplace marginal likelihood counts them); under the Cauchy loss
     the same term falls by about k^2 - 2 nats per e-fold of sigma, which pulls sigmas up."""
     enable_x64()
-    pi, err = 0.05, 400.0
+    pi, err, k = 0.05, 400.0, 3.0
     area = 4 * CX * CY
     out = []
-    for sigma in (1.0, 5.0, 25.0):
+    for sigma in (1.0, 2.0, 4.0):
         c = float(outlier_density(_fake_problem(sigma, pi))[0, 0])
-        assert c == pytest.approx(pi / (1 - pi) * 2 * np.pi * sigma ** 2 / area)
+        Z = 2 * np.pi * sigma ** 2 * k ** 2 / (k ** 2 - 2)  # the Cauchy core's normaliser
+        assert c == pytest.approx(pi / (1 - pi) * Z / area)
         s = (err / sigma) ** 2
-        loss = float(mixture_scale(jnp.asarray(s), c)) ** 2 * s / 2.0
-        norm = np.log1p(-pi) - 2 * np.log(sigma) + np.log1p(c) - np.log(2 * np.pi)
+        loss = float(mixture_scale(jnp.asarray(s), c, k)) ** 2 * s / 2.0
+        norm = np.log1p(-pi) - np.log(Z) + np.log1p(c)
         out.append(loss - norm)
-    np.testing.assert_allclose(out, -np.log(pi / area), rtol=1e-9)
-    k = 3.0
+    np.testing.assert_allclose(out, -np.log(pi / area), rtol=1e-6)
     cauchy = [float(cauchy_scale(jnp.asarray((err / sg) ** 2), k)) ** 2 * (err / sg) ** 2 / 2
               + 2 * np.log(sg) for sg in (1.0, np.e)]
     assert cauchy[0] - cauchy[1] == pytest.approx(k * k - 2.0, abs=0.05)
