@@ -534,8 +534,9 @@ def _corner_cov(corners: np.ndarray, ids: np.ndarray, board: BoardSpec,
 
 
 #: A survey placement is called nearly singular when the posterior centre sd exceeds this
-#: fraction of the camera's distance from the board, or the exact likelihood's covariance
-#: exceeds the linearised one by :data:`DEGENERATE_SD_RATIO` (the pose is then not Gaussian).
+#: fraction of the camera's distance from the board, or the exact likelihood's centre sd (the
+#: corners' part) exceeds the linearised one by :data:`DEGENERATE_SD_RATIO` (the pose is then
+#: not Gaussian).
 DEGENERATE_CENTRE_FRACTION = 0.005
 DEGENERATE_SD_RATIO = 1.5
 
@@ -553,6 +554,11 @@ def _information(post: dict[str, Any], corner_info: dict[str, Any], pose_cov: np
     centre = -R0.T @ t0
     sd_post = np.sqrt(np.linalg.eigvalsh(Jc @ pose_cov @ Jc.T).clip(0))
     sd_lin = np.sqrt(np.linalg.eigvalsh(Jc @ post["laplace"] @ Jc.T).clip(0))
+    # The exact likelihood against one linearisation, for the camera centre (what the warning
+    # is about): a pose parameter of tiny sd that the tilt likelihood widens (a roll on a
+    # 46 deg jig whose centre sd moved 4 %) is no degeneracy.
+    sd_corners = np.sqrt(np.linalg.eigvalsh(Jc @ post["cov_about_mean"] @ Jc.T).clip(0))
+    centre_ratio = float(sd_corners.max() / max(sd_lin.max(), 1e-300))
     if R_tb is not None and obj is not None:
         target = R_tb @ obj.mean(axis=0) + t_tb
     else:
@@ -563,8 +569,9 @@ def _information(post: dict[str, Any], corner_info: dict[str, Any], pose_cov: np
            "grid_half_width_sd": post["grid_sd"], "distance_m": distance,
            "centre_sd_max_m": float(sd_post.max()),
            "linearised_centre_sd_max_m": float(sd_lin.max()),
+           "centre_posterior_over_linearised": centre_ratio,
            "nearly_singular": bool(sd_post.max() > DEGENERATE_CENTRE_FRACTION * distance
-                                   or post["ratio"] > DEGENERATE_SD_RATIO)}
+                                   or centre_ratio > DEGENERATE_SD_RATIO)}
     out["warnings"] = []
     if out["nearly_singular"]:
         tilt = ("" if post["tilt_deg"] is None else
