@@ -9,6 +9,7 @@ noise of the same size?
     python experiments/transport_6dof_twin/simulated.py smoother --seeds 2 1 > smoother.jsonl
     python experiments/transport_6dof_twin/simulated.py pixels --seeds 2 1 > pixels.jsonl
     python experiments/transport_6dof_twin/simulated.py gain --seeds 2 1 > gain.jsonl
+    python experiments/transport_6dof_twin/simulated.py horizon --seeds 2 --case white_small
 """
 
 from __future__ import annotations
@@ -248,15 +249,55 @@ def gain_case(seed: int, rendered_root: Path, work: Path) -> dict:
     return out
 
 
+def horizon_case(seed: int, rendered_root: Path, work: Path, stride: int, pixel_sd: float,
+                 case: str) -> dict:
+    """One of smoother_case's data sets (``sim``, ``white``, ``white_small``: the same noise
+    draws) fitted with a growing horizon (:func:`fit_6dof_search` from run.py's informed
+    starts, prefixes 15, 30, 50, 75 % of the flight, 60 LM steps each, keep 2), and the chi^2
+    of the truth itself on it (the fit's model, RK4 at 4 ms: within 0.3 mm of the truth's
+    1 ms path over the 5 s)."""
+    import pandas as pd
+    from run import START as RUN_START
+
+    from fbtrack.transport.fit import FlightData
+    from fbtrack.transport.fit6dof import AERO, _residuals, _starts, fit_6dof_search, with_aero
+
+    folder, truth = simulated_folder(seed, rendered_root / f"s{seed}", work, pixel_sd)
+    model, air, res = truth["model"], truth["air"], truth["result"]
+    ts, ys = np.asarray(res.ts), np.asarray(res.ys)
+    traj = pd.read_csv(folder / "results" / "trajectory.csv")
+    traj = traj[traj["time"] >= 0.0].reset_index(drop=True)
+    sim = FlightData.from_trajectory(traj, stride=stride)
+    true_at = np.stack([np.interp(sim.times, ts, ys[:, i]) for i in range(3)], 1)
+    sd = np.sqrt(np.stack([sim.covariance[:, i, i] for i in range(3)], 1))
+    rng = np.random.default_rng([seed, 7301])
+    white = FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape) * sd, sd)
+    small = FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape) * sd / 3,
+                               sd / 3)
+    data = {"sim": sim, "white": white, "white_small": small}[case]
+    k0 = int(np.argmin(np.abs(ts - data.times[0])))
+    th, pbs = _starts(data, model, air, [ys[k0]], None, AERO, 0.004)
+    r = np.asarray(_residuals(th[0], pbs[0]))
+    out = {"seed": seed, "case": case, "chi2_at_truth": float(r @ r), "n_data": int(r.size)}
+    t = time.perf_counter()
+    fit = fit_6dof_search(data, with_aero(model, RUN_START), air,
+                          starts=informed_starts(data, ys[k0], seed),
+                          screen=(0.15, 0.3, 0.5, 0.75), keep=2, screen_steps=60,
+                          max_steps=400)
+    return out | score(fit, "horizon") | {"horizon_s": time.perf_counter() - t,
+                                          "kept_chi2": fit.starts_chi2}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("what", choices=["starts", "smoother", "pixels", "gain"])
+    p.add_argument("what", choices=["starts", "smoother", "pixels", "gain", "horizon"])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4])
     p.add_argument("--seconds", type=float, default=2.0)
     p.add_argument("--sd", type=float, default=0.002)
     p.add_argument("--orientations", type=int, default=24)
     p.add_argument("--keep", type=int, default=3)
     p.add_argument("--stride", type=int, default=3)
+    p.add_argument("--case", default="white_small", choices=["sim", "white", "white_small"])
     p.add_argument("--pixel-sd", type=float, default=1.0)
     p.add_argument("--rendered", type=Path, default=Path("/tmp/transport_6dof_twin"))
     p.add_argument("--work", type=Path, default=Path("/tmp/transport_6dof_sim"))
@@ -268,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     for seed in a.seeds:
         if a.what == "starts":
             row = starts_case(seed, a.seconds, a.sd, a.orientations, a.keep)
+        elif a.what == "horizon":
+            row = horizon_case(seed, a.rendered, a.work, a.stride, a.pixel_sd, a.case)
         elif a.what == "gain":
             row = gain_case(seed, a.rendered, a.work)
         elif a.what == "smoother":

@@ -386,7 +386,8 @@ def search_starts(data: FlightData, n_orientations: int = 24, spin: float = 6.0,
 def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
                     starts: list[Any] | None = None, n_orientations: int = 24,
                     spin: float = 6.0, seed: int = 0, free: tuple[str, ...] = AERO,
-                    guess: dict[str, float] | None = None, screen: float = 0.35,
+                    guess: dict[str, float] | None = None,
+                    screen: float | tuple[float, ...] = 0.35,
                     screen_steps: int = 40, keep: int = 3, dt: float = 0.004,
                     rtol: float = 1e-8, atol: float = 1e-8,
                     max_steps: int = 200) -> Fit6DOF:
@@ -399,9 +400,12 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
        steps to the first ``screen`` fraction of the flight's duration (a tumbling path's
        dependence on the initial attitude is nearly linear early, chaotic later: a wrong start
        that matches the whole path is rare, one that matches its beginning is not).
-    2. The ``keep`` starts with the lowest prefix chi^2 are fitted to the whole path from where
-       they ended (all parameters), up to ``max_steps`` steps; the lowest whole-path chi^2 is
-       the fit, with its Laplace covariance.
+    2. The ``keep`` starts with the lowest prefix chi^2 are carried on: through the further
+       prefixes where ``screen`` is an increasing tuple of fractions (a growing horizon: over a
+       long flight a tumbling path is chaotic enough in the initial state that even a start
+       near the truth ends in a wrong valley when fitted to all of it at once), then fitted
+       to the whole path from where they ended, up to ``max_steps`` steps; the lowest
+       whole-path chi^2 is the fit, with its Laplace covariance.
 
     Both stages share one compilation with :func:`fit_6dof` (the prefix is a mask on the
     whitened residuals). ``starts_chi2`` of the result: the whole-path chi^2 of the kept
@@ -409,25 +413,31 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
     """
     enable_x64()
     free = _check_free(model, free)
-    if not 0.0 < screen <= 1.0:
-        raise ValueError(f"screen must be a fraction of the flight in (0, 1], got {screen}")
+    screens = tuple(np.atleast_1d(np.asarray(screen, float)))
+    if not screens or any(not 0.0 < f <= 1.0 for f in screens) or np.any(np.diff(screens) <= 0):
+        raise ValueError(f"screen must be increasing fractions of the flight in (0, 1], got "
+                         f"{screen}")
     if keep < 1:
         raise ValueError(f"keep must be >= 1, got {keep}")
     if starts is None:
         starts = search_starts(data, n_orientations, spin, seed=seed)
     thetas, problems = _starts(data, model, air, starts, [guess or {}], free, dt)
     t = data.times
-    prefix = (np.asarray(problems[0].row_times) <= t[0] + screen * (t[-1] - t[0])).astype(float)
-    screened = []
-    for theta0, pb in zip(thetas, problems, strict=True):
-        short = eqx.tree_at(lambda p: p.mask, pb, jnp.asarray(prefix))
-        theta, _, _, chi2, _, _ = _solve(theta0, short, rtol, atol, screen_steps)
-        screened.append((float(chi2) if np.isfinite(float(chi2)) else np.inf, theta, pb))
-    order = np.argsort([c for c, _, _ in screened], kind="stable")[:keep]
+    row_t = np.asarray(problems[0].row_times)
+    current = list(zip(thetas, problems, strict=True))
+    for stage, frac in enumerate(screens):
+        prefix = jnp.asarray((row_t <= t[0] + frac * (t[-1] - t[0])).astype(float))
+        screened = []
+        for theta0, pb in current:
+            short = eqx.tree_at(lambda p: p.mask, pb, prefix)
+            theta, _, _, chi2, _, _ = _solve(theta0, short, rtol, atol, screen_steps)
+            screened.append((float(chi2) if np.isfinite(float(chi2)) else np.inf, theta, pb))
+        # The first stage ranks every start; later ones carry the kept ones on.
+        order = np.argsort([c for c, _, _ in screened], kind="stable")
+        current = [screened[i][1:] for i in (order[:keep] if stage == 0 else order)]
     best = None
     chis = []
-    for i in order:
-        _, theta1, pb = screened[i]
+    for theta1, pb in current:
         out = _solve(theta1, pb, rtol, atol, max_steps)
         chis.append(float(out[3]))
         if best is None or chis[-1] < float(best[0][3]):
