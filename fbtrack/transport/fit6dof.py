@@ -101,6 +101,8 @@ class _Problem(eqx.Module):
     whitening: jax.Array
     mask: jax.Array
     row_times: jax.Array
+    prior_weight: jax.Array
+    prior_mean: jax.Array
     free: tuple[str, ...] = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     steps: int = eqx.field(static=True)
@@ -219,6 +221,9 @@ def _residuals(theta: jax.Array, pb: _Problem) -> jax.Array:
     else:   # detections (N, 2) px: whitening (N,) is 1 / sd
         uv = pb.pixels.project(res.position)
         r = pb.mask * ((uv - pb.observed) * pb.whitening[:, None]).reshape(-1)
+    # A weak Gaussian pull of the parameters (P,) to prior_mean: zero weight except in
+    # fit_6dof_search's early prefixes, where a few points cannot hold the coefficients.
+    r = jnp.concatenate([r, pb.prior_weight * (theta - pb.prior_mean)])
     # A start that tumbles out of range can overflow: a large finite residual, not a NaN.
     return jnp.where(jnp.isfinite(r), r, 1e6)
 
@@ -388,7 +393,8 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
                     spin: float = 6.0, seed: int = 0, free: tuple[str, ...] = AERO,
                     guess: dict[str, float] | None = None,
                     screen: float | tuple[float, ...] = 0.35,
-                    screen_steps: int = 40, keep: int = 3, dt: float = 0.004,
+                    screen_steps: int = 40, keep: int = 3, screen_prior: float = 0.3,
+                    dt: float = 0.004,
                     rtol: float = 1e-8, atol: float = 1e-8,
                     max_steps: int = 200) -> Fit6DOF:
     """A 6-DOF fit whose starts do not know the orientation: screened on a prefix of the path,
@@ -407,6 +413,11 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
        to the whole path from where they ended, up to ``max_steps`` steps; the lowest
        whole-path chi^2 is the fit, with its Laplace covariance.
 
+    In the prefix stages the coefficients are pulled to their start by a Gaussian of sd
+    ``screen_prior`` on the log scale (0: none; a short prefix cannot hold them: left free they
+    run off, e.g. damping_cd to 0.05); the whole-path fit and its Laplace covariance have no
+    pull.
+
     Both stages share one compilation with :func:`fit_6dof` (the prefix is a mask on the
     whitened residuals). ``starts_chi2`` of the result: the whole-path chi^2 of the kept
     starts, in the order kept (lowest prefix chi^2 first).
@@ -424,12 +435,15 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
     thetas, problems = _starts(data, model, air, starts, [guess or {}], free, dt)
     t = data.times
     row_t = np.asarray(problems[0].row_times)
+    nf = len(free)
+    pull = jnp.asarray(np.concatenate([np.full(nf, 1.0 / screen_prior if screen_prior > 0
+                                               else 0.0), np.zeros(len(NUISANCE))]))
     current = list(zip(thetas, problems, strict=True))
     for stage, frac in enumerate(screens):
         prefix = jnp.asarray((row_t <= t[0] + frac * (t[-1] - t[0])).astype(float))
         screened = []
         for theta0, pb in current:
-            short = eqx.tree_at(lambda p: p.mask, pb, prefix)
+            short = eqx.tree_at(lambda p: (p.mask, p.prior_weight), pb, (prefix, pull))
             theta, _, _, chi2, _, _ = _solve(theta0, short, rtol, atol, screen_steps)
             screened.append((float(chi2) if np.isfinite(float(chi2)) else np.inf, theta, pb))
         # The first stage ranks every start; later ones carry the kept ones on.
@@ -481,8 +495,9 @@ def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
         obs = {"observed": jnp.asarray(data.positions),
                "whitening": _whitening(data.covariance, k), "mask": jnp.ones(3 * k),
                "row_times": jnp.asarray(np.repeat(data.times, 3))}
+    n_par = len(free) + len(NUISANCE)
     common = {"base": model, "air": air, "t": jnp.asarray(data.times), **obs,
-              "free": free, "dt": float(dt), "steps": steps}
+              "prior_weight": jnp.zeros(n_par), "free": free, "dt": float(dt), "steps": steps}
     thetas, problems = [], []
     for y_start, guess in zip(starts, guesses, strict=True):
         y_start = np.asarray(y_start, float)
@@ -495,9 +510,10 @@ def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
         if any(start[n] <= 0 for n in free):
             raise ValueError(f"guess: the free coefficients must be > 0, got {start}")
         q_ref = y_start[6:10] / np.linalg.norm(y_start[6:10])
-        problems.append(_Problem(q_ref=jnp.asarray(q_ref), **common))
-        thetas.append(jnp.asarray(np.concatenate([np.log([start[n] for n in free]),
-                                                  y_start[0:6], np.zeros(3), y_start[10:13]])))
+        theta0 = jnp.asarray(np.concatenate([np.log([start[n] for n in free]), y_start[0:6],
+                                             np.zeros(3), y_start[10:13]]))
+        problems.append(_Problem(q_ref=jnp.asarray(q_ref), prior_mean=theta0, **common))
+        thetas.append(theta0)
     return thetas, problems
 
 
