@@ -804,23 +804,12 @@ def _motion_blur(img: np.ndarray, motion: np.ndarray) -> np.ndarray:
     image motion (du, dv) px over the exposure."""
     import cv2
 
+    from fbtrack.synth.blur import line_kernel
+
     du, dv = (float(x) for x in motion)
-    length = float(np.hypot(du, dv))
-    if length < 0.3:
+    ker = line_kernel(du, dv)
+    if ker is None:
         return img
-    n = int(np.ceil(length)) | 1
-    size = n + 2
-    ker = np.zeros((size, size), np.float32)
-    c = 0.5 * (size - 1)
-    for f in np.linspace(-0.5, 0.5, 4 * n + 1):
-        x, y = c + f * du, c + f * dv
-        ix, iy = int(np.floor(x)), int(np.floor(y))
-        fx, fy = x - ix, y - iy
-        for jx, wx in ((ix, 1 - fx), (ix + 1, fx)):
-            for jy, wy in ((iy, 1 - fy), (iy + 1, fy)):
-                if 0 <= jx < size and 0 <= jy < size:
-                    ker[jy, jx] += wx * wy
-    ker /= ker.sum()
     chans = [cv2.filter2D(np.ascontiguousarray(img[..., k]), -1, ker,
                           borderType=cv2.BORDER_CONSTANT) for k in range(img.shape[2])]
     return np.stack(chans, axis=2)

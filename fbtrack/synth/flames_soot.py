@@ -53,6 +53,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from fbtrack.synth.blur import line_kernel
+
 __all__ = [
     "LED_LUX",
     "READOUT_TIME",
@@ -986,22 +988,9 @@ class SootRenderer:
         if not np.all(np.isfinite(a)):
             return img
         du, dv = a[1] - a[0]
-        length = float(np.hypot(du, dv))
-        if length < 0.3:
+        ker = line_kernel(float(du), float(dv))
+        if ker is None:
             return img
-        n = int(np.ceil(length)) | 1
-        size = n + 2
-        ker = np.zeros((size, size), np.float32)
-        c = 0.5 * (size - 1)
-        for f in np.linspace(-0.5, 0.5, 4 * n + 1):
-            x, y = c + f * du, c + f * dv
-            ix, iy = int(np.floor(x)), int(np.floor(y))
-            fx, fy = x - ix, y - iy
-            for jx, wx in ((ix, 1 - fx), (ix + 1, fx)):
-                for jy, wy in ((iy, 1 - fy), (iy + 1, fy)):
-                    if 0 <= jx < size and 0 <= jy < size:
-                        ker[jy, jx] += wx * wy
-        ker /= ker.sum()
         out = cv2.filter2D(img, -1, ker, borderType=cv2.BORDER_REPLICATE)
         return out.reshape(img.shape)
 
