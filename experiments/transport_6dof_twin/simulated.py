@@ -274,7 +274,17 @@ def horizon_case(seed: int, rendered_root: Path, work: Path, stride: int, pixel_
     white = FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape) * sd, sd)
     small = FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape) * sd / 3,
                                sd / 3)
-    data = {"sim": sim, "white": white, "white_small": small}[case]
+    if case == "pixels":    # the truth-made detections through the oracle cameras
+        from fbtrack.io.calibration import read_calibration
+        from fbtrack.transport.fit6dof import PixelData
+
+        r_dir = folder / "results"
+        data = PixelData.from_detections(pd.read_csv(r_dir / "detections.csv"),
+                                         read_calibration(r_dir / "calibration.json"),
+                                         sd_px=pixel_sd, t_min=float(traj["time"].iloc[0]),
+                                         path=traj, stride=stride)
+    else:
+        data = {"sim": sim, "white": white, "white_small": small}[case]
     k0 = int(np.argmin(np.abs(ts - data.times[0])))
     th, pbs = _starts(data, model, air, [ys[k0]], None, AERO, 0.004)
     r = np.asarray(_residuals(th[0], pbs[0]))
@@ -297,7 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--orientations", type=int, default=24)
     p.add_argument("--keep", type=int, default=3)
     p.add_argument("--stride", type=int, default=3)
-    p.add_argument("--case", default="white_small", choices=["sim", "white", "white_small"])
+    p.add_argument("--case", default="white_small",
+                   choices=["sim", "white", "white_small", "pixels"])
     p.add_argument("--pixel-sd", type=float, default=1.0)
     p.add_argument("--rendered", type=Path, default=Path("/tmp/transport_6dof_twin"))
     p.add_argument("--work", type=Path, default=Path("/tmp/transport_6dof_sim"))
