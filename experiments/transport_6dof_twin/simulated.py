@@ -274,11 +274,13 @@ def horizon_case(seed: int, rendered_root: Path, work: Path, stride: int, pixel_
     white = FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape) * sd, sd)
     small = FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape) * sd / 3,
                                sd / 3)
-    if case == "pixels":    # the truth-made detections through the oracle cameras
-        from fbtrack.io.calibration import read_calibration
+    if case in ("pixels", "pixels_rendered"):   # detections through the oracle cameras:
+        from fbtrack.io.calibration import read_calibration    # truth-made or the detector's
         from fbtrack.transport.fit6dof import PixelData
 
-        r_dir = folder / "results"
+        r_dir = (folder if case == "pixels" else rendered_root / f"s{seed}") / "results"
+        traj = pd.read_csv(r_dir / "trajectory.csv")
+        traj = traj[traj["time"] >= 0.0].reset_index(drop=True)
         data = PixelData.from_detections(pd.read_csv(r_dir / "detections.csv"),
                                          read_calibration(r_dir / "calibration.json"),
                                          sd_px=pixel_sd, t_min=float(traj["time"].iloc[0]),
@@ -308,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep", type=int, default=3)
     p.add_argument("--stride", type=int, default=3)
     p.add_argument("--case", default="white_small",
-                   choices=["sim", "white", "white_small", "pixels"])
+                   choices=["sim", "white", "white_small", "pixels", "pixels_rendered"])
     p.add_argument("--pixel-sd", type=float, default=1.0)
     p.add_argument("--rendered", type=Path, default=Path("/tmp/transport_6dof_twin"))
     p.add_argument("--work", type=Path, default=Path("/tmp/transport_6dof_sim"))
