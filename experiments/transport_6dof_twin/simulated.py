@@ -275,7 +275,7 @@ def horizon_case(seed: int, rendered_root: Path, work: Path, stride: int, pixel_
     small = FlightData.from_sd(sim.times, true_at + rng.normal(0, 1, sd.shape) * sd / 3,
                                sd / 3)
     if case in ("pixels", "pixels_rendered"):   # detections through the oracle cameras:
-        from fbtrack.io.calibration import read_calibration    # truth-made or the detector's
+        from fbtrack.io.calibration import read_calibration  # truth-made or the detector's
         from fbtrack.transport.fit6dof import PixelData
 
         r_dir = (folder if case == "pixels" else rendered_root / f"s{seed}") / "results"
