@@ -166,7 +166,10 @@ PRESETS: dict[str, AppearanceSettings] = {
 #: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`,
 #: :mod:`~.flames_ribbon`), not from what the detector assumes. ``"ribbon"`` is HELD OUT: it is
 #: never used to tune the detector or the estimator (its strip body, edge flames, smouldering
-#: front, fibre sparks and camera), only to report on, last. ``"soot"`` was held out until it
+#: front, fibre sparks and camera), only to report on, last. It has been reported on ONCE
+#: (2026-12-24, experiments/appearance_end_to_end README, "Held-out report: ribbon", with the
+#: detector and estimator of that day): any later detector or error-model change tuned
+#: after that report needs a new held-out look. ``"soot"`` was held out until it
 #: was reported on (experiments/appearance_end_to_end README, "Held-out report: soot"), and
 #: ``"plume"`` before it (experiments/appearance_holdout); both are now tuning appearances
 #: (SEEN).
