@@ -108,26 +108,19 @@ def _face_areas(exp: Experiment, params: DetectParams) -> tuple[float, float, fl
 
 
 def _phase_functions(params: DetectParams, path: Path
-                     ) -> tuple[Features | None, Classifier | None, PhaseParams | None]:
-    """(colour_features, classify_phases, phase params) from :mod:`fbtrack.detect.phase`, or
-    Nones when that module is not available."""
+                     ) -> tuple[Features, Classifier, PhaseParams]:
+    """(colour_features, classify_phases, the ``[detect.phase]`` parameters) of
+    :mod:`fbtrack.detect.phase`; a bad ``[detect.phase]`` table is an error naming ``path``."""
+    from fbtrack.detect.phase import PhaseParams as _PhaseParams
+    from fbtrack.detect.phase import classify_phases, colour_features
+
     try:
-        from fbtrack.detect import phase as phase_mod
-    except ImportError:
-        warnings.warn("fbtrack.detect.phase is not available: no combustion phase", stacklevel=3)
-        return None, None, None
-    features = getattr(phase_mod, "colour_features", None)
-    classify = getattr(phase_mod, "classify_phases", None)
-    pp = None
-    cls = getattr(phase_mod, "PhaseParams", None)
-    if cls is not None:
-        try:
-            pp = cls.from_dict(params.phase) if hasattr(cls, "from_dict") else cls(**params.phase)
-        except InputError:
-            raise
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"[detect.phase]: {exc}", path) from None
-    return features, classify, pp
+        pp = _PhaseParams.from_dict(params.phase, path)
+    except InputError:
+        raise
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"[detect.phase]: {exc}", path) from None
+    return colour_features, classify_phases, pp
 
 
 def _merge_phase(df: pd.DataFrame, classify: Classifier | None, phase_params: PhaseParams | None,
@@ -141,13 +134,7 @@ def _merge_phase(df: pd.DataFrame, classify: Classifier | None, phase_params: Ph
         return df
     feats = df[["camera", "frame", "time"] + feat_cols].rename(
         columns={c: c[len("feat_"):] for c in feat_cols})
-    try:
-        phases = classify(feats, fps, phase_params)
-    except InputError:
-        raise
-    except Exception as exc:  # a classifier problem leaves the detections usable
-        warnings.warn(f"phase classification failed: {exc}", stacklevel=3)
-        return df
+    phases = classify(feats, fps, phase_params)
     if phases is None or len(phases) == 0:
         return df
     ph = phases.copy()

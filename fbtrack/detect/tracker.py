@@ -1230,10 +1230,9 @@ class CameraTracker:
         pv = found.points[:, 1].astype(int) - y0
         ok = (pu >= 0) & (pv >= 0) & (pu < mask.shape[1]) & (pv < mask.shape[0])
         mask[pv[ok], pu[ok]] = True
-        try:
-            feats = self.features(crop, mask)  # type: ignore[misc]
-        except Exception:  # a feature failure must not stop tracking; the phase is then unknown
-            return {}
+        # An empty crop gives NaN features (the phase unknown there); anything else raised is a
+        # bug and is not hidden.
+        feats = self.features(crop, mask)  # type: ignore[misc]
         return {f"feat_{k}": float(v) for k, v in feats.items()}
 
 
