@@ -49,14 +49,14 @@ from fbtrack.detect.params import DetectParams
 from fbtrack.detect.tracker import Features
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
-from fbtrack.geometry.views import camera_at_size
+from fbtrack.geometry.views import camera_at_size, looks_along_flow, side_views_first
 from fbtrack.io.atomic import atomic_path, ensure_folder
 
 if TYPE_CHECKING:
     from fbtrack.config import Experiment
     from fbtrack.detect.phase import PhaseParams
 
-__all__ = ["DETECTION_COLUMNS", "SIDE_FIRST", "detect_experiment"]
+__all__ = ["DETECTION_COLUMNS", "detect_experiment"]
 
 #: ``classify(features, fps, params) -> phases`` (:func:`fbtrack.detect.phase.classify_phases`).
 Classifier = Callable[..., pd.DataFrame]
@@ -65,7 +65,6 @@ DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmi
                      "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
                      "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
                      "ymax_und", "repeated", "u_sd", "v_sd")
-SIDE_FIRST = ("front", "left", "top")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -124,7 +123,7 @@ def _phase_functions(params: DetectParams, path: Path
 
 
 def _merge_phase(df: pd.DataFrame, classify: Classifier | None, phase_params: PhaseParams | None,
-                 fps: float) -> pd.DataFrame:
+                 fps: float, primary: str = "top") -> pd.DataFrame:
     feat_cols = [c for c in df.columns if c.startswith("feat_")]
     df = df.copy()
     df["phase"] = None
@@ -134,7 +133,7 @@ def _merge_phase(df: pd.DataFrame, classify: Classifier | None, phase_params: Ph
         return df
     feats = df[["camera", "frame", "time"] + feat_cols].rename(
         columns={c: c[len("feat_"):] for c in feat_cols})
-    phases = classify(feats, fps, phase_params)
+    phases = classify(feats, fps, phase_params, primary=primary)
     if phases is None or len(phases) == 0:
         return df
     ph = phases.copy()
@@ -209,8 +208,11 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
     tables: dict[str, pd.DataFrame] = {}
     setups: dict[str, CameraSetup] = {}
     sized = {c: camera_at_size(cams[c], metas[c].size) for c in metas}
-    order = [c for c in SIDE_FIRST if c in exp.videos] + [c for c in exp.videos
-                                                           if c not in SIDE_FIRST]
+    # Side views first, views along the flow after (guided by the sides), by each camera's
+    # pose; the phase is decided by the first view along the flow (the paper's top view).
+    order = side_views_first({c: sized[c] for c in exp.videos})
+    along = [c for c in order if looks_along_flow(sized[c])]
+    primary = along[0] if along else ""  # none: the side views decide (classify_phases)
     def start_setup(cam: str) -> Future[CameraSetup]:
         s = sync["cameras"][cam]
         lit = s.get("lit_first")
@@ -258,7 +260,7 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
                 features=features, setup=setups[cam])
     occlusion_pass(tables, sized, exp.tunnel, fps)
     df = pd.concat([tables[c] for c in order], ignore_index=True)
-    df = _merge_phase(df, classify, phase_params, fps)
+    df = _merge_phase(df, classify, phase_params, fps, primary)
     df["occluded"] = df["occluded"].astype(bool)
     df["n_pixels"] = df["n_pixels"].astype(int)
     df["repeated"] = df["repeated"].fillna(False).astype(bool) if "repeated" in df.columns \

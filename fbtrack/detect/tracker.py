@@ -73,6 +73,7 @@ from fbtrack.detect.reflections import (
 )
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import Tunnel
+from fbtrack.geometry.views import looks_along_flow
 
 __all__ = ["GHOST_STEP", "RAW_COLUMNS", "CameraTracker", "Features", "FrameContext", "Predictor",
            "TrackState", "coarse_factor_for"]
@@ -274,7 +275,7 @@ class CameraTracker:
         if key not in self._ppm_cache:
             # At the cell's centre, so the value does not depend on the history (resuming).
             uv = (np.asarray(key, float) + 0.5) * 32
-            if self.camera.name == "top":
+            if looks_along_flow(self.camera):
                 p = lift_to_height(self.camera, uv, self._z_guess)
             else:
                 p = ray_midpoints(self.camera, self.tunnel, uv[None, :])[0]

@@ -1,4 +1,5 @@
-"""Several views of one rig: a camera at its video's image size, and triangulation.
+"""Several views of one rig: a camera at its video's image size, triangulation, and each
+camera's role (a side view across the flow, or a view along it) from its pose, not its name.
 
 :func:`camera_at_size` maps a calibration onto an image of another size (a pure rescale, pixel
 centres kept); :func:`triangulate` finds the tunnel-frame point (m) that undistorted pixels of
@@ -14,7 +15,11 @@ import numpy as np
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 
-__all__ = ["camera_at_size", "triangulate"]
+__all__ = ["camera_at_size", "triangulate", "looks_along_flow", "side_views_first"]
+
+#: A camera whose optical axis is within this angle of the flow (the tunnel frame's z) looks
+#: along it (the CSIRO rig's top camera): it sees x and y, and depth is its poor axis.
+AXIAL_ANGLE = np.deg2rad(45.0)
 
 
 def camera_at_size(camera: Camera, size: tuple[int, int], what: str = "the video") -> Camera:
@@ -71,3 +76,18 @@ def triangulate(cameras: list[Camera], uv: list[np.ndarray]) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             out[good] = X[:, :3] / X[:, 3:4]
     return out
+
+
+def looks_along_flow(camera: Camera) -> bool:
+    """Whether ``camera``'s optical axis is within :data:`AXIAL_ANGLE` of the tunnel frame's z
+    (up or down the flow): a top or bottom view, whose image is of x and y."""
+    axis = np.asarray(camera.R_cam_tunnel, float).T @ np.array([0.0, 0.0, 1.0])
+    return bool(abs(axis[2]) >= np.cos(AXIAL_ANGLE) * np.linalg.norm(axis))
+
+
+def side_views_first(cameras: dict[str, Camera]) -> list[str]:
+    """Camera names with the side views (across the flow) first and the views along the flow
+    after them, each group in the given order: the order the detector runs them in (a view
+    along the flow is guided by the side views' 3D estimate)."""
+    axial = {n: looks_along_flow(c) for n, c in cameras.items()}
+    return [n for n in cameras if not axial[n]] + [n for n in cameras if axial[n]]
