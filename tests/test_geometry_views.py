@@ -47,3 +47,23 @@ def test_triangulate_recovers_points_seen_by_two_or_more_views(rig):
     out = triangulate(cams, uv)
     assert np.isnan(out[:3]).all()
     np.testing.assert_allclose(out[3:], X[3:], atol=1e-9)
+
+
+def test_roles_come_from_the_pose_not_the_name(rig):
+    """The CSIRO rig's top camera looks along the flow, front and left across it; renamed and
+    listed top first, the order is still the side views first."""
+    from fbtrack.geometry.views import looks_along_flow, side_views_first
+
+    assert looks_along_flow(rig["top"])
+    assert not looks_along_flow(rig["front"]) and not looks_along_flow(rig["left"])
+    renamed = {"cam_c": rig["top"], "cam_a": rig["front"], "cam_b": rig["left"]}
+    assert side_views_first(renamed) == ["cam_a", "cam_b", "cam_c"]
+    # A camera looking along +y, its axis raised by a from the horizontal: a side view below
+    # 45 deg, a view along the flow above.
+    for a_deg in (0.0, 40.0, 44.0, 46.0, 60.0, 90.0):
+        a = np.deg2rad(a_deg)
+        zc = np.array([0.0, np.cos(a), np.sin(a)])  # the optical axis in the tunnel frame
+        xc = np.array([1.0, 0.0, 0.0])
+        R = np.stack([xc, np.cross(zc, xc), zc])  # rows: the camera's axes
+        cam = rig["front"].with_pose(R, rig["front"].t_cam_tunnel)
+        assert looks_along_flow(cam) == (a_deg > 45.0), a_deg
