@@ -52,17 +52,29 @@ def flight():
     return true, air, np.asarray(path.position)
 
 
-def _fit(flight, seed: int):
+def _fit(flight, seed: int, start=None):
+    """The fit of seed ``seed``'s noisy path, from the far default start or from ``start`` (a
+    fit whose values and initial state it starts at)."""
     true, air, path = flight
     noisy = path + np.random.default_rng(seed).normal(0.0, 1.0, path.shape) * SD
-    start = _model({"cd": 1.0, "t_flame_out": 5.0, "t_burnout": 20.0, "char_fraction": 0.3,
-                    "ash_fraction": 0.08})
-    return fit_3dof(FlightData.from_sd(TIMES, noisy, SD), start, air)
+    guess = {"cd": 1.0, "t_flame_out": 5.0, "t_burnout": 20.0, "char_fraction": 0.3,
+             "ash_fraction": 0.08}
+    y0 = None
+    if start is not None:
+        guess = {n: start.value(n) for n in PARAMETERS}
+        y0 = np.asarray(start.y0)
+    return fit_3dof(FlightData.from_sd(TIMES, noisy, SD), _model(guess), air, y0=y0)
 
 
-def test_fit_recovers_drag_and_burning_with_calibrated_laplace_errors(flight) -> None:
+@pytest.fixture(scope="module")
+def fit0(flight):
+    """Seed 0 fitted from the far start: checked below, and the start of the 20 seeds."""
+    return _fit(flight, seed=0)
+
+
+def test_fit_recovers_drag_and_burning_with_calibrated_laplace_errors(flight, fit0) -> None:
     true, _, _ = flight
-    fit = _fit(flight, seed=0)
+    fit = fit0
     assert bool(fit.converged)
     # chi^2 per datum ~ 1 (3K = 3240 residuals, 11 parameters): the model fits to the noise.
     dof = fit.n_data - len(fit.names)
@@ -84,12 +96,16 @@ def test_fit_recovers_drag_and_burning_with_calibrated_laplace_errors(flight) ->
 
 
 @pytest.mark.slow
-def test_laplace_intervals_cover_the_truth_over_20_seeds(flight) -> None:
+def test_laplace_intervals_cover_the_truth_over_20_seeds(flight, fit0) -> None:
     """90 % Laplace intervals of the five drag and burning parameters cover the truth on
-    85-95 % of 20 seeds x 5 parameters (independent noise; the model is the data's own)."""
+    85-95 % of 20 seeds x 5 parameters (independent noise; the model is the data's own).
+
+    Each seed starts at seed 0's fit, not at the far guess: the same optimum (the far start's
+    convergence is the test above's), in a few Levenberg-Marquardt steps instead of many."""
     hits = []
     for seed in range(1, 21):
-        fit = _fit(flight, seed)
+        fit = _fit(flight, seed, start=fit0)
+        assert bool(fit.converged), seed
         for name in PARAMETERS:
             lo, hi = fit.interval(name, 0.90)
             hits.append(lo <= TRUE[name] <= hi)
