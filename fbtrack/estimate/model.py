@@ -85,7 +85,8 @@ class Problem(eqx.Module):
     ``out_pi`` (R, C) or None: the gross-error mixture (``FitSettings.robust = "mixture"``):
     the probability that a camera's detection is not of the body at all (another blob, smoke,
     a reflection), placed anywhere in its image with equal density; the loss is then the
-    mixture's (:func:`mixture_scale`), which replaces Huber's and Cauchy's.
+    mixture's (:func:`mixture_scale`: the Cauchy loss in its core, level beyond
+    :func:`mixture_cut`), which replaces Huber's and Cauchy's.
     Centre offset (``n_off`` = 3, else 0; see :func:`seen_points`): the last 3 states are the
     offset o (m) of the point the cameras see from the body's centre, an AR(1) per pair and
     axis ``o1 = off_a o0 + off_s w`` (``off_a``, ``off_s`` (T-1, 3), 1 and m).
