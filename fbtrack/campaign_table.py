@@ -36,6 +36,7 @@ def _air_density(exp: Any) -> tuple[float, float, str]:
     :mod:`fbtrack.analysis.air`), else standard air (1-sigma 0: assumed, not known)."""
     from fbtrack.physics import air_density
 
+    standard = "standard air (20 C, 101.325 kPa, 50 %)"
     if exp.environment_log is not None and exp.environment_log.is_file():
         from fbtrack.analysis.air import SensorAccuracy, air_density_from_log
         from fbtrack.analysis.settings import AnalyseSettings
@@ -45,9 +46,9 @@ def _air_density(exp: Any) -> tuple[float, float, str]:
                 AnalyseSettings.from_table(exp.section("analyse"), exp.path))
             air = air_density_from_log(exp.environment_log, acc)
             return air.rho, air.rho_sd, "environment log"
-        except FbtrackError:
-            pass
-    return air_density(*_STANDARD_AIR), 0.0, "standard air (20 C, 101.325 kPa, 50 %)"
+        except FbtrackError as exc:  # the table says why the log was not used
+            standard += f": the environment log could not be used ({exc})"
+    return air_density(*_STANDARD_AIR), 0.0, standard
 
 
 def drag_characteristic(v_T: float, rho: float, g: float = _G) -> float:

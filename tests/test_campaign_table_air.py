@@ -1,0 +1,24 @@
+"""The campaign table's air density: a run whose environment log cannot be used says why,
+instead of quietly taking standard air."""
+
+from types import SimpleNamespace
+
+import pytest
+
+from fbtrack.campaign_table import _air_density
+from fbtrack.physics import air_density
+
+
+def test_an_unusable_environment_log_is_named_in_the_source(tmp_path):
+    log = tmp_path / "environment.csv"
+    log.write_text("time,nonsense\n0,1\n")
+    exp = SimpleNamespace(environment_log=log, path=tmp_path / "experiment.toml",
+                          section=lambda name: {})
+    rho, sd, source = _air_density(exp)
+    assert rho == pytest.approx(air_density(20.0, 101_325.0, 0.5))
+    assert sd == 0.0
+    assert source.startswith("standard air") and "could not be used" in source
+    assert "environment.csv" in source
+    # No log at all: standard air, and nothing to explain.
+    rho0, _, source0 = _air_density(SimpleNamespace(environment_log=None))
+    assert rho0 == rho and source0 == "standard air (20 C, 101.325 kPa, 50 %)"
