@@ -49,7 +49,7 @@ from functools import lru_cache
 import numpy as np
 
 from fbtrack.synth.body_shapes import strip_surface
-from fbtrack.synth.flames_soot import planck
+from fbtrack.synth.flames_soot import photopic, planck
 
 __all__ = [
     "RIBBON_LUX",
@@ -86,12 +86,6 @@ def ribbon_camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
     return np.stack([r, g, b]) * ir_cut
 
 
-def _photopic(lambda_nm: np.ndarray) -> np.ndarray:
-    """CIE photopic efficiency V(lambda) (Gaussian fit, peak 1 at 559 nm)."""
-    lam_um = np.asarray(lambda_nm, float) * 1e-3
-    return 1.019 * np.exp(-285.4 * (lam_um - 0.559) ** 2)
-
-
 @lru_cache(maxsize=1)
 def _white() -> np.ndarray:
     """Camera signal (3,) of a white Lambertian surface lit by the LEDs at irradiance 1 (the
@@ -99,7 +93,7 @@ def _white() -> np.ndarray:
     lam = _LAMBDA_NM
     spec = planck(lam, RIBBON_WB)
     spec = spec / np.trapezoid(spec, lam * 1e-9)
-    irradiance = RIBBON_LUX / (683.0 * np.trapezoid(_photopic(lam) * spec, lam * 1e-9))
+    irradiance = RIBBON_LUX / (683.0 * np.trapezoid(photopic(lam) * spec, lam * 1e-9))
     radiance = irradiance / np.pi * spec
     return np.trapezoid(ribbon_camera_response(lam) * radiance, lam * 1e-9, axis=1)
 

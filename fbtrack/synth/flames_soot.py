@@ -104,7 +104,7 @@ def camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
     return np.stack([r, g, b]) * ir_cut
 
 
-def _photopic(lambda_nm: np.ndarray) -> np.ndarray:
+def photopic(lambda_nm: np.ndarray) -> np.ndarray:
     """CIE photopic efficiency V(lambda) (a Gaussian fit, peak 1 at 559 nm)."""
     lam_um = np.asarray(lambda_nm, float) * 1e-3
     return 1.019 * np.exp(-285.4 * (lam_um - 0.559) ** 2)
@@ -116,7 +116,7 @@ def _white_reference() -> np.ndarray:
     lam = _LAMBDA_NM
     spec = planck(lam, LED_CCT)
     spec = spec / np.trapezoid(spec, lam * 1e-9)           # unit radiant power, W m^-2 per m
-    lm_per_w = 683.0 * np.trapezoid(_photopic(lam) * spec, lam * 1e-9)
+    lm_per_w = 683.0 * np.trapezoid(photopic(lam) * spec, lam * 1e-9)
     irradiance = LED_LUX / lm_per_w                         # W m^-2
     radiance = irradiance / np.pi * spec                    # W m^-2 sr^-1 m^-1
     return np.trapezoid(camera_response(lam) * radiance, lam * 1e-9, axis=1)
