@@ -2,7 +2,8 @@
 (used by :mod:`fbtrack.synth.appearance` and :mod:`fbtrack.synth.flames_soot`; body frame:
 x along the strip's length, y across it, z through its thickness; m), and the long, thin,
 twisted stringybark strip of the ``ribbon`` appearance (:func:`strip_surface`; its length
-along body x, its curl and twist spanning the box's y and z)."""
+along body x, its curl and twist spanning the box's y and z), and the rolled bark quill of the
+``quill`` appearance (:func:`quill_surface`: a hollow tube along body x)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["StripSurface", "bark_facets", "strip_points", "strip_surface"]
+__all__ = ["StripSurface", "bark_facets", "quill_points", "quill_surface", "strip_points",
+           "strip_surface"]
 
 
 def bark_facets(dims: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -171,4 +173,112 @@ def strip_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.nd
     """3-D points (N, 3) in the tunnel frame of the strip's two faces: the convex hull of their
     projections is the hull of the strip's silhouette."""
     pts = strip_surface(dims).shell().reshape(-1, 3)
+    return np.asarray(position, float) + pts @ np.asarray(R, float).T
+
+
+# ---------------------------------------------------------------------------------------------
+# The bark quill (the ``quill`` appearance)
+# ---------------------------------------------------------------------------------------------
+#: Grid of the quill's mid-surface: points along its axis and round its roll.
+QUILL_N_LENGTH, QUILL_N_ROLL = 31, 33
+
+
+def _quill_seed(ratios: tuple[float, float]) -> int:
+    import zlib
+
+    return zlib.crc32(f"quill:{ratios[0]:.6f}:{ratios[1]:.6f}".encode())
+
+
+def _smooth_walk(rng: np.random.Generator, n: int, amp: float, k: int = 4) -> np.ndarray:
+    """A smooth random profile (n,) of amplitude about ``amp``: a few random harmonics."""
+    x = np.linspace(0.0, 1.0, n)
+    out = np.zeros(n)
+    for m in range(1, k + 1):
+        out += rng.normal() / m * np.sin(np.pi * m * x + rng.uniform(0, 2 * np.pi))
+    return amp * out / max(float(np.abs(out).max()), 1e-9)
+
+
+@lru_cache(maxsize=64)
+def _unit_quill(ratios: tuple[float, float]) -> StripSurface:
+    """The quill of length 1 for box proportions (W / L, D / L), drawn from a seed of the
+    proportions (so that the renderer and the truth's silhouette build the same quill)."""
+    wr, dr = ratios
+    rng = np.random.default_rng([_quill_seed(ratios), 2718])
+    n_l, n_w = QUILL_N_LENGTH, QUILL_N_ROLL
+    s = np.linspace(-1.0, 1.0, n_l)
+    w = np.linspace(-1.0, 1.0, n_w)
+    # Bark that dries and chars faster on its outer face rolls into a quill: a hollow,
+    # partly closed tube, rolled 250-340 degrees (a slit along it), slightly spiral (the inner
+    # lip tucked in), flattened to an ellipse, tapering towards one end, its axis bowed.
+    roll = float(rng.uniform(4.4, 5.9))
+    gap_at = float(rng.uniform(0, 2 * np.pi))
+    start = gap_at + 0.5 * (2 * np.pi - roll)
+    # The slit's lips are torn and ragged along the length (+-0.12 rad).
+    lip0 = start + _smooth_walk(rng, n_l, 0.12)
+    lip1 = start + roll + _smooth_walk(rng, n_l, 0.12)
+    frac = 0.5 * (w + 1.0)
+    phi = lip0[:, None] + frac[None, :] * (lip1 - lip0)[:, None]           # (n_l, n_w)
+    spiral = 1.0 - float(rng.uniform(0.0, 0.15)) * frac[None, :]
+    taper = 1.0 - float(rng.uniform(0.0, 0.2)) * 0.5 * (s + 1.0)
+    bow = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03)])
+    # Torn ends: the end of every strand of the roll lies at its own place (jagged, up to
+    # 14 % of the length in), and at least one strand reaches each end of the box.
+    tear_lo = np.abs(_smooth_walk(rng, n_w, 0.07, 6)) + rng.uniform(0, 0.07, n_w)
+    tear_hi = np.abs(_smooth_walk(rng, n_w, 0.07, 6)) + rng.uniform(0, 0.07, n_w)
+    x_lo = -0.5 + (tear_lo - tear_lo.min())
+    x_hi = 0.5 - (tear_hi - tear_hi.min())
+    x = x_lo[None, :] + 0.5 * (s[:, None] + 1.0) * (x_hi - x_lo)[None, :]
+    thick = float(np.clip(rng.uniform(0.025, 0.045), 0.0, 0.3 * min(wr, dr)))
+    ring = (spiral * taper[:, None])
+
+    def build(a_y: float, a_z: float) -> tuple[np.ndarray, np.ndarray]:
+        sx = x / 0.5
+        mid = np.stack([x, a_y * ring * np.cos(phi) + bow[0] * (sx * sx - 1 / 3),
+                        a_z * ring * np.sin(phi) + bow[1] * (sx * sx - 1 / 3)], axis=-1)
+        d_s = np.gradient(mid, s, axis=0)
+        d_w = np.gradient(mid, w, axis=1)
+        nrm = np.cross(d_s, d_w)
+        nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+        # The +normal face is the outer (convex) face: away from the roll's axis.
+        radial = mid.copy()
+        radial[..., 0] = 0.0
+        if float(np.sum(nrm * radial)) < 0:
+            nrm = -nrm
+        return mid, nrm
+
+    def extent(a_y: float, a_z: float, axis: int) -> float:
+        mid, nrm = build(a_y, a_z)
+        faces = np.concatenate([mid + 0.5 * thick * nrm, mid - 0.5 * thick * nrm])
+        return float(np.ptp(faces[..., axis]))
+
+    a_z = 0.5 * dr
+    a_y = _solve_amplitude(lambda a: extent(a, a_z, 1), wr)
+    for _ in range(2):
+        a_z = _solve_amplitude(lambda a, ay=a_y: extent(ay, a, 2), dr)
+        a_y = _solve_amplitude(lambda a, az=a_z: extent(a, az, 1), wr)
+    mid, nrm = build(a_y, a_z)
+    d_s = np.gradient(mid, s, axis=0)
+    d_w = np.gradient(mid, w, axis=1)
+    along = d_s / np.linalg.norm(d_s, axis=-1, keepdims=True)
+    across = d_w / np.linalg.norm(d_w, axis=-1, keepdims=True)
+    mid = mid - _surface_centroid(mid)
+    return StripSurface(s, w, mid, nrm, along, across, thick)
+
+
+def quill_surface(dims: np.ndarray) -> StripSurface:
+    """The bark quill of the body of bounding box ``dims`` (L, W, D) (3,) m: a partly rolled
+    hollow tube of bark along body x (length L, torn ends), its elliptical roll spanning W and
+    D with its wall thickness; ``w`` runs round the roll from one lip of its slit to the other
+    and the +normal face is the outer one (see :class:`StripSurface`; its area centroid, the
+    centre of mass, is the origin). Built for the proportions and scaled by L."""
+    L, W, D = (float(x) for x in dims)
+    unit = _unit_quill((round(W / L, 6), round(D / L, 6)))
+    return StripSurface(unit.s, unit.w, unit.mid * L, unit.normal, unit.along, unit.across,
+                        unit.thickness * L)
+
+
+def quill_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """3-D points (N, 3) in the tunnel frame of the quill's two faces: the convex hull of their
+    projections is the hull of its silhouette."""
+    pts = quill_surface(dims).shell().reshape(-1, 3)
     return np.asarray(position, float) + pts @ np.asarray(R, float).T
