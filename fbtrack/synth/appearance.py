@@ -18,11 +18,17 @@
   of the brand itself (:class:`~fbtrack.synth.flames_soot.SootRenderer`: a ray-marched sooty
   flame and smoke column coloured by Planck's law, a torn bark flake with patchy glowing char,
   ember streaks, a rolling shutter and auto-exposure); :class:`BodyRenderer` hands it the frame.
-- **The ``ribbon`` flame model** (HELD OUT of all detector and estimator tuning) likewise draws
+- **The ``ribbon`` flame model** (a tuning appearance since its held-out report) likewise draws
   the whole brand (:class:`~fbtrack.synth.flames_ribbon.RibbonRenderer`: a twisted stringybark
   strip, laminar edge flames with a blue base, a travelling smouldering front, fibre sparks)
   and its own camera (:class:`~fbtrack.synth.flames_ribbon.RibbonSensor`: tone curve,
   vignetting, fixed-pattern noise, hot pixels; another x264 setting).
+- **The ``quill`` flame model** (HELD OUT of all detector and estimator tuning) draws the whole
+  brand too (:class:`~fbtrack.synth.flames_quill.QuillRenderer`: a curled bark quill, a
+  wake-stabilised puffing flame, alligator-cracked glowing char, spinning char platelets, lens
+  glare and sensor blooming) and its own camera (:class:`~fbtrack.synth.flames_quill.QuillSensor`:
+  lateral chromatic aberration, Bayer mosaic and demosaic, white balance, gamma; another x264
+  setting).
 
 Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
 """
@@ -36,8 +42,9 @@ import numpy as np
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import FACES, Tunnel
-from fbtrack.synth.body_shapes import bark_facets, strip_points
+from fbtrack.synth.body_shapes import bark_facets, quill_points, strip_points
 from fbtrack.synth.flames import FlameRandom, flame_emitters
+from fbtrack.synth.flames_quill import QuillRenderer, QuillSensor
 from fbtrack.synth.flames_ribbon import RibbonRenderer, RibbonSensor
 from fbtrack.synth.flames_soot import SootRenderer, flake_points
 from fbtrack.synth.scene import CameraScene, led_irradiance
@@ -60,12 +67,14 @@ __all__ = [
 
 
 #: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``:
-#: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``, HELD OUT: :mod:`fbtrack.synth.flames_ribbon`).
-FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon")
+#: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``: :mod:`fbtrack.synth.flames_ribbon`; ``"quill"``,
+#: HELD OUT: :mod:`fbtrack.synth.flames_quill`).
+FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill")
 #: Shapes of the burning body (bounding box L x W x D); ``"flake"`` (a torn, bowed bark flake)
 #: is drawn by the ``soot`` model only, ``"strip"`` (a long, twisted stringybark strip) by the
-#: ``ribbon`` model only (and the ``ribbon`` model draws only it).
-BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip")
+#: ``ribbon`` model only (and the ``ribbon`` model draws only it), ``"quill"`` (a partly rolled
+#: hollow tube of bark) by the ``quill`` model only (and it draws only that).
+BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill")
 
 
 @dataclass(frozen=True)
@@ -96,11 +105,13 @@ class AppearanceSettings:
     flame_model: how flame, smoke and sparks look (:data:`FLAME_MODELS`): ``"twin"`` (the
         twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`),
         ``"soot"`` (:mod:`fbtrack.synth.flames_soot`, with its own camera effects), ``"ribbon"``
-        (HELD OUT; :mod:`fbtrack.synth.flames_ribbon`, with its own camera).
+        (:mod:`fbtrack.synth.flames_ribbon`, with its own camera), ``"quill"`` (HELD OUT;
+        :mod:`fbtrack.synth.flames_quill`, with its own lens and camera).
     body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"``,
         ``"bark"`` (a curled strip), ``"flake"`` (a torn, bowed flake; ``soot`` only) or
-        ``"strip"`` (a twisted stringybark strip; ``ribbon`` only); the dims (L, W, D) are its
-        bounding box. The reference sphere stays a sphere.
+        ``"strip"`` (a twisted stringybark strip; ``ribbon`` only) or ``"quill"`` (a rolled
+        bark tube; ``quill`` only); the dims (L, W, D) are its bounding box. The reference
+        sphere stays a sphere.
     """
 
     noise_sigma: float = 2.5
@@ -144,6 +155,10 @@ class AppearanceSettings:
             raise InputError("the 'ribbon' flame model draws the body shape 'strip' only (and "
                              f"only it draws that), not {self.flame_model!r} on "
                              f"{self.body_shape!r}")
+        if (self.body_shape == "quill") != (self.flame_model == "quill"):
+            raise InputError("the 'quill' flame model draws the body shape 'quill' only (and "
+                             f"only it draws that), not {self.flame_model!r} on "
+                             f"{self.body_shape!r}")
         if self.blur_samples < 1 or self.supersample < 1:
             raise InputError("appearance settings blur_samples and supersample must be >= 1")
 
@@ -164,15 +179,13 @@ PRESETS: dict[str, AppearanceSettings] = {
 
 #: Named appearance models: (flame model, body shape). Each is written from a physical
 #: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`,
-#: :mod:`~.flames_ribbon`), not from what the detector assumes. ``"ribbon"`` is HELD OUT: it is
-#: never used to tune the detector or the estimator (its strip body, edge flames, smouldering
-#: front, fibre sparks and camera), only to report on, last. It has been reported on ONCE
-#: (2026-12-24, experiments/appearance_end_to_end README, "Held-out report: ribbon", with the
-#: detector and estimator of that day): any later detector or error-model change tuned
-#: after that report needs a new held-out look. ``"soot"`` was held out until it
-#: was reported on (experiments/appearance_end_to_end README, "Held-out report: soot"), and
-#: ``"plume"`` before it (experiments/appearance_holdout); both are now tuning appearances
-#: (SEEN).
+#: :mod:`~.flames_ribbon`, :mod:`~.flames_quill`), not from what the detector assumes.
+#: ``"quill"`` is HELD OUT: it is never used to tune the detector or the estimator (its quill
+#: body, wake flame, cracked glowing char, spinning sparks, lens and camera), only to report
+#: on, last; no detector or fit has been run on it. ``"ribbon"`` was held out until it was
+#: reported on (2026-12-24, experiments/appearance_end_to_end README, "Held-out report:
+#: ribbon"), ``"soot"`` before it (same README, "Held-out report: soot"), and ``"plume"``
+#: before that (experiments/appearance_holdout); all three are now tuning appearances (SEEN).
 APPEARANCES: dict[str, tuple[str, str]] = {
     "twin": ("twin", "slab"),          # the twin's own look (every figure before issue 12)
     "splat": ("splat", "slab"),        # a tall, bright, flickering flame body
@@ -182,12 +195,19 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # Planck's law, torn bark flake with patchy glowing char and ash, ember streaks, rolling
     # shutter, auto-exposure.
     "soot": ("soot", "flake"),
-    # HELD OUT: a twisted stringybark strip with laminar edge flames (blue base, sooty yellow
-    # above, partial extinction), a smouldering front travelling along it, ash, fibre sparks;
-    # another camera (tone curve, vignetting, fixed-pattern noise, hot pixels, x264 setting).
+    # Tuning (held out until its report in experiments/appearance_end_to_end/README.md,
+    # "Held-out report: ribbon"): a twisted stringybark strip with laminar edge flames (blue
+    # base, sooty yellow above, partial extinction), a smouldering front travelling along it,
+    # ash, fibre sparks; another camera (tone curve, vignetting, fixed-pattern noise, hot
+    # pixels, x264 setting).
     "ribbon": ("ribbon", "strip"),
+    # HELD OUT: a curled bark quill (a partly rolled hollow tube) with a wake-stabilised,
+    # puffing flame above it (side wrapping, lift-off, flashes), alligator-cracked glowing
+    # char, spinning char platelets; its lens (glare, chromatic aberration) and camera
+    # (blooming, Bayer mosaic and demosaic, white balance, gamma, x264 ultrafast).
+    "quill": ("quill", "quill"),
 }
-HELD_OUT_APPEARANCE = "ribbon"
+HELD_OUT_APPEARANCE = "quill"
 
 
 def parse_appearance(name: str) -> tuple[str, str]:
@@ -209,6 +229,9 @@ def parse_appearance(name: str) -> tuple[str, str]:
     if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "strip") != (flame == "ribbon"):
         raise InputError(f"appearance {name!r}: the ribbon flame is drawn on the strip body only "
                          "(and the strip by the ribbon flame only)")
+    if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "quill") != (flame == "quill"):
+        raise InputError(f"appearance {name!r}: the quill flame is drawn on the quill body only "
+                         "(and the quill body by the quill flame only)")
     if flame not in FLAME_MODELS or body not in BODY_SHAPES:
         raise InputError(f"unknown appearance {name!r}: choose one of {', '.join(APPEARANCES)} "
                          f"or FLAME/BODY with FLAME in {', '.join(FLAME_MODELS)} and BODY in "
@@ -235,6 +258,11 @@ def appearance_for_preset(preset: str, appearance: str = "twin") -> AppearanceSe
         # slightly lower quality.
         return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 3,
                        encoder_preset="superfast")
+    if flame == "quill":
+        # Its recorder: x264's fastest preset (no deblocking filter, no CABAC: blockier) at a
+        # slightly lower quality.
+        return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 2,
+                       encoder_preset="ultrafast")
     return replace(base, flame_model=flame, body_shape=body)
 
 
@@ -385,6 +413,8 @@ def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, sha
         return flake_points(position, R, dims)
     if shape == "strip":
         return strip_points(position, R, dims)
+    if shape == "quill":
+        return quill_points(position, R, dims)
     if shape == "bark":
         c, rots, fd = bark_facets(dims)
         return np.concatenate([_densify(slab_corners(position + R @ c[j], R @ rots[j], fd))
@@ -699,14 +729,20 @@ class BodyRenderer:
                 n, d = tunnel.face_plane(face)
                 self.mirrors[face] = (n, d, k)
                 self.window_masks[face] = win
-        # The held-out soot model draws the whole brand (and the exposure) itself.
+        # The soot model draws the whole brand (and the exposure) itself.
         self.soot = (SootRenderer(self, settings, shape, seed)
                      if settings.flame_model == "soot" and shape != "sphere" else None)
-        # So does the held-out ribbon model, and its camera processes every whole frame.
+        # So does the ribbon model, and its camera processes every whole frame.
         self.ribbon = (RibbonRenderer(self, settings, shape, seed)
                        if settings.flame_model == "ribbon" and shape != "sphere" else None)
         self.sensor = (RibbonSensor(camera, seed) if settings.flame_model == "ribbon"
                        else None)
+        # The held-out quill model draws the whole brand with its lens's glare, and its camera
+        # processes every whole frame.
+        self.quill = (QuillRenderer(self, settings, shape, seed)
+                      if settings.flame_model == "quill" and shape != "sphere" else None)
+        if settings.flame_model == "quill":
+            self.sensor = QuillSensor(camera, seed)
 
     # -- geometry per sub-frame ----------------------------------------------------------------
     def _led_dirs(self, p: np.ndarray) -> np.ndarray:
@@ -916,6 +952,9 @@ class BodyRenderer:
         if self.ribbon is not None:
             self.ribbon.draw(frame, states, times, light, ghosts)
             return
+        if self.quill is not None:
+            self.quill.draw(frame, states, times, light, ghosts)
+            return
         ss = self.s.supersample
         sigma = self.flame_sigma(states[len(states) // 2])
         if ghosts and self.s.ghost_gain > 0:
@@ -928,7 +967,8 @@ class BodyRenderer:
 
     def finish(self, frame: np.ndarray) -> None:
         """The appearance's own camera processing of a whole frame (H, W, 3), in place, before
-        the sensor noise: the ``ribbon`` camera's response; nothing for the other looks."""
+        the sensor noise: the ``ribbon`` and ``quill`` cameras' responses; nothing for the
+        other looks."""
         if self.sensor is not None:
             self.sensor.apply(frame)
 
@@ -939,6 +979,9 @@ class BodyRenderer:
             return
         if self.ribbon is not None:
             self.ribbon.draw_embers(frame, embers, times)
+            return
+        if self.quill is not None:
+            self.quill.draw_embers(frame, embers, times)
             return
         if self.s.ember_gain <= 0:
             return
