@@ -41,3 +41,36 @@ if "jax" in sys.modules:  # a plugin imported JAX before this file: its config r
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
     jax.config.update("jax_compilation_cache_max_size",
                       int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]))
+
+
+# -- the quick tier ------------------------------------------------------------------------------
+# `pytest -m "not heavy"` (README): the suite less the tests that fit, render or calibrate for
+# more than a few seconds each (measured cold with `--durations`). Heavy tests still run in the
+# README's whole-suite command; this is the developer's inner loop, not a replacement for it.
+HEAVY = (
+    "tests/estimate/",                      # JAX fits (compile-bound): ~45 % of the suite
+    "tests/transport/test_fit.py",
+    "tests/transport/test_fit6dof.py",
+    "tests/transport/test_fit6dof_fast.py",
+    "tests/transport/test_compare.py",
+    "tests/transport/test_compare_6dof.py",
+    "tests/transport/test_simulate.py",
+    "tests/test_calibrate.py",              # rendered boards, 300-draw Monte Carlo
+    "tests/test_rig_check.py",
+    "tests/test_x64.py",                    # a fit in a fresh interpreter
+    "tests/test_batch.py",
+    "tests/test_docs.py::test_walkthrough",
+    "tests/test_sync.py::test_twin_videos",
+    "tests/synth/test_second_tunnel.py",
+    "tests/synth/test_twin_repeats.py",
+    "tests/detect/test_speckle.py",
+    "tests/detect/test_body_under_flame.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):  # noqa: ARG001 (pytest's hook signature)
+    import pytest
+
+    for item in items:
+        if item.nodeid.startswith(HEAVY):
+            item.add_marker(pytest.mark.heavy)
