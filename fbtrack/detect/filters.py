@@ -671,6 +671,20 @@ def edge_centre(points: np.ndarray, up: np.ndarray, offset_px: float,
     return s_c * a + t_c * b, s_lo
 
 
+def pull_room(centre: np.ndarray, points: np.ndarray, up: np.ndarray, low: float,
+              quantile: float = 0.01) -> float:
+    """How far (px) downstream a body centre ``centre`` (2,) px lies of the lowest centre any
+    body of the sample's size could have in its blob ``points`` (N, 2) px: the blob's upstream
+    edge (its ``quantile`` along ``up``, (2,) px per m of tunnel +z) plus ``low`` m (the
+    tracker: half the sample's thinnest side, shrunk as it burns). A flame or smoke can have
+    pulled a cue downstream by at most about this much (0 where the centre is already that
+    low)."""
+    k = float(np.hypot(*up))
+    a = np.asarray(up, float) / max(k, 1e-12)
+    s_lo = float(np.quantile(np.asarray(points, float) @ a, quantile))
+    return max(float(np.asarray(centre, float) @ a) - s_lo - float(low) * k, 0.0)
+
+
 def waist_is_peak(points: np.ndarray, up: np.ndarray, max_half: float,
                   smooth: int = 3) -> bool:
     """Whether the blob's width profile along ``up`` peaks within ``0.9 max_half`` px of its

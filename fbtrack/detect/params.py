@@ -112,6 +112,10 @@ class DetectParams:
         top view takes a blob larger than the body can show, or one of lit smoke, at its warm
         core, and states a wide ``u_sd, v_sd`` where none shows
         (:meth:`CameraTracker._core_centre`). False: the detector before them.
+    cue_calibration: learn the side views' inferred body cues' along-flow bias while flaming
+        from the run itself, against the frames where the body shows directly, and move them
+        back by it or widen their stated ``u_sd, v_sd`` where the run cannot tell
+        (:mod:`fbtrack.detect.cue_calibration`). False: the cues as found.
     plume_reach: how far downstream of the body (sample sizes) a bright thing on its line
         along the flow is taken for its plume: a flame of 1-3 sample sizes and the smoke
         from its tip.
@@ -174,6 +178,7 @@ class DetectParams:
     body_model: str = "edge"
     edge_standoff: float = 0.1
     plume_rules: bool = True
+    cue_calibration: bool = True
     plume_reach: float = 8.0
     plume_angle: float = 0.3
     core_area: float = 4.0

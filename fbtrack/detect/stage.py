@@ -26,6 +26,7 @@ where a flame hides the body's top (:class:`~fbtrack.detect.params.DetectParams`
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -43,8 +44,10 @@ from fbtrack.detect.camera_pass import (
     frame_predictor,
     refill_camera,
     setup_camera,
+    undistort_rows,
 )
 from fbtrack.detect.cross_view import occlusion_pass, points_by_key, scene_key
+from fbtrack.detect.cue_calibration import calibrate_cues
 from fbtrack.detect.params import DetectParams
 from fbtrack.detect.tracker import Features
 from fbtrack.errors import InputError
@@ -58,13 +61,15 @@ if TYPE_CHECKING:
 
 __all__ = ["DETECTION_COLUMNS", "detect_experiment"]
 
+log = logging.getLogger(__name__)
+
 #: ``classify(features, fps, params) -> phases`` (:func:`fbtrack.detect.phase.classify_phases`).
 Classifier = Callable[..., pd.DataFrame]
 
 DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmin", "ymin",
                      "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
                      "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
-                     "ymax_und", "repeated", "u_sd", "v_sd")
+                     "ymax_und", "repeated", "u_sd", "v_sd", "centre_cue")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -143,6 +148,31 @@ def _merge_phase(df: pd.DataFrame, classify: Classifier | None, phase_params: Ph
     for col in ("phase", "score_flaming", "score_glowing", "score_burnout"):
         if col in ph.columns:
             df[col] = ph[col].reindex(keys).to_numpy()
+    return df
+
+
+def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
+                     videos: dict[str, Path]) -> pd.DataFrame:
+    """The detections ``df`` (all cameras, with their phase) with the flaming side views'
+    inferred body cues' along-flow bias learnt and applied (:func:`~fbtrack.detect.
+    cue_calibration.calibrate_cues`), undistorted again; a cue whose bias the run cannot
+    determine is named in a warning (its sd is widened instead)."""
+    if "centre_cue" not in df.columns:
+        return df
+    tables = {str(c): g for c, g in df.groupby("camera", sort=False)}
+    out, biases = calibrate_cues(tables, fps)
+    for b in biases:
+        if b.determined:
+            log.info("%s: %s cue along-flow bias %.2f +- %.2f px (%d rows, %s)", videos[b.camera],
+                     b.cue, b.bias_px, b.se_px, b.rows, "applied" if b.shifted else "not applied")
+        elif b.rows >= 10:
+            warnings.warn(f"{videos[b.camera]}: the {b.cue!r} body cue's along-flow bias "
+                          f"cannot be learnt from this run ({b.rows} rows, too few beside "
+                          f"frames where the body itself shows); its uncertainty is widened "
+                          f"by {b.widened_px:.1f} px", stacklevel=2)
+    for cam in {b.camera for b in biases}:
+        fixed = undistort_rows(out[cam], cameras[cam])
+        df.loc[fixed.index, fixed.columns] = fixed
     return df
 
 
@@ -261,6 +291,8 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
     occlusion_pass(tables, sized, exp.tunnel, fps)
     df = pd.concat([tables[c] for c in order], ignore_index=True)
     df = _merge_phase(df, classify, phase_params, fps, primary)
+    if params.cue_calibration:
+        df = _calibrated_cues(df, sized, fps, exp.videos)
     df["occluded"] = df["occluded"].astype(bool)
     df["n_pixels"] = df["n_pixels"].astype(int)
     df["repeated"] = df["repeated"].fillna(False).astype(bool) if "repeated" in df.columns \

@@ -50,6 +50,7 @@ from fbtrack.detect.filters import (
     flame_free_centre,
     hysteresis,
     iterative_centroid,
+    pull_room,
     reject_embers,
     upstream_edge_offset,
 )
@@ -91,7 +92,8 @@ GHOST_STEP = 0.02
 
 #: Columns of the per-camera rows the tracker produces (pixel columns are distorted, raw px).
 RAW_COLUMNS = ("camera", "frame", "pts", "u_raw", "v_raw", "xmin", "ymin", "xmax", "ymax",
-               "n_pixels", "quality", "occluded", "u_sd", "v_sd")
+               "n_pixels", "quality", "occluded", "u_sd", "v_sd", "centre_cue", "cue_room",
+               "cue_scale", "flow_u", "flow_v", "sd_along", "sd_across")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -146,6 +148,12 @@ class _Found:
     sd_along: float | None = None
     sd_across: float | None = None
     flow: np.ndarray | None = None
+    # Which cue placed the centre (:data:`~fbtrack.detect.cue_calibration.CUES`) and how far
+    # (px) downstream of the lowest centre a body of this size could have it may lie (the room
+    # a flame had to pull it; NaN where no flame check ran).
+    cue: str = "blob"
+    room: float = float("nan")
+    scale: float = float("nan")                  # px per m along the flow at the body
 
 
 @dataclass
@@ -173,6 +181,9 @@ class FrameContext:
     cut_hidden: bool = False
     centre_spread: tuple[float, float, np.ndarray | None] | None = None
     core_box: tuple[float, float, float, float] | None = None
+    centre_cue: str = "blob"
+    centre_room: float = float("nan")
+    centre_scale: float = float("nan")
 
 
 def _uv_sd(found: _Found) -> tuple[float, float]:
@@ -729,6 +740,7 @@ class CameraTracker:
                 whole = True
         ctx.centre_spread = None
         ctx.core_box = None
+        ctx.centre_cue, ctx.centre_room, ctx.centre_scale = "blob", float("nan"), float("nan")
         if whole and p.flame_correction:
             up = self._flow_direction(centre, point)
             if up is not None:
@@ -800,7 +812,9 @@ class CameraTracker:
         floor = float(np.hypot(0.5, 0.02 * size_px))
         if found.partial:
             found.sd_along = found.sd_across = float(np.hypot(floor, 0.25 * size_px))
+            found.cue = "partial"
             return found
+        found.cue, found.room, found.scale = ctx.centre_cue, ctx.centre_room, ctx.centre_scale
         if ctx.centre_spread is not None:
             along, across, flow = ctx.centre_spread
             found.sd_along = float(np.hypot(floor, along))
@@ -887,10 +901,12 @@ class CameraTracker:
         if core is not None:
             ctx.centre_spread = (0.1 * size_px, 0.1 * size_px, None)
             ctx.core_box = core[1]
+            ctx.centre_cue = "core"
             return core[0]
         rms = float(np.sqrt(np.mean(np.sum((pts - centre) ** 2, axis=1))))
         sd = max(rms, 0.5 * size_px)
         ctx.centre_spread = (sd, sd, None)
+        ctx.centre_cue = "smoke"
         return centre
 
     def _check_body_centre(self, centre: np.ndarray, method: str, pts: np.ndarray,
@@ -898,12 +914,20 @@ class CameraTracker:
         """The body cue's ``centre`` checked against the blob's upstream edge and the sample's
         size (:func:`~fbtrack.detect.filters.checked_body_centre`); its spread is kept in
         ``ctx.centre_spread`` for the row's ``u_sd, v_sd``."""
-        centre, along, across = checked_body_centre(
-            centre, method, pts, up, max_half, self._edge_flame if method != "mean" else
-            self._edge_bare, self.sample_size, keep_cue=self.params.body_model == "waist")
+        edge = self._edge_flame if method != "mean" else self._edge_bare
+        checked, along, across = checked_body_centre(
+            centre, method, pts, up, max_half, edge, self.sample_size,
+            keep_cue=self.params.body_model == "waist")
         k = float(np.hypot(*up))
-        ctx.centre_spread = (along, across, np.asarray(up, float) / max(k, 1e-12))
-        return centre
+        flow = np.asarray(up, float) / max(k, 1e-12)
+        ctx.centre_spread = (along, across, flow)
+        ctx.centre_cue = method if np.array_equal(checked, np.asarray(centre, float)) else "edge"
+        # The lowest centre any body within the sample's box can have: half its thinnest side,
+        # shrunk as it burns (0.6). Not the box's orientation percentile (edge[2]): a thin,
+        # twisted strip filling the box has its centre far nearer its edge than a solid box.
+        ctx.centre_room = pull_room(checked, pts, up, 0.3 * min(self.dims))
+        ctx.centre_scale = k
+        return checked
 
     def _partial(self, centre: np.ndarray, box: tuple[float, float, float, float],
                  pts: np.ndarray, quality: float, point: np.ndarray | None = None, *,
@@ -1213,9 +1237,13 @@ class CameraTracker:
             return row
         xmin, ymin, xmax, ymax = found.box
         u_sd, v_sd = _uv_sd(found)
+        flow = found.flow if found.flow is not None else (np.nan, np.nan)
         row.update(u_raw=float(found.centre[0]), v_raw=float(found.centre[1]), xmin=xmin,
                    ymin=ymin, xmax=xmax, ymax=ymax, n_pixels=int(found.n_pixels),
-                   quality=found.quality, occluded=False, u_sd=u_sd, v_sd=v_sd)
+                   quality=found.quality, occluded=False, u_sd=u_sd, v_sd=v_sd,
+                   centre_cue=found.cue, cue_room=found.room, cue_scale=found.scale,
+                   flow_u=float(flow[0]),
+                   flow_v=float(flow[1]), sd_along=found.sd_along, sd_across=found.sd_across)
         if self.features is not None:
             row.update(self._colour_features(curr, found))
         return row

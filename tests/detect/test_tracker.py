@@ -191,6 +191,11 @@ def test_detect_experiment_writes_the_table(tmp_path):
     pq = pd.read_parquet(folder / "results" / "detections.parquet")
     assert tuple(df.columns) == DETECTION_COLUMNS and tuple(pq.columns) == DETECTION_COLUMNS
     assert not list((folder / "results").glob("*.tmp"))
+    # Every detection says which cue placed it (an unlit body: no flame check, the blob).
+    found = df[np.isfinite(df.u)]
+    assert len(found) and set(found.centre_cue) <= {"blob", "partial", "opaque", "outline",
+                                                    "waist", "edge", "mean", "core", "smoke"}
+    assert df[~np.isfinite(df.u)].centre_cue.isna().all()
     for k, cam in enumerate(("front", "left", "top")):
         d = df[df.camera == cam]
         assert len(d) == 45 and d["frame"].iloc[0] == 10 + k

@@ -1,0 +1,104 @@
+"""The inferred body cues' along-flow bias, learnt per run (fbtrack.detect.cue_calibration)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fbtrack.detect.cue_calibration import calibrate_cues
+from fbtrack.detect.filters import pull_room
+
+FPS = 30.0
+SCALE = {"front": 300.0, "left": 280.0}        # px per m along the flow at the body
+
+
+def _tables(bias_m: dict[str, float], seed: int = 0, n: int = 240, direct_every: int = 3,
+            noise_px: float = 0.8, phase: str = "flaming") -> tuple[dict, dict]:
+    """Two side views of a body rising and swaying (z(t) m), image up = -v. Every
+    ``direct_every``-th frame is seen directly ("opaque", unbiased); the others by the cues
+    of ``bias_m`` in turn, each pulled downstream by its bias (m). Returns the tables and the
+    true v (px) per camera."""
+    rng = np.random.default_rng(seed)
+    frames = np.arange(n)
+    t = frames / FPS
+    z = 0.9 + 0.05 * np.sin(2 * np.pi * 0.4 * t) + 0.02 * t
+    cues = list(bias_m)
+    out, truth = {}, {}
+    for cam, k in SCALE.items():
+        v_true = 1000.0 - k * z
+        label = np.where(frames % direct_every == 0, "opaque",
+                         np.array(cues)[(frames // direct_every) % len(cues)])
+        pull = np.array([bias_m.get(c, 0.0) for c in label]) * k
+        v = v_true - pull + noise_px * rng.standard_normal(n)
+        sd = np.where(label == "opaque", 1.0, 2.0)
+        out[cam] = pd.DataFrame({
+            "camera": cam, "frame": frames, "u_raw": 500.0, "v_raw": v, "centre_cue": label,
+            "flow_u": 0.0, "flow_v": -1.0, "cue_scale": k, "sd_along": sd, "sd_across": sd,
+            "u_sd": sd, "v_sd": sd, "cue_room": 10.0, "phase": phase})
+        truth[cam] = v_true
+    return out, truth
+
+
+def test_a_pull_is_learnt_and_removed():
+    tables, truth = _tables({"waist": 0.02, "outline": 0.0})
+    out, rep = calibrate_cues(tables, FPS)
+    by = {(b.camera, b.cue): b for b in rep}
+    w, o = by[("front", "waist")], by[("front", "outline")]
+    # 20 mm at 300 px/m: 6 px downstream, recovered within 3 standard errors and 0.5 px.
+    assert w.determined and w.shifted
+    assert abs(w.bias_px - 6.0) < max(3 * w.se_px, 0.5)
+    assert w.se_px < 0.5
+    # The unbiased cue is not moved (no pull shown).
+    assert o.determined and not o.shifted and abs(o.bias_px) < 3 * o.se_px
+    for cam in SCALE:
+        err = out[cam]["v_raw"].to_numpy() - truth[cam]
+        waist = out[cam]["centre_cue"].to_numpy() == "waist"
+        before = tables[cam]["v_raw"].to_numpy() - truth[cam]
+        assert abs(np.mean(before[waist])) > 5.0 * SCALE[cam] / 300.0
+        assert abs(np.mean(err[waist])) < 0.5
+        # Stated sds never lowered, the direct rows never moved.
+        assert np.all(out[cam]["sd_along"].to_numpy() >= tables[cam]["sd_along"].to_numpy())
+        opaque = ~waist & (out[cam]["centre_cue"].to_numpy() == "opaque")
+        assert np.array_equal(out[cam]["v_raw"].to_numpy()[opaque],
+                              tables[cam]["v_raw"].to_numpy()[opaque])
+
+
+def test_without_the_body_seen_the_pull_is_not_determined_and_the_sd_widens():
+    tables, _ = _tables({"waist": 0.02}, direct_every=1000)   # only frame 0 is direct
+    out, rep = calibrate_cues(tables, FPS)
+    assert rep and not any(b.determined for b in rep)
+    for cam in SCALE:
+        waist = out[cam]["centre_cue"].to_numpy() == "waist"
+        # sd 2 px widened by half the 10 px room: hypot(2, 5).
+        assert np.allclose(out[cam]["sd_along"].to_numpy()[waist], np.hypot(2.0, 5.0))
+        assert np.allclose(out[cam]["v_sd"].to_numpy()[waist], np.hypot(2.0, 5.0))
+        assert np.array_equal(out[cam]["v_raw"], tables[cam]["v_raw"])
+
+
+def test_other_phases_and_cues_are_left_alone():
+    tables, _ = _tables({"waist": 0.02}, phase="glowing")
+    out, rep = calibrate_cues(tables, FPS)
+    assert rep == []
+    for cam in SCALE:
+        pd.testing.assert_frame_equal(out[cam], tables[cam])
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_learnt_bias_is_calibrated(seed):
+    """The bias's stated standard error holds the truth (3 sigma) over seeds."""
+    tables, _ = _tables({"waist": 0.015, "edge": 0.03}, seed=seed, noise_px=1.5)
+    _, rep = calibrate_cues(tables, FPS)
+    by = {(b.camera, b.cue): b for b in rep}
+    for cue, b_m in (("waist", 0.015), ("edge", 0.03)):
+        b = by[("front", cue)]
+        assert abs(b.bias_px - b_m * SCALE["front"]) < 3 * b.se_px
+
+
+def test_pull_room():
+    pts = np.array([[0.0, y] for y in np.linspace(100.0, 60.0, 41)])   # image up = -v
+    up = np.array([0.0, -300.0])
+    # Upstream edge at v = 99.6 (1 % quantile) -> s_lo = -99.6 m*px; centre at v = 80 lies
+    # 19.6 px downstream of it, less 0.01 m * 300 px/m.
+    assert pull_room(np.array([0.0, 80.0]), pts, up, 0.01) == pytest.approx(19.6 - 3.0, abs=0.05)
+    assert pull_room(np.array([0.0, 99.0]), pts, up, 0.01) == 0.0
