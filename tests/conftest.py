@@ -48,6 +48,7 @@ if "jax" in sys.modules:  # a plugin imported JAX before this file: its config r
 # more than a few seconds each (measured cold with `--durations`). Heavy tests still run in the
 # README's whole-suite command; this is the developer's inner loop, not a replacement for it.
 HEAVY = (
+    # Over ~15 s each (cold, --durations, 2 busy cores):
     "tests/estimate/",                      # JAX fits (compile-bound): ~45 % of the suite
     "tests/transport/test_fit.py",
     "tests/transport/test_fit6dof.py",
@@ -60,11 +61,36 @@ HEAVY = (
     "tests/test_x64.py",                    # a fit in a fresh interpreter
     "tests/test_batch.py",
     "tests/test_docs.py::test_walkthrough",
-    "tests/test_sync.py::test_twin_videos",
     "tests/synth/test_second_tunnel.py",
     "tests/synth/test_twin_repeats.py",
     "tests/detect/test_speckle.py",
     "tests/detect/test_body_under_flame.py",
+    # 5-40 s a file: rendered scenes and videos, whole stages, reports, mkdocs.
+    "tests/detect/test_tracker.py",
+    "tests/detect/test_plume.py",
+    "tests/detect/test_backends.py",
+    "tests/detect/test_repeat_detection.py",
+    "tests/detect/test_phase.py",
+    "tests/detect/test_refill.py",
+    "tests/detect/test_reflections.py",
+    "tests/synth/test_render.py",
+    "tests/synth/test_operator.py",
+    "tests/synth/test_experiment.py",
+    "tests/synth/test_appearance_",
+    "tests/synth/test_external_flight.py",
+    "tests/synth/test_boards.py",
+    "tests/synth/test_physics.py",
+    "tests/synth/test_scene.py",
+    "tests/transport/test_air.py",
+    "tests/test_report.py",
+    "tests/test_pipeline_failures.py",
+    "tests/test_pipeline.py",
+    "tests/test_sync.py",
+    "tests/test_campaign_report.py",
+    "tests/test_calibrate_camera.py",
+    "tests/plots/test_plots.py",
+    "tests/test_docs.py::test_site_builds_strict",
+    "tests/test_docs.py::test_a_broken_link_fails_the_build",
 )
 
 
