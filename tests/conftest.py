@@ -91,6 +91,9 @@ HEAVY = (
     "tests/plots/test_plots.py",
     "tests/test_docs.py::test_site_builds_strict",
     "tests/test_docs.py::test_a_broken_link_fails_the_build",
+    "tests/test_survey_covariance.py::test_flat_top_board_centre_covariance_is_honest",
+    "tests/test_calibrate_charuco_error.py",
+    "tests/test_packaging.py",              # builds and installs the wheel
 )
 
 
