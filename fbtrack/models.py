@@ -338,9 +338,10 @@ def _occluder(b: _Reader, i: int, path: Path) -> Box | OrientedBox:
     ``rvec`` (rad): an oriented box; optional ``albedo`` (RGB 0..1) and ``name``."""
     where = f"occluders[{i}]"
     name = b.string("name", f"occluder {i}")
-    albedo = None
+    albedo: tuple[float, float, float] | None = None
     if "albedo" in b.data:
-        albedo = tuple(float(v) for v in b.vector("albedo", 3))
+        rgb = b.vector("albedo", 3)
+        albedo = (float(rgb[0]), float(rgb[1]), float(rgb[2]))
         if min(albedo) < 0 or max(albedo) > 1:
             raise InputError(f"'{where}.albedo' must be three reflectances in 0..1", path)
     aligned = [k for k in ("min", "max") if k in b.data]

@@ -34,6 +34,7 @@ import json
 import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -180,6 +181,15 @@ class SyncParams:
 # Scanning a video cheaply
 # --------------------------------------------------------------------------------------------
 
+def _time_base(stream: Any, path: Path) -> Fraction:
+    """The video stream's time base (s per pts tick); a stream without one has no timestamps."""
+    tb = stream.time_base
+    if tb is None:
+        raise InputError("video stream has no time base: its frame timestamps cannot be read",
+                         path)
+    return tb
+
+
 def _read_packets(path: Path) -> tuple[np.ndarray, np.ndarray, int, float]:
     """Demux a video without decoding: the container timestamps (N,) s of every frame in
     presentation order, the indices of frames whose packet repeats the previous one byte for
@@ -197,7 +207,7 @@ def _read_packets(path: Path) -> tuple[np.ndarray, np.ndarray, int, float]:
     try:
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
-            tb = stream.time_base
+            tb = _time_base(stream, path)
             for packet in container.demux(stream):
                 if packet.pts is None or packet.size == 0:
                     continue
@@ -362,7 +372,7 @@ class VideoScanner:
 
         last = self.timestamps[-1]
         start = self.timestamps[max(0, self.n_frames - 90)]
-        tb = self._stream.time_base
+        tb = _time_base(self._stream, self.path)
         seen = 0
         got_last = False
         try:
@@ -644,22 +654,26 @@ def estimate_offsets(events: Mapping[str, DarkEvent], reference: str | None = No
                  if e.first_dark is not None and r.first_dark is not None else None)
         o_on = (e.first_lit - r.first_lit
                 if e.first_lit is not None and r.first_lit is not None else None)
-        if o_off is None and o_on is None:
+        o_first = o_off if o_off is not None else o_on
+        if o_first is None:
             raise InputError(f"camera '{cam}' and the reference '{ref}' share no observed "
                              "lights-off or lights-on frame", e.path)
-        off[cam] = int(o_off if o_off is not None else o_on)
+        off[cam] = int(o_first)
         on[cam] = o_on
-        off_s[cam] = (e.pts_dark - r.pts_dark
-                      if e.pts_dark is not None and r.pts_dark is not None else None)
-        on_s[cam] = (e.pts_lit - r.pts_lit
-                     if e.pts_lit is not None and r.pts_lit is not None else None)
+        t_off = (e.pts_dark - r.pts_dark
+                 if e.pts_dark is not None and r.pts_dark is not None else None)
+        t_on = (e.pts_lit - r.pts_lit
+                if e.pts_lit is not None and r.pts_lit is not None else None)
+        off_s[cam] = t_off
+        on_s[cam] = t_on
         if o_off is not None and o_on is not None:
             residual = max(residual, abs(o_on - o_off))
-        if None not in (e.off_subframe, e.on_subframe, r.off_subframe, r.on_subframe):
+        if (e.off_subframe is not None and e.on_subframe is not None
+                and r.off_subframe is not None and r.on_subframe is not None):
             sub_res.append(abs((e.on_subframe - r.on_subframe)
                                - (e.off_subframe - r.off_subframe)))
-        if off_s[cam] is not None and on_s[cam] is not None:
-            t_res.append(abs(on_s[cam] - off_s[cam]))
+        if t_off is not None and t_on is not None:
+            t_res.append(abs(t_on - t_off))
     return SyncOffsets(
         reference=ref,
         offset_frames=off,
@@ -1070,7 +1084,12 @@ def synchronise(videos: Mapping[str, str | Path], params: SyncParams | None = No
             elif offsets is not None and cam in offsets.offset_frames:
                 off_frames[cam] = offsets.offset_frames[cam]
                 t = offsets.offset_seconds_lit[cam]
-                clock[cam] = float(t if t is not None else offsets.offset_seconds[cam])
+                if t is None:
+                    t = offsets.offset_seconds[cam]
+                # A scanned event times every edge frame it finds, so the shared edge that
+                # gave the frame offset also gives a time offset.
+                assert t is not None
+                clock[cam] = float(t)
         clock[ref] = 0.0
         off_frames.setdefault(ref, 0)
 
@@ -1122,8 +1141,10 @@ def synchronise(videos: Mapping[str, str | Path], params: SyncParams | None = No
         insertion.update(manual)
         if not anchors:
             disagreement = {}
-        disagreement.update({c: int(detected[c] - insertion[c]) for c in known
-                             if detected.get(c) is not None and c not in disagreement})
+        for c in known:   # cams are a mapping's keys: each c once
+            d = detected.get(c)
+            if d is not None and c not in disagreement:
+                disagreement[c] = int(d - insertion[c])
         missing = [c for c in cams if c not in insertion]
         if missing:
             raise InputError(f"no offset for camera(s) {', '.join(missing)}: give [sync] "
@@ -1138,7 +1159,7 @@ def synchronise(videos: Mapping[str, str | Path], params: SyncParams | None = No
         longest = max(after.values())
         for c in cams:
             if longest - after[c] > params.length_tolerance_seconds:
-                other = max(after, key=after.get)
+                other = max(after, key=lambda k: after[k])
                 raise InputError(
                     f"video is shorter than the others: it ends {after[c]:.2f} s after the "
                     f"insertion (frame {insertion[c]}), {longest - after[c]:.2f} s before "

@@ -539,8 +539,9 @@ def phase_table(results: Sequence[ExperimentResults]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def bounded_median_interval(values: Sequence[float], lower: Sequence[float],
-                            upper: Sequence[float], level: float = LEVEL
+def bounded_median_interval(values: Sequence[float] | np.ndarray,
+                            lower: Sequence[float] | np.ndarray,
+                            upper: Sequence[float] | np.ndarray, level: float = LEVEL
                             ) -> tuple[float, float, float, float, float, float]:
     """(median, lo, hi, coverage, median_min, median_max) across samples whose values are each
     known only within ``[lower_i, upper_i]``: the 90 % interval's low end is the order
@@ -665,7 +666,8 @@ def velocity_box_table(results: Sequence[ExperimentResults]) -> pd.DataFrame:
                          **{f"{k} (m/s)": b[k] for k in ("median", "q1", "q3", "whisker_lo",
                                                          "whisker_hi", "mean")},
                          "n_outliers": b["n_outliers"],
-                         "outliers (m/s)": " ".join(f"{v:.3f}" for v in b["outliers"])})
+                         "outliers (m/s)": " ".join(
+                             f"{v:.3f}" for v in np.asarray(b["outliers"], float))})
     return pd.DataFrame(rows)
 
 
@@ -828,6 +830,7 @@ def cross_sample(source: CampaignFile | Sequence[ExperimentResults],
     """Every cross-sample table of a campaign (its experiments' results, reference runs left
     out unless ``include_reference``, and the ``failed`` ones: experiment -> what failed) or
     of a list of :class:`ExperimentResults`."""
+    left: dict[str, str]
     if isinstance(source, Sequence):
         results, left = list(source), {}
     else:
