@@ -233,8 +233,9 @@ def run_fit_together(experiments: Sequence[str | Path | Experiment | ExperimentS
         raise InputError(f"the campaign's experiments need different names, got {names} "
                          "(set [experiment] name)")
     options = options or StageOptions()
-    spec = STAGES["fit"]
-    assert spec.run_group is not None
+    # The fit is the one stage with a group runner (an invariant of STAGES, not user input).
+    run_group = STAGES["fit"].run_group
+    assert run_group is not None
     with locked(_lock_paths(states)):
         fp = group_fingerprint(states, options)
         reasons = []
@@ -249,7 +250,7 @@ def run_fit_together(experiments: Sequence[str | Path | Experiment | ExperimentS
         for s in states:
             check_upstream(s, "fit")
         log.info("fit of %s together running (%s)", ", ".join(names), reason)
-        result, seconds = _execute(states, "fit", fp, lambda: spec.run_group(
+        result, seconds = _execute(states, "fit", fp, lambda: run_group(
             [s.exp.path for s in states], options, progress))
     paths = list(result) if isinstance(result, list | tuple) else [result] * len(states)
     return [StageOutcome(s.name, "fit", "ran", reason, seconds, p)

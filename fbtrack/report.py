@@ -109,6 +109,7 @@ def _read_fan(exp: Experiment) -> pd.DataFrame | None:
     from fbtrack.experiment_logs import experiment_fan_log
 
     log = experiment_fan_log(exp)   # on its declared clock and unit: s since insertion, %
+    assert log is not None          # None only without [logs] fan, checked above
     return pd.DataFrame({"time": log.times, "fan": log.settings})
 
 

@@ -259,6 +259,7 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
             if cam in params.reflection_cameras and len(sides) >= 2:
                 predictor = frame_predictor(points_by_key(tables, sized, sides, fps),
                                              metas[cam].pts, int(s["insertion_frame"]), fps)
+            assert pending is not None   # started for order[i] (before the loop, or at i - 1)
             setups[cam] = pending.result()
             # The next camera's set-up (its background window decoding) runs while this one
             # tracks: the tracker leaves the decoder's core part of the time.

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fbtrack._jax import enable_x64
 from fbtrack.estimate.campaign import CampaignResult, RunData, fit_campaign
@@ -36,6 +37,10 @@ from fbtrack.estimate.fitting import FitResult, RunFit
 from fbtrack.estimate.models import get_model, model_names
 from fbtrack.estimate.one_run import fit
 from fbtrack.estimate.settings import FitSettings
+
+if TYPE_CHECKING:   # annotations only: these modules stay lazy at run time
+    from fbtrack.geometry.tunnel import Tunnel
+    from fbtrack.io.fanlog import FanLog
 
 __all__ = ["fit", "fit_campaign", "fit_experiment", "fit_campaign_experiments", "FitResult",
            "RunFit", "FitSettings", "RunData", "CampaignResult", "model_names", "get_model"]
@@ -72,7 +77,10 @@ def _experiment_inputs(experiment=None, detections=None, calibration=None,
     from fbtrack.models import load_tunnel
 
     settings = FitSettings()
-    fan_log = None
+    # [logs] fan as a path, then on its clock (FanLog), or one beside the detections, or the
+    # table's own fan column: whatever as_fan_schedule takes.
+    fan_log: Path | FanLog | pd.DataFrame | None = None
+    tunnel: Tunnel | None
     attrs: dict = {}
     known_v_T = None
     if experiment is not None:
@@ -178,7 +186,7 @@ def fit_experiment(experiment=None, detections=None, calibration=None, model=Non
                  model=inp["model"],
                  mcmc=mcmc, settings=inp["settings"], progress=progress,
                  name=inp["det_path"].stem, source=str(inp["det_path"]))
-    attrs = {k: str(v) for k, v in inp["attrs"].items()}
+    attrs: dict[str, str | int] = {k: str(v) for k, v in inp["attrs"].items()}
     attrs["n_frames"] = int(np.size(result.time))
     return write_fit(result, inp["out"], attrs=attrs)
 
@@ -216,7 +224,7 @@ def fit_campaign_experiments(experiments: list, model=None, mcmc: bool = True,
                           settings=first["settings"], progress=progress)
     paths = []
     for k, i in enumerate(inputs):
-        attrs = {k2: str(v) for k2, v in i["attrs"].items()}
+        attrs: dict[str, str | int] = {k2: str(v) for k2, v in i["attrs"].items()}
         attrs["n_frames"] = int(np.size(result.runs[k].time))
         attrs["campaign"] = ", ".join(names)
         if i["known_v_T"] is not None:

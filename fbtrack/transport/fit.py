@@ -270,9 +270,11 @@ def fit_3dof(data: FlightData, model: PointMass3DOF, air: Any = None, *,
     steps = int(np.ceil((data.times[-1] - data.times[0]) / dt * (1 + 1e-9))) + 2
     pb = _Problem(base=model, air=air, t=t, observed=jnp.asarray(data.positions),
                   whitening=_whitening(data.covariance, k), dt=float(dt), steps=steps)
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    sol = optx.least_squares(_residuals, solver, theta0, args=pb, max_steps=max_steps,
-                             throw=False)
+    # theta (P,) -> whitened residuals, no aux.
+    solver: optx.LevenbergMarquardt[jax.Array, jax.Array, None] = optx.LevenbergMarquardt(
+        rtol=rtol, atol=atol)
+    sol: optx.Solution[jax.Array, None] = optx.least_squares(
+        _residuals, solver, theta0, args=pb, max_steps=max_steps, throw=False)
     theta = sol.value
     cov_theta, chi2 = _laplace(theta, pb)
     m0 = jnp.asarray(model.burn.m0)
