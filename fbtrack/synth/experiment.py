@@ -27,6 +27,7 @@ import json
 from dataclasses import asdict, dataclass, replace
 from datetime import datetime, timedelta
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -36,6 +37,10 @@ from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import AirMapping, Tunnel
 from fbtrack.models import Rig, Sample, load_rig, load_samples, load_tunnel
+
+if TYPE_CHECKING:   # the twin's physics imports stay lazy at run time
+    from fbtrack.synth.physics import Flight
+    from fbtrack.synth.presets import FlightSettings
 
 PRESETS = ("easy", "standard", "hard", "reference")
 #: Seconds of video recorded before insertion (lights-off spell and hatch inside it).
@@ -130,11 +135,11 @@ class TwinRun:
 
     preset: str
     seed: int
-    settings: object          # fbtrack.synth.presets.FlightSettings
+    settings: FlightSettings
     sample: Sample
     air: AirMapping           # the run's true air mapping
     rig: Rig                  # the run's true cameras (at the render scale)
-    flight: object | None     # fbtrack.synth.physics.Flight
+    flight: Flight | None     # None where drawn with simulate=False
     rng: np.random.Generator  # the stream the rest of the run's draws continue from
 
 
@@ -469,6 +474,7 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
         seconds = float(tpath[-1, 0])
     else:
         run = draw_run(preset, seconds, seed, tunnel, rig_design, scale, air_seed=air_seed)
+        assert run.flight is not None   # draw_run simulates unless told not to
         flight = run.flight
     sample, air_truth, rig_truth, rng = run.sample, run.air, run.rig, run.rng
     fps = rig_truth.fps
@@ -570,7 +576,7 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
                                      seconds, insertion_wallclock)
     else:
         write_fan_log(out / "logs" / "fan.csv", ev[:, 0], ev[:, 1],
-                      wallclock=[(insertion_wallclock + timedelta(seconds=float(t))).isoformat()
+                      wallclock=[insertion_wallclock + timedelta(seconds=float(t))
                                  for t in ev[:, 0]])
     pre = max(tm["insertion_frame"] for tm in timings.values()) / fps
     environment_log(out / "logs" / "environment.dat",

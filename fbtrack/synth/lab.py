@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fbtrack.config import BoardSpec
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.models import Rig
 
@@ -41,7 +42,8 @@ def board_toml(board) -> str:
     return "{ " + ", ".join(parts) + " }"
 
 
-def survey_plan(rig: Rig, tunnel: Tunnel) -> dict[str, tuple[object, np.ndarray, np.ndarray]]:
+def survey_plan(rig: Rig, tunnel: Tunnel
+                ) -> dict[str, tuple[BoardSpec, np.ndarray, np.ndarray]]:
     """Per camera of ``rig``: its surveyed board (BoardSpec), ``R_tunnel_board`` (3, 3) and
     ``t_tunnel_board`` (3,) m, on the jig the rig file's ``[calibration.survey_jig]`` places
     (else the twin's CSIRO placement, :func:`fbtrack.synth.boards.surveyed_board_pose`)."""
