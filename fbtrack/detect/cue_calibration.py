@@ -17,9 +17,10 @@ for gaps), ``b`` one constant per inferred cue, ``e`` the detector's error (weig
 stated sd, Huber-reweighted against wrong-blob frames). A cue whose ``b`` is determined (enough
 rows of it and of the direct cue, its standard error at most ``max_se_px``) has its centres moved
 back by ``b`` and its along-flow sd raised to its own scatter about ``f`` and the standard error
-(never lowered); one whose ``b`` is not determined keeps its centres and widens its sd by half
-the room a flame had to pull it (``cue_room``, :func:`~fbtrack.detect.filters.pull_room`): the
-picture cannot place the body better, and the estimator's intervals must say so.
+(never lowered); one whose ``b`` is not determined keeps its centres and sds and states, in
+``pull_sd`` (px along the flow), half the room a flame had to pull it (``cue_room``,
+:func:`~fbtrack.detect.filters.pull_room`): the picture cannot place the body better, and the
+estimator widens its position intervals by it (a systematic term beside the fit's).
 """
 
 from __future__ import annotations
@@ -45,9 +46,10 @@ class CueBias:
     ``rows``: the cue's detections; ``bias_px``, ``se_px``: the fitted offset from the directly
     seen body and its standard error (NaN where not fitted); ``scatter_px``: the robust sd of
     the cue's residuals about the path; ``determined``: whether the bias was fitted with a
-    standard error within bounds (else the cue's sd was widened by half its pull room);
+    standard error within bounds (else half its pull room is stated as ``pull_sd``);
     ``shifted``: whether the centres were moved back by it (it exceeds ``shift_z`` standard
-    errors); ``widened_px``: the median widening of the cue's along-flow sd."""
+    errors); ``widened_px``: the median widening of the cue's along-flow sd, or where not
+    determined its median ``pull_sd``."""
 
     camera: str
     cue: str
@@ -114,7 +116,9 @@ def calibrate_cues(tables: dict[str, pd.DataFrame], fps: float, phase: str | Non
     metres, shared by the cameras, each camera with its own path ``f`` (px over scale: m).
     Returns the tables with ``u_raw, v_raw`` moved along the flow by each determined cue's bias
     and ``sd_along``, ``u_sd``, ``v_sd`` widened, and the biases (``bias_px``, ``se_px``,
-    ``scatter_px`` at the cameras' median scale, one entry per camera and cue). Only rows of
+    ``scatter_px`` at the cameras' median scale, one entry per camera and cue), with a
+    ``pull_sd`` column (px along the flow: the unlearnt pull's 1-sigma, 0 where none, NaN
+    without a detection) on the cameras it touched. Only rows of
     ``phase`` (the flaming one: no other phase has a flame to pull a cue; None: all) and of the
     checked cues are used and changed: the top view's, cut bodies' and other phases' rows are
     left as they are.
@@ -186,6 +190,7 @@ def calibrate_cues(tables: dict[str, pd.DataFrame], fps: float, phase: str | Non
         tab = tables[p["cam"]].copy()
         k, c, sd_m = p["k"], p["cue"], p["sd"]
         s_new, sd_new = p["s"].copy(), sd_m.copy()
+        pull = np.zeros(len(sd_m))
         k_med = float(np.median(k))
         for name in INFERRED_CUES:
             sel = c == name
@@ -209,10 +214,13 @@ def calibrate_cues(tables: dict[str, pd.DataFrame], fps: float, phase: str | Non
             else:
                 room = np.nan_to_num(tab["cue_room"].to_numpy(float)[p["idx"]][sel], nan=0.0) \
                     if "cue_room" in tab.columns else np.zeros(int(sel.sum()))
-                sd_new[sel] = np.hypot(sd_m[sel], 0.5 * room / k[sel])
+                # Not learnt: a systematic term beside the fit's (``pull_sd``), not a looser
+                # fit: widening the centre offset's prior lets the dynamics, not the
+                # detections, hold z, and spoils the path where the cue was right.
+                pull[sel] = 0.5 * room / k[sel]
                 report.append(CueBias(p["cam"], name, int(sel.sum()), b * k_med, se * k_med,
                                       scatter * k_med, False,
-                                      float(np.median(sd_new[sel] - sd_m[sel]) * k_med)))
+                                      float(np.median(pull[sel]) * k_med)))
         idx, fu, fv = p["idx"], p["fu"], p["fv"]
         shift = (s_new - p["s"]) * k
         sd_px = sd_new * k
@@ -232,5 +240,8 @@ def calibrate_cues(tables: dict[str, pd.DataFrame], fps: float, phase: str | Non
         usd[idx] = np.sqrt(sd_px**2 * fu**2 + across**2 * fv**2)
         vsd[idx] = np.sqrt(sd_px**2 * fv**2 + across**2 * fu**2)
         tab["u_sd"], tab["v_sd"] = usd, vsd
+        col = np.where(np.isfinite(tab["u_raw"].to_numpy(float)), 0.0, np.nan)
+        col[idx] = pull * k
+        tab["pull_sd"] = col
         out[p["cam"]] = tab
     return out, report

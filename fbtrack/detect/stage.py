@@ -69,7 +69,7 @@ Classifier = Callable[..., pd.DataFrame]
 DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmin", "ymin",
                      "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
                      "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
-                     "ymax_und", "repeated", "u_sd", "v_sd", "centre_cue")
+                     "ymax_und", "repeated", "u_sd", "v_sd", "centre_cue", "pull_sd")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -156,7 +156,7 @@ def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
     """The detections ``df`` (all cameras, with their phase) with the flaming side views'
     inferred body cues' along-flow bias learnt and applied (:func:`~fbtrack.detect.
     cue_calibration.calibrate_cues`), undistorted again; a cue whose bias the run cannot
-    determine is named in a warning (its sd is widened instead)."""
+    determine is named in a warning (its possible pull goes to ``pull_sd``)."""
     if "centre_cue" not in df.columns:
         return df
     tables = {str(c): g for c, g in df.groupby("camera", sort=False)}
@@ -168,10 +168,13 @@ def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
         elif b.rows >= 10:
             warnings.warn(f"{videos[b.camera]}: the {b.cue!r} body cue's along-flow bias "
                           f"cannot be learnt from this run ({b.rows} rows, too few beside "
-                          f"frames where the body itself shows); its uncertainty is widened "
-                          f"by {b.widened_px:.1f} px", stacklevel=2)
+                          f"frames where the body itself shows): the fit's position intervals "
+                          f"are widened by its possible pull ({b.widened_px:.1f} px, 1-sigma)",
+                          stacklevel=2)
     for cam in {b.camera for b in biases}:
         fixed = undistort_rows(out[cam], cameras[cam])
+        if "pull_sd" not in df.columns:
+            df["pull_sd"] = np.nan
         df.loc[fixed.index, fixed.columns] = fixed
     return df
 
@@ -294,6 +297,10 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
     df = _merge_phase(df, classify, phase_params, fps, primary)
     if params.cue_calibration:
         df = _calibrated_cues(df, sized, fps, exp.videos)
+    # The unlearnt flame pull's 1-sigma (px along the flow): 0 where none, NaN without a row.
+    pull = df["pull_sd"].to_numpy(float) if "pull_sd" in df.columns else np.zeros(len(df))
+    df["pull_sd"] = np.where(np.isfinite(df["u_raw"].to_numpy(float)),
+                             np.nan_to_num(pull, nan=0.0), np.nan)
     df["occluded"] = df["occluded"].astype(bool)
     df["n_pixels"] = df["n_pixels"].astype(int)
     df["repeated"] = df["repeated"].fillna(False).astype(bool) if "repeated" in df.columns \

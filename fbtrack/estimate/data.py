@@ -87,7 +87,11 @@ class PreparedRun:
     missing), ``mask`` (T, C) bool, ``fan`` (T,) effective fan %, ``cameras`` names in order.
     ``blob``: the detections are a blob detector's (boxes); ``offset_sd`` (T, 3) m or None: the
     detector's own stated uncertainty of its centre (``u_sd, v_sd`` px) as an sd per tunnel
-    axis (:func:`detector_offset_sd`), which the centre offset's prior takes where larger.
+    axis (:func:`detector_offset_sd`), which the centre offset's prior takes where larger;
+    ``pull_sd`` (T, 3) m or None: the detector's unlearnt flame pull (``pull_sd`` px along the
+    flow, :mod:`fbtrack.detect.cue_calibration`) per tunnel axis, a systematic term that widens
+    the position intervals after the fit (:func:`~fbtrack.estimate.quantities.
+    widen_systematic`).
     """
 
     name: str
@@ -102,6 +106,7 @@ class PreparedRun:
     notes: list[str] = field(default_factory=list)
     blob: bool = False
     offset_sd: np.ndarray | None = None
+    pull_sd: np.ndarray | None = None
 
 
 def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | None,
@@ -161,6 +166,8 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
     uv = np.full((T, C, 2), np.nan)
     has_sd = {"u_sd", "v_sd"} <= set(df.columns)
     sd_px = np.full((T, C, 2), np.nan)
+    has_pull = "pull_sd" in df.columns
+    pull_px = np.full((T, C, 2), np.nan)
     pos = {f: i for i, f in enumerate(frames)}
     n_repeated = 0
     for c, cname in enumerate(cams):
@@ -185,6 +192,10 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
         uv[idx[ok], c] = vals[ok]
         if has_sd:
             sd_px[idx[ok], c] = sub[["u_sd", "v_sd"]].to_numpy(float)[ok]
+        if has_pull:
+            # Along the flow: the image's v in a side view (u, v = 0, pull).
+            pull_px[idx[ok], c, 1] = sub["pull_sd"].to_numpy(float)[ok]
+            pull_px[idx[ok], c, 0] = 0.0
     mask = np.all(np.isfinite(uv), axis=2)
     notes = list(read_notes)
     n_nan = int((~mask).sum() - (T * C - len(df)))
@@ -198,6 +209,7 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
         notes.append(f"trimmed {lo} leading and {T - hi} trailing frames without detections")
     frames, times, uv, mask = frames[lo:hi], times_by_frame[lo:hi], uv[lo:hi], mask[lo:hi]
     sd_px = sd_px[lo:hi]
+    pull_px = pull_px[lo:hi]
     if np.any(np.diff(times) <= 0):
         raise InputError("frame times are not strictly increasing", src)
     if n_nan > 0:
@@ -226,6 +238,10 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
         run.offset_sd = detector_offset_sd(run, sd_px)
         notes.append("the detector's stated centre uncertainty (u_sd, v_sd) widens the centre "
                      "offset's prior where larger")
+    if has_pull and np.nan_to_num(pull_px, nan=0.0).max() > 0:
+        run.pull_sd = detector_offset_sd(run, pull_px)
+        notes.append("the detector could not learn the flame's pull on some body cues "
+                     "(pull_sd): the position intervals are widened by it")
     return run
 
 

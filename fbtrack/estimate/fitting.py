@@ -36,7 +36,12 @@ from fbtrack.estimate.model import (
 )
 from fbtrack.estimate.models import get_model
 from fbtrack.estimate.noise import check_noise_scales, estimate_noise, log_marginal
-from fbtrack.estimate.quantities import laplace_table, sample_table, widen_unobserved
+from fbtrack.estimate.quantities import (
+    laplace_table,
+    sample_table,
+    widen_systematic,
+    widen_unobserved,
+)
 from fbtrack.estimate.settings import FitSettings
 from fbtrack.geometry.tunnel import Tunnel
 from fbtrack.io.calibration import Calibration
@@ -414,6 +419,9 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
                     theta, process)
             table = widen_unobserved(table, *args)
             lap = widen_unobserved(lap, *args)
+        if run.pull_sd is not None:
+            table = widen_systematic(table, run.pull_sd)
+            lap = widen_systematic(lap, run.pull_sd)
         cams = {}
         covs = {}
         for c, cname in enumerate(run.cameras):

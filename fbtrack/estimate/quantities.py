@@ -18,7 +18,7 @@ QUANTITIES = ("x", "y", "z", "vx", "vy", "vz", "speed", "v_T", "air_speed")
 LEVELS = {"": 0.5, "_lo90": 0.05, "_hi90": 0.95, "_lo95": 0.025, "_hi95": 0.975}
 
 __all__ = ["QUANTITIES", "LEVELS", "laplace_table", "sample_table", "derived",
-           "widen_unobserved", "gaussian_columns"]
+           "widen_unobserved", "widen_systematic", "gaussian_columns"]
 
 
 def derived(x: np.ndarray, inputs: np.ndarray, theta: np.ndarray, consts: np.ndarray,
@@ -93,6 +93,24 @@ def sample_table(time: np.ndarray, means: np.ndarray, P: np.ndarray, inputs: np.
     out = {"time": time}
     out.update({k: np.concatenate(v) for k, v in cols.items()})
     return pd.DataFrame(out)
+
+
+def widen_systematic(table: pd.DataFrame, sd: np.ndarray) -> pd.DataFrame:
+    """Position intervals widened by a systematic 1-sigma ``sd`` (T, 3) m per tunnel axis, in
+    quadrature on each side of the median (90 %: 1.645 sd, 95 %: 1.960 sd): the detector's
+    flame pull that the run could not learn (:attr:`~fbtrack.estimate.data.PreparedRun.
+    pull_sd`), a bias common to a stretch of frames that the fit cannot see, so not one of
+    its terms (a looser fit lets the dynamics, not the detections, hold the path)."""
+    out = table.copy()
+    for a, n in enumerate(("x", "y", "z")):
+        s = np.nan_to_num(np.asarray(sd, float)[:, a], nan=0.0)
+        if not np.any(s > 0) or n not in out:
+            continue
+        med = out[n].to_numpy(float)
+        for lo, hi, q in (("_lo90", "_hi90", 1.6448536), ("_lo95", "_hi95", 1.9599640)):
+            out[n + lo] = med - np.hypot(med - out[n + lo].to_numpy(float), q * s)
+            out[n + hi] = med + np.hypot(out[n + hi].to_numpy(float) - med, q * s)
+    return out
 
 
 def widen_unobserved(table: pd.DataFrame, x: np.ndarray, views: np.ndarray,

@@ -62,17 +62,19 @@ def test_a_pull_is_learnt_and_removed():
         opaque = ~waist & (out[cam]["centre_cue"].to_numpy() == "opaque")
         assert np.array_equal(out[cam]["v_raw"].to_numpy()[opaque],
                               tables[cam]["v_raw"].to_numpy()[opaque])
+        assert np.all(out[cam]["pull_sd"].to_numpy() == 0.0)
 
 
-def test_without_the_body_seen_the_pull_is_not_determined_and_the_sd_widens():
+def test_without_the_body_seen_the_pull_is_not_determined_and_stated_as_systematic():
     tables, _ = _tables({"waist": 0.02}, direct_every=1000)   # only frame 0 is direct
     out, rep = calibrate_cues(tables, FPS)
     assert rep and not any(b.determined for b in rep)
     for cam in SCALE:
         waist = out[cam]["centre_cue"].to_numpy() == "waist"
-        # sd 2 px widened by half the 10 px room: hypot(2, 5).
-        assert np.allclose(out[cam]["sd_along"].to_numpy()[waist], np.hypot(2.0, 5.0))
-        assert np.allclose(out[cam]["v_sd"].to_numpy()[waist], np.hypot(2.0, 5.0))
+        # Neither moved nor loosened: half the 10 px room is stated as the pull's 1-sigma.
+        assert np.allclose(out[cam]["pull_sd"].to_numpy()[waist], 5.0)
+        assert np.allclose(out[cam]["pull_sd"].to_numpy()[~waist], 0.0)
+        assert np.array_equal(out[cam]["sd_along"], tables[cam]["sd_along"])
         assert np.array_equal(out[cam]["v_raw"], tables[cam]["v_raw"])
 
 
@@ -102,3 +104,22 @@ def test_pull_room():
     # 19.6 px downstream of it, less 0.01 m * 300 px/m.
     assert pull_room(np.array([0.0, 80.0]), pts, up, 0.01) == pytest.approx(19.6 - 3.0, abs=0.05)
     assert pull_room(np.array([0.0, 99.0]), pts, up, 0.01) == 0.0
+
+
+def test_a_systematic_sd_widens_intervals_in_quadrature():
+    from fbtrack.estimate.quantities import widen_systematic
+
+    t = pd.DataFrame({"z": [1.0, 1.0], "z_lo90": [0.99, 0.98], "z_hi90": [1.02, 1.03],
+                      "z_lo95": [0.985, 0.97], "z_hi95": [1.03, 1.04], "x": [0.0, 0.0],
+                      "x_lo90": [-0.01, -0.01], "x_hi90": [0.01, 0.01], "x_lo95": [-0.02, -0.02],
+                      "x_hi95": [0.02, 0.02]})
+    sd = np.array([[0.0, 0.0, 0.006], [0.0, 0.0, 0.0]])
+    out = widen_systematic(t, sd)
+    q90, q95 = 1.6448536, 1.9599640
+    assert out.z_lo90[0] == pytest.approx(1.0 - np.hypot(0.01, q90 * 0.006))
+    assert out.z_hi90[0] == pytest.approx(1.0 + np.hypot(0.02, q90 * 0.006))
+    assert out.z_hi95[0] == pytest.approx(1.0 + np.hypot(0.03, q95 * 0.006))
+    # No systematic term: unchanged (frame 1, and the x axis).
+    assert out.z_lo90[1] == pytest.approx(0.98) and out.z_hi95[1] == pytest.approx(1.04)
+    pd.testing.assert_series_equal(out.x_lo90, t.x_lo90)
+
