@@ -360,7 +360,13 @@ def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
     for col in new.columns:
         if col not in out.columns:
             out[col] = np.nan
-        out.iloc[where, out.columns.get_loc(col)] = new[col].to_numpy()
+        vals = new[col].to_numpy()
+        if not (pd.api.types.is_numeric_dtype(new[col]) or pd.api.types.is_bool_dtype(new[col])):
+            # Labels (centre_cue): into an object column whatever the first pass left there
+            # (all NaN: float; a string dtype refuses NaN-filled values).
+            out[col] = out[col].astype(object)
+            vals = vals.astype(object)
+        out.iloc[where, out.columns.get_loc(col)] = vals
     # A new detection is a visible frame.
     out.iloc[where, out.columns.get_loc("occluded")] = False
     return out
