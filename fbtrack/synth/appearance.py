@@ -207,6 +207,9 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # (blooming, Bayer mosaic and demosaic, white balance, gamma, x264 ultrafast).
     "quill": ("quill", "quill"),
 }
+#: The look kept out of all tuning. ``quill`` has been reported once (commit e90539d,
+#: experiments/appearance_end_to_end/README.md, "Held-out report: quill"): the next detector or
+#: error-model change needs a new held-out look.
 HELD_OUT_APPEARANCE = "quill"
 
 
