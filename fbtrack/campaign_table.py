@@ -21,8 +21,6 @@ if TYPE_CHECKING:
 
 __all__ = ["campaign_table", "drag_characteristic", "experiment_row"]
 
-#: Standard air (20 deg C, 101.325 kPa, 50 % RH), kg/m^3, where a run has no environment log.
-_STANDARD_AIR = (20.0, 101_325.0, 0.5)
 _G = 9.80665
 
 
@@ -34,9 +32,9 @@ def _air_density(exp: Any) -> tuple[float, float, str]:
     """(kg/m^3, its 1-sigma, where it came from): the environment log's mean state with its
     uncertainty (the sensors' accuracy of ``[analyse]`` and the log's variation,
     :mod:`fbtrack.analysis.air`), else standard air (1-sigma 0: assumed, not known)."""
-    from fbtrack.physics import air_density
+    from fbtrack.physics import RHO_STANDARD, STANDARD_AIR_LABEL
 
-    standard = "standard air (20 C, 101.325 kPa, 50 %)"
+    standard = STANDARD_AIR_LABEL
     if exp.environment_log is not None and exp.environment_log.is_file():
         from fbtrack.analysis.air import SensorAccuracy, air_density_from_log
         from fbtrack.analysis.settings import AnalyseSettings
@@ -48,7 +46,7 @@ def _air_density(exp: Any) -> tuple[float, float, str]:
             return air.rho, air.rho_sd, "environment log"
         except FbtrackError as exc:  # the table says why the log was not used
             standard += f": the environment log could not be used ({exc})"
-    return air_density(*_STANDARD_AIR), 0.0, standard
+    return RHO_STANDARD, 0.0, standard
 
 
 def drag_characteristic(v_T: float, rho: float, g: float = _G) -> float:

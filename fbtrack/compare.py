@@ -82,14 +82,15 @@ def compare_experiment_model(fitted: str | Path, model: str | Path,
 
 
 def _air_density(exp) -> float:
-    """kg/m^3: the environment log's mean state, else standard air (20 C, 101.325 kPa, 50 %)."""
-    from fbtrack.physics import air_density
+    """kg/m^3: the environment log's mean state, else standard air
+    (:data:`fbtrack.physics.RHO_STANDARD`)."""
+    from fbtrack.physics import RHO_STANDARD, air_density
 
     if exp.environment_log is not None and exp.environment_log.is_file():
         from fbtrack.estimate.reference import air_state_from_log
 
         return air_density(*air_state_from_log(exp.environment_log))
-    return air_density(20.0, 101_325.0, 0.5)
+    return RHO_STANDARD
 
 
 def _start_model(exp, t_end: float):

@@ -14,12 +14,21 @@ import numpy as np
 
 from fbtrack.errors import InputError
 
-__all__ = ["GRAVITY", "MU_AIR", "air_density", "reference_sphere_v_T", "sphere_drag_coefficient"]
+__all__ = ["GRAVITY", "MU_AIR", "RHO_STANDARD", "STANDARD_AIR", "STANDARD_AIR_LABEL",
+           "air_density", "reference_sphere_v_T", "sphere_drag_coefficient"]
 
 #: Standard gravity, m/s^2 (the value the twin and the estimator use).
 GRAVITY = 9.81
 #: Dynamic viscosity of air at 20 deg C, Pa s.
 MU_AIR = 1.81e-5
+#: Standard air (ASHRAE's: dry air at 20 deg C and 101.325 kPa) as (deg C, Pa, relative
+#: humidity 0..1): the one state every table and comparison assumes where a run has no
+#: environment log, and the state v_T is corrected to.
+STANDARD_AIR = (20.0, 101_325.0, 0.0)
+#: Its density, kg/m^3 (``air_density(*STANDARD_AIR)`` = 1.2041, rounded as published).
+RHO_STANDARD = 1.204
+#: How tables name it.
+STANDARD_AIR_LABEL = "standard air (dry, 20 C, 101.325 kPa, 1.204 kg/m^3)"
 
 
 def air_density(temperature_c: float, pressure_pa: float, rh: float = 0.5) -> float:

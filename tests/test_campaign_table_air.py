@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import pytest
 
 from fbtrack.campaign_table import _air_density
-from fbtrack.physics import air_density
+from fbtrack.physics import RHO_STANDARD, STANDARD_AIR, STANDARD_AIR_LABEL, air_density
 
 
 def test_an_unusable_environment_log_is_named_in_the_source(tmp_path):
@@ -15,10 +15,12 @@ def test_an_unusable_environment_log_is_named_in_the_source(tmp_path):
     exp = SimpleNamespace(environment_log=log, path=tmp_path / "experiment.toml",
                           section=lambda name: {})
     rho, sd, source = _air_density(exp)
-    assert rho == pytest.approx(air_density(20.0, 101_325.0, 0.5))
+    # One standard air everywhere (dry, 20 C, 101.325 kPa): the published 1.204 kg/m^3
+    # (1.2041 to the moist-air formula; rounded to 3 decimals as published).
+    assert rho == RHO_STANDARD == pytest.approx(air_density(*STANDARD_AIR), abs=5e-4)
     assert sd == 0.0
     assert source.startswith("standard air") and "could not be used" in source
     assert "environment.csv" in source
     # No log at all: standard air, and nothing to explain.
     rho0, _, source0 = _air_density(SimpleNamespace(environment_log=None))
-    assert rho0 == rho and source0 == "standard air (20 C, 101.325 kPa, 50 %)"
+    assert rho0 == rho and source0 == STANDARD_AIR_LABEL

@@ -72,6 +72,7 @@ from fbtrack.analysis.velocity import (
 from fbtrack.errors import FbtrackError, InputError
 from fbtrack.io.atomic import atomic_write_text, ensure_folder
 from fbtrack.models import Sample
+from fbtrack.physics import RHO_STANDARD
 from fbtrack.results_layout import ResultsLayout
 
 if TYPE_CHECKING:
@@ -86,8 +87,6 @@ __all__ = [
     "velocity_time_table", "write_tables",
 ]
 
-#: Standard air density (kg/m^3): dry air at 20 deg C and 101.325 kPa.
-RHO_STANDARD = 1.204
 #: Standard gravity (m/s^2).
 G = 9.80665
 #: The level of every interval.

@@ -17,7 +17,7 @@ from fbtrack.compare import compare_experiment_model
 from fbtrack.errors import InputError
 from fbtrack.io.fanlog import FanLog, write_fan_log
 from fbtrack.models import load_tunnel
-from fbtrack.physics import air_density
+from fbtrack.physics import RHO_STANDARD
 from fbtrack.transport import BurnLaw, PointMass3DOF, simulate
 from fbtrack.transport.air import TunnelAir
 from fbtrack.transport.compare import verdict
@@ -39,7 +39,7 @@ def _truth() -> tuple[PointMass3DOF, TunnelAir]:
     burn = BurnLaw.from_phases(M0, TRUE["char_fraction"] * M0, TRUE["ash_fraction"] * M0,
                                TRUE["t_flame_out"], TRUE["t_burnout"])
     model = PointMass3DOF(burn=burn, cd=TRUE["cd"], area0=float(mean_projected_area(DIMS)),
-                          rho=air_density(20.0, 101_325.0, 0.5))
+                          rho=RHO_STANDARD)
     # As compare builds it: the fan log through the tunnel's lag, to 1 s past the last frame.
     air = TunnelAir.from_fan_log(load_tunnel(), FanLog(np.array(FAN[0]), np.array(FAN[1])),
                                  t_end=float(TIMES[-1]) + 1.0)

@@ -18,7 +18,7 @@ from fbtrack.analysis.model_comparison import Z90
 from fbtrack.cli import main
 from fbtrack.io.fanlog import FanLog, write_fan_log
 from fbtrack.models import load_tunnel
-from fbtrack.physics import air_density
+from fbtrack.physics import RHO_STANDARD
 from fbtrack.transport import BurnLaw, CrossFlow, RigidBody6DOF, initial_state_6dof, simulate
 from fbtrack.transport.air import TunnelAir
 from fbtrack.transport.dynamics6dof import quaternion_from_rotvec
@@ -40,7 +40,7 @@ def _flight() -> np.ndarray:
     model = RigidBody6DOF(burn=burn, dims0=(0.10, 0.05, 0.03),
                           aero=CrossFlow(ca0=TRUE["ca0"], cn90=TRUE["cn90"], cm1=TRUE["cm1"]),
                           area_ref0=0.10 * 0.05, length_ref0=0.10,
-                          rho=air_density(20.0, 101_325.0, 0.5),
+                          rho=RHO_STANDARD,
                           damping_cd=TRUE["damping_cd"], shape="slab", axis=2)
     air = TunnelAir.from_fan_log(load_tunnel(), FanLog(np.array(FAN[0]), np.array(FAN[1])),
                                  t_end=t_end + 1.0)
