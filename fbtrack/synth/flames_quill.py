@@ -60,15 +60,9 @@ from functools import lru_cache
 import numpy as np
 
 from fbtrack.synth.body_shapes import QUILL_N_LENGTH, QUILL_N_ROLL, quill_surface
-from fbtrack.synth.flames_ribbon import (
-    _area2,
-    _inset_quads,
-    _motion_blur,
-    _quad_normals,
-    _shell_topology,
-    _splat,
-)
+from fbtrack.synth.flames_ribbon import _quad_normals, _shell_topology
 from fbtrack.synth.flames_soot import photopic, planck
+from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
 
 __all__ = [
     "GLARE_PSF",
@@ -96,6 +90,9 @@ _LAMBDA_NM = np.arange(380.0, 801.0, 2.0)
 QUILL_LUX = 70.0
 LED_CCT = 5600.0
 QUILL_WB_CCT = 4800.0
+#: The quill's drawing: the flame's blur 5 mm far from the body, 2 mm at its base, a
+#: supersampled box of at most 1000 samples a side.
+_MESH_STYLE = MeshStyle(sig_hi_m=0.005, sig_low_m=0.002, sample_budget=1000)
 #: Hottel-Broughton exponent of soot's spectral emissivity in the visible (eps ~ lambda^-a).
 SOOT_ALPHA = 1.39
 
@@ -636,110 +633,18 @@ class QuillRenderer:
                                  np.ndarray] | None:
         """The body's coverage (rh, rw), its reflected light and the emitted light (rh, rw, 3)
         BGR on a pixel box (x0, y0, x1, y1) (``pad_extra`` px more all round), motion-blurred;
-        None when nothing is seen."""
-        import cv2
-
-        cam = self.camera
+        None when nothing is seen (:func:`~fbtrack.synth.mesh_layers.mesh_layers`). A closed
+        shell: the quads facing away are hidden behind the others (culled)."""
         mir = self.body._mirror
         quads = mir(plan.quads, face) if face is not None else plan.quads
         fpts = mir(plan.flame_pts, face) if face is not None else plan.flame_pts
         normals = self.body._mirror_vec(plan.normals, face) if face is not None else plan.normals
-        allp = np.concatenate([quads.reshape(-1, 3), fpts])
-        uv = cam.project(allp)
-        dep = cam.depth(allp)
-        nq = len(quads)
-        uvq = uv[:4 * nq].reshape(nq, 4, 2)
-        dq = dep[:4 * nq].reshape(nq, 4).mean(axis=1)
-        # A closed shell: the quads facing away are hidden behind the others (culled).
-        eye = cam.centre
-        facing = np.einsum("ij,ij->i", normals, eye - quads.mean(axis=1)) > 0
-        ok = np.all(np.isfinite(uvq), axis=(1, 2)) & (dq > 0) & facing
-        uvf, df = uv[4 * nq:], dep[4 * nq:]
-        okf = np.all(np.isfinite(uvf), axis=1) & (df > 0)
+        facing = np.einsum("ij,ij->i", normals, self.camera.centre - quads.mean(axis=1)) > 0
         pos = mir(np.asarray(state["position"], float), face) if face is not None else \
             np.asarray(state["position"], float)
-        k_px = cam.pixels_per_metre(pos)
-        e = self.s.exposure
-        a = cam.project(np.array([pos - 0.5 * e * vel, pos + 0.5 * e * vel]))
-        motion = a[1] - a[0] if np.all(np.isfinite(a)) else np.zeros(2)
-        sig_hi = max(0.005 * k_px, 0.6)
-        pad = int(np.ceil(3 * sig_hi + abs(motion).max())) + 3 + int(pad_extra)
-        pts = [uvq[ok].reshape(-1, 2), uvf[okf]]
-        pts = np.concatenate(pts) if any(len(x) for x in pts) else np.zeros((0, 2))
-        if len(pts) == 0:
-            return None
-        h, w = frame_shape
-        x0 = max(0, int(np.floor(pts[:, 0].min())) - pad)
-        y0 = max(0, int(np.floor(pts[:, 1].min())) - pad)
-        x1 = min(w, int(np.ceil(pts[:, 0].max())) + pad + 1)
-        y1 = min(h, int(np.ceil(pts[:, 1].max())) + pad + 1)
-        if x1 <= x0 or y1 <= y0:
-            return None
-        rw, rh = x1 - x0, y1 - y0
-        cov = np.zeros((rh, rw), np.float32)
-        refl = np.zeros((rh, rw, 3), np.float32)
-        emit = np.zeros((rh, rw, 3), np.float32)
-        depth = np.full((rh, rw), np.inf)
-        order = np.nonzero(ok)[0]
-        if len(order):
-            q_uv = uvq[order].reshape(-1, 2)
-            inside = ((q_uv[:, 0].max() >= x0 - 1) & (q_uv[:, 0].min() <= x1)
-                      & (q_uv[:, 1].max() >= y0 - 1) & (q_uv[:, 1].min() <= y1))
-            if not inside:
-                order = order[:0]
-        if len(order):
-            q_uv = uvq[order].reshape(-1, 2)
-            bx0 = max(x0, int(np.floor(q_uv[:, 0].min())) - 1)
-            by0 = max(y0, int(np.floor(q_uv[:, 1].min())) - 1)
-            bx1 = min(x1, int(np.ceil(q_uv[:, 0].max())) + 2)
-            by1 = min(y1, int(np.ceil(q_uv[:, 1].max())) + 2)
-            bw, bh = max(bx1 - bx0, 1), max(by1 - by0, 1)
-            bx1, by1 = bx0 + bw, by0 + bh
-            if bx1 > x1 or by1 > y1:
-                bx0, by0 = min(bx0, x1 - bw), min(by0, y1 - bh)
-            bss = int(max(1, min(max(ss, 8), 1000 // max(bw, bh, 1))))
-            W, H = bw * bss, bh * bss
-            ids = np.full((H, W), -1.0, np.float32)
-            shift = 4
-            boff = np.array([bx0 - 0.5, by0 - 0.5])
-            order = order[np.argsort(-dq[order], kind="stable")]       # far to near
-            raw = (uvq[order] - boff) * bss - 0.5
-            inset = _inset_quads(raw, 0.5)
-            flipped = _area2(raw) * _area2(inset) <= 0
-            inset[flipped] = raw[flipped]
-            fixed = np.rint(inset * (1 << shift)).astype(np.int32)
-            for q, quad in zip(order, fixed, strict=True):
-                cv2.fillConvexPoly(ids, quad, float(q), cv2.LINE_8, shift)
-            idx = ids.astype(np.int64)
-            hit = idx >= 0
-            safe = np.where(hit, idx, 0)
-
-            def down(img: np.ndarray) -> np.ndarray:
-                return img.reshape(bh, bss, bw, bss, *img.shape[2:]).mean(axis=(1, 3))
-
-            sl = (slice(by0 - y0, by1 - y0), slice(bx0 - x0, bx1 - x0))
-            cov[sl] = down(hit.astype(np.float32))
-            refl[sl] = down(np.where(hit[..., None], plan.rgb[safe], 0.0))[..., ::-1]
-            emit[sl] = down(np.where(hit[..., None], plan.emit[safe], 0.0))[..., ::-1]
-            dep_ss = np.where(hit, dq[safe], np.inf)
-            depth[sl] = dep_ss.reshape(bh, bss, bw, bss).min(axis=(1, 3))
-        if okf.any():
-            # Flame samples behind the body are hidden; the rest splat and blur by the flame
-            # sheet's thickness (sharper near the body).
-            iu = np.clip(np.rint(uvf[okf] - [x0, y0]).astype(int), [0, 0], [rw - 1, rh - 1])
-            behind = ((df[okf] > depth[iu[:, 1], iu[:, 0]] + 0.002)
-                      & (cov[iu[:, 1], iu[:, 0]] > 0.5))
-            power = plan.flame_rgb[okf][:, ::-1] * (k_px * k_px)
-            low = plan.flame_low[okf]
-            for band, sig in ((low, max(0.002 * k_px, 0.5)), (~low, sig_hi)):
-                sel = band & ~behind
-                if not sel.any():
-                    continue
-                canvas = _splat((uvf[okf][sel] - [x0, y0]), power[sel], rw, rh)
-                emit += cv2.GaussianBlur(canvas, (0, 0), sig)
-        layers = np.concatenate([cov[..., None], refl, emit], axis=2)
-        layers = _motion_blur(layers, motion)
-        return (x0, y0, x1, y1), layers[..., 0], layers[..., 1:4], layers[..., 4:7]
+        return mesh_layers(self.camera, quads, fpts, pos, vel, self.s.exposure, plan.rgb,
+                           plan.emit, plan.flame_rgb, plan.flame_low, ss, frame_shape,
+                           _MESH_STYLE, facing=facing, pad_extra=pad_extra)
 
     def _render(self, frame: np.ndarray, plan: _Plan, state: dict, vel: np.ndarray,
                 face: str | None, mask: np.ndarray, weight: np.ndarray | None, gain: float,
@@ -818,7 +723,7 @@ class QuillRenderer:
             x1, y1 = min(w, int(uvk[:, 0].max()) + pad + 1), min(h, int(uvk[:, 1].max()) + pad + 1)
             if x1 <= x0 or y1 <= y0:
                 continue
-            canvas = _splat(uvk - [x0, y0], wts[:, None] * energy[None, :], x1 - x0, y1 - y0)
+            canvas = splat(uvk - [x0, y0], wts[:, None] * energy[None, :], x1 - x0, y1 - y0)
             canvas = cv2.GaussianBlur(canvas, (0, 0), 0.6)
             canvas *= self.scene.aperture[y0:y1, x0:x1, None]
             canvas = canvas + glare(canvas, self.f_px)

@@ -50,6 +50,7 @@ import numpy as np
 
 from fbtrack.synth.body_shapes import strip_surface
 from fbtrack.synth.flames_soot import photopic, planck
+from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
 
 __all__ = [
     "RIBBON_LUX",
@@ -72,6 +73,9 @@ _LAMBDA_NM = np.arange(380.0, 801.0, 2.0)
 #: exposure), and the white balance (K).
 RIBBON_LUX = 75.0
 RIBBON_WB = 5000.0
+#: The strip's drawing: the flame's blur 4 mm far from the body, 1.5 mm at its base (laminar
+#: sheets), a supersampled box of at most 1200 samples a side.
+_MESH_STYLE = MeshStyle(sig_hi_m=0.004, sig_low_m=0.0015, sample_budget=1200)
 
 
 def ribbon_camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
@@ -503,117 +507,18 @@ class RibbonRenderer:
                       ) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray,
                                  np.ndarray] | None:
         """The body's coverage (rh, rw), its reflected light and the emitted light (rh, rw, 3)
-        BGR on a pixel box (x0, y0, x1, y1), motion-blurred; None when nothing is seen."""
-        import cv2
-
-        cam = self.camera
+        BGR on a pixel box (x0, y0, x1, y1), motion-blurred; None when nothing is seen
+        (:func:`~fbtrack.synth.mesh_layers.mesh_layers`). No back-face culling: every quad is
+        drawn, far to near (painter's), since the quads' normals are the mid-surface's and a
+        nearly edge-on quad of the twisted shell can still show a sliver of the silhouette."""
         mir = self.body._mirror
         quads = mir(plan.quads, face) if face is not None else plan.quads
         fpts = mir(plan.flame_pts, face) if face is not None else plan.flame_pts
-        allp = np.concatenate([quads.reshape(-1, 3), fpts])
-        uv = cam.project(allp)
-        dep = cam.depth(allp)
-        nq = len(quads)
-        uvq = uv[:4 * nq].reshape(nq, 4, 2)
-        dq = dep[:4 * nq].reshape(nq, 4).mean(axis=1)
-        # No back-face culling: every quad is drawn, far to near (painter's), since the quads'
-        # normals are the mid-surface's and a nearly edge-on quad of the twisted shell can
-        # still show a sliver of the silhouette.
-        ok = np.all(np.isfinite(uvq), axis=(1, 2)) & (dq > 0)
-        uvf, df = uv[4 * nq:], dep[4 * nq:]
-        okf = np.all(np.isfinite(uvf), axis=1) & (df > 0)
         pos = mir(np.asarray(state["position"], float), face) if face is not None else \
             np.asarray(state["position"], float)
-        k_px = cam.pixels_per_metre(pos)
-        e = self.s.exposure
-        a = cam.project(np.array([pos - 0.5 * e * vel, pos + 0.5 * e * vel]))
-        motion = a[1] - a[0] if np.all(np.isfinite(a)) else np.zeros(2)
-        sig_hi = max(0.004 * k_px, 0.6)
-        pad = int(np.ceil(3 * sig_hi + abs(motion).max())) + 3
-        pts = [uvq[ok].reshape(-1, 2), uvf[okf]]
-        pts = np.concatenate(pts) if any(len(x) for x in pts) else np.zeros((0, 2))
-        if len(pts) == 0:
-            return None
-        h, w = frame_shape
-        x0 = max(0, int(np.floor(pts[:, 0].min())) - pad)
-        y0 = max(0, int(np.floor(pts[:, 1].min())) - pad)
-        x1 = min(w, int(np.ceil(pts[:, 0].max())) + pad + 1)
-        y1 = min(h, int(np.ceil(pts[:, 1].max())) + pad + 1)
-        if x1 <= x0 or y1 <= y0:
-            return None
-        rw, rh = x1 - x0, y1 - y0
-        cov = np.zeros((rh, rw), np.float32)
-        refl = np.zeros((rh, rw, 3), np.float32)
-        emit = np.zeros((rh, rw, 3), np.float32)
-        depth = np.full((rh, rw), np.inf)
-        bss = 1
-        order = np.nonzero(ok)[0]
-        if len(order):
-            q_uv = uvq[order].reshape(-1, 2)
-            inside = ((q_uv[:, 0].max() >= x0 - 1) & (q_uv[:, 0].min() <= x1)
-                      & (q_uv[:, 1].max() >= y0 - 1) & (q_uv[:, 1].min() <= y1))
-            if not inside:
-                order = order[:0]              # the strip is off the image: its flame only
-        if len(order):
-            # The body on its own supersampled box: at least 8 x 8 samples per pixel, since
-            # the polygon fill grows every quad by half a sample all round (1/16 px at 8).
-            q_uv = uvq[order].reshape(-1, 2)
-            bx0 = max(x0, int(np.floor(q_uv[:, 0].min())) - 1)
-            by0 = max(y0, int(np.floor(q_uv[:, 1].min())) - 1)
-            bx1 = min(x1, int(np.ceil(q_uv[:, 0].max())) + 2)
-            by1 = min(y1, int(np.ceil(q_uv[:, 1].max())) + 2)
-            bw, bh = max(bx1 - bx0, 1), max(by1 - by0, 1)
-            bx1, by1 = bx0 + bw, by0 + bh
-            if bx1 > x1 or by1 > y1:
-                bx0, by0 = min(bx0, x1 - bw), min(by0, y1 - bh)
-            bss = int(max(1, min(max(ss, 8), 1200 // max(bw, bh, 1))))
-            W, H = bw * bss, bh * bss
-            ids = np.full((H, W), -1.0, np.float32)
-            shift = 4
-            boff = np.array([bx0 - 0.5, by0 - 0.5])
-            order = order[np.argsort(-dq[order], kind="stable")]       # far to near
-            # OpenCV's fill takes every sample its edges touch (half a sample all round): inset
-            # each quad by that much, so that the coverage is unbiased and neighbours meet.
-            raw = (uvq - boff) * bss - 0.5
-            inset = _inset_quads(raw, 0.5)
-            # A quad thinner than one sample would turn inside out: it is filled as it is.
-            flipped = _area2(raw) * _area2(inset) <= 0
-            inset[flipped] = raw[flipped]
-            fixed = np.rint(inset * (1 << shift)).astype(np.int32)
-            for q in order:
-                cv2.fillConvexPoly(ids, fixed[q], float(q), cv2.LINE_8, shift)
-            idx = ids.astype(np.int64)
-            hit = idx >= 0
-            safe = np.where(hit, idx, 0)
-
-            def down(img: np.ndarray) -> np.ndarray:
-                return img.reshape(bh, bss, bw, bss, *img.shape[2:]).mean(axis=(1, 3))
-
-            sl = (slice(by0 - y0, by1 - y0), slice(bx0 - x0, bx1 - x0))
-            cov[sl] = down(hit.astype(np.float32))
-            refl[sl] = down(np.where(hit[..., None], plan.rgb[safe], 0.0))[..., ::-1]
-            emit[sl] = down(np.where(hit[..., None], plan.emit[safe], 0.0))[..., ::-1]
-            # Depth per pixel for the flame's occlusion: the nearest quad seen in it.
-            dep_ss = np.where(hit, dq[safe], np.inf)
-            depth[sl] = dep_ss.reshape(bh, bss, bw, bss).min(axis=(1, 3))
-        if okf.any():
-            # The flame's samples hidden behind the strip (depth test at the sample's pixel,
-            # where the strip covers most of it) are dropped; the rest splat bilinearly and
-            # blur by the flame's thickness (sharper at its base).
-            iu = np.clip(np.rint(uvf[okf] - [x0, y0]).astype(int), [0, 0], [rw - 1, rh - 1])
-            behind = ((df[okf] > depth[iu[:, 1], iu[:, 0]] + 0.002)
-                      & (cov[iu[:, 1], iu[:, 0]] > 0.5))
-            power = plan.flame_rgb[okf][:, ::-1] * (k_px * k_px)
-            low = plan.flame_low[okf]
-            for band, sig in ((low, max(0.0015 * k_px, 0.5)), (~low, sig_hi)):
-                sel = band & ~behind
-                if not sel.any():
-                    continue
-                canvas = _splat((uvf[okf][sel] - [x0, y0]), power[sel], rw, rh)
-                emit += cv2.GaussianBlur(canvas, (0, 0), sig)
-        layers = np.concatenate([cov[..., None], refl, emit], axis=2)
-        layers = _motion_blur(layers, motion)
-        return (x0, y0, x1, y1), layers[..., 0], layers[..., 1:4], layers[..., 4:7]
+        return mesh_layers(self.camera, quads, fpts, pos, vel, self.s.exposure, plan.rgb,
+                           plan.emit, plan.flame_rgb, plan.flame_low, ss, frame_shape,
+                           _MESH_STYLE)
 
     def _render(self, frame: np.ndarray, plan: _Plan, state: dict, vel: np.ndarray,
                 face: str | None, mask: np.ndarray, weight: np.ndarray | None, gain: float,
@@ -685,7 +590,7 @@ class RibbonRenderer:
             x1, y1 = min(w, int(uvk[:, 0].max()) + 5), min(h, int(uvk[:, 1].max()) + 5)
             if x1 <= x0 or y1 <= y0:
                 continue
-            canvas = _splat(uvk - [x0, y0], np.tile(per, (len(uvk), 1)), x1 - x0, y1 - y0)
+            canvas = splat(uvk - [x0, y0], np.tile(per, (len(uvk), 1)), x1 - x0, y1 - y0)
             canvas = cv2.GaussianBlur(canvas, (0, 0), 0.6)
             canvas *= self.scene.aperture[y0:y1, x0:x1, None]
             roi = frame[y0:y1, x0:x1].astype(np.float32) + canvas
@@ -754,59 +659,6 @@ def _quad_normals(surf, topo: _Topology) -> np.ndarray:
     sgn = np.where(i == 0, -1.0, 1.0)[:, None]
     out = np.where(end[:, None], sgn * 0.5 * (surf.along[i, j] + surf.along[i, jc]), out)
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
-
-
-def _inset_quads(quads: np.ndarray, delta: float) -> np.ndarray:
-    """Quads (Q, 4, 2) moved inwards by ``delta`` along each edge's normal (vertices along the
-    bisectors; degenerate quads untouched)."""
-    p = np.asarray(quads, float)
-    nxt = np.roll(p, -1, axis=1)
-    e = nxt - p                                               # edge k: p[k] -> p[k + 1]
-    area2 = np.sum(p[..., 0] * nxt[..., 1] - nxt[..., 0] * p[..., 1], axis=1)
-    length = np.maximum(np.hypot(e[..., 0], e[..., 1]), 1e-12)[..., None]
-    n = np.stack([e[..., 1], -e[..., 0]], axis=-1) / length
-    n = np.where((area2 > 0)[:, None, None], -n, n)           # inwards
-    n_prev = np.roll(n, 1, axis=1)                            # edge k - 1 ends at p[k]
-    denom = 1.0 + np.sum(n * n_prev, axis=-1, keepdims=True)
-    shift = delta * (n + n_prev) / np.maximum(denom, 0.2)
-    return np.where((np.abs(area2) > 1e-6)[:, None, None], p + shift, p)
-
-
-def _area2(quads: np.ndarray) -> np.ndarray:
-    """Twice the signed areas (Q,) of quads (Q, 4, 2)."""
-    nxt = np.roll(quads, -1, axis=1)
-    return np.sum(quads[..., 0] * nxt[..., 1] - nxt[..., 0] * quads[..., 1], axis=1)
-
-
-def _splat(uv: np.ndarray, values: np.ndarray, w: int, h: int) -> np.ndarray:
-    """Bilinear splat of ``values`` (N, C) at pixel positions uv (N, 2) (relative to the
-    canvas) onto a canvas (h, w, C) float32 (their sum is conserved inside it)."""
-    out = np.zeros((h, w, values.shape[1]), np.float32)
-    x0 = np.floor(uv[:, 0]).astype(int)
-    y0 = np.floor(uv[:, 1]).astype(int)
-    fx, fy = uv[:, 0] - x0, uv[:, 1] - y0
-    for dx, dy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
-                       (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
-        xx, yy = x0 + dx, y0 + dy
-        inside = (xx >= 0) & (xx < w) & (yy >= 0) & (yy < h)
-        np.add.at(out, (yy[inside], xx[inside]), (values[inside] * wt[inside, None]))
-    return out
-
-
-def _motion_blur(img: np.ndarray, motion: np.ndarray) -> np.ndarray:
-    """Average of ``img`` (h, w, C) over a global-shutter exposure: a line kernel along the
-    image motion (du, dv) px over the exposure."""
-    import cv2
-
-    from fbtrack.synth.blur import line_kernel
-
-    du, dv = (float(x) for x in motion)
-    ker = line_kernel(du, dv)
-    if ker is None:
-        return img
-    chans = [cv2.filter2D(np.ascontiguousarray(img[..., k]), -1, ker,
-                          borderType=cv2.BORDER_CONSTANT) for k in range(img.shape[2])]
-    return np.stack(chans, axis=2)
 
 
 def _rotate(v: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
