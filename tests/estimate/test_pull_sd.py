@@ -31,3 +31,33 @@ def test_the_fit_reads_pull_sd_as_a_systematic_z_term(tunnel, rig):
     assert np.allclose(run.pull_sd[ok, 2], expect, rtol=0.02)
     assert np.all(run.pull_sd[ok, :2] < 0.1 * run.pull_sd[ok, 2:3])
     assert any("pull" in n for n in run.notes)
+
+
+def test_the_fit_widens_its_z_intervals_by_the_pull_and_keeps_its_path(tunnel, rig, seed=23):
+    """Through ``fit``: a side view's ``pull_sd`` (4 px for 2 s) leaves every point estimate
+    as it was (the fit does not see it) and widens the z intervals there in quadrature by
+    1.645 (90 %) and 1.960 (95 %) of its sd in metres; elsewhere nothing changes."""
+    from fbtrack.estimate import FitSettings, fit
+
+    flight = simulate_flight(tunnel, seconds=6.0, seed=seed)
+    det = detections_from_flight(flight, rig.cameras, seed=seed, tunnel=tunnel)
+    cal = calibration_with_errors(rig.cameras, np.deg2rad(0.05), 0.001, seed)
+    t = det["time"].to_numpy()
+    pulled = det.assign(pull_sd=np.where((det["camera"] != "top").to_numpy()
+                                         & (t >= 2.0) & (t < 4.0), 4.0, 0.0))
+    kw = dict(mcmc=False, progress=False, settings=FitSettings(centre_offset="on"))
+    plain = fit(det, cal, tunnel, flight.fan_log, **kw).trajectory
+    wide = fit(pulled, cal, tunnel, flight.fan_log, **kw).trajectory
+    for q in ("x", "y", "z", "vx", "vz"):
+        assert np.array_equal(plain[q].to_numpy(), wide[q].to_numpy()), q
+    sd = prepare_run(pulled, cal, tunnel, flight.fan_log, "drag").pull_sd[:, 2]
+    tt = plain["time"].to_numpy()
+    win = (tt >= 2.05) & (tt < 3.95)
+    assert win.sum() > 30 and np.all(sd[win] > 0.003)
+    med = plain["z"].to_numpy()
+    for lo, q in (("z_lo90", 1.6448536), ("z_lo95", 1.9599640)):
+        expect = med - np.hypot(med - plain[lo].to_numpy(), q * sd)
+        assert np.allclose(wide[lo].to_numpy(), expect, rtol=0, atol=1e-12)
+    out = (tt < 1.9) | (tt > 4.1)
+    assert np.array_equal(wide["z_hi90"].to_numpy()[out], plain["z_hi90"].to_numpy()[out])
+    assert np.array_equal(wide["vz_lo90"].to_numpy(), plain["vz_lo90"].to_numpy())
