@@ -104,7 +104,7 @@ def _checked_rows(table: pd.DataFrame, phase: str | None) -> np.ndarray:
 
 
 def calibrate_cues(tables: dict[str, pd.DataFrame], fps: float, phase: str | None = "flaming",
-                   knot_s: float = 0.4, min_rows: int = 10, max_se_m: float = 0.01,
+                   knot_s: float = 0.4, min_rows: int = 4, max_se_m: float = 0.01,
                    shift_z: float = 3.0, huber_k: float = 2.0
                    ) -> tuple[dict[str, pd.DataFrame], list[CueBias]]:
     """Learn and apply the side views' cue biases (module docstring), jointly over cameras.
