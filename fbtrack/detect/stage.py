@@ -165,12 +165,12 @@ def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
         if b.determined:
             log.info("%s: %s cue along-flow bias %.2f +- %.2f px (%d rows, %s)", videos[b.camera],
                      b.cue, b.bias_px, b.se_px, b.rows, "applied" if b.shifted else "not applied")
-        elif b.rows >= 10:
+        elif b.widened_px > 0:           # a pull_sd was stated: say so, by name
             warnings.warn(f"{videos[b.camera]}: the {b.cue!r} body cue's along-flow bias "
-                          f"cannot be learnt from this run ({b.rows} rows, too few beside "
-                          f"frames where the body itself shows): the fit's position intervals "
-                          f"are widened by its possible pull ({b.widened_px:.1f} px, 1-sigma)",
-                          stacklevel=2)
+                          f"cannot be learnt from this run ({b.rows} rows; too few frames "
+                          f"where the body itself shows, or its standard error above 10 mm): "
+                          f"the fit's position intervals are widened by its possible pull "
+                          f"({b.widened_px:.1f} px, 1-sigma)", stacklevel=2)
     for cam in {b.camera for b in biases}:
         fixed = undistort_rows(out[cam], cameras[cam])
         if "pull_sd" not in df.columns:

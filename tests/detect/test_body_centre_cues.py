@@ -123,3 +123,26 @@ def test_a_systematic_sd_widens_intervals_in_quadrature():
     assert out.z_lo90[1] == pytest.approx(0.98) and out.z_hi95[1] == pytest.approx(1.04)
     pd.testing.assert_series_equal(out.x_lo90, t.x_lo90)
 
+
+
+def test_the_stage_names_every_cue_whose_pull_it_could_not_learn():
+    """Whatever the cue's row count, a stated ``pull_sd`` comes with a warning naming the video
+    and the cue (never silently wider)."""
+    import warnings
+
+    from fbtrack.detect.stage import _calibrated_cues
+    from fbtrack.models import load_rig
+
+    tables, _ = _tables({"waist": 0.02}, direct_every=1000, n=8)     # 7 waist rows a camera
+    df = pd.concat(list(tables.values()), ignore_index=True)
+    for col in ("xmin", "ymin", "xmax", "ymax"):
+        df[col] = df["u_raw"] if col.startswith("x") else df["v_raw"]
+    cams = load_rig().cameras
+    with warnings.catch_warnings(record=True) as got:
+        warnings.simplefilter("always")
+        out = _calibrated_cues(df, cams, FPS, {c: f"/data/{c}.mp4" for c in SCALE})
+    text = [str(w.message) for w in got]
+    for cam in SCALE:
+        assert any(f"/data/{cam}.mp4" in t and "'waist'" in t for t in text), text
+    assert np.allclose(out.loc[out.centre_cue == "waist", "pull_sd"], 5.0)
+    assert np.isfinite(out["u"]).all()         # undistorted again
