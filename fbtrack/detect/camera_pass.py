@@ -361,7 +361,7 @@ def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
         if col not in out.columns:
             out[col] = np.nan
         vals = new[col].to_numpy()
-        if not (pd.api.types.is_numeric_dtype(new[col]) or pd.api.types.is_bool_dtype(new[col])):
+        if not pd.api.types.is_numeric_dtype(new[col]):   # bools count as numeric
             # Labels (centre_cue): into an object column whatever the first pass left there
             # (all NaN: float; a string dtype refuses NaN-filled values).
             out[col] = out[col].astype(object)

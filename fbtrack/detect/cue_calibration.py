@@ -7,17 +7,20 @@ itself; ``"outline"``, ``"waist"``, ``"edge"`` and ``"mean"`` infer it from the 
 luminous region, and how a flame looks decides how far downstream of the body they fall. A
 renderer's (or a real flame's) look is not known in advance, so their bias is learnt from the
 run itself: where both kinds of frame interleave in time, the smooth path of the body ties an
-inferred cue to the directly seen body. Per camera, the along-flow coordinate ``s`` (px) of
-every checked row is fitted as
+inferred cue to the directly seen body. Over the flaming rows of every side view, the
+along-flow coordinate ``s`` (m at the body: px over the px per m along the flow) of every
+checked row is fitted as
 
-    s_i = f(t_i) + b_{cue(i)} + e_i,        b_opaque = 0,
+    s_i = f_camera(t_i) + b_{cue(i)} + e_i,        b_opaque = 0,
 
-``f`` a cubic P-spline in time (knots every ``knot_s`` s, a small second-difference penalty
-for gaps), ``b`` one constant per inferred cue, ``e`` the detector's error (weights from its
+``f`` a cubic P-spline in time per camera (knots every ``knot_s`` s, a small second-difference
+penalty for gaps), ``b`` one constant per inferred cue shared by the cameras (a flame pulls
+every side view alike along the tunnel's z), ``e`` the detector's error (weights from its
 stated sd, Huber-reweighted against wrong-blob frames). A cue whose ``b`` is determined (enough
-rows of it and of the direct cue, its standard error at most ``max_se_px``) has its centres moved
-back by ``b`` and its along-flow sd raised to its own scatter about ``f`` and the standard error
-(never lowered); one whose ``b`` is not determined keeps its centres and sds and states, in
+rows of it and of the direct cue, its standard error at most ``max_se_m``) has its along-flow
+sd raised to its own scatter about ``f`` and the standard error (never lowered), and its
+centres moved back by ``b`` where ``b`` exceeds ``shift_z`` standard errors; one whose ``b`` is
+not determined keeps its centres and sds and states, in
 ``pull_sd`` (px along the flow), half the room a flame had to pull it (``cue_room``,
 :func:`~fbtrack.detect.filters.pull_room`): the picture cannot place the body better, and the
 estimator widens its position intervals by it (a systematic term beside the fit's).

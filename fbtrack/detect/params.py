@@ -114,7 +114,7 @@ class DetectParams:
         (:meth:`CameraTracker._core_centre`). False: the detector before them.
     cue_calibration: learn the side views' inferred body cues' along-flow bias while flaming
         from the run itself, against the frames where the body shows directly, and move them
-        back by it or widen their stated ``u_sd, v_sd`` where the run cannot tell
+        back by it, or state the possible pull in ``pull_sd`` where the run cannot tell
         (:mod:`fbtrack.detect.cue_calibration`). False: the cues as found.
     plume_reach: how far downstream of the body (sample sizes) a bright thing on its line
         along the flow is taken for its plume: a flame of 1-3 sample sizes and the smoke

@@ -171,10 +171,10 @@ def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
                           f"where the body itself shows, or its standard error above 10 mm): "
                           f"the fit's position intervals are widened by its possible pull "
                           f"({b.widened_px:.1f} px, 1-sigma)", stacklevel=2)
+    if biases and "pull_sd" not in df.columns:
+        df["pull_sd"] = np.nan
     for cam in {b.camera for b in biases}:
         fixed = undistort_rows(out[cam], cameras[cam])
-        if "pull_sd" not in df.columns:
-            df["pull_sd"] = np.nan
         df.loc[fixed.index, fixed.columns] = fixed
     return df
 

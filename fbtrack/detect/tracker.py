@@ -148,7 +148,7 @@ class _Found:
     sd_along: float | None = None
     sd_across: float | None = None
     flow: np.ndarray | None = None
-    # Which cue placed the centre (:data:`~fbtrack.detect.cue_calibration.CUES`) and how far
+    # Which cue placed the centre (docs/formats.md ``centre_cue``) and how far
     # (px) downstream of the lowest centre a body of this size could have it may lie (the room
     # a flame had to pull it; NaN where no flame check ran).
     cue: str = "blob"
