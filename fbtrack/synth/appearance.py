@@ -23,12 +23,18 @@
   strip, laminar edge flames with a blue base, a travelling smouldering front, fibre sparks)
   and its own camera (:class:`~fbtrack.synth.flames_ribbon.RibbonSensor`: tone curve,
   vignetting, fixed-pattern noise, hot pixels; another x264 setting).
-- **The ``quill`` flame model** (HELD OUT of all detector and estimator tuning) draws the whole
+- **The ``quill`` flame model** (a tuning appearance since its held-out report) draws the whole
   brand too (:class:`~fbtrack.synth.flames_quill.QuillRenderer`: a curled bark quill, a
   wake-stabilised puffing flame, alligator-cracked glowing char, spinning char platelets, lens
   glare and sensor blooming) and its own camera (:class:`~fbtrack.synth.flames_quill.QuillSensor`:
   lateral chromatic aberration, Bayer mosaic and demosaic, white balance, gamma; another x264
   setting).
+- **The ``lifted`` flame model** (HELD OUT of all detector and estimator tuning) draws the whole
+  brand too (:class:`~fbtrack.synth.flames_lifted.LiftedRenderer`: a thick bark or wood chunk, a
+  lifted, puffing, intermittently blown-off flame with a dim blue base, ash-coated glowing char
+  that glows in its cracks and at its edges, ash flakes) and its own camera
+  (:class:`~fbtrack.synth.flames_lifted.LiftedSensor`: depth of field, a filmic tone curve with
+  highlight roll-off up to the full well, photon noise and row banding; another x264 setting).
 
 Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
 """
@@ -42,8 +48,9 @@ import numpy as np
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import FACES, Tunnel
-from fbtrack.synth.body_shapes import bark_facets, quill_points, strip_points
+from fbtrack.synth.body_shapes import bark_facets, chunk_points, quill_points, strip_points
 from fbtrack.synth.flames import FlameRandom, flame_emitters
+from fbtrack.synth.flames_lifted import OUTPUT_NOISE_SHARE, LiftedRenderer, LiftedSensor
 from fbtrack.synth.flames_quill import QuillRenderer, QuillSensor
 from fbtrack.synth.flames_ribbon import RibbonRenderer, RibbonSensor
 from fbtrack.synth.flames_soot import SootRenderer, flake_points
@@ -67,14 +74,15 @@ __all__ = [
 
 
 #: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``:
-#: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``: :mod:`fbtrack.synth.flames_ribbon`; ``"quill"``,
-#: HELD OUT: :mod:`fbtrack.synth.flames_quill`).
-FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill")
+#: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``: :mod:`fbtrack.synth.flames_ribbon`; ``"quill"``:
+#: :mod:`fbtrack.synth.flames_quill`; ``"lifted"``, HELD OUT: :mod:`fbtrack.synth.flames_lifted`).
+FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted")
 #: Shapes of the burning body (bounding box L x W x D); ``"flake"`` (a torn, bowed bark flake)
 #: is drawn by the ``soot`` model only, ``"strip"`` (a long, twisted stringybark strip) by the
 #: ``ribbon`` model only (and the ``ribbon`` model draws only it), ``"quill"`` (a partly rolled
-#: hollow tube of bark) by the ``quill`` model only (and it draws only that).
-BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill")
+#: hollow tube of bark) by the ``quill`` model only (and it draws only that), ``"chunk"`` (a thick,
+#: rounded bark or wood chunk) by the ``lifted`` model only (and it draws only that).
+BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill", "chunk")
 
 
 @dataclass(frozen=True)
@@ -105,13 +113,15 @@ class AppearanceSettings:
     flame_model: how flame, smoke and sparks look (:data:`FLAME_MODELS`): ``"twin"`` (the
         twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`),
         ``"soot"`` (:mod:`fbtrack.synth.flames_soot`, with its own camera effects), ``"ribbon"``
-        (:mod:`fbtrack.synth.flames_ribbon`, with its own camera), ``"quill"`` (HELD OUT;
-        :mod:`fbtrack.synth.flames_quill`, with its own lens and camera).
+        (:mod:`fbtrack.synth.flames_ribbon`, with its own camera), ``"quill"``
+        (:mod:`fbtrack.synth.flames_quill`, with its own lens and camera), ``"lifted"`` (HELD
+        OUT; :mod:`fbtrack.synth.flames_lifted`, with its own lens and camera).
     body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"``,
         ``"bark"`` (a curled strip), ``"flake"`` (a torn, bowed flake; ``soot`` only) or
         ``"strip"`` (a twisted stringybark strip; ``ribbon`` only) or ``"quill"`` (a rolled
-        bark tube; ``quill`` only); the dims (L, W, D) are its bounding box. The reference
-        sphere stays a sphere.
+        bark tube; ``quill`` only) or ``"chunk"`` (a thick, rounded bark or wood chunk;
+        ``lifted`` only); the dims (L, W, D) are its bounding box. The reference sphere stays a
+        sphere.
     """
 
     noise_sigma: float = 2.5
@@ -159,6 +169,10 @@ class AppearanceSettings:
             raise InputError("the 'quill' flame model draws the body shape 'quill' only (and "
                              f"only it draws that), not {self.flame_model!r} on "
                              f"{self.body_shape!r}")
+        if (self.body_shape == "chunk") != (self.flame_model == "lifted"):
+            raise InputError("the 'lifted' flame model draws the body shape 'chunk' only (and "
+                             f"only it draws that), not {self.flame_model!r} on "
+                             f"{self.body_shape!r}")
         if self.blur_samples < 1 or self.supersample < 1:
             raise InputError("appearance settings blur_samples and supersample must be >= 1")
 
@@ -180,12 +194,13 @@ PRESETS: dict[str, AppearanceSettings] = {
 #: Named appearance models: (flame model, body shape). Each is written from a physical
 #: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`,
 #: :mod:`~.flames_ribbon`, :mod:`~.flames_quill`), not from what the detector assumes.
-#: ``"quill"`` is HELD OUT: it is never used to tune the detector or the estimator (its quill
-#: body, wake flame, cracked glowing char, spinning sparks, lens and camera), only to report
-#: on, last; no detector or fit has been run on it. ``"ribbon"`` was held out until it was
-#: reported on (2026-12-24, experiments/appearance_end_to_end README, "Held-out report:
-#: ribbon"), ``"soot"`` before it (same README, "Held-out report: soot"), and ``"plume"``
-#: before that (experiments/appearance_holdout); all three are now tuning appearances (SEEN).
+#: ``"lifted"`` is HELD OUT: it is never used to tune the detector or the estimator (its chunk
+#: body, lifted intermittent flame, ash-coated glowing char, ash flakes, lens and camera), only
+#: to report on, last; no detector or fit has been run on it. ``"quill"`` was held out until its
+#: report (experiments/appearance_end_to_end/README.md, "Held-out report: quill"), ``"ribbon"``
+#: until it was reported on (2026-12-24, same README, "Held-out report: ribbon"), ``"soot"``
+#: before it (same README, "Held-out report: soot"), and ``"plume"`` before that
+#: (experiments/appearance_holdout); all four are now tuning appearances (SEEN).
 APPEARANCES: dict[str, tuple[str, str]] = {
     "twin": ("twin", "slab"),          # the twin's own look (every figure before issue 12)
     "splat": ("splat", "slab"),        # a tall, bright, flickering flame body
@@ -201,16 +216,24 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # ash, fibre sparks; another camera (tone curve, vignetting, fixed-pattern noise, hot
     # pixels, x264 setting).
     "ribbon": ("ribbon", "strip"),
-    # HELD OUT: a curled bark quill (a partly rolled hollow tube) with a wake-stabilised,
-    # puffing flame above it (side wrapping, lift-off, flashes), alligator-cracked glowing
-    # char, spinning char platelets; its lens (glare, chromatic aberration) and camera
-    # (blooming, Bayer mosaic and demosaic, white balance, gamma, x264 ultrafast).
+    # Tuning (held out until its report in experiments/appearance_end_to_end/README.md,
+    # "Held-out report: quill"): a curled bark quill (a partly rolled hollow tube) with a
+    # wake-stabilised, puffing flame above it (side wrapping, lift-off, flashes),
+    # alligator-cracked glowing char, spinning char platelets; its lens (glare, chromatic
+    # aberration) and camera (blooming, Bayer mosaic and demosaic, white balance, gamma, x264
+    # ultrafast).
     "quill": ("quill", "quill"),
+    # HELD OUT: a thick bark or wood chunk under a lifted, puffing flame (stand-off 0.5-2
+    # thicknesses, local blow-offs, a dim blue base), ash-coated glowing char (lighter as the
+    # ash thickens, glowing in cracks and at edges), ash flakes; its lens (depth of field) and
+    # camera (filmic tone curve up to the full well, photon noise, row banding, x264 faster).
+    "lifted": ("lifted", "chunk"),
 }
-#: The look kept out of all tuning. ``quill`` has been reported once (commit e90539d,
-#: experiments/appearance_end_to_end/README.md, "Held-out report: quill"): the next detector or
-#: error-model change needs a new held-out look.
-HELD_OUT_APPEARANCE = "quill"
+#: The look kept out of all tuning: ``lifted`` (written after ``quill`` was reported once,
+#: commit e90539d, experiments/appearance_end_to_end/README.md, "Held-out report: quill"). No
+#: threshold, rule, prior or error model may be chosen by looking at lifted renders or at
+#: detections or fits on them.
+HELD_OUT_APPEARANCE = "lifted"
 
 
 def parse_appearance(name: str) -> tuple[str, str]:
@@ -235,6 +258,9 @@ def parse_appearance(name: str) -> tuple[str, str]:
     if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "quill") != (flame == "quill"):
         raise InputError(f"appearance {name!r}: the quill flame is drawn on the quill body only "
                          "(and the quill body by the quill flame only)")
+    if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "chunk") != (flame == "lifted"):
+        raise InputError(f"appearance {name!r}: the lifted flame is drawn on the chunk body only "
+                         "(and the chunk body by the lifted flame only)")
     if flame not in FLAME_MODELS or body not in BODY_SHAPES:
         raise InputError(f"unknown appearance {name!r}: choose one of {', '.join(APPEARANCES)} "
                          f"or FLAME/BODY with FLAME in {', '.join(FLAME_MODELS)} and BODY in "
@@ -266,6 +292,12 @@ def appearance_for_preset(preset: str, appearance: str = "twin") -> AppearanceSe
         # slightly lower quality.
         return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 2,
                        encoder_preset="ultrafast")
+    if flame == "lifted":
+        # Its recorder: x264 ``faster`` at a lower quality; most of its noise is the sensor's
+        # (photon, read, row banding: LiftedSensor), the rest is added after the tone curve.
+        return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 4,
+                       encoder_preset="faster",
+                       noise_sigma=OUTPUT_NOISE_SHARE * base.noise_sigma)
     return replace(base, flame_model=flame, body_shape=body)
 
 
@@ -418,6 +450,8 @@ def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, sha
         return strip_points(position, R, dims)
     if shape == "quill":
         return quill_points(position, R, dims)
+    if shape == "chunk":
+        return chunk_points(position, R, dims)
     if shape == "bark":
         c, rots, fd = bark_facets(dims)
         return np.concatenate([_densify(slab_corners(position + R @ c[j], R @ rots[j], fd))
@@ -738,14 +772,22 @@ class BodyRenderer:
         # So does the ribbon model, and its camera processes every whole frame.
         self.ribbon = (RibbonRenderer(self, settings, shape, seed)
                        if settings.flame_model == "ribbon" and shape != "sphere" else None)
-        self.sensor = (RibbonSensor(camera, seed) if settings.flame_model == "ribbon"
-                       else None)
-        # The held-out quill model draws the whole brand with its lens's glare, and its camera
+        self.sensor: RibbonSensor | QuillSensor | LiftedSensor | None = (
+            RibbonSensor(camera, seed) if settings.flame_model == "ribbon" else None)
+        # The quill model draws the whole brand with its lens's glare, and its camera
         # processes every whole frame.
         self.quill = (QuillRenderer(self, settings, shape, seed)
                       if settings.flame_model == "quill" and shape != "sphere" else None)
         if settings.flame_model == "quill":
             self.sensor = QuillSensor(camera, seed)
+        # So does the held-out lifted model, with its lens's defocus, keeping the light above
+        # 255 for its camera's tone curve.
+        self.lifted = None
+        if settings.flame_model == "lifted":
+            lifted_sensor = LiftedSensor(camera, settings, seed)
+            self.sensor = lifted_sensor
+            if shape != "sphere":
+                self.lifted = LiftedRenderer(self, settings, shape, seed, lifted_sensor)
 
     # -- geometry per sub-frame ----------------------------------------------------------------
     def _led_dirs(self, p: np.ndarray) -> np.ndarray:
@@ -958,6 +1000,9 @@ class BodyRenderer:
         if self.quill is not None:
             self.quill.draw(frame, states, times, light, ghosts)
             return
+        if self.lifted is not None:
+            self.lifted.draw(frame, states, times, light, ghosts)
+            return
         ss = self.s.supersample
         sigma = self.flame_sigma(states[len(states) // 2])
         if ghosts and self.s.ghost_gain > 0:
@@ -970,8 +1015,8 @@ class BodyRenderer:
 
     def finish(self, frame: np.ndarray) -> None:
         """The appearance's own camera processing of a whole frame (H, W, 3), in place, before
-        the sensor noise: the ``ribbon`` and ``quill`` cameras' responses; nothing for the
-        other looks."""
+        the sensor noise: the ``ribbon``, ``quill`` and ``lifted`` cameras' responses; nothing
+        for the other looks."""
         if self.sensor is not None:
             self.sensor.apply(frame)
 
@@ -985,6 +1030,9 @@ class BodyRenderer:
             return
         if self.quill is not None:
             self.quill.draw_embers(frame, embers, times)
+            return
+        if self.lifted is not None:
+            self.lifted.draw_embers(frame, embers, times)
             return
         if self.s.ember_gain <= 0:
             return

@@ -3,7 +3,9 @@
 x along the strip's length, y across it, z through its thickness; m), and the long, thin,
 twisted stringybark strip of the ``ribbon`` appearance (:func:`strip_surface`; its length
 along body x, its curl and twist spanning the box's y and z), and the rolled bark quill of the
-``quill`` appearance (:func:`quill_surface`: a hollow tube along body x)."""
+``quill`` appearance (:func:`quill_surface`: a hollow tube along body x), and the thick,
+rounded bark or wood chunk of the ``lifted`` appearance (:func:`chunk_mesh`: a closed mesh
+filling the box)."""
 
 from __future__ import annotations
 
@@ -12,8 +14,8 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["StripSurface", "bark_facets", "quill_points", "quill_surface", "strip_points",
-           "strip_surface"]
+__all__ = ["ChunkMesh", "StripSurface", "bark_facets", "chunk_mesh", "chunk_points",
+           "quill_points", "quill_surface", "strip_points", "strip_surface"]
 
 
 def bark_facets(dims: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -282,3 +284,130 @@ def quill_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.nd
     projections is the hull of its silhouette."""
     pts = quill_surface(dims).shell().reshape(-1, 3)
     return np.asarray(position, float) + pts @ np.asarray(R, float).T
+
+
+# ---------------------------------------------------------------------------------------------
+# The bark or wood chunk (the ``lifted`` appearance)
+# ---------------------------------------------------------------------------------------------
+#: Quads along each edge of each of the six faces of the chunk's cube-sphere mesh.
+CHUNK_N = 8
+
+
+@dataclass(frozen=True)
+class ChunkMesh:
+    """A thick, irregular, rounded chunk of bark or wood as a closed quad mesh (body frame, m).
+
+    ``points`` (P, 3) vertices; ``quads`` (Q, 4) vertex indices, wound so that
+    ``(p1 - p0) x (p2 - p0)`` points outwards; ``normals`` (Q, 3) outward unit normals;
+    ``centres`` (Q, 3) quad centres; ``dirs`` (Q, 3) unit directions of the quad centres from
+    the chunk's middle (a texture coordinate that does not change as the chunk shrinks);
+    ``edge`` (Q,) 0..1: how near the quad lies to an edge or corner of the rounded box
+    (1 on a corner). The chunk's volume centroid (its centre of mass: uniform density) is
+    the origin and its bounding box is the body's (L, W, D).
+    """
+
+    points: np.ndarray
+    quads: np.ndarray
+    normals: np.ndarray
+    centres: np.ndarray
+    dirs: np.ndarray
+    edge: np.ndarray
+
+
+def _chunk_seed(ratios: tuple[float, float]) -> int:
+    import zlib
+
+    return zlib.crc32(f"chunk:{ratios[0]:.6f}:{ratios[1]:.6f}".encode())
+
+
+def _cube_sphere(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The cube-sphere grid: unit directions (6 (n+1)^2, 3) of each face's (n+1) x (n+1)
+    vertices (equal-angle spacing), quads (6 n^2, 4), each quad's face coordinates (a, b) in
+    [-1, 1] of its centre (6 n^2, 2) and its cube face (6 n^2,)."""
+    g = np.tan(0.25 * np.pi * np.linspace(-1.0, 1.0, n + 1))
+    A, B = np.meshgrid(g, g, indexing="ij")
+    dirs, quads, ab, face = [], [], [], []
+    gc = np.linspace(-1.0, 1.0, n + 1)
+    ac = 0.5 * (gc[:-1] + gc[1:])
+    Ac, Bc = np.meshgrid(ac, ac, indexing="ij")
+    for k, (axis, sign) in enumerate([(0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)]):
+        u, v = [i for i in range(3) if i != axis]
+        c = np.zeros(A.shape + (3,))
+        c[..., axis], c[..., u], c[..., v] = sign, A, B
+        base = k * (n + 1) ** 2
+        dirs.append((c / np.linalg.norm(c, axis=-1, keepdims=True)).reshape(-1, 3))
+        gi, gj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        idx = base + gi.ravel() * (n + 1) + gj.ravel()
+        quads.append(np.stack([idx, idx + n + 1, idx + n + 2, idx + 1], axis=1))
+        ab.append(np.stack([Ac.ravel(), Bc.ravel()], axis=1))
+        face.append(np.full(n * n, k))
+    return np.concatenate(dirs), np.concatenate(quads), np.concatenate(ab), np.concatenate(face)
+
+
+def _mesh_volume_centroid(points: np.ndarray, quads: np.ndarray) -> np.ndarray:
+    """Volume centroid (3,) of a closed, outward-wound quad mesh (each quad as two
+    triangles, each triangle with the origin a signed tetrahedron)."""
+    tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    a, b, c = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
+    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+    return (vol[:, None] * (a + b + c) / 4.0).sum(axis=0) / vol.sum()
+
+
+@lru_cache(maxsize=64)
+def _unit_chunk(ratios: tuple[float, float]) -> ChunkMesh:
+    """The chunk of length 1 for box proportions (W / L, D / L), drawn from a seed of the
+    proportions (so that the renderer and the truth's silhouette build the same chunk)."""
+    wr, dr = ratios
+    rng = np.random.default_rng([_chunk_seed(ratios), 4099])
+    d, quads, ab, _ = _cube_sphere(CHUNK_N)
+    # A rounded box (a superellipsoid of exponent 2.6-3.6: a chunk broken from a plate of
+    # stringybark or a charred twig section, its edges worn round by the burning).
+    p = float(rng.uniform(2.6, 3.6))
+    half = np.array([0.5, 0.5 * wr, 0.5 * dr])
+    q = d / half
+    r = np.sum(np.abs(q) ** p, axis=1) ** (-1.0 / p)
+    # Seeded surface bumps (lumps and hollows of the bark's surface, +-9 %) and two or three
+    # broken faces (flat cuts where a piece split off).
+    for _ in range(12):
+        c = rng.normal(size=3)
+        c /= np.linalg.norm(c)
+        width = rng.uniform(0.25, 0.6)
+        r *= 1.0 + rng.uniform(-0.09, 0.09) * np.exp(-(1.0 - d @ c) / (0.5 * width * width))
+    x = d * r[:, None]
+    for _ in range(int(rng.integers(2, 4))):
+        n_cut = rng.normal(size=3)
+        n_cut /= np.linalg.norm(n_cut)
+        reach = float((x @ n_cut).max())
+        plane = reach * rng.uniform(0.82, 0.93)
+        over = x @ n_cut - plane
+        x = x - np.clip(over, 0.0, None)[:, None] * n_cut
+    # Fill the box exactly (the run's L, W, D), then the centre of mass at the origin.
+    x = x * (np.array([1.0, wr, dr]) / np.ptp(x, axis=0))
+    # Wind every quad outwards (its vertices' cross product along the direction out).
+    p0, p1, p2 = x[quads[:, 0]], x[quads[:, 1]], x[quads[:, 2]]
+    out = np.einsum("ij,ij->i", np.cross(p1 - p0, p2 - p0), x[quads].mean(axis=1))
+    quads = np.where((out < 0)[:, None], quads[:, ::-1], quads)
+    x = x - _mesh_volume_centroid(x, quads)
+    cen = x[quads].mean(axis=1)
+    nrm = np.cross(x[quads[:, 2]] - x[quads[:, 0]], x[quads[:, 3]] - x[quads[:, 1]])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    dq = d[quads].mean(axis=1)
+    dq /= np.linalg.norm(dq, axis=1, keepdims=True)
+    edge = np.clip((np.abs(ab).max(axis=1) - 0.55) / 0.45, 0.0, 1.0)
+    edge = np.clip(edge + 0.5 * np.clip((np.abs(ab).min(axis=1) - 0.55) / 0.45, 0, 1), 0, 1)
+    return ChunkMesh(x, quads, nrm, cen, dq, edge)
+
+
+def chunk_mesh(dims: np.ndarray) -> ChunkMesh:
+    """The chunk of the body of bounding box ``dims`` (L, W, D) (3,) m (see
+    :class:`ChunkMesh`): built for the proportions and scaled by L."""
+    L, W, D = (float(x) for x in dims)
+    unit = _unit_chunk((round(W / L, 6), round(D / L, 6)))
+    return ChunkMesh(unit.points * L, unit.quads, unit.normals, unit.centres * L, unit.dirs,
+                     unit.edge)
+
+
+def chunk_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """3-D points (N, 3) in the tunnel frame of the chunk's vertices: the convex hull of their
+    projections is the hull of its silhouette."""
+    return np.asarray(position, float) + chunk_mesh(dims).points @ np.asarray(R, float).T

@@ -67,7 +67,7 @@ def _grid(box):
 
 
 def test_registered_as_the_held_out_appearance():
-    assert HELD_OUT_APPEARANCE == "quill"  # ribbon was reported on: now a tuning appearance
+    assert HELD_OUT_APPEARANCE == "lifted"  # ribbon (then quill) was reported on: now tuning
     assert parse_appearance("ribbon") == ("ribbon", "strip")
     with pytest.raises(InputError, match="strip"):
         parse_appearance("ribbon/slab")
