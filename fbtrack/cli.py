@@ -197,10 +197,12 @@ def _cmd_report(a: argparse.Namespace) -> None:
 
 
 def _cmd_compare(a: argparse.Namespace) -> None:
-    from fbtrack.compare import compare_experiment_model
+    from fbtrack.compare import SearchSettings, compare_experiment_model
 
     res = compare_experiment_model(a.fitted, a.model, out_dir=a.out, offset=a.offset,
-                                   fit_offset=a.fit_offset, stride=a.stride)
+                                   fit_offset=a.fit_offset, stride=a.stride, data=a.data,
+                                   search=SearchSettings(n_orientations=a.orientations),
+                                   pixel_sd=a.pixel_sd)
     print(res.summary.read_text().rstrip())
     if res.verdict is not None:
         print(res.verdict)
@@ -339,14 +341,31 @@ def build_parser() -> argparse.ArgumentParser:
                                        "the fitted flight and its intervals")
     m.add_argument("fitted", type=Path, help="experiment file or a trajectory table")
     m.add_argument("--model", required=True,
-                   help="'3dof' or '6dof': fit fbtrack's 3-DOF point mass or 6-DOF slab "
-                        "(from six orientation and spin starts) to the flight (needs the "
-                        "experiment file), simulate it, say whether it agrees; or the model's "
-                        "trajectory: CSV/Parquet with time and x, y, z, vx, vy, vz, speed or "
-                        "v_T (SI, tunnel frame)")
+                   help="'3dof' or '6dof': fit fbtrack's 3-DOF point mass or 6-DOF slab to "
+                        "the flight (needs the experiment file), simulate it, say whether it "
+                        "agrees; or the model's trajectory: CSV/Parquet with time and x, y, z, "
+                        "vx, vy, vz, speed or v_T (SI, tunnel frame)")
+    m.add_argument("--data", choices=("auto", "pixels", "path"), default="auto",
+                   help="6dof: what the slab is fitted to. 'pixels': the 2D detections "
+                        "(results/detections.csv) through the cameras of "
+                        "results/calibration.json, each with the detector's u_sd, v_sd; "
+                        "'path': the estimator's smoothed results/trajectory.csv (another "
+                        "lab's trajectory without detections; the smoother removes most of "
+                        "the flutter that sets the moment cm1); 'auto': pixels where both "
+                        "files exist, else the path with a warning naming the missing one. "
+                        "Either way the starts search the orientation (uniform over SO(3) x "
+                        "spin axes) over a growing horizon (the first 15, 30, 50, 75 percent "
+                        "of the flight, then all of it); transport_fit_6dof.json reports the "
+                        "data, the search and its kept starts. 3dof always fits the path")
+    m.add_argument("--orientations", type=int, default=12,
+                   help="6dof: starting orientations of the search (times 3 spin axes)")
+    m.add_argument("--pixel-sd", type=float, default=1.0,
+                   help="6dof on pixels: the detections' sd (px) where the table states no "
+                        "u_sd, v_sd")
     m.add_argument("--stride", type=int, default=1,
-                   help="3dof/6dof: fit every N-th frame (about the smoother's correlation time; "
-                        "the trajectory's intervals are marginal)")
+                   help="3dof/6dof: fit every N-th frame (the path: about the smoother's "
+                        "correlation time, its intervals are marginal; pixels: every N-th "
+                        "detection time)")
     m.add_argument("--offset", type=float, default=0.0,
                    help="seconds added to the model's time (default 0: t = 0 at insertion)")
     m.add_argument("--fit-offset", action="store_true",

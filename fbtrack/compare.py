@@ -7,9 +7,14 @@ figure (the numbers are :mod:`fbtrack.analysis.model_comparison`'s, the figure
 
 from __future__ import annotations
 
+import json
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
+import pandas as pd
 
 from fbtrack.analysis.model_comparison import compare_with_model, read_model_trajectory
 from fbtrack.errors import InputError
@@ -18,8 +23,9 @@ from fbtrack.io.tables import read_table
 from fbtrack.plots.model_comparison import plot_model_comparison
 from fbtrack.plots.style import save_figure
 
-__all__ = ["TRANSPORT_MODELS", "ComparisonFiles", "compare_experiment_model",
-           "compare_model_file", "compare_transport_model"]
+__all__ = ["DATA_CHOICES", "TRANSPORT_MODELS", "ComparisonFiles", "SearchSettings",
+           "compare_experiment_model", "compare_model_file", "compare_transport_model",
+           "kept_starts", "pixel_summary"]
 
 
 def compare_model_file(fitted: str | Path, model_path: str | Path, out_dir: str | Path | None
@@ -69,13 +75,17 @@ class ComparisonFiles:
 def compare_experiment_model(fitted: str | Path, model: str | Path,
                              out_dir: str | Path | None = None, offset: float = 0.0,
                              fit_offset: bool = False, quantities: Sequence[str] | None = None,
-                             stride: int = 1) -> ComparisonFiles:
+                             stride: int = 1, data: str = "auto",
+                             search: SearchSettings | None = None,
+                             pixel_sd: float = 1.0) -> ComparisonFiles:
     """``fbtrack compare``: ``model`` a name in :data:`TRANSPORT_MODELS` (fitted to the flight
-    by :func:`compare_transport_model`; ``stride`` thins the trajectory for the fit) or a
-    model trajectory file (:func:`compare_model_file`; ``offset``/``fit_offset`` place it on the
+    by :func:`compare_transport_model`; ``stride`` thins the data for the fit; ``data``,
+    ``search``, ``pixel_sd``: what the 6-DOF model is fitted to and how) or a model
+    trajectory file (:func:`compare_model_file`; ``offset``/``fit_offset`` place it on the
     fitted clock)."""
     if str(model) in TRANSPORT_MODELS:
-        return compare_transport_model(fitted, str(model), out_dir, quantities, stride)
+        return compare_transport_model(fitted, str(model), out_dir, quantities, stride, data,
+                                       search, pixel_sd)
     summary = compare_model_file(fitted, model, out_dir, offset, fit_offset, quantities)
     return ComparisonFiles(summary, None, (summary, summary.with_name(
         "model_comparison_frames.csv"), summary.with_name("model_comparison.png")))
@@ -134,34 +144,71 @@ def _tunnel_air(exp, t_end: float):
 def compare_transport_model(experiment: str | Path, kind: str = "3dof",
                             out_dir: str | Path | None = None,
                             quantities: Sequence[str] | None = None,
-                            stride: int = 1) -> ComparisonFiles:
-    """Fit a transport model to an experiment's fitted flight, simulate it and score it.
+                            stride: int = 1, data: str = "auto",
+                            search: SearchSettings | None = None,
+                            pixel_sd: float = 1.0) -> ComparisonFiles:
+    """Fit a transport model to an experiment's flight, simulate it and score it.
 
-    The 3-DOF model (:mod:`fbtrack.transport.compare`; ``6dof``: the slab of
-    :func:`_fit_6dof`, :mod:`fbtrack.transport.fit6dof`) is fitted to ``results/trajectory.csv``
-    (posterior medians, the 90 % intervals as the data's sd, every ``stride``-th frame) in the
-    tunnel air of the experiment's fan log; the fitted flight is compared with the measurement
-    on every quantity both have (x, y, z, vx, vy, vz, speed, v_T; or ``quantities``) by
-    :func:`fbtrack.analysis.model_comparison.compare_with_model` on the same clock, and judged
-    by :func:`fbtrack.transport.compare.verdict`: **agrees** when every quantity has
-    ``z_rms <= 2`` and ``inside90 >= 0.5``, **disagrees** otherwise.
+    **3dof** (:mod:`fbtrack.transport.compare`): fitted to ``results/trajectory.csv``
+    (posterior medians, the 90 % intervals as the data's sd, every ``stride``-th frame).
+
+    **6dof** (the sample's slab, :func:`_fit_6dof`, :mod:`fbtrack.transport.fit6dof`):
+    ``data`` chooses what it is fitted to:
+
+    - ``"pixels"``: the 2D detections (``results/detections.parquet`` or ``.csv``) through
+      the cameras of ``results/calibration.json``
+      (:class:`~fbtrack.transport.fit6dof.PixelData`: undistorted pixels, every ``stride``-th
+      detection time from insertion, each with the detector's own ``u_sd, v_sd`` and
+      ``pull_sd`` in quadrature, ``pixel_sd`` px where the table states none; detections
+      more than 10 px from the estimator path's projection dropped as gross errors). The
+      estimator's smoother keeps only ~5 % of a tumbling brand's lateral flutter, the
+      signature that sets the moment ``cm1``: fitted to the path, cm1 came out 8-12 % low
+      (experiments/transport_6dof_twin).
+    - ``"path"``: ``results/trajectory.csv`` as the 3-DOF fit uses it (another lab's
+      trajectory without detections).
+    - ``"auto"`` (default): pixels where the detections and the calibration exist, else the
+      path with a warning naming the missing file.
+
+    Either way the starts do not know the orientation and the horizon grows
+    (``search``, :class:`SearchSettings`: :func:`~fbtrack.transport.fit6dof.fit_6dof_search`
+    over uniform SO(3) orientations x spin axes, screened on the first 15 % of the flight
+    and carried through 30, 50, 75 % to all of it): a one-shot fit of a 5 s tumbling path
+    from fixed starts ended in a wrong valley (cm1 12 % low even on the true path).
+
+    The fitted flight is compared with the measurement on every quantity both have (x, y,
+    z, vx, vy, vz, speed, v_T; or ``quantities``) by
+    :func:`fbtrack.analysis.model_comparison.compare_with_model` on the same clock, and
+    judged by :func:`fbtrack.transport.compare.verdict`: **agrees** when every scored row
+    has ``z_rms <= 2`` and ``inside90 >= 0.5``, **disagrees** otherwise. For a 6-DOF fit to
+    pixels the rows are the path's quantities *and* one per camera and image axis
+    (``u_front``, ``v_front``, ...): ``z_rms`` the RMS of the pixel residuals over their sd
+    (``sqrt(chi2 / n)`` of that camera's axis), ``inside90`` the fraction within
+    +-1.645 sd: the same rule on what was fitted and on the estimator's path.
 
     Writes into ``out_dir`` (default ``results/``): ``model_comparison.csv`` (summary, with
     the verdict), ``model_comparison_frames.csv``, ``model_comparison.png``,
     ``transport_fit_<kind>.csv`` (fitted parameters: value, sd, 90 % interval, chi2),
     ``model_trajectory_<kind>.csv`` (the fitted model's flight) and
-    ``model_comparison_verdict.txt`` (the verdict line).
+    ``model_comparison_verdict.txt`` (the verdict line); for 6dof also
+    ``transport_fit_6dof.json`` (:func:`_report_6dof`: coefficients with 90 % intervals,
+    the data fitted, the search and its kept starts, warnings).
     """
     from fbtrack.config import load_experiment
     from fbtrack.transport import compare as tc
 
     if kind not in TRANSPORT_MODELS:
         raise InputError(f"unknown transport model {kind!r} (known: {', '.join(TRANSPORT_MODELS)})")
+    if data not in DATA_CHOICES:
+        raise InputError(f"unknown data {data!r} for the transport fit (known: "
+                         f"{', '.join(DATA_CHOICES)})")
     path = Path(experiment)
     if path.suffix.lower() != ".toml" and not path.is_dir():
         raise InputError("a transport model needs the experiment file (its sample, tunnel and "
                          "fan log), not a trajectory table", path)
     exp = load_experiment(path)
+    if kind == "3dof" and data == "pixels":
+        raise InputError("--data pixels is for the 6-DOF model (the 3-DOF fit uses the "
+                         "trajectory: --data path or auto)", exp.path)
     traj_path = exp.results_dir / "trajectory.csv"
     if not traj_path.is_file():
         raise InputError("no results/trajectory.csv: run 'fbtrack fit' first", exp.path)
@@ -169,14 +216,22 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
     t_end = float(trajectory["time"].max())
     air = _tunnel_air(exp, t_end)
     times = trajectory["time"].to_numpy(float)
+    report = None
+    extra = None
     if kind == "6dof":
-        fit, model_tab, params = _fit_6dof(exp, trajectory, air, t_end, stride)
+        source = _choose_data(exp, data)
+        fit, model_tab, params, pixels = _fit_6dof(exp, trajectory, air, t_end, stride, source,
+                                                   search or SearchSettings(), pixel_sd)
+        extra = pixel_summary(fit, pixels, air) if pixels is not None else None
     else:
         fit = tc.fit_to_trajectory(trajectory, _start_model(exp, t_end), air, stride=stride)
         model_tab = tc.model_table(fit, times[times >= float(fit_start(trajectory))], air)
         params = tc.parameters_table(fit)
     cmp = compare_with_model(trajectory, model_tab, quantities)
-    word, evidence = tc.verdict(cmp.summary)
+    scored = cmp.summary
+    if kind == "6dof":   # the pixel rows (fitted to pixels) are judged beside the path's
+        scored = pd.concat([scored.assign(scored_on="trajectory"), extra], ignore_index=True)
+    word, evidence = tc.verdict(scored)
     line = f"{kind} {word}: {evidence}"
     out = Path(out_dir) if out_dir is not None else exp.results_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -187,32 +242,106 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
         atomic_write_text(out / "model_comparison_frames.csv", cmp.aligned.to_csv(index=False)),
         atomic_write_text(out / "model_comparison_verdict.txt", line + "\n"),
     ]
+    if kind == "6dof":
+        report = _report_6dof(fit, source, pixels, search or SearchSettings(), stride, word,
+                              evidence, exp)
+        for w in report["warnings"]:
+            warnings.warn(w, UserWarning, stacklevel=2)
+        written.append(atomic_write_text(out / "transport_fit_6dof.json",
+                                         json.dumps(report, indent=1) + "\n"))
     fig = plot_model_comparison(cmp, title=f"fitted {kind} model {word} with the measurement",
                                 model_label=f"{kind} fit")
     save_figure(fig, out / "model_comparison.png")
-    summary = cmp.summary.assign(offset_s=cmp.offset, model=kind, verdict=word)
+    summary = scored.assign(offset_s=cmp.offset, model=kind, verdict=word)
     written.append(out / "model_comparison.png")
     s = atomic_write_text(out / "model_comparison.csv", summary.to_csv(index=False))
     return ComparisonFiles(s, line, (s, *written))
 
 
-def _fit_6dof(exp, trajectory, air, t_end: float, stride: int):
-    """(fit, model table, parameters table) of the 6-DOF slab (:mod:`fbtrack.transport.fit6dof`)
-    fitted to the trajectory: the sample's box and wet mass, the 3-DOF start's burning law, the
-    built-in ``bark_slab_6dof`` coefficients as the start, and six starts of the unmeasured
-    orientation and spin (face-on, and tilted 0.3 rad about body x or y, each without spin and
-    spinning 6 rad/s about body y); the lowest chi^2 is kept."""
-    import numpy as np
+#: What a 6-DOF comparison fits (``fbtrack compare --data``; :func:`compare_transport_model`).
+DATA_CHOICES = ("auto", "pixels", "path")
+#: Kept starts that end in another valley within this chi^2 of the best one: the data do not
+#: tell the valleys apart (a warning; e.g. a weak moment with strong damping against the true
+#: pair on 2 s of a tumbling path).
+VALLEY_CHI2 = 4.0
+#: Two kept starts are in the same valley when every coefficient agrees within this many of
+#: the best fit's Laplace sd (log scale).
+VALLEY_SD = 3.0
 
+
+@dataclass(frozen=True)
+class SearchSettings:
+    """The 6-DOF fit's search (:func:`fbtrack.transport.fit6dof.fit_6dof_search`):
+    ``n_orientations`` uniform over SO(3) (seeded by ``seed``) times the spin axes (none, body
+    x, body y at ``spin`` rad/s) as starts; each fitted ``screen_steps`` Levenberg-Marquardt
+    steps to the first ``screen[0]`` of the flight, the ``keep`` best carried through the
+    further prefixes (the coefficients pulled to the start by ``screen_prior`` on the log
+    scale there) to all of it, at most ``max_steps`` steps; RK4 at ``dt`` s. The defaults are
+    the schedule that recovered the rendered twin's coefficients
+    (experiments/transport_6dof_twin)."""
+
+    n_orientations: int = 12
+    spin: float = 6.0
+    keep: int = 3
+    screen: tuple[float, ...] = (0.15, 0.3, 0.5, 0.75)
+    screen_steps: int = 60
+    screen_prior: float = 0.3
+    max_steps: int = 400
+    dt: float = 0.004
+    seed: int = 0
+
+
+def _detection_files(exp) -> tuple[Path | None, Path]:
+    """(the detections table or None, the calibration path) under ``results/``."""
+    res = exp.results_dir
+    det = next((p for p in (res / "detections.parquet", res / "detections.csv")
+                if p.is_file()), None)
+    return det, res / "calibration.json"
+
+
+def _choose_data(exp, data: str) -> str:
+    """``"pixels"`` or ``"path"`` for a 6-DOF fit (:data:`DATA_CHOICES`): ``auto`` falls back
+    to the path with a warning naming what is missing; ``pixels`` without them is an error."""
+    if data == "path":
+        return "path"
+    det, cal = _detection_files(exp)
+    missing = [str(p) for p, ok in ((exp.results_dir / "detections.csv", det is not None),
+                                    (cal, cal.is_file())) if not ok]
+    if not missing:
+        return "pixels"
+    if data == "pixels":
+        raise InputError(f"--data pixels needs {' and '.join(missing)} (run 'fbtrack "
+                         "calibrate' and 'fbtrack detect'), or fit the path: --data path",
+                         exp.path)
+    warnings.warn(f"{' and '.join(missing)} not found: the 6-DOF model is fitted to the "
+                  "estimator's smoothed path (results/trajectory.csv) instead of the "
+                  "detections through the cameras; the smoother keeps little of a tumbling "
+                  "brand's flutter, so the moment cm1 may come out low (--data path chooses "
+                  "this without the warning)", UserWarning, stacklevel=3)
+    return "path"
+
+
+def _fit_6dof(exp, trajectory, air, t_end: float, stride: int, source: str,
+              search: SearchSettings, pixel_sd: float):
+    """(fit, model table, parameters table, PixelData or None) of the 6-DOF slab
+    (:mod:`fbtrack.transport.fit6dof`): the sample's box and wet mass, the 3-DOF start's
+    burning law, the built-in ``bark_slab_6dof`` coefficients as the start; fitted to the
+    detections through the cameras (``source`` ``"pixels"``) or to the trajectory
+    (``"path"``) by :func:`fbtrack.transport.fit6dof.fit_6dof_search` with ``search``."""
+    from fbtrack.io.calibration import read_calibration
     from fbtrack.transport import RigidBody6DOF, builtin_transport
-    from fbtrack.transport.dynamics6dof import quaternion_from_rotvec
     from fbtrack.transport.fit import FlightData
     from fbtrack.transport.fit6dof import (
-        fit_6dof_restarts,
+        PixelData,
+        fit_6dof_search,
         model_table_6dof,
         parameters_table_6dof,
     )
+    from fbtrack.transport.integrate import enable_x64
 
+    enable_x64()
+    if stride < 1:
+        raise InputError(f"stride must be >= 1, got {stride}")
     s = exp.sample
     m3 = _start_model(exp, t_end)
     ref = builtin_transport("bark_slab_6dof").model
@@ -223,17 +352,137 @@ def _fit_6dof(exp, trajectory, air, t_end: float, stride: int):
     if len(rows) < 3 * stride:
         raise InputError(f"the trajectory has {len(rows)} frames at or after insertion: too "
                          "few to fit a transport model")
-    data = FlightData.from_trajectory(rows, stride=stride)
-    v0 = (data.positions[1] - data.positions[0]) / (data.times[1] - data.times[0])
-    starts = []
-    for rv in ((0.0, 0.0, 0.0), (0.3, 0.0, 0.0), (0.0, 0.3, 0.0)):
-        for om in ((0.0, 0.0, 0.0), (0.0, 6.0, 0.0)):
-            q = np.asarray(quaternion_from_rotvec(np.asarray(rv)))
-            starts.append(np.concatenate([data.positions[0], v0, q, om]))
-    fit = fit_6dof_restarts(data, model, air, starts=starts)
+    pixels = None
+    if source == "pixels":
+        det_path, cal_path = _detection_files(exp)
+        pixels = PixelData.from_detections(read_table(det_path, columns=["camera", "time", "u",
+                                                                         "v"]),
+                                           read_calibration(cal_path), sd_px=pixel_sd,
+                                           t_min=float(rows["time"].iloc[0]), path=rows,
+                                           stride=stride, stated_sd=True)
+        if len(pixels.times) < 3:
+            raise InputError(f"{len(pixels.times)} detection times at or after insertion: too "
+                             "few to fit a transport model", det_path)
+        data = pixels
+    else:
+        data = FlightData.from_trajectory(rows, stride=stride)
+    fit = fit_6dof_search(data, model, air, n_orientations=search.n_orientations,
+                          spin=search.spin, seed=search.seed, screen=search.screen,
+                          screen_steps=search.screen_steps, keep=search.keep,
+                          screen_prior=search.screen_prior, dt=search.dt,
+                          max_steps=search.max_steps)
     times = rows["time"].to_numpy(float)
-    table = model_table_6dof(fit, times[times >= float(fit.t0)], air)
-    return fit, table, parameters_table_6dof(fit)
+    table = model_table_6dof(fit, times[times >= float(fit.t0)], air, dt=search.dt)
+    return fit, table, parameters_table_6dof(fit), pixels
+
+
+def pixel_summary(fit, pixels, air, dt: float = 0.004) -> pd.DataFrame:
+    """Per camera and image axis, the fitted 6-DOF flight against the detections it was
+    fitted to: rows ``quantity`` (``u_<camera>``, ``v_<camera>``), ``n``, ``bias`` and ``rms``
+    (px, model - detection), ``z_rms`` (RMS of the residuals over their sd) and ``inside90``
+    (fraction within +-1.645 sd), ``scored_on = "pixels"``: the columns of
+    :func:`fbtrack.analysis.model_comparison.compare_with_model`'s summary, for
+    :func:`fbtrack.transport.compare.verdict`."""
+    from fbtrack.analysis.model_comparison import Z90
+    from fbtrack.transport.integrate import simulate
+
+    res = simulate(fit.model, fit.y0, pixels.times, air, solver="rk4", dt=dt,
+                   t0=float(fit.t0))
+    pos = np.asarray(res.position)
+    z = pixels.whitened_residuals(pos)
+    d = pixels.project(pos) - pixels.uv
+    rows = []
+    for c, name in enumerate(pixels.cameras):
+        sel = pixels.camera_index == c
+        for a, axis in enumerate("uv"):
+            za, da = z[sel, a], d[sel, a]
+            n = int(sel.sum())
+            rows.append({"quantity": f"{axis}_{name}", "n": n,
+                         "bias": float(da.mean()) if n else np.nan,
+                         "rms": float(np.sqrt(np.mean(da * da))) if n else np.nan,
+                         "z_rms": float(np.sqrt(np.mean(za * za))) if n else np.nan,
+                         "inside90": float(np.mean(np.abs(za) <= Z90)) if n else np.nan,
+                         "scored_on": "pixels"})
+    return pd.DataFrame(rows)
+
+
+def kept_starts(best: dict[str, float], sd_log: dict[str, float], best_chi2: float,
+                chis: Sequence[float], values: Sequence[Sequence[float]]
+                ) -> tuple[list[dict], list[dict]]:
+    """The kept starts of a 6-DOF search against the fit (the best of them): per start
+    ``chi2``, ``delta_chi2`` (to ``best_chi2``), ``coefficients`` (by the names of ``best``, in
+    its order) and ``same_valley`` (every coefficient within :data:`VALLEY_SD` of the best
+    fit's Laplace sd ``sd_log`` on the log scale); and the rivals: kept starts in another
+    valley within :data:`VALLEY_CHI2` of the best chi^2 (the data do not choose)."""
+    names = list(best)
+    kept = []
+    for chi2, vals in zip(chis, values, strict=True):
+        far = max(abs(np.log(v / best[n])) / max(sd_log[n], 1e-12)
+                  for n, v in zip(names, vals, strict=True))
+        kept.append({"chi2": float(chi2), "delta_chi2": float(chi2) - best_chi2,
+                     "coefficients": dict(zip(names, map(float, vals), strict=True)),
+                     "same_valley": bool(far <= VALLEY_SD)})
+    rivals = [k for k in kept if not k["same_valley"] and k["delta_chi2"] < VALLEY_CHI2]
+    return kept, rivals
+
+
+def _report_6dof(fit, source: str, pixels, search: SearchSettings, stride: int, word: str,
+                 evidence: str, exp) -> dict:
+    """The JSON report of a 6-DOF comparison: ``coefficients`` (value, sd, 90 % interval),
+    ``data`` (what was fitted, how many residuals), ``search`` (starts tried and kept, each
+    kept start's chi^2 and coefficients, whether they end in the best one's valley: every
+    coefficient within :data:`VALLEY_SD` of its Laplace sd on the log scale), ``chi2``,
+    ``converged``, the verdict, and ``warnings`` (not converged; a kept start in another
+    valley within :data:`VALLEY_CHI2` of the best chi^2: the data do not determine which)."""
+    free = list(fit.free)
+    coef = {}
+    sd_log = {}
+    for name in free:
+        i = fit.names.index(name)
+        lo, hi = fit.interval(name, 0.90)
+        sd_log[name] = float(np.sqrt(max(float(fit.theta_covariance[i, i]), 0.0)))
+        coef[name] = {"value": fit.value(name), "sd": float(fit.sd[i]), "lo90": lo, "hi90": hi}
+    best = float(fit.chi2)
+    kept, rivals = kept_starts({n: c["value"] for n, c in coef.items()}, sd_log, best,
+                               fit.starts_chi2, fit.starts_coefficients)
+    notes = []
+    if not bool(fit.converged):
+        notes.append(f"{exp.path}: the 6-DOF fit did not reach Levenberg-Marquardt's "
+                     f"tolerance in {search.max_steps} steps (converged false): the "
+                     "intervals are those at where it stopped")
+    if rivals:
+        alt = "; ".join(", ".join(f"{n} {v:.3g}" for n, v in k["coefficients"].items())
+                        + f" (chi2 +{k['delta_chi2']:.2f})" for k in rivals)
+        notes.append(f"{exp.path}: kept starts of the 6-DOF search end in different valleys "
+                     f"within {VALLEY_CHI2:g} in chi2 of the best ({alt}): the data do not "
+                     "determine which valley, so the coefficients' intervals understate "
+                     "their uncertainty")
+    if source == "pixels":
+        det, cal = _detection_files(exp)
+        n_det = len(pixels.uv)
+        data = {"fitted": "pixels", "files": [str(det), str(cal)], "detections": n_det,
+                "cameras": list(pixels.cameras), "times": len(pixels.times),
+                "sd_px": "the detector's u_sd, v_sd (pull_sd added to v_sd in quadrature)",
+                "sd_px_median": [float(v) for v in np.median(pixels.sd_uv(), axis=0)]}
+    else:
+        data = {"fitted": "path", "files": [str(exp.results_dir / "trajectory.csv")],
+                "sd_m": "the trajectory's 90 % half-widths / 1.645"}
+    data |= {"stride": stride, "n_residuals": int(fit.n_data), "t0": float(fit.t0)}
+    return {
+        "model": "6dof", "verdict": word, "evidence": evidence,
+        "coefficients": coef, "level": 0.90,
+        "chi2": best, "n_data": int(fit.n_data), "chi2_per_datum": best / fit.n_data,
+        "converged": bool(fit.converged), "num_steps": int(fit.num_steps),
+        "log_evidence_flat1": fit.log_evidence(1.0),
+        "data": data,
+        "search": {"starts_tried": int(fit.n_starts), "kept": len(kept),
+                   "orientations": search.n_orientations, "spin_rad_s": search.spin,
+                   "screen": list(search.screen), "screen_steps": search.screen_steps,
+                   "screen_prior": search.screen_prior, "max_steps": search.max_steps,
+                   "kept_starts": kept,
+                   "agree": bool(all(k["same_valley"] for k in kept))},
+        "warnings": notes,
+    }
 
 
 def fit_start(trajectory) -> float:

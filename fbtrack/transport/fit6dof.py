@@ -130,7 +130,8 @@ class PixelData:
     """A flight as its 2D detections, to fit the model through the cameras instead of to the
     estimator's smoothed path: ``times`` (K,) s the distinct detection times (the model's save
     times); per detection (N,): ``time_index`` into ``times``, ``camera_index`` into the
-    cameras, ``uv`` (N, 2) undistorted pixels (pinhole with the camera's K), ``sd`` (N,) px;
+    cameras, ``uv`` (N, 2) undistorted pixels (pinhole with the camera's K), ``sd`` (N,) px
+    isotropic or (N, 2) px per image axis (u, v);
     per camera (C,): ``K`` (C, 3, 3) px, ``R`` (C, 3, 3) and ``t`` (C, 3) m with
     ``p_cam = R p_tunnel + t``; ``cameras`` their names."""
 
@@ -157,15 +158,23 @@ class PixelData:
     @classmethod
     def from_detections(cls, detections: Any, calibration: Any, *, sd_px: float = 1.0,
                         t_min: float = 0.0, path: Any = None, gate_px: float = 10.0,
-                        stride: int = 1) -> PixelData:
+                        stride: int = 1, stated_sd: bool = False) -> PixelData:
         """From a detections table (``camera, time, u, v``; undistorted pixels, NaN where
-        nothing was detected) and a :class:`fbtrack.io.calibration.Calibration`: the rows at
-        ``time >= t_min`` on every ``stride``-th distinct time, isotropic ``sd_px``. ``path``:
-        the estimator's trajectory table (``time, x, y, z``): detections more than
-        ``gate_px`` from its projection are dropped as gross errors (an ember, a ghost), and
-        it gives the starts' position and velocity (:attr:`positions`)."""
-        det = detections[np.isfinite(detections["u"]) & np.isfinite(detections["v"])
-                         & (detections["time"] >= t_min)]
+        nothing was detected; rows marked ``occluded`` or ``repeated`` are left out) and a
+        :class:`fbtrack.io.calibration.Calibration`: the rows at ``time >= t_min`` on every
+        ``stride``-th distinct time, isotropic ``sd_px``. ``stated_sd``: each detection's sd
+        (N, 2) is the detector's own ``u_sd, v_sd`` px where the table states them (finite),
+        with ``pull_sd`` (the flame's unlearnt pull along the flow, image v in the side views)
+        added to ``v_sd`` in quadrature where given, ``sd_px`` where not. ``path``: the
+        estimator's trajectory table (``time, x, y, z``): detections more than ``gate_px``
+        from its projection are dropped as gross errors (an ember, a ghost), and it gives the
+        starts' position and velocity (:attr:`positions`)."""
+        ok = (np.isfinite(detections["u"]) & np.isfinite(detections["v"])
+              & (detections["time"] >= t_min))
+        for col in ("occluded", "repeated"):
+            if col in detections.columns:
+                ok &= ~detections[col].fillna(False).astype(bool)
+        det = detections[ok]
         names = tuple(n for n in calibration.names if n in set(det["camera"]))
         if not names:
             raise InputError("pixel data: no detection of a calibrated camera")
@@ -178,6 +187,13 @@ class PixelData:
         ci = np.array([names.index(c) for c in det["camera"]])
         ti = np.searchsorted(times, det["time"].to_numpy(float))
         uv = det[["u", "v"]].to_numpy(float)
+        sd = np.full((len(uv), 2) if stated_sd else len(uv), float(sd_px))
+        if stated_sd and {"u_sd", "v_sd"} <= set(det.columns):
+            stated = det[["u_sd", "v_sd"]].to_numpy(float, copy=True)
+            if "pull_sd" in det.columns:
+                pull = np.nan_to_num(det["pull_sd"].to_numpy(float), nan=0.0)
+                stated[:, 1] = np.hypot(stated[:, 1], pull)
+            sd = np.where(np.isfinite(stated) & (stated > 0), stated, sd)
         start = None
         if path is not None:
             start = np.stack([np.interp(times, path["time"], path[c]) for c in "xyz"], 1)
@@ -185,10 +201,27 @@ class PixelData:
             pred = np.einsum("nij,nj->ni", K[ci][:, :2, :2], pc[:, :2] / pc[:, 2:3])
             pred += K[ci][:, :2, 2]
             keep = np.linalg.norm(uv - pred, axis=1) <= gate_px
-            ci, ti, uv = ci[keep], ti[keep], uv[keep]
-        return cls(times=times, time_index=ti, camera_index=ci, uv=uv,
-                   sd=np.full(len(uv), float(sd_px)), K=K, R=R, t=t, cameras=names,
-                   start_path=start)
+            ci, ti, uv, sd = ci[keep], ti[keep], uv[keep], sd[keep]
+        return cls(times=times, time_index=ti, camera_index=ci, uv=uv, sd=sd, K=K, R=R, t=t,
+                   cameras=names, start_path=start)
+
+    def project(self, positions: Any) -> np.ndarray:
+        """Undistorted pixels (N, 2) of positions (K, 3) m at :attr:`times`, each seen by its
+        detection's camera (the fit's pinhole projection)."""
+        p = np.asarray(positions, float)[self.time_index]
+        ci = self.camera_index
+        pc = np.einsum("nij,nj->ni", self.R[ci], p) + self.t[ci]
+        return (np.einsum("nij,nj->ni", self.K[ci][:, :2, :2], pc[:, :2] / pc[:, 2:3])
+                + self.K[ci][:, :2, 2])
+
+    def sd_uv(self) -> np.ndarray:
+        """The detections' sd per image axis (N, 2) px."""
+        return np.broadcast_to(np.asarray(self.sd, float).reshape(len(self.uv), -1),
+                               self.uv.shape)
+
+    def whitened_residuals(self, positions: Any) -> np.ndarray:
+        """``(projection - uv) / sd`` (N, 2) of positions (K, 3) m at :attr:`times`."""
+        return (self.project(positions) - self.uv) / self.sd_uv()
 
 
 def _rotvec_quaternion(rv: jax.Array) -> jax.Array:
@@ -218,9 +251,9 @@ def _residuals(theta: jax.Array, pb: _Problem) -> jax.Array:
         # The mask (3K,) keeps the whitened residuals of a prefix of the path (a screening stage
         # of fit_6dof_search); the whitening is lower triangular: the kept ones are the prefix's.
         r = pb.mask * _whiten(pb.whitening, res.position - pb.observed)
-    else:   # detections (N, 2) px: whitening (N,) is 1 / sd
+    else:   # detections (N, 2) px: whitening (N, 2) is 1 / sd
         uv = pb.pixels.project(res.position)
-        r = pb.mask * ((uv - pb.observed) * pb.whitening[:, None]).reshape(-1)
+        r = pb.mask * ((uv - pb.observed) * pb.whitening).reshape(-1)
     # A weak Gaussian pull of the parameters (P,) to prior_mean: zero weight except in
     # fit_6dof_search's early prefixes, where a few points cannot hold the coefficients.
     r = jnp.concatenate([r, pb.prior_weight * (theta - pb.prior_mean)])
@@ -255,7 +288,10 @@ class Fit6DOF(eqx.Module):
     ``covariance`` (P, P) and ``sd`` (P,) of ``values`` (delta method); ``model`` the fitted
     :class:`RigidBody6DOF`; ``y0`` (13,) the fitted initial state at ``t0`` (s); ``chi2``,
     ``n_data``; ``log_det_information`` (log det J^T J on the fitted scale); ``converged``;
-    ``num_steps`` of the chosen start; ``starts_chi2`` every start's chi^2."""
+    ``num_steps`` of the chosen start; ``starts_chi2`` every start's chi^2 (those carried to
+    the whole data: every start of :func:`fit_6dof_restarts`, the kept ones of
+    :func:`fit_6dof_search`) and ``starts_coefficients`` where each ended (the ``free``
+    coefficients, natural units, same order); ``n_starts`` the starts tried."""
 
     names: tuple[str, ...] = eqx.field(static=True)
     free: tuple[str, ...] = eqx.field(static=True)
@@ -273,6 +309,8 @@ class Fit6DOF(eqx.Module):
     converged: jax.Array
     num_steps: jax.Array
     starts_chi2: tuple[float, ...] = eqx.field(static=True, default=())
+    starts_coefficients: tuple[tuple[float, ...], ...] = eqx.field(static=True, default=())
+    n_starts: int = eqx.field(static=True, default=0)
 
     def value(self, name: str) -> float:
         """A parameter's fitted value (natural units)."""
@@ -347,14 +385,43 @@ def fit_6dof_restarts(data: FlightData, model: RigidBody6DOF, air: Any = None, *
     enable_x64()
     free = _check_free(model, free)
     thetas, problems = _starts(data, model, air, starts, guesses, free, dt)
+    return _finish(list(zip(thetas, problems, strict=True)), free, rtol, atol, max_steps,
+                   len(thetas))
+
+
+def _finish(current: list, free: tuple[str, ...], rtol: float, atol: float, max_steps: int,
+            n_starts: int, chunk: int | None = None) -> Fit6DOF:
+    """Fit every (theta, problem) of ``current`` to the whole data; the lowest chi^2 is the
+    fit, each start's chi^2 and coefficients recorded on it. ``chunk``: run LM in pieces of
+    that many steps (:func:`_solve_chunked`)."""
     best = None
-    chis = []
-    for theta0, pb in zip(thetas, problems, strict=True):
-        out = _solve(theta0, pb, rtol, atol, max_steps)
+    chis, coefs = [], []
+    nf = len(free)
+    for theta0, pb in current:
+        out = (_solve(theta0, pb, rtol, atol, max_steps) if chunk is None
+               else _solve_chunked(theta0, pb, rtol, atol, max_steps, chunk))
         chis.append(float(out[3]))
+        coefs.append(tuple(float(c) for c in np.exp(np.asarray(out[0])[:nf])))
         if best is None or chis[-1] < float(best[0][3]):
             best = (out, pb)
-    return _result(*best, free, tuple(chis))
+    assert best is not None
+    return _result(*best, free, tuple(chis), tuple(coefs), n_starts)
+
+
+def _solve_chunked(theta: jax.Array, pb: _Problem, rtol: float, atol: float, max_steps: int,
+                   chunk: int) -> tuple:
+    """:func:`_solve` run in pieces of ``chunk`` LM steps (each from where the last ended,
+    the damping started afresh) until it converges or ``max_steps`` are spent (rounded up to
+    whole pieces). Why: the step limit is static under jit, so the screening's short fits and
+    a whole-path fit with another limit compiled twice (~10 s of CPU each); in pieces of the
+    screening's length they share one compilation. ``num_steps`` is the total."""
+    total = 0
+    while True:
+        out = _solve(theta, pb, rtol, atol, chunk)
+        total += int(out[2])
+        theta = out[0]
+        if bool(out[1]) or total >= max_steps or int(out[2]) == 0:
+            return (*out[:2], np.asarray(total), *out[3:])
 
 
 #: The spin starts of :func:`fit_6dof_search`, body rad/s per unit ``spin``: none, about the
@@ -418,9 +485,11 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
     run off, e.g. damping_cd to 0.05); the whole-path fit and its Laplace covariance have no
     pull.
 
-    Both stages share one compilation with :func:`fit_6dof` (the prefix is a mask on the
-    whitened residuals). ``starts_chi2`` of the result: the whole-path chi^2 of the kept
-    starts, in the order kept (lowest prefix chi^2 first).
+    Both stages share one compilation (the prefix is a mask on the whitened residuals; the
+    whole-path fit runs in pieces of ``screen_steps`` LM steps, each from where the last
+    ended, up to ``max_steps``). ``starts_chi2`` of the result: the whole-path chi^2 of the
+    kept starts, in the order kept (lowest prefix chi^2 first); ``starts_coefficients`` where
+    each ended; ``n_starts`` the starts screened.
     """
     enable_x64()
     free = _check_free(model, free)
@@ -449,14 +518,8 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
         # The first stage ranks every start; later ones carry the kept ones on.
         order = np.argsort([c for c, _, _ in screened], kind="stable")
         current = [screened[i][1:] for i in (order[:keep] if stage == 0 else order)]
-    best = None
-    chis = []
-    for theta1, pb in current:
-        out = _solve(theta1, pb, rtol, atol, max_steps)
-        chis.append(float(out[3]))
-        if best is None or chis[-1] < float(best[0][3]):
-            best = (out, pb)
-    return _result(*best, free, tuple(chis))
+    return _finish(current, free, rtol, atol, max_steps, len(thetas),
+                   chunk=screen_steps if screen_steps < max_steps else None)
 
 
 def _check_free(model: Any, free: tuple[str, ...]) -> tuple[str, ...]:
@@ -484,7 +547,7 @@ def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
     steps = int(np.ceil((data.times[-1] - data.times[0]) / dt * (1 + 1e-9))) + 2
     base = aero_values(model)
     if isinstance(data, PixelData):
-        obs = {"observed": jnp.asarray(data.uv), "whitening": jnp.asarray(1.0 / data.sd),
+        obs = {"observed": jnp.asarray(data.uv), "whitening": jnp.asarray(1.0 / data.sd_uv()),
                "mask": jnp.ones(data.uv.size),
                "row_times": jnp.asarray(np.repeat(data.times[data.time_index], 2)),
                "pixels": _Pixels(time_index=jnp.asarray(data.time_index),
@@ -517,7 +580,8 @@ def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
     return thetas, problems
 
 
-def _result(out: tuple, pb: _Problem, free: tuple[str, ...], chis: tuple[float, ...]) -> Fit6DOF:
+def _result(out: tuple, pb: _Problem, free: tuple[str, ...], chis: tuple[float, ...],
+            coefs: tuple[tuple[float, ...], ...] = (), n_starts: int = 0) -> Fit6DOF:
     """The :class:`Fit6DOF` of a :func:`_solve` output (numpy for the small algebra: each
     eager jax operation would compile on its own)."""
     theta, ok, n_steps, chi2, cov_theta, logdet = out
@@ -540,7 +604,8 @@ def _result(out: tuple, pb: _Problem, free: tuple[str, ...], chis: tuple[float, 
                    sd=np.sqrt(np.clip(np.diag(cov), 0.0, None)), model=model, y0=y0,
                    t0=np.asarray(pb.t[0]), chi2=np.asarray(chi2), n_data=int(pb.observed.size),
                    log_det_information=np.asarray(logdet), converged=np.asarray(ok),
-                   num_steps=np.asarray(n_steps), starts_chi2=chis)
+                   num_steps=np.asarray(n_steps), starts_chi2=chis,
+                   starts_coefficients=coefs, n_starts=n_starts)
 
 
 def model_table_6dof(fit: Fit6DOF, times: Any, air: Any, dt: float = 0.004) -> Any:
