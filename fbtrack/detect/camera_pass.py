@@ -11,6 +11,8 @@ where a side view lost the sample.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import os
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -141,6 +143,19 @@ def background_window_start(insertion_frame: int, lit_first: int | None,
     return b0 if insertion_frame - b0 >= 5 else insertion_frame
 
 
+@functools.cache
+def detector_code_digest() -> str:
+    """A digest (16 hex) of the detector's own source (``fbtrack/detect/*.py``), part of every
+    chunk's fingerprint: a killed run resumed by other detector code (an upgrade, a developer's
+    edit) redoes its chunks instead of mixing rows of two detectors, whose columns or meaning
+    may differ (a chunk without ``centre_cue`` would give the estimator no ``pull_sd``)."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float,
                  params: DetectParams, insertion_frame: int, backend: str,
                  lit_first: int | None, stop: int | None = None,
@@ -186,8 +201,9 @@ def setup_camera(video: str | Path, camera: Camera, tunnel: Tunnel, size: float,
         background = None
     be = make_backend(backend, thr, bthr, factor, background, params.batch_size,
                       luma_scale=luma_threshold(1.0, meta.limited_range))
-    fingerprint = "|".join([params.fingerprint(), str(meta.n_frames), str(meta.size),
-                            str(os.path.getsize(video)), str(insertion_frame), "repeats1",
+    fingerprint = "|".join([params.fingerprint(), detector_code_digest(), str(meta.n_frames),
+                            str(meta.size), str(os.path.getsize(video)), str(insertion_frame),
+                            "repeats1",
                             np.array2string(np.r_[camera.K.ravel(), camera.dist,
                                                   camera.t_cam_tunnel], precision=6)])
     return CameraSetup(meta, camera, vis, be, background, noise, fingerprint, stream,

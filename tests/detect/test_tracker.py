@@ -153,6 +153,57 @@ def test_killed_run_resumes_to_the_same_table(tmp_path):
     assert len(full) == 80 and full["frame"].tolist() == list(range(12, 92))
 
 
+def test_chunks_of_other_detector_code_are_redone_not_resumed(tmp_path, monkeypatch):
+    """A killed run resumed by other detector code (an upgrade, an edit: the digest of
+    fbtrack/detect's source differs) redoes its finished chunks: rows of two detectors are
+    never mixed in one table. The same code resumes after them."""
+    import fbtrack.detect.camera_pass as cp
+
+    scene = make_scene("front", n_frames=60, seed=11)
+    video = write_video(scene.frames, tmp_path / "front.mp4")
+    params, dims = DetectParams(chunk_frames=20), sample_dims()
+    digest = cp.detector_code_digest()
+    assert len(digest) == 16 and digest == cp.detector_code_digest()
+
+    def killed(folder):
+        calls = {"n": 0}
+
+        def bomb(crop, mask):
+            calls["n"] += 1
+            if calls["n"] == 45:
+                raise KeyboardInterrupt
+            return {"mean": float(crop.mean())}
+
+        with pytest.raises(KeyboardInterrupt):
+            detect_camera(video, scene.camera, scene.tunnel, dims, params,
+                          scene.insertion_frame, folder, lit_first=0, features=bomb,
+                          progress=False)
+        assert list((folder / "front").glob("chunk_*.json"))
+
+    def resumed(folder):
+        seen = {"n": 0}
+
+        def count(crop, mask):
+            seen["n"] += 1
+            return {"mean": float(crop.mean())}
+
+        table = detect_camera(video, scene.camera, scene.tunnel, dims, params,
+                              scene.insertion_frame, folder, lit_first=0, features=count,
+                              progress=False)
+        return table, seen["n"]
+
+    _, n_fresh = resumed(tmp_path / "fresh")          # no chunks: every frame looked at
+    killed(tmp_path / "same")
+    same, n_same = resumed(tmp_path / "same")
+    killed(tmp_path / "other")
+    monkeypatch.setattr(cp, "detector_code_digest", lambda: "0" * 16)
+    other, n_other = resumed(tmp_path / "other")
+    # The same code skips its finished chunks; other code redoes every frame.
+    assert n_same < n_fresh and n_other == n_fresh
+    pd.testing.assert_frame_equal(same[["frame", "u_raw", "v_raw"]],
+                                  other[["frame", "u_raw", "v_raw"]])
+
+
 # -- the experiment ------------------------------------------------------------------------------
 def _experiment(tmp_path, n_frames=45, seed=0, short=None):
     folder = tmp_path / "exp"
