@@ -319,6 +319,42 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
 
+#: Gauss-Newton steps at most per grid node of :func:`_pose_posterior`'s profile.
+_PROFILE_STEPS = 8
+
+
+def _skew_many(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices (G, 3, 3) of vectors (G, 3)."""
+    k = np.zeros(v.shape[:-1] + (3, 3))
+    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    k[..., 1, 0], k[..., 2, 0], k[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return k
+
+
+def _rodrigues_many(rvec: np.ndarray) -> np.ndarray:
+    """:func:`~fbtrack.geometry.rotation.rodrigues` of rotation vectors (G, 3) rad: (G, 3, 3)."""
+    theta = np.linalg.norm(rvec, axis=-1)
+    small = theta < 1e-12
+    k = _skew_many(rvec / np.where(small, 1.0, theta)[:, None])
+    s = np.where(small, 1.0, np.sin(theta))[:, None, None]
+    c = np.where(small, 0.0, 1.0 - np.cos(theta))[:, None, None]
+    return np.eye(3) + s * k + c * (k @ k)
+
+
+def _rotation_vectors(R: np.ndarray) -> np.ndarray:
+    """:func:`~fbtrack.geometry.rotation.rotation_vector` of rotations (G, 3, 3): (G, 3) rad."""
+    cos_theta = np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos_theta)
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]],
+                 axis=1)
+    small = theta < 1e-9
+    out = np.where(small[:, None], w / 2.0, w * theta[:, None] / np.where(
+        small, 1.0, 2.0 * np.sin(theta))[:, None])
+    for g in np.flatnonzero(np.pi - theta < 1e-6):  # near 180 deg: the scalar function's axis
+        out[g] = rotation_vector(R[g])
+    return out
+
+
 @dataclass
 class _Perturbed:
     """The PnP pose moved by p = (tau1, tau2, psi, d (3,)): ``Q = Exp(tau1 e1 + tau2 e2) @
@@ -334,6 +370,14 @@ class _Perturbed:
         Q = rodrigues(self.E[:, :2] @ p[:2]) @ rodrigues(self.E[:, 2] * p[2])
         return Q @ self.R, Q @ (self.t - self.m) + self.m + p[3:6]
 
+    def poses(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`pose` of perturbations (G, 6): R' (G, 3, 3), t' (G, 3), and the two factors
+        of Q, ``Exp(tau1 e1 + tau2 e2)`` and ``Exp(psi e3)`` (G, 3, 3)."""
+        tau_rot = _rodrigues_many(p[:, :2] @ self.E[:, :2].T)
+        psi_rot = _rodrigues_many(p[:, 2:3] * self.E[:, 2])
+        Q = tau_rot @ psi_rot
+        return Q @ self.R, Q @ (self.t - self.m) + self.m + p[:, 3:6], tau_rot, psi_rot
+
 
 def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray,
                     dist: np.ndarray, cov_uv: np.ndarray, convention: Any
@@ -343,8 +387,9 @@ def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray,
 
     ``P`` (N, 3) the target's points (m), ``uv`` (N, 2) their detections (distorted px),
     ``cov_uv`` (2N, 2N) the detections' covariance (:func:`survey_corner_covariance`),
-    ``convention(R', t')`` the 6-vector (d_omega rad, d_t m) of a pose ``(R', t')`` of the same
-    kind as (R, t) in the calibration file's convention, relative to the estimate.
+    ``convention(R', t')`` the 6-vectors (d_omega rad, d_t m) (G, 6) of poses ``(R', t')``
+    (G, 3, 3), (G, 3) (or one pose, (3, 3), (3,)) of the same kind as (R, t) in the
+    calibration file's convention, relative to the estimate.
 
     A planar board's tilt about the two axes across the line of sight is what one photo pins
     worst: the image of a nearly face-on board changes only to second order with its tilt
@@ -381,45 +426,55 @@ def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray,
     skew_T = [np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]]).T
               for w in E.T]
 
-    def whitened(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Whitened residuals (2N,) and Jacobian (2N, 6) in p at p."""
-        R_, t_ = pert.pose(p)
-        X = P @ R_.T + t_
-        proj, jac = cv2.projectPoints(X, zeros, zeros, K, dist)
-        r = (uv - proj.reshape(-1, 2)).reshape(-1)
+    def whitened(p: np.ndarray, tilt: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Whitened residuals (G, 2N) and Jacobians (G, 2N, 6) in p at perturbations p (G, 6)
+        (every grid node at once: one projection of all their points); the tilt's two columns
+        only with ``tilt`` (zero otherwise: the profile holds the tilt fixed)."""
+        G = len(p)
+        R_, t_, tau_rot, psi_rot = pert.poses(p)
+        X = P @ R_.transpose(0, 2, 1) + t_[:, None, :]  # (G, N, 3)
+        proj, jac = cv2.projectPoints(X.reshape(-1, 3), zeros, zeros, K, dist)
+        r = (uv - proj.reshape(G, -1, 2)).reshape(G, -1)
         JX = jac[:, 3:6]  # d(u, v)_k / d X_k
-        JX3 = JX.reshape(-1, 2, 3)
-        tau_rot = rodrigues(E[:, :2] @ p[:2])
-        cols = np.zeros((len(r), 6))
-        rel = (X - (m + p[3:6]))  # Q (Xc - m)
-        for a in range(2):
+        JX3 = JX.reshape(G, -1, 2, 3)
+        cols = np.zeros(r.shape + (6,))
+        rel = X - (m + p[:, 3:6])[:, None, :]  # Q (Xc - m)
+        for a in range(2 if tilt else 0):
             # d X / d tau_a ~ (E_a x) Q (Xc - m): left rotation about the centroid.
-            cols[:, a] = np.einsum("kij,kj->ki", JX3, rel @ skew_T[a]).reshape(-1)
+            cols[:, :, a] = np.einsum("gkij,gkj->gki", JX3, rel @ skew_T[a]).reshape(G, -1)
         # d X / d psi = tau_rot (e3 x (Exp(psi e3)(Xc - m))) = Q' ... exact for the right factor.
-        inner = (Xc - m) @ rodrigues(E[:, 2] * p[2]).T
-        dX = (inner @ skew_T[2]) @ tau_rot.T
-        cols[:, 2] = np.einsum("kij,kj->ki", JX3, dX).reshape(-1)
-        cols[:, 3:6] = JX
-        return Wh @ r, -(Wh @ cols)
+        inner = (Xc - m) @ psi_rot.transpose(0, 2, 1)
+        dX = (inner @ skew_T[2]) @ tau_rot.transpose(0, 2, 1)
+        cols[:, :, 2] = np.einsum("gkij,gkj->gki", JX3, dX).reshape(G, -1)
+        cols[:, :, 3:6] = JX.reshape(G, -1, 3)
+        return r @ Wh.T, -(Wh @ cols)
 
-    def profile(tau: np.ndarray, p4: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        """chi2, the profiled (psi, d) and their conditional covariance (4, 4) at tilt tau."""
-        p = np.r_[tau, p4]
-        for _ in range(8):
-            r, J = whitened(p)
-            J4 = J[:, 2:]
-            step = np.linalg.lstsq(J4, -r, rcond=None)[0]
-            p[2:] += step
-            if np.max(np.abs(step[1:])) < 1e-9 and abs(step[0]) < 1e-9:
+    def profile(tau: np.ndarray, p4: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """chi2 (G,), the profiled (psi, d) (G, 4) and their conditional covariance (G, 4, 4)
+        at tilts tau (G, 2), by Gauss-Newton from p4 (G, 4), each node until its step is below
+        1e-9 (rad, m)."""
+        p = np.c_[tau, p4]
+        active = np.arange(len(p))
+        for _ in range(_PROFILE_STEPS):
+            r, J = whitened(p[active])
+            # The least-squares step by QR, node by node in one call (lstsq's, to rounding).
+            q, rr = np.linalg.qr(J[:, :, 2:])
+            step = np.linalg.solve(rr, -np.einsum("gki,gk->gi", q, r)[..., None])[..., 0]
+            p[active, 2:] += step
+            moving = (np.max(np.abs(step[:, 1:]), axis=1) >= 1e-9) | (np.abs(step[:, 0]) >= 1e-9)
+            active = active[moving]
+            if not len(active):
                 break
         r, J = whitened(p)
-        J4 = J[:, 2:]
-        return float(r @ r), p[2:].copy(), np.linalg.inv(J4.T @ J4)
+        J4 = J[:, :, 2:]
+        return np.sum(r * r, axis=1), p[:, 2:].copy(), np.linalg.inv(
+            J4.transpose(0, 2, 1) @ J4)
 
-    r0, J0 = whitened(np.zeros(6))
+    r0, J0 = (a[0] for a in whitened(np.zeros((1, 6)), tilt=True))
     info = J0.T @ J0
     cov_p = np.linalg.inv(info)
-    A6 = _numeric_jacobian(lambda p: convention(*pert.pose(p)), np.zeros(6), h=1e-7)
+    A6 = _numeric_jacobian(lambda p: convention(*pert.pose(p))[0], np.zeros(6), h=1e-7)
     laplace = A6 @ cov_p @ A6.T
     # The grid: tau = L (a, b), L the linearised tilt covariance's Cholesky factor.
     L = np.linalg.cholesky(cov_p[:2, :2])
@@ -438,34 +493,30 @@ def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray,
                 tilt_deg)
             reach = 2.0 * float(np.linalg.norm(np.linalg.solve(L, tau_face)))
     half = max(4.0, reach)
+    # The linearised profile: (psi, d) = start + slope @ tau.
+    start = np.linalg.lstsq(J0[:, 2:], -r0, rcond=None)[0]
+    slope = np.linalg.lstsq(J0[:, 2:], -J0[:, :2], rcond=None)[0]
     n_side = 15
     best_chi2 = float(r0 @ r0)
     for _ in range(5):
         a = np.linspace(-half, half, n_side)
-        # Row by row, alternating direction, each node starting from its neighbour's profile.
-        nodes = [(x, y) for i, x in enumerate(a) for y in (a if i % 2 == 0 else a[::-1])]
-        chi2s, means, covs, dets = [], [], [], []
-        p4 = np.zeros(4)
-        for x, y in nodes:
-            tau = L @ np.array([x, y])
-            c2, p4, C4 = profile(tau, p4)
-            chi2s.append(c2)
-            means.append(convention(*pert.pose(np.r_[tau, p4])))
-            covs.append(C4)
-            dets.append(np.linalg.slogdet(C4)[1])
-        chi2s = np.array(chi2s)
-        logw = -0.5 * (chi2s - min(chi2s.min(), best_chi2)) + 0.5 * np.array(dets)
+        nodes = [(x, y) for x in a for y in a]
+        taus = np.array(nodes) @ L.T
+        # All nodes at once, each from the linearised profile at its tilt (the conditional
+        # mean of (psi, d) given tau at the estimate); Gauss-Newton reaches the optimum it
+        # reached node by node from a neighbour's (tests/test_survey_posterior.py: to 1e-10).
+        chi2s, p4s, covs = profile(taus, start + taus @ slope.T)
+        means = convention(*pert.poses(np.c_[taus, p4s])[:2])
+        dets = np.linalg.slogdet(covs)[1]
+        logw = -0.5 * (chi2s - min(chi2s.min(), best_chi2)) + 0.5 * dets
         w = np.exp(logw - logw.max())
         w /= w.sum()
         edge = np.array([abs(x) == half or abs(y) == half for x, y in nodes])
         if w[edge].max() < 1e-3 * w.max():
             break
         half *= 2.0
-    means = np.array(means)
     A4 = A6[:, 2:]
-    cov = np.zeros((6, 6))
-    for wg, mu, C4 in zip(w, means, covs, strict=True):
-        cov += wg * (A4 @ C4 @ A4.T + np.outer(mu, mu))
+    cov = A4 @ np.einsum("g,gij->ij", w, covs) @ A4.T + (w[:, None] * means).T @ means
     # The grid's spacing: a node stands for a cell, whose spread in tau adds spacing^2 / 12.
     h = 2 * half / (n_side - 1)
     At = A6[:, :2] @ L
@@ -669,9 +720,10 @@ def extrinsics_from_corners(corners: np.ndarray, K: np.ndarray, dist: np.ndarray
         return np.r_[rotation_vector(R @ R0.T), t - t0]
 
     def convention(R_cb: np.ndarray, t_cb_: np.ndarray) -> np.ndarray:
-        """(d_omega, d_t) of the camera's tunnel pose for a board pose (R_cb, t_cb_)."""
-        R = R_cb @ R_tb.T
-        return np.r_[rotation_vector(R @ R0.T), t_cb_ - R @ t_tb - t0]
+        """(d_omega, d_t) (G, 6) of the camera's tunnel pose for board poses R_cb (G, 3, 3),
+        t_cb_ (G, 3) (or one: (3, 3), (3,))."""
+        R = R_cb.reshape(-1, 3, 3) @ R_tb.T
+        return np.c_[_rotation_vectors(R @ R0.T), t_cb_.reshape(-1, 3) - R @ t_tb - t0]
 
     J = _numeric_jacobian(delta, np.r_[rvec_cb, t_cb, np.zeros(6)])
     A, B = J[:, :6], J[:, 6:]
@@ -850,8 +902,8 @@ def extrinsics_from_images(images: list[str | Path], camera_intrinsics: Intrinsi
         return np.r_[rotation_vector(rodrigues(x[:3]) @ R0.T), x[3:] - t0]
 
     A = _numeric_jacobian(convention, np.r_[rv, tv])
-    _, post = _pose_posterior(P, Q, R0, t0, K, dist, cov_uv, lambda R_, t_: np.r_[
-        rotation_vector(R_ @ R0.T), t_ - t0])
+    _, post = _pose_posterior(P, Q, R0, t0, K, dist, cov_uv, lambda R_, t_: np.c_[
+        _rotation_vectors(R_.reshape(-1, 3, 3) @ R0.T), t_.reshape(-1, 3) - t0])
     cov_c = post["cov_about_mean"]
     R0, t0 = rodrigues(post["mean"][:3]) @ R0, t0 + post["mean"][3:]
     parts = {"corners": cov_c, "intrinsics": A @ cov_in @ A.T,
