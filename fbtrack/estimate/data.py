@@ -167,7 +167,7 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
     has_sd = {"u_sd", "v_sd"} <= set(df.columns)
     sd_px = np.full((T, C, 2), np.nan)
     has_pull = "pull_sd" in df.columns
-    pull_px = np.full((T, C, 2), np.nan)
+    pull_px = np.full((T, C), np.nan)
     pos = {f: i for i, f in enumerate(frames)}
     n_repeated = 0
     for c, cname in enumerate(cams):
@@ -193,9 +193,7 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
         if has_sd:
             sd_px[idx[ok], c] = sub[["u_sd", "v_sd"]].to_numpy(float)[ok]
         if has_pull:
-            # Along the flow: the image's v in a side view (u, v = 0, pull).
-            pull_px[idx[ok], c, 1] = sub["pull_sd"].to_numpy(float)[ok]
-            pull_px[idx[ok], c, 0] = 0.0
+            pull_px[idx[ok], c] = sub["pull_sd"].to_numpy(float)[ok]
     mask = np.all(np.isfinite(uv), axis=2)
     notes = list(read_notes)
     n_nan = int((~mask).sum() - (T * C - len(df)))
@@ -239,7 +237,7 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
         notes.append("the detector's stated centre uncertainty (u_sd, v_sd) widens the centre "
                      "offset's prior where larger")
     if has_pull and np.nan_to_num(pull_px, nan=0.0).max() > 0:
-        run.pull_sd = detector_offset_sd(run, pull_px)
+        run.pull_sd = flow_pull_sd(run, pull_px)
         notes.append("the detector could not learn the flame's pull on some body cues "
                      "(pull_sd): the position intervals are widened by it")
     return run
@@ -267,6 +265,36 @@ def detector_offset_sd(run: PreparedRun, sd_px: np.ndarray) -> np.ndarray:
         # Image u and v run along the camera's x and y axes: rows 0, 1 of R_cam_tunnel.
         per_axis = np.sqrt((s[:, :1] * R[0][None]) ** 2 + (s[:, 1:] * R[1][None]) ** 2)
         out = np.maximum(out, np.where(run.mask[:, c:c + 1], per_axis, 0.0))
+    return out
+
+
+def flow_pull_sd(run: PreparedRun, pull_px: np.ndarray, eps: float = 0.01) -> np.ndarray:
+    """Per frame and tunnel axis (T, 3) m, the detector's unlearnt flame pull as a 1-sigma
+    along the frame's +z, the flow (a flame and its plume go downstream, whatever the
+    camera's tilt): each camera's ``pull_px`` (T, C) px, stated along the flow's image
+    direction, over that camera's px per m along +z at the brand (the projection of a step
+    ``eps`` m up from the triangulated path, interpolated over gaps); the largest over the
+    cameras seeing the frame; x and y zero. A camera that looks along the flow (its image of
+    a step along z shorter than a fifth of its px per m there: a top view) cannot state a
+    pull along z and is left out; NaN reads as no pull."""
+    out = np.zeros((len(run.times), 3))
+    p, _ = triangulate(run)
+    ok = np.all(np.isfinite(p), axis=1)
+    if ok.sum() < 1:
+        return out
+    p = _fill(run.times, p) if ok.sum() >= 2 else np.repeat(p[ok][:1], len(p), axis=0)
+    step = np.array([0.0, 0.0, eps])
+    for c, cname in enumerate(run.cameras):
+        pull = np.nan_to_num(pull_px[:, c], nan=0.0)
+        use = run.mask[:, c] & (pull > 0)
+        if not use.any():
+            continue
+        cam = run.calibration.cameras[cname]
+        k = np.linalg.norm(cam.project(p[use] + step) - cam.project(p[use]), axis=1) / eps
+        scale = np.array([cam.pixels_per_metre(q) for q in p[use]])
+        along = k >= 0.2 * scale
+        sd = np.where(along, pull[use] / np.maximum(k, 1e-12), 0.0)
+        out[use, 2] = np.maximum(out[use, 2], sd)
     return out
 
 
