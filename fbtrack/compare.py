@@ -276,8 +276,9 @@ class SearchSettings:
     x, body y at ``spin`` rad/s) as starts; each fitted ``screen_steps`` Levenberg-Marquardt
     steps to the first ``screen[0]`` of the flight, the ``keep`` best carried through the
     further prefixes (the coefficients pulled to the start by ``screen_prior`` on the log
-    scale there) to all of it, at most ``max_steps`` steps; RK4 at ``dt`` s. The defaults are
-    the schedule that recovered the rendered twin's coefficients
+    scale there) to all of it, at most ``max_steps`` steps; RK4 at ``dt`` s. ``guess``: the
+    coefficients' start by name (default the built-in ``bark_slab_6dof``'s). The schedule is
+    the one that recovered the rendered twin's coefficients from informed starts
     (experiments/transport_6dof_twin)."""
 
     n_orientations: int = 12
@@ -289,6 +290,7 @@ class SearchSettings:
     max_steps: int = 400
     dt: float = 0.004
     seed: int = 0
+    guess: tuple[tuple[str, float], ...] = ()
 
 
 def _detection_files(exp) -> tuple[Path | None, Path]:
@@ -370,7 +372,7 @@ def _fit_6dof(exp, trajectory, air, t_end: float, stride: int, source: str,
                           spin=search.spin, seed=search.seed, screen=search.screen,
                           screen_steps=search.screen_steps, keep=search.keep,
                           screen_prior=search.screen_prior, dt=search.dt,
-                          max_steps=search.max_steps)
+                          max_steps=search.max_steps, guess=dict(search.guess) or None)
     times = rows["time"].to_numpy(float)
     table = model_table_6dof(fit, times[times >= float(fit.t0)], air, dt=search.dt)
     return fit, table, parameters_table_6dof(fit), pixels

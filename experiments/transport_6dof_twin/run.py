@@ -294,6 +294,118 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def third_pass(seed: int, seconds: float, work: Path, stride: int, path_evidence: bool) -> dict:
+    """Third pass: the run through ``fbtrack compare`` itself
+    (:func:`fbtrack.compare.compare_transport_model`, as ``fbtrack compare EXP --model 6dof
+    --stride N`` runs it: the detections through the cameras, the orientation search over a
+    growing horizon, compare's own start, the built-in ``bark_slab_6dof`` coefficients;
+    then ``--model 3dof``), scored against ``TRUE``. ``chi2_px_3dof``: the 3-DOF fitted
+    flight through the cameras on the same pixel residuals (the same data as the 6-DOF fit's
+    chi^2, not a fit to them). ``path_evidence``: also ``--model 6dof --data path``, for the
+    Laplace log evidence of both models on the same data (the path; flat priors of width 1
+    on every fitted scale)."""
+    from fbtrack.compare import compare_transport_model
+    from fbtrack.io.calibration import read_calibration
+    from fbtrack.transport.compare import fit_to_trajectory
+    from fbtrack.transport.fit6dof import PixelData
+
+    folder = work / f"s{seed}"
+    work.mkdir(parents=True, exist_ok=True)
+    truth = render(folder, seed, seconds)
+    times = detect_and_estimate(folder)
+    exp = folder / "experiment.toml"
+    out: dict = {"seed": seed, "seconds": seconds, "stride": stride, **times,
+                 "render_s": truth.get("render_s", 0.0)}
+    t = time.perf_counter()
+    compare_transport_model(exp, "6dof", out_dir=folder / "compare_6dof", stride=stride)
+    out["fit6_s"] = time.perf_counter() - t
+    rep = json.loads((folder / "compare_6dof" / "transport_fit_6dof.json").read_text())
+    out |= {"data": rep["data"]["fitted"], "n_data": rep["n_data"], "chi2_6dof": rep["chi2"],
+            "converged_6dof": rep["converged"], "num_steps_6dof": rep["num_steps"],
+            "verdict_6dof": rep["verdict"], "evidence_6dof": rep["evidence"],
+            "starts_tried": rep["search"]["starts_tried"],
+            "kept_chi2": [k["chi2"] for k in rep["search"]["kept_starts"]],
+            "kept_same_valley": [k["same_valley"] for k in rep["search"]["kept_starts"]],
+            "search_agree": rep["search"]["agree"], "warnings": rep["warnings"],
+            "sd_px_median": rep["data"].get("sd_px_median")}
+    for name, c in rep["coefficients"].items():
+        out |= {f"{name}_true": TRUE[name], f"{name}_est": c["value"], f"{name}_lo90": c["lo90"],
+                f"{name}_hi90": c["hi90"], f"{name}_in90": bool(c["lo90"] <= TRUE[name]
+                                                                 <= c["hi90"])}
+    t = time.perf_counter()
+    three = compare_transport_model(exp, "3dof", out_dir=folder / "compare_3dof", stride=stride)
+    out["fit3_s"] = time.perf_counter() - t
+    out["verdict_3dof"] = three.verdict.split(":")[0].split()[1]
+    out["evidence_3dof"] = three.verdict
+    # The 3-DOF flight through the cameras: the 6-DOF fit's pixel data, as compare built them.
+    res = folder / "results"
+    traj = measurement_table(pd.read_csv(res / "trajectory.csv"))
+    pix = PixelData.from_detections(pd.read_csv(res / "detections.csv"),
+                                    read_calibration(res / "calibration.json"),
+                                    t_min=float(traj["time"].iloc[0]), path=traj,
+                                    stride=stride, stated_sd=True)
+    m3 = pd.read_csv(folder / "compare_3dof" / "model_trajectory_3dof.csv")
+    p3 = np.stack([np.interp(pix.times, m3["time"], m3[q]) for q in "xyz"], 1)
+    out["chi2_px_3dof"] = float(np.sum(pix.whitened_residuals(p3) ** 2))
+    # Laplace evidence on the path (the only data both models are fitted to).
+    fit3 = fit_to_trajectory(traj, _start3(exp, traj), truth_air(exp, traj), stride=stride)
+    logdet3 = -float(np.linalg.slogdet(np.asarray(fit3.theta_covariance))[1])
+    p3n = len(fit3.names)
+    out["chi2_3dof_path"] = float(fit3.chi2)
+    out["n_path"] = int(fit3.n_data)
+    out["log_evidence_3dof_path"] = float(-0.5 * fit3.chi2 + 0.5 * p3n * np.log(2 * np.pi)
+                                          - 0.5 * logdet3)
+    if path_evidence:
+        t = time.perf_counter()
+        compare_transport_model(exp, "6dof", out_dir=folder / "compare_6dof_path",
+                                stride=stride, data="path")
+        out["fit6_path_s"] = time.perf_counter() - t
+        rp = json.loads((folder / "compare_6dof_path" / "transport_fit_6dof.json").read_text())
+        out |= {"chi2_6dof_path": rp["chi2"], "log_evidence_6dof_path": rp["log_evidence_flat1"],
+                "verdict_6dof_path": rp["verdict"],
+                **{f"{n}_path": c["value"] for n, c in rp["coefficients"].items()},
+                **{f"{n}_in90_path": bool(c["lo90"] <= TRUE[n] <= c["hi90"])
+                   for n, c in rp["coefficients"].items()}}
+    return out
+
+
+def _start3(exp: Path, traj: pd.DataFrame):
+    """compare's own 3-DOF start for the experiment (its sample, air density, phases)."""
+    from fbtrack.compare import _start_model
+    from fbtrack.config import load_experiment
+
+    return _start_model(load_experiment(exp), float(traj["time"].max()))
+
+
+def truth_air(exp: Path, traj: pd.DataFrame):
+    """compare's tunnel air for the experiment (fan log, the fit's mapping)."""
+    from fbtrack.compare import _tunnel_air
+    from fbtrack.config import load_experiment
+
+    return _tunnel_air(load_experiment(exp), float(traj["time"].max()))
+
+
+def third_table(rows: list[dict]) -> str:
+    from fbtrack.transport.fit6dof import AERO
+
+    lines = ["| seed | " + " | ".join(f"{n} [90 %] (true {TRUE[n]:g})" for n in AERO) +
+             " | inside | chi2 / n (pixels) | 3-DOF flight chi2 (pixels) | ln B 6 vs 3 (path) |"
+             " search: tried, kept chi2 | verdict 6-DOF / 3-DOF |",
+             "|---" * (len(AERO) + 7) + "|"]
+    for r in rows:
+        cells = [f"{r[f'{n}_est']:.3f} [{r[f'{n}_lo90']:.3f}, {r[f'{n}_hi90']:.3f}]"
+                 + ("" if r[f"{n}_in90"] else " **out**") for n in AERO]
+        inside = sum(bool(r[f"{n}_in90"]) for n in AERO)
+        lnb = (f"{r['log_evidence_6dof_path'] - r['log_evidence_3dof_path']:.0f}"
+               if "log_evidence_6dof_path" in r else "-")
+        kept = ", ".join(f"{c:.1f}" for c in r["kept_chi2"])
+        lines.append(f"| {r['seed']} | " + " | ".join(cells) + f" | {inside}/4 | "
+                     f"{r['chi2_6dof']:.0f} / {r['n_data']} | {r['chi2_px_3dof']:.0f} | {lnb} | "
+                     f"{r['starts_tried']}, [{kept}] | {r['verdict_6dof']} / "
+                     f"{r['verdict_3dof']} |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
@@ -303,6 +415,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--work", type=Path, default=Path("/tmp/transport_6dof_twin"))
     p.add_argument("--figure", default=None, help="results JSONL -> figure.png, and stop")
     p.add_argument("--table", default=None, help="results JSONL -> markdown table, and stop")
+    p.add_argument("--third", action="store_true",
+                   help="third pass: through fbtrack compare (pixels, orientation search)")
+    p.add_argument("--path-evidence", action="store_true",
+                   help="--third: also fit the 6-DOF model to the path (ln B on the path)")
+    p.add_argument("--third-table", default=None,
+                   help="third-pass JSONL -> markdown table, and stop")
     a = p.parse_args(argv)
     warnings.filterwarnings("ignore")
     if a.figure:
@@ -310,6 +428,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.table:
         print(table([json.loads(line) for line in open(a.table) if line.strip()]))
+        return 0
+    if a.third_table:
+        print(third_table([json.loads(line) for line in open(a.third_table) if line.strip()]))
+        return 0
+    if a.third:
+        for seed in a.seeds:
+            print(json.dumps(third_pass(seed, a.seconds, a.work, a.stride, a.path_evidence)),
+                  flush=True)
         return 0
     for seed in a.seeds:
         print(json.dumps(fit_one(seed, a.seconds, a.work, a.stride, a.starts)), flush=True)
