@@ -97,9 +97,41 @@ HEAVY = (
 )
 
 
+# -- the order of the files ---------------------------------------------------------------------
+# xdist (`--dist loadfile`) hands the files to the workers in collection order, so a long file
+# collected last (tests/test_*.py come after the folders) ran alone while the other workers
+# idled: the longest files go first (longest processing time first), the rest keep their
+# order, and tests keep their order within a file. By summed --durations in a clean-clone run
+# on the 2-core machine, longest first; an order only, nothing is left out.
+SLOWEST_FIRST = (
+    "tests/estimate/test_blocksolve.py",
+    "tests/estimate/test_any_rig.py",
+    "tests/test_rig_check.py",
+    "tests/test_docs.py",
+    "tests/test_calibrate.py",
+    "tests/estimate/test_fit.py",
+    "tests/estimate/test_mcmc_noise.py",
+    "tests/estimate/test_error_model.py",
+    "tests/transport/test_fit.py",
+    "tests/estimate/test_campaign_experiments.py",
+    "tests/test_report.py",
+    "tests/transport/test_compare.py",
+    "tests/estimate/test_single_view_cut.py",
+    "tests/synth/test_second_tunnel.py",
+    "tests/estimate/test_still_air_drag.py",
+    "tests/estimate/test_campaign_cut.py",
+    "tests/estimate/test_gross_errors.py",
+    "tests/estimate/test_centre_offset.py",
+    "tests/test_x64.py",
+)
+
+
 def pytest_collection_modifyitems(config, items):  # noqa: ARG001 (pytest's hook signature)
     import pytest
 
     for item in items:
         if item.nodeid.startswith(HEAVY):
             item.add_marker(pytest.mark.heavy)
+    rank = {path: k for k, path in enumerate(SLOWEST_FIRST)}
+    # A stable sort: the order within a file, and of the files not named, is kept.
+    items[:] = sorted(items, key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))
