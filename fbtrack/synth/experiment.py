@@ -600,19 +600,27 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
                         lab=(hand_board, calibration_toml_lines(rig_truth), log_keys)))
 
 
-def write_oracle_inputs(folder: str | Path) -> dict:
+def write_oracle_inputs(folder: str | Path,
+                        pose_sd: tuple[float, float] | None = None) -> dict:
     """``results/calibration.json`` and ``results/sync.json`` of a twin folder from its truth
     (the true cameras, the true insertion frames), written atomically, so that detection or
     fitting can be studied without calibration and synchronisation errors. Returns the truth's
-    ``sync.json`` content."""
+    ``sync.json`` content.
+
+    ``pose_sd``: the (rotation rad, translation m) 1-sigma per axis the calibration states
+    for its exact poses; None: :meth:`Calibration.from_rig`'s survey-like 0.2 deg and 5 mm,
+    which a fit's intervals then carry although the poses are exact (coverage studies of
+    detection and fitting alone want a small one)."""
     from fbtrack.io.atomic import atomic_write_text
     from fbtrack.io.calibration import Calibration, write_calibration
 
     folder = Path(folder)
     res = folder / "results"
     res.mkdir(exist_ok=True)
-    write_calibration(Calibration.from_rig(load_rig(folder / "truth" / "rig.toml")),
-                      res / "calibration.json")
+    rig = load_rig(folder / "truth" / "rig.toml")
+    cal = Calibration.from_rig(rig) if pose_sd is None else Calibration.from_rig(
+        rig, rotation_sd=float(pose_sd[0]), translation_sd=float(pose_sd[1]))
+    write_calibration(cal, res / "calibration.json")
     ts = json.loads((folder / "truth" / "sync.json").read_text())
     cams = {c: {"insertion_frame": v["insertion_frame"], "n_frames": v["n_frames"],
                 "lit_first": v["lit_first_frame"]} for c, v in ts["cameras"].items()}
