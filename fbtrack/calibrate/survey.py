@@ -447,7 +447,9 @@ def _pose_posterior(P: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray,
         dX = (inner @ skew_T[2]) @ tau_rot.transpose(0, 2, 1)
         cols[:, :, 2] = np.einsum("gkij,gkj->gki", JX3, dX).reshape(G, -1)
         cols[:, :, 3:6] = JX.reshape(G, -1, 3)
-        return r @ Wh.T, -(Wh @ cols)
+        # One product for every node (a stack of small products runs BLAS once per node).
+        Wcols = (Wh @ cols.transpose(1, 0, 2).reshape(len(Wh), -1)).reshape(len(Wh), G, 6)
+        return r @ Wh.T, -Wcols.transpose(1, 0, 2)
 
     def profile(tau: np.ndarray, p4: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
