@@ -17,6 +17,8 @@ import os
 import sys
 from pathlib import Path
 
+import pytest
+
 from fbtrack.batch import cpu_tag
 
 _CACHE = Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-compilation" / cpu_tag()
@@ -41,6 +43,39 @@ if "jax" in sys.modules:  # a plugin imported JAX before this file: its config r
                       float(os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
     jax.config.update("jax_compilation_cache_max_size",
                       int(os.environ["JAX_COMPILATION_CACHE_MAX_SIZE"]))
+
+
+# -- one BLAS thread per xdist worker -------------------------------------------------------------
+# `-n auto` starts a worker per core, and each worker's OpenBLAS would start a thread per core
+# as well: on the 2-core machine the survey Monte Carlo's CPU time was 3x its one-thread time,
+# the threads spinning for each other. Under xdist each worker keeps to one BLAS thread (the
+# variable for the subprocesses the tests start; numpy is already loaded by a plugin, so its
+# OpenBLAS is told directly). A thread count changes no number here: OpenBLAS splits a product
+# by blocks of rows and columns, not along the sum.
+def _one_blas_thread() -> None:
+    import ctypes
+
+    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    try:
+        with open("/proc/self/maps") as maps:
+            libs = {line.split()[-1] for line in maps if "openblas" in line.lower()}
+    except OSError:  # not Linux: the variable alone
+        return
+    for lib in sorted(libs):
+        try:
+            handle = ctypes.CDLL(lib)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
+                     "openblas_set_num_threads64_", "openblas_set_num_threads"):
+            setter = getattr(handle, name, None)
+            if setter is not None:
+                setter(1)
+                break
+
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    _one_blas_thread()
 
 
 # -- the quick tier ------------------------------------------------------------------------------
@@ -127,11 +162,45 @@ SLOWEST_FIRST = (
 
 
 def pytest_collection_modifyitems(config, items):  # noqa: ARG001 (pytest's hook signature)
-    import pytest
-
     for item in items:
         if item.nodeid.startswith(HEAVY):
             item.add_marker(pytest.mark.heavy)
     rank = {path: k for k, path in enumerate(SLOWEST_FIRST)}
     # A stable sort: the order within a file, and of the files not named, is kept.
     items[:] = sorted(items, key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))
+
+
+# -- board detection, once per photo -------------------------------------------------------------
+def _memoised(detect):
+    """``detect_board`` remembering its answer per (image bytes, board, refine): the files that
+    calibrate the same rendered photos in several tests (each ``calibrate_experiment`` detects
+    every photo again) detect each photo once. A copy is handed out every time, so no caller
+    sees another's changes; the detector is deterministic, so no number changes."""
+    import hashlib
+
+    import numpy as np
+
+    seen: dict = {}
+
+    def detect_board(gray, board, *, refine=True):
+        key = (hashlib.blake2b(np.ascontiguousarray(gray).data, digest_size=16).digest(),
+               gray.shape, board, refine)
+        if key not in seen:
+            seen[key] = detect(gray, board, refine=refine)
+        found = seen[key]
+        return None if found is None else tuple(np.array(a, copy=True) for a in found)
+
+    return detect_board
+
+
+@pytest.fixture(scope="module")
+def board_detection_once():
+    """Board detection memoised for one test module (:func:`_memoised`), in the two places the
+    calibration calls it (intrinsics and survey photos)."""
+    from fbtrack.calibrate import boards, intrinsics, survey
+
+    with pytest.MonkeyPatch.context() as mp:
+        once = _memoised(boards.detect_board)
+        mp.setattr(intrinsics, "detect_board", once)
+        mp.setattr(survey, "detect_board", once)
+        yield

@@ -38,13 +38,18 @@ def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
     return float(np.degrees(np.linalg.norm(rotation_vector(R_est @ R_true.T))))
 
 
+# Each photo's board is detected once in this module (tests/conftest.py), however many
+# calibrations read it.
+pytestmark = pytest.mark.usefixtures("board_detection_once")
+
+
 @pytest.fixture(scope="module")
 def rig():
     return load_rig().scaled(0.5)
 
 
 @pytest.fixture(scope="module")
-def twin(tmp_path_factory, rig):
+def twin(tmp_path_factory, rig, board_detection_once):
     """Half-resolution board photos (15 per camera), survey photos and intrinsic results."""
     root = tmp_path_factory.mktemp("calib")
     tunnel = load_tunnel()

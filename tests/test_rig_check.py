@@ -39,13 +39,18 @@ SEEDS = {"front": 31, "left": 32, "top": 33}
 N_PHOTOS = 8
 
 
+# Each photo's board is detected once in this module (tests/conftest.py), however many
+# calibrations read it.
+pytestmark = pytest.mark.usefixtures("board_detection_once")
+
+
 @pytest.fixture(scope="module")
 def rig():
     return load_rig().scaled(0.5)
 
 
 @pytest.fixture(scope="module")
-def twin(tmp_path_factory, rig):
+def twin(tmp_path_factory, rig, board_detection_once):
     """Eight hand-held photos per camera (25 mm squares) and each camera's survey photo of its
     own board (40 mm front/left, 45 mm top) at the twin's jig pose; front also a second photo of
     the board moved 5 cm and turned (its own surveyed pose)."""
