@@ -36,6 +36,10 @@ class DetectParams:
     background_min_threshold: floor of the noise-adaptive background threshold (grey levels).
     background_relative: the background threshold is at least this fraction of the
         background's level at the pixel (bright walls near saturation are noisier).
+    ghost_frames, ghost_fraction: a side view's blob still for ``ghost_frames`` frames whose
+        pixels differ from the empty tunnel lit before insertion on fewer than
+        ``ghost_fraction`` of them is a ghost of the running background (it learnt the body
+        where it hovered), not the body: dropped like a static change (0: off).
     background_hysteresis: keep only the background-difference pixels 8-connected (at the
         threshold) to a core above 1.5 times it (:func:`~fbtrack.detect.filters.hysteresis`): the
         compressed video's speckle over a high-contrast texture (a dot grid) is not chained to
@@ -144,6 +148,8 @@ class DetectParams:
     background_noise_k: float = 5.0
     background_min_threshold: float = 6.0
     background_relative: float = 0.05
+    ghost_frames: int = 4
+    ghost_fraction: float = 0.25
     background_hysteresis: bool = True
     core_pixels: int = 5
     hysteresis_reach: float = 0.35
@@ -238,6 +244,9 @@ class DetectParams:
             raise InputError("[detect] plume_reach must be > 0 (sample sizes), plume_angle in "
                              "(0, 1.5) rad and core_area >= 1 (times the body's largest view)",
                              path)
+        if params.ghost_frames < 0 or not 0 < params.ghost_fraction < 1:
+            raise InputError("[detect] ghost_frames must be >= 0 (0: off) and ghost_fraction in "
+                             "(0, 1)", path)
         if params.body_model not in ("edge", "waist"):
             raise InputError(f"[detect] body_model must be 'edge' or 'waist', got "
                              f"{params.body_model!r}", path)

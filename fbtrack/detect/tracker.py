@@ -252,6 +252,9 @@ class CameraTracker:
         self.predictor, self.features = predictor, features
         self.state = state or TrackState()
         self.running = background
+        # The empty tunnel as lit before insertion (a copy: the running background moves on),
+        # to tell a ghost of the running background from a body (:meth:`_shows_the_wall`).
+        self._wall = None if background is None else np.array(background.background, copy=True)
         # The body's diagonal (m) bounds its extent in any direction: L = size, W = largest face
         # / L, D = smallest face / W.
         w_ = large_face / max(sample_size, 1e-9)
@@ -390,7 +393,7 @@ class CameraTracker:
                     pred, cut = coasted, False
                     ctx.keep_out = local
         if found is not None:
-            found = self._unless_static(found, ctx)
+            found = self._unless_static(found, ctx, curr)
         else:
             st.still = None
         row = self._row(curr, found, cut, pred, point)
@@ -398,7 +401,8 @@ class CameraTracker:
         self._update_background(curr, found, pred, ctx)
         return row
 
-    def _unless_static(self, found: _Found, ctx: FrameContext) -> _Found | None:
+    def _unless_static(self, found: _Found, ctx: FrameContext,
+                       curr: Frame | None = None) -> _Found | None:
         """``found``, or None where it is a static change of the scene, not the body (side
         views, ``plume_rules``): its centre has not moved a tenth of the sample size (its
         pixels' noise) for twice ``background_every`` frames (0.67 s at the defaults; the
@@ -408,7 +412,11 @@ class CameraTracker:
         decimetres) and drifts; a patch of smoke or haze the background learnt and the
         tracker now protects, or the flicker of a bright wall where the brand left the
         window, is. Its pixels are then no longer kept out of the background, which learns
-        them. Off with ``search_background`` (a sample that never moves, as a test object)."""
+        them. Sooner, after ``ghost_frames`` still frames, where the still blob shows the empty
+        tunnel as it was lit before insertion (:meth:`_shows_the_wall`): a ghost of the
+        running background (it learnt the body where it hovered, and the body has gone), which
+        the tracker would otherwise hold at the body's last place while the body moves on.
+        Off with ``search_background`` (a sample that never moves, as a test object)."""
         st, p = self.state, self.params
         if not (p.plume_rules and not self._along_flow and p.background_every) or \
                 p.search_background:
@@ -419,10 +427,32 @@ class CameraTracker:
             st.still = [1.0, u, v]
         else:
             st.still[0] += 1.0
-        if st.still[0] >= 2 * p.background_every:
+        if st.still[0] >= 2 * p.background_every or (
+                p.ghost_frames and st.still[0] >= p.ghost_frames and curr is not None
+                and self._shows_the_wall(found, curr)):
             ctx.static = True
             return None
         return found
+
+    def _shows_the_wall(self, found: _Found, curr: Frame) -> bool:
+        """Whether the blob's pixels show the empty tunnel as lit before insertion: fewer than
+        ``ghost_fraction`` of them differ from that background (at the frame's LED gain) by more
+        than the background threshold's floor (``background_min_threshold`` grey levels, at
+        least ``background_relative`` of the wall's level). A body differs from the wall it
+        hides (dark char, glowing or lit by its flame: that is why it was found); a ghost of
+        the running background is the wall itself."""
+        if self._wall is None or not len(found.points):
+            return False
+        h, w = self._wall.shape[:2]
+        pts = np.asarray(found.points)
+        u = np.clip(pts[:, 0].astype(int), 0, w - 1)
+        v = np.clip(pts[:, 1].astype(int), 0, h - 1)
+        wall = self._wall[v, u].astype(np.float32) * np.float32(self._gain(curr))
+        diff = np.abs(curr.luma[v, u].astype(np.float32) - wall)
+        p = self.params
+        thr = np.maximum(np.float32(p.background_min_threshold * self.backend.luma_scale),
+                         np.float32(p.background_relative) * wall)
+        return float(np.mean(diff > thr)) < p.ghost_fraction
 
     def _search_radius(self, uv: np.ndarray, point: np.ndarray | None,
                        ctx: FrameContext) -> float:

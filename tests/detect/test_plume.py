@@ -249,6 +249,64 @@ def test_a_static_change_is_not_tracked_once_the_body_has_left():
     assert det0[~vis].all()                                    # before: tracked for good
 
 
+def _tracker_with_ghost(scene, params: DetectParams, at: int, box, level: float):
+    """``run_tracker`` with the running background given a dark patch ``box`` (u0, v0, u1,
+    v1 px, grey ``level``) at frame ``at`` after insertion: what the background holds once it
+    has learnt a body that then left (its ghost); the frames themselves show the wall."""
+    size, small, large = sample_dims()
+    frames = list(array_frames(scene.frames))
+    bg, noise = build_background(iter(frames[:scene.insertion_frame]), 20, 0.1)
+    cam = scene.camera
+    f = coarse_factor_for(size * cam.pixels_per_metre(np.array([0, 0, 1.0])))
+    be = make_backend("opencv", 20, 20, f, bg)
+    running = RunningBackground(bg, params.background_every)
+    tracker = CameraTracker(cam, scene.tunnel, size, small, large, params, be,
+                            visibility_map(cam, scene.tunnel), noise, background=running)
+    rows = []
+    for k in range(scene.insertion_frame, len(frames)):
+        if k - scene.insertion_frame == at:
+            u0, v0, u1, v1 = box
+            running.background = running.background.copy()
+            running.background[v0:v1, u0:u1] = np.uint8(level)
+            be.set_background(running.background)
+        rows.append(tracker.step(frames[k - 1], frames[k]))
+    return pd.DataFrame(rows)
+
+
+def test_a_ghost_of_the_running_background_is_dropped_within_ghost_frames():
+    """The body rises out of the window's top; where it was last, the running background
+    holds a dark patch (it learnt the body there) while the frames show the wall: a ghost. The
+    tracker takes it (it is where the body was), and drops it after ``ghost_frames`` still
+    frames because its pixels show the wall as lit before insertion; with the ghost test off
+    (``ghost_frames = 0``) it is held until the static rule, twice ``background_every``."""
+    n = 70
+    t = np.arange(n) / 30.0
+    path = np.c_[np.full(n, 0.05), np.zeros(n), 1.2 + 1.0 * t]
+    scene = make_scene("front", n_frames=n, seed=2, path=path, embers=False, flicker=True)
+    vis = scene.truth["visible"].to_numpy(bool)
+    last = int(np.nonzero(vis)[0][-1])
+    assert 15 < last < n - 30                                 # the premise: it leaves
+    size = size_px(scene)
+    r = scene.truth.iloc[last - 2]
+    h = int(0.35 * size)
+    box = (int(r.u) - h, int(r.v) - h, int(r.u) + h, int(r.v) + h)
+    params = DetectParams(plume_rules=True)
+    assert params.ghost_frames == 4
+    det = np.isfinite(_tracker_with_ghost(scene, params, last + 1, box, 40.0)["u_raw"]
+                      .to_numpy(float))
+    off = DetectParams(plume_rules=True, ghost_frames=0)
+    det0 = np.isfinite(_tracker_with_ghost(scene, off, last + 1, box, 40.0)["u_raw"]
+                       .to_numpy(float))
+    held, held0 = int((det & ~vis).sum()), int((det0 & ~vis).sum())
+    assert held0 >= 2 * params.background_every - 2          # the premise: a ghost is held
+    # ghost_frames still frames (the count starts on its first), and up to two frames of the
+    # body leaving the image's edge (cut: not counted visible by the truth).
+    assert held <= params.ghost_frames + 2
+    # A still blob that does not show the wall (a patch of wall changed: smoke, haze) is
+    # not a ghost: the body-shaped test above keeps the static rule's timing for it.
+    assert det[vis].sum() == det0[vis].sum()
+
+
 def test_plume_settings_are_validated_and_in_the_fingerprint(tmp_path):
     p = DetectParams.from_dict({"plume_rules": False, "plume_reach": 6.0})
     assert not p.plume_rules and p.plume_reach == 6.0
@@ -256,7 +314,7 @@ def test_plume_settings_are_validated_and_in_the_fingerprint(tmp_path):
     from fbtrack.errors import InputError
 
     for bad in ({"plume_reach": 0}, {"plume_angle": 2.0}, {"core_area": 0.5},
-                {"plume_rules": 1}):
+                {"plume_rules": 1}, {"ghost_frames": -1}, {"ghost_fraction": 1.5}):
         with pytest.raises(InputError) as exc:
             DetectParams.from_dict(bad, tmp_path / "experiment.toml")
         assert "experiment.toml" in str(exc.value)
