@@ -55,8 +55,8 @@ import numpy as np
 from fbtrack.synth.body_shapes import chunk_mesh
 from fbtrack.synth.flames_quill import _knots, _smoothstep
 from fbtrack.synth.flames_ribbon import CHEMILUMINESCENCE_LINES
-from fbtrack.synth.flames_soot import photopic, planck
 from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
+from fbtrack.synth.spectral import SpectralCamera
 
 __all__ = [
     "F_NUMBER",
@@ -100,58 +100,24 @@ def lifted_camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
     return np.stack([r, g, b]) * ir_cut
 
 
-@lru_cache(maxsize=1)
-def _white() -> np.ndarray:
-    """Camera signal (3,) of a white Lambertian surface lit by the LEDs at irradiance 1."""
-    lam = _LAMBDA_NM
-    spec = planck(lam, LED_CCT)
-    spec = spec / np.trapezoid(spec, lam * 1e-9)
-    irradiance = LIFTED_LUX / (683.0 * np.trapezoid(photopic(lam) * spec, lam * 1e-9))
-    return np.trapezoid(lifted_camera_response(lam) * irradiance / np.pi * spec, lam * 1e-9,
-                        axis=1)
-
-
-def _signal(spectral_radiance: np.ndarray) -> np.ndarray:
-    """Pixel value (..., 3) RGB (8-bit units, linear, unclipped) of spectral radiance (..., n)
-    W m^-2 sr^-1 m^-1 on :data:`_LAMBDA_NM`."""
-    sig = np.trapezoid(spectral_radiance[..., None, :] * lifted_camera_response(),
-                       _LAMBDA_NM * 1e-9, axis=-1)
-    return 255.0 * sig / _white()
-
-
-@lru_cache(maxsize=2)
-def _planck_table(soot: bool) -> tuple[np.ndarray, np.ndarray]:
-    temps = np.arange(500.0, 2501.0, 5.0)
-    spec = planck(_LAMBDA_NM[None, :], temps[:, None])
-    if soot:
-        spec = spec * (550.0 / _LAMBDA_NM)[None, :] ** SOOT_ALPHA
-    return temps, np.log(np.maximum(_signal(spec), 1e-300))
-
-
-def _table_rgb(T: np.ndarray | float, soot: bool) -> np.ndarray:
-    temps, logt = _planck_table(soot)
-    T = np.clip(np.asarray(T, float), temps[0], temps[-1])
-    return np.exp(np.stack([np.interp(T, temps, logt[:, c]) for c in range(3)], axis=-1))
+#: The lifted look's camera as seen by light (white-balanced to the LEDs).
+_CAMERA = SpectralCamera(lifted_camera_response, LIFTED_LUX, LED_CCT, SOOT_ALPHA, _LAMBDA_NM)
 
 
 def lifted_blackbody_rgb(T: np.ndarray | float) -> np.ndarray:
     """Pixel value (..., 3) RGB of a blackbody at T (...) K through the lifted look's camera."""
-    return _table_rgb(T, False)
+    return _CAMERA.blackbody_rgb(T)
 
 
 def lifted_soot_rgb(T: np.ndarray | float) -> np.ndarray:
     """Pixel value (..., 3) RGB of soot (emissivity 1 at 550 nm, ~ lambda^-1.2) at T (...) K."""
-    return _table_rgb(T, True)
+    return _CAMERA.soot_rgb(T)
 
 
 @lru_cache(maxsize=1)
 def _blue_rgb() -> np.ndarray:
     """Colour (3,) RGB of the flame base's CH* / C2* bands, normalised to its largest channel."""
-    spec = np.zeros_like(_LAMBDA_NM)
-    for lam0, fwhm, peak in CHEMILUMINESCENCE_LINES:
-        spec += peak * np.exp(-0.5 * ((_LAMBDA_NM - lam0) / (fwhm / 2.355)) ** 2)
-    rgb = _signal(spec)
-    return rgb / rgb.max()
+    return _CAMERA.bands_rgb(CHEMILUMINESCENCE_LINES)
 
 
 # ---------------------------------------------------------------------------------------------

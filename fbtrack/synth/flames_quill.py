@@ -61,8 +61,8 @@ import numpy as np
 
 from fbtrack.synth.body_shapes import QUILL_N_LENGTH, QUILL_N_ROLL, quill_surface
 from fbtrack.synth.flames_ribbon import _quad_normals, _shell_topology
-from fbtrack.synth.flames_soot import photopic, planck
 from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
+from fbtrack.synth.spectral import SpectralCamera, lambertian_white
 
 __all__ = [
     "GLARE_PSF",
@@ -109,20 +109,8 @@ def quill_camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
     return np.stack([r, g, b]) * ir_cut
 
 
-def _raw_white(cct: float) -> np.ndarray:
-    """Camera signal (3,) of a white Lambertian surface lit at QUILL_LUX by a blackbody of
-    ``cct`` K."""
-    lam = _LAMBDA_NM
-    spec = planck(lam, cct)
-    spec = spec / np.trapezoid(spec, lam * 1e-9)
-    irradiance = QUILL_LUX / (683.0 * np.trapezoid(photopic(lam) * spec, lam * 1e-9))
-    return np.trapezoid(quill_camera_response(lam) * irradiance / np.pi * spec, lam * 1e-9,
-                        axis=1)
-
-
-@lru_cache(maxsize=1)
-def _white() -> np.ndarray:
-    return _raw_white(LED_CCT)
+#: The quill's camera as seen by light (exposed and white-balanced for the LEDs).
+_CAMERA = SpectralCamera(quill_camera_response, QUILL_LUX, LED_CCT, SOOT_ALPHA, _LAMBDA_NM)
 
 
 @lru_cache(maxsize=1)
@@ -130,42 +118,20 @@ def white_balance_gains() -> np.ndarray:
     """Extra raw gains (3,) RGB of the camera's white balance (a 4800 K preset) on a picture
     that is neutral for the 5600 K LEDs: ``white(LED) / white(preset)`` per channel, scaled so
     that the smallest gain is 1 (as raw multipliers are: a clipped pixel stays white)."""
-    g = _raw_white(LED_CCT) / _raw_white(QUILL_WB_CCT)
+    preset = lambertian_white(quill_camera_response, QUILL_LUX, QUILL_WB_CCT, _LAMBDA_NM)
+    g = _CAMERA.white / preset
     g = g / g[1]
     return g / g.min()
 
 
-def _signal(spectral_radiance: np.ndarray) -> np.ndarray:
-    """Pixel value (..., 3) RGB (8-bit units, unclipped, neutral for the LEDs) of spectral
-    radiance (..., n) W m^-2 sr^-1 m^-1 on :data:`_LAMBDA_NM`."""
-    sig = np.trapezoid(spectral_radiance[..., None, :] * quill_camera_response(),
-                       _LAMBDA_NM * 1e-9, axis=-1)
-    return 255.0 * sig / _white()
-
-
-@lru_cache(maxsize=2)
-def _planck_table(soot: bool) -> tuple[np.ndarray, np.ndarray]:
-    temps = np.arange(500.0, 2501.0, 5.0)
-    spec = planck(_LAMBDA_NM[None, :], temps[:, None])
-    if soot:
-        spec = spec * (550.0 / _LAMBDA_NM)[None, :] ** SOOT_ALPHA
-    return temps, np.log(np.maximum(_signal(spec), 1e-300))
-
-
-def _table_rgb(T: np.ndarray | float, soot: bool) -> np.ndarray:
-    temps, logt = _planck_table(soot)
-    T = np.clip(np.asarray(T, float), temps[0], temps[-1])
-    return np.exp(np.stack([np.interp(T, temps, logt[:, c]) for c in range(3)], axis=-1))
-
-
 def quill_blackbody_rgb(T: np.ndarray | float) -> np.ndarray:
     """Pixel value (..., 3) RGB of a blackbody at T (...) K through the quill's camera."""
-    return _table_rgb(T, False)
+    return _CAMERA.blackbody_rgb(T)
 
 
 def quill_soot_rgb(T: np.ndarray | float) -> np.ndarray:
     """Pixel value (..., 3) RGB of soot (emissivity 1 at 550 nm, ~ lambda^-1.39) at T K."""
-    return _table_rgb(T, True)
+    return _CAMERA.soot_rgb(T)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -49,8 +49,8 @@ from functools import lru_cache
 import numpy as np
 
 from fbtrack.synth.body_shapes import strip_surface
-from fbtrack.synth.flames_soot import photopic, planck
 from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
+from fbtrack.synth.spectral import SpectralCamera
 
 __all__ = [
     "RIBBON_LUX",
@@ -90,50 +90,20 @@ def ribbon_camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
     return np.stack([r, g, b]) * ir_cut
 
 
-@lru_cache(maxsize=1)
-def _white() -> np.ndarray:
-    """Camera signal (3,) of a white Lambertian surface lit by the LEDs at irradiance 1 (the
-    white balance divides by it: it reads 255 in every channel)."""
-    lam = _LAMBDA_NM
-    spec = planck(lam, RIBBON_WB)
-    spec = spec / np.trapezoid(spec, lam * 1e-9)
-    irradiance = RIBBON_LUX / (683.0 * np.trapezoid(photopic(lam) * spec, lam * 1e-9))
-    radiance = irradiance / np.pi * spec
-    return np.trapezoid(ribbon_camera_response(lam) * radiance, lam * 1e-9, axis=1)
-
-
-def _signal(spectral_radiance: np.ndarray) -> np.ndarray:
-    """Pixel value (..., 3) RGB (8-bit units, unclipped) of spectral radiance (..., n) W m^-2
-    sr^-1 m^-1 on :data:`_LAMBDA_NM`."""
-    resp = ribbon_camera_response()
-    sig = np.trapezoid(spectral_radiance[..., None, :] * resp, _LAMBDA_NM * 1e-9, axis=-1)
-    return 255.0 * sig / _white()
-
-
-@lru_cache(maxsize=2)
-def _planck_table(soot: bool) -> tuple[np.ndarray, np.ndarray]:
-    temps = np.arange(500.0, 2501.0, 5.0)
-    spec = planck(_LAMBDA_NM[None, :], temps[:, None])
-    if soot:
-        # Soot emissivity ~ 1/lambda (Rayleigh absorption of small aggregates), relative to 550.
-        spec = spec * (550.0 / _LAMBDA_NM)[None, :]
-    return temps, np.log(np.maximum(_signal(spec), 1e-300))
-
-
-def _table_rgb(T: np.ndarray | float, soot: bool) -> np.ndarray:
-    temps, logt = _planck_table(soot)
-    T = np.clip(np.asarray(T, float), temps[0], temps[-1])
-    return np.exp(np.stack([np.interp(T, temps, logt[:, c]) for c in range(3)], axis=-1))
+#: The ribbon's camera as seen by light (white-balanced to RIBBON_WB: a white surface lit by
+#: the LEDs at irradiance 1 reads 255 in every channel); soot emissivity ~ 1/lambda (Rayleigh
+#: absorption of small aggregates), relative to 550 nm.
+_CAMERA = SpectralCamera(ribbon_camera_response, RIBBON_LUX, RIBBON_WB, 1.0, _LAMBDA_NM)
 
 
 def ribbon_blackbody_rgb(T: np.ndarray | float) -> np.ndarray:
     """Pixel value (..., 3) RGB of a blackbody at T (...) K through the ribbon's camera."""
-    return _table_rgb(T, False)
+    return _CAMERA.blackbody_rgb(T)
 
 
 def ribbon_soot_rgb(T: np.ndarray | float) -> np.ndarray:
     """Pixel value (..., 3) RGB of soot (emissivity ~ 1/lambda, 1 at 550 nm) at T (...) K."""
-    return _table_rgb(T, True)
+    return _CAMERA.soot_rgb(T)
 
 
 #: Chemiluminescence of a hydrocarbon flame's reaction zone: (centre nm, FWHM nm, relative
@@ -146,11 +116,7 @@ CHEMILUMINESCENCE_LINES = ((431.4, 4.0, 0.8), (473.7, 4.0, 0.35), (516.5, 4.0, 1
 def chemiluminescence_rgb() -> np.ndarray:
     """Colour (3,) RGB of the blue flame base's emission bands through the ribbon's camera,
     normalised to its largest channel (blue)."""
-    spec = np.zeros_like(_LAMBDA_NM)
-    for lam0, fwhm, peak in CHEMILUMINESCENCE_LINES:
-        spec += peak * np.exp(-0.5 * ((_LAMBDA_NM - lam0) / (fwhm / 2.355)) ** 2)
-    rgb = _signal(spec)
-    return rgb / rgb.max()
+    return _CAMERA.bands_rgb(CHEMILUMINESCENCE_LINES)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -54,6 +54,7 @@ from functools import lru_cache
 import numpy as np
 
 from fbtrack.synth.blur import line_kernel
+from fbtrack.synth.spectral import SpectralCamera, photopic, planck
 
 __all__ = [
     "LED_LUX",
@@ -65,13 +66,14 @@ __all__ = [
     "flake_outline",
     "flake_points",
     "flake_sdf",
+    "photopic",
+    "planck",
     "soot_channel_factors",
 ]
 
 # ---------------------------------------------------------------------------------------------
 # Radiometry: Planck's law through a camera
 # ---------------------------------------------------------------------------------------------
-_H, _C, _KB = 6.62607015e-34, 2.99792458e8, 1.380649e-23
 _LAMBDA_NM = np.arange(380.0, 801.0, 2.0)
 #: The tunnel's LEDs: illuminance (lux) on a surface at LED irradiance 1 (the axis at mid-strip),
 #: and their white-balance colour temperature (K). The section is filmed dimly lit, so that
@@ -81,15 +83,6 @@ LED_LUX = 60.0
 LED_CCT = 5600.0
 #: Rolling-shutter readout: the first row is exposed this long (s) before the last.
 READOUT_TIME = 0.012
-
-
-def planck(lambda_nm: np.ndarray, T: np.ndarray | float) -> np.ndarray:
-    """Planck's spectral radiance B_lambda (W m^-2 sr^-1 m^-1) at wavelengths (..., n) nm and
-    temperatures T K (broadcast)."""
-    lam = np.asarray(lambda_nm, float) * 1e-9
-    T = np.asarray(T, float)
-    with np.errstate(over="ignore"):
-        return 2 * _H * _C**2 / lam**5 / np.expm1(_H * _C / (lam * _KB * T))
 
 
 def camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
@@ -104,42 +97,21 @@ def camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
     return np.stack([r, g, b]) * ir_cut
 
 
-def photopic(lambda_nm: np.ndarray) -> np.ndarray:
-    """CIE photopic efficiency V(lambda) (a Gaussian fit, peak 1 at 559 nm)."""
-    lam_um = np.asarray(lambda_nm, float) * 1e-3
-    return 1.019 * np.exp(-285.4 * (lam_um - 0.559) ** 2)
+#: The twin's camera as seen by light (white-balanced to the LEDs); its colour table spans
+#: 300-6000 K (the LEDs' own colour temperature included).
+_CAMERA = SpectralCamera(camera_response, LED_LUX, LED_CCT, lambda_nm=_LAMBDA_NM,
+                         temps=np.arange(300.0, 6001.0, 5.0))
 
 
-@lru_cache(maxsize=1)
 def _white_reference() -> np.ndarray:
     """Camera signal (3,) of a white Lambertian surface at LED irradiance 1 (reads 255)."""
-    lam = _LAMBDA_NM
-    spec = planck(lam, LED_CCT)
-    spec = spec / np.trapezoid(spec, lam * 1e-9)           # unit radiant power, W m^-2 per m
-    lm_per_w = 683.0 * np.trapezoid(photopic(lam) * spec, lam * 1e-9)
-    irradiance = LED_LUX / lm_per_w                         # W m^-2
-    radiance = irradiance / np.pi * spec                    # W m^-2 sr^-1 m^-1
-    return np.trapezoid(camera_response(lam) * radiance, lam * 1e-9, axis=1)
-
-
-@lru_cache(maxsize=1)
-def _rgb_table() -> tuple[np.ndarray, np.ndarray]:
-    temps = np.arange(300.0, 6001.0, 5.0)
-    lam = _LAMBDA_NM
-    sig = np.trapezoid(camera_response(lam)[None] * planck(lam[None, :], temps[:, None])[:, None],
-                       lam * 1e-9, axis=2)
-    return temps, (255.0 * sig / _white_reference()).astype(np.float64)
+    return _CAMERA.white
 
 
 def blackbody_rgb(T: np.ndarray | float) -> np.ndarray:
     """Pixel value (..., 3) RGB (8-bit units, unclipped, white-balanced to the LEDs) of a
     blackbody at T (...) K at the twin's exposure. Emitters multiply it by their emissivity."""
-    temps, table = _rgb_table()
-    T = np.clip(np.asarray(T, float), temps[0], temps[-1])
-    # Interpolate the logarithm: the signal changes by orders of magnitude over the table.
-    logt = np.log(np.maximum(table, 1e-300))
-    out = np.stack([np.interp(T, temps, logt[:, c]) for c in range(3)], axis=-1)
-    return np.exp(out)
+    return _CAMERA.blackbody_rgb(T)
 
 
 def soot_channel_factors() -> np.ndarray:
