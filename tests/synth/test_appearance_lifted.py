@@ -14,46 +14,28 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
+from appearance_setup import DIMS, body_state, look_renderer
 
 import fbtrack.synth.flames_lifted as fl
 from fbtrack.errors import InputError
-from fbtrack.models import load_rig, load_tunnel
+from fbtrack.models import load_rig
 from fbtrack.synth.appearance import (
     HELD_OUT_APPEARANCE,
     AppearanceSettings,
     BodyRenderer,
     appearance_for_preset,
     parse_appearance,
-    quaternion_matrix,
     silhouette_points,
 )
 from fbtrack.synth.body_shapes import _mesh_volume_centroid, chunk_mesh
 from fbtrack.synth.render import truth_columns
-from fbtrack.synth.scene import build_scene
 
-DIMS = np.array([0.10, 0.05, 0.03])
-
-
-@pytest.fixture(scope="module")
-def setup():
-    tunnel = load_tunnel()
-    rig = load_rig().scaled(0.4)
-    scenes = {c: build_scene(tunnel, rig[c], seed=3) for c in ("front", "left")}
-    return tunnel, rig, scenes
-
-
-def _state(seed: int, flame: float, glow: float, phase: str, dims=DIMS) -> dict:
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=4)
-    return {"position": np.array([0.0, 0.0, 1.0]) + rng.uniform(-0.03, 0.03, 3),
-            "R": quaternion_matrix(q / np.linalg.norm(q))[0], "dims": np.asarray(dims, float),
-            "flame": flame, "glow": glow, "phase": phase}
+#: The scale of this module's rig (the `setup` fixture, tests/synth/conftest.py; 0.25 elsewhere).
+RIG_SCALE = 0.4
 
 
 def _renderer(setup, cam: str, seed: int = 5, preset: str = "standard") -> BodyRenderer:
-    tunnel, rig, scenes = setup
-    app = appearance_for_preset(preset, "lifted")
-    return BodyRenderer(rig[cam], tunnel, scenes[cam], app, "slab", seed=seed)
+    return look_renderer(setup, "lifted", cam, seed, preset)
 
 
 def _layers(body: BodyRenderer, state: dict, t: float = 0.3):
@@ -162,7 +144,7 @@ def test_glowing_body_where_the_truth_says(setup, cam):
     body = _renderer(setup, cam)
     camera = body.camera
     for seed in range(3):
-        st = _state(seed, 0.0, 0.6, "glowing")
+        st = body_state(seed, 0.0, 0.6, "glowing")
         _, (box, cov, _, _) = _layers(body, st)
         Y, X = _grid(box)
         sil = camera.project(silhouette_points(st["position"], st["R"], st["dims"], "chunk",
@@ -193,7 +175,7 @@ def test_flame_stands_off_downstream_and_is_wider(setup, cam):
     assert np.ptp(lifts) > 0.8 * D                 # it fluctuates
     n = 0
     for seed in range(3):
-        st = _state(seed, 0.9, 0.0, "flaming")
+        st = body_state(seed, 0.9, 0.0, "flaming")
         for t in np.arange(0.3, 3.0, 0.37):
             if fl.blowoff_level(rnd, t) < 1.0:
                 continue
@@ -224,7 +206,7 @@ def test_blowoff_puts_the_flame_out(setup):
     assert rnd.blow_dur.min() >= 0.1 and rnd.blow_dur.max() <= 0.5
     out = np.nonzero(sel & (rnd.blow_depth == 1.0) & (rnd.blow_dur > 0.2))[0][:3]
     assert len(out) == 3
-    st = _state(2, 0.9, 0.0, "flaming")
+    st = body_state(2, 0.9, 0.0, "flaming")
     for k in out:
         t_mid = rnd.blow_t[k] + 0.5 * rnd.blow_dur[k]
         assert fl.blowoff_level(rnd, t_mid) == 0.0
@@ -242,7 +224,7 @@ def test_flame_puffs_at_its_strouhal_frequency(setup):
     body = _renderer(setup, "front")
     lr = body.lifted
     lr.rnd = replace(lr.rnd, blow_depth=np.zeros_like(lr.rnd.blow_depth))
-    st = _state(4, 0.9, 0.0, "flaming")
+    st = body_state(4, 0.9, 0.0, "flaming")
     f_p = fl.puff_frequency(lr.rnd, st["dims"])
     d = float(np.prod(DIMS)) ** (1 / 3)
     assert f_p == pytest.approx(np.clip(lr.rnd.strouhal * lr.rnd.u_rel / d, 3, 8))
@@ -268,7 +250,7 @@ def test_glowing_body_grows_lighter_and_glows_in_cracks(setup):
     Its glow is in the cracks and edges, hotter on the upstream (-z) faces, and dims with the
     glow schedule."""
     body = _renderer(setup, "front")
-    base = dict(_state(1, 0.0, 0.0, "flaming"), position=np.array([0.0, 0.0, 1.0]))
+    base = dict(body_state(1, 0.0, 0.0, "flaming"), position=np.array([0.0, 0.0, 1.0]))
 
     def grey(state):
         frame = _draw(body, state).astype(float)
@@ -301,7 +283,7 @@ def test_ash_flakes_rise_and_cool(setup):
     as it cools; it is drawn above the body (none while flaming)."""
     body = _renderer(setup, "left")
     lr = body.lifted
-    st = _state(3, 0.0, 0.5, "glowing")
+    st = body_state(3, 0.0, 0.5, "glowing")
     k = int(np.nonzero(lr.rnd.flake_t > 1.0)[0][0])
     t0 = lr.rnd.flake_t[k]
     zs, powers = [], []
@@ -416,7 +398,7 @@ def test_seeded_determinism(setup):
     """One seed draws the same frame twice; another seed draws another brand."""
     def draw(seed):
         body = _renderer(setup, "left", seed=seed)
-        return _draw(body, _state(5, 0.8, 0.5, "flaming")).astype(int)
+        return _draw(body, body_state(5, 0.8, 0.5, "flaming")).astype(int)
 
     a, b, c = draw(8), draw(8), draw(9)
     assert np.array_equal(a, b)
@@ -438,7 +420,7 @@ def test_other_looks_have_no_lifted_machinery_and_edges_draw(setup):
     w, h = cam.image_size
     for uv in ([-3, h / 2], [w + 2, h / 2], [w / 2, -2], [w / 2, h + 3], [0.3, 0.2]):
         ray = cam.ray(np.array([uv], float))[0]
-        st = dict(_state(1, 0.8, 0.3, "flaming"), position=cam.centre + ray * (2.2 / ray[1]))
+        st = dict(body_state(1, 0.8, 0.3, "flaming"), position=cam.centre + ray * (2.2 / ray[1]))
         frame = body.scene.background(1.0).copy()
         times = 0.3 + np.linspace(-0.006, 0.006, body.s.blur_samples)
         body.draw(frame, [st] * len(times), times, 1.0)

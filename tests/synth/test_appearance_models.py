@@ -6,37 +6,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from appearance_setup import body_state
 
 from fbtrack.errors import InputError
-from fbtrack.models import load_rig, load_tunnel
 from fbtrack.synth.appearance import (
     APPEARANCES,
     HELD_OUT_APPEARANCE,
     BodyRenderer,
     appearance_for_preset,
     parse_appearance,
-    quaternion_matrix,
     silhouette_points,
 )
-from fbtrack.synth.scene import build_scene
-
-DIMS = np.array([0.10, 0.05, 0.03])
-
-
-@pytest.fixture(scope="module")
-def setup():
-    tunnel = load_tunnel()
-    rig = load_rig().scaled(0.25)
-    scenes = {c: build_scene(tunnel, rig[c], seed=3) for c in ("front", "left")}
-    return tunnel, rig, scenes
-
-
-def _state(seed: int, flame: float, glow: float, phase: str) -> dict:
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=4)
-    return {"position": np.array([0.0, 0.0, 1.0]) + rng.uniform(-0.03, 0.03, 3),
-            "R": quaternion_matrix(q / np.linalg.norm(q))[0], "dims": DIMS.copy(),
-            "flame": flame, "glow": glow, "phase": phase}
 
 
 def _draw(setup, cam: str, appearance: str, state: dict, t: float = 0.3):
@@ -68,7 +48,7 @@ def test_flame_light_lies_above_the_body(setup, appearance, cam):
     """The brightest added light of a flaming body is above (smaller v than) the projected
     centre, by more than the body's own half-extent for the splat and plume flames."""
     for seed in range(3):
-        st = _state(seed, 1.0, 0.0, "flaming")
+        st = body_state(seed, 1.0, 0.0, "flaming")
         frame, bg, body, camera = _draw(setup, cam, appearance, st)
         added = (frame - bg).sum(axis=2)
         uv = camera.project(st["position"][None])[0]
@@ -89,7 +69,7 @@ def test_body_shapes_lie_in_their_silhouette_box(setup, shape):
     """A glowing body of another shape changes the picture inside its silhouette's box (a bark
     strip: the hull of its facets), and its pixels centre near the projected centre."""
     for seed in range(3):
-        st = _state(seed, 0.0, 0.6, "glowing")
+        st = body_state(seed, 0.0, 0.6, "glowing")
         frame, bg, body, camera = _draw(setup, "front", f"splat/{shape}", st)
         assert body.shape == shape
         changed = np.abs(frame - bg).max(axis=2) > 12
@@ -105,7 +85,7 @@ def test_body_shapes_lie_in_their_silhouette_box(setup, shape):
 
 def test_plume_smoke_and_sparks_go_downstream(setup):
     """The plume's smoke dims or tints the wall above the flame tip, never below the body."""
-    st = _state(1, 1.0, 0.0, "flaming")
+    st = body_state(1, 1.0, 0.0, "flaming")
     frame, bg, _, camera = _draw(setup, "left", "plume", st)
     diff = np.abs(frame - bg).max(axis=2)
     uv = camera.project(st["position"][None])[0]

@@ -7,51 +7,28 @@ white-balances as it says."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pandas as pd
 import pytest
+from appearance_setup import DIMS, body_state, look_renderer
 
 import fbtrack.synth.flames_quill as fq
 from fbtrack.errors import InputError
-from fbtrack.models import load_rig, load_tunnel
+from fbtrack.models import load_rig
 from fbtrack.synth.appearance import (
     HELD_OUT_APPEARANCE,
     AppearanceSettings,
     BodyRenderer,
     appearance_for_preset,
     parse_appearance,
-    quaternion_matrix,
     silhouette_points,
 )
 from fbtrack.synth.body_shapes import quill_surface
 from fbtrack.synth.render import truth_columns
-from fbtrack.synth.scene import build_scene
-
-DIMS = np.array([0.10, 0.05, 0.03])
-
-
-@pytest.fixture(scope="module")
-def setup():
-    tunnel = load_tunnel()
-    rig = load_rig().scaled(0.25)
-    scenes = {c: build_scene(tunnel, rig[c], seed=3) for c in ("front", "left")}
-    return tunnel, rig, scenes
-
-
-def _state(seed: int, flame: float, glow: float, phase: str, dims=DIMS) -> dict:
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=4)
-    return {"position": np.array([0.0, 0.0, 1.0]) + rng.uniform(-0.03, 0.03, 3),
-            "R": quaternion_matrix(q / np.linalg.norm(q))[0], "dims": np.asarray(dims, float),
-            "flame": flame, "glow": glow, "phase": phase}
 
 
 def _renderer(setup, cam: str, seed: int = 5, **changes) -> BodyRenderer:
-    tunnel, rig, scenes = setup
-    app = replace(appearance_for_preset("standard", "quill"), **changes)
-    return BodyRenderer(rig[cam], tunnel, scenes[cam], app, "slab", seed=seed)
+    return look_renderer(setup, "quill", cam, seed, **changes)
 
 
 def _layers(body: BodyRenderer, state: dict, t: float = 0.3):
@@ -157,7 +134,7 @@ def test_silhouette_against_the_truth(setup, cam):
     body = _renderer(setup, cam)
     camera = body.camera
     for seed in range(3):
-        st = _state(seed, 0.0, 0.0, "burnout")
+        st = body_state(seed, 0.0, 0.0, "burnout")
         box, cov, _, _ = _layers(body, st)
         Y, X = _grid(box)
         sil = camera.project(silhouette_points(st["position"], st["R"], st["dims"], "quill",
@@ -183,7 +160,7 @@ def test_flame_sits_downstream(setup, cam):
     body = _renderer(setup, cam)
     k = body.camera.pixels_per_metre(np.array([0.0, 0.0, 1.0]))
     for seed in range(3):
-        st = _state(seed, 0.9, 0.0, "flaming")
+        st = body_state(seed, 0.9, 0.0, "flaming")
         for t in (0.3, 0.33, 0.37):
             box, _, _, emit = _layers(body, st, t)
             Y, _ = _grid(box)
@@ -199,7 +176,7 @@ def test_flame_puffs_at_its_frequency_and_lifts(setup):
     body at times (a gap), more than at a high one; flashes come and go."""
     body = _renderer(setup, "front")
     q = body.quill
-    st = _state(4, 0.9, 0.3, "flaming")
+    st = body_state(4, 0.9, 0.3, "flaming")
     times = np.arange(0.0, 2.0, 0.005)
     top = []
     saved = fq._FLASH_P
@@ -240,7 +217,7 @@ def test_cracks_and_windward_faces_glow_hotter(setup):
     upstream (-z, windward) emit more than faces looking downstream; glow is redder (G/R) than
     the flame and its hottest quads read 60-250 in R (physics.md 5.3), unclipped."""
     body = _renderer(setup, "front")
-    st = _state(2, 0.0, 0.7, "glowing")
+    st = body_state(2, 0.0, 0.7, "glowing")
     plan = body.quill.plan(st, 0.4, 1.0)
     L = st["dims"][0]
     crack = fq._crack_unit((round(st["dims"][1] / L, 6), round(st["dims"][2] / L, 6)),
@@ -252,7 +229,7 @@ def test_cracks_and_windward_faces_glow_hotter(setup):
     plain = outer & (crack < 0.02)
     assert r[plain & (nz < -0.6)].mean() > 1.3 * r[plain & (nz > 0.6)].mean()
     assert 60 < r.max() < 250
-    flame = _layers(body, _state(2, 0.9, 0.0, "flaming"))[3]
+    flame = _layers(body, body_state(2, 0.9, 0.0, "flaming"))[3]
     g_r_flame = flame[..., 1].sum() / flame[..., 2].sum()
     assert plan.emit[:, 1].sum() / plan.emit[:, 0].sum() < 0.75 * g_r_flame
 
@@ -277,7 +254,7 @@ def test_glare_and_blooming_around_the_brand(setup):
     nor flame is) the picture is brighter than without the lens's glare; the direct image
     saturates (a clipped flame core)."""
     body = _renderer(setup, "front")
-    st = _state(1, 1.0, 0.2, "flaming")
+    st = body_state(1, 1.0, 0.2, "flaming")
     times = 0.3 + np.linspace(-0.006, 0.006, body.s.blur_samples)
 
     def draw():
@@ -369,7 +346,7 @@ def test_seeded_determinism(setup):
     """One seed draws the same frame twice; another seed draws another brand."""
     def draw(seed):
         body = _renderer(setup, "left", seed=seed)
-        st = _state(5, 0.7, 0.5, "flaming")
+        st = body_state(5, 0.7, 0.5, "flaming")
         frame = body.scene.background(1.0).copy()
         times = 0.3 + np.linspace(-0.006, 0.006, body.s.blur_samples)
         body.draw(frame, [st] * len(times), times, 1.0, ghosts=False)
@@ -390,7 +367,7 @@ def test_a_quill_at_the_image_edge_draws(setup):
     for uv in ([-3, h / 2], [w + 2, h / 2], [w / 2, -2], [w / 2, h + 3], [0.3, 0.2],
                [w - 0.6, h - 0.5]):
         ray = cam.ray(np.array([uv], float))[0]
-        st = dict(_state(1, 0.8, 0.3, "flaming"), position=cam.centre + ray * (2.2 / ray[1]))
+        st = dict(body_state(1, 0.8, 0.3, "flaming"), position=cam.centre + ray * (2.2 / ray[1]))
         frame = body.scene.background(1.0).copy()
         times = 0.3 + np.linspace(-0.006, 0.006, body.s.blur_samples)
         body.draw(frame, [st] * len(times), times, 1.0)

@@ -5,51 +5,28 @@ its flame goes out in places as the burning rate falls, and its camera does what
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pandas as pd
 import pytest
+from appearance_setup import DIMS, body_state, look_renderer
 
 import fbtrack.synth.flames_ribbon as fr
 from fbtrack.errors import InputError
-from fbtrack.models import load_rig, load_tunnel
+from fbtrack.models import load_rig
 from fbtrack.synth.appearance import (
     HELD_OUT_APPEARANCE,
     AppearanceSettings,
     BodyRenderer,
     appearance_for_preset,
     parse_appearance,
-    quaternion_matrix,
     silhouette_points,
 )
 from fbtrack.synth.body_shapes import strip_surface
 from fbtrack.synth.render import truth_columns
-from fbtrack.synth.scene import build_scene
-
-DIMS = np.array([0.10, 0.05, 0.03])
-
-
-@pytest.fixture(scope="module")
-def setup():
-    tunnel = load_tunnel()
-    rig = load_rig().scaled(0.25)
-    scenes = {c: build_scene(tunnel, rig[c], seed=3) for c in ("front", "left")}
-    return tunnel, rig, scenes
-
-
-def _state(seed: int, flame: float, glow: float, phase: str, dims=DIMS) -> dict:
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=4)
-    return {"position": np.array([0.0, 0.0, 1.0]) + rng.uniform(-0.03, 0.03, 3),
-            "R": quaternion_matrix(q / np.linalg.norm(q))[0], "dims": np.asarray(dims, float),
-            "flame": flame, "glow": glow, "phase": phase}
 
 
 def _renderer(setup, cam: str, seed: int = 5, **changes) -> BodyRenderer:
-    tunnel, rig, scenes = setup
-    app = replace(appearance_for_preset("standard", "ribbon"), **changes)
-    return BodyRenderer(rig[cam], tunnel, scenes[cam], app, "slab", seed=seed)
+    return look_renderer(setup, "ribbon", cam, seed, **changes)
 
 
 def _layers(body: BodyRenderer, state: dict, t: float = 0.3, ss: int = 4):
@@ -176,7 +153,7 @@ def test_strip_silhouette_against_the_truth(setup, cam):
     body = _renderer(setup, cam)
     camera = body.camera
     for seed in range(2):
-        st = _state(seed, 0.0, 0.0, "burnout")
+        st = body_state(seed, 0.0, 0.0, "burnout")
         box, cov, _, _ = _layers(body, st)
         # The pixels the strip touches, and one more all round.
         r, c = np.nonzero(cov > 0)
@@ -216,7 +193,7 @@ def test_flame_rises_downstream_with_a_bluer_base(setup, cam):
     body = _renderer(setup, cam)
     k = body.camera.pixels_per_metre(np.array([0.0, 0.0, 1.0]))
     for seed in range(3):
-        st = _state(seed, 0.9, 0.0, "flaming")
+        st = body_state(seed, 0.9, 0.0, "flaming")
         box, cov, _, emit = _layers(body, st)
         Y, _ = _grid(box)
         lum = emit.sum(axis=2)
@@ -230,7 +207,7 @@ def test_flame_rises_downstream_with_a_bluer_base(setup, cam):
         b_r = emit[..., 0].sum(axis=1) / np.maximum(emit[..., 2].sum(axis=1), 1e-9)
         low, high = lit[-n:], lit[:n]
         assert np.median(b_r[low]) > 1.3 * np.median(b_r[high])
-    plan = body.ribbon.plan(_state(1, 0.9, 0.0, "flaming"), 0.3, 1.0)
+    plan = body.ribbon.plan(body_state(1, 0.9, 0.0, "flaming"), 0.3, 1.0)
     rgb = plan.flame_rgb
     ratio = rgb[:, 2] / rgb[:, 0]
     base = ratio.reshape(-1, body.ribbon.N_FLAME)[:, 0]
@@ -243,10 +220,10 @@ def test_glow_is_redder_than_flame_and_travels(setup):
     """Glowing char's emitted light has a lower G/R than a flame's; the glow's centroid moves
     from the ignited end of the strip towards the other as the char is consumed."""
     body = _renderer(setup, "front")
-    flame = _layers(body, _state(2, 0.9, 0.0, "flaming"))[3]
+    flame = _layers(body, body_state(2, 0.9, 0.0, "flaming"))[3]
     g_r_flame = flame[..., 1].sum() / flame[..., 2].sum()
     cam = body.camera
-    st = _state(2, 0.0, 0.75, "glowing")
+    st = body_state(2, 0.0, 0.75, "glowing")
     surf = strip_surface(st["dims"])
     ends = cam.project(surf.mid[[0, -1], surf.mid.shape[1] // 2] @ st["R"].T + st["position"])
     along = []
@@ -275,7 +252,7 @@ def test_flame_goes_out_in_places_as_the_burning_rate_falls(setup):
     times = np.arange(0.0, 3.0, 0.05)
 
     def share(fl):
-        st = _state(3, fl, 0.0, "flaming")
+        st = body_state(3, fl, 0.0, "flaming")
         return np.array([len(ribbon.plan(st, t, 1.0).flame_pts) / n for t in times])
 
     high, low = share(0.9), share(0.25)
@@ -333,7 +310,7 @@ def test_seeded_determinism(setup):
     """One seed draws the same frame twice; another seed draws another flame."""
     def draw(seed):
         body = _renderer(setup, "left", seed=seed)
-        st = _state(5, 0.7, 0.5, "flaming")
+        st = body_state(5, 0.7, 0.5, "flaming")
         frame = body.scene.background(1.0).copy()
         times = 0.3 + np.linspace(-0.006, 0.006, body.s.blur_samples)
         body.draw(frame, [st] * len(times), times, 1.0, ghosts=False)
@@ -353,7 +330,7 @@ def test_a_strip_at_the_image_edge_draws(setup):
     for uv in ([-3, h / 2], [w + 2, h / 2], [w / 2, -2], [w / 2, h + 3], [0.3, 0.2],
                [w - 0.6, h - 0.5]):
         ray = cam.ray(np.array([uv], float))[0]
-        st = dict(_state(1, 0.8, 0.3, "flaming"), position=cam.centre + ray * (2.2 / ray[1]))
+        st = dict(body_state(1, 0.8, 0.3, "flaming"), position=cam.centre + ray * (2.2 / ray[1]))
         bg = body.scene.background(1.0)
         frame = bg.copy()
         times = 0.3 + np.linspace(-0.006, 0.006, body.s.blur_samples)

@@ -8,46 +8,23 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from appearance_setup import DIMS, body_state, look_renderer
 
 import fbtrack.synth.flames_soot as fs
 from fbtrack.errors import InputError
-from fbtrack.models import load_rig, load_tunnel
+from fbtrack.models import load_rig
 from fbtrack.synth.appearance import (
     HELD_OUT_APPEARANCE,
     BodyRenderer,
     appearance_for_preset,
     parse_appearance,
-    quaternion_matrix,
     silhouette_points,
 )
 from fbtrack.synth.render import truth_columns
-from fbtrack.synth.scene import build_scene
-
-DIMS = np.array([0.10, 0.05, 0.03])
-
-
-@pytest.fixture(scope="module")
-def setup():
-    tunnel = load_tunnel()
-    rig = load_rig().scaled(0.25)
-    scenes = {c: build_scene(tunnel, rig[c], seed=3) for c in ("front", "left")}
-    return tunnel, rig, scenes
-
-
-def _state(seed: int, flame: float, glow: float, phase: str, dims=DIMS) -> dict:
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=4)
-    return {"position": np.array([0.0, 0.0, 1.0]) + rng.uniform(-0.03, 0.03, 3),
-            "R": quaternion_matrix(q / np.linalg.norm(q))[0], "dims": np.asarray(dims, float),
-            "flame": flame, "glow": glow, "phase": phase}
 
 
 def _renderer(setup, cam: str, seed: int = 5, **changes) -> BodyRenderer:
-    from dataclasses import replace
-
-    tunnel, rig, scenes = setup
-    app = replace(appearance_for_preset("standard", "soot"), **changes)
-    return BodyRenderer(rig[cam], tunnel, scenes[cam], app, "slab", seed=seed)
+    return look_renderer(setup, "soot", cam, seed, **changes)
 
 
 def _draw(body: BodyRenderer, state: dict, light: float = 1.0, t: float = 0.3,
@@ -148,7 +125,7 @@ def test_flame_pixels_have_the_colour_of_their_temperature(setup, monkeypatch):
         return (kappa * 5e-3).astype(np.float32), np.full(len(X), 1250.0, np.float32)
 
     black = np.zeros((*setup[2]["front"].aperture.shape, 3), np.uint8)
-    st = _state(1, 0.8, 0.0, "flaming")
+    st = body_state(1, 0.8, 0.0, "flaming")
     monkeypatch.setattr(fs, "_flame_field", isothermal)
     body = _renderer(setup, "front", ember_gain=0.0)
     frame = _draw(body, st, light=0.0, frame=black.copy()).astype(float)
@@ -180,7 +157,7 @@ def test_flame_pixels_have_the_colour_of_their_temperature(setup, monkeypatch):
 def test_smoke_dims_what_is_behind_it(setup, monkeypatch):
     """Above the flame tip the smoke column darkens the lit wall (with and without smoke on one
     frame); without smoke the wall there is untouched."""
-    st = _state(2, 0.9, 0.3, "flaming")
+    st = body_state(2, 0.9, 0.3, "flaming")
     real = fs._frame_scene
 
     def no_smoke(*args, **kwargs):
@@ -248,7 +225,7 @@ def test_flake_lies_in_the_truth_box(setup, phase, flame, glow):
     only below the body's top does the body count, the flame rises above it), close to all
     four of its sides, and its pixels centre near the projected centre."""
     for seed in range(3):
-        st = _state(seed, flame, glow, phase)
+        st = body_state(seed, flame, glow, phase)
         body = _renderer(setup, "front", ember_gain=0.0)
         assert body.soot.shape == "flake"
         frame = _draw(body, st).astype(float)
@@ -301,7 +278,7 @@ def test_rolling_shutter_and_motion_blur(setup):
     """A body moving at v is drawn where it is at its rows' readout time: its centroid moves by
     v times READOUT_TIME times (row / height - 1/2) (half the difference between moving at +v
     and at -v, which blur equally); blur along the motion widens it."""
-    st = _state(4, 0.0, 0.7, "glowing")
+    st = body_state(4, 0.0, 0.7, "glowing")
     st["position"] = np.array([0.0, 0.0, 0.55])       # well below the image centre row
     vel = np.array([1.5, 0.0, 0.0])
     still = _draw(_renderer(setup, "front", ember_gain=0.0), st).astype(float)
@@ -336,7 +313,7 @@ def test_auto_exposure_follows_a_bright_flame(setup):
     body = _renderer(setup, "front", ember_gain=0.0)
     cam = body.camera
     w, h = cam.image_size
-    st = _state(3, 1.0, 0.5, "flaming")
+    st = body_state(3, 1.0, 0.5, "flaming")
     # Put the brand at the image centre (inside the metering window).
     ray = cam.ray(np.array([[0.5 * w, 0.55 * h]]))[0]
     st["position"] = cam.centre + ray * (0.0 - cam.centre[1]) / ray[1]
@@ -356,7 +333,7 @@ def test_auto_exposure_follows_a_bright_flame(setup):
 
 def test_seeded_determinism(setup):
     """One seed draws the same frame twice; another seed draws another flame and char."""
-    st = _state(5, 0.7, 0.5, "flaming")
+    st = body_state(5, 0.7, 0.5, "flaming")
     a = _draw(_renderer(setup, "left", seed=8), st)
     b = _draw(_renderer(setup, "left", seed=8), st)
     c = _draw(_renderer(setup, "left", seed=9), st)
