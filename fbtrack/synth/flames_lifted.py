@@ -55,6 +55,7 @@ import numpy as np
 from fbtrack.synth.body_shapes import chunk_mesh
 from fbtrack.synth.flames_quill import _knots, _smoothstep
 from fbtrack.synth.flames_ribbon import CHEMILUMINESCENCE_LINES
+from fbtrack.synth.flames_soot import ember_samples, exposure_mid, window_weights
 from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
 from fbtrack.synth.spectral import SpectralCamera
 
@@ -604,23 +605,12 @@ class LiftedRenderer:
         return f_pts, f_rgb, np.concatenate(out_l), source, strength
 
     # -- drawing -------------------------------------------------------------------------------
-    def _mid(self, states: list[dict], times: np.ndarray) -> tuple[dict, float, np.ndarray]:
-        times = np.asarray(times, float)
-        t = float(times.mean())
-        st = dict(states[len(states) // 2])
-        pos = np.array([s["position"] for s in states], float)
-        vel = np.zeros(3)
-        if len(states) >= 2 and times[-1] > times[0]:
-            vel = (pos[-1] - pos[0]) / (times[-1] - times[0])
-            st["position"] = pos[0] + vel * (t - times[0])
-        return st, t, vel
-
     def draw(self, frame: np.ndarray, states: list[dict], times: np.ndarray, light: float,
              ghosts: bool = True) -> None:
         """Draw the chunk, its glow and flame (and their reflections), then the ash flakes it
         sheds, for the sub-frame ``states`` at ``times`` into ``frame`` (H, W, 3) uint8 BGR, in
         place, defocused by the lens."""
-        st, t, vel = self._mid(states, times)
+        st, t, vel = exposure_mid(states, times)
         plan = self.plan(st, t, light)
         if ghosts and self.s.ghost_gain > 0:
             for face in self.body.mirrors:
@@ -671,13 +661,9 @@ class LiftedRenderer:
         if got is None:
             return
         box, cov, refl, emit = got
-        x0, y0, x1, y1 = box
-        m = mask[y0:y1, x0:x1].astype(np.float32) * np.float32(gain)
-        if weight is not None:
-            m = m * weight[y0:y1, x0:x1]
-        if not np.any(m):
+        m3 = window_weights(mask, weight, gain, box)
+        if m3 is None:
             return
-        m3 = m[..., None]
         out = self.sensor.linear(frame, box) * (1 - m3 * cov[..., None]) + m3 * (refl + emit)
         self.sensor.write(frame, box, out)
 
@@ -772,15 +758,10 @@ class LiftedRenderer:
         e = self.s.exposure
         sub = t + e * ((np.arange(12) + 0.5) / 12 - 0.5)
         for ember in embers:
-            et = np.asarray(ember.times, float)
-            if len(et) < 2 or sub[-1] < et[0] or sub[0] > et[-1]:
+            got = ember_samples(ember, sub)
+            if got is None:
                 continue
-            alive = (sub >= et[0]) & (sub <= et[-1])
-            ts = sub[alive]
-            pos = np.stack([np.interp(ts, et, ember.positions[:, i]) for i in range(3)], 1)
-            b = float(np.interp(ts.mean(), et, ember.brightness))
-            if b <= 0:
-                continue
+            et, alive, ts, pos, b = got
             size = float(ember.size)
             T = 950.0 + 200.0 * np.clip(b, 0, 1)
             pw = (0.9 * lifted_blackbody_rgb(T) * size * size * self.s.ember_gain

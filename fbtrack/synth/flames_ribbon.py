@@ -49,6 +49,7 @@ from functools import lru_cache
 import numpy as np
 
 from fbtrack.synth.body_shapes import strip_surface
+from fbtrack.synth.flames_soot import ember_samples, exposure_mid, window_weights
 from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
 from fbtrack.synth.spectral import SpectralCamera
 
@@ -444,22 +445,11 @@ class RibbonRenderer:
         return pts.reshape(-1, 3), power.reshape(-1, 3), low.reshape(-1)
 
     # -- drawing -------------------------------------------------------------------------------
-    def _mid(self, states: list[dict], times: np.ndarray) -> tuple[dict, float, np.ndarray]:
-        times = np.asarray(times, float)
-        t = float(times.mean())
-        st = dict(states[len(states) // 2])
-        pos = np.array([s["position"] for s in states], float)
-        vel = np.zeros(3)
-        if len(states) >= 2 and times[-1] > times[0]:
-            vel = (pos[-1] - pos[0]) / (times[-1] - times[0])
-            st["position"] = pos[0] + vel * (t - times[0])
-        return st, t, vel
-
     def draw(self, frame: np.ndarray, states: list[dict], times: np.ndarray, light: float,
              ghosts: bool = True) -> None:
         """Draw the strip, its glow and flame (and their reflections) for the sub-frame
         ``states`` at ``times`` into ``frame`` (H, W, 3) uint8 BGR, in place."""
-        st, t, vel = self._mid(states, times)
+        st, t, vel = exposure_mid(states, times)
         plan = self.plan(st, t, light)
         if ghosts and self.s.ghost_gain > 0:
             for face in self.body.mirrors:
@@ -493,13 +483,10 @@ class RibbonRenderer:
         if got is None:
             return
         (x0, y0, x1, y1), cov, refl, emit = got
-        m = mask[y0:y1, x0:x1].astype(np.float32) * np.float32(gain)
-        if weight is not None:
-            m = m * weight[y0:y1, x0:x1]
-        if not np.any(m):
+        m3 = window_weights(mask, weight, gain, (x0, y0, x1, y1))
+        if m3 is None:
             return
         roi = frame[y0:y1, x0:x1].astype(np.float32)
-        m3 = m[..., None]
         out = roi * (1 - m3 * cov[..., None]) + m3 * (refl + emit)
         frame[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
@@ -520,15 +507,10 @@ class RibbonRenderer:
         sub = t + e * (np.arange(8) + 0.5) / 8 - 0.5 * e
         along = np.linspace(-0.5, 0.5, 7)
         for n_e, ember in enumerate(embers):
-            et = np.asarray(ember.times, float)
-            if len(et) < 2 or sub[-1] < et[0] or sub[0] > et[-1]:
+            got = ember_samples(ember, sub)
+            if got is None:
                 continue
-            alive = (sub >= et[0]) & (sub <= et[-1])
-            ts = sub[alive]
-            pos = np.stack([np.interp(ts, et, ember.positions[:, i]) for i in range(3)], 1)
-            b = float(np.interp(ts.mean(), et, ember.brightness))
-            if b <= 0:
-                continue
+            et, alive, ts, pos, b = got
             r = np.random.default_rng([n_e, 77])
             length = float(ember.size) * r.uniform(1.5, 3.0)
             axis0 = r.normal(size=3)

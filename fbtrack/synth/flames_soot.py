@@ -63,12 +63,15 @@ __all__ = [
     "SootRenderer",
     "blackbody_rgb",
     "camera_response",
+    "ember_samples",
+    "exposure_mid",
     "flake_outline",
     "flake_points",
     "flake_sdf",
     "photopic",
     "planck",
     "soot_channel_factors",
+    "window_weights",
 ]
 
 # ---------------------------------------------------------------------------------------------
@@ -112,6 +115,53 @@ def blackbody_rgb(T: np.ndarray | float) -> np.ndarray:
     """Pixel value (..., 3) RGB (8-bit units, unclipped, white-balanced to the LEDs) of a
     blackbody at T (...) K at the twin's exposure. Emitters multiply it by their emissivity."""
     return _CAMERA.blackbody_rgb(T)
+
+
+def exposure_mid(states: list[dict], times: np.ndarray) -> tuple[dict, float, np.ndarray]:
+    """The exposure-centre state of sub-frame ``states`` at ``times`` (s): the middle state with
+    its position moved to the mean time, that time, and the body's velocity (3,) m/s over the
+    exposure (zero for one state)."""
+    times = np.asarray(times, float)
+    t = float(times.mean())
+    st = dict(states[len(states) // 2])
+    pos = np.array([s["position"] for s in states], float)
+    if len(states) >= 2 and times[-1] > times[0]:
+        vel = (pos[-1] - pos[0]) / (times[-1] - times[0])
+        st["position"] = pos[0] + vel * (t - times[0])
+    else:
+        vel = np.zeros(3)
+    return st, t, vel
+
+
+def window_weights(mask: np.ndarray, weight: np.ndarray | None, gain: float,
+                   box: tuple[int, int, int, int]) -> np.ndarray | None:
+    """Compositing weights (h, w, 1) float32 of the pixel box ``(x0, y0, x1, y1)``: ``mask``
+    (H, W) (where the camera sees the section, or a window) times ``gain`` times ``weight``
+    (H, W; a window's reflectance) where given; None where they are all zero."""
+    x0, y0, x1, y1 = box
+    m = mask[y0:y1, x0:x1].astype(np.float32) * np.float32(gain)
+    if weight is not None:
+        m = m * weight[y0:y1, x0:x1]
+    if not np.any(m):
+        return None
+    return m[..., None]
+
+
+def ember_samples(ember, sub: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None:
+    """An ember's samples within the exposure's sub-frame times ``sub`` (k,) s: its track's
+    times (n,) s, which samples are alive (k,) bool, their times (a,), positions (a, 3) m and the
+    ember's mean brightness; None when it is not alive then or is dark."""
+    et = np.asarray(ember.times, float)
+    if len(et) < 2 or sub[-1] < et[0] or sub[0] > et[-1]:
+        return None
+    alive = (sub >= et[0]) & (sub <= et[-1])
+    ts = sub[alive]
+    pos = np.stack([np.interp(ts, et, ember.positions[:, i]) for i in range(3)], 1)
+    b = float(np.interp(ts.mean(), et, ember.brightness))
+    if b <= 0:
+        return None
+    return et, alive, ts, pos, b
 
 
 def soot_channel_factors() -> np.ndarray:
@@ -919,18 +969,6 @@ class SootRenderer:
         return self.tracer.trace(o, d, fr)
 
     # -- frames --------------------------------------------------------------------------------
-    def _mid(self, states: list[dict], times: np.ndarray) -> tuple[dict, float, np.ndarray]:
-        """The exposure-centre state, its time and the body's velocity (3,) m/s."""
-        times = np.asarray(times, float)
-        t = float(times.mean())
-        st = dict(states[len(states) // 2])
-        pos = np.array([s["position"] for s in states], float)
-        if len(states) >= 2 and times[-1] > times[0]:
-            vel = (pos[-1] - pos[0]) / (times[-1] - times[0])
-            st["position"] = pos[0] + vel * (t - times[0])
-        else:
-            vel = np.zeros(3)
-        return st, t, vel
 
     def frame_scene(self, state: dict, t: float, light: float) -> _Frame:
         from fbtrack.synth.scene import led_irradiance
@@ -969,14 +1007,11 @@ class SootRenderer:
     def _composite(self, frame: np.ndarray, box: tuple[int, int, int, int], light: np.ndarray,
                    trans: np.ndarray, mask: np.ndarray, weight: np.ndarray | None, gain: float
                    ) -> None:
-        x0, y0, x1, y1 = box
-        m = mask[y0:y1, x0:x1].astype(np.float32) * np.float32(gain)
-        if weight is not None:
-            m = m * weight[y0:y1, x0:x1]
-        if not np.any(m):
+        m3 = window_weights(mask, weight, gain, box)
+        if m3 is None:
             return
+        x0, y0, x1, y1 = box
         roi = frame[y0:y1, x0:x1].astype(np.float32)
-        m3 = m[..., None]
         # The LEDs' reflected light was scaled by the exposure already (the whole frame);
         # the light drawn here is scaled by it now, before the sensor clips.
         out = roi * (1 - m3 * (1 - trans)) + m3 * self.frame_gain * light
@@ -1000,7 +1035,7 @@ class SootRenderer:
         ``times`` into ``frame`` (H, W, 3) uint8 BGR, in place, and apply the exposure."""
         import cv2
 
-        st, t, vel = self._mid(states, times)
+        st, t, vel = exposure_mid(states, times)
         fr = self.frame_scene(st, t, light)
         k_px = self.camera.pixels_per_metre(fr.p)
         # Rays ~5 mm apart for the volume, the body at 3 x 3 rays per pixel.
