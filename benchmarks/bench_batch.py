@@ -57,15 +57,16 @@ def render_runs(runs: Path, days: int, brands: int, seconds: float, scale: float
         jobs.append((names["reference"][0], "reference", 5000 + d))
         for name, preset, seed in jobs:
             out = runs / name
-            if (out / "experiment.toml").is_file():
+            done = out / ".rendered"             # written after a render that finished
+            if done.is_file():
                 continue
-            tmp = runs / f".{name}.partial"
-            shutil.rmtree(tmp, ignore_errors=True)
-            subprocess.run([*_fbtrack(), "synth", str(tmp), "--preset", preset, "--seconds",
+            shutil.rmtree(out, ignore_errors=True)
+            # Rendered in place: the experiment's name is its folder's.
+            subprocess.run([*_fbtrack(), "synth", str(out), "--preset", preset, "--seconds",
                             str(seconds), "--scale", str(scale), "--seed", str(seed),
                             "--air-seed", str(4000 + d), "-q"], check=True,
                            stdout=subprocess.DEVNULL)   # stdout is the benchmark's JSON
-            tmp.rename(out)
+            done.write_text("ok\n")
         plan[f"day{d}"] = names
     return plan
 
@@ -110,7 +111,7 @@ def run_once(work: Path, plan: dict, n_workers: int) -> dict[str, object]:
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
     shutil.copytree(work / "runs", folder / "runs",
-                    ignore=shutil.ignore_patterns("results", ".*.partial"))
+                    ignore=shutil.ignore_patterns("results"))
     campaign = CampaignFile.load(write_campaign(folder, plan))
     load0 = os.getloadavg()
     t0 = time.perf_counter()
