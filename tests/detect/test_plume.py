@@ -25,9 +25,11 @@ from fbtrack.detect.tracker import coarse_factor_for
 GLOW = (20, 50, 190)          # BGR: a glowing body, red-orange char
 
 
-def run_tracker(scene, params: DetectParams, running: bool = False) -> pd.DataFrame:
+def run_tracker(scene, params: DetectParams, running: bool = False,
+                before_step=None) -> pd.DataFrame:
     """The tracker over a scene's frames (no video codec); ``running``: with the running
-    background (as ``detect_camera`` has it)."""
+    background (as ``detect_camera`` has it); ``before_step(i, tracker)``: called before the
+    ``i``-th step after insertion."""
     size, small, large = sample_dims()
     frames = list(array_frames(scene.frames))
     bg, noise = build_background(iter(frames[:scene.insertion_frame]), 20, 0.1)
@@ -38,8 +40,11 @@ def run_tracker(scene, params: DetectParams, running: bool = False) -> pd.DataFr
                             visibility_map(cam, scene.tunnel), noise,
                             background=RunningBackground(bg, params.background_every)
                             if running else None)
-    rows = [tracker.step(frames[k - 1], frames[k])
-            for k in range(scene.insertion_frame, len(frames))]
+    rows = []
+    for k in range(scene.insertion_frame, len(frames)):
+        if before_step is not None:
+            before_step(k - scene.insertion_frame, tracker)
+        rows.append(tracker.step(frames[k - 1], frames[k]))
     return pd.DataFrame(rows)
 
 
@@ -222,24 +227,30 @@ def test_a_change_left_upstream_does_not_pull_the_side_view_centre():
     assert np.all(e0[-5:] > 2 * size)                 # before: the track stays on the patch
 
 
+def _rising_out(**kw):
+    """A 70-frame front-view scene of a body rising out of the window's top, its visibility
+    per frame and the last frame it is seen (asserted well inside the scene)."""
+    n = 70
+    t = np.arange(n) / 30.0
+    path = np.c_[np.full(n, 0.05), np.zeros(n), 1.2 + 1.0 * t]
+    scene = make_scene("front", n_frames=n, seed=2, path=path, embers=False, flicker=True, **kw)
+    vis = scene.truth["visible"].to_numpy(bool)
+    last = int(np.nonzero(vis)[0][-1])
+    assert 15 < last < n - 30                                 # the premise: it leaves
+    return scene, vis, last
+
+
 def test_a_static_change_is_not_tracked_once_the_body_has_left():
     """The body rises out of the window's top; a patch of wall where it left keeps changing
     from the background (smoke the running background learnt, kept out around the body):
     the tracker stays on it while it can be the body, and lets it go once it has not moved
     for twice ``background_every`` frames, as no burning brand stays that still."""
-    n = 70
-    t = np.arange(n) / 30.0
-    path = np.c_[np.full(n, 0.05), np.zeros(n), 1.2 + 1.0 * t]
-    scene = make_scene("front", n_frames=n, seed=2, path=path, embers=False, flicker=True)
-    vis = scene.truth["visible"].to_numpy(bool)
-    last = int(np.nonzero(vis)[0][-1])
-    assert 15 < last < n - 30                                 # the premise: it leaves
+    scene, vis, last = _rising_out()
     size = size_px(scene)
     r = scene.truth.iloc[last - 3]
     u0, v0 = int(r.u - 1.25 * size), int(r.v - 0.3 * size)
     patch = (last - 6, (u0, v0, u0 + int(2.5 * size), v0 + int(0.6 * size)), 140.0, 5)
-    scene = make_scene("front", n_frames=n, seed=2, path=path, embers=False, flicker=True,
-                       patch=patch)
+    scene = _rising_out(patch=patch)[0]
     params = DetectParams(plume_rules=True)
     det = np.isfinite(run_tracker(scene, params, running=True)["u_raw"].to_numpy(float))
     assert int((det & ~vis).sum()) <= 2 * params.background_every + 2
@@ -251,26 +262,17 @@ def test_a_static_change_is_not_tracked_once_the_body_has_left():
 
 def _tracker_with_ghost(scene, params: DetectParams, at: int, box, level: float):
     """``run_tracker`` with the running background given a dark patch ``box`` (u0, v0, u1,
-    v1 px, grey ``level``) at frame ``at`` after insertion: what the background holds once it
+    v1 px, grey ``level``) at step ``at`` after insertion: what the background holds once it
     has learnt a body that then left (its ghost); the frames themselves show the wall."""
-    size, small, large = sample_dims()
-    frames = list(array_frames(scene.frames))
-    bg, noise = build_background(iter(frames[:scene.insertion_frame]), 20, 0.1)
-    cam = scene.camera
-    f = coarse_factor_for(size * cam.pixels_per_metre(np.array([0, 0, 1.0])))
-    be = make_backend("opencv", 20, 20, f, bg)
-    running = RunningBackground(bg, params.background_every)
-    tracker = CameraTracker(cam, scene.tunnel, size, small, large, params, be,
-                            visibility_map(cam, scene.tunnel), noise, background=running)
-    rows = []
-    for k in range(scene.insertion_frame, len(frames)):
-        if k - scene.insertion_frame == at:
+    def paint(i, tracker):
+        if i == at:
             u0, v0, u1, v1 = box
-            running.background = running.background.copy()
-            running.background[v0:v1, u0:u1] = np.uint8(level)
-            be.set_background(running.background)
-        rows.append(tracker.step(frames[k - 1], frames[k]))
-    return pd.DataFrame(rows)
+            bg = tracker.running.background.copy()
+            bg[v0:v1, u0:u1] = np.uint8(level)
+            tracker.running.background = bg
+            tracker.backend.set_background(bg)
+
+    return run_tracker(scene, params, running=True, before_step=paint)
 
 
 def test_a_ghost_of_the_running_background_is_dropped_within_ghost_frames():
@@ -279,13 +281,7 @@ def test_a_ghost_of_the_running_background_is_dropped_within_ghost_frames():
     tracker takes it (it is where the body was), and drops it after ``ghost_frames`` still
     frames because its pixels show the wall as lit before insertion; with the ghost test off
     (``ghost_frames = 0``) it is held until the static rule, twice ``background_every``."""
-    n = 70
-    t = np.arange(n) / 30.0
-    path = np.c_[np.full(n, 0.05), np.zeros(n), 1.2 + 1.0 * t]
-    scene = make_scene("front", n_frames=n, seed=2, path=path, embers=False, flicker=True)
-    vis = scene.truth["visible"].to_numpy(bool)
-    last = int(np.nonzero(vis)[0][-1])
-    assert 15 < last < n - 30                                 # the premise: it leaves
+    scene, vis, last = _rising_out()
     size = size_px(scene)
     r = scene.truth.iloc[last - 2]
     h = int(0.35 * size)
