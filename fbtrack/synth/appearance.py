@@ -229,11 +229,12 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # camera (filmic tone curve up to the full well, photon noise, row banding, x264 faster).
     "lifted": ("lifted", "chunk"),
 }
-#: The look kept out of all tuning: ``lifted`` (written after ``quill`` was reported once,
-#: commit e90539d, experiments/appearance_end_to_end/README.md, "Held-out report: quill"). No
-#: threshold, rule, prior or error model may be chosen by looking at lifted renders or at
-#: detections or fits on them.
-HELD_OUT_APPEARANCE = "lifted"
+#: The look kept out of all tuning, or None where every look has been seen: ``lifted`` was held
+#: out until its report (experiments/appearance_end_to_end/README.md, "Held-out report:
+#: lifted", commit 002348f), and the detector changed after it (the ghost rule, af4f24a), so
+#: it is a tuning look now. A new look, written from physical descriptions and never run through
+#: the detector or the fit, is needed before the next held-out report.
+HELD_OUT_APPEARANCE: str | None = None
 
 
 def parse_appearance(name: str) -> tuple[str, str]:
