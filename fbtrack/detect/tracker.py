@@ -401,8 +401,7 @@ class CameraTracker:
         self._update_background(curr, found, pred, ctx)
         return row
 
-    def _unless_static(self, found: _Found, ctx: FrameContext,
-                       curr: Frame | None = None) -> _Found | None:
+    def _unless_static(self, found: _Found, ctx: FrameContext, curr: Frame) -> _Found | None:
         """``found``, or None where it is a static change of the scene, not the body (side
         views, ``plume_rules``): its centre has not moved a tenth of the sample size (its
         pixels' noise) for twice ``background_every`` frames (0.67 s at the defaults; the
@@ -428,7 +427,7 @@ class CameraTracker:
         else:
             st.still[0] += 1.0
         if st.still[0] >= 2 * p.background_every or (
-                p.ghost_frames and st.still[0] >= p.ghost_frames and curr is not None
+                p.ghost_frames and st.still[0] >= p.ghost_frames
                 and self._shows_the_wall(found, curr)):
             ctx.static = True
             return None

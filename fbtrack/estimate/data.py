@@ -250,12 +250,10 @@ def detector_offset_sd(run: PreparedRun, sd_px: np.ndarray) -> np.ndarray:
     largest over the cameras seeing the frame (the offset is common to them: a camera that
     cannot place the body along an axis it sees makes that axis uncertain); 0 where no camera
     states one."""
-    p, _ = triangulate(run)
-    ok = np.all(np.isfinite(p), axis=1)
-    if ok.sum() < 1:
-        return np.zeros((len(run.times), 3))
-    p = _fill(run.times, p) if ok.sum() >= 2 else np.repeat(p[ok][:1], len(p), axis=0)
     out = np.zeros((len(run.times), 3))
+    p = _filled_path(run)
+    if p is None:
+        return out
     for c, cname in enumerate(run.cameras):
         cam = run.calibration.cameras[cname]
         depth = cam.depth(p)
@@ -268,6 +266,16 @@ def detector_offset_sd(run: PreparedRun, sd_px: np.ndarray) -> np.ndarray:
     return out
 
 
+def _filled_path(run: PreparedRun) -> np.ndarray | None:
+    """The triangulated path (T, 3) m, interpolated over frames without it (held where only
+    one frame has it), or None where no frame can be triangulated."""
+    p, _ = triangulate(run)
+    ok = np.all(np.isfinite(p), axis=1)
+    if ok.sum() < 1:
+        return None
+    return _fill(run.times, p) if ok.sum() >= 2 else np.repeat(p[ok][:1], len(p), axis=0)
+
+
 def flow_pull_sd(run: PreparedRun, pull_px: np.ndarray, eps: float = 0.01) -> np.ndarray:
     """Per frame and tunnel axis (T, 3) m, the detector's unlearnt flame pull as a 1-sigma
     along the frame's +z, the flow (a flame and its plume go downstream, whatever the
@@ -278,11 +286,9 @@ def flow_pull_sd(run: PreparedRun, pull_px: np.ndarray, eps: float = 0.01) -> np
     a step along z shorter than a fifth of its px per m there: a top view) cannot state a
     pull along z and is left out; NaN reads as no pull."""
     out = np.zeros((len(run.times), 3))
-    p, _ = triangulate(run)
-    ok = np.all(np.isfinite(p), axis=1)
-    if ok.sum() < 1:
+    p = _filled_path(run)
+    if p is None:
         return out
-    p = _fill(run.times, p) if ok.sum() >= 2 else np.repeat(p[ok][:1], len(p), axis=0)
     step = np.array([0.0, 0.0, eps])
     for c, cname in enumerate(run.cameras):
         pull = np.nan_to_num(pull_px[:, c], nan=0.0)
@@ -291,7 +297,7 @@ def flow_pull_sd(run: PreparedRun, pull_px: np.ndarray, eps: float = 0.01) -> np
             continue
         cam = run.calibration.cameras[cname]
         k = np.linalg.norm(cam.project(p[use] + step) - cam.project(p[use]), axis=1) / eps
-        scale = np.array([cam.pixels_per_metre(q) for q in p[use]])
+        scale = float(np.sqrt(cam.K[0, 0] * cam.K[1, 1])) / cam.depth(p[use])  # px per m
         along = k >= 0.2 * scale
         sd = np.where(along, pull[use] / np.maximum(k, 1e-12), 0.0)
         out[use, 2] = np.maximum(out[use, 2], sd)
