@@ -325,11 +325,12 @@ def _write_tables(data: ReportData, folder: Path) -> None:
         write_sample_table(data.samples, folder / "sample_table.csv")
 
 
+# A wide table scrolls in its own box (as on the campaign page): the page keeps its width.
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;
 max-width:1100px;color:#222;line-height:1.4;padding:0 1em}
 h1{margin-bottom:0.1em} h2{border-bottom:1px solid #ccc;padding-bottom:0.2em;margin-top:1.6em}
-table{border-collapse:collapse;font-size:0.85em;margin:0.6em 0}
+table{border-collapse:collapse;font-size:0.85em;margin:0.6em 0;display:block;overflow-x:auto}
 th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}
 th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
 figure{margin:1em 0} figure img{max-width:100%;border:1px solid #eee}
