@@ -5,7 +5,8 @@ twisted stringybark strip of the ``ribbon`` appearance (:func:`strip_surface`; i
 along body x, its curl and twist spanning the box's y and z), and the rolled bark quill of the
 ``quill`` appearance (:func:`quill_surface`: a hollow tube along body x), and the thick,
 rounded bark or wood chunk of the ``lifted`` appearance (:func:`chunk_mesh`: a closed mesh
-filling the box)."""
+filling the box), and the porous clump of stringybark fibres of the ``tuft`` appearance
+(:func:`tuft_fibres`: fibre centrelines filling the box)."""
 
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["ChunkMesh", "StripSurface", "bark_facets", "chunk_mesh", "chunk_points",
-           "quill_points", "quill_surface", "strip_points", "strip_surface"]
+__all__ = ["ChunkMesh", "StripSurface", "TuftFibres", "bark_facets", "chunk_mesh",
+           "chunk_points", "quill_points", "quill_surface", "strip_points", "strip_surface",
+           "tuft_fibres", "tuft_points"]
 
 
 def bark_facets(dims: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -411,3 +413,143 @@ def chunk_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.nd
     """3-D points (N, 3) in the tunnel frame of the chunk's vertices: the convex hull of their
     projections is the hull of its silhouette."""
     return np.asarray(position, float) + chunk_mesh(dims).points @ np.asarray(R, float).T
+
+
+# ---------------------------------------------------------------------------------------------
+# The fibrous stringybark tuft (the ``tuft`` appearance)
+# ---------------------------------------------------------------------------------------------
+#: Segments along every fibre of the tuft.
+TUFT_SEGMENTS = 12
+
+
+@dataclass(frozen=True)
+class TuftFibres:
+    """A porous clump of stringybark fibres (body frame, m): bundled strands along body x (the
+    grain) that split into 3-5 diverging sub-bundles towards the frayed end, and loose fibres
+    that leave the clump and protrude from it.
+
+    ``points`` (F, S + 1, 3): each fibre's centreline (S = :data:`TUFT_SEGMENTS` straight
+    segments); ``radius`` (F,) m its drawn radius; ``density`` (F,) kg/m^3 its seeded material
+    density, so that its linear density is ``density pi radius^2`` (kg/m); ``loose`` (F,) bool:
+    a loose, protruding fibre; ``root`` +1 or -1: the end of body x where the strands are bound
+    together (the end torn from the tree). The centrelines fill the body's box exactly
+    (``np.ptp(points, axis=(0, 1))`` is (L, W, D)) and the fibres' centre of mass
+    (:meth:`centre_of_mass`) is the origin.
+    """
+
+    points: np.ndarray
+    radius: np.ndarray
+    density: np.ndarray
+    loose: np.ndarray
+    root: float
+
+    def segment_mass(self) -> np.ndarray:
+        """Mass (F, S) of every segment (kg, up to the drawn fibres' standing for bundles: only
+        its distribution matters): linear density times length."""
+        length = np.linalg.norm(np.diff(self.points, axis=1), axis=-1)
+        return (self.density * np.pi * self.radius**2)[:, None] * length
+
+    def centre_of_mass(self) -> np.ndarray:
+        """The fibres' centre of mass (3,) m (each segment uniform: its mass at its midpoint)."""
+        mass = self.segment_mass()
+        mid = 0.5 * (self.points[:, 1:] + self.points[:, :-1])
+        return (mass[..., None] * mid).sum(axis=(0, 1)) / mass.sum()
+
+
+def _tuft_seed(ratios: tuple[float, float]) -> int:
+    import zlib
+
+    return zlib.crc32(f"tuft:{ratios[0]:.6f}:{ratios[1]:.6f}".encode())
+
+
+@lru_cache(maxsize=64)
+def _unit_tuft(ratios: tuple[float, float]) -> TuftFibres:
+    """The tuft of length 1 for box proportions (W / L, D / L), drawn from a seed of the
+    proportions (so that the renderer and the truth's silhouette build the same tuft)."""
+    wr, dr = ratios
+    rng = np.random.default_rng([_tuft_seed(ratios), 6007])
+    n_seg = TUFT_SEGMENTS
+    tau = np.linspace(0.0, 1.0, n_seg + 1)
+    half = np.array([0.5 * wr, 0.5 * dr])
+    # Sub-bundles: bound together at the root (x = -0.5 before the flip), splitting apart
+    # towards the frayed end along their own directions (y, z), each with a gentle wander.
+    n_b = int(rng.integers(3, 6))
+    ang0 = rng.uniform(0, 2 * np.pi)
+    b_dir = ang0 + 2 * np.pi * (np.arange(n_b) + rng.uniform(-0.25, 0.25, n_b)) / n_b
+    b_spread = rng.uniform(0.45, 0.9, n_b)
+    b_radius = rng.uniform(0.22, 0.4, n_b)
+    b_share = rng.dirichlet(np.full(n_b, 3.0))
+
+    def bundle_centre(k: int, x: np.ndarray) -> np.ndarray:
+        f = np.clip(x + 0.5, 0.0, 1.0) ** 1.5
+        c = b_spread[k] * f[:, None] * np.array([np.cos(b_dir[k]), np.sin(b_dir[k])])
+        return c * half
+
+    fibres, radius, density, loose = [], [], [], []
+    n_main = 96
+    counts = np.maximum(1, np.round(b_share * n_main).astype(int))
+    for k, n_k in enumerate(counts):
+        for _ in range(int(n_k)):
+            # Strands start near the root (bound there, so the clump is densest there) and end
+            # at their own length: 0.5-1 of the tuft.
+            x_a = -0.5 + 0.25 * rng.uniform() ** 2
+            x_b = min(0.5, x_a + rng.uniform(0.5, 1.05))
+            x = x_a + (x_b - x_a) * tau
+            # Stringybark's strands interweave (a criss-cross net): each wanders round its
+            # bundle and across it along its length.
+            rho = np.sqrt(rng.uniform(0, 1, 2))
+            rho = rho[0] + (rho[1] - rho[0]) * tau
+            phi = rng.uniform(0, 2 * np.pi) + rng.uniform(-3.0, 3.0) * tau
+            widen = 0.55 + 0.7 * np.clip(x + 0.5, 0, 1)
+            off = (b_radius[k] * widen * rho)[:, None] * np.stack([np.cos(phi), np.sin(phi)], 1)
+            wander = 0.06 * np.stack([_smooth_walk(rng, n_seg + 1, 1.0, 3),
+                                      _smooth_walk(rng, n_seg + 1, 1.0, 3)], 1)
+            yz = bundle_centre(k, x) + (off + wander) * half
+            fibres.append(np.column_stack([x, yz]))
+            radius.append(rng.uniform(0.0035, 0.0085))
+            density.append(rng.uniform(350.0, 650.0))
+            loose.append(False)
+    # Loose fibres: leave a strand somewhere along it and protrude out of the clump (0.05-0.15
+    # of the length, up to ~0.4 of the clump's half-width beyond it), curling.
+    n_loose = int(rng.integers(22, 34))
+    for _ in range(n_loose):
+        host = fibres[int(rng.integers(0, len(fibres)))]
+        start = host[int(rng.integers(2, n_seg - 1))]
+        q0 = start[1:] / half                              # cross-section coordinates
+        out = np.array([rng.uniform(-0.5, 0.8), *(rng.normal(size=2) + 1.2 * q0
+                                                   / max(np.linalg.norm(q0), 1e-6))])
+        out /= np.linalg.norm(out)
+        length = rng.uniform(0.05, 0.15)
+        curl = rng.normal(size=3) * 0.3 * length
+        step = length * tau[:, None] * out[None, :] + np.sin(np.pi * tau)[:, None] * curl
+        # Across the grain the reach is in units of the box's half-sizes (x 4: a 0.1 reach is
+        # 0.4 of the half-width).
+        step[:, 1:] *= 4.0 * half
+        fibres.append(start[None, :] + step)
+        radius.append(rng.uniform(0.0015, 0.003))
+        density.append(rng.uniform(350.0, 650.0))
+        loose.append(True)
+    pts = np.array(fibres)
+    # Fill the box exactly (centrelines), flip the root to a seeded end, centre of mass at 0.
+    lo, span = pts.min(axis=(0, 1)), np.ptp(pts, axis=(0, 1))
+    pts = (pts - lo) / span * np.array([1.0, wr, dr])
+    root = float(rng.choice([-1.0, 1.0]))
+    pts[..., 0] = -root * (pts[..., 0] - 0.5)          # the root (built at -0.5) at root / 2
+    tuft = TuftFibres(pts, np.array(radius), np.array(density), np.array(loose), root)
+    return TuftFibres(pts - tuft.centre_of_mass(), tuft.radius, tuft.density, tuft.loose,
+                      root)
+
+
+def tuft_fibres(dims: np.ndarray) -> TuftFibres:
+    """The fibrous tuft of the body of bounding box ``dims`` (L, W, D) (3,) m (see
+    :class:`TuftFibres`): built for the proportions and scaled by L."""
+    L, W, D = (float(x) for x in dims)
+    unit = _unit_tuft((round(W / L, 6), round(D / L, 6)))
+    return TuftFibres(unit.points * L, unit.radius * L, unit.density, unit.loose, unit.root)
+
+
+def tuft_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """3-D points (N, 3) in the tunnel frame of the tuft's fibre centrelines: the convex hull of
+    their projections is the hull of its silhouette."""
+    pts = tuft_fibres(dims).points.reshape(-1, 3)
+    return np.asarray(position, float) + pts @ np.asarray(R, float).T
