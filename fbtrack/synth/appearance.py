@@ -29,12 +29,19 @@
   glare and sensor blooming) and its own camera (:class:`~fbtrack.synth.flames_quill.QuillSensor`:
   lateral chromatic aberration, Bayer mosaic and demosaic, white balance, gamma; another x264
   setting).
-- **The ``lifted`` flame model** (HELD OUT of all detector and estimator tuning) draws the whole
+- **The ``lifted`` flame model** (a tuning appearance since its held-out report) draws the whole
   brand too (:class:`~fbtrack.synth.flames_lifted.LiftedRenderer`: a thick bark or wood chunk, a
   lifted, puffing, intermittently blown-off flame with a dim blue base, ash-coated glowing char
   that glows in its cracks and at its edges, ash flakes) and its own camera
   (:class:`~fbtrack.synth.flames_lifted.LiftedSensor`: depth of field, a filmic tone curve with
   highlight roll-off up to the full well, photon noise and row banding; another x264 setting).
+- **The ``tuft`` flame model** (HELD OUT of all detector and estimator tuning) draws the whole
+  brand too (:class:`~fbtrack.synth.flames_tuft.TuftRenderer`: a porous clump of stringybark
+  fibres, a flame spreading across it from the ignited end and trailing downstream from the
+  burning band, burnt-through fibres glowing as thin lines, a smouldering front with grey-white
+  smoke) and its own camera (:class:`~fbtrack.synth.flames_tuft.TuftSensor`: shake of the
+  camera on the tunnel frame, a stepping auto-gain, a video knee; another x264 setting with
+  2 s key-frame intervals).
 
 Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
 """
@@ -48,12 +55,19 @@ import numpy as np
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
 from fbtrack.geometry.tunnel import FACES, Tunnel
-from fbtrack.synth.body_shapes import bark_facets, chunk_points, quill_points, strip_points
+from fbtrack.synth.body_shapes import (
+    bark_facets,
+    chunk_points,
+    quill_points,
+    strip_points,
+    tuft_points,
+)
 from fbtrack.synth.flames import FlameRandom, flame_emitters
 from fbtrack.synth.flames_lifted import OUTPUT_NOISE_SHARE, LiftedRenderer, LiftedSensor
 from fbtrack.synth.flames_quill import QuillRenderer, QuillSensor
 from fbtrack.synth.flames_ribbon import RibbonRenderer, RibbonSensor
 from fbtrack.synth.flames_soot import SootRenderer, flake_points
+from fbtrack.synth.flames_tuft import TuftRenderer, TuftSensor
 from fbtrack.synth.scene import CameraScene, led_irradiance
 
 __all__ = [
@@ -75,14 +89,16 @@ __all__ = [
 
 #: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``:
 #: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``: :mod:`fbtrack.synth.flames_ribbon`; ``"quill"``:
-#: :mod:`fbtrack.synth.flames_quill`; ``"lifted"``, HELD OUT: :mod:`fbtrack.synth.flames_lifted`).
-FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted")
+#: :mod:`fbtrack.synth.flames_quill`; ``"lifted"``: :mod:`fbtrack.synth.flames_lifted`; ``"tuft"``,
+#: HELD OUT: :mod:`fbtrack.synth.flames_tuft`).
+FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted", "tuft")
 #: Shapes of the burning body (bounding box L x W x D); ``"flake"`` (a torn, bowed bark flake)
 #: is drawn by the ``soot`` model only, ``"strip"`` (a long, twisted stringybark strip) by the
 #: ``ribbon`` model only (and the ``ribbon`` model draws only it), ``"quill"`` (a partly rolled
 #: hollow tube of bark) by the ``quill`` model only (and it draws only that), ``"chunk"`` (a thick,
-#: rounded bark or wood chunk) by the ``lifted`` model only (and it draws only that).
-BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill", "chunk")
+#: rounded bark or wood chunk) by the ``lifted`` model only (and it draws only that), ``"tuft"`` (a
+#: porous clump of stringybark fibres) by the ``tuft`` model only (and it draws only that).
+BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill", "chunk", "tuft")
 
 
 @dataclass(frozen=True)
@@ -110,17 +126,20 @@ class AppearanceSettings:
     ember_gain: brightness of shed embers.
     body_albedo: RGB albedo of an inert, painted body (the reference sphere); ``None`` = bark.
     crf, encoder_preset: x264 quality and speed.
+    gop_seconds: the encoder's key-frame interval, s (0: the writer's default, one per second).
     flame_model: how flame, smoke and sparks look (:data:`FLAME_MODELS`): ``"twin"`` (the
         twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`),
         ``"soot"`` (:mod:`fbtrack.synth.flames_soot`, with its own camera effects), ``"ribbon"``
         (:mod:`fbtrack.synth.flames_ribbon`, with its own camera), ``"quill"``
-        (:mod:`fbtrack.synth.flames_quill`, with its own lens and camera), ``"lifted"`` (HELD
-        OUT; :mod:`fbtrack.synth.flames_lifted`, with its own lens and camera).
+        (:mod:`fbtrack.synth.flames_quill`, with its own lens and camera), ``"lifted"``
+        (:mod:`fbtrack.synth.flames_lifted`, with its own lens and camera), ``"tuft"`` (HELD
+        OUT; :mod:`fbtrack.synth.flames_tuft`, with its own camera).
     body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"``,
         ``"bark"`` (a curled strip), ``"flake"`` (a torn, bowed flake; ``soot`` only) or
         ``"strip"`` (a twisted stringybark strip; ``ribbon`` only) or ``"quill"`` (a rolled
         bark tube; ``quill`` only) or ``"chunk"`` (a thick, rounded bark or wood chunk;
-        ``lifted`` only); the dims (L, W, D) are its bounding box. The reference sphere stays a
+        ``lifted`` only) or ``"tuft"`` (a porous clump of stringybark fibres; ``tuft`` only); the
+        dims (L, W, D) are its bounding box. The reference sphere stays a
         sphere.
     """
 
@@ -144,6 +163,7 @@ class AppearanceSettings:
     body_albedo: tuple[float, float, float] | None = None
     crf: int = 20
     encoder_preset: str = "veryfast"
+    gop_seconds: float = 0.0
     flame_model: str = "twin"
     body_shape: str = "slab"
 
@@ -173,6 +193,10 @@ class AppearanceSettings:
             raise InputError("the 'lifted' flame model draws the body shape 'chunk' only (and "
                              f"only it draws that), not {self.flame_model!r} on "
                              f"{self.body_shape!r}")
+        if (self.body_shape == "tuft") != (self.flame_model == "tuft"):
+            raise InputError("the 'tuft' flame model draws the body shape 'tuft' only (and "
+                             f"only it draws that), not {self.flame_model!r} on "
+                             f"{self.body_shape!r}")
         if self.blur_samples < 1 or self.supersample < 1:
             raise InputError("appearance settings blur_samples and supersample must be >= 1")
 
@@ -193,10 +217,13 @@ PRESETS: dict[str, AppearanceSettings] = {
 
 #: Named appearance models: (flame model, body shape). Each is written from a physical
 #: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`,
-#: :mod:`~.flames_ribbon`, :mod:`~.flames_quill`), not from what the detector assumes.
-#: ``"lifted"`` is HELD OUT: it is never used to tune the detector or the estimator (its chunk
-#: body, lifted intermittent flame, ash-coated glowing char, ash flakes, lens and camera), only
-#: to report on, last; no detector or fit has been run on it. ``"quill"`` was held out until its
+#: :mod:`~.flames_ribbon`, :mod:`~.flames_quill`, :mod:`~.flames_lifted`, :mod:`~.flames_tuft`),
+#: not from what the detector assumes. ``"tuft"`` is HELD OUT: it is never used to tune the
+#: detector or the estimator (its fibre-tuft body, spreading one-sided flame, glowing fibres,
+#: smouldering front and smoke, its camera's shake, stepping auto-gain, knee and encoder), only
+#: to report on, last; no detector or fit has been run on it. ``"lifted"`` was held out until
+#: its report (experiments/appearance_end_to_end/README.md, "Held-out report: lifted") and is a
+#: tuning appearance since the detector changed after it. ``"quill"`` was held out until its
 #: report (experiments/appearance_end_to_end/README.md, "Held-out report: quill"), ``"ribbon"``
 #: until it was reported on (2026-12-24, same README, "Held-out report: ribbon"), ``"soot"``
 #: before it (same README, "Held-out report: soot"), and ``"plume"`` before that
@@ -223,18 +250,25 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # aberration) and camera (blooming, Bayer mosaic and demosaic, white balance, gamma, x264
     # ultrafast).
     "quill": ("quill", "quill"),
-    # HELD OUT: a thick bark or wood chunk under a lifted, puffing flame (stand-off 0.5-2
-    # thicknesses, local blow-offs, a dim blue base), ash-coated glowing char (lighter as the
-    # ash thickens, glowing in cracks and at edges), ash flakes; its lens (depth of field) and
-    # camera (filmic tone curve up to the full well, photon noise, row banding, x264 faster).
+    # Tuning (held out until its report in experiments/appearance_end_to_end/README.md,
+    # "Held-out report: lifted"): a thick bark or wood chunk under a lifted, puffing flame
+    # (stand-off 0.5-2 thicknesses, local blow-offs, a dim blue base), ash-coated glowing char
+    # (lighter as the ash thickens, glowing in cracks and at edges), ash flakes; its lens
+    # (depth of field) and camera (filmic tone curve up to the full well, photon noise, row
+    # banding, x264 faster).
     "lifted": ("lifted", "chunk"),
+    # HELD OUT: a porous clump of stringybark fibres lit at one end, its flame spreading across
+    # the fibres in 1-3 s and trailing downstream from the burning band (off the centre of mass,
+    # turning with the tuft; partial extinction), burnt-through fibres glowing as thin lines, a
+    # smouldering front with grey-white smoke; its camera (shake on the tunnel frame, a
+    # stepping auto-gain, a video knee, x264 fast with 2 s key-frame intervals).
+    "tuft": ("tuft", "tuft"),
 }
-#: The look kept out of all tuning, or None where every look has been seen: ``lifted`` was held
-#: out until its report (experiments/appearance_end_to_end/README.md, "Held-out report:
-#: lifted", commit 002348f), and the detector changed after it (the ghost rule, af4f24a), so
-#: it is a tuning look now. A new look, written from physical descriptions and never run through
-#: the detector or the fit, is needed before the next held-out report.
-HELD_OUT_APPEARANCE: str | None = None
+#: The look kept out of all tuning, or None where every look has been seen: ``tuft``, written from
+#: physical descriptions only after ``lifted`` was reported on (experiments/appearance_end_to_end/
+#: README.md, "Held-out report: lifted", commit 002348f) and tuned on (the ghost rule, af4f24a);
+#: no detector or fit has been run on it. ``lifted`` is a tuning look.
+HELD_OUT_APPEARANCE: str | None = "tuft"
 
 
 def parse_appearance(name: str) -> tuple[str, str]:
@@ -262,6 +296,9 @@ def parse_appearance(name: str) -> tuple[str, str]:
     if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "chunk") != (flame == "lifted"):
         raise InputError(f"appearance {name!r}: the lifted flame is drawn on the chunk body only "
                          "(and the chunk body by the lifted flame only)")
+    if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "tuft") != (flame == "tuft"):
+        raise InputError(f"appearance {name!r}: the tuft flame is drawn on the tuft body only "
+                         "(and the tuft body by the tuft flame only)")
     if flame not in FLAME_MODELS or body not in BODY_SHAPES:
         raise InputError(f"unknown appearance {name!r}: choose one of {', '.join(APPEARANCES)} "
                          f"or FLAME/BODY with FLAME in {', '.join(FLAME_MODELS)} and BODY in "
@@ -299,6 +336,11 @@ def appearance_for_preset(preset: str, appearance: str = "twin") -> AppearanceSe
         return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 4,
                        encoder_preset="faster",
                        noise_sigma=OUTPUT_NOISE_SHARE * base.noise_sigma)
+    if flame == "tuft":
+        # Its recorder: x264 ``fast`` (a slower preset than any other look's) at a lower quality,
+        # with a key frame every 2 s (every other look: 1 s).
+        return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 5,
+                       encoder_preset="fast", gop_seconds=2.0)
     return replace(base, flame_model=flame, body_shape=body)
 
 
@@ -453,6 +495,8 @@ def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, sha
         return quill_points(position, R, dims)
     if shape == "chunk":
         return chunk_points(position, R, dims)
+    if shape == "tuft":
+        return tuft_points(position, R, dims)
     if shape == "bark":
         c, rots, fd = bark_facets(dims)
         return np.concatenate([_densify(slab_corners(position + R @ c[j], R @ rots[j], fd))
@@ -773,7 +817,7 @@ class BodyRenderer:
         # So does the ribbon model, and its camera processes every whole frame.
         self.ribbon = (RibbonRenderer(self, settings, shape, seed)
                        if settings.flame_model == "ribbon" and shape != "sphere" else None)
-        self.sensor: RibbonSensor | QuillSensor | LiftedSensor | None = (
+        self.sensor: RibbonSensor | QuillSensor | LiftedSensor | TuftSensor | None = (
             RibbonSensor(camera, seed) if settings.flame_model == "ribbon" else None)
         # The quill model draws the whole brand with its lens's glare, and its camera
         # processes every whole frame.
@@ -789,6 +833,13 @@ class BodyRenderer:
             self.sensor = lifted_sensor
             if shape != "sphere":
                 self.lifted = LiftedRenderer(self, settings, shape, seed, lifted_sensor)
+        # And the held-out tuft model, whose camera shakes, steps its gain and has a knee.
+        self.tuft = None
+        if settings.flame_model == "tuft":
+            tuft_sensor = TuftSensor(camera, settings, seed)
+            self.sensor = tuft_sensor
+            if shape != "sphere":
+                self.tuft = TuftRenderer(self, settings, shape, seed, tuft_sensor)
 
     # -- geometry per sub-frame ----------------------------------------------------------------
     def _led_dirs(self, p: np.ndarray) -> np.ndarray:
@@ -1004,6 +1055,9 @@ class BodyRenderer:
         if self.lifted is not None:
             self.lifted.draw(frame, states, times, light, ghosts)
             return
+        if self.tuft is not None:
+            self.tuft.draw(frame, states, times, light, ghosts)
+            return
         ss = self.s.supersample
         sigma = self.flame_sigma(states[len(states) // 2])
         if ghosts and self.s.ghost_gain > 0:
@@ -1016,8 +1070,8 @@ class BodyRenderer:
 
     def finish(self, frame: np.ndarray) -> None:
         """The appearance's own camera processing of a whole frame (H, W, 3), in place, before
-        the sensor noise: the ``ribbon``, ``quill`` and ``lifted`` cameras' responses; nothing
-        for the other looks."""
+        the sensor noise: the ``ribbon``, ``quill``, ``lifted`` and ``tuft`` cameras' responses
+        (the ``tuft`` camera's shake and auto-gain too); nothing for the other looks."""
         if self.sensor is not None:
             self.sensor.apply(frame)
 
@@ -1034,6 +1088,9 @@ class BodyRenderer:
             return
         if self.lifted is not None:
             self.lifted.draw_embers(frame, embers, times)
+            return
+        if self.tuft is not None:
+            self.tuft.draw_embers(frame, embers, times)
             return
         if self.s.ember_gain <= 0:
             return

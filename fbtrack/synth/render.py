@@ -9,7 +9,8 @@ For every frame ``k`` (exposure centred on scene time ``timing.start_time + k / 
    windows first, then the body and flame, all clipped to the pixels that really see into the
    section; then the shed embers;
 3. the appearance's own camera response (the ``ribbon`` look's tone curve, vignetting,
-   fixed-pattern noise), sensor noise; then the frame is encoded (H.264, pts ``k / fps``).
+   fixed-pattern noise; the ``tuft`` camera's shake and auto-gain), sensor noise; then the frame
+   is encoded (H.264, pts ``k / fps``; a look may set its own key-frame interval).
 
 Optionally (``repeated``) some frames are a recorder's repeats: the camera lost the frame and
 the recorder filled its slot with the previous picture, encoded again by the same writer with
@@ -251,8 +252,10 @@ def render_camera(flight: object, tunnel: Tunnel, camera: Camera, timing: Camera
     frame = np.empty((camera.image_size[1], camera.image_size[0], 3), np.uint8)
     shown = np.empty_like(frame) if repeat else None   # the picture a repeat writes again
     chunk = 64
+    # A look's own key-frame interval (gop_seconds > 0), else the writer's default (1 s).
+    gop = int(round(appearance.gop_seconds * timing.fps)) if appearance.gop_seconds > 0 else None
     with VideoWriter(out_path, camera.image_size, timing.fps, crf=appearance.crf,
-                     preset=appearance.encoder_preset) as writer, \
+                     preset=appearance.encoder_preset, gop=gop) as writer, \
             tqdm(total=timing.n_frames, desc=f"render {camera.name}", unit="frame",
                  disable=not progress, file=sys.stderr, leave=False) as bar:
         for c0 in range(0, timing.n_frames, chunk):
