@@ -216,6 +216,28 @@ class RunningBackground:
         self.last_update = frame.index
         return changed
 
+    def forget(self, box: tuple[float, float, float, float], scene: np.ndarray,
+               where: np.ndarray | None = None) -> None:
+        """Put ``scene`` (H, W) uint8, the empty tunnel as lit before insertion, back into the
+        background inside ``box`` (xmin, ymin, xmax, ymax px, inclusive), at the pixels of the
+        box where ``where`` (H, W) bool is set (all of them without it): a ghost the background
+        learnt there (the body that hovered and has gone) vanishes at once instead of over two
+        updates, so the body stands out where it went. A new array, as :meth:`update` makes:
+        the backend holds the old one."""
+        h, w = self.background.shape
+        x0, y0, x1, y1 = box
+        a, b = max(int(np.floor(x0)), 0), max(int(np.floor(y0)), 0)
+        c, d = min(int(np.ceil(x1)) + 1, w), min(int(np.ceil(y1)) + 1, h)
+        if c <= a or d <= b:
+            return
+        new = self.background.copy()
+        if where is None:
+            new[b:d, a:c] = scene[b:d, a:c]
+        else:
+            sel = where[b:d, a:c]
+            new[b:d, a:c][sel] = scene[b:d, a:c][sel]
+        self.background = new
+
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The state as arrays (for a resumable chunk)."""
         out = {"background": self.background, "last_update": np.array([self.last_update]),

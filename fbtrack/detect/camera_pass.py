@@ -218,6 +218,33 @@ def _with_time(rows: pd.DataFrame, meta: VideoMeta, insertion_frame: int) -> pd.
     return rows
 
 
+def _drop_held_ghosts(rows: pd.DataFrame, video: str | Path) -> pd.DataFrame:
+    """``rows`` with the frames a ghost of the running background held the track dropped too:
+    a row the tracker dropped as a ghost (``dropped == "ghost"``) says in ``ghost_back`` how many
+    frames before it held the same still blob showing the empty tunnel; those become misses
+    (``dropped = "ghost"``) for the cross-view pass to look at again (the stage names what is
+    still dropped after it in a warning). ``ghost_back`` is not kept."""
+    if "dropped" not in rows.columns:
+        return rows
+    rows = rows.copy()
+    rows["dropped"] = rows["dropped"].fillna("").astype(str)
+    back = rows.pop("ghost_back").fillna(0).to_numpy(int) if "ghost_back" in rows.columns \
+        else np.zeros(len(rows), int)
+    frames = rows["frame"].to_numpy(int)
+    blank = np.zeros(len(rows), bool)
+    for i in np.nonzero(back > 0)[0]:
+        blank |= (frames >= frames[i] - back[i]) & (frames < frames[i])
+    if blank.any():
+        lost = [c for c in rows.columns if c not in ("camera", "frame", "pts", "change",
+                                                     "occluded", "dropped", "n_pixels",
+                                                     "quality", "centre_cue")]
+        rows.loc[blank, lost] = np.nan
+        rows.loc[blank, ["n_pixels", "quality"]] = 0
+        rows.loc[blank, "centre_cue"] = ""
+        rows.loc[blank, "dropped"] = "ghost"
+    return rows
+
+
 def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims: tuple[
         float, float, float], params: DetectParams, insertion_frame: int,
         chunk_dir: str | Path, backend: str = "opencv", lit_first: int | None = None,
@@ -251,6 +278,7 @@ def detect_camera(video: str | Path, camera: Camera, tunnel: Tunnel, sample_dims
     rows = track_camera(video, factory, insertion_frame, stop,
                         Path(chunk_dir) / job.camera.name, job.fingerprint, params, be,
                         progress=progress, pts=job.meta.pts, source=stream)
+    rows = _drop_held_ghosts(rows, video)
     if params.repeat_ratio > 0:
         rows = mark_repeats(rows, video, context=job.pre_change, ratio=params.repeat_ratio)
     else:
@@ -369,7 +397,8 @@ def refill_camera(video: str | Path, camera: Camera, tunnel: Tunnel,
             new_rows.append(row)
     if not new_rows:
         return rows
-    new = pd.DataFrame(new_rows)
+    # (A ghost's earlier frames are the first pass's to drop: not the refill's.)
+    new = pd.DataFrame(new_rows).drop(columns=["ghost_back"], errors="ignore")
     new = undistort_rows(_with_time(new, job.meta, insertion_frame), cam)
     out = rows.copy()
     where = np.array([by_frame[int(f)] for f in new["frame"]], int)

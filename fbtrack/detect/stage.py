@@ -69,7 +69,7 @@ Classifier = Callable[..., pd.DataFrame]
 DETECTION_COLUMNS = ("camera", "frame", "time", "u", "v", "u_raw", "v_raw", "xmin", "ymin",
                      "xmax", "ymax", "n_pixels", "quality", "occluded", "phase", "score_flaming",
                      "score_glowing", "score_burnout", "xmin_und", "ymin_und", "xmax_und",
-                     "ymax_und", "repeated", "u_sd", "v_sd", "centre_cue", "pull_sd")
+                     "ymax_und", "repeated", "u_sd", "v_sd", "centre_cue", "pull_sd", "dropped")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -177,6 +177,37 @@ def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
         fixed = undistort_rows(out[cam], cameras[cam])
         df.loc[fixed.index, fixed.columns] = fixed
     return df
+
+
+def _warn_dropped(df: pd.DataFrame, videos: dict[str, Path]) -> None:
+    """Name, per camera, the frames whose blob was dropped (``dropped``: a ghost of the running
+    background, a static change) and that the cross-view pass did not find again: the camera
+    did not see the body there, though its picture may hold it."""
+    if "dropped" not in df.columns:
+        return
+    missing = ~np.isfinite(df["u_raw"].to_numpy(float))
+    for why, what in (("ghost", "a still blob showing the empty tunnel (a ghost of the running "
+                                "background where the body had hovered)"),
+                      ("static", "a blob that did not move for two background updates (a "
+                                 "static change of the scene, not the body)")):
+        hit = missing & (df["dropped"].to_numpy(object) == why)
+        for cam, g in df[hit].groupby("camera", sort=False):
+            warnings.warn(f"{videos[str(cam)]}: {len(g)} frame(s) dropped as {what}: frames "
+                          f"{frame_ranges(g['frame'].to_numpy(int))}; the body is not measured "
+                          "there by this camera", stacklevel=3)
+
+
+def frame_ranges(frames: np.ndarray, most: int = 6) -> str:
+    """``"12-15, 40, 52-60"`` for frame numbers (the first ``most`` runs, then a count)."""
+    frames = np.unique(np.asarray(frames, int))
+    if not len(frames):
+        return ""
+    cuts = np.nonzero(np.diff(frames) > 1)[0]
+    starts = np.r_[frames[0], frames[cuts + 1]]
+    ends = np.r_[frames[cuts], frames[-1]]
+    runs = [f"{a}" if a == b else f"{a}-{b}" for a, b in zip(starts, ends, strict=True)]
+    more = f" and {len(runs) - most} more runs" if len(runs) > most else ""
+    return ", ".join(runs[:most]) + more
 
 
 def _write_tables(df: pd.DataFrame, csv_path: Path, parquet_path: Path) -> None:
@@ -305,6 +336,8 @@ def detect_experiment(experiment_path: str | Path, backend: str = "opencv",
     df["n_pixels"] = df["n_pixels"].astype(int)
     df["repeated"] = df["repeated"].fillna(False).astype(bool) if "repeated" in df.columns \
         else False
+    df["dropped"] = df["dropped"].fillna("").astype(str) if "dropped" in df.columns else ""
+    _warn_dropped(df, exp.videos)
     df = df[list(DETECTION_COLUMNS)]
     csv_path = results / "detections.csv"
     _write_tables(df, csv_path, results / "detections.parquet")

@@ -112,7 +112,10 @@ class TrackState:
     re-acquisition's unconfirmed finds; ``hidden_loss``: the track was lost where the camera
     cannot see (behind a mount, out of the image), so the search's frames are occluded;
     ``still``: ``[frames, u, v]``, how many frames in a row the detection has not moved a tenth
-    of the sample size from ``(u, v)`` (side views, ``plume_rules``; None: no detection).
+    of the sample size from ``(u, v)`` (side views, ``plume_rules``; None: no detection);
+    ``wall_run``: how many of those frames, the latest last and in a row, the still blob showed
+    the empty tunnel (:meth:`CameraTracker._shows_the_wall`): a ghost's frames, dropped
+    together once it is recognised.
     """
 
     mode: str = "search"
@@ -126,6 +129,7 @@ class TrackState:
     pending: list[list[float]] = field(default_factory=list)
     hidden_loss: bool = False
     still: list[float] | None = None
+    wall_run: int = 0
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -170,10 +174,14 @@ class FrameContext:
     ``cut_hidden``: the frame's cut body has its centre out of sight; ``centre_spread``: the
     body-centre step's ``(sd_along, sd_across, flow)`` (px, px, unit (2,) or None) for the
     row's ``u_sd, v_sd`` (None: the sub-pixel floor); ``core_box``: the top view's warm core's
-    box (xmin, ymin, xmax, ymax) px, joined to the blob's.
+    box (xmin, ymin, xmax, ymax) px, joined to the blob's; ``dropped``: why the frame's blob
+    was dropped (``"static"``, ``"ghost"``; empty: it was not); ``ghost_back``: the frames
+    before this one that held the same ghost (their rows are dropped too).
     """
 
     static: bool = False
+    dropped: str = ""
+    ghost_back: int = 0
     radius: float | None = None
     keep_out: np.ndarray | None = None
     ghosts: list[Ghost] = field(default_factory=list)
@@ -392,14 +400,48 @@ class CameraTracker:
                     # the image), the background is kept out around the searched region.
                     pred, cut = coasted, False
                     ctx.keep_out = local
+        dropped, ghost_back = "", 0
         if found is not None:
+            blob = found
             found = self._unless_static(found, ctx, curr)
+            dropped, ghost_back = ctx.dropped, ctx.ghost_back
+            if dropped == "ghost":
+                self._forget_ghost(blob, curr)
         else:
-            st.still = None
+            st.still, st.wall_run = None, 0
         row = self._row(curr, found, cut, pred, point)
+        row["dropped"], row["ghost_back"] = dropped, ghost_back
         self._update(k, found, pred, cut, ctx)
         self._update_background(curr, found, pred, ctx)
         return row
+
+    def _forget_ghost(self, ghost: _Found, curr: Frame) -> None:
+        """After ``ghost`` (a blob of the running background's ghost) was dropped: put its
+        pixels back to the empty tunnel in the running background
+        (:meth:`RunningBackground.forget`), so it is not found again on the next frames (the
+        background would learn it only over two updates, ~0.7 s, while the body goes on
+        unseen). The track's velocity, the ghost's (zero) motion, is not the body's: it is
+        cleared. (Looking for the body again in the same frame was tried: it took static
+        blobs near the ghost, a changed hatch, for the body, where the next frames' growing
+        search finds the body itself.)"""
+        st = self.state
+        st.still, st.wall_run, st.vel = None, 0, [0.0, 0.0]
+        if self.running is None or self._wall is None:
+            return
+        x0, y0, x1, y1 = ghost.box
+        box = (x0 - 2, y0 - 2, x1 + 2, y1 + 2)
+        # The ghost's own pixels (and 2 px around), where the frame shows the wall: elsewhere
+        # the scene may have changed since insertion (haze, a closed hatch, the body itself),
+        # which the running background knows and the pre-insertion copy does not. (The
+        # background is kept at the reference LED level, as that copy is.)
+        where = self._wall_mask(box, curr)
+        blob = np.zeros(where.shape, np.uint8)
+        h, w = blob.shape
+        pts = np.asarray(ghost.points).astype(int)
+        blob[np.clip(pts[:, 1], 0, h - 1), np.clip(pts[:, 0], 0, w - 1)] = 1
+        where &= cv2.dilate(blob, np.ones((5, 5), np.uint8)) > 0
+        self.running.forget(box, self._wall, where)
+        self.backend.set_background(self.running.background)
 
     def _unless_static(self, found: _Found, ctx: FrameContext, curr: Frame) -> _Found | None:
         """``found``, or None where it is a static change of the scene, not the body (side
@@ -423,15 +465,43 @@ class CameraTracker:
         u, v = float(found.centre[0]), float(found.centre[1])
         if st.still is None or float(np.hypot(u - st.still[1], v - st.still[2])) >= 0.1 * (
                 self.sample_size * self._ppm(found.centre, None)):
-            st.still = [1.0, u, v]
+            st.still, st.wall_run = [1.0, u, v], 0
         else:
             st.still[0] += 1.0
-        if st.still[0] >= 2 * p.background_every or (
-                p.ghost_frames and st.still[0] >= p.ghost_frames
-                and self._shows_the_wall(found, curr)):
-            ctx.static = True
+        wall = False
+        if p.ghost_frames:
+            # Counted on every still frame, so the ghost's earlier frames are known when it
+            # is recognised (a first frame cannot be a ghost yet: the body may just be there).
+            wall = st.still[0] >= 2 and self._shows_the_wall(found, curr)
+            st.wall_run = st.wall_run + 1 if wall else 0
+        if p.ghost_frames and st.still[0] >= p.ghost_frames and wall:
+            ctx.static, ctx.dropped, ctx.ghost_back = True, "ghost", st.wall_run - 1
+            return None
+        if st.still[0] >= 2 * p.background_every:
+            ctx.static, ctx.dropped = True, "static"
             return None
         return found
+
+    def _wall_mask(self, box: tuple[float, float, float, float], curr: Frame) -> np.ndarray:
+        """(H, W) bool: inside ``box`` (xmin, ymin, xmax, ymax px), the pixels of ``curr`` that
+        show the empty tunnel as lit before insertion (the test of :meth:`_shows_the_wall`)."""
+        assert self._wall is not None
+        h, w = self._wall.shape[:2]
+        out = np.zeros((h, w), bool)
+        a, b = max(int(np.floor(box[0])), 0), max(int(np.floor(box[1])), 0)
+        c, d = min(int(np.ceil(box[2])) + 1, w), min(int(np.ceil(box[3])) + 1, h)
+        if c > a and d > b:
+            wall = self._wall[b:d, a:c].astype(np.float32) * np.float32(self._gain(curr))
+            diff = np.abs(curr.luma[b:d, a:c].astype(np.float32) - wall)
+            out[b:d, a:c] = diff <= self._wall_threshold(wall)
+        return out
+
+    def _wall_threshold(self, wall: np.ndarray) -> np.ndarray:
+        """The grey levels by which a pixel may differ from the pre-insertion wall ``wall``
+        (at the frame's gain) and still show it: the background threshold's floor."""
+        p = self.params
+        return np.maximum(np.float32(p.background_min_threshold * self.backend.luma_scale),
+                          np.float32(p.background_relative) * wall)
 
     def _shows_the_wall(self, found: _Found, curr: Frame) -> bool:
         """Whether the blob's pixels show the empty tunnel as lit before insertion: fewer than
@@ -448,10 +518,7 @@ class CameraTracker:
         v = np.clip(pts[:, 1].astype(int), 0, h - 1)
         wall = self._wall[v, u].astype(np.float32) * np.float32(self._gain(curr))
         diff = np.abs(curr.luma[v, u].astype(np.float32) - wall)
-        p = self.params
-        thr = np.maximum(np.float32(p.background_min_threshold * self.backend.luma_scale),
-                         np.float32(p.background_relative) * wall)
-        return float(np.mean(diff > thr)) < p.ghost_fraction
+        return float(np.mean(diff > self._wall_threshold(wall))) < self.params.ghost_fraction
 
     def _search_radius(self, uv: np.ndarray, point: np.ndarray | None,
                        ctx: FrameContext) -> float:

@@ -314,3 +314,68 @@ def test_plume_settings_are_validated_and_in_the_fingerprint(tmp_path):
         with pytest.raises(InputError) as exc:
             DetectParams.from_dict(bad, tmp_path / "experiment.toml")
         assert "experiment.toml" in str(exc.value)
+
+
+def test_the_body_is_found_again_at_once_after_its_ghost_is_dropped():
+    """The body hovers, then rises on through the window; the running background holds a dark
+    patch where it hovered (it learnt it there) while the frames show the wall. The tracker,
+    predicting the body where it was, holds the ghost; once it is dropped (``ghost_frames``)
+    the ghost is put back to the empty tunnel in the background, and the body, which the
+    ghost no longer hides from the growing search, is found again within two frames and
+    tracked to within a quarter of its size. Those frames held by the ghost say so (``dropped``,
+    ``ghost_back``). Without the ghost test the static rule holds the ghost for twice
+    ``background_every`` frames and the body is lost meanwhile."""
+    n = 60
+    t = np.arange(n) / 30.0
+    hover = 14
+    z = np.where(np.arange(n) < hover, 1.0, 1.0 + 0.9 * (t - t[hover]))
+    path = np.c_[np.full(n, 0.05), np.zeros(n), z]
+    scene = make_scene("front", n_frames=n, seed=3, path=path, embers=False, flicker=True,
+                       meander=0.0)
+    size = size_px(scene)
+    r = scene.truth.iloc[hover - 1]
+    h = int(0.35 * size)
+    box = (int(r.u) - h, int(r.v) - h, int(r.u) + h, int(r.v) + h)
+    params = DetectParams(plume_rules=True)
+    rows = _tracker_with_ghost(scene, params, hover + 1, box, 40.0)
+    merged = centre_errors(rows, scene.truth)[1]
+    e = merged["err"].to_numpy(float)
+    # Seen, and not about to leave the window (the last frames show it cut by its top edge).
+    seen = merged["visible"].to_numpy(bool)
+    vis = seen & np.r_[seen[3:], np.zeros(3, bool)]
+    ghost = np.nonzero(rows["dropped"].to_numpy(object) == "ghost")[0]
+    assert len(ghost) == 1                                  # recognised once
+    g = int(ghost[0])
+    assert hover < g <= hover + 1 + params.ghost_frames + 2
+    # The frames before it that held the ghost are counted back to where it began.
+    assert g - int(rows["ghost_back"].iloc[g]) >= hover
+    # Found again within two frames, and on the body from then on while it is seen.
+    later = np.arange(len(e)) >= g + 2
+    assert np.all(np.isfinite(e[later & vis])) and np.nanmax(e[later & vis]) < 0.25 * size
+    off = _tracker_with_ghost(scene, DetectParams(plume_rules=True, ghost_frames=0), hover + 1,
+                              box, 40.0)
+    e0 = centre_errors(off, scene.truth)[1]["err"].to_numpy(float)
+    lost0 = int((vis & ~(np.nan_to_num(e0, nan=1e9) < 0.25 * size))[hover:].sum())
+    assert lost0 >= params.background_every                  # the premise: a real ghost
+
+
+def test_the_frames_a_ghost_held_are_dropped_with_it():
+    """``_drop_held_ghosts``: the row that recognised a ghost says how many frames before it
+    held the same ghost; those rows become misses marked ``dropped = "ghost"``, the others are
+    kept as they were, and the helper column goes."""
+    from fbtrack.detect.camera_pass import _drop_held_ghosts
+
+    frames = np.arange(10, 20)
+    rows = pd.DataFrame({"camera": "left", "frame": frames, "pts": frames / 30.0,
+                         "u_raw": frames * 1.0, "v_raw": frames * 2.0, "n_pixels": 50,
+                         "quality": 1.0, "occluded": False, "centre_cue": "blob",
+                         "dropped": [""] * 6 + ["ghost"] + [""] * 3,
+                         "ghost_back": [0] * 6 + [3] + [0] * 3})
+    rows.loc[6, ["u_raw", "v_raw", "n_pixels"]] = [np.nan, np.nan, 0]
+    out = _drop_held_ghosts(rows, "left.mp4")
+    assert "ghost_back" not in out.columns
+    dropped = out["dropped"].to_numpy(object) == "ghost"
+    assert list(frames[dropped]) == [13, 14, 15, 16]
+    assert np.isnan(out["u_raw"].to_numpy(float)[dropped]).all()
+    assert (out["n_pixels"].to_numpy(int)[dropped] == 0).all()
+    assert np.array_equal(out["u_raw"].to_numpy(float)[~dropped], frames[~dropped] * 1.0)
