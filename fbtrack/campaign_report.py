@@ -33,9 +33,12 @@ from fbtrack.analysis.cross_sample import (
     cross_sample,
     write_tables,
 )
+from fbtrack.analysis.phases import PHASES
 from fbtrack.analysis.velocity import ALBINI_SLOPE
 from fbtrack.campaign_table import campaign_table
 from fbtrack.io.atomic import atomic_write_text, ensure_folder
+from fbtrack.report import _CSS as _REPORT_CSS
+from fbtrack.report import html_table
 
 if TYPE_CHECKING:
     from fbtrack.campaign_file import CampaignFile
@@ -46,25 +49,98 @@ __all__ = ["REPORT_NAME", "failed_runs", "inputs_digest", "make_campaign_report"
 #: The page's file name in the campaign folder.
 REPORT_NAME = "campaign_report.html"
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;
-max-width:1200px;color:#222;line-height:1.4;padding:0 1em}
-h2{border-bottom:1px solid #ccc;padding-bottom:0.2em;margin-top:1.6em}
-table{border-collapse:collapse;font-size:0.8em;margin:0.6em 0;display:block;overflow-x:auto}
-th,td{border:1px solid #ddd;padding:3px 6px;text-align:right;white-space:nowrap}
-th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
-figure{margin:1em 0} figure img{max-width:100%;border:1px solid #eee}
-figcaption{font-size:0.9em;color:#555} .note{background:#fff8e1;padding:0.5em 0.8em;
-border-left:4px solid #f0b400;font-size:0.9em} .meta{color:#666;font-size:0.9em}
-"""
+# The experiment page's look (fbtrack.report): headers wrap, numbers right-aligned, text left,
+# a table too wide for the page scrolls in its own box; tables a little smaller here.
+_CSS = _REPORT_CSS.replace("font-size:0.85em;margin:0.6em 0", "font-size:0.8em;margin:0.6em 0")
 
 
-def _table(df: pd.DataFrame | None, digits: int = 4, drop: tuple[str, ...] = ()) -> str:
+def _table(df: pd.DataFrame | None, digits: int = 4, drop: tuple[str, ...] = (),
+           formats: dict[str, object] | None = None,
+           headers: dict[str, str] | None = None) -> str:
+    """``df`` as HTML, floats with ``digits`` significant digits (:func:`fbtrack.report.
+    html_table`)."""
+    return html_table(df, digits, drop, formats, headers, style="g")
+
+
+def _groups(df: pd.DataFrame, key: list[str],
+            groups: list[tuple[str, tuple[str, ...]]]) -> list[tuple[str, pd.DataFrame]]:
+    """``df`` cut into narrower tables by column, each with the ``key`` columns first: per
+    ``(title, prefixes)`` of ``groups`` the columns starting with one of the prefixes, the
+    first group taking every column no other group claims. Groups with no column are left
+    out; every column of ``df`` is in one table."""
+    rest = [c for c in df.columns if c not in key]
+    claimed = {title: [c for c in rest if c.startswith(prefixes)]
+               for title, prefixes in groups[1:]}
+    taken = {c for cols in claimed.values() for c in cols}
+    out = [(groups[0][0], [c for c in rest if c not in taken])] + list(claimed.items())
+    return [(title, df[key + cols]) for title, cols in out if cols]
+
+
+def _grouped(df: pd.DataFrame | None, key: list[str],
+             groups: list[tuple[str, tuple[str, ...]]], **kw) -> str:
     if df is None or len(df) == 0:
-        return "<p class='meta'>(none)</p>"
-    d = df.drop(columns=[c for c in drop if c in df.columns])
-    return d.to_html(index=False, na_rep="", border=0, escape=True,
-                     float_format=lambda v: f"{v:.{digits}g}")
+        return _table(df)
+    parts = []
+    for title, part in _groups(df, [k for k in key if k in df.columns], groups):
+        parts += [f"<h3>{html.escape(title)}</h3>", _table(part, **kw)]
+    return "\n".join(parts)
+
+
+#: Table 1 in four tables that each fit the page (the CSV beside it keeps one table).
+_TABLE1 = [("The samples (the sample file's columns, the paper's units)", ()),
+           ("Phase durations (s) with bounds, and re-flaming runs",
+            ("flaming", "glowing", "burnout", "re-flaming")),
+           (f"v_T per period (m/s): median over the frames and {100 * LEVEL:.0f} % interval",
+            ("v_T ", "v_T_lo90 ", "v_T_hi90 ")),
+           ("Glowing-phase trend, drag characteristic and v_T in standard air",
+            ("dv_T/dt", "CdA/m", "v_T_std"))]
+#: The per-phase tables of the phase statistics: the median's columns, then the rest.
+_PHASE_STATS = [("Median across samples", ("median",)),
+                ("Mean, box-plot numbers and re-flaming", ("mean", "bounds", "q1", "q3",
+                                                           "whisker", "n_outliers", "re-flaming",
+                                                           "samples"))]
+_PHASES_TABLES = [("Total duration per phase (s), with bounds", ()),
+                  ("First start per phase (s since insertion), with bounds",
+                   tuple(f"{p} start" for p in PHASES))]
+#: Air-density columns of the drag table: one value per experiment, shown once.
+_AIR = ("rho_air (kg/m3)", "rho_air_sd (kg/m3)", "rho_air_lo90 (kg/m3)",
+        "rho_air_hi90 (kg/m3)", "rho_air_source", "density_correction")
+
+
+def _drag_html(drag: pd.DataFrame) -> str:
+    """The drag table as two: the air of each experiment (its density, that density's
+    uncertainty, where it came from as a footnote, the correction applied) once per
+    experiment where it is the same for every period, and v_T, g / v_T^2, C_d A / m and
+    v_T in standard air per period."""
+    if drag is None or len(drag) == 0:
+        return _table(drag)
+    air = [c for c in _AIR if c in drag.columns]
+    per = "experiment" if "experiment" in drag.columns else None
+    key = [c for c in ("experiment", "sample") if c in drag.columns]
+    if not air:
+        return _table(drag)
+    same = per is not None and bool(
+        (drag.groupby(per, sort=False)[air].nunique(dropna=False) <= 1).all().all())
+    air_table = (drag.drop_duplicates(per)[key + air] if same
+                 else drag[key + [c for c in ("period",) if c in drag] + air]).copy()
+    notes: list[str] = []
+    if "rho_air_source" in air_table:
+        def mark(text: object) -> object:
+            if not isinstance(text, str) or not text:
+                return text
+            if text not in notes:
+                notes.append(text)
+            short = text.split(" (", 1)[0].split(":", 1)[0]
+            return f"{short} [{notes.index(text) + 1}]"
+        air_table["rho_air_source"] = air_table["rho_air_source"].map(mark)
+    e = html.escape
+    foot = ("<ol class='fn'>" + "".join(f"<li>{e(n)}</li>" for n in notes) + "</ol>"
+            if notes else "")
+    return "\n".join([
+        "<h3>Air density of each run</h3>",
+        _table(air_table, headers={"rho_air_source": "rho_air source (note)"}), foot,
+        "<h3>Drag characteristic and v_T in standard air, per period</h3>",
+        _table(drag.drop(columns=air))])
 
 
 def _img(path: Path, caption: str) -> str:
@@ -145,20 +221,21 @@ def render_campaign_html(campaign: CampaignFile, cs: CrossSample, figures: dict[
               "runs, v_T per phase and over the "
               f"flight (median over the frames, interval: the median of the per-frame {lvl} "
               "bounds), the glowing phase's dv_T/dt, C_d A / m and v_T in standard air.</p>",
-              _table(cs.samples)]
+              _grouped(cs.samples, ["experiment", "ID"], _TABLE1)]
     parts += ["<h2>Drag characteristic and standard air</h2>",
               f"<p>At terminal velocity m g = &rho; C_d A v_T&sup2; / 2: g / v_T&sup2; = &rho; "
               f"C_d A / (2 m) needs no air density, C_d A / m = 2 g / (&rho; v_T&sup2;) is in "
               f"the run's air (the environment log's mean state, else standard air, as "
-              f"<code>rho_air_source</code> says). v_T in standard air ({RHO_STANDARD} "
-              f"kg/m&sup3;: dry, 20 C, 101.325 kPa) is v_T &radic;(&rho; / {RHO_STANDARD}), "
+              f"the air table's source column says, with its note in full below it). v_T in "
+              f"standard air ({RHO_STANDARD} kg/m&sup3;: dry, 20 C, 101.325 kPa) is "
+              f"v_T &radic;(&rho; / {RHO_STANDARD}), "
               "only where there is an environment log (<code>density_correction</code>). "
               "Intervals: g / v_T&sup2; is v_T's quantiles through the formula; C_d A / m and "
               "v_T in standard air also carry the air density's own uncertainty "
               "(<code>rho_air_sd</code>: the log's sensors, CS215 / CS100 datasheet accuracy "
               "unless <code>[analyse] air_*_sd</code> says otherwise, and the log's variation), "
               "combined with v_T's in logs; a run in assumed standard air has none.</p>",
-              _table(cs.drag)]
+              _drag_html(cs.drag)]
     parts += ["<h2>v_T against the sample</h2>",
               "<p>Power law v_T = a x<sup>b</sup> across samples (least squares in logs, "
               f"Student-t {lvl} intervals); the drag balance at fixed C_d predicts b = 0.5 "
@@ -168,7 +245,7 @@ def render_campaign_html(campaign: CampaignFile, cs: CrossSample, figures: dict[
               "(<code>_lo</code>, <code>_hi</code>): where the classifier's own evidence puts "
               "each change (frames no camera saw, ambiguous scores, merged flicker, the "
               "classifier's resolution; each experiment's report shows them per run).</p>",
-              _table(cs.phases),
+              _grouped(cs.phases, ["experiment", "sample"], _PHASES_TABLES),
               "<h3>Statistics across samples</h3>",
               f"<p>Median with its distribution-free {lvl} interval taking in each sample's "
               "bounds (the order statistics of the lower bounds for its low end, of the upper "
@@ -178,18 +255,23 @@ def render_campaign_html(campaign: CampaignFile, cs: CrossSample, figures: dict[
               "beside; mean with its Student-t interval widened by the mean bound; box-plot "
               "numbers of the nominal values; re-flaming: the fraction of samples that "
               "re-flamed (Clopper-Pearson interval) and the runs counted.</p>",
-              _table(cs.phase_stats)]
+              _grouped(cs.phase_stats, ["phase", "quantity", "unit", "n"], _PHASE_STATS)]
     parts += ["<h2>Trend of v_T(t) per phase</h2>",
               "<p>Each sample's least-squares slope of v_T on time over the phase's frames "
               "(standard error corrected for autocorrelation, Student-t interval on "
               "n_eff - 2 degrees of freedom), and per phase the inverse-variance weighted "
               "mean with Cochran's Q (a small p: the samples' trends differ beyond their "
               f"intervals), against the Tarifa/Albini burning law's {ALBINI_SLOPE:.3f} "
-              "m/s&sup2;.</p>", _table(cs.trend_comparison), _table(cs.trends)]
+              "m/s&sup2;.</p>",
+              "<h3>Across samples: weighted mean, Cochran's Q and median per phase</h3>",
+              _table(cs.trend_comparison),
+              "<h3>Per sample: slope of v_T(t) in each phase</h3>", _table(cs.trends)]
     parts += ["<h2>Velocity components per sample (Fig. 8 numbers)</h2>",
               "<p>Box-plot numbers of each flight's per-frame velocities: they describe the "
               "flight's spread, not an estimate's uncertainty.</p>",
-              _table(cs.velocity_box, drop=("outliers (m/s)",))]
+              _table(cs.velocity_box, drop=("outliers (m/s)",),
+                     formats={c: ".4f" for c in cs.velocity_box.columns
+                              if str(c).endswith("(m/s)")})]
     parts.append("</body></html>")
     return "\n".join(parts)
 

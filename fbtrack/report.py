@@ -22,6 +22,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import re
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -204,15 +205,22 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
         sd = np.sqrt(np.diag(calibration.pose_cov[name]))
         cal_rows.append({"camera": name, "fx (px)": cam.K[0, 0], "fy (px)": cam.K[1, 1],
                          "cx (px)": cam.K[0, 2], "cy (px)": cam.K[1, 2],
-                         "k1": cam.dist[0], "rms (px)": d.get("rms", np.nan),
+                         "k1": cam.dist[0], "rms (px)": _number(d.get("rms")),
+                         "survey rms (px)": _number((d.get("survey") or {}).get("rms")),
                          "centre x (m)": cam.centre[0], "centre y (m)": cam.centre[1],
                          "centre z (m)": cam.centre[2],
                          "rotation sd (deg)": float(np.degrees(sd[:3].max())),
                          "translation sd (mm)": float(1e3 * sd[3:].max())})
 
+    cal_table = pd.DataFrame(cal_rows)
+    # The reprojection RMS is the fit's (``fbtrack calibrate``: the board images' and the survey
+    # photos'); a calibration with no fit behind it (taken from a rig description) has none,
+    # and an empty column says nothing: leave it out (the page says so).
+    cal_table = cal_table.drop(columns=[c for c in ("rms (px)", "survey rms (px)")
+                                        if not cal_table[c].notna().any()])
     data = ReportData(exp, trajectory, detections, baseline, segments, runs,
                       phase_transitions(runs), durations, vt_by_phase, stats, distributions,
-                      samples, _read_fan(exp), sync, pd.DataFrame(cal_rows), notes=notes)
+                      samples, _read_fan(exp), sync, cal_table, notes=notes)
 
     if np.isfinite(trajectory["v_T"].to_numpy(float)).any():
         try:
@@ -244,6 +252,14 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
         first = ["method", "quantity"]
         data.errors = errors[first + [c for c in errors.columns if c not in first]]
     return data
+
+
+def _number(value: object) -> float:
+    """A diagnostic's number, NaN where it is absent or not a number (JSON null)."""
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return float("nan")
 
 
 def _vt_errors(trajectory: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame | None:
@@ -325,26 +341,217 @@ def _write_tables(data: ReportData, folder: Path) -> None:
         write_sample_table(data.samples, folder / "sample_table.csv")
 
 
-# A wide table scrolls in its own box (as on the campaign page): the page keeps its width.
+# A wide table scrolls in its own box (as on the campaign page), so the page keeps its width;
+# headers wrap at their spaces and numbers do not, so the tables fit a 1280 px window
+# without that box scrolling. Text reads left-aligned, numbers (class n) right-aligned; long
+# text (class w) wraps with room for a few words a line instead of one.
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:2em auto;
-max-width:1100px;color:#222;line-height:1.4;padding:0 1em}
+max-width:1200px;color:#222;line-height:1.4;padding:0 1em}
 h1{margin-bottom:0.1em} h2{border-bottom:1px solid #ccc;padding-bottom:0.2em;margin-top:1.6em}
 table{border-collapse:collapse;font-size:0.85em;margin:0.6em 0;display:block;overflow-x:auto}
-th,td{border:1px solid #ddd;padding:3px 7px;text-align:right}
-th{background:#f3f3f3} td:first-child,th:first-child{text-align:left}
+th,td{border:1px solid #ddd;padding:3px 6px;text-align:left}
+td{white-space:nowrap} th{background:#f3f3f3;vertical-align:bottom} .n{text-align:right}
+td.w{white-space:normal;min-width:13em}
 figure{margin:1em 0} figure img{max-width:100%;border:1px solid #eee}
 figcaption{font-size:0.9em;color:#555} .note{background:#fff8e1;padding:0.5em 0.8em;
 border-left:4px solid #f0b400;font-size:0.9em} .meta{color:#666;font-size:0.9em}
+ol.fn{font-size:0.85em;color:#444;margin-top:0.2em}
 """
 
+#: Text longer than this (characters) wraps in its cell (class w).
+_WRAP = 24
 
-def _table(df: pd.DataFrame | None, digits: int = 3, drop: tuple[str, ...] = ()) -> str:
+
+def fmt_number(value: float, spec: str) -> str:
+    """``value`` formatted with ``spec`` (a format spec: ``".3f"``, ``".4g"``), never as a
+    negative zero (``-0.000`` is ``0.000``: a value that rounds to zero has no sign)."""
+    s = format(value, spec)
+    if s.startswith("-") and float(s) == 0.0:
+        s = s[1:]
+    return s
+
+
+def _default_spec(digits: int, style: str) -> object:
+    if style == "g":
+        return f".{digits}g"
+    # Fixed decimals, switching to significant digits for large values (as pandas' did).
+    return lambda v: fmt_number(v, f".{digits}g" if abs(v) >= 1e4 else f".{digits}f")
+
+
+def _cell(value: object, spec: object) -> str:
+    if value is None or (isinstance(value, float | np.floating) and np.isnan(value)):
+        return ""
+    if isinstance(value, bool | np.bool_):
+        return str(bool(value))
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        return spec(float(value)) if callable(spec) else fmt_number(float(value), str(spec))
+    return str(value)
+
+
+def _breakable(header: str) -> str:
+    """An (escaped) header that may break before a ``_suffix`` of two or more characters
+    (``v_T<wbr>_lo90``; never inside a symbol like ``v_T``), so that a long header wraps
+    instead of widening its column; ``<wbr>`` adds no text (innerText is unchanged)."""
+    return re.sub(r"_(?=[A-Za-z0-9]{2,})", "<wbr>_", header)
+
+
+def html_table(df: pd.DataFrame | None, digits: int = 3, drop: tuple[str, ...] = (),
+               formats: dict[str, object] | None = None, headers: dict[str, str] | None = None,
+               style: str = "f") -> str:
+    """An HTML table of ``df`` (index left out): floats with ``digits`` decimals (``style``
+    ``"f"``; ``"g"``: significant digits), per column a format spec or a function of the float
+    in ``formats``, never a negative zero; NaN as an empty cell; ``headers``: the shown name
+    of a column (a column not named keeps its own). Text columns are left-aligned and long
+    text wraps. An empty table is ``(none)``."""
     if df is None or len(df) == 0:
         return "<p class='meta'>(none)</p>"
     d = df.drop(columns=[c for c in drop if c in df.columns])
-    return d.to_html(index=False, float_format=lambda v: f"{v:.{digits}g}" if abs(v) >= 1e4
-                     else f"{v:.{digits}f}", na_rep="", border=0, escape=True)
+    formats, headers = formats or {}, headers or {}
+    e = html.escape
+    default = _default_spec(digits, style)
+    classes = []
+    for c in d.columns:
+        col = d[c]
+        numeric = pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col)
+        if numeric:
+            classes.append(" class='n'")
+            continue
+        longest = max((len(str(v)) for v in col if isinstance(v, str)), default=0)
+        classes.append(" class='w'" if longest > _WRAP else "")
+    head = "".join(f"<th{k}>{_breakable(e(str(headers.get(c, c))))}</th>"
+                   for c, k in zip(d.columns, classes, strict=True))
+    rows = []
+    for values in d.itertuples(index=False, name=None):
+        cells = "".join(f"<td{k}>{e(_cell(v, formats.get(c, default)))}</td>"
+                        for c, k, v in zip(d.columns, classes, values, strict=True))
+        rows.append(f"<tr>{cells}</tr>")
+    return (f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>")
+
+
+def _table(df: pd.DataFrame | None, digits: int = 3, drop: tuple[str, ...] = (),
+           formats: dict[str, object] | None = None,
+           headers: dict[str, str] | None = None) -> str:
+    return html_table(df, digits, drop, formats, headers)
+
+
+# -- what each table shows: headers with units, column order, formats --------------------------
+_S = ".3f"          # times and durations (s): ms, finer than a frame
+_MS2 = "m/s\N{SUPERSCRIPT TWO}"
+
+#: Phase runs (tables/phase_runs.csv): the run, then start, end and duration each with its
+#: bounds, then the frames behind the bounds.
+_RUN_ORDER = ("run", "phase", "occurrence", "n_frames", "start", "start_lo", "start_hi", "end",
+              "end_lo", "end_hi", "duration", "duration_lo", "duration_hi", "start_unseen",
+              "start_unclear", "end_unseen", "end_unclear")
+_RUN_HEADERS = {"n_frames": "frames", "start": "start (s)", "start_lo": "start lo (s)",
+                "start_hi": "start hi (s)", "end": "end (s)", "end_lo": "end lo (s)",
+                "end_hi": "end hi (s)", "duration": "duration (s)",
+                "duration_lo": "duration lo (s)", "duration_hi": "duration hi (s)",
+                "start_unseen": "start unseen (frames)", "start_unclear": "start unclear (frames)",
+                "end_unseen": "end unseen (frames)", "end_unclear": "end unclear (frames)",
+                "truth_start": "truth start (s)", "truth_duration": "truth duration (s)",
+                "start_inside": "start inside", "duration_inside": "duration inside"}
+_RUN_FORMATS = {c: _S for c in ("start", "start_lo", "start_hi", "end", "end_lo", "end_hi",
+                                "duration", "duration_lo", "duration_hi", "truth_start",
+                                "truth_duration")}
+_SEGMENT_HEADERS = {"start": "start (s)", "end": "end (s)", "first_frame": "first frame",
+                    "last_frame": "last frame", "n_frames": "frames", "duration": "duration (s)"}
+_VT_HEADERS = {"n_frames": "frames", "duration": "duration (s)",
+               "v_T_median": "v_T median (m/s)", "v_T_p05": "v_T p05 (m/s)",
+               "v_T_p95": "v_T p95 (m/s)", "v_T_lo90": "v_T lo90 (m/s)",
+               "v_T_hi90": "v_T hi90 (m/s)", "slope": f"slope ({_MS2})",
+               "slope_se": f"slope se ({_MS2})", "slope_ref": f"slope ref ({_MS2})",
+               "slope_z": "slope z"}
+_VT_FORMATS = {"duration": _S, "n_eff": ".1f", "slope_z": ".2f"}
+_DECAY_HEADERS = {"n_frames": "frames", "duration": "duration (s)", "v0": "v0 (m/s)",
+                  "slope": f"slope ({_MS2})", "slope_lo90": f"slope lo90 ({_MS2})",
+                  "slope_hi90": f"slope hi90 ({_MS2})", "slope_se": f"slope se ({_MS2})",
+                  "curvature_p": "curvature p", "max_deviation": "max deviation (m/s)",
+                  "slope_ref": f"slope ref ({_MS2})"}
+_DECAY_FORMATS = {"duration": _S, "n_eff": ".1f", "curvature_p": ".3f"}
+_STATS_ORDER = ("component", "method")
+_STATS_HEADERS = {**{c: f"{c.replace('_', ' ')} (m/s)" for c in
+                     ("mean", "median", "q1", "q3", "iqr", "whisker_lo", "whisker_hi")},
+                  "n_outliers": "outliers"}
+_ERROR_HEADERS = {"mean_abs": "mean |error|", "max_abs": "max |error|",
+                  "rms_relative": "rms relative"}
+_CAL_FORMATS = {"fx (px)": ".2f", "fy (px)": ".2f", "cx (px)": ".2f", "cy (px)": ".2f",
+                "k1": ".4f", "rms (px)": ".2f", "survey rms (px)": ".2f",
+                "centre x (m)": ".3f", "centre y (m)": ".3f", "centre z (m)": ".3f",
+                "rotation sd (deg)": ".3f", "translation sd (mm)": ".2f"}
+_SYNC_HEADERS = {"offset_frames": "offset (frames)", "insertion_frame": "insertion frame",
+                 "n_frames": "frames", "dropped_after": "dropped (frames)",
+                 "duplicated": "duplicated (frames)"}
+
+
+def _ordered(df: pd.DataFrame, first: tuple[str, ...]) -> pd.DataFrame:
+    """``df`` with the columns of ``first`` that it has leading, in that order."""
+    lead = [c for c in first if c in df.columns]
+    return df[lead + [c for c in df.columns if c not in lead]]
+
+
+def _with_unit(errors: pd.DataFrame) -> pd.DataFrame:
+    """The errors-against-truth table with each row's unit beside its quantity (m for
+    positions, m/s for velocities and v_T)."""
+    unit = errors["quantity"].map(lambda q: "m" if q in ("x", "y", "z") else "m/s")
+    at = list(errors.columns).index("quantity") + 1
+    return errors.copy().assign(**{"unit": unit})[
+        [*errors.columns[:at], "unit", *errors.columns[at:]]]
+
+
+def _totals(durations: dict) -> tuple[pd.DataFrame, str]:
+    """The totals of :func:`fbtrack.analysis.phases.phase_durations` as one row per phase
+    (duration and first start, each with its bounds where there are any, and the runs), and
+    the flight's total and re-flaming count as a sentence."""
+    nan = float("nan")
+    rows = [{"phase": p, "duration": durations.get(p, nan),
+             "duration_lo": durations.get(f"{p}_lo", nan),
+             "duration_hi": durations.get(f"{p}_hi", nan),
+             "runs": durations.get(f"n_{p}_runs"),
+             "first start": durations.get(f"{p}_start", nan),
+             "first start_lo": durations.get(f"{p}_start_lo", nan),
+             "first start_hi": durations.get(f"{p}_start_hi", nan)} for p in PHASES]
+    df = pd.DataFrame(rows)
+    df = df[[c for c in df.columns if c in ("phase", "duration", "runs")
+             or df[c].notna().any()]]
+    total = durations.get("total", nan)
+    return df, (f"Total {fmt_number(total, _S)} s; re-flaming runs: "
+                f"{int(durations.get('n_reflaming', 0))}.")
+
+
+_TOTAL_HEADERS = {"duration": "duration (s)", "duration_lo": "duration lo (s)",
+                  "duration_hi": "duration hi (s)", "first start": "first start (s)",
+                  "first start_lo": "first start lo (s)",
+                  "first start_hi": "first start hi (s)"}
+
+
+def _totals_html(durations: dict) -> str:
+    df, sentence = _totals(durations)
+    return (_table(df, formats={c: _S for c in df.columns if c not in ("phase", "runs")},
+                   headers=_TOTAL_HEADERS) + f"<p class='meta'>{html.escape(sentence)}</p>")
+
+
+def _samples_html(samples: pd.DataFrame) -> str:
+    """Table 1 as two tables that each fit the page: the sample's own columns (the sample
+    file's, in the paper's units; 4 significant digits) and, by its ID, the measured ones."""
+    from fbtrack.analysis.sample_table import MEASURED_COLUMNS
+
+    measured = [c for c in samples.columns if c in MEASURED_COLUMNS]
+    own = [c for c in samples.columns if c not in MEASURED_COLUMNS]
+    formats: dict[str, object] = {c: _S for c in measured if c.endswith("(s)")}
+    formats |= {c: ".3f" for c in measured if c.endswith("(m/s)")}
+    formats |= {"re-flaming": ".0f", "dv_T/dt glowing (m/s2)": ".4f"}
+    headers = {"re-flaming": "re-flaming (runs)", "dv_T/dt glowing (m/s2)":
+               f"dv_T/dt glowing ({_MS2})"}
+    parts = ["<h3>The sample</h3>", html_table(samples[own], 4, style="g")]
+    if measured:
+        key = ["ID"] if "ID" in samples.columns else []
+        parts += ["<h3>Measured</h3>",
+                  _table(samples[key + measured], formats=formats, headers=headers)]
+    return "\n".join(parts)
 
 
 def _img(path: Path, caption: str) -> str:
@@ -390,40 +597,50 @@ def render_html(data: ReportData, figures: dict[str, Path]) -> str:
                   "<p>Errors (estimate minus truth) in m and m/s; <code>coverage90</code> is "
                   "the fraction of frames whose truth lies inside the estimator's 90 % "
                   "interval (calibrated: about 0.9). The baseline is the paper's method on the "
-                  "same detections.</p>", _table(data.errors, 4)]
+                  "same detections.</p>", _table(_with_unit(data.errors), 4,
+                                                 formats={"coverage90": ".3f",
+                                                          "rms_relative": ".4f"},
+                                                 headers=_ERROR_HEADERS)]
 
     parts += ["<h2>Figures</h2>"] + [_img(p, c) for c, p in figures.items()]
 
     parts += ["<h2>Visibility segments</h2>",
               "<p>A segment (the paper's rule) runs from the first to the last frame seen by "
               "both side views; runs seen by one side view only, or none, between them.</p>",
-              _table(data.segments)]
+              _table(data.segments, formats={c: _S for c in ("start", "end", "duration")},
+                     headers=_SEGMENT_HEADERS)]
     parts += ["<h2>Combustion phases</h2>",
               "<p>Each run's start and end (s) with bounds <code>(lo, hi]</code>: the change "
               "lies after the last frame clearly in the old phase and at or before the first "
               "clearly in the new one (seen by a camera, its score out of the classifier's "
               "hysteresis band), widened by the classifier's time resolution; "
-              "<code>*_unseen</code> counts the frames inside no camera saw (the change is "
-              "anywhere in such a gap), <code>*_unclear</code> those seen but ambiguous. "
+              "<i>unseen</i> counts the frames inside no camera saw (the change is "
+              "anywhere in such a gap), <i>unclear</i> those seen but ambiguous. "
               "Durations' bounds follow; the record's first and last instants are fixed. "
               "These are bounds by the classifier's own evidence, not probability "
-              "intervals.</p>", _table(data.phase_runs),
-              "<h3>Totals</h3>", _table(pd.DataFrame([data.durations]))]
+              "intervals.</p>",
+              _table(_ordered(data.phase_runs, _RUN_ORDER), formats=_RUN_FORMATS,
+                     headers=_RUN_HEADERS),
+              "<h3>Totals</h3>", _totals_html(data.durations)]
     if data.truth_runs is not None:
-        parts += ["<h3>Truth</h3>", _table(pd.DataFrame([phase_durations(data.truth_runs)]))]
+        parts += ["<h3>Truth</h3>", _totals_html(phase_durations(data.truth_runs))]
         if "start_lo" in data.phase_runs and len(data.phase_runs):
             vs = bounds_against_truth(data.phase_runs, data.truth_runs)
             cols = ["phase", "occurrence", "start_lo", "start_hi", "truth_start",
                     "start_inside", "duration_lo", "duration_hi", "truth_duration",
                     "duration_inside"]
-            parts += ["<h3>Bounds against truth</h3>", _table(vs[cols])]
-    parts += ["<h3>Transitions</h3>", _table(data.transitions)]
+            parts += ["<h3>Bounds against truth</h3>",
+                      _table(vs[cols], formats=_RUN_FORMATS, headers=_RUN_HEADERS)]
+    parts += ["<h3>Transitions</h3>",
+              _table(data.transitions, formats={"time": _S},
+                     headers={"time": "time (s)", "from_phase": "from", "to_phase": "to",
+                              "reflaming": "re-flaming"})]
     parts += ["<h2>Terminal velocity per phase</h2>",
               f"<p>Median v_T over each phase's frames, the spread of v_T within the phase (5 to "
               f"95 %), the median per-frame 90 % bounds, and the least-squares slope of v_T(t) "
               f"with its standard error (corrected for autocorrelation) against the "
               f"Tarifa/Albini burning law's {ALBINI_SLOPE:.3f} m/s<sup>2</sup>.</p>",
-              _table(data.vt_by_phase, 4)]
+              _table(data.vt_by_phase, 4, formats=_VT_FORMATS, headers=_VT_HEADERS)]
     if data.spotting is not None:
         sp = data.spotting
         parts += ["<h2>Spotting</h2>",
@@ -432,13 +649,23 @@ def render_html(data: ReportData, figures: dict[str, Path]) -> str:
                   f"burnout-limited travel distance in the wind {e(str(sp.wind))}, and the "
                   f"linear-decay comparison with Tarifa/Albini's {ALBINI_SLOPE:.3f} "
                   f"m/s<sup>2</sup>, with 90 % intervals from the fit's v_T posterior.</p>",
-                  _table(sp.table, 4), "<h3>Linear decay by phase</h3>", _table(sp.decay, 4)]
+                  _table(sp.table, 4, headers={"release_height": "release height (m)"}),
+                  "<h3>Linear decay by phase</h3>",
+                  _table(sp.decay, 4, formats=_DECAY_FORMATS, headers=_DECAY_HEADERS)]
         parts += [f"<p class='note'>{e(n)}</p>" for n in sp.notes]
-    parts += ["<h2>Velocity statistics</h2>", _table(data.velocity_stats, 3,
-                                                     drop=("outliers",))]
+    parts += ["<h2>Velocity statistics</h2>",
+              "<p class='meta'>Box-plot numbers of the per-frame velocities (m/s) of the "
+              "estimate and the baseline.</p>",
+              _table(_ordered(data.velocity_stats, _STATS_ORDER), 3, drop=("outliers",),
+                     headers=_STATS_HEADERS)]
     if data.samples is not None:
-        parts += ["<h2>Sample (Table 1) with measured columns</h2>", _table(data.samples, 3)]
-    parts += ["<h2>Calibration</h2>", _table(data.calibration, 4)]
+        parts += ["<h2>Sample (Table 1) with measured columns</h2>",
+                  _samples_html(data.samples)]
+    parts += ["<h2>Calibration</h2>", _table(data.calibration, 4, formats=_CAL_FORMATS)]
+    if "rms (px)" not in data.calibration:
+        parts.append("<p class='meta'>calibration.json gives no reprojection RMS (a "
+                     "calibration not fitted to board images, e.g. taken from a rig "
+                     "description): no rms column.</p>")
     if data.sync is not None:
         rows = []
         for cam, c in data.sync.get("cameras", {}).items():
@@ -448,7 +675,7 @@ def render_html(data: ReportData, figures: dict[str, Path]) -> str:
         parts += ["<h2>Synchronisation</h2>",
                   f"<p class='meta'>reference camera {e(str(data.sync.get('reference', '')))}, "
                   f"residual {e(str(data.sync.get('residual_frames', '')))} frames</p>",
-                  _table(pd.DataFrame(rows))]
+                  _table(pd.DataFrame(rows), headers=_SYNC_HEADERS)]
     parts.append("</body></html>")
     return "\n".join(parts)
 

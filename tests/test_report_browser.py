@@ -170,6 +170,13 @@ def cell(text: str, key: dict[str, str], column: str) -> str:
     raise AssertionError(f"no table on the page has a row {key} with a column {column!r}")
 
 
+#: The experiment page's header of a tables/*.csv column where the page adds its unit (the
+#: page shows the CSV's numbers under these names; the campaign page's CSV names carry theirs).
+SHOWN = {"v_T_median": "v_T median (m/s)", "v_T_lo90": "v_T lo90 (m/s)",
+         "v_T_hi90": "v_T hi90 (m/s)", "duration": "duration (s)",
+         "duration_lo": "duration lo (s)", "duration_hi": "duration hi (s)"}
+
+
 def _png_size(path: Path) -> tuple[int, int]:
     head = path.read_bytes()[16:24]
     return int.from_bytes(head[:4], "big"), int.from_bytes(head[4:], "big")
@@ -242,14 +249,14 @@ def test_the_experiment_page_shows_its_terminal_velocity_and_phases(experiment_p
     assert list(vt["phase"]) == ["flaming", "glowing", "burnout"]
     for _, row in vt.iterrows():
         for col in ("v_T_median", "v_T_lo90", "v_T_hi90"):
-            assert cell(text, {"phase": row["phase"]}, col) == f"{row[col]:.4f}", \
+            assert cell(text, {"phase": row["phase"]}, SHOWN[col]) == f"{row[col]:.4f}", \
                 (row["phase"], col)
     runs = pd.read_csv(res / "tables" / "phase_runs.csv")
     np.testing.assert_allclose(runs["duration"], [3.0, 7.0, 2.0], atol=1e-6)
     for _, row in runs.iterrows():
         for col in ("duration", "duration_lo", "duration_hi"):
             assert cell(text, {"run": str(row["run"]), "phase": row["phase"]},
-                        col) == f"{row[col]:.3f}", (row["phase"], col)
+                        SHOWN[col]) == f"{row[col]:.3f}", (row["phase"], col)
     for heading in ("Terminal velocity per phase", "Combustion phases", "Figures"):
         assert heading in text
 
