@@ -33,12 +33,18 @@ from fbtrack.plots.style import (
     no_data,
     save_figure,
 )
+from fbtrack.plots.velocity import speed_limit
 
 __all__ = ["plot_cross_sample", "plot_drag_characteristic", "plot_phase_trends",
            "plot_phases_across", "plot_velocity_box_across", "plot_velocity_time_across",
            "plot_vt_against_sample", "plot_vt_time_across"]
 
-_LABELS = {"vx": "v_x", "vy": "v_y", "vz": "v_z", "speed": "v_t"}
+#: Panel titles of Fig. 8: the components, and the speed |v| (the velocity's magnitude in the
+#: tunnel frame, trajectory.csv's ``speed``; not the terminal velocity v_T).
+_LABELS = {"vx": "$v_x$", "vy": "$v_y$", "vz": "$v_z$", "speed": "speed $|v|$"}
+#: Smallest text on these figures (pt at the figure's size): legible where the page shrinks
+#: a wide figure to its column.
+_SMALL = 8
 #: Marker per period in the v_T panels.
 _PERIOD_STYLE = {"flight": ("o", "black"), "flaming": ("^", PHASE_COLOURS["flaming"]),
                  "glowing": ("s", PHASE_COLOURS["glowing"]),
@@ -60,7 +66,8 @@ def plot_velocity_time_across(table: pd.DataFrame, path: str | Path, title: str 
                               pdf: bool = False) -> Path:
     """Fig. 9 across samples: each sample's smoothed time per speed bin (s against m/s; the
     legend gives its visible and flight time), the mean over samples as a thick black line
-    with its 90 % interval shaded."""
+    with its 90 % interval shaded; the speed axis to a little past the fastest bin with
+    time in it (:func:`fbtrack.plots.velocity.speed_limit`)."""
     fig = new_figure(7.5, 4.5)
     ax = fig.subplots()
     if not len(table):
@@ -80,8 +87,12 @@ def plot_velocity_time_across(table: pd.DataFrame, path: str | Path, title: str 
                             label="mean: 90 % interval")
             ax.plot(m["bin_centre (m/s)"], m["time_smoothed (s)"], color="black", lw=3.0,
                     label="mean over samples")
-        ax.legend(fontsize=7, ncols=2 if len(names) > 6 else 1)
-    ax.set_xlabel("speed (m/s)")
+        ax.legend(fontsize=_SMALL, ncols=2 if len(names) > 6 else 1)
+        hi = speed_limit(table["bin_centre (m/s)"].to_numpy(float),
+                         table["time_smoothed (s)"].to_numpy(float))
+        if hi is not None:
+            ax.set_xlim(0, hi)
+    ax.set_xlabel("speed |v| (m/s)")
     ax.set_ylabel("time in bin (s)")
     ax.set_title(title or "Velocity-time distributions across samples (Fig. 9)")
     return save_figure(fig, path, pdf)
@@ -165,7 +176,7 @@ def plot_velocity_box_across(box: pd.DataFrame, path: str | Path, title: str | N
         for patch in art["boxes"]:
             patch.set_facecolor(COMPONENT_COLOURS[c])
             patch.set_alpha(0.45)
-        ax.tick_params(axis="x", labelrotation=30, labelsize=7)
+        ax.tick_params(axis="x", labelrotation=30, labelsize=_SMALL)
         ax.set_title(_LABELS.get(c, c))
         ax.set_ylabel("m/s")
     fig.suptitle(title or "Velocity components per sample (Fig. 8)")
@@ -207,7 +218,7 @@ def plot_vt_against_sample(points: pd.DataFrame, fits: pd.DataFrame, path: str |
             no_data(ax)
             continue
         ax.set_xlabel(label)
-        ax.legend(fontsize=6)
+        ax.legend(fontsize=_SMALL)
     axes[0].set_ylabel("v_T (m/s)")
     fig.suptitle(title or "Terminal velocity against the sample (90 % intervals)")
     return save_figure(fig, path, pdf)
@@ -242,16 +253,16 @@ def plot_drag_characteristic(drag: pd.DataFrame, path: str | Path, title: str | 
             ax2.errorbar(m[ok], s[ok], _err(s, g["v_T_std_lo90 (m/s)"].to_numpy(float),
                                             g["v_T_std_hi90 (m/s)"].to_numpy(float))[:, ok],
                          fmt=marker, color=colour, ms=4, capsize=2, lw=0.8, label=period)
-    ax1.set_xticks(range(len(names)), names, rotation=30, fontsize=7)
+    ax1.set_xticks(range(len(names)), names, rotation=30, fontsize=_SMALL + 1)
     ax1.set_ylabel("C_d A / m (m²/kg)")
     ax1.set_title("Drag characteristic, 90 % intervals")
-    ax1.legend(fontsize=7)
+    ax1.legend(fontsize=_SMALL)
     lim = drag[["v_T (m/s)", "v_T_std (m/s)"]].to_numpy(float)
     lim = lim[np.isfinite(lim)]
     if len(lim):
         lo, hi = float(lim.min()) * 0.95, float(lim.max()) * 1.05
         ax2.plot([lo, hi], [lo, hi], color="0.5", lw=0.8, ls=":", label="no change")
-        ax2.legend(fontsize=7)
+        ax2.legend(fontsize=_SMALL)
     else:
         no_data(ax2, "no environment log: no standard-air correction")
     ax2.set_xlabel("v_T in the run's air (m/s)")
@@ -278,7 +289,7 @@ def plot_phase_trends(trends: pd.DataFrame, comparison: pd.DataFrame, path: str 
         ax.errorbar(s, y, xerr=_err(s, g["dv_T/dt_lo90 (m/s2)"].to_numpy(float),
                                     g["dv_T/dt_hi90 (m/s2)"].to_numpy(float)),
                     fmt="o", color=PHASE_COLOURS[p], ms=4, capsize=2, lw=0.8)
-        ax.set_yticks(y, list(g["experiment"]), fontsize=7)
+        ax.set_yticks(y, list(g["experiment"]), fontsize=_SMALL + 1)
         ax.axvline(ALBINI_SLOPE, color="0.3", ls=":", lw=1.0,
                    label=f"Tarifa/Albini {ALBINI_SLOPE:.3f}")
         c = comparison[comparison["phase"] == p] if len(comparison) else comparison
@@ -291,7 +302,7 @@ def plot_phase_trends(trends: pd.DataFrame, comparison: pd.DataFrame, path: str 
                              f"(Q p = {r['p (same trend)']:.2g})")
         ax.set_xlabel("dv_T/dt (m/s²)")
         ax.set_title(p)
-        ax.legend(fontsize=6, loc="lower right")
+        ax.legend(fontsize=_SMALL, loc="lower right")
     fig.suptitle(title or "Linear trend of v_T(t) per phase, 90 % intervals")
     return save_figure(fig, path, pdf)
 
@@ -314,7 +325,7 @@ def plot_vt_time_across(results: Sequence[ExperimentResults], path: str | Path,
         ax.plot(t, tr["v_T"].to_numpy(float), color=col[r.name], lw=1.0, label=r.name)
         drawn = True
     if drawn:
-        ax.legend(fontsize=7, ncols=2 if len(results) > 6 else 1)
+        ax.legend(fontsize=_SMALL, ncols=2 if len(results) > 6 else 1)
     else:
         no_data(ax)
     ax.set_xlabel("time since insertion (s)")

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from matplotlib.collections import LineCollection
+from matplotlib.ticker import MaxNLocator
 
 from fbtrack.analysis.segments import label_segments, time_segments
 from fbtrack.geometry.tunnel import Tunnel
@@ -168,7 +169,7 @@ def plot_trajectory_3d(table: pd.DataFrame, tunnel: Tunnel, path: str | Path,
         step = max(1, int(np.ceil(len(firsts) / 25)))
         for n, i in enumerate(firsts):
             if n % step == 0:
-                ax.text(p[i, 0], p[i, 1], p[i, 2], str(seg[i] + 1), fontsize=6, color="0.15")
+                ax.text(p[i, 0], p[i, 1], p[i, 2], str(seg[i] + 1), fontsize=8, color="0.15")
         add_time_colourbar(fig, ax, norm)
         h = float(tunnel.half_width(zmax))
         ax.set_xlim(-h, h)
@@ -179,9 +180,22 @@ def plot_trajectory_3d(table: pd.DataFrame, tunnel: Tunnel, path: str | Path,
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    ax.set_box_aspect((1, 1, 2))
+    # The horizontal axes are short beside z (box aspect 1:1:2): a few ticks each, or their
+    # labels run into one another.
+    ax.xaxis.set_major_locator(MaxNLocator(4))
+    ax.yaxis.set_major_locator(MaxNLocator(4))
+    ax.zaxis.labelpad = 8       # clear of the z tick labels
+    ax.set_box_aspect((1, 1, 2), zoom=0.95)     # room below for the x label
     ax.set_title(title or f"3D trajectory, {period:g} s segments")
     return save_figure(fig, path, pdf)
+
+
+def _sig(value: float, digits: int = 3) -> str:
+    """``value`` to ``digits`` significant digits, in fixed notation (24.8, 3.02, 0.0301)."""
+    if not np.isfinite(value) or value == 0:
+        return f"{value:g}"
+    decimals = max(0, digits - 1 - int(np.floor(np.log10(abs(value)))))
+    return f"{value:.{decimals}f}"
 
 
 def _matched_errors(table: pd.DataFrame, truth: pd.DataFrame, q: str,
@@ -206,8 +220,9 @@ def plot_position_errors(truth: pd.DataFrame, path: str | Path,
                          baseline: pd.DataFrame | None = None,
                          quantities: tuple[str, ...] = ("x", "y", "z"),
                          pdf: bool = False) -> Path:
-    """Baseline vs estimator: error against truth over time per axis (mm for positions, m/s for
-    velocities), the estimator's 90 % band as an error band, RMS in the legend.
+    """Baseline vs estimator: error against truth over time per axis (mm for positions, mm/s
+    for velocities: errors of a few hundredths of a m/s read as tens of mm/s, not "0.0 m/s"),
+    the estimator's 90 % band as an error band, RMS in the legend (3 significant digits).
 
     ``truth``: ``time`` plus the quantities; ``estimate``: a ``trajectory.csv`` table;
     ``baseline``: a :func:`fbtrack.baseline.reconstruct_baseline` table.
@@ -217,7 +232,7 @@ def plot_position_errors(truth: pd.DataFrame, path: str | Path,
     fig = new_figure(8.0, 1.9 * len(quantities) + 0.6)
     axes = fig.subplots(len(quantities), 1, sharex=True, squeeze=False)[:, 0]
     for ax, q in zip(axes, quantities, strict=True):
-        scale, unit = (1e3, "mm") if q in ("x", "y", "z") else (1.0, "m/s")
+        scale, unit = (1e3, "mm") if q in ("x", "y", "z") else (1e3, "mm/s")
         for name, table in (("baseline", baseline), ("estimate", estimate)):
             if table is None or q not in table:
                 continue
@@ -229,17 +244,19 @@ def plot_position_errors(truth: pd.DataFrame, path: str | Path,
             colour = METHOD_COLOURS[name]
             if name == "baseline":
                 ax.plot(t, err * scale, ".", ms=2.0, color=colour,
-                        label=f"baseline (paper), RMS {rms:.1f} {unit}")
+                        label=f"baseline (paper), RMS {_sig(rms)} {unit}")
             else:
                 if lo is not None and np.isfinite(lo).any():
                     ax.fill_between(t, lo * scale, hi * scale, color=colour, alpha=0.25, lw=0,
                                     label="estimator 90 % interval")
                 ax.plot(t, err * scale, "-", color=colour, lw=1.0,
-                        label=f"estimator, RMS {rms:.1f} {unit}")
+                        label=f"estimator, RMS {_sig(rms)} {unit}")
         ax.axhline(0.0, color="black", lw=0.6)
         ax.set_ylabel(f"{q} error ({unit})")
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="upper right", ncols=3)
+            # Above the panel, not on it: inside, it covered the errors and the tick labels.
+            ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncols=3, frameon=False,
+                      borderaxespad=0.1)
         else:
             no_data(ax)
     axes[-1].set_xlabel("time since insertion (s)")

@@ -53,6 +53,21 @@ def plot_velocity_components(trajectory: pd.DataFrame, path: str | Path,
     return save_figure(fig, path, pdf)
 
 
+def speed_limit(centres: np.ndarray, times: np.ndarray, share: float = 0.005,
+                margin: float = 0.15) -> float | None:
+    """The right end (m/s) of a velocity-time figure's speed axis: the fastest bin centre
+    ``centres`` (N,) whose time ``times`` (N,) is above ``share`` of the largest (a smoothed
+    curve's far tail is not data), plus ``margin`` of that speed and one bin; None without
+    any time."""
+    c, t = np.asarray(centres, float), np.asarray(times, float)
+    ok = np.isfinite(c) & np.isfinite(t)
+    if not ok.any() or np.nanmax(t[ok]) <= 0:
+        return None
+    top = float(np.max(c[ok][t[ok] > share * np.max(t[ok])]))
+    width = float(np.min(np.diff(np.unique(c[ok])))) if len(np.unique(c[ok])) > 1 else 0.0
+    return top * (1 + margin) + width
+
+
 def _limit_to_estimate(ax, trajectory: pd.DataFrame, truth: pd.DataFrame | None, c: str) -> None:
     """Y limits from the estimate's 95 % band and the truth, so that the baseline's noisy finite
     differences (often +-1 m/s) do not flatten the estimate; baseline points beyond are cut."""
@@ -123,24 +138,33 @@ def plot_velocity_boxplot(tables: dict[str, pd.DataFrame] | pd.DataFrame, path: 
 def plot_velocity_time_distributions(distributions: pd.DataFrame, path: str | Path,
                                      smoothed: bool = True, title: str | None = None,
                                      pdf: bool = False) -> Path:
-    """Fig. 9: time spent (s) in each speed bin per run, the mean over runs as a thick black
-    line. ``distributions``: :func:`fbtrack.analysis.velocity.velocity_time_distributions`
-    output (``run, bin_centre, time, time_smoothed, visible_time``)."""
+    """Fig. 9: time spent (s) in each speed bin per run, the mean over runs as a broad grey
+    line beneath them (drawn first and light, so that it hides no run); the speed axis from 0
+    to a little past the fastest bin with time in it. ``distributions``:
+    :func:`fbtrack.analysis.velocity.velocity_time_distributions` output (``run, bin_centre,
+    time, time_smoothed, visible_time``)."""
     fig = new_figure(7.0, 4.0)
     ax = fig.subplots()
     col = "time_smoothed" if smoothed else "time"
     if len(distributions) == 0:
         no_data(ax)
     else:
-        for run, d in distributions.groupby("run", sort=False):
-            if run == "mean":
-                continue
-            ax.plot(d["bin_centre"], d[col], lw=1.0,
-                    label=f"{run} ({float(d['visible_time'].iloc[0]):.0f} s)")
         m = distributions[distributions["run"] == "mean"]
         if len(m) and distributions["run"].nunique() > 2:
-            ax.plot(m["bin_centre"], m[col], color="black", lw=2.5, label="mean")
+            ax.plot(m["bin_centre"], m[col], color="0.55", lw=5.0, alpha=0.45,
+                    solid_capstyle="round", label="mean", zorder=1)
+        styles = ("-", "--", "-.", ":")
+        for k, (run, d) in enumerate(distributions.groupby("run", sort=False)):
+            if run == "mean":
+                continue
+            ax.plot(d["bin_centre"], d[col], lw=1.4, ls=styles[k % len(styles)],
+                    color=METHOD_COLOURS.get(str(run)), zorder=2,
+                    label=f"{run} ({float(d['visible_time'].iloc[0]):.0f} s)")
         ax.legend(loc="upper right", title="run (time counted)")
+        hi = speed_limit(distributions["bin_centre"].to_numpy(float),
+                         distributions[col].to_numpy(float))
+        if hi is not None:
+            ax.set_xlim(0, hi)
     ax.set_xlabel("speed |v| (m/s)")
     ax.set_ylabel("time (s)")
     ax.set_xlim(left=0)
