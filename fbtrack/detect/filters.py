@@ -589,7 +589,8 @@ def flame_free_centre(points: np.ndarray, origin: tuple[int, int], luma: np.ndar
 
 def upstream_edge_offset(dims: tuple[float, float, float], standoff: float = 0.0,
                          quantile: float = 0.01, shrink: tuple[float, float] = (0.6, 1.0),
-                         n: int = 512, seed: int = 0) -> tuple[float, float, float, float]:
+                         n: int = 512, seed: int = 0, rounded: float = 0.5
+                         ) -> tuple[float, float, float, float]:
     """How far (m) the centre of a tumbling slab lies downstream of its silhouette's upstream
     edge, from the sample's size alone (no picture of any flame).
 
@@ -601,7 +602,11 @@ def upstream_edge_offset(dims: tuple[float, float, float], standoff: float = 0.0
     uniform factor in ``shrink`` (a burning sample loses mass: its dims go as (m / m0)^(1/3),
     0.6 at 20 % of the mass), seen orthographically from the side, with the upstream edge taken
     as the ``quantile`` of the silhouette's area along the flow (as :func:`edge_centre` takes
-    it from a blob's pixels) and a stand-off uniform in [0, ``standoff``].
+    it from a blob's pixels) and a stand-off uniform in [0, ``standoff``]. The body's shape
+    is not known from its size: a fraction ``rounded`` of the draws is the ellipsoid inscribed
+    in the box instead (a chunk or a quill with edges worn round; its lowest point lies nearer
+    its centre than a box's corner: ~1 cm less for a 10 x 5 x 3 cm sample), so the mean lies
+    between the two and the sd covers both.
 
     Returns ``(mean, sd, low, high)`` m: the mean and 1-sigma of the offset, and its 1st and 99th
     percentiles (the range any body of this size can show). Deterministic (``seed``).
@@ -614,11 +619,20 @@ def upstream_edge_offset(dims: tuple[float, float, float], standoff: float = 0.0
     rz = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1)
     rx = np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], 1)
     corners = 0.5 * np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)])
+    # The inscribed ellipsoid's surface (a Fibonacci lattice of directions): its silhouette's
+    # hull is the ellipse a side view shows.
+    k = np.arange(160) + 0.5
+    phi, cos_t = np.pi * (1 + 5**0.5) * k, 1 - 2 * k / 160
+    sin_t = np.sqrt(1 - cos_t**2)
+    ellipsoid = 0.5 * np.column_stack([sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t])
     scale = rng.uniform(shrink[0], shrink[1], n)
+    # Which draws are rounded: every draw's rotation and scale are the same either way.
+    round_draw = (np.arange(n) % 2 == 1) if rounded == 0.5 else (
+        np.random.default_rng(seed + 1).random(n) < rounded)
     out = np.empty(n)
     levels = np.linspace(-0.5, 0.5, 257)
     for i in range(n):
-        pts = corners * np.asarray(dims, float) * scale[i]
+        pts = (ellipsoid if round_draw[i] else corners) * np.asarray(dims, float) * scale[i]
         poly = np.column_stack([pts @ rx[i], pts @ rz[i]]).astype(np.float32)
         hull = cv2.convexHull(poly).reshape(-1, 2).astype(float)
         zs = levels * (hull[:, 1].max() - hull[:, 1].min()) * 0.999 + 0.5 * (

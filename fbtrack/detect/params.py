@@ -108,6 +108,11 @@ class DetectParams:
         ``"waist"`` is the detector before issue 12 (the cue always; the same ``u_sd, v_sd``).
     edge_standoff: the largest stand-off of a flame's luminous zone upstream of the body, in
         sample sizes (the flame sheet on the windward face, blurred).
+    edge_rounded: the share (0..1) of bodies with edges worn round (a chunk, a quill: the
+        ellipsoid inscribed in the sample's box) in the body's extent below its centre that the
+        upstream-edge cue assumes (:func:`~fbtrack.detect.filters.upstream_edge_offset`); the
+        rest are boxes (a flat slab's corners). 0.5 where the shape is not known; 0 for slabs
+        with sharp corners, 1 for rounded chunks.
     plume_rules: issue 12's rules that tell the body from its plume, from what physics
         guarantees (:mod:`fbtrack.detect.plume`): the flame, smoke and sparks go downstream, so
         a side view's global search drops a candidate lying in another's plume, its
@@ -183,6 +188,7 @@ class DetectParams:
     flame_correction: bool = True
     body_model: str = "edge"
     edge_standoff: float = 0.1
+    edge_rounded: float = 0.5
     plume_rules: bool = True
     cue_calibration: bool = True
     plume_reach: float = 8.0
@@ -247,6 +253,9 @@ class DetectParams:
         if params.ghost_frames < 0 or not 0 < params.ghost_fraction < 1:
             raise InputError("[detect] ghost_frames must be >= 0 (0: off) and ghost_fraction in "
                              "(0, 1)", path)
+        if not 0 <= params.edge_rounded <= 1:
+            raise InputError(f"[detect] edge_rounded must be in [0, 1] (the share of bodies "
+                             f"with rounded edges), got {params.edge_rounded!r}", path)
         if params.body_model not in ("edge", "waist"):
             raise InputError(f"[detect] body_model must be 'edge' or 'waist', got "
                              f"{params.body_model!r}", path)

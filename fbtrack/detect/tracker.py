@@ -271,8 +271,9 @@ class CameraTracker:
         self.dims = (float(sample_size), float(w_), float(d_))
         # Where a tumbling body's centre lies downstream of its upstream edge (m): mean, sd,
         # 1st and 99th percentiles, with and without a flame's stand-off (the sample's size only).
-        self._edge_flame = upstream_edge_offset(self.dims, params.edge_standoff * sample_size)
-        self._edge_bare = upstream_edge_offset(self.dims, 0.0)
+        self._edge_flame = upstream_edge_offset(self.dims, params.edge_standoff * sample_size,
+                                                rounded=params.edge_rounded)
+        self._edge_bare = upstream_edge_offset(self.dims, 0.0, rounded=params.edge_rounded)
         # The largest area (m^2) a slab shows: its face areas' root sum of squares (the body
         # seen along the diagonal of the faces' normals).
         self.largest_view = float(np.sqrt(large_face**2 + small_face**2

@@ -33,6 +33,33 @@ def test_edge_offset_is_bounded_by_the_body():
     assert upstream_edge_offset(DIMS) == upstream_edge_offset(DIMS)      # deterministic
 
 
+def test_a_rounded_body_lies_nearer_its_upstream_edge_than_a_box():
+    """A sphere's side view is a disc of radius r whatever its orientation: its centre lies
+    r - h above the height h below which 1 % of the disc's area lies (closed form, bisection).
+    ``rounded`` = 1 (the inscribed ellipsoid) gives that; a cube of side 2r (``rounded`` = 0)
+    lies further (its corners reach lower); the default, shape unknown, lies between."""
+    r = 0.02
+    one = upstream_edge_offset((2 * r,) * 3, shrink=(1.0, 1.0), rounded=1.0)
+
+    def below(h: float) -> float:      # the disc's area fraction below height h from its bottom
+        return (r * r * np.arccos((r - h) / r) - (r - h) * np.sqrt(2 * r * h - h * h)) / (
+            np.pi * r * r)
+
+    lo, hi = 0.0, r
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if below(mid) < 0.01 else (lo, mid)
+    assert one[0] == pytest.approx(r - lo, rel=0.01) and one[1] < 0.01 * r
+    box = upstream_edge_offset((2 * r,) * 3, shrink=(1.0, 1.0), rounded=0.0)
+    mixed = upstream_edge_offset((2 * r,) * 3, shrink=(1.0, 1.0))
+    assert box[0] > one[0] + 0.1 * r
+    assert mixed[0] == pytest.approx(0.5 * (box[0] + one[0]), abs=0.02 * r)
+    assert mixed[1] > box[1]                   # the unknown shape widens the spread
+    # The sample's default: the rounded share moves the mean by ~4 mm (half the ~9 mm gap).
+    m0, m5 = (upstream_edge_offset(DIMS, rounded=x)[0] for x in (0.0, 0.5))
+    assert 0.002 < m0 - m5 < 0.007
+
+
 @pytest.fixture(scope="module")
 def front():
     tunnel = load_tunnel()
