@@ -13,7 +13,15 @@ fitted). Free, on log scales (all positive):
 ``damping_cd``  strip drag coefficient of the rotational damping
 ==============  =====================================================================
 
-any subset of them (``free``; the others held at the model's values), and the initial state as
+and, where the burning law is not known (:data:`BURN`, the scales of
+:func:`fbtrack.transport.fit.fit_3dof`: ``log t_flame_out``, ``log (t_burnout - t_flame_out)``,
+``logit char_fraction``, ``logit (ash_fraction / char_fraction)``; the law rebuilt by
+:meth:`~fbtrack.transport.burning.BurnLaw.from_phases` from the sample's known ``m0``), the
+burning phases: a tumbling flight's path depends on its mass history as strongly as on its
+coefficients (experiments/transport_6dof_twin, fourth pass: the built-in bark phases in place
+of the true ones put the true coefficients and state at chi^2 3e6 instead of 63 on 264 pixel
+residuals). Any subset of them (``free``; the others held at the model's values), and the
+initial state as
 nuisance parameters: position ``x0`` (3) m, velocity ``v0`` (3) m/s, the orientation as a
 rotation vector ``rv`` (3) rad applied to a reference quaternion (``q0 = q_ref (x) q(rv)``, so
 the parameterisation is regular near the start) and the body angular velocity ``om0`` (3)
@@ -55,12 +63,17 @@ from fbtrack.transport.dynamics6dof import RigidBody6DOF, quaternion_multiply
 from fbtrack.transport.fit import FlightData, _whiten, _whitening, parameters_table
 from fbtrack.transport.integrate import enable_x64, simulate
 
-__all__ = ["AERO", "NUISANCE", "SPIN_AXES", "PixelData", "Fit6DOF", "fit_6dof", "fit_6dof_restarts",
-           "fit_6dof_search", "search_starts", "uniform_orientations", "aero_values",
-           "with_aero", "model_table_6dof", "parameters_table", "parameters_table_6dof"]
+__all__ = ["AERO", "BURN", "FITTABLE", "NUISANCE", "SPIN_AXES", "PixelData", "Fit6DOF",
+           "fit_6dof", "fit_6dof_restarts", "fit_6dof_search", "search_starts",
+           "uniform_orientations", "aero_values", "with_aero", "burn_values", "with_parameters",
+           "model_table_6dof", "parameters_table", "parameters_table_6dof"]
 
 #: The aerodynamic parameters a 6-DOF fit can free, in order.
 AERO = ("ca0", "cn90", "cm1", "damping_cd")
+#: The burning parameters a 6-DOF fit can free, in order (the 3-DOF fit's, same scales).
+BURN = ("t_flame_out", "t_burnout", "char_fraction", "ash_fraction")
+#: Every parameter a 6-DOF fit can free.
+FITTABLE = AERO + BURN
 #: The nuisance parameters (initial state), in order.
 NUISANCE = ("x0", "y0", "z0", "vx0", "vy0", "vz0", "rvx", "rvy", "rvz", "omx0", "omy0", "omz0")
 
@@ -86,6 +99,95 @@ def with_aero(model: RigidBody6DOF, values: dict[str, Any]) -> RigidBody6DOF:
     return out
 
 
+def burn_values(model: RigidBody6DOF) -> dict[str, float]:
+    """The model's burning law as :data:`BURN` values by name (times s, mass fractions of m0)."""
+    b = model.burn
+    m0 = float(b.m0)
+    return {"t_flame_out": float(b.t_flame_out), "t_burnout": float(b.t_burnout),
+            "char_fraction": float(b.m_char) / m0, "ash_fraction": float(b.m_ash) / m0}
+
+
+def with_parameters(model: RigidBody6DOF, values: dict[str, Any]) -> RigidBody6DOF:
+    """``model`` with some :data:`FITTABLE` values replaced (jax-traceable): the coefficients
+    as :func:`with_aero`; where any :data:`BURN` value is given, the burning law rebuilt by
+    :meth:`~fbtrack.transport.burning.BurnLaw.from_phases` (the model's ``m0`` and shrink
+    exponent, its other phases where not given)."""
+    from fbtrack.transport.burning import BurnLaw
+
+    aero = {n: v for n, v in values.items() if n not in BURN}
+    out = with_aero(model, aero)
+    burn = {n: v for n, v in values.items() if n in BURN}
+    if burn:
+        b = model.burn
+        m0 = jnp.asarray(b.m0)
+        full = {"t_flame_out": b.t_flame_out, "t_burnout": b.t_burnout,
+                "char_fraction": b.m_char / m0, "ash_fraction": b.m_ash / m0, **burn}
+        law = BurnLaw.from_phases(m0, full["char_fraction"] * m0, full["ash_fraction"] * m0,
+                                  jnp.asarray(full["t_flame_out"]),
+                                  jnp.asarray(full["t_burnout"]),
+                                  jnp.asarray(b.shrink_exponent))
+        out = eqx.tree_at(lambda m: m.burn, out, law)
+    return out
+
+
+def _logit(x: Any) -> Any:
+    return np.log(x / (1.0 - x))
+
+
+def _to_scale(free: tuple[str, ...], values: dict[str, float]) -> np.ndarray:
+    """The fitted scale (F,) of natural values (module docstring; log for the coefficients)."""
+    out = []
+    for n in free:
+        v = values[n]
+        if n == "t_flame_out":
+            out.append(np.log(v))
+        elif n == "t_burnout":
+            out.append(np.log(v - values["t_flame_out"]))
+        elif n == "char_fraction":
+            out.append(_logit(v))
+        elif n == "ash_fraction":
+            out.append(_logit(v / values["char_fraction"]))
+        else:
+            out.append(np.log(v))
+    return np.asarray(out, float)
+
+
+def _natural(theta: Any, free: tuple[str, ...], fixed: Any, xp: Any = jnp) -> dict[str, Any]:
+    """Natural values by name of the fitted scale ``theta`` (F,) of ``free``; ``fixed``
+    (len(FITTABLE),) the model's values of every :data:`FITTABLE` (for the phases a free one
+    is measured from: t_burnout after t_flame_out, ash as a fraction of char). ``xp``: numpy or
+    jax.numpy."""
+    th = {n: theta[i] for i, n in enumerate(free)}
+    fx = {n: fixed[i] for i, n in enumerate(FITTABLE)}
+
+    def sig(z: Any) -> Any:
+        return 1.0 / (1.0 + xp.exp(-z))
+
+    out = {n: xp.exp(th[n]) for n in free if n in AERO}
+    t_f = xp.exp(th["t_flame_out"]) if "t_flame_out" in th else fx["t_flame_out"]
+    char = sig(th["char_fraction"]) if "char_fraction" in th else fx["char_fraction"]
+    for n in free:
+        if n == "t_flame_out":
+            out[n] = t_f
+        elif n == "t_burnout":
+            out[n] = t_f + xp.exp(th[n])
+        elif n == "char_fraction":
+            out[n] = char
+        elif n == "ash_fraction":
+            out[n] = char * sig(th[n])
+    if any(n in BURN for n in free):   # the phases held fixed follow a moved one
+        for n in BURN:
+            out.setdefault(n, fx[n] if n != "t_burnout" else xp.maximum(fx[n], t_f + 1e-3))
+        out["ash_fraction"] = xp.minimum(out["ash_fraction"], 0.999 * out["char_fraction"])
+    return out
+
+
+def _natural_np(theta: np.ndarray, free: tuple[str, ...], fixed: np.ndarray) -> np.ndarray:
+    """:func:`_natural` (numpy) as an array (F,) in ``free``'s order."""
+    nat = _natural(np.asarray(theta, float), free, np.asarray(fixed, float), xp=np)
+    return np.array([float(nat[n]) for n in free])
+
+
 def _check_model(model: Any) -> None:
     if not isinstance(model, RigidBody6DOF) or not isinstance(model.aero, CrossFlow):
         raise InputError("a 6-DOF fit needs a RigidBody6DOF with the cross-flow coefficient "
@@ -103,6 +205,8 @@ class _Problem(eqx.Module):
     row_times: jax.Array
     prior_weight: jax.Array
     prior_mean: jax.Array
+    fixed: jax.Array
+    t_stop: jax.Array
     free: tuple[str, ...] = eqx.field(static=True)
     dt: float = eqx.field(static=True)
     steps: int = eqx.field(static=True)
@@ -237,7 +341,7 @@ def _rotvec_quaternion(rv: jax.Array) -> jax.Array:
 
 def _split(theta: jax.Array, pb: _Problem) -> tuple[RigidBody6DOF, jax.Array]:
     nf = len(pb.free)
-    model = with_aero(pb.base, {n: jnp.exp(theta[i]) for i, n in enumerate(pb.free)})
+    model = with_parameters(pb.base, _natural(theta[:nf], pb.free, pb.fixed))
     s = theta[nf:]
     q = quaternion_multiply(pb.q_ref, _rotvec_quaternion(s[6:9]))
     return model, jnp.concatenate([s[0:6], q, s[9:12]])
@@ -245,8 +349,10 @@ def _split(theta: jax.Array, pb: _Problem) -> tuple[RigidBody6DOF, jax.Array]:
 
 def _residuals(theta: jax.Array, pb: _Problem) -> jax.Array:
     model, y0 = _split(theta, pb)
-    res = simulate(model, y0, pb.t, pb.air, solver="rk4", dt=pb.dt, max_steps=pb.steps,
-                   adjoint="forward")
+    # Integrate only to t_stop (a prefix stage's end: the save times after it clamped to it,
+    # their residuals masked), so a short prefix costs its share of the flight, not all of it.
+    res = simulate(model, y0, jnp.minimum(pb.t, pb.t_stop), pb.air, solver="rk4", dt=pb.dt,
+                   max_steps=pb.steps, adjoint="forward")
     if pb.pixels is None:
         # The mask (3K,) keeps the whitened residuals of a prefix of the path (a screening stage
         # of fit_6dof_search); the whitening is lower triangular: the kept ones are the prefix's.
@@ -311,6 +417,7 @@ class Fit6DOF(eqx.Module):
     starts_chi2: tuple[float, ...] = eqx.field(static=True, default=())
     starts_coefficients: tuple[tuple[float, ...], ...] = eqx.field(static=True, default=())
     n_starts: int = eqx.field(static=True, default=0)
+    fixed: tuple[float, ...] = eqx.field(static=True, default=())
 
     def value(self, name: str) -> float:
         """A parameter's fitted value (natural units)."""
@@ -324,9 +431,20 @@ class Fit6DOF(eqx.Module):
         i = self.names.index(name)
         half = float(norm.ppf(0.5 + level / 2)) * float(np.sqrt(self.theta_covariance[i, i]))
         th = float(self.theta[i])
-        if name in self.free:
-            return float(np.exp(th - half)), float(np.exp(th + half))
+        if name in self.free:   # the end points of its own scale's interval, mapped
+            nf = len(self.free)
+            ends = []
+            for d in (-half, half):
+                t = np.array(self.theta[:nf], float)
+                t[i] += d
+                ends.append(float(_natural_np(t, self.free, self._fixed())[i]))
+            return min(ends), max(ends)
         return th - half, th + half
+
+    def _fixed(self) -> np.ndarray:
+        return (np.asarray(self.fixed, float) if self.fixed else
+                np.array([float(self.values[self.names.index(n)]) if n in self.free else 1.0
+                          for n in FITTABLE]))
 
     def log_evidence(self, prior_widths: Any) -> float:
         """Laplace log marginal likelihood of the data (up to the data's own normalising
@@ -401,7 +519,8 @@ def _finish(current: list, free: tuple[str, ...], rtol: float, atol: float, max_
         out = (_solve(theta0, pb, rtol, atol, max_steps) if chunk is None
                else _solve_chunked(theta0, pb, rtol, atol, max_steps, chunk))
         chis.append(float(out[3]))
-        coefs.append(tuple(float(c) for c in np.exp(np.asarray(out[0])[:nf])))
+        coefs.append(tuple(float(c) for c in
+                           _natural_np(np.asarray(out[0])[:nf], free, np.asarray(pb.fixed))))
         if best is None or chis[-1] < float(best[0][3]):
             best = (out, pb)
     assert best is not None
@@ -459,6 +578,7 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
                     starts: list[Any] | None = None, n_orientations: int = 24,
                     spin: float = 6.0, seed: int = 0, free: tuple[str, ...] = AERO,
                     guess: dict[str, float] | None = None,
+                    guesses: list[dict[str, float]] | None = None,
                     screen: float | tuple[float, ...] = 0.35,
                     screen_steps: int = 40, keep: int = 3, screen_prior: float = 0.3,
                     dt: float = 0.004,
@@ -479,6 +599,13 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
        near the truth ends in a wrong valley when fitted to all of it at once), then fitted
        to the whole path from where they ended, up to ``max_steps`` steps; the lowest
        whole-path chi^2 is the fit, with its Laplace covariance.
+
+    ``guesses``: several coefficient starts (by name, each over ``guess``): every start is
+    tried from each, and the ``keep`` best *of each guess* are carried on (a start's prefix
+    chi^2 ranks attitudes, not valleys of the coefficients: on the rendered twin, started at
+    the built-in slab's weak moment and damping only, the search ended at cm1 0.13,
+    damping_cd 1.8, chi^2 109 where the truth has 63; experiments/transport_6dof_twin, fourth
+    pass).
 
     In the prefix stages the coefficients are pulled to their start by a Gaussian of sd
     ``screen_prior`` on the log scale (0: none; a short prefix cannot hold them: left free they
@@ -501,7 +628,10 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
         raise ValueError(f"keep must be >= 1, got {keep}")
     if starts is None:
         starts = search_starts(data, n_orientations, spin, seed=seed)
-    thetas, problems = _starts(data, model, air, starts, [guess or {}], free, dt)
+    sets = [dict(guess or {}) | dict(g) for g in (guesses or [{}])]
+    group = np.repeat(np.arange(len(sets)), len(starts))
+    thetas, problems = _starts(data, model, air, list(starts) * len(sets),
+                               [g for g in sets for _ in starts], free, dt)
     t = data.times
     row_t = np.asarray(problems[0].row_times)
     nf = len(free)
@@ -509,15 +639,23 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
                                                else 0.0), np.zeros(len(NUISANCE))]))
     current = list(zip(thetas, problems, strict=True))
     for stage, frac in enumerate(screens):
-        prefix = jnp.asarray((row_t <= t[0] + frac * (t[-1] - t[0])).astype(float))
+        t_end = t[0] + frac * (t[-1] - t[0])
+        prefix = jnp.asarray((row_t <= t_end).astype(float))
+        # The integration stops at the last save time in the prefix (1: the whole flight).
+        t_stop = jnp.asarray(float(t[t <= t_end + 1e-12][-1]) if frac < 1 else float(t[-1]))
         screened = []
         for theta0, pb in current:
-            short = eqx.tree_at(lambda p: (p.mask, p.prior_weight), pb, (prefix, pull))
+            short = eqx.tree_at(lambda p: (p.mask, p.prior_weight, p.t_stop), pb,
+                                (prefix, pull, t_stop))
             theta, _, _, chi2, _, _ = _solve(theta0, short, rtol, atol, screen_steps)
             screened.append((float(chi2) if np.isfinite(float(chi2)) else np.inf, theta, pb))
-        # The first stage ranks every start; later ones carry the kept ones on.
+        # The first stage ranks every start (per coefficient guess); later ones carry the
+        # kept ones on.
         order = np.argsort([c for c, _, _ in screened], kind="stable")
-        current = [screened[i][1:] for i in (order[:keep] if stage == 0 else order)]
+        if stage == 0:
+            order = np.concatenate([[i for i in order if group[i] == g][:keep]
+                                    for g in range(len(sets))]).astype(int)
+        current = [screened[i][1:] for i in order]
     return _finish(current, free, rtol, atol, max_steps, len(thetas),
                    chunk=screen_steps if screen_steps < max_steps else None)
 
@@ -525,10 +663,11 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
 def _check_free(model: Any, free: tuple[str, ...]) -> tuple[str, ...]:
     _check_model(model)
     free = tuple(free)
-    bad = [n for n in free if n not in AERO]
+    bad = [n for n in free if n not in FITTABLE]
     if bad or not free or len(set(free)) != len(free):
-        raise ValueError(f"free must be distinct names from {AERO}, got {free}")
-    return free
+        raise ValueError(f"free must be distinct names from {FITTABLE}, got {free}")
+    # The fitted scales measure t_burnout from t_flame_out and ash from char: keep that order.
+    return tuple(n for n in FITTABLE if n in free)
 
 
 def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
@@ -545,7 +684,8 @@ def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
     air = air if air is not None else StillAir()
     k = len(data.times)
     steps = int(np.ceil((data.times[-1] - data.times[0]) / dt * (1 + 1e-9))) + 2
-    base = aero_values(model)
+    base = aero_values(model) | burn_values(model)
+    fixed = jnp.asarray([base[n] for n in FITTABLE])
     if isinstance(data, PixelData):
         obs = {"observed": jnp.asarray(data.uv), "whitening": jnp.asarray(1.0 / data.sd_uv()),
                "mask": jnp.ones(data.uv.size),
@@ -560,20 +700,26 @@ def _starts(data: FlightData, model: RigidBody6DOF, air: Any, starts: list[Any],
                "row_times": jnp.asarray(np.repeat(data.times, 3))}
     n_par = len(free) + len(NUISANCE)
     common = {"base": model, "air": air, "t": jnp.asarray(data.times), **obs,
-              "prior_weight": jnp.zeros(n_par), "free": free, "dt": float(dt), "steps": steps}
+              "prior_weight": jnp.zeros(n_par), "free": free, "dt": float(dt), "steps": steps,
+              "fixed": fixed, "t_stop": jnp.asarray(float(data.times[-1]))}
     thetas, problems = [], []
     for y_start, guess in zip(starts, guesses, strict=True):
         y_start = np.asarray(y_start, float)
         if y_start.shape != (13,):
             raise ValueError(f"a start must be a 6-DOF state (13,), got {y_start.shape}")
-        unknown = set(guess) - set(AERO)
+        unknown = set(guess) - set(FITTABLE)
         if unknown:
             raise ValueError(f"unknown parameter(s) in guess: {sorted(unknown)}")
         start = {**base, **guess}
         if any(start[n] <= 0 for n in free):
-            raise ValueError(f"guess: the free coefficients must be > 0, got {start}")
+            raise ValueError(f"guess: the free parameters must be > 0, got {start}")
+        if any(n in BURN for n in free) and not (
+                0 < start["ash_fraction"] < start["char_fraction"] < 1
+                and 0 < start["t_flame_out"] < start["t_burnout"]):
+            raise ValueError("guess: a free burning law needs 0 < ash_fraction < char_fraction "
+                             f"< 1 and 0 < t_flame_out < t_burnout (s), got {start}")
         q_ref = y_start[6:10] / np.linalg.norm(y_start[6:10])
-        theta0 = jnp.asarray(np.concatenate([np.log([start[n] for n in free]), y_start[0:6],
+        theta0 = jnp.asarray(np.concatenate([_to_scale(free, start), y_start[0:6],
                                              np.zeros(3), y_start[10:13]]))
         problems.append(_Problem(q_ref=jnp.asarray(q_ref), prior_mean=theta0, **common))
         thetas.append(theta0)
@@ -587,10 +733,18 @@ def _result(out: tuple, pb: _Problem, free: tuple[str, ...], chis: tuple[float, 
     theta, ok, n_steps, chi2, cov_theta, logdet = out
     th, cov_th = np.asarray(theta), np.asarray(cov_theta)
     nf = len(free)
-    scale = np.concatenate([np.exp(th[:nf]), np.ones(len(NUISANCE))])
-    values = np.concatenate([np.exp(th[:nf]), th[nf:]])
-    cov = scale[:, None] * cov_th * scale[None, :]
-    model = with_aero(pb.base, {n: np.exp(th[i]) for i, n in enumerate(free)})
+    fixed = np.asarray(pb.fixed, float)
+    nat = _natural_np(th[:nf], free, fixed)
+    # Delta method: the natural values' Jacobian on the fitted scale (central differences).
+    jac = np.eye(len(th))
+    for j in range(nf):
+        e = np.zeros(nf)
+        e[j] = 1e-6
+        jac[:nf, j] = (_natural_np(th[:nf] + e, free, fixed)
+                       - _natural_np(th[:nf] - e, free, fixed)) / 2e-6
+    values = np.concatenate([nat, th[nf:]])
+    cov = jac @ cov_th @ jac.T
+    model = with_parameters(pb.base, dict(zip(free, nat, strict=True)))
     q = np.asarray(pb.q_ref)
     rv = th[nf + 6:nf + 9]
     angle = float(np.linalg.norm(rv))
@@ -605,7 +759,8 @@ def _result(out: tuple, pb: _Problem, free: tuple[str, ...], chis: tuple[float, 
                    t0=np.asarray(pb.t[0]), chi2=np.asarray(chi2), n_data=int(pb.observed.size),
                    log_det_information=np.asarray(logdet), converged=np.asarray(ok),
                    num_steps=np.asarray(n_steps), starts_chi2=chis,
-                   starts_coefficients=coefs, n_starts=n_starts)
+                   starts_coefficients=coefs, n_starts=n_starts,
+                   fixed=tuple(float(v) for v in fixed))
 
 
 def model_table_6dof(fit: Fit6DOF, times: Any, air: Any, dt: float = 0.004) -> Any:
