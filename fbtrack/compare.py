@@ -277,7 +277,11 @@ class SearchSettings:
     steps to the first ``screen[0]`` of the flight, the ``keep`` best carried through the
     further prefixes (the coefficients pulled to the start by ``screen_prior`` on the log
     scale there) to all of it, at most ``max_steps`` steps; RK4 at ``dt`` s. ``guess``: the
-    coefficients' start by name (default the built-in ``bark_slab_6dof``'s). The schedule is
+    coefficients' start by name (default the built-in ``bark_slab_6dof``'s). ``free_burning``:
+    the burning phases (:data:`fbtrack.transport.fit6dof.BURN`) are fitted with the
+    coefficients, started at the 3-DOF fit's to the path (off by default for now; held at the
+    built-in bark phases, the rendered twin's true coefficients and state lay at chi^2 3e6
+    against 63: experiments/transport_6dof_twin, fourth pass). The schedule is
     the one that recovered the rendered twin's coefficients from informed starts
     (experiments/transport_6dof_twin)."""
 
@@ -291,6 +295,11 @@ class SearchSettings:
     dt: float = 0.004
     seed: int = 0
     guess: tuple[tuple[str, float], ...] = ()
+    free_burning: bool = False
+    #: The coefficient starts as factors on ``guess`` (the search tries each, keep - 1 kept
+    #: each where more than one), e.g. ``((), (("cm1", 3.0), ("damping_cd", 10.0)))``: the
+    #: built-in slab's and a stiffer moment with a decade more damping.
+    guess_factors: tuple[tuple[tuple[str, float], ...], ...] = ((),)
 
 
 def _detection_files(exp) -> tuple[Path | None, Path]:
@@ -332,9 +341,13 @@ def _fit_6dof(exp, trajectory, air, t_end: float, stride: int, source: str,
     (``"path"``) by :func:`fbtrack.transport.fit6dof.fit_6dof_search` with ``search``."""
     from fbtrack.io.calibration import read_calibration
     from fbtrack.transport import RigidBody6DOF, builtin_transport
+    from fbtrack.transport.compare import fit_to_trajectory
     from fbtrack.transport.fit import FlightData
     from fbtrack.transport.fit6dof import (
+        AERO,
+        BURN,
         PixelData,
+        aero_values,
         fit_6dof_search,
         model_table_6dof,
         parameters_table_6dof,
@@ -347,7 +360,10 @@ def _fit_6dof(exp, trajectory, air, t_end: float, stride: int, source: str,
     s = exp.sample
     m3 = _start_model(exp, t_end)
     ref = builtin_transport("bark_slab_6dof").model
-    model = RigidBody6DOF(burn=m3.burn, dims0=(s.L, s.W, s.D), aero=ref.aero,
+    burn = m3.burn
+    if search.free_burning:   # the 3-DOF fit's phases as the start (the mass history)
+        burn = fit_to_trajectory(trajectory, m3, air, stride=stride).model.burn
+    model = RigidBody6DOF(burn=burn, dims0=(s.L, s.W, s.D), aero=ref.aero,
                           area_ref0=s.L * s.W, length_ref0=max(s.L, s.W, s.D), rho=m3.rho,
                           damping_cd=ref.damping_cd, shape="slab", axis=2)
     rows = trajectory[trajectory["time"] >= 0.0].reset_index(drop=True)
@@ -368,11 +384,18 @@ def _fit_6dof(exp, trajectory, air, t_end: float, stride: int, source: str,
         data = pixels
     else:
         data = FlightData.from_trajectory(rows, stride=stride)
+    # The coefficient starts: the guess (the built-in slab's), and each of guess_factors on it;
+    # each keeps keep - 1 starts through the horizon (two guesses: 4 whole-path fits, not 6).
+    start = aero_values(model) | dict(search.guess)
+    guesses = [{n: start[n] * f for n, f in factors} for factors in search.guess_factors]
+    keep = max(1, search.keep - 1) if len(guesses) > 1 else search.keep
     fit = fit_6dof_search(data, model, air, n_orientations=search.n_orientations,
                           spin=search.spin, seed=search.seed, screen=search.screen,
-                          screen_steps=search.screen_steps, keep=search.keep,
+                          screen_steps=search.screen_steps, keep=keep,
                           screen_prior=search.screen_prior, dt=search.dt,
-                          max_steps=search.max_steps, guess=dict(search.guess) or None)
+                          max_steps=search.max_steps, guess=dict(search.guess) or None,
+                          guesses=guesses,
+                          free=AERO + BURN if search.free_burning else AERO)
     times = rows["time"].to_numpy(float)
     table = model_table_6dof(fit, times[times >= float(fit.t0)], air, dt=search.dt)
     return fit, table, parameters_table_6dof(fit), pixels

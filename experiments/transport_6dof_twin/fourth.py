@@ -41,7 +41,11 @@ def truth_chi2(folder: Path, seed: int, pixels) -> tuple[float, dict]:
     return float(np.sum(z * z)), burn_values(truth["model"])
 
 
-def fourth(seed: int, work: Path, stride: int, n_orientations: int) -> dict:
+#: The coefficient starts (factors on the built-in slab's cm1 0.10, damping_cd 1.2).
+GUESS_FACTORS = ((), (("cm1", 3.0), ("damping_cd", 10.0)))
+
+
+def fourth(seed: int, work: Path, stride: int, n_orientations: int, n_guesses: int = 2) -> dict:
     import pandas as pd
     from run import TRUE
 
@@ -53,7 +57,9 @@ def fourth(seed: int, work: Path, stride: int, n_orientations: int) -> dict:
     exp = folder / "experiment.toml"
     t = time.perf_counter()
     compare_transport_model(exp, "6dof", out_dir=folder / "compare_6dof_burn", stride=stride,
-                            search=SearchSettings(n_orientations=n_orientations))
+                            search=SearchSettings(n_orientations=n_orientations,
+                                                  free_burning=True,
+                                                  guess_factors=GUESS_FACTORS[:n_guesses]))
     wall = time.perf_counter() - t
     rep = json.loads((folder / "compare_6dof_burn" / "transport_fit_6dof.json").read_text())
     res = folder / "results"
@@ -65,7 +71,8 @@ def fourth(seed: int, work: Path, stride: int, n_orientations: int) -> dict:
                                     stride=stride, stated_sd=True)
     chi2_truth, burn_true = truth_chi2(folder, seed, pix)
     truth = TRUE | burn_true
-    out = {"seed": seed, "stride": stride, "n_orientations": n_orientations, "fit_s": wall,
+    out = {"seed": seed, "stride": stride, "n_orientations": n_orientations,
+           "n_guesses": n_guesses, "fit_s": wall,
            "chi2": rep["chi2"], "n_data": rep["n_data"], "chi2_truth": chi2_truth,
            "converged": rep["converged"], "verdict_6dof": rep["verdict"],
            "kept_chi2": [k["chi2"] for k in rep["search"]["kept_starts"]],
@@ -95,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=[2, 1, 3])
     p.add_argument("--stride", type=int, default=3)
     p.add_argument("--orientations", type=int, default=12)
+    p.add_argument("--guesses", type=int, default=2, help="coefficient starts (1 or 2)")
     p.add_argument("--work", type=Path, default=Path("/tmp/transport_6dof_twin3"))
     p.add_argument("--table", default=None, help="fourth-pass JSONL -> markdown table, and stop")
     a = p.parse_args(argv)
@@ -103,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         print(table([json.loads(line) for line in open(a.table) if line.strip()]))
         return 0
     for seed in a.seeds:
-        print(json.dumps(fourth(seed, a.work, a.stride, a.orientations)), flush=True)
+        print(json.dumps(fourth(seed, a.work, a.stride, a.orientations, a.guesses)), flush=True)
     return 0
 
 
