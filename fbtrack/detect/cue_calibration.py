@@ -17,7 +17,8 @@ checked row is fitted as
 penalty for gaps), ``b`` one constant per inferred cue shared by the cameras (a flame pulls
 every side view alike along the tunnel's z), ``e`` the detector's error (weights from its
 stated sd, Huber-reweighted against wrong-blob frames). A cue whose ``b`` is determined (enough
-rows of it and of the direct cue, its standard error at most ``max_se_m``) has its along-flow
+rows of it in cameras that have enough rows of the direct cue, its standard error at most
+``max_se_m``) has its along-flow
 sd raised to its own scatter about ``f`` and the standard error (never lowered), and its
 centres moved back by ``b`` where ``b`` exceeds ``shift_z`` standard errors; one whose ``b`` is
 not determined keeps its centres and sds and states, in
@@ -146,7 +147,15 @@ def calibrate_cues(tables: dict[str, pd.DataFrame], fps: float, phase: str | Non
     frames = np.concatenate([p["frames"] for p in parts])
     which = np.concatenate([np.full(len(p["s"]), j) for j, p in enumerate(parts)])
     direct = np.isin(cue, DIRECT_CUES)
-    fitted = [c for c in INFERRED_CUES if (cue == c).sum() >= min_rows] \
+    # A cue's bias is learnt only from cameras where the body itself is seen too (each camera
+    # has its own path f): rows of it in a camera without direct rows tie it to nothing but
+    # the other inferred cues there, and a chain through them (one row of another cue in a
+    # camera that sees the body) would decide it on that one row, with a small standard error.
+    tied = np.zeros(len(cue), bool)
+    for j in np.unique(which):
+        if (direct & (which == j)).sum() >= min_rows:
+            tied |= which == j
+    fitted = [c for c in INFERRED_CUES if ((cue == c) & tied).sum() >= min_rows] \
         if direct.sum() >= min_rows else []
     biases: dict[str, tuple[float, float, float]] = {}
     if fitted:

@@ -78,6 +78,35 @@ def test_without_the_body_seen_the_pull_is_not_determined_and_stated_as_systemat
         assert np.array_equal(out[cam]["v_raw"], tables[cam]["v_raw"])
 
 
+def test_a_cue_seen_only_where_the_body_is_not_is_not_learnt_through_another_cue():
+    """The front view never sees the body itself (no opaque rows) and places it by "mean"
+    (pulled 12 mm) and "edge"; the left view sees it directly and has a single "edge" row.
+    Each camera has its own path, so "mean" is tied to the body only through that one row (the
+    lifted look's seed 902, where the chain gave -12 +- 1.9 px and moved the front's centres
+    the wrong way): neither cue is learnt, both are stated as systematic, nothing moves."""
+    tables, _ = _tables({"mean": 0.012, "edge": 0.0})
+    front = tables["front"]
+    front.loc[front["centre_cue"] == "opaque", "centre_cue"] = "edge"
+    left = tables["left"]
+    cues = left["centre_cue"].to_numpy(object)
+    first_edge = int(np.nonzero(cues == "edge")[0][0])
+    cues[(cues != "opaque")] = "opaque"
+    cues[first_edge] = "edge"
+    left["centre_cue"] = cues
+    out, rep = calibrate_cues(tables, FPS)
+    by = {(b.camera, b.cue): b for b in rep}
+    assert not by[("front", "mean")].determined and not by[("front", "edge")].determined
+    for cam in SCALE:
+        assert np.array_equal(out[cam]["v_raw"], tables[cam]["v_raw"])
+    mean = out["front"]["centre_cue"].to_numpy() == "mean"
+    assert np.allclose(out["front"]["pull_sd"].to_numpy()[mean], 5.0)
+    # With the body seen in the front view too, the same pull is learnt and removed.
+    again, _ = _tables({"mean": 0.012, "edge": 0.0})
+    _, rep2 = calibrate_cues(again, FPS)
+    m2 = {(b.camera, b.cue): b for b in rep2}[("front", "mean")]
+    assert m2.determined and m2.shifted and abs(m2.bias_px - 3.6) < max(3 * m2.se_px, 0.5)
+
+
 def test_other_phases_and_cues_are_left_alone():
     tables, _ = _tables({"waist": 0.02}, phase="glowing")
     out, rep = calibrate_cues(tables, FPS)
