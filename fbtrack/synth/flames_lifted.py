@@ -57,7 +57,7 @@ from fbtrack.synth.flames_quill import _knots, _smoothstep
 from fbtrack.synth.flames_ribbon import CHEMILUMINESCENCE_LINES
 from fbtrack.synth.flames_soot import ember_samples, exposure_mid, window_weights
 from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
-from fbtrack.synth.spectral import SpectralCamera
+from fbtrack.synth.spectral import SpectralCamera, gaussian_filters
 
 __all__ = [
     "F_NUMBER",
@@ -93,12 +93,7 @@ SOOT_ALPHA = 1.2
 def lifted_camera_response(lambda_nm: np.ndarray = _LAMBDA_NM) -> np.ndarray:
     """Relative spectral sensitivities (3, n) (R, G, B): R 610 +- 42 nm, G 535 +- 40 nm,
     B 460 +- 30 nm, behind an IR-cut filter (50 % at 660 nm)."""
-    lam = np.asarray(lambda_nm, float)
-    ir_cut = 1.0 / (1.0 + np.exp((lam - 660.0) / 10.0))
-    r = np.exp(-0.5 * ((lam - 610.0) / 42.0) ** 2)
-    g = np.exp(-0.5 * ((lam - 535.0) / 40.0) ** 2)
-    b = np.exp(-0.5 * ((lam - 460.0) / 30.0) ** 2)
-    return np.stack([r, g, b]) * ir_cut
+    return gaussian_filters(lambda_nm, ((610.0, 42.0), (535.0, 40.0), (460.0, 30.0)), (660.0, 10.0))
 
 
 #: The lifted look's camera as seen by light (white-balanced to the LEDs).

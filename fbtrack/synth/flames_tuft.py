@@ -47,8 +47,8 @@ import numpy as np
 from fbtrack.synth.body_shapes import TUFT_SEGMENTS, tuft_fibres
 from fbtrack.synth.flames_quill import _knots, _smoothstep
 from fbtrack.synth.flames_soot import ember_samples, exposure_mid, window_weights
-from fbtrack.synth.mesh_layers import motion_blur, splat
-from fbtrack.synth.spectral import LAMBDA_NM, SpectralCamera
+from fbtrack.synth.mesh_layers import motion_blur, padded_roi, splat
+from fbtrack.synth.spectral import LAMBDA_NM, SpectralCamera, gaussian_filters
 
 __all__ = [
     "AGC_DEADBAND",
@@ -86,12 +86,7 @@ SOOT_ALPHA = 1.3
 def tuft_camera_response(lambda_nm: np.ndarray = LAMBDA_NM) -> np.ndarray:
     """Relative spectral sensitivities (3, n) (R, G, B) of the tuft's camera: R 600 +- 45 nm,
     G 530 +- 42 nm, B 465 +- 32 nm, behind an IR-cut filter (50 % at 670 nm)."""
-    lam = np.asarray(lambda_nm, float)
-    ir_cut = 1.0 / (1.0 + np.exp((lam - 670.0) / 12.0))
-    r = np.exp(-0.5 * ((lam - 600.0) / 45.0) ** 2)
-    g = np.exp(-0.5 * ((lam - 530.0) / 42.0) ** 2)
-    b = np.exp(-0.5 * ((lam - 465.0) / 32.0) ** 2)
-    return np.stack([r, g, b]) * ir_cut
+    return gaussian_filters(lambda_nm, ((600.0, 45.0), (530.0, 42.0), (465.0, 32.0)), (670.0, 12.0))
 
 
 _CAMERA = SpectralCamera(tuft_camera_response, TUFT_LUX, LED_CCT, SOOT_ALPHA, LAMBDA_NM)
@@ -719,13 +714,10 @@ class TuftRenderer:
         pts = np.concatenate([uva[ok], uvb[ok], uvf[okf], uvs[oks]])
         if len(pts) == 0:
             return None
-        h, w = frame_shape
-        x0 = max(0, int(np.floor(pts[:, 0].min())) - pad)
-        y0 = max(0, int(np.floor(pts[:, 1].min())) - pad)
-        x1 = min(w, int(np.ceil(pts[:, 0].max())) + pad + 1)
-        y1 = min(h, int(np.ceil(pts[:, 1].max())) + pad + 1)
-        if x1 <= x0 or y1 <= y0:
+        roi = padded_roi(pts, pad, frame_shape)
+        if roi is None:
             return None
+        x0, y0, x1, y1 = roi
         rw, rh = x1 - x0, y1 - y0
         fib = np.zeros((rh, rw, 4), np.float32)
         if ok.any():

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MeshStyle", "area2", "inset_quads", "mesh_layers", "motion_blur", "splat"]
+__all__ = ["MeshStyle", "area2", "inset_quads", "mesh_layers", "motion_blur", "padded_roi",
+           "splat"]
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,20 @@ class MeshStyle:
     sig_low_m: float
     sample_budget: int
 
+
+
+def padded_roi(pts: np.ndarray, pad: int, frame_shape: tuple[int, int]
+               ) -> tuple[int, int, int, int] | None:
+    """The region (x0, y0, x1, y1) px, ends exclusive, holding the pixels ``pts`` (N, 2) (u, v)
+    grown by ``pad`` px and clipped to a frame of ``frame_shape`` (h, w); None where empty."""
+    h, w = frame_shape
+    x0 = max(0, int(np.floor(pts[:, 0].min())) - pad)
+    y0 = max(0, int(np.floor(pts[:, 1].min())) - pad)
+    x1 = min(w, int(np.ceil(pts[:, 0].max())) + pad + 1)
+    y1 = min(h, int(np.ceil(pts[:, 1].max())) + pad + 1)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    return x0, y0, x1, y1
 
 def mesh_layers(cam, quads: np.ndarray, flame_pts: np.ndarray, position: np.ndarray,
                 velocity: np.ndarray, exposure: float, quad_rgb: np.ndarray,
@@ -71,13 +86,10 @@ def mesh_layers(cam, quads: np.ndarray, flame_pts: np.ndarray, position: np.ndar
     pts = np.concatenate(pts) if any(len(x) for x in pts) else np.zeros((0, 2))
     if len(pts) == 0:
         return None
-    h, w = frame_shape
-    x0 = max(0, int(np.floor(pts[:, 0].min())) - pad)
-    y0 = max(0, int(np.floor(pts[:, 1].min())) - pad)
-    x1 = min(w, int(np.ceil(pts[:, 0].max())) + pad + 1)
-    y1 = min(h, int(np.ceil(pts[:, 1].max())) + pad + 1)
-    if x1 <= x0 or y1 <= y0:
+    roi = padded_roi(pts, pad, frame_shape)
+    if roi is None:
         return None
+    x0, y0, x1, y1 = roi
     rw, rh = x1 - x0, y1 - y0
     cov = np.zeros((rh, rw), np.float32)
     refl = np.zeros((rh, rw, 3), np.float32)

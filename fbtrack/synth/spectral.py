@@ -15,7 +15,8 @@ from functools import cached_property
 
 import numpy as np
 
-__all__ = ["LAMBDA_NM", "SpectralCamera", "lambertian_white", "photopic", "planck"]
+__all__ = ["LAMBDA_NM", "SpectralCamera", "gaussian_filters", "lambertian_white", "photopic",
+           "planck"]
 
 _H, _C, _KB = 6.62607015e-34, 2.99792458e8, 1.380649e-23
 #: The wavelength grid (nm) every look integrates over: 380-800 nm in 2 nm steps.
@@ -32,6 +33,16 @@ def planck(lambda_nm: np.ndarray, T: np.ndarray | float) -> np.ndarray:
     T = np.asarray(T, float)
     with np.errstate(over="ignore"):
         return 2 * _H * _C**2 / lam**5 / np.expm1(_H * _C / (lam * _KB * T))
+
+
+def gaussian_filters(lambda_nm: np.ndarray, bands: Sequence[tuple[float, float]],
+                     cut: tuple[float, float]) -> np.ndarray:
+    """Relative spectral sensitivities (3, n) of a colour camera with Gaussian colour filters
+    ``bands`` ((centre nm, sd nm) for R, G, B) behind an IR-cut filter ``cut`` (50 % point nm,
+    logistic width nm), at wavelengths (n,) nm."""
+    lam = np.asarray(lambda_nm, float)
+    ir_cut = 1.0 / (1.0 + np.exp((lam - cut[0]) / cut[1]))
+    return np.stack([np.exp(-0.5 * ((lam - c) / w) ** 2) for c, w in bands]) * ir_cut
 
 
 def photopic(lambda_nm: np.ndarray) -> np.ndarray:
