@@ -85,12 +85,13 @@ def render(folder: Path, appearance: str, seed: int, seconds: float,
     return time.perf_counter() - t
 
 
-def detect(folder: Path, pose_sd: tuple[float, float] | None = None) -> float:
+def detect(folder: Path, pose_sd: tuple[float, float] | None = None,
+           pose_error_seed: int | None = None) -> float:
     from fbtrack.synth.experiment import write_oracle_inputs
 
     if (folder / "results" / "detections.csv").is_file():
         return 0.0
-    write_oracle_inputs(folder, pose_sd)
+    write_oracle_inputs(folder, pose_sd, pose_error_seed)
     shutil.rmtree(folder / "results" / ".detect_chunks", ignore_errors=True)
     t = time.perf_counter()
     subprocess.run(fbtrack_cli() + ["detect", str(folder / "experiment.toml"), "-q"],
@@ -98,7 +99,8 @@ def detect(folder: Path, pose_sd: tuple[float, float] | None = None) -> float:
     return time.perf_counter() - t
 
 
-def oracle_pose_sd(folder: Path, pose_sd: tuple[float, float] | None) -> None:
+def oracle_pose_sd(folder: Path, pose_sd: tuple[float, float] | None,
+                   pose_error_seed: int | None = None) -> None:
     """Rewrite the oracle calibration where it states another pose sd than ``pose_sd``
     (rad, m; None: the survey-like default) and drop the fit made with it (the detections do
     not use the stated sd)."""
@@ -110,7 +112,7 @@ def oracle_pose_sd(folder: Path, pose_sd: tuple[float, float] | None) -> None:
     cov = np.asarray(next(iter(cams.values()))["pose_cov"])
     if np.allclose(np.sqrt(np.diag(cov))[[0, 3]], want, rtol=1e-6, atol=0):
         return
-    write_oracle_inputs(folder, pose_sd)
+    write_oracle_inputs(folder, pose_sd, pose_error_seed)
     (folder / "results" / "trajectory.csv").unlink(missing_ok=True)
 
 
@@ -293,6 +295,11 @@ def main() -> None:
                          "states for its exact poses; default: the survey-like 0.2 deg and "
                          "5 mm of Calibration.from_rig, which the intervals then carry although "
                          "the poses are exact (reports up to 2026-12-25 used it)")
+    ap.add_argument("--oracle-pose-draw", action="store_true",
+                    help="the oracle calibration's poses off by a draw (seeded by the run's "
+                         "seed) from the covariance it states, as a survey's are, instead of "
+                         "exact (write_oracle_inputs(pose_error_seed)); use a --work folder of "
+                         "its own")
     a = ap.parse_args()
     pose_sd = None if a.oracle_pose_sd is None else (np.deg2rad(a.oracle_pose_sd[0]),
                                                      a.oracle_pose_sd[1])
@@ -317,8 +324,9 @@ def main() -> None:
             tag = "" if a.preset == "standard" else f"_{a.preset}"
             folder = a.work / f"{app}{tag}_s{seed}"
             t_r = render(folder, app, seed, a.seconds, a.render_cache, a.preset)
-            t_d = detect(folder, pose_sd)
-            oracle_pose_sd(folder, pose_sd)
+            draw = seed if a.oracle_pose_draw else None
+            t_d = detect(folder, pose_sd, draw)
+            oracle_pose_sd(folder, pose_sd, draw)
             t_f = fit(folder, a.error_model)
             row, m, e = score(folder, app, seed)
             frames.append(m)
@@ -326,6 +334,7 @@ def main() -> None:
             if (app, seed, a.seconds) not in done:
                 row = {**row, "seconds": a.seconds, "preset": a.preset, "scale": 0.5,
                        "error_model": a.error_model, "oracle_pose_sd": a.oracle_pose_sd,
+                       "oracle_pose_draw": a.oracle_pose_draw,
                        "wall_s": {"render": round(t_r, 1), "detect": round(t_d, 1),
                                   "fit": round(t_f, 1)}}
                 with jsonl.open("a") as f:
@@ -336,7 +345,8 @@ def main() -> None:
         s["targets_met"] = checks(s)
         summary.append(s)
     result = {"preset": a.preset, "scale": 0.5, "error_model": a.error_model,
-              "oracle_pose_sd": a.oracle_pose_sd, "seconds": a.seconds, "seeds": a.seeds,
+              "oracle_pose_sd": a.oracle_pose_sd, "oracle_pose_draw": a.oracle_pose_draw,
+              "seconds": a.seconds, "seeds": a.seeds,
               "scoring": "true views >= 2; phase from truth/frames.csv", "held_out": HELD_OUT,
               "targets": {"side_2d_median_px": TARGET_2D_PX, "abs_z_bias_mm": TARGET_Z_BIAS_MM,
                           "rms_mm_per_axis": TARGET_RMS_MM, "cover90": TARGET_COVER},

@@ -35,6 +35,7 @@ import pandas as pd
 from fbtrack.config import BoardSpec
 from fbtrack.errors import InputError
 from fbtrack.geometry.camera import Camera
+from fbtrack.geometry.rotation import rodrigues
 from fbtrack.geometry.tunnel import AirMapping, Tunnel
 from fbtrack.models import Rig, Sample, load_rig, load_samples, load_tunnel
 
@@ -601,7 +602,8 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
 
 
 def write_oracle_inputs(folder: str | Path,
-                        pose_sd: tuple[float, float] | None = None) -> dict:
+                        pose_sd: tuple[float, float] | None = None,
+                        pose_error_seed: int | None = None) -> dict:
     """``results/calibration.json`` and ``results/sync.json`` of a twin folder from its truth
     (the true cameras, the true insertion frames), written atomically, so that detection or
     fitting can be studied without calibration and synchronisation errors. Returns the truth's
@@ -610,7 +612,10 @@ def write_oracle_inputs(folder: str | Path,
     ``pose_sd``: the (rotation rad, translation m) 1-sigma per axis the calibration states
     for its exact poses; None: :meth:`Calibration.from_rig`'s survey-like 0.2 deg and 5 mm,
     which a fit's intervals then carry although the poses are exact (coverage studies of
-    detection and fitting alone want a small one)."""
+    detection and fitting alone want a small one). ``pose_error_seed``: the poses are not exact
+    but off by a draw (seeded) from the covariance the calibration states, in the estimator's
+    parametrisation (``R = Exp(d_omega) R_true``, ``t = t_true + d_t``, per camera), as a
+    survey's are: the intervals that carry the stated sd can then be calibrated."""
     from fbtrack.io.atomic import atomic_write_text
     from fbtrack.io.calibration import Calibration, write_calibration
 
@@ -620,6 +625,13 @@ def write_oracle_inputs(folder: str | Path,
     rig = load_rig(folder / "truth" / "rig.toml")
     cal = Calibration.from_rig(rig) if pose_sd is None else Calibration.from_rig(
         rig, rotation_sd=float(pose_sd[0]), translation_sd=float(pose_sd[1]))
+    if pose_error_seed is not None:
+        rng = np.random.default_rng([int(pose_error_seed), 7919])
+        for name in sorted(cal.cameras):
+            cam = cal.cameras[name]
+            d = rng.multivariate_normal(np.zeros(6), cal.pose_cov[name])
+            cal.cameras[name] = cam.with_pose(rodrigues(d[:3]) @ np.asarray(cam.R_cam_tunnel),
+                                              np.asarray(cam.t_cam_tunnel) + d[3:])
     write_calibration(cal, res / "calibration.json")
     ts = json.loads((folder / "truth" / "sync.json").read_text())
     cams = {c: {"insertion_frame": v["insertion_frame"], "n_frames": v["n_frames"],

@@ -143,3 +143,40 @@ def test_air_seed_makes_runs_share_their_tunnels_truth():
     for cam in own.rig.names:
         np.testing.assert_array_equal(day.rig[cam].R_cam_tunnel, own.rig[cam].R_cam_tunnel)
     assert day.rng.standard_normal() == own.rng.standard_normal()
+
+
+def test_oracle_poses_can_be_off_by_what_they_state(run, tmp_path):
+    """``write_oracle_inputs(pose_error_seed=...)``: the oracle calibration's poses are the true
+    cameras moved by a draw from the covariance it states, in the estimator's parametrisation
+    (R = Exp(d_omega) R_true, t = t_true + d_t): over 60 draws of 3 cameras the normalised
+    deviations have unit spread; without a seed the poses are exact; a seed repeats."""
+    import shutil
+
+    from fbtrack.geometry.rotation import rotation_vector
+    from fbtrack.io.calibration import read_calibration
+    from fbtrack.synth.experiment import write_oracle_inputs
+
+    folder = tmp_path / "run"
+    (folder / "truth").mkdir(parents=True)
+    for name in ("rig.toml", "sync.json"):
+        shutil.copy(run / "truth" / name, folder / "truth" / name)
+    true = load_rig(folder / "truth" / "rig.toml").cameras
+    sd = (np.deg2rad(0.2), 0.005)
+
+    def deviations(seed):
+        write_oracle_inputs(folder, sd, pose_error_seed=seed)
+        cal = read_calibration(folder / "results" / "calibration.json")
+        out = []
+        for name, cam in cal.cameras.items():
+            t0 = true[name]
+            dw = rotation_vector(np.asarray(cam.R_cam_tunnel) @ np.asarray(t0.R_cam_tunnel).T)
+            dt = np.asarray(cam.t_cam_tunnel) - np.asarray(t0.t_cam_tunnel)
+            assert np.allclose(np.sqrt(np.diag(cal.pose_cov[name])), [sd[0]] * 3 + [sd[1]] * 3)
+            out.append(np.r_[dw / sd[0], dt / sd[1]])
+        return np.array(out)
+
+    assert np.allclose(deviations(None), 0.0, atol=1e-9)
+    z = np.concatenate([deviations(s) for s in range(60)])
+    assert z.shape == (180, 6)
+    assert 0.9 < float(z.std()) < 1.1 and abs(float(z.mean())) < 0.1
+    assert np.array_equal(deviations(5), deviations(5))
