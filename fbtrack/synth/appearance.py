@@ -267,7 +267,9 @@ APPEARANCES: dict[str, tuple[str, str]] = {
 #: The look kept out of all tuning, or None where every look has been seen: ``tuft``, written from
 #: physical descriptions only after ``lifted`` was reported on (experiments/appearance_end_to_end/
 #: README.md, "Held-out report: lifted", commit 002348f) and tuned on (the ghost rule, af4f24a);
-#: no detector or fit has been run on it. ``lifted`` is a tuning look.
+#: reported on once (same README, "Held-out report: tuft", commit 4015845), and no detector or
+#: estimator change was made on seeing it: it stays held out until one is (then None, as after
+#: lifted). ``lifted`` is a tuning look.
 HELD_OUT_APPEARANCE: str | None = "tuft"
 
 
