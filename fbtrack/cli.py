@@ -185,6 +185,9 @@ def _print_fit_summary(summary: Path) -> None:
     if assumed:
         print("fbtrack fit: noise scales assumed, not estimated (the data cannot determine "
               "them): " + ", ".join(assumed), file=sys.stderr)
+    for note in data.get("notes", []):
+        if str(note).startswith("camera "):    # a camera whose detections disagree
+            print(f"fbtrack fit: WARNING {note}", file=sys.stderr)
 
 
 def _cmd_report(a: argparse.Namespace) -> None:

@@ -199,6 +199,16 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
         notes.append(f"No sync.json in {res} (run 'fbtrack sync {exp.path}'); the detections "
                      "are taken as synchronised.")
 
+    # The fit's warnings about cameras whose detections disagree with the others': the page
+    # says so where a reader looks, not only fit_summary.json.
+    fit_summary = res / "fit_summary.json"
+    if fit_summary.is_file():
+        try:
+            fit_notes = json.loads(fit_summary.read_text()).get("notes", [])
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InputError(f"cannot read the fit summary: {exc}", fit_summary) from None
+        notes += [f"Warning from the fit: {n}" for n in fit_notes if str(n).startswith("camera ")]
+
     cal_rows = []
     for name, cam in calibration.cameras.items():
         d = calibration.diagnostics.get(name, {})

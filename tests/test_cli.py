@@ -49,3 +49,21 @@ def test_module_entry_point_runs():
     res = subprocess.run([sys.executable, "-m", "fbtrack", "--help"], capture_output=True,
                          text=True, check=False)
     assert res.returncode == 0 and "synth" in res.stdout
+
+
+def test_fit_prints_the_cameras_whose_detections_disagree(tmp_path, capsys):
+    """``fbtrack fit`` says on stderr, as a WARNING, every note of the fit that names a camera
+    whose detections disagree with the others' (fit_summary.json's ``notes``), and not the
+    other notes."""
+    import json
+
+    from fbtrack.cli import _print_fit_summary
+
+    summary = tmp_path / "fit_summary.json"
+    summary.write_text(json.dumps({"globals": {}, "notes": [
+        "camera front: 22% of its 78 detections disagree with the other cameras",
+        "trimmed 2 leading frames without detections"]}))
+    _print_fit_summary(summary)
+    err = capsys.readouterr().err
+    assert "fbtrack fit: WARNING camera front: 22% of its 78 detections disagree" in err
+    assert "trimmed" not in err

@@ -121,9 +121,16 @@ def test_report_tables_hold_the_known_numbers(report):
 
 def test_report_without_truth_or_sync(tmp_path):
     folder = _build(tmp_path / "run", truth_dir=False, sync=False, seed=1)
+    # The fit's warning about a camera whose detections disagree is on the page, its other
+    # notes are not.
+    (folder / "results" / "fit_summary.json").write_text(json.dumps({"notes": [
+        "camera left: 32% of its 137 detections disagree with the other cameras",
+        "trimmed 2 leading frames without detections"]}))
     text = make_report(folder).read_text()
     assert "Baseline vs estimator against truth" not in text
     assert "No sync.json" in text and "fbtrack sync" in text
+    assert "Warning from the fit: camera left: 32% of its 137 detections disagree" in text
+    assert "trimmed 2 leading" not in text
 
 
 def test_report_kinematic_fit_without_phases(tmp_path):

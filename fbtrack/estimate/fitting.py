@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import sys
 import time as _time
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -451,10 +452,15 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
         resid = pd.concat(res_rows, ignore_index=True) if res_rows else pd.DataFrame()
         sd = np.sqrt(np.clip(np.diagonal(P[rows], axis1=1, axis2=2), 0, None))
         rnotes = list(run.notes)
-        rnotes += disagreeing_cameras(resid)
-        rnotes += inflated_sigmas({n: float(sigma[rc, c]) for c, n in enumerate(run.cameras)},
-                                  {n: int(run.mask[:, c].sum())
-                                   for c, n in enumerate(run.cameras)})
+        camera_notes = disagreeing_cameras(resid) + inflated_sigmas(
+            {n: float(sigma[rc, c]) for c, n in enumerate(run.cameras)},
+            {n: int(run.mask[:, c].sum()) for c, n in enumerate(run.cameras)})
+        # Said, not only written into fit_summary.json: the positions then rest on the other
+        # cameras, whose own detections may be off too (a held-out look's porous tuft: every
+        # seed had one, with x, y coverage 0.56-0.76).
+        for note in camera_notes:
+            warnings.warn(f"run {run.name}: {note}", stacklevel=2)
+        rnotes += camera_notes
         if process.absent:
             rnotes.append(_absent_note(process))
         out.append(RunFit(run.name, run.frames, run.times, table, lap, traj[rows], sd, cal,

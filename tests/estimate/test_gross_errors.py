@@ -120,8 +120,9 @@ def _ghost_case(seed=9, share=0.35):
 @pytest.mark.slow  # four starts of a fit (about a minute on an idle core); the pieces above
 def test_a_ghost_track_is_set_aside_learnt_and_named():
     throw, cal, det, share = _ghost_case()
-    f = fit(det, cal, None, model="ballistic", mcmc=False, progress=False,
-            settings=FitSettings(robust="mixture"))
+    with pytest.warns(UserWarning, match="camera a:.*disagree"):      # said, not only noted
+        f = fit(det, cal, None, model="ballistic", mcmc=False, progress=False,
+                settings=FitSettings(robust="mixture"))
     noise = f.map_info["noise"]
     vals, status = noise["values"], noise["status"]
     # Camera a's sigma is its real detections' (1.5 px), not inflated by the ghost; its rate
