@@ -461,6 +461,33 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
         for note in camera_notes:
             warnings.warn(f"run {run.name}: {note}", stacklevel=2)
         rnotes += camera_notes
+        spread = {cn: residual_spread(resid, cn) for cn in run.cameras}
+        for cn, sp in spread.items():
+            others = [v for o, v in spread.items() if o != cn and np.isfinite(v)]
+            ref = float(np.median(others)) if others else np.nan
+            if np.isfinite(sp) and sp > SPREAD_MIN_PX and np.isfinite(ref) and \
+                    sp > SPREAD_RATIO * ref and not any(m.startswith(f"camera {cn}:")
+                                                        for m in camera_notes):
+                note = (f"camera {cn}: its detections spread {sp:.3g} px about the path, "
+                        f"{sp / ref:.0f}x the other cameras' ({ref:.3g} px): they sit off "
+                        "the others' path (a body whose visible centre is not its centre of "
+                        "mass, another blob, a calibration error)")
+                warnings.warn(f"run {run.name}: {note}", stacklevel=2)
+                camera_notes.append(note)
+                rnotes.append(note)
+        flagged = [cn for cn in run.cameras if any(m.startswith(f"camera {cn}:")
+                                                   for m in camera_notes)]
+        if flagged:
+            path = table[["x", "y", "z"]].to_numpy(float)
+            wide = disagreement_sd(resid, cams, path, flagged)
+            if np.any(wide > 0):
+                table = widen_systematic(table, np.tile(wide, (len(table), 1)))
+                lap = widen_systematic(lap, np.tile(wide, (len(lap), 1)))
+                rnotes.append("the cameras disagree (" + ", ".join(flagged) + "): the position "
+                              "intervals are widened by their detections' spread about the "
+                              "path, " + " / ".join(f"{1e3 * w:.1f}" for w in wide)
+                              + " mm (1-sigma, x / y / z), as the fit cannot tell which view is "
+                              "right")
         if process.absent:
             rnotes.append(_absent_note(process))
         out.append(RunFit(run.name, run.frames, run.times, table, lap, traj[rows], sd, cal,
@@ -522,6 +549,54 @@ def disagreeing_cameras(residuals: pd.DataFrame, min_detections: int = 20) -> li
                          "something other than the body (smoke, a reflection), or its "
                          "calibration is off; check its residuals (residuals.csv)")
     return notes
+
+
+#: A camera whose detections' robust spread about the path is this many times the median of
+#: the other cameras' and above :data:`SPREAD_MIN_PX` sits off their path: named, and the
+#: position intervals are widened by it (:func:`disagreement_sd`).
+SPREAD_RATIO = 3.0
+SPREAD_MIN_PX = 3.0
+
+
+def residual_spread(residuals: pd.DataFrame, camera: str) -> float:
+    """A camera's robust spread (px) of its residuals about the fitted path: the root mean
+    square over ``du``, ``dv`` of 1.4826 x their median absolute value (outliers included);
+    NaN without residuals."""
+    sub = residuals[residuals["camera"] == camera] if len(residuals) else residuals
+    if not len(sub):
+        return float("nan")
+    return float(np.sqrt(0.5 * sum((1.4826 * np.median(np.abs(sub[c].to_numpy(float)))) ** 2
+                                   for c in ("du", "dv"))))
+
+
+def disagreement_sd(residuals: pd.DataFrame, cameras: dict, path: np.ndarray,
+                    flagged: list[str]) -> np.ndarray:
+    """The 1-sigma (3,) m per tunnel axis by which the cameras ``flagged`` (their detections
+    disagree with the others': :func:`disagreeing_cameras`, :func:`inflated_sigmas`) leave the
+    position unknown: each one's robust spread of residuals about the fitted ``path`` (T, 3) m
+    (1.4826 x the median absolute ``du``, ``dv`` px, outliers included: they are the
+    disagreement), in metres at the brand (its px per m along the path), on the tunnel axes in
+    its image plane (weight sqrt(1 - d_a^2), ``d`` its optical axis); the largest over the
+    cameras. The fit's own intervals assume the views agree: where one view sits off the
+    others' path (a porous body whose visible centre is not its centre of mass, a wrong blob,
+    a calibration error) the truth can be where that view says, and nothing in the data says
+    which view is right. ``cameras``: name -> the refined :class:`~fbtrack.geometry.Camera`."""
+    out = np.zeros(3)
+    ok = np.all(np.isfinite(path), axis=1)
+    if not ok.any():
+        return out
+    pts = path[ok][:: max(1, int(ok.sum()) // 50)]
+    for name in flagged:
+        s_px = residual_spread(residuals, name)
+        if not np.isfinite(s_px) or name not in cameras:
+            continue
+        cam = cameras[name]
+        ppm = float(np.median([cam.pixels_per_metre(p) for p in pts]))
+        if not np.isfinite(ppm) or ppm <= 0:
+            continue
+        d = np.asarray(cam.R_cam_tunnel, float)[2]
+        out = np.maximum(out, s_px / ppm * np.sqrt(np.clip(1.0 - d**2, 0.0, 1.0)))
+    return out
 
 
 def _views_and_rays(run, rows, traj, e, R, t, pb, ri):

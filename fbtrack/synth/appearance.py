@@ -35,7 +35,7 @@
   that glows in its cracks and at its edges, ash flakes) and its own camera
   (:class:`~fbtrack.synth.flames_lifted.LiftedSensor`: depth of field, a filmic tone curve with
   highlight roll-off up to the full well, photon noise and row banding; another x264 setting).
-- **The ``tuft`` flame model** (HELD OUT of all detector and estimator tuning) draws the whole
+- **The ``tuft`` flame model** (held out until its report; a tuning look since) draws the whole
   brand too (:class:`~fbtrack.synth.flames_tuft.TuftRenderer`: a porous clump of stringybark
   fibres, a flame spreading across it from the ignited end and trailing downstream from the
   burning band, burnt-through fibres glowing as thin lines, a smouldering front with grey-white
@@ -89,8 +89,8 @@ __all__ = [
 
 #: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``:
 #: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``: :mod:`fbtrack.synth.flames_ribbon`; ``"quill"``:
-#: :mod:`fbtrack.synth.flames_quill`; ``"lifted"``: :mod:`fbtrack.synth.flames_lifted`; ``"tuft"``,
-#: HELD OUT: :mod:`fbtrack.synth.flames_tuft`).
+#: :mod:`fbtrack.synth.flames_quill`; ``"lifted"``: :mod:`fbtrack.synth.flames_lifted`; ``"tuft"``:
+#: :mod:`fbtrack.synth.flames_tuft`).
 FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted", "tuft")
 #: Shapes of the burning body (bounding box L x W x D); ``"flake"`` (a torn, bowed bark flake)
 #: is drawn by the ``soot`` model only, ``"strip"`` (a long, twisted stringybark strip) by the
@@ -132,8 +132,8 @@ class AppearanceSettings:
         ``"soot"`` (:mod:`fbtrack.synth.flames_soot`, with its own camera effects), ``"ribbon"``
         (:mod:`fbtrack.synth.flames_ribbon`, with its own camera), ``"quill"``
         (:mod:`fbtrack.synth.flames_quill`, with its own lens and camera), ``"lifted"``
-        (:mod:`fbtrack.synth.flames_lifted`, with its own lens and camera), ``"tuft"`` (HELD
-        OUT; :mod:`fbtrack.synth.flames_tuft`, with its own camera).
+        (:mod:`fbtrack.synth.flames_lifted`, with its own lens and camera), ``"tuft"``
+        (:mod:`fbtrack.synth.flames_tuft`, with its own camera).
     body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"``,
         ``"bark"`` (a curled strip), ``"flake"`` (a torn, bowed flake; ``soot`` only) or
         ``"strip"`` (a twisted stringybark strip; ``ribbon`` only) or ``"quill"`` (a rolled
@@ -218,10 +218,9 @@ PRESETS: dict[str, AppearanceSettings] = {
 #: Named appearance models: (flame model, body shape). Each is written from a physical
 #: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`,
 #: :mod:`~.flames_ribbon`, :mod:`~.flames_quill`, :mod:`~.flames_lifted`, :mod:`~.flames_tuft`),
-#: not from what the detector assumes. ``"tuft"`` is HELD OUT: it is never used to tune the
-#: detector or the estimator (its fibre-tuft body, spreading one-sided flame, glowing fibres,
-#: smouldering front and smoke, its camera's shake, stepping auto-gain, knee and encoder), only
-#: to report on, last; no detector or fit has been run on it. ``"lifted"`` was held out until
+#: not from what the detector assumes. ``"tuft"`` was held out until its report
+#: (experiments/appearance_end_to_end/README.md, "Held-out report: tuft", commit 4015845) and
+#: is a tuning appearance since the estimator changed after it. ``"lifted"`` was held out until
 #: its report (experiments/appearance_end_to_end/README.md, "Held-out report: lifted") and is a
 #: tuning appearance since the detector changed after it. ``"quill"`` was held out until its
 #: report (experiments/appearance_end_to_end/README.md, "Held-out report: quill"), ``"ribbon"``
@@ -257,7 +256,8 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # (depth of field) and camera (filmic tone curve up to the full well, photon noise, row
     # banding, x264 faster).
     "lifted": ("lifted", "chunk"),
-    # HELD OUT: a porous clump of stringybark fibres lit at one end, its flame spreading across
+    # Tuning (held out until its report, "Held-out report: tuft"): a porous clump of
+    # stringybark fibres lit at one end, its flame spreading across
     # the fibres in 1-3 s and trailing downstream from the burning band (off the centre of mass,
     # turning with the tuft; partial extinction), burnt-through fibres glowing as thin lines, a
     # smouldering front with grey-white smoke; its camera (shake on the tunnel frame, a
@@ -267,10 +267,11 @@ APPEARANCES: dict[str, tuple[str, str]] = {
 #: The look kept out of all tuning, or None where every look has been seen: ``tuft``, written from
 #: physical descriptions only after ``lifted`` was reported on (experiments/appearance_end_to_end/
 #: README.md, "Held-out report: lifted", commit 002348f) and tuned on (the ghost rule, af4f24a);
-#: reported on once (same README, "Held-out report: tuft", commit 4015845), and no detector or
-#: estimator change was made on seeing it: it stays held out until one is (then None, as after
-#: lifted). ``lifted`` is a tuning look.
-HELD_OUT_APPEARANCE: str | None = "tuft"
+#: reported on once (same README, "Held-out report: tuft", commit 4015845); the estimator
+#: changed on seeing it (cameras that sit off the others' path widen the positions), so it is
+#: a tuning look now, as ``lifted`` is. A new look, written from physical descriptions and
+#: never run through the detector or the fit, is needed before the next held-out report.
+HELD_OUT_APPEARANCE: str | None = None
 
 
 def parse_appearance(name: str) -> tuple[str, str]:

@@ -232,7 +232,10 @@ def test_a_camera_that_follows_something_else_is_named():
     wrong = east[: len(east) // 3]
     det.loc[wrong, "v_raw"] += 250.0  # smoke haze below the body
     res = fit(det, cal, None, model="kinematic", mcmc=False, progress=False)
-    notes = [n for n in res.runs[0].notes if "disagree" in n]
+    notes = [n for n in res.runs[0].notes if n.startswith("camera ") and "disagree" in n]
     assert len(notes) == 1 and notes[0].startswith("camera east:"), res.runs[0].notes
+    # The positions are widened by its spread about the path (a few mm: the wrong third is
+    # set aside by the robust loss, the median residual is the right blob's).
+    assert any(n.startswith("the cameras disagree (east)") for n in res.runs[0].notes)
     clean = res.runs[0].residuals.assign(outlier=False)
     assert disagreeing_cameras(clean) == []

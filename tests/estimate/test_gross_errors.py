@@ -159,3 +159,34 @@ def test_a_sigma_widened_to_swallow_another_blob_is_named():
     assert inflated_sigmas({"front": 3.0, "left": 0.1, "top": 0.1}, counts) == []
     assert inflated_sigmas({"front": 240.0, "left": 1.0, "top": 1.0},
                            {**counts, "front": 5}) == []
+
+
+def test_a_camera_off_the_others_path_widens_the_positions_it_sees():
+    """``disagreement_sd``: a camera whose detections spread 10 px about the path (1.4826 x
+    the median |du|, |dv|) leaves the position unknown by 10 px over its px per m at the brand,
+    on the tunnel axes in its image plane (the front camera looks along +y: x and z, not y);
+    the largest over the flagged cameras; nothing without residuals. ``residual_spread`` is
+    the robust spread, outliers included."""
+    import pandas as pd
+
+    from fbtrack.estimate.fitting import disagreement_sd, residual_spread
+    from fbtrack.models import load_rig
+
+    cams = load_rig().cameras
+    rng = np.random.default_rng(0)
+    n = 400
+    resid = pd.concat([
+        pd.DataFrame({"camera": "front", "du": 10.0 / 1.4826 * np.sign(rng.standard_normal(n)),
+                      "dv": -10.0 / 1.4826 * np.ones(n)}),
+        pd.DataFrame({"camera": "left", "du": rng.normal(0, 1, n), "dv": rng.normal(0, 1, n)})])
+    assert residual_spread(resid, "front") == pytest.approx(10.0)
+    assert residual_spread(resid, "left") == pytest.approx(1.0, rel=0.15)
+    assert np.isnan(residual_spread(resid, "top"))
+    path = np.tile([0.0, 0.0, 1.2], (50, 1))
+    sd = disagreement_sd(resid, cams, path, ["front"])
+    d = np.asarray(cams["front"].R_cam_tunnel)[2]
+    want = 10.0 / cams["front"].pixels_per_metre(path[0]) * np.sqrt(1 - d**2)
+    assert np.allclose(sd, want) and sd[1] < 0.1 * sd[0] and 0.005 < sd[0] < 0.05
+    both = disagreement_sd(resid, cams, path, ["front", "left"])
+    assert np.all(both >= sd) and both[1] > 0
+    assert np.all(disagreement_sd(resid.iloc[:0], cams, path, ["front"]) == 0)

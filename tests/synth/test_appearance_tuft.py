@@ -71,8 +71,9 @@ class _Shift:
         return -self.A_inv @ (self.g @ dt)
 
 
-def test_registered_as_the_held_out_appearance():
-    assert HELD_OUT_APPEARANCE == "tuft"
+def test_registered_and_no_longer_held_out():
+    # Reported on once (commit 4015845), then the estimator changed on seeing it: tuning.
+    assert HELD_OUT_APPEARANCE is None
     assert parse_appearance("tuft") == ("tuft", "tuft")
     for bad in ("tuft/slab", "twin/tuft", "lifted/tuft"):
         with pytest.raises(InputError, match="tuft"):
