@@ -23,6 +23,7 @@ import base64
 import html
 import json
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -409,8 +410,8 @@ def _breakable(header: str) -> str:
 
 
 def html_table(df: pd.DataFrame | None, digits: int = 3, drop: tuple[str, ...] = (),
-               formats: dict[str, object] | None = None, headers: dict[str, str] | None = None,
-               style: str = "f") -> str:
+               formats: Mapping[str, object] | None = None,
+               headers: Mapping[str, str] | None = None, style: str = "f") -> str:
     """An HTML table of ``df`` (index left out): floats with ``digits`` decimals (``style``
     ``"f"``; ``"g"``: significant digits), per column a format spec or a function of the float
     in ``formats``, never a negative zero; NaN as an empty cell; ``headers``: the shown name
@@ -442,8 +443,8 @@ def html_table(df: pd.DataFrame | None, digits: int = 3, drop: tuple[str, ...] =
 
 
 def _table(df: pd.DataFrame | None, digits: int = 3, drop: tuple[str, ...] = (),
-           formats: dict[str, object] | None = None,
-           headers: dict[str, str] | None = None) -> str:
+           formats: Mapping[str, object] | None = None,
+           headers: Mapping[str, str] | None = None) -> str:
     return html_table(df, digits, drop, formats, headers)
 
 
