@@ -58,6 +58,7 @@ from fbtrack.io.calibration import read_calibration
 from fbtrack.io.results import read_trajectory
 from fbtrack.io.tables import read_table
 from fbtrack.plots.spotting import plot_spotting
+from fbtrack.results_layout import ResultsLayout
 
 #: Required inputs in results/: file names and the command that makes each.
 REQUIRED = (("trajectory.csv", "fbtrack fit"), ("calibration.json", "fbtrack calibrate"))
@@ -202,7 +203,7 @@ def collect(experiment: str | Path | Experiment) -> ReportData:
 
     # The fit's warnings about cameras whose detections disagree with the others': the page
     # says so where a reader looks, not only fit_summary.json.
-    fit_summary = res / "fit_summary.json"
+    fit_summary = ResultsLayout(res).fit_summary
     if fit_summary.is_file():
         try:
             fit_notes = json.loads(fit_summary.read_text()).get("notes", [])

@@ -217,10 +217,10 @@ class RunningBackground:
         return changed
 
     def forget(self, box: tuple[float, float, float, float], scene: np.ndarray,
-               where: np.ndarray | None = None) -> None:
+               where: np.ndarray) -> None:
         """Put ``scene`` (H, W) uint8, the empty tunnel as lit before insertion, back into the
         background inside ``box`` (xmin, ymin, xmax, ymax px, inclusive), at the pixels of the
-        box where ``where`` (H, W) bool is set (all of them without it): a ghost the background
+        box where ``where`` (H, W) bool is set: a ghost the background
         learnt there (the body that hovered and has gone) vanishes at once instead of over two
         updates, so the body stands out where it went. A new array, as :meth:`update` makes:
         the backend holds the old one."""
@@ -231,11 +231,8 @@ class RunningBackground:
         if c <= a or d <= b:
             return
         new = self.background.copy()
-        if where is None:
-            new[b:d, a:c] = scene[b:d, a:c]
-        else:
-            sel = where[b:d, a:c]
-            new[b:d, a:c][sel] = scene[b:d, a:c][sel]
+        sel = where[b:d, a:c]
+        new[b:d, a:c][sel] = scene[b:d, a:c][sel]
         self.background = new
 
     def to_arrays(self) -> dict[str, np.ndarray]:

@@ -461,20 +461,14 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
         for note in camera_notes:
             warnings.warn(f"run {run.name}: {note}", stacklevel=2)
         rnotes += camera_notes
-        spread = {cn: residual_spread(resid, cn) for cn in run.cameras}
-        for cn, sp in spread.items():
-            others = [v for o, v in spread.items() if o != cn and np.isfinite(v)]
-            ref = float(np.median(others)) if others else np.nan
-            if np.isfinite(sp) and sp > SPREAD_MIN_PX and np.isfinite(ref) and \
-                    sp > SPREAD_RATIO * ref and not any(m.startswith(f"camera {cn}:")
-                                                        for m in camera_notes):
-                note = (f"camera {cn}: its detections spread {sp:.3g} px about the path, "
-                        f"{sp / ref:.0f}x the other cameras' ({ref:.3g} px): they sit off "
-                        "the others' path (a body whose visible centre is not its centre of "
-                        "mass, another blob, a calibration error)")
-                warnings.warn(f"run {run.name}: {note}", stacklevel=2)
-                camera_notes.append(note)
-                rnotes.append(note)
+        named = {cn for cn in run.cameras if any(m.startswith(f"camera {cn}:")
+                                                 for m in camera_notes)}
+        for note in off_path_cameras({cn: residual_spread(resid, cn) for cn in run.cameras},
+                                     {n: int(run.mask[:, c].sum())
+                                      for c, n in enumerate(run.cameras)}, named):
+            warnings.warn(f"run {run.name}: {note}", stacklevel=2)
+            camera_notes.append(note)
+            rnotes.append(note)
         flagged = [cn for cn in run.cameras if any(m.startswith(f"camera {cn}:")
                                                    for m in camera_notes)]
         if flagged:
@@ -556,6 +550,28 @@ def disagreeing_cameras(residuals: pd.DataFrame, min_detections: int = 20) -> li
 #: position intervals are widened by it (:func:`disagreement_sd`).
 SPREAD_RATIO = 3.0
 SPREAD_MIN_PX = 3.0
+
+
+def off_path_cameras(spread: dict[str, float], counts: dict[str, int], named: set[str],
+                     min_detections: int = 10) -> list[str]:
+    """Notes naming each camera (with at least ``min_detections``, not in ``named``: already
+    named by :func:`disagreeing_cameras` or :func:`inflated_sigmas`) whose residuals' robust
+    spread ``spread`` (px, by camera: :func:`residual_spread`) is above :data:`SPREAD_MIN_PX`
+    and :data:`SPREAD_RATIO` times the median of the other cameras': its detections sit off
+    their path, though few are beyond the robust threshold and its sigma is not 10x theirs."""
+    notes = []
+    for cam, sp in spread.items():
+        others = [v for o, v in spread.items() if o != cam and np.isfinite(v)]
+        if cam in named or counts.get(cam, 0) < min_detections or not others \
+                or not np.isfinite(sp):
+            continue
+        ref = float(np.median(others))
+        if sp > SPREAD_MIN_PX and sp > SPREAD_RATIO * ref:
+            notes.append(f"camera {cam}: its detections spread {sp:.3g} px about the path, "
+                         f"{sp / ref:.0f}x the other cameras' ({ref:.3g} px): they sit off "
+                         "the others' path (a body whose visible centre is not its centre of "
+                         "mass, another blob, a calibration error)")
+    return notes
 
 
 def residual_spread(residuals: pd.DataFrame, camera: str) -> float:
