@@ -36,12 +36,27 @@ def is_fit_folder(path: str | Path) -> bool:
             and (p / "trajectory.csv").is_file() and not (p / "experiment.toml").is_file())
 
 
+def _model_units(model: str) -> tuple[dict[str, str], str | None]:
+    """The units of ``model``'s physical globals (name: unit) and of its q_x, q_y, q_z (the
+    white-noise family's acceleration density, m^2/s^3; None for another model's q, whose
+    meaning is its own); empty for a model this version does not know."""
+    from fbtrack.estimate.models import AbstractWhiteNoiseModel, registry
+
+    cls = registry().get(model)
+    if cls is None:
+        return {}, None
+    units = dict(zip(cls.global_names, cls.global_units, strict=True))
+    return units, "m^2/s^3" if issubclass(cls, AbstractWhiteNoiseModel) else None
+
+
 def _globals_table(summary: dict) -> pd.DataFrame:
+    units, _ = _model_units(str(summary.get("model", "")))
     rows = []
     for name, row in summary.get("globals", {}).items():
         if "median" not in row and "map" not in row:
             continue
-        rows.append({"quantity": name, "median": row.get("median", row.get("map")),
+        rows.append({"quantity": name, "unit": units.get(name, ""),
+                     "median": row.get("median", row.get("map")),
                      "95 % low": row.get("q025"), "95 % high": row.get("q975"),
                      "Laplace sd": row.get("sd"), "prior mean": row.get("prior_mean"),
                      "prior sd": row.get("prior_sd")})
@@ -50,11 +65,14 @@ def _globals_table(summary: dict) -> pd.DataFrame:
 
 def _noise_table(summary: dict) -> pd.DataFrame:
     g = summary.get("globals", {})
+    _, q_unit = _model_units(str(summary.get("model", "")))
     rows = []
     for name, status in summary.get("noise_status", {}).items():
         key = name.replace("pixel_sigma_", "sigma_px_")
         value = g.get(key, g.get(name, {})).get("value")
-        rows.append({"scale": name, "value": value, "status": status})
+        unit = "px" if name.startswith("pixel_sigma_") else \
+            (q_unit or "") if name in ("q_x", "q_y", "q_z") else ""
+        rows.append({"scale": name, "value": value, "unit": unit, "status": status})
     return pd.DataFrame(rows)
 
 
@@ -76,7 +94,8 @@ def make_fit_report(results: str | Path) -> Path:
         "Position components with 90 % intervals":
             plot_position_components(traj, figs / "positions.png"),
         "Velocity components with 90 % intervals":
-            plot_velocity_components(traj, figs / "velocity_components.png"),
+            plot_velocity_components(traj, figs / "velocity_components.png",
+                                     xlabel="time (s)"),  # no insertion: no tunnel
         "Reprojection residuals per camera":
             plot_residuals_by_camera(resid, figs / "residuals.png", sigma),
     }
@@ -106,9 +125,11 @@ def make_fit_report(results: str | Path) -> Path:
     parts += ["<h2>Noise scales</h2>",
               "<p class='meta'>'assumed': the data cannot determine the scale; the value used "
               "is stated (the largest the data allow, so intervals are not too narrow).</p>",
-              _table(_noise_table(summary), digits=4)]
+              # Significant digits: the densities span decades (1e-5 .. 1 m^2/s^3).
+              _table(_noise_table(summary), formats={"value": ".4g"})]
     if diag.get("mcmc"):
-        parts += ["<h2>MCMC</h2>", f"<p class='meta'>converged: {diag.get('converged')}; "
+        said = {True: "yes", False: "no"}.get(diag.get("converged"), "?")
+        parts += ["<h2>MCMC</h2>", f"<p class='meta'>converged: {said}; "
                   f"acceptance {diag.get('acceptance', float('nan')):.2f}; ESS "
                   f"{diag.get('ess', float('nan')):.0f}; {e(str(diag.get('message', '')))}</p>"]
     notes = summary.get("notes", [])

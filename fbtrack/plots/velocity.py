@@ -18,10 +18,12 @@ def plot_velocity_components(trajectory: pd.DataFrame, path: str | Path,
                              truth: pd.DataFrame | None = None,
                              baseline: pd.DataFrame | None = None,
                              components: tuple[str, ...] = VELOCITY_COLUMNS,
-                             title: str | None = None, pdf: bool = False) -> Path:
+                             title: str | None = None, pdf: bool = False,
+                             xlabel: str = "time since insertion (s)") -> Path:
     """Fig. 7: each velocity component (m/s) over time, the estimate's median with its 90 %
     band (``<name>_lo90``, ``<name>_hi90`` of a ``trajectory.csv`` table), the truth dashed and
-    the baseline's finite differences as grey dots when given. Returns the PNG path."""
+    the baseline's finite differences as grey dots when given; ``xlabel`` names the time axis
+    (a fit without a tunnel has no insertion). Returns the PNG path."""
     fig = new_figure(8.0, 1.7 * len(components) + 0.6)
     axes = fig.subplots(len(components), 1, sharex=True, squeeze=False)[:, 0]
     t = trajectory["time"].to_numpy(float)
@@ -48,7 +50,7 @@ def plot_velocity_components(trajectory: pd.DataFrame, path: str | Path,
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, labels, loc="outside lower center", ncols=4)
-    axes[-1].set_xlabel("time since insertion (s)")
+    axes[-1].set_xlabel(xlabel)
     fig.suptitle(title or "Velocity components")
     return save_figure(fig, path, pdf)
 
