@@ -1,8 +1,11 @@
-"""The report pages checked the way a person sees them (issue 15): each page opened in headless
-Chromium, every figure loaded (``complete`` and ``naturalWidth > 0``, as the browser decoded it),
-every link to a local file pointing at a file that exists, the key numbers (the terminal
-velocity and its 90 % interval, the phase durations, as the page's own tables beside it give
-them) in the text the browser rendered, and a full-page screenshot kept to look at.
+"""The report pages checked the way a person sees them (issue 15): the experiment page, the
+campaign page and the page of a fit-only folder (``fbtrack fit --detections --calibration``,
+then ``fbtrack report DIR``: any rig, no tunnel), each opened in headless Chromium, every
+figure loaded (``complete`` and ``naturalWidth > 0``, as the browser decoded it), every link to
+a local file pointing at a file that exists, the key numbers (the terminal velocity and its
+90 % interval, the phase durations, as the page's own tables beside it give them; a fit's g
+and its 95 % interval, cameras and noise scales, as its fit_summary.json gives them) in the
+text the browser rendered, and a full-page screenshot kept to look at.
 
 The driver is the Chromium command line, no Python dependency: a copy of the page with a
 ``<base>`` at the original's folder (so its relative figures and links resolve as the
@@ -10,8 +13,8 @@ original's do) and a small script that, at the load event, writes what the brows
 (images, resolved links, ``document.body.innerText``, the page's height) into a hidden element,
 base64-encoded JSON; ``--dump-dom`` returns it, and ``--screenshot`` with a window as tall as
 the page takes the picture. The screenshots go to a folder the tests print (``-s`` shows it)
-and are copied into ``$FBTRACK_SCREENSHOTS`` (``experiment.png``, ``campaign.png``) when it
-is set.
+and are copied into ``$FBTRACK_SCREENSHOTS`` (``experiment.png``, ``campaign.png``,
+``fit.png``) when it is set.
 
 Skipped only when no Chromium is on PATH (``.ci/run`` installs Debian's package when it is
 absent, and says so loudly when it cannot).
@@ -220,8 +223,46 @@ def campaign_page(tmp_path_factory, shots) -> tuple[Path, Seen]:
     return summary.report.parent, look(summary.report, shots / "campaign")
 
 
+#: The fit-only page's rig: tests/estimate/test_any_rig.py's cameras, named as another lab would.
+FIT_CAMERAS = ["cam_A", "east", "north-west", "overhead"]
+
+
+@pytest.fixture(scope="module")
+def fit_page(tmp_path_factory, shots) -> tuple[Path, Seen]:
+    """``fbtrack report`` on a fit-only folder: tests/estimate/test_any_rig.py's ballistic
+    scene (a 1 s throw at 60 fps, g = 9.80665 m/s^2, four cameras of a random rig with their
+    own names, 1 px noise, seed 3), fitted from its detections table and calibration alone
+    (``fbtrack fit --detections --calibration``: no videos, no tunnel) with g sampled by emcee
+    on a short chain, seen by Chromium."""
+    from fbtrack._jax import enable_x64
+    from fbtrack.cli import main
+    from fbtrack.estimate import fit_experiment
+    from fbtrack.estimate.simulate import calibration_about_centres
+    from fbtrack.estimate.simulate_throw import detections_from_rig, random_rig, thrown_flight
+    from fbtrack.io.calibration import write_calibration
+
+    enable_x64()    # as the fit and tests/estimate do: the calibration's noise in float64
+    folder = tmp_path_factory.mktemp("fit")
+    throw = thrown_flight(seconds=1.0, fps=60.0, seed=3)
+    cams = random_rig(throw, len(FIT_CAMERAS), seed=3, names=FIT_CAMERAS)
+    write_calibration(calibration_about_centres(cams, np.deg2rad(0.05), 0.002, 3),
+                      folder / "calibration.json")
+    detections_from_rig(throw, cams, pixel_sd=1.0, seed=3).to_csv(folder / "detections.csv",
+                                                                  index=False)
+    # What `fbtrack fit --detections --calibration --model ballistic --out` runs, with a
+    # 100-step chain (the page, not the sampler, is under test; a step limit, not a time
+    # limit, so the chain is the same on any machine).
+    fit_experiment(detections=folder / "detections.csv", calibration=folder / "calibration.json",
+                   model="ballistic", out_dir=folder / "results", progress=False,
+                   min_steps=100, max_steps_mcmc=100, max_seconds=600.0)
+    # The command's own path: `fbtrack report DIR` finds a fit folder, not an experiment.
+    assert main(["report", str(folder / "results")]) == 0
+    return folder / "results", look(folder / "results" / "report.html", shots / "fit")
+
+
 @pytest.mark.heavy
-@pytest.mark.parametrize("which, n_figures", [("experiment_page", 10), ("campaign_page", 7)])
+@pytest.mark.parametrize("which, n_figures", [("experiment_page", 10), ("campaign_page", 7),
+                                              ("fit_page", 3)])
 def test_every_figure_and_link_works_in_the_browser(request, which, n_figures):
     folder, seen = request.getfixturevalue(which)
     page = seen.screenshot.with_suffix(".probe.html").read_text(encoding="utf-8")
@@ -281,6 +322,41 @@ def test_the_campaign_page_shows_each_samples_terminal_velocity_and_phases(campa
     # Every experiment's own report is linked (the files exist: the test above).
     reports = [lk["href"] for lk in seen.links if lk["href"].endswith("/results/report.html")]
     assert len(reports) == len(phases) + 1      # the samples and the reference run
+
+
+@pytest.mark.heavy
+def test_the_fit_page_shows_g_the_cameras_and_the_noise_scales(fit_page):
+    res, seen = fit_page
+    text = seen.text
+    summary = json.loads((res / "fit_summary.json").read_text())
+    assert summary["model"] == "ballistic"
+    g = summary["globals"]["g"]
+    # emcee's median and 95 % interval, as the page writes them (4 decimals), in its sentence
+    # and in the globals table; the interval holds the simulated g (9.80665 m/s^2).
+    assert f"g = {g['median']:.4f} m/s2 (95 % interval {g['q025']:.4f} .. {g['q975']:.4f})" \
+        in text.replace("\u00b2", "2")
+    assert g["q025"] <= 9.80665 <= g["q975"], g
+    for col, key in (("median", "median"), ("95 % low", "q025"), ("95 % high", "q975")):
+        assert cell(text, {"quantity": "g", "unit": "m/s^2"}, col) == f"{g[key]:.4f}", col
+    # Every camera named, each pixel sigma and each process-noise scale with the value used
+    # and the status the summary gives it (estimated or assumed).
+    status = summary["noise_status"]
+    assert set(status) == {f"pixel_sigma_{n}" for n in FIT_CAMERAS} | {"q_x", "q_y", "q_z"}
+    assert {"estimated", "assumed"} <= set(status.values())
+    for scale, said in status.items():
+        key = scale.replace("pixel_sigma_", "sigma_px_")
+        assert cell(text, {"scale": scale}, "status") == said, scale
+        assert cell(text, {"scale": scale}, "value") == \
+            f"{summary['globals'][key]['value']:.4g}", scale
+        assert cell(text, {"scale": scale}, "unit") == \
+            ("px" if scale.startswith("pixel") else "m^2/s^3"), scale
+    for name in FIT_CAMERAS:
+        assert name in text
+    for note in summary["notes"]:
+        assert note in text
+    # No tunnel in this fit: the page speaks of none.
+    for word in ("tunnel", "side view", "fan", "screen"):
+        assert word not in text.lower(), word
 
 
 # -- the probe itself ---------------------------------------------------------------------------
