@@ -6,7 +6,9 @@ along body x, its curl and twist spanning the box's y and z), and the rolled bar
 ``quill`` appearance (:func:`quill_surface`: a hollow tube along body x), and the thick,
 rounded bark or wood chunk of the ``lifted`` appearance (:func:`chunk_mesh`: a closed mesh
 filling the box), and the porous clump of stringybark fibres of the ``tuft`` appearance
-(:func:`tuft_fibres`: fibre centrelines filling the box)."""
+(:func:`tuft_fibres`: fibre centrelines filling the box), and the flat, cupped, furrowed plate
+of box or ironbark outer bark of the ``plate`` appearance (:func:`plate_mesh`: a closed mesh
+filling the box's L and W)."""
 
 from __future__ import annotations
 
@@ -15,9 +17,9 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["ChunkMesh", "StripSurface", "TuftFibres", "bark_facets", "chunk_mesh",
-           "chunk_points", "quill_points", "quill_surface", "strip_points", "strip_surface",
-           "tuft_fibres", "tuft_points"]
+__all__ = ["ChunkMesh", "PlateMesh", "StripSurface", "TuftFibres", "bark_facets", "chunk_mesh",
+           "chunk_points", "plate_mesh", "plate_points", "quill_points", "quill_surface",
+           "strip_points", "strip_surface", "tuft_fibres", "tuft_points"]
 
 
 def bark_facets(dims: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -553,3 +555,207 @@ def tuft_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.nda
     their projections is the hull of its silhouette."""
     pts = tuft_fibres(dims).points.reshape(-1, 3)
     return np.asarray(position, float) + pts @ np.asarray(R, float).T
+
+
+# ---------------------------------------------------------------------------------------------
+# The platy box / ironbark piece (the ``plate`` appearance)
+# ---------------------------------------------------------------------------------------------
+#: The plate's polar face grid: points round its outline and rings from its middle to the
+#: outline (each face has PLATE_N_AROUND x PLATE_N_RINGS quads, the rim PLATE_N_AROUND).
+PLATE_N_AROUND, PLATE_N_RINGS = 64, 7
+#: Face codes of :attr:`PlateMesh.face`: the smooth inner face (+z), the furrowed outer face
+#: (-z), the broken edge (rim).
+PLATE_INNER, PLATE_OUTER, PLATE_RIM = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class PlateMesh:
+    """A flat, rigid, slightly cupped plate of box or ironbark outer bark as a closed quad mesh
+    (body frame, m): a rough, notched outline in the body's x-y plane (length L along x, width W
+    along y), a thickness along z of 0.1-0.2 L, cupped across its width so that its smooth,
+    lighter inner face (+z) is concave and its outer face (-z), convex, carries deep furrows
+    along the length.
+
+    ``points`` (P, 3) vertices; ``quads`` (Q, 4) vertex indices wound so that
+    ``(p2 - p0) x (p3 - p1)`` points outwards; ``normals`` (Q, 3) outward unit normals;
+    ``centres`` (Q, 3) quad centres; ``face`` (Q,) :data:`PLATE_INNER`, :data:`PLATE_OUTER` or
+    :data:`PLATE_RIM`; ``edge_dist`` (Q,) m: distance of each quad's centre from the outline in
+    the plate's plane (0 on the rim); ``angle`` (Q,) rad: the direction of the quad's centre
+    about the plate's middle (0 along +x); ``furrow`` (Q,) 0..1: how deep in a furrow the quad
+    lies (the outer face; 0 elsewhere); ``rim`` (B, 3) the outline at mid-thickness (counter-
+    clockwise seen from +z) and ``rim_normal`` (B, 3) its outward unit normals in the plate's
+    plane; ``thickness`` m at the middle. The plate's volume centroid (its centre of mass:
+    uniform density) is the origin; its bounding box spans the body's L and W exactly and at
+    most its D (the cupping is capped, see :func:`plate_mesh`).
+    """
+
+    points: np.ndarray
+    quads: np.ndarray
+    normals: np.ndarray
+    centres: np.ndarray
+    face: np.ndarray
+    edge_dist: np.ndarray
+    angle: np.ndarray
+    furrow: np.ndarray
+    rim: np.ndarray
+    rim_normal: np.ndarray
+    thickness: float
+
+
+def _plate_seed(ratios: tuple[float, float]) -> int:
+    import zlib
+
+    return zlib.crc32(f"plate:{ratios[0]:.6f}:{ratios[1]:.6f}".encode())
+
+
+def _plate_outline(rng: np.random.Generator, wr: float):
+    """The plate's outline radius R(alpha) (a function of angle, unit length) drawn from
+    ``rng``: an ellipse of axes 1 x ``wr``, made irregular by a few low harmonics, rough by many
+    small ones, notched (3-6 V-shaped notches) and cut straight on 1-2 sides (broken edges);
+    ``radius(alpha, detail=False)``: the ellipse with its low harmonics only."""
+    irr = float(rng.uniform(0.3, 1.0))
+    low = [(m, irr * rng.normal(0.0, 0.06 / m**0.7), rng.uniform(0, 2 * np.pi))
+           for m in range(2, 7)]
+    rough = [(m, rng.normal(0.0, 0.012 / np.sqrt(m / 8.0)), rng.uniform(0, 2 * np.pi))
+             for m in range(8, 25)]
+    notches = [(rng.uniform(0, 2 * np.pi), rng.uniform(0.05, 0.16), rng.uniform(0.08, 0.16))
+               for _ in range(int(rng.integers(3, 7)))]
+    cuts = [(rng.uniform(0, 2 * np.pi), rng.uniform(0.84, 0.95))
+            for _ in range(int(rng.integers(1, 3)))]
+
+    def radius(a: np.ndarray, detail: bool = True) -> np.ndarray:
+        a = np.asarray(a, float)
+        r = 1.0 / np.sqrt((np.cos(a) / 0.5) ** 2 + (np.sin(a) / (0.5 * wr)) ** 2)
+        f = np.ones_like(a)
+        for m, c, ph in low + (rough if detail else []):
+            f = f + c * np.cos(m * a + ph)
+        if not detail:
+            return r * f
+        for a0, depth, half in notches:
+            d = np.abs(np.angle(np.exp(1j * (a - a0))))
+            f = f * (1.0 - depth * np.clip(1.0 - d / half, 0.0, 1.0) ** 1.5)
+        r = r * f
+        for a0, reach in cuts:
+            r0 = float(1.0 / np.sqrt((np.cos(a0) / 0.5) ** 2 + (np.sin(a0) / (0.5 * wr)) ** 2))
+            c = np.cos(a - a0)
+            lim = np.where(c > 1e-3, reach * r0 / np.maximum(c, 1e-3), np.inf)
+            r = np.minimum(r, lim)
+        return r
+
+    return radius
+
+
+@lru_cache(maxsize=64)
+def _unit_plate(ratios: tuple[float, float]) -> PlateMesh:
+    """The plate of length 1 for box proportions (W / L, D / L), drawn from a seed of the
+    proportions (so that the renderer and the truth's silhouette build the same plate)."""
+    wr, dr = ratios
+    rng = np.random.default_rng([_plate_seed(ratios), 3571])
+    n_a, n_r = PLATE_N_AROUND, PLATE_N_RINGS
+    radius = _plate_outline(rng, wr)
+    # A polar face grid: the middle, then rings (denser towards the edge) of n_a points along
+    # rays; each point's radius follows the outline's in its direction, its detail (notches,
+    # cuts, roughness) fading into the face as rho^2 from the smooth outline (low harmonics
+    # only), and the radius grows along every ray, so no quad folds over.
+    ang = 2 * np.pi * np.arange(n_a) / n_a
+    rings = (np.arange(1, n_r + 1) / n_r) ** 0.75
+    r_out, r_smooth = radius(ang), radius(ang, detail=False)
+    r_eff = r_smooth[None] + (r_out - r_smooth)[None] * rings[:, None] ** 2       # (n_r, n_a)
+    reach = rings[:, None] * r_eff
+    for k in range(n_r - 2, -1, -1):         # behind a deep notch or cut: inside the next ring
+        reach[k] = np.minimum(reach[k], reach[k + 1] * rings[k] / rings[k + 1])
+    rho = np.concatenate([[0.0], np.repeat(rings, n_a)])
+    x = np.concatenate([[0.0], (reach * np.cos(ang)[None]).ravel()])
+    y = np.concatenate([[0.0], (reach * np.sin(ang)[None]).ravel()])
+    # Fill L and W exactly.
+    x = (x - 0.5 * (x.max() + x.min())) / np.ptp(x)
+    y = (y - 0.5 * (y.max() + y.min())) / np.ptp(y) * wr
+    # Thick, rigid bark: 0.1-0.2 of the length (0.55 of the box's depth), thinner towards the
+    # worn edge; deep furrows along the grain on the outer face (4-7 across, 30-45 % of the
+    # thickness deep), wandering a little and flattening out at the edge.
+    t0 = float(np.clip(0.55 * dr, 0.1, 0.2))
+    thick = t0 * (1.0 - 0.2 * rho**4)
+    n_f = int(rng.integers(4, 8))
+    period = wr / n_f
+    wander = 0.25 * period * np.sin(2 * np.pi * (x * rng.uniform(0.6, 1.4)) + rng.uniform(0, 6.3))
+    groove = np.clip(np.cos(2 * np.pi * (y + wander) / period + rng.uniform(0, 2 * np.pi)),
+                     0.0, 1.0) ** 3
+    f_depth = float(rng.uniform(0.3, 0.45)) * t0 * (1.0 - rho**6)
+    bow, twist = rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1)
+    yn, xn = y / (0.5 * wr), x / 0.5
+
+    def build(sag: float) -> tuple[np.ndarray, np.ndarray]:
+        mid = sag * ((yn**2 - 1.0 / 3.0) + bow * (xn**2 - 1.0 / 3.0) + twist * xn * yn)
+        top = np.stack([x, y, mid + 0.5 * thick], axis=-1)
+        bot = np.stack([x, y, mid - 0.5 * thick + f_depth * groove], axis=-1)
+        return top, bot
+
+    def extent(sag: float) -> float:
+        top, bot = build(sag)
+        return float(max(top[..., 2].max(), bot[..., 2].max())
+                     - min(top[..., 2].min(), bot[..., 2].min()))
+
+    # Slightly cupped across the width (the trunk's curvature): the cup fills the box's depth
+    # beside the thickness, but its sagitta is capped at 0.22 of the width.
+    target = min(dr, extent(0.0) + 0.22 * wr)
+    sag = _solve_amplitude(extent, target)
+    top, bot = build(sag)
+    n_v = len(x)
+    points = np.concatenate([top, bot])
+
+    def vid(k: int, j: np.ndarray) -> np.ndarray:          # ring k (1..n_r), ray j
+        return 1 + (k - 1) * n_a + np.mod(j, n_a)
+
+    j = np.arange(n_a)
+    q_top = [np.stack([np.zeros(n_a, int), vid(1, j), vid(1, j + 1), np.zeros(n_a, int)], 1)]
+    for k in range(2, n_r + 1):
+        q_top.append(np.stack([vid(k - 1, j), vid(k, j), vid(k, j + 1), vid(k - 1, j + 1)], 1))
+    q_top = np.concatenate(q_top)                # counter-clockwise seen from +z: normal +z
+    q_bot = q_top[:, ::-1] + n_v
+    # The outline: the outer ring, counter-clockwise seen from +z.
+    b = vid(n_r, j)
+    b1 = np.roll(b, -1)
+    q_rim = np.stack([b, b + n_v, b1 + n_v, b1], axis=1)
+    quads = np.concatenate([q_top, q_bot, q_rim])
+    face = np.concatenate([np.full(len(q_top), PLATE_INNER), np.full(len(q_bot), PLATE_OUTER),
+                           np.full(len(q_rim), PLATE_RIM)])
+    points = points - _mesh_volume_centroid(points, quads)
+    p = points[quads]
+    cen = p.mean(axis=1)
+    nrm = np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    # Distance from the outline in the plate's plane: to the boundary polygon's segments.
+    ring = 0.5 * (points[b] + points[b + n_v])
+    a2, b2 = ring[:, :2], np.roll(ring, -1, axis=0)[:, :2]
+    d = b2 - a2
+    rel = cen[:, None, :2] - a2[None]
+    u = np.clip((rel * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0.0, 1.0)
+    dist = np.linalg.norm(rel - u[..., None] * d, axis=-1).min(axis=1)
+    dist[face == PLATE_RIM] = 0.0
+    fur = np.zeros(len(quads))
+    g_flat = np.concatenate([np.zeros(n_v), groove])
+    fur[face == PLATE_OUTER] = g_flat[q_bot].mean(axis=1)
+    # The rim's outward normals at its vertices: the mean of the two rim quads meeting there.
+    n_rim = nrm[face == PLATE_RIM]
+    rn = n_rim + np.roll(n_rim, 1, axis=0)
+    rn[:, 2] = 0.0
+    rn /= np.maximum(np.linalg.norm(rn, axis=1, keepdims=True), 1e-12)
+    return PlateMesh(points, quads, nrm, cen, face, dist, np.arctan2(cen[:, 1], cen[:, 0]),
+                     fur, ring, rn, t0)
+
+
+def plate_mesh(dims: np.ndarray) -> PlateMesh:
+    """The bark plate of the body of bounding box ``dims`` (L, W, D) (3,) m (see
+    :class:`PlateMesh`): its outline fills L x W; its thickness is ``0.55 D`` kept within
+    0.1-0.2 L, and its cupping fills the rest of D up to a sagitta of 0.22 W (a deeper box holds
+    a plate less deep than itself). Built for the proportions and scaled by L."""
+    L, W, D = (float(x) for x in dims)
+    u = _unit_plate((round(W / L, 6), round(D / L, 6)))
+    return PlateMesh(u.points * L, u.quads, u.normals, u.centres * L, u.face, u.edge_dist * L,
+                     u.angle, u.furrow, u.rim * L, u.rim_normal, u.thickness * L)
+
+
+def plate_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """3-D points (N, 3) in the tunnel frame of the plate's vertices: the convex hull of their
+    projections is the hull of its silhouette."""
+    return np.asarray(position, float) + plate_mesh(dims).points @ np.asarray(R, float).T
