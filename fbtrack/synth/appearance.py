@@ -42,6 +42,14 @@
   smoke) and its own camera (:class:`~fbtrack.synth.flames_tuft.TuftSensor`: shake of the
   camera on the tunnel frame, a stepping auto-gain, a video knee; another x264 setting with
   2 s key-frame intervals).
+- **The ``plate`` flame model** (HELD OUT: never run through the detector or the fit) draws the
+  whole brand too (:class:`~fbtrack.synth.flames_plate.PlateRenderer`: a flat, cupped, furrowed
+  plate of box or ironbark bark, laminar flame sheets along its edges joining into a narrow,
+  partly detached wake flame with flame holes, glowing edges round dark, ash-skinned char,
+  bluish then yellow-brown smoke, short-lived edge sparks) and its own camera
+  (:class:`~fbtrack.synth.flames_plate.PlateSensor`: veiling glare, the LEDs' 100 Hz ripple
+  as rolling-shutter bands, a green or magenta white-balance cast, read and column noise, and
+  per-frame JPEG at 4:2:0 before the twin's writer).
 
 Colours are 8-bit BGR; light is in units of 255 per unit albedo x irradiance.
 """
@@ -58,12 +66,14 @@ from fbtrack.geometry.tunnel import FACES, Tunnel
 from fbtrack.synth.body_shapes import (
     bark_facets,
     chunk_points,
+    plate_points,
     quill_points,
     strip_points,
     tuft_points,
 )
 from fbtrack.synth.flames import FlameRandom, flame_emitters
 from fbtrack.synth.flames_lifted import OUTPUT_NOISE_SHARE, LiftedRenderer, LiftedSensor
+from fbtrack.synth.flames_plate import PLATE_CAMERA, PlateRenderer, PlateSensor
 from fbtrack.synth.flames_quill import QuillRenderer, QuillSensor
 from fbtrack.synth.flames_ribbon import RibbonRenderer, RibbonSensor
 from fbtrack.synth.flames_soot import SootRenderer, flake_points
@@ -90,15 +100,17 @@ __all__ = [
 #: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``:
 #: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``: :mod:`fbtrack.synth.flames_ribbon`; ``"quill"``:
 #: :mod:`fbtrack.synth.flames_quill`; ``"lifted"``: :mod:`fbtrack.synth.flames_lifted`; ``"tuft"``:
-#: :mod:`fbtrack.synth.flames_tuft`).
-FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted", "tuft")
+#: :mod:`fbtrack.synth.flames_tuft`; ``"plate"``: :mod:`fbtrack.synth.flames_plate`).
+FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted", "tuft", "plate")
 #: Shapes of the burning body (bounding box L x W x D); ``"flake"`` (a torn, bowed bark flake)
 #: is drawn by the ``soot`` model only, ``"strip"`` (a long, twisted stringybark strip) by the
 #: ``ribbon`` model only (and the ``ribbon`` model draws only it), ``"quill"`` (a partly rolled
 #: hollow tube of bark) by the ``quill`` model only (and it draws only that), ``"chunk"`` (a thick,
 #: rounded bark or wood chunk) by the ``lifted`` model only (and it draws only that), ``"tuft"`` (a
-#: porous clump of stringybark fibres) by the ``tuft`` model only (and it draws only that).
-BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill", "chunk", "tuft")
+#: porous clump of stringybark fibres) by the ``tuft`` model only (and it draws only that),
+#: ``"plate"`` (a flat, cupped, furrowed plate of box or ironbark bark) by the ``plate`` model
+#: only (and it draws only that).
+BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill", "chunk", "tuft", "plate")
 
 
 @dataclass(frozen=True)
@@ -127,19 +139,29 @@ class AppearanceSettings:
     body_albedo: RGB albedo of an inert, painted body (the reference sphere); ``None`` = bark.
     crf, encoder_preset: x264 quality and speed.
     gop_seconds: the encoder's key-frame interval, s (0: the writer's default, one per second).
+    sensor_noise: noise (1-sigma DN at mid-grey) a look's own sensor adds before its codec (the
+        ``plate`` camera's read, column and photon noise; its ``noise_sigma``, added after the
+        camera by the twin, is then 0); 0 for the other looks.
+    led_ripple: the LEDs' relative 100 Hz ripple as a rolling shutter sees it, row by row (the
+        ``plate`` camera's bands; its ``led_flicker_amplitude``, a frame-wide gain, is then 0);
+        0 for the other looks.
+    jpeg_quality: per-frame JPEG quality (1-100, 4:2:0 chroma) of an MJPEG camera, encoded and
+        decoded before the twin's writer (the ``plate`` camera); 0: none.
     flame_model: how flame, smoke and sparks look (:data:`FLAME_MODELS`): ``"twin"`` (the
         twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`),
         ``"soot"`` (:mod:`fbtrack.synth.flames_soot`, with its own camera effects), ``"ribbon"``
         (:mod:`fbtrack.synth.flames_ribbon`, with its own camera), ``"quill"``
         (:mod:`fbtrack.synth.flames_quill`, with its own lens and camera), ``"lifted"``
         (:mod:`fbtrack.synth.flames_lifted`, with its own lens and camera), ``"tuft"``
-        (:mod:`fbtrack.synth.flames_tuft`, with its own camera).
+        (:mod:`fbtrack.synth.flames_tuft`, with its own camera), ``"plate"``
+        (:mod:`fbtrack.synth.flames_plate`, with its own lens and camera).
     body_shape: the burning body's shape (:data:`BODY_SHAPES`): ``"slab"``, ``"cylinder"``,
         ``"bark"`` (a curled strip), ``"flake"`` (a torn, bowed flake; ``soot`` only) or
         ``"strip"`` (a twisted stringybark strip; ``ribbon`` only) or ``"quill"`` (a rolled
         bark tube; ``quill`` only) or ``"chunk"`` (a thick, rounded bark or wood chunk;
-        ``lifted`` only) or ``"tuft"`` (a porous clump of stringybark fibres; ``tuft`` only); the
-        dims (L, W, D) are its bounding box. The reference sphere stays a
+        ``lifted`` only) or ``"tuft"`` (a porous clump of stringybark fibres; ``tuft`` only) or
+        ``"plate"`` (a flat, cupped, furrowed bark plate; ``plate`` only); the dims (L, W, D) are
+        its bounding box. The reference sphere stays a
         sphere.
     """
 
@@ -164,6 +186,9 @@ class AppearanceSettings:
     crf: int = 20
     encoder_preset: str = "veryfast"
     gop_seconds: float = 0.0
+    sensor_noise: float = 0.0
+    led_ripple: float = 0.0
+    jpeg_quality: int = 0
     flame_model: str = "twin"
     body_shape: str = "slab"
 
@@ -197,6 +222,13 @@ class AppearanceSettings:
             raise InputError("the 'tuft' flame model draws the body shape 'tuft' only (and "
                              f"only it draws that), not {self.flame_model!r} on "
                              f"{self.body_shape!r}")
+        if (self.body_shape == "plate") != (self.flame_model == "plate"):
+            raise InputError("the 'plate' flame model draws the body shape 'plate' only (and "
+                             f"only it draws that), not {self.flame_model!r} on "
+                             f"{self.body_shape!r}")
+        if self.jpeg_quality > 100:
+            raise InputError(f"appearance setting jpeg_quality must be 0 (none) or 1-100, got "
+                             f"{self.jpeg_quality!r}")
         if self.blur_samples < 1 or self.supersample < 1:
             raise InputError("appearance settings blur_samples and supersample must be >= 1")
 
@@ -217,8 +249,10 @@ PRESETS: dict[str, AppearanceSettings] = {
 
 #: Named appearance models: (flame model, body shape). Each is written from a physical
 #: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`,
-#: :mod:`~.flames_ribbon`, :mod:`~.flames_quill`, :mod:`~.flames_lifted`, :mod:`~.flames_tuft`),
-#: not from what the detector assumes. ``"tuft"`` was held out until its report
+#: :mod:`~.flames_ribbon`, :mod:`~.flames_quill`, :mod:`~.flames_lifted`, :mod:`~.flames_tuft`,
+#: :mod:`~.flames_plate`), not from what the detector assumes. ``"plate"`` is HELD OUT
+#: (:data:`HELD_OUT_APPEARANCE`): written after tuft's report from physical descriptions only,
+#: it has never been run through the detector or the fit. ``"tuft"`` was held out until its report
 #: (experiments/appearance_end_to_end/README.md, "Held-out report: tuft", commit 4015845) and
 #: is a tuning appearance since the estimator changed after it. ``"lifted"`` was held out until
 #: its report (experiments/appearance_end_to_end/README.md, "Held-out report: lifted") and is a
@@ -263,15 +297,22 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # smouldering front with grey-white smoke; its camera (shake on the tunnel frame, a
     # stepping auto-gain, a video knee, x264 fast with 2 s key-frame intervals).
     "tuft": ("tuft", "tuft"),
+    # HELD OUT (never run through the detector, the tracker or the fit): a flat, cupped plate of
+    # box / ironbark bark, furrowed on its outer face, burning from its edges: laminar edge
+    # sheets (blue base) joining into a narrow, partly detached wake flame whose tip flickers
+    # at 8-15 Hz, flame holes, glowing edges round dark ash-skinned char, bluish then
+    # yellow-brown smoke, short-lived edge sparks; an MJPEG camera (veiling glare, 100 Hz
+    # rolling-shutter bands, a green / magenta tint, read and column noise, JPEG 4:2:0).
+    "plate": ("plate", "plate"),
 }
-#: The look kept out of all tuning, or None where every look has been seen: ``tuft``, written from
-#: physical descriptions only after ``lifted`` was reported on (experiments/appearance_end_to_end/
-#: README.md, "Held-out report: lifted", commit 002348f) and tuned on (the ghost rule, af4f24a);
-#: reported on once (same README, "Held-out report: tuft", commit 4015845); the estimator
-#: changed on seeing it (cameras that sit off the others' path widen the positions), so it is
-#: a tuning look now, as ``lifted`` is. A new look, written from physical descriptions and
-#: never run through the detector or the fit, is needed before the next held-out report.
-HELD_OUT_APPEARANCE: str | None = None
+#: The look kept out of all tuning, or None where every look has been seen: ``plate``, written
+#: after ``tuft``'s report (experiments/appearance_end_to_end/README.md, "Held-out report: tuft",
+#: commit 4015845; the estimator changed on seeing it, so ``tuft`` is a tuning look now) from
+#: physical descriptions of burning platy bark and of real cameras only; it has never been run
+#: through the detector, the tracker or the fit (its tests render only). Before it, ``tuft`` was
+#: held out, written after ``lifted`` was reported on (same README, "Held-out report: lifted",
+#: commit 002348f) and tuned on (the ghost rule, af4f24a).
+HELD_OUT_APPEARANCE: str | None = "plate"
 
 
 def parse_appearance(name: str) -> tuple[str, str]:
@@ -302,6 +343,9 @@ def parse_appearance(name: str) -> tuple[str, str]:
     if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "tuft") != (flame == "tuft"):
         raise InputError(f"appearance {name!r}: the tuft flame is drawn on the tuft body only "
                          "(and the tuft body by the tuft flame only)")
+    if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "plate") != (flame == "plate"):
+        raise InputError(f"appearance {name!r}: the plate flame is drawn on the plate body only "
+                         "(and the plate body by the plate flame only)")
     if flame not in FLAME_MODELS or body not in BODY_SHAPES:
         raise InputError(f"unknown appearance {name!r}: choose one of {', '.join(APPEARANCES)} "
                          f"or FLAME/BODY with FLAME in {', '.join(FLAME_MODELS)} and BODY in "
@@ -344,6 +388,15 @@ def appearance_for_preset(preset: str, appearance: str = "twin") -> AppearanceSe
         # with a key frame every 2 s (every other look: 1 s).
         return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 5,
                        encoder_preset="fast", gop_seconds=2.0)
+    if flame == "plate":
+        # Its camera: MJPEG (per-frame JPEG, 4:2:0, at the preset's quality) with its own read
+        # and column noise before it, and the LEDs' ripple as rolling-shutter bands instead of a
+        # frame-wide flicker; the twin's writer then stores the decoded frames nearly losslessly
+        # (x264 ultrafast at a CRF 6 below the others'), so the JPEG's artefacts are what remain.
+        quality, ripple = PLATE_CAMERA[preset]
+        return replace(base, flame_model=flame, body_shape=body, crf=max(base.crf - 6, 0),
+                       encoder_preset="ultrafast", noise_sigma=0.0, sensor_noise=base.noise_sigma,
+                       led_flicker_amplitude=0.0, led_ripple=ripple, jpeg_quality=quality)
     return replace(base, flame_model=flame, body_shape=body)
 
 
@@ -500,6 +553,8 @@ def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, sha
         return chunk_points(position, R, dims)
     if shape == "tuft":
         return tuft_points(position, R, dims)
+    if shape == "plate":
+        return plate_points(position, R, dims)
     if shape == "bark":
         c, rots, fd = bark_facets(dims)
         return np.concatenate([_densify(slab_corners(position + R @ c[j], R @ rots[j], fd))
@@ -820,7 +875,8 @@ class BodyRenderer:
         # So does the ribbon model, and its camera processes every whole frame.
         self.ribbon = (RibbonRenderer(self, settings, shape, seed)
                        if settings.flame_model == "ribbon" and shape != "sphere" else None)
-        self.sensor: RibbonSensor | QuillSensor | LiftedSensor | TuftSensor | None = (
+        self.sensor: (RibbonSensor | QuillSensor | LiftedSensor | TuftSensor | PlateSensor
+                      | None) = (
             RibbonSensor(camera, seed) if settings.flame_model == "ribbon" else None)
         # The quill model draws the whole brand with its lens's glare, and its camera
         # processes every whole frame.
@@ -843,6 +899,13 @@ class BodyRenderer:
             self.sensor = tuft_sensor
             if shape != "sphere":
                 self.tuft = TuftRenderer(self, settings, shape, seed, tuft_sensor)
+        # And the held-out plate model, whose camera bands, tints, adds its noise and JPEGs.
+        self.plate = None
+        if settings.flame_model == "plate":
+            plate_sensor = PlateSensor(camera, settings, seed)
+            self.sensor = plate_sensor
+            if shape != "sphere":
+                self.plate = PlateRenderer(self, settings, shape, seed, plate_sensor)
 
     # -- geometry per sub-frame ----------------------------------------------------------------
     def _led_dirs(self, p: np.ndarray) -> np.ndarray:
@@ -1061,6 +1124,9 @@ class BodyRenderer:
         if self.tuft is not None:
             self.tuft.draw(frame, states, times, light, ghosts)
             return
+        if self.plate is not None:
+            self.plate.draw(frame, states, times, light, ghosts)
+            return
         ss = self.s.supersample
         sigma = self.flame_sigma(states[len(states) // 2])
         if ghosts and self.s.ghost_gain > 0:
@@ -1073,8 +1139,9 @@ class BodyRenderer:
 
     def finish(self, frame: np.ndarray) -> None:
         """The appearance's own camera processing of a whole frame (H, W, 3), in place, before
-        the sensor noise: the ``ribbon``, ``quill``, ``lifted`` and ``tuft`` cameras' responses
-        (the ``tuft`` camera's shake and auto-gain too); nothing for the other looks."""
+        the sensor noise: the ``ribbon``, ``quill``, ``lifted``, ``tuft`` and ``plate`` cameras'
+        responses (the ``tuft`` camera's shake and auto-gain too; the ``plate`` camera's bands,
+        noise and JPEG); nothing for the other looks."""
         if self.sensor is not None:
             self.sensor.apply(frame)
 
@@ -1094,6 +1161,9 @@ class BodyRenderer:
             return
         if self.tuft is not None:
             self.tuft.draw_embers(frame, embers, times)
+            return
+        if self.plate is not None:
+            self.plate.draw_embers(frame, embers, times)
             return
         if self.s.ember_gain <= 0:
             return

@@ -707,10 +707,12 @@ def _unit_plate(ratios: tuple[float, float]) -> PlateMesh:
         return 1 + (k - 1) * n_a + np.mod(j, n_a)
 
     j = np.arange(n_a)
-    q_top = [np.stack([np.zeros(n_a, int), vid(1, j), vid(1, j + 1), np.zeros(n_a, int)], 1)]
+    ring_quads = [np.stack([np.zeros(n_a, int), vid(1, j), vid(1, j + 1), np.zeros(n_a, int)],
+                           1)]
     for k in range(2, n_r + 1):
-        q_top.append(np.stack([vid(k - 1, j), vid(k, j), vid(k, j + 1), vid(k - 1, j + 1)], 1))
-    q_top = np.concatenate(q_top)                # counter-clockwise seen from +z: normal +z
+        ring_quads.append(np.stack([vid(k - 1, j), vid(k, j), vid(k, j + 1), vid(k - 1, j + 1)],
+                                   1))
+    q_top = np.concatenate(ring_quads)           # counter-clockwise seen from +z: normal +z
     q_bot = q_top[:, ::-1] + n_v
     # The outline: the outer ring, counter-clockwise seen from +z.
     b = vid(n_r, j)
