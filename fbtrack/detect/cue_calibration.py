@@ -1,4 +1,4 @@
-"""The along-flow bias of the inferred body cues, learnt per run and camera (issue 12).
+"""The along-flow bias of the inferred body cues, learnt per run, camera and phase (issue 12).
 
 Where a side view's blob holds a flame, the detector places the body by one of several cues
 (:func:`~fbtrack.detect.filters.flame_free_centre`, :func:`~fbtrack.detect.filters.
@@ -35,12 +35,20 @@ import numpy as np
 import pandas as pd
 from scipy.interpolate import BSpline
 
-__all__ = ["DIRECT_CUES", "INFERRED_CUES", "CueBias", "calibrate_cues"]
+__all__ = ["DIRECT_CUES", "INFERRED_CUES", "PLUME_PHASES", "CueBias", "calibrate_cues"]
 
 #: Cues that see the body itself (its opaque pixels against the lit wall).
 DIRECT_CUES = ("opaque",)
 #: Cues that infer the body from the shape of a luminous blob (a flame can pull them).
 INFERRED_CUES = ("outline", "waist", "edge", "mean")
+#: The phases (as the detector labels them) whose blob can hold something trailing downstream
+#: of the body, each learnt on its own: the flame while flaming; while glowing, the smoke of
+#: the smouldering char (a smoulder makes more smoke than a flame, and the tunnel's lights
+#: show it); and burnout, as the detector's colour rule calls a smoulder too dim or too grey
+#: for glowing (the `tuft` look's smouldering fibres under their smoke, a tuning look: the
+#: blob's mean 7-17 px downstream of the body, stated at 0.8 px). Where nothing trails, the
+#: pass learns no pull and moves nothing.
+PLUME_PHASES = ("flaming", "glowing", "burnout")
 
 
 @dataclass(frozen=True)
@@ -123,9 +131,11 @@ def calibrate_cues(tables: dict[str, pd.DataFrame], fps: float, phase: str | Non
     ``scatter_px`` at the cameras' median scale, one entry per camera and cue), with a
     ``pull_sd`` column (px along the flow: the unlearnt pull's 1-sigma, 0 where none, NaN
     without a detection) on the cameras it touched. Only rows of
-    ``phase`` (the flaming one: no other phase has a flame to pull a cue; None: all) and of the
-    checked cues are used and changed: the top view's, cut bodies' and other phases' rows are
-    left as they are.
+    ``phase`` (None: all) and of the checked cues are used and changed: the top view's, cut
+    bodies' and other phases' rows are left as they are (and their ``pull_sd``, where a pass
+    over another phase stated it). Each phase is its own pass (:data:`PLUME_PHASES`): what
+    trails downstream of the body differs, a flame while flaming and the smoke of smouldering
+    char after it, and pulls the cues by its own amount.
     """
     parts = []
     for cam, tab in tables.items():
@@ -253,6 +263,9 @@ def calibrate_cues(tables: dict[str, pd.DataFrame], fps: float, phase: str | Non
         vsd[idx] = np.sqrt(sd_px**2 * fv**2 + across**2 * fu**2)
         tab["u_sd"], tab["v_sd"] = usd, vsd
         col = np.where(np.isfinite(tab["u_raw"].to_numpy(float)), 0.0, np.nan)
+        if "pull_sd" in tab.columns:     # another phase's pass stated some: keep them
+            prev = tab["pull_sd"].to_numpy(float)
+            col = np.where(np.isfinite(prev), prev, col)
         col[idx] = pull * k
         tab["pull_sd"] = col
         out[p["cam"]] = tab

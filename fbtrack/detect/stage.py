@@ -47,7 +47,7 @@ from fbtrack.detect.camera_pass import (
     undistort_rows,
 )
 from fbtrack.detect.cross_view import occlusion_pass, points_by_key, scene_key
-from fbtrack.detect.cue_calibration import calibrate_cues
+from fbtrack.detect.cue_calibration import PLUME_PHASES, calibrate_cues
 from fbtrack.detect.params import DetectParams
 from fbtrack.detect.tracker import Features
 from fbtrack.errors import InputError
@@ -153,27 +153,34 @@ def _merge_phase(df: pd.DataFrame, classify: Classifier | None, phase_params: Ph
 
 def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
                      videos: dict[str, Path]) -> pd.DataFrame:
-    """The detections ``df`` (all cameras, with their phase) with the flaming side views'
-    inferred body cues' along-flow bias learnt and applied (:func:`~fbtrack.detect.
+    """The detections ``df`` (all cameras, with their phase) with the side views' inferred body
+    cues' along-flow bias learnt and applied, per phase with a plume (:data:`~fbtrack.detect.
+    cue_calibration.PLUME_PHASES`: a flame, a smoulder's smoke) (:func:`~fbtrack.detect.
     cue_calibration.calibrate_cues`), undistorted again; a cue whose bias the run cannot
     determine is named in a warning (its possible pull goes to ``pull_sd``)."""
     if "centre_cue" not in df.columns:
         return df
     tables = {str(c): g for c, g in df.groupby("camera", sort=False)}
-    out, biases = calibrate_cues(tables, fps)
-    for b in biases:
+    biases = []
+    for phase in PLUME_PHASES:
+        tables, found = calibrate_cues(tables, fps, phase=phase)
+        biases += [(phase, b) for b in found]
+    out = tables
+    for phase, b in biases:
         if b.determined:
-            log.info("%s: %s cue along-flow bias %.2f +- %.2f px (%d rows, %s)", videos[b.camera],
-                     b.cue, b.bias_px, b.se_px, b.rows, "applied" if b.shifted else "not applied")
+            log.info("%s: %s cue along-flow bias while %s %.2f +- %.2f px (%d rows, %s)",
+                     videos[b.camera], b.cue, phase, b.bias_px, b.se_px, b.rows,
+                     "applied" if b.shifted else "not applied")
         elif b.widened_px > 0:           # a pull_sd was stated: say so, by name
             warnings.warn(f"{videos[b.camera]}: the {b.cue!r} body cue's along-flow bias "
-                          f"cannot be learnt from this run ({b.rows} rows; too few frames "
-                          f"where the body itself shows, or its standard error above 10 mm): "
+                          f"while {phase} cannot be learnt from this run ({b.rows} rows; too "
+                          f"few frames where the body itself shows, or its standard error "
+                          f"above 10 mm): "
                           f"the fit's position intervals are widened by its possible pull "
                           f"({b.widened_px:.1f} px, 1-sigma)", stacklevel=2)
     if biases and "pull_sd" not in df.columns:
         df["pull_sd"] = np.nan
-    for cam in {b.camera for b in biases}:
+    for cam in {b.camera for _, b in biases}:
         fixed = undistort_rows(out[cam], cameras[cam])
         df.loc[fixed.index, fixed.columns] = fixed
     return df

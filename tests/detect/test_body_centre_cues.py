@@ -115,6 +115,42 @@ def test_other_phases_and_cues_are_left_alone():
         pd.testing.assert_frame_equal(out[cam], tables[cam])
 
 
+def test_each_plume_phase_is_learnt_on_its_own():
+    """A flame pulls the waist 20 mm while flaming; the smoulder's smoke pulls the edge 30 mm
+    while glowing. One pass per phase (as the detect stage runs them) learns each apart, and
+    the second pass keeps the first one's ``pull_sd`` (flaming's edge rows: no direct rows in
+    the left view, so its pull is stated)."""
+    from fbtrack.detect.cue_calibration import PLUME_PHASES
+    fl, truth_f = _tables({"waist": 0.02}, seed=4, n=120)
+    gl, truth_g = _tables({"edge": 0.03}, seed=5, n=120, phase="glowing")
+    tables = {}
+    for cam in SCALE:
+        g = gl[cam].assign(frame=gl[cam]["frame"] + 120)
+        tables[cam] = pd.concat([fl[cam], g], ignore_index=True)
+    # The left view's flaming rows: edge only, so the edge bias cannot be tied there.
+    left = tables["left"]
+    fl_left = (left["phase"] == "flaming").to_numpy()
+    left.loc[fl_left, "centre_cue"] = "edge"
+    assert PLUME_PHASES[:2] == ("flaming", "glowing")
+    reports = {}
+    for phase in PLUME_PHASES:
+        tables, rep = calibrate_cues(tables, FPS, phase=phase)
+        reports[phase] = {(b.camera, b.cue): b for b in rep}
+    w = reports["flaming"][("front", "waist")]
+    e = reports["glowing"][("front", "edge")]
+    assert w.shifted and abs(w.bias_px - 6.0) < max(3 * w.se_px, 0.5)
+    assert e.shifted and abs(e.bias_px - 9.0) < max(3 * e.se_px, 0.5)
+    assert ("front", "waist") not in reports["glowing"]
+    assert not reports["flaming"][("left", "edge")].determined
+    pull = tables["left"]["pull_sd"].to_numpy()
+    # Half the 10 px room, kept through the glowing pass; the glowing rows' own pass set 0.
+    assert np.allclose(pull[fl_left], 5.0) and np.allclose(pull[~fl_left], 0.0)
+    err = tables["front"]["v_raw"].to_numpy() - np.r_[truth_f["front"], truth_g["front"]]
+    glow_edge = ((tables["front"]["phase"] == "glowing")
+                 & (tables["front"]["centre_cue"] == "edge")).to_numpy()
+    assert abs(np.mean(err[glow_edge])) < 0.5
+
+
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_the_learnt_bias_is_calibrated(seed):
     """The bias's stated standard error holds the truth (3 sigma) over seeds."""
