@@ -11,6 +11,7 @@ are fitted with the full distortion model.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,7 +92,9 @@ class PreparedRun:
     ``pull_sd`` (T, 3) m or None: the detector's unlearnt flame pull (``pull_sd`` px along the
     flow, :mod:`fbtrack.detect.cue_calibration`) per tunnel axis, a systematic term that widens
     the position intervals after the fit (:func:`~fbtrack.estimate.quantities.
-    widen_systematic`).
+    widen_systematic`); ``stated_sd_px`` (C,) px or None: each camera's median stated centre
+    sd (the root mean square of ``u_sd, v_sd``; NaN without any), against which the fit's
+    residuals are checked (:func:`~fbtrack.estimate.fitting.off_path_cameras`).
     """
 
     name: str
@@ -107,6 +110,7 @@ class PreparedRun:
     blob: bool = False
     offset_sd: np.ndarray | None = None
     pull_sd: np.ndarray | None = None
+    stated_sd_px: np.ndarray | None = None
 
 
 def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunnel | None,
@@ -234,6 +238,9 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
                       blob)
     if has_sd and np.isfinite(sd_px).any():
         run.offset_sd = detector_offset_sd(run, sd_px)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)      # a camera without any sd
+            run.stated_sd_px = np.nanmedian(np.sqrt(np.nanmean(sd_px**2, axis=-1)), axis=0)
         notes.append("the detector's stated centre uncertainty (u_sd, v_sd) widens the centre "
                      "offset's prior where larger")
     if has_pull and np.nan_to_num(pull_px, nan=0.0).max() > 0:

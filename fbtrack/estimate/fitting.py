@@ -463,9 +463,12 @@ def _per_run(runs, pb, y, mg, mix, settings, tunnel) -> list[RunFit]:
         rnotes += camera_notes
         named = {cn for cn in run.cameras if any(m.startswith(f"camera {cn}:")
                                                  for m in camera_notes)}
+        stated = {} if run.stated_sd_px is None else {
+            n: float(run.stated_sd_px[c]) for c, n in enumerate(run.cameras)}
         for note in off_path_cameras({cn: residual_spread(resid, cn) for cn in run.cameras},
                                      {n: int(run.mask[:, c].sum())
-                                      for c, n in enumerate(run.cameras)}, named):
+                                      for c, n in enumerate(run.cameras)}, named,
+                                     stated=stated):
             warnings.warn(f"run {run.name}: {note}", stacklevel=2)
             camera_notes.append(note)
             rnotes.append(note)
@@ -550,27 +553,45 @@ def disagreeing_cameras(residuals: pd.DataFrame, min_detections: int = 20) -> li
 #: position intervals are widened by it (:func:`disagreement_sd`).
 SPREAD_RATIO = 3.0
 SPREAD_MIN_PX = 3.0
+#: A camera whose residuals' robust spread about the path is this many times the centre sd its
+#: own detector states (and above :data:`SPREAD_MIN_PX`) disagrees with the fit, whatever the
+#: other cameras do: where two of three views follow something else, the others' spread is no
+#: reference (the held-out `plate` look's hard seed 901: front 36 px and top 39 px against
+#: stated 1.5 and 0.8 px, the path 1 m off, nothing named). On the tuning runs (twin, lifted,
+#: tuft, plate standard: 75 camera-runs) the ratio is 0.0-1.3 but for tuft's porous bodies
+#: (2-7, already named by the relative rule).
+STATED_RATIO = 5.0
 
 
 def off_path_cameras(spread: dict[str, float], counts: dict[str, int], named: set[str],
-                     min_detections: int = 10) -> list[str]:
+                     min_detections: int = 10,
+                     stated: dict[str, float] | None = None) -> list[str]:
     """Notes naming each camera (with at least ``min_detections``, not in ``named``: already
     named by :func:`disagreeing_cameras` or :func:`inflated_sigmas`) whose residuals' robust
     spread ``spread`` (px, by camera: :func:`residual_spread`) is above :data:`SPREAD_MIN_PX`
     and :data:`SPREAD_RATIO` times the median of the other cameras': its detections sit off
-    their path, though few are beyond the robust threshold and its sigma is not 10x theirs."""
+    their path, though few are beyond the robust threshold and its sigma is not 10x theirs; or
+    above :data:`STATED_RATIO` times the centre sd its detector states (``stated``, px by
+    camera: :attr:`~fbtrack.estimate.data.PreparedRun.stated_sd_px`), whatever the others'."""
     notes = []
+    stated = stated or {}
     for cam, sp in spread.items():
-        others = [v for o, v in spread.items() if o != cam and np.isfinite(v)]
-        if cam in named or counts.get(cam, 0) < min_detections or not others \
-                or not np.isfinite(sp):
+        if cam in named or counts.get(cam, 0) < min_detections or not np.isfinite(sp):
             continue
-        ref = float(np.median(others))
-        if sp > SPREAD_MIN_PX and sp > SPREAD_RATIO * ref:
+        others = [v for o, v in spread.items() if o != cam and np.isfinite(v)]
+        ref = float(np.median(others)) if others else float("nan")
+        own = float(stated.get(cam, float("nan")))
+        if others and sp > SPREAD_MIN_PX and sp > SPREAD_RATIO * ref:
             notes.append(f"camera {cam}: its detections spread {sp:.3g} px about the path, "
                          f"{sp / ref:.0f}x the other cameras' ({ref:.3g} px): they sit off "
                          "the others' path (a body whose visible centre is not its centre of "
                          "mass, another blob, a calibration error)")
+        elif np.isfinite(own) and own > 0 and sp > SPREAD_MIN_PX and sp > STATED_RATIO * own:
+            notes.append(f"camera {cam}: its detections spread {sp:.3g} px about the fitted "
+                         f"path, {sp / own:.0f}x the centre sd its detector states ({own:.2g} "
+                         "px): the fit and this view disagree on where the body is (this "
+                         "view or the others following another blob, a reflection, smoke; a "
+                         "calibration error); check its detections against its video")
     return notes
 
 

@@ -250,10 +250,10 @@ PRESETS: dict[str, AppearanceSettings] = {
 #: Named appearance models: (flame model, body shape). Each is written from a physical
 #: description of a burning brand (:mod:`fbtrack.synth.flames`, :mod:`~.flames_soot`,
 #: :mod:`~.flames_ribbon`, :mod:`~.flames_quill`, :mod:`~.flames_lifted`, :mod:`~.flames_tuft`,
-#: :mod:`~.flames_plate`), not from what the detector assumes. ``"plate"`` is HELD OUT
-#: (:data:`HELD_OUT_APPEARANCE`): written after tuft's report from physical descriptions only,
-#: it has never been run through the detector or the fit. ``"tuft"`` was held out until its report
-#: (experiments/appearance_end_to_end/README.md, "Held-out report: tuft", commit 4015845) and
+#: :mod:`~.flames_plate`), not from what the detector assumes. ``"plate"`` was held out until
+#: its report (experiments/appearance_end_to_end/README.md, "Held-out report: plate", commit
+#: d967dba) and is a tuning appearance since the fit changed after it. ``"tuft"`` was held
+#: out until its report (same README, "Held-out report: tuft", commit 4015845) and
 #: is a tuning appearance since the estimator changed after it. ``"lifted"`` was held out until
 #: its report (experiments/appearance_end_to_end/README.md, "Held-out report: lifted") and is a
 #: tuning appearance since the detector changed after it. ``"quill"`` was held out until its
@@ -297,7 +297,7 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # smouldering front with grey-white smoke; its camera (shake on the tunnel frame, a
     # stepping auto-gain, a video knee, x264 fast with 2 s key-frame intervals).
     "tuft": ("tuft", "tuft"),
-    # HELD OUT (never run through the detector, the tracker or the fit): a flat, cupped plate of
+    # Tuning (held out until its report, "Held-out report: plate"): a flat, cupped plate of
     # box / ironbark bark, furrowed on its outer face, burning from its edges: laminar edge
     # sheets (blue base) joining into a narrow, partly detached wake flame whose tip flickers
     # at 8-15 Hz, flame holes, glowing edges round dark ash-skinned char, bluish then
@@ -305,14 +305,15 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # rolling-shutter bands, a green / magenta tint, read and column noise, JPEG 4:2:0).
     "plate": ("plate", "plate"),
 }
-#: The look kept out of all tuning, or None where every look has been seen: ``plate``, written
-#: after ``tuft``'s report (experiments/appearance_end_to_end/README.md, "Held-out report: tuft",
-#: commit 4015845; the estimator changed on seeing it, so ``tuft`` is a tuning look now) from
-#: physical descriptions of burning platy bark and of real cameras only; it has never been run
-#: through the detector, the tracker or the fit (its tests render only). Before it, ``tuft`` was
-#: held out, written after ``lifted`` was reported on (same README, "Held-out report: lifted",
-#: commit 002348f) and tuned on (the ghost rule, af4f24a).
-HELD_OUT_APPEARANCE: str | None = "plate"
+#: The look kept out of all tuning, or None where every look has been seen. None: ``plate``,
+#: written after ``tuft``'s report from physical descriptions only, was held out until its
+#: report (experiments/appearance_end_to_end/README.md, "Held-out report: plate", commit
+#: d967dba: run once); the fit changed on seeing it (a camera whose detections spread about the
+#: path by 5x the centre sd its detector states is named and widens the positions,
+#: ``fitting.off_path_cameras``), so it is a tuning look now, as ``tuft`` is. A new look,
+#: written from physical descriptions and never run through the detector or the fit, is needed
+#: before the next held-out report.
+HELD_OUT_APPEARANCE: str | None = None
 
 
 def parse_appearance(name: str) -> tuple[str, str]:

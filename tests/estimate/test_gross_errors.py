@@ -190,3 +190,30 @@ def test_a_camera_off_the_others_path_widens_the_positions_it_sees():
     both = disagreement_sd(resid, cams, path, ["front", "left"])
     assert np.all(both >= sd) and both[1] > 0
     assert np.all(disagreement_sd(resid.iloc[:0], cams, path, ["front"]) == 0)
+
+
+def test_cameras_off_the_path_are_named_against_the_others_or_their_own_stated_sd():
+    """``off_path_cameras``: relative to the other cameras' spread (3x, above 3 px); and, where
+    two of three views are off (the others' spread is no reference: the held-out plate's hard
+    seed 901, front 36 px and top 39 px about the path against stated 1.5 and 0.8 px), against
+    the camera's own stated centre sd (5x)."""
+    from fbtrack.estimate.fitting import off_path_cameras
+
+    counts = {"front": 50, "left": 50, "top": 50}
+    # One camera off, the others tight: the relative rule.
+    notes = off_path_cameras({"front": 12.0, "left": 1.0, "top": 1.2}, counts, set())
+    assert len(notes) == 1 and notes[0].startswith("camera front:") and "other cameras" in notes[0]
+    # Two of three off: the relative rule names neither (36 and 39 px against each other) ...
+    spread = {"front": 36.2, "left": 8.0, "top": 38.6}
+    assert off_path_cameras(spread, counts, set()) == []
+    # ... their own detector's stated sds do.
+    stated = {"front": 1.5, "left": 2.3, "top": 0.8}
+    notes = off_path_cameras(spread, counts, set(), stated=stated)
+    assert [n.split(":")[0] for n in notes] == ["camera front", "camera top"]
+    assert "24x the centre sd its detector states (1.5 px)" in notes[0]
+    # Left: 8.0 px is 3.5x its 2.3 px: not named. Below 3 px nothing is, whatever the ratio;
+    # a camera already named, or with too few detections, is not named again.
+    assert off_path_cameras({"front": 2.9, "left": 0.1, "top": 0.1}, counts, set(),
+                            stated={"front": 0.1, "left": 0.1, "top": 0.1}) == []
+    assert off_path_cameras(spread, counts, {"front", "top"}, stated=stated) == []
+    assert off_path_cameras(spread, {**counts, "front": 5, "top": 5}, set(), stated=stated) == []
