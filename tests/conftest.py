@@ -170,6 +170,59 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001 (pytest's hook
     items[:] = sorted(items, key=lambda item: rank.get(item.nodeid.split("::")[0], len(rank)))
 
 
+# -- XLA's passes off where a file's time is compiling, not running --------------------------------
+# A test file marked ``pytestmark = pytest.mark.xla_fast_compile`` compiles with XLA's
+# optimisation passes off (``jax_disable_most_optimizations``): its fits are small and many, and
+# LLVM's passes are most of each compilation. Measured in CPU seconds per file (FBTRACK_TEST_CPU
+# below, the whole suite both ways on a clean clone): test_blocksolve 135 -> 82 s, test_any_rig
+# 93 -> 70, test_campaign_experiments 38 -> 24, test_gross_errors 32 -> 24; where a fit runs
+# long (the 6-DOF fits, 20-seed coverage, the centre-offset state) the unoptimised programme
+# ran 1.3-2.6x longer, so the rest of the suite, like a user's fits, compiles optimised. The
+# same programme, scheduled less cleverly: numbers move at rounding only (the suite's
+# tolerances are far wider). jit's in-memory caches do not key on the flag, so they are
+# emptied where a file's setting differs from the last one's; the persistent cache does key
+# on it.
+_FAST_COMPILE = {"on": False}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _xla_passes(request):
+    want = request.node.get_closest_marker("xla_fast_compile") is not None
+    if "jax" not in sys.modules and not want:
+        yield
+        return
+    import jax
+
+    if want != _FAST_COMPILE["on"]:
+        jax.clear_caches()
+        jax.config.update("jax_disable_most_optimizations", want)
+        _FAST_COMPILE["on"] = want
+    yield
+
+
+# -- CPU seconds per test (FBTRACK_TEST_CPU=FILE) ------------------------------------------------
+# Wall times (``--durations``) on the shared 2-core machine move with the other sessions' load;
+# a test's CPU seconds (its process's, all threads, and the subprocesses it waited for) hardly
+# do. With FBTRACK_TEST_CPU set, each worker appends "<cpu s>\t<wall s>\t<node id>" per test
+# (set-up, call and tear-down together) to FILE.<worker>.
+if os.environ.get("FBTRACK_TEST_CPU"):
+    import resource
+    import time
+
+    def _cpu_now() -> float:
+        own = time.process_time()
+        kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own + kids.ru_utime + kids.ru_stime
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):  # noqa: ARG001 (pytest's hook signature)
+        c0, w0 = _cpu_now(), time.perf_counter()
+        yield
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(f"{os.environ['FBTRACK_TEST_CPU']}.{worker}", "a") as out:
+            out.write(f"{_cpu_now() - c0:.2f}\t{time.perf_counter() - w0:.2f}\t{item.nodeid}\n")
+
+
 # -- board detection, once per photo -------------------------------------------------------------
 def _memoised(detect):
     """``detect_board`` remembering its answer per (image bytes, board, refine): the files that

@@ -21,6 +21,9 @@ from fbtrack.estimate.simulate_throw import (
 )
 from fbtrack.io.calibration import write_calibration
 
+# Many small fits, compile-bound: XLA's passes off (tests/conftest.py).
+pytestmark = pytest.mark.xla_fast_compile
+
 NAMES = ["cam_A", "east", "north-west", "overhead"]
 
 

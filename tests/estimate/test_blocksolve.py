@@ -22,6 +22,9 @@ from fbtrack.estimate.laplace import marginals
 
 from .conftest import assert_structured_matches
 
+# Many small fits, compile-bound: XLA's passes off (tests/conftest.py).
+pytestmark = pytest.mark.xla_fast_compile
+
 
 def _random_arrow(T, d, G, seed):
     """A random residual function whose Jacobian couples neighbouring frames and the globals."""

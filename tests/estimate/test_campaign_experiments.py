@@ -20,6 +20,9 @@ from fbtrack.io.calibration import Calibration, write_calibration
 from fbtrack.physics import air_density, reference_sphere_v_T
 from fbtrack.synth.experiment import environment_log
 
+# Many small fits, compile-bound: XLA's passes off (tests/conftest.py).
+pytestmark = pytest.mark.xla_fast_compile
+
 
 # -- the [reference] table --------------------------------------------------------------------
 def test_reference_v_T_given_directly():

@@ -17,6 +17,9 @@ from fbtrack.estimate.noise import OUTLIER_PRIOR_B, _mixture_update, outlier_res
 from fbtrack.estimate.simulate import calibration_about_centres
 from fbtrack.estimate.simulate_throw import detections_from_rig, random_rig, thrown_flight
 
+# Many small fits, compile-bound: XLA's passes off (tests/conftest.py).
+pytestmark = pytest.mark.xla_fast_compile
+
 CX, CY = 672.0, 380.0  # a half-resolution camera: image area 4 cx cy px^2
 
 
