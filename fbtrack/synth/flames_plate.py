@@ -40,6 +40,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from fbtrack.synth.blur import gaussian_glare
+from fbtrack.synth.blur import glare_reach as _glare_reach
 from fbtrack.synth.body_shapes import PLATE_INNER, PLATE_OUTER, PLATE_RIM, plate_mesh
 from fbtrack.synth.flames_quill import _smoothstep
 from fbtrack.synth.flames_ribbon import CHEMILUMINESCENCE_LINES
@@ -137,25 +139,12 @@ def veiling_glare(light: np.ndarray, f_px: float) -> np.ndarray:
     """The lens's glare (h, w, 3) float32 of the emitted ``light`` (h, w, 3) float32 (linear,
     unclipped) for a camera of focal length ``f_px``: each Gaussian of :data:`GLARE_PSF` takes
     its share of the light (the wide one on a coarser grid: cheap)."""
-    import cv2
-
-    h, w = light.shape[:2]
-    out = np.zeros_like(light, dtype=np.float32)
-    for sig_rad, share in GLARE_PSF:
-        sig = sig_rad * f_px
-        k = int(max(1, min(6, sig // 3)))
-        if k > 1 and h >= 2 * k and w >= 2 * k:
-            small = cv2.resize(light, (w // k, h // k), interpolation=cv2.INTER_AREA)
-            small = cv2.GaussianBlur(small, (0, 0), sig / k)
-            out += share * cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-        else:
-            out += share * cv2.GaussianBlur(light, (0, 0), max(sig, 0.3))
-    return out
+    return gaussian_glare(light, f_px, GLARE_PSF, 6)
 
 
 def glare_reach(f_px: float) -> int:
     """How far (px) the glare reaches (3 sigma of its wide Gaussian)."""
-    return int(np.ceil(3.0 * max(s for s, _ in GLARE_PSF) * f_px)) + 2
+    return _glare_reach(f_px, GLARE_PSF)
 
 
 def jpeg_roundtrip(frame: np.ndarray, quality: int, subsampling: str = "420") -> np.ndarray:

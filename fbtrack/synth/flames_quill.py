@@ -59,6 +59,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from fbtrack.synth.blur import gaussian_glare
+from fbtrack.synth.blur import glare_reach as _glare_reach
 from fbtrack.synth.body_shapes import QUILL_N_LENGTH, QUILL_N_ROLL, quill_surface
 from fbtrack.synth.flames_ribbon import _quad_normals, _shell_topology
 from fbtrack.synth.flames_soot import ember_samples, exposure_mid, window_weights
@@ -148,25 +150,12 @@ def glare(light: np.ndarray, f_px: float) -> np.ndarray:
     """The lens's veiling-glare halo (h, w, 3) of light (h, w, 3) float32 (unclipped) for a
     camera of focal length ``f_px``: the sum over :data:`GLARE_PSF` of each Gaussian's share of
     the light, spread isotropically (wide Gaussians on a coarser grid: cheap)."""
-    import cv2
-
-    h, w = light.shape[:2]
-    out = np.zeros_like(light, dtype=np.float32)
-    for sig_rad, share in GLARE_PSF:
-        sig = sig_rad * f_px
-        k = int(max(1, min(8, sig // 3)))
-        if k > 1 and h >= 2 * k and w >= 2 * k:
-            small = cv2.resize(light, (w // k, h // k), interpolation=cv2.INTER_AREA)
-            small = cv2.GaussianBlur(small, (0, 0), sig / k)
-            out += share * cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-        else:
-            out += share * cv2.GaussianBlur(light, (0, 0), max(sig, 0.3))
-    return out
+    return gaussian_glare(light, f_px, GLARE_PSF, 8)
 
 
 def glare_reach(f_px: float) -> int:
     """How far (px) the glare halo reaches (3 sigma of its widest Gaussian)."""
-    return int(np.ceil(3.0 * max(s for s, _ in GLARE_PSF) * f_px)) + 2
+    return _glare_reach(f_px, GLARE_PSF)
 
 
 def quill_gamma(x: np.ndarray, gamma: float = 0.75, black: float = 4.0) -> np.ndarray:
