@@ -47,18 +47,13 @@ __all__ = ["fit", "fit_campaign", "fit_experiment", "fit_campaign_experiments", 
 
 
 def _read_detections(path: Path):
-    import pandas as pd
-
     from fbtrack.errors import InputError
 
     if not path.is_file():
         raise InputError("detections table not found (run 'fbtrack detect' first)", path)
-    try:
-        from fbtrack.io.tables import read_table
+    from fbtrack.io.tables import read_table
 
-        return read_table(path)
-    except ImportError:  # pragma: no cover - the tables module is part of the package
-        return pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
+    return read_table(path)
 
 
 def _experiment_inputs(experiment=None, detections=None, calibration=None,

@@ -55,17 +55,9 @@ def as_fan_schedule(fan_log: Any) -> FanSchedule | None:
     source = "fan log"
     if isinstance(fan_log, str | Path):
         path = Path(fan_log)
-        try:
-            from fbtrack.io.fanlog import read_fan_log  # written by the logs engineer
+        from fbtrack.io.fanlog import read_fan_log
 
-            fan_log = read_fan_log(path)
-        except ImportError:
-            if not path.is_file():
-                raise InputError("fan log not found", path) from None
-            try:
-                fan_log = pd.read_csv(path)
-            except (OSError, pd.errors.ParserError) as exc:
-                raise InputError(f"cannot read fan log: {exc}", path) from None
+        fan_log = read_fan_log(path)
         source = str(path)
     if isinstance(fan_log, pd.DataFrame):
         if not {"time", "fan"} <= set(fan_log.columns):
