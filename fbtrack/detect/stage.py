@@ -165,7 +165,6 @@ def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
     for phase in PLUME_PHASES:
         tables, found = calibrate_cues(tables, fps, phase=phase)
         biases += [(phase, b) for b in found]
-    out = tables
     for phase, b in biases:
         if b.determined:
             log.info("%s: %s cue along-flow bias while %s %.2f +- %.2f px (%d rows, %s)",
@@ -181,7 +180,7 @@ def _calibrated_cues(df: pd.DataFrame, cameras: dict[str, Camera], fps: float,
     if biases and "pull_sd" not in df.columns:
         df["pull_sd"] = np.nan
     for cam in {b.camera for _, b in biases}:
-        fixed = undistort_rows(out[cam], cameras[cam])
+        fixed = undistort_rows(tables[cam], cameras[cam])
         df.loc[fixed.index, fixed.columns] = fixed
     return df
 

@@ -230,7 +230,7 @@ def prepare_run(detections: pd.DataFrame, calibration: Calibration, tunnel: Tunn
                       blob)
     if has_sd and np.isfinite(sd_px).any():
         run.offset_sd = detector_offset_sd(run, sd_px)
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)      # a camera without any sd
             run.stated_sd_px = np.nanmedian(np.sqrt(np.nanmean(sd_px**2, axis=-1)), axis=0)
         notes.append("the detector's stated centre uncertainty (u_sd, v_sd) widens the centre "
