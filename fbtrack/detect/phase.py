@@ -5,9 +5,14 @@ Two steps, the first called by the detector on every frame's region of interest:
 1. :func:`colour_features` counts pixel classes in a BGR crop (OpenCV HSV units: H 0-179,
    S and V 0-255; thresholds in :class:`PhaseParams`, from physics.md section 5.3):
 
-   - *flame*: yellow-orange (H 10-35, i.e. 20-70 deg), S >= 30, V >= 200 -- or V >= 243
-     and S <= 60 whatever the hue, because a clipped flame core (R = G = B = 255) has S = 0
-     (a saturated green or blue at full V is not a flame);
+   - *flame*: yellow-orange (H 10-35, i.e. 20-70 deg), S >= 30, V >= 200, and the chroma of
+     thermal emission (S >= 90) unless the red channel is clipped -- or V >= 243 and S <= 60
+     whatever the hue, because a clipped flame core (R = G = B = 255) has S = 0 (a saturated
+     green or blue at full V is not a flame). No emitter below ~2000 K is as blue as S < 90
+     (linear B/R > ~0.35): warm-tinted smoke or ash over a lit wall is not flame;
+   - *flame hue*: the upper quartile of the unclipped flame pixels' hue, a colour temperature:
+     char at 900-1100 K is redder (H 10-12 through an sRGB-like sensor) than a 1300-1600 K
+     soot flame (H 14-15), whatever the exposure;
    - *glow*: red-orange (H <= 15 or H >= 170), S >= 100, 30 <= V < 200 (char above the Draper
      point, dull red to orange, dim at an exposure set for the lit tunnel), and a chroma above
      the noise of the crop's border pixels;
@@ -16,7 +21,9 @@ Two steps, the first called by the detector on every frame's region of interest:
 2. :func:`classify_phases` turns per-camera, per-frame feature rows into one phase per frame
    on the common time grid:
 
-   - per camera, flame evidence = colour (ramp of the flame fraction) plus temporal flicker
+   - per camera, flame evidence = colour (ramp of the flame fraction, scaled by 0.5 -> 1 as
+     the flame hue goes from char-like to flame-like, so bright char-coloured pixels alone
+     leave the score in the hysteresis band: uncertain, not flaming) plus temporal flicker
      (5-11 Hz power of the luminous-area series in a sliding window above the noise floor:
      flames flicker at f ~ 0.5 sqrt(g/D), 5-11 Hz for D = 2-10 cm; glowing char is steady),
      and glow evidence = ramp of the glow fraction;
@@ -60,7 +67,7 @@ PHASES = ("flaming", "glowing", "burnout")
 
 #: Keys of :func:`colour_features` (and feature columns :func:`classify_phases` reads).
 FEATURE_NAMES = ("flame_frac", "glow_frac", "mean_v", "max_v", "bright_area", "flame_area",
-                 "glow_area", "luminous_area", "red_excess", "n_pixels")
+                 "glow_area", "luminous_area", "red_excess", "n_pixels", "flame_hue")
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,18 @@ class PhaseParams:
     flame_hue_min, flame_hue_max: yellow-orange hue band of flame pixels (10-35 = 20-70 deg).
     flame_s_min: least saturation of a flame pixel (30).
     flame_v_min: least value of a flame pixel (200).
+    flame_s_thermal: least saturation (90) of a flame pixel whose red channel is not clipped
+        (R < ``clipped_v``): thermal emission below ~2000 K has a linear B/R under ~0.15 through
+        an sRGB-like sensor (S >= ~150 at gamma 2.2); 90 leaves room for a translucent flame
+        over the background and 4:2:0 chroma. Warm-tinted smoke or ash over a lit wall (S
+        30-70, the ``plate`` look's glowing frames) is not a flame. A clipped red channel
+        hides the colour: such pixels need ``flame_s_min`` only.
+    flame_hue_cool, flame_hue_hot: the ``flame_hue`` feature (upper quartile of the unclipped
+        flame pixels' hue) mapped 0 -> 1 over 11 -> 14: a blackbody at 1000 K (char,
+        emissivity 0.9) reads H 11 and a 1450 K soot flame H 14 at equal V through Gaussian
+        R/G/B filters (600/540/460 nm, sd 40/40/30) white-balanced at 6500 K, gamma 2.2 (the
+        tests). The colour evidence is scaled by 0.5 + 0.5 of it; a frame with no unclipped
+        flame pixels keeps its evidence.
     clipped_v, clipped_s_max: a pixel with V >= clipped_v (243, 0.95 of full scale) and
         S <= clipped_s_max (60) is flame core whatever its hue (clipped pixels have S = 0).
         Only clipped regions that are flame cores count: see ``core_contact``.
@@ -128,6 +147,9 @@ class PhaseParams:
     flame_hue_max: float = 35.0
     flame_s_min: float = 30.0
     flame_v_min: float = 200.0
+    flame_s_thermal: float = 90.0
+    flame_hue_cool: float = 11.0
+    flame_hue_hot: float = 14.0
     clipped_v: float = 243.0
     clipped_s_max: float = 60.0
     core_contact: float = 0.3
@@ -170,7 +192,7 @@ class PhaseParams:
                  ("flame_frac_lo", "flame_frac_hi"), ("glow_frac_lo", "glow_frac_hi"),
                  ("flame_share_lo", "flame_share_hi"), ("red_excess_lo", "red_excess_hi"),
                  ("flicker_lo_hz", "flicker_hi_hz"), ("flicker_rel_lo", "flicker_rel_hi"),
-                 ("exit", "enter"))
+                 ("flame_hue_cool", "flame_hue_hot"), ("exit", "enter"))
         for lo, hi in pairs:
             if getattr(params, lo) >= getattr(params, hi):
                 raise InputError(f"[detect.phase] {lo} must be below {hi}", path)
@@ -203,7 +225,9 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
     glow, flame or glow); ``red_excess``: 98th percentile of R - max(G, B) of the considered
     pixels minus the same, robustly estimated, over the crop's border, or minus 0 where the
     border is bluer than neutral (grey levels; sensor noise cancels); ``n_pixels``: pixels
-    considered. With no pixels the fractions and value statistics are NaN.
+    considered; ``flame_hue``: 75th percentile of the hue (OpenCV, 0-179) of the flame pixels
+    whose red channel is not clipped, NaN with fewer than ``min_area`` of them. With no
+    pixels the fractions and value statistics are NaN.
     """
     import cv2
 
@@ -221,8 +245,9 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
     n = int(np.count_nonzero(m))
     if n == 0:
         return _empty_features()
+    red_clipped = crop[..., 2] >= p.clipped_v
     hue_flame = ((h >= p.flame_hue_min) & (h <= p.flame_hue_max) & (s >= p.flame_s_min)
-                 & (v >= p.flame_v_min))
+                 & (v >= p.flame_v_min) & ((s >= p.flame_s_thermal) | red_clipped))
     clipped = (v >= p.clipped_v) & (s <= p.clipped_s_max)
     flame = hue_flame | _flame_cores(clipped, hue_flame, p.core_contact)
     # Chroma (max - min of B, G, R) of a dim glow is small, and sensor noise in dark pixels has
@@ -251,6 +276,11 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
         red_bg = 0.0
     v = v[m]
     n_flame = int(np.count_nonzero(flame))
+    # Colour temperature of the flame pixels the sensor did not clip: their hue's upper quartile
+    # (a flame's hotter parts; char at 900-1100 K is redder than a 1300-1600 K soot flame).
+    thermal = flame & hue_flame & ~red_clipped
+    flame_hue = (float(np.percentile(h[thermal], 75)) if np.count_nonzero(thermal) >= p.min_area
+                 else float("nan"))
     n_glow = int(np.count_nonzero(glow))
     return {
         "flame_frac": n_flame / n,
@@ -265,6 +295,7 @@ def colour_features(bgr_crop: np.ndarray, mask: np.ndarray | None = None,
         # a black (burnt-out) body on a bluish wall is no redder than grey (L100's left view).
         "red_excess": red_top - max(red_bg, 0.0),
         "n_pixels": float(n),
+        "flame_hue": flame_hue,
     }
 
 
@@ -316,7 +347,7 @@ def _empty_features() -> dict[str, float]:
     nan = float("nan")
     return {"flame_frac": nan, "glow_frac": nan, "mean_v": nan, "max_v": nan,
             "bright_area": 0.0, "flame_area": 0.0, "glow_area": 0.0, "luminous_area": 0.0,
-            "red_excess": nan, "n_pixels": 0.0}
+            "red_excess": nan, "n_pixels": 0.0, "flame_hue": nan}
 
 
 # --------------------------------------------------------------------------------------------
@@ -414,6 +445,13 @@ def _camera_evidence(df: pd.DataFrame, fps: float, p: PhaseParams) -> pd.DataFra
         share_ev = np.where(fa >= p.min_area, _ramp(share, p.flame_share_lo, p.flame_share_hi),
                             0.0)
         colour_f = np.fmax(colour_f, share_ev)
+    if "flame_hue" in df:
+        # Char-coloured flame pixels (a cool colour temperature) do not prove a flame: their
+        # colour evidence is halved, into the hysteresis band, unless the hue is hot; an
+        # unknown hue (no unclipped flame pixels) leaves it as it is.
+        hue = df["flame_hue"].to_numpy(float)
+        hot = np.where(np.isfinite(hue), _ramp(hue, p.flame_hue_cool, p.flame_hue_hot), 1.0)
+        colour_f = colour_f * (0.5 + 0.5 * hot)
     colour_f = np.where(have, colour_f, np.nan)
     colour_g = _ramp(df["glow_frac"], p.glow_frac_lo, p.glow_frac_hi)
     if "red_excess" in df:

@@ -122,6 +122,95 @@ def test_a_black_body_on_a_bluish_wall_is_not_red_but_a_glow_there_is() -> None:
     assert g["red_excess"] > PhaseParams().red_excess_hi
 
 
+# ------------------------------------------------------- thermal colour: flame vs char vs smoke
+
+_LAM = np.linspace(380e-9, 780e-9, 401)
+#: An sRGB-like sensor: Gaussian R, G, B filters (centre, sd; nm), white balanced at 6500 K.
+_FILTERS = np.stack([np.exp(-0.5 * ((_LAM * 1e9 - c) / w) ** 2)
+                     for c, w in ((600, 40), (540, 40), (460, 30))])
+
+
+def _planck(T: float) -> np.ndarray:
+    return 1.0 / (_LAM ** 5 * np.expm1(1.438777e-2 / (_LAM * T)))
+
+
+def thermal_bgr(T: float, soot: bool, v: float = 230.0) -> np.ndarray:
+    """BGR uint8 of a thermal emitter at T (K) through the sensor above, exposed so that its
+    brightest channel reads ``v`` (gamma 2.2): a blackbody (char, emissivity 0.9) or soot
+    (emissivity ~ lambda^-1.25). Equal V: brightness cannot tell them apart."""
+    spec = _planck(T) * ((_LAM / 550e-9) ** -1.25 if soot else 0.9)
+    lin = (_FILTERS @ spec) / (_FILTERS @ _planck(6500.0))
+    enc = 255.0 * ((lin / lin.max()) * (v / 255.0) ** 2.2) ** (1 / 2.2)
+    return np.round(enc[::-1]).astype(np.uint8)
+
+
+def _patch(bgr: np.ndarray) -> np.ndarray:
+    crop = np.full((20, 20, 3), 30, np.uint8)
+    crop[5:15, 5:15] = bgr
+    return crop
+
+
+def test_char_and_soot_flame_of_equal_brightness_differ_in_colour_temperature() -> None:
+    """Char at 1000 K and a 1450 K soot flame, both V = 230 (unclipped): both pass the flame
+    pixel rule (hue 10-35, V >= 200), but the char's hue is 11 (cool), the flame's 14 (hot)."""
+    char, flame = thermal_bgr(1000.0, soot=False), thermal_bgr(1450.0, soot=True)
+    hsv = [cv2.cvtColor(c[None, None], cv2.COLOR_BGR2HSV)[0, 0] for c in (char, flame)]
+    assert [int(x[2]) for x in hsv] == [230, 230]
+    assert [int(x[0]) for x in hsv] == [11, 14]
+    fc, ff = colour_features(_patch(char)), colour_features(_patch(flame))
+    assert fc["flame_area"] == ff["flame_area"] == 100
+    assert fc["flame_hue"] == 11.0 and ff["flame_hue"] == 14.0
+    p = PhaseParams()
+    assert fc["flame_hue"] <= p.flame_hue_cool and ff["flame_hue"] >= p.flame_hue_hot
+
+
+def test_warm_lit_smoke_is_not_flame_but_a_clipped_or_thermal_pixel_is() -> None:
+    """Smoulder smoke or ash over a lit wall is warm-tinted but nearly grey (S ~ 45, hue 18,
+    V 210; the plate look's glowing frames): no thermal emitter below ~2000 K is that blue
+    (linear B/R > 0.3), so it is not flame unless its red channel is clipped."""
+    crop = np.full((10, 30, 3), 30, np.uint8)
+    crop[:, :10] = hsv_pixel(18, 45, 210)      # lit smoke: not flame
+    crop[:, 10:20] = hsv_pixel(18, 150, 210)   # the same hue and V, thermal chroma: flame
+    crop[:, 20:] = (200, 235, 255)             # R clipped, S 55: flame (colour unmeasurable)
+    f = colour_features(crop)
+    assert f["flame_area"] == 200
+    assert colour_features(crop[:, :10])["flame_area"] == 0
+    # The unclipped thermal pixels alone give the colour temperature.
+    assert f["flame_hue"] == 18.0
+    before = colour_features(crop, params=PhaseParams(flame_s_thermal=30.0))
+    assert before["flame_area"] == 300
+
+
+def _patch_rows(camera: str, crops: list[np.ndarray]) -> pd.DataFrame:
+    rows = [colour_features(c) for c in crops]
+    n = len(rows)
+    return pd.DataFrame(rows).assign(camera=camera, frame=np.arange(n), time=np.arange(n) / FPS)
+
+
+def test_char_coloured_bright_frames_are_glowing_or_uncertain_not_flaming() -> None:
+    """2 s of a steady, bright patch (V 230, no flicker) after a 2 s dim glow: a 1450 K soot
+    flame is flaming (score >= enter), 1000 K char glowing (score <= exit), and 1100 K char,
+    between, stays in the hysteresis band (the label's bounds call it unclear) and is not
+    entered as flaming."""
+    p = PhaseParams()
+    dim = _patch(hsv_pixel(5, 230, 120))
+    out = {}
+    for name, bgr in (("flame", thermal_bgr(1450.0, True)), ("char", thermal_bgr(1000.0, False)),
+                      ("hot_char", thermal_bgr(1100.0, False))):
+        ph = classify_phases(_patch_rows("top", [dim] * 60 + [_patch(bgr)] * 60), FPS)
+        out[name] = ph
+        assert (ph["phase"][:60] == "glowing").all()
+    assert (out["flame"]["phase"][62:] == "flaming").all()
+    assert out["flame"]["score_flaming"][70:].min() == pytest.approx(0.75)
+    assert (out["char"]["phase"] != "flaming").all()
+    assert out["char"]["score_flaming"][70:].max() == pytest.approx(0.375)
+    hot = out["hot_char"]
+    assert (hot["phase"] != "flaming").all()
+    sf = hot["score_flaming"][70:]
+    assert (sf >= p.exit).all() and (sf < p.enter).all()
+    assert sf.iloc[0] == pytest.approx(0.75 * (0.5 + 0.5 / 3))
+
+
 # ------------------------------------------------------------------------------ flicker
 
 @pytest.mark.parametrize("freq", [6.0, 8.0, 10.0])
