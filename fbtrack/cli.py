@@ -262,9 +262,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "(re-encoded, regular timestamps; default: the preset's, 0)")
     s.add_argument("--appearance", default="twin", metavar="NAME",
                    help="how the burning brand looks: twin (default), splat, splat-cylinder, "
-                        "plume, soot, ribbon, quill, lifted, tuft, plate (every look has been "
-                        "seen by the detector) or FLAME/BODY (e.g. splat/bark; the ribbon, quill, "
-                        "lifted, tuft and plate flames each draw their own body only)")
+                        "plume, soot, ribbon, quill, lifted, tuft, plate (these have been seen "
+                        "by the detector), twig (held out: never run through the detector or "
+                        "the fit) or FLAME/BODY (e.g. splat/bark; the ribbon, quill, lifted, "
+                        "tuft, plate and twig flames each draw their own body only)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR")
     s.set_defaults(func=_cmd_synth)
 

@@ -42,7 +42,13 @@
   smoke) and its own camera (:class:`~fbtrack.synth.flames_tuft.TuftSensor`: shake of the
   camera on the tunnel frame, a stepping auto-gain, a video knee; another x264 setting with
   2 s key-frame intervals).
-- **The ``plate`` flame model** (HELD OUT: never run through the detector or the fit) draws the
+- **The ``twig`` flame model** (HELD OUT: never run through the detector or the fit) draws the
+  whole brand (:class:`~fbtrack.synth.flames_twig.TwigRenderer`: a charred, tapering eucalypt
+  twig, pyrolysis jets from its char's cracks and a wake flame at its downstream end that blows
+  off, cherry-red char with white-yellow cracks and an ash cap, grey-white smoke puffs, embers
+  shed downstream) and its own camera (:class:`~fbtrack.synth.flames_twig.TwigSensor`: read and
+  photon noise, motion-adaptive temporal noise reduction, unsharp-mask sharpening).
+- **The ``plate`` flame model** (held out until its report; a tuning look since) draws the
   whole brand too (:class:`~fbtrack.synth.flames_plate.PlateRenderer`: a flat, cupped, furrowed
   plate of box or ironbark bark, laminar flame sheets along its edges joining into a narrow,
   partly detached wake flame with flame holes, glowing edges round dark, ash-skinned char,
@@ -70,6 +76,7 @@ from fbtrack.synth.body_shapes import (
     quill_points,
     strip_points,
     tuft_points,
+    twig_points,
 )
 from fbtrack.synth.flames import FlameRandom, flame_emitters
 from fbtrack.synth.flames_lifted import OUTPUT_NOISE_SHARE, LiftedRenderer, LiftedSensor
@@ -78,6 +85,7 @@ from fbtrack.synth.flames_quill import QuillRenderer, QuillSensor
 from fbtrack.synth.flames_ribbon import RibbonRenderer, RibbonSensor
 from fbtrack.synth.flames_soot import SootRenderer, flake_points
 from fbtrack.synth.flames_tuft import TuftRenderer, TuftSensor
+from fbtrack.synth.flames_twig import TWIG_CAMERA, TwigRenderer, TwigSensor
 from fbtrack.synth.scene import CameraScene, led_irradiance
 
 __all__ = [
@@ -100,8 +108,10 @@ __all__ = [
 #: Flame, smoke and spark models (see :mod:`fbtrack.synth.flames`; ``"soot"``:
 #: :mod:`fbtrack.synth.flames_soot`; ``"ribbon"``: :mod:`fbtrack.synth.flames_ribbon`; ``"quill"``:
 #: :mod:`fbtrack.synth.flames_quill`; ``"lifted"``: :mod:`fbtrack.synth.flames_lifted`; ``"tuft"``:
-#: :mod:`fbtrack.synth.flames_tuft`; ``"plate"``: :mod:`fbtrack.synth.flames_plate`).
-FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted", "tuft", "plate")
+#: :mod:`fbtrack.synth.flames_tuft`; ``"plate"``: :mod:`fbtrack.synth.flames_plate`; ``"twig"``:
+#: :mod:`fbtrack.synth.flames_twig`).
+FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted", "tuft", "plate",
+                "twig")
 #: Shapes of the burning body (bounding box L x W x D); ``"flake"`` (a torn, bowed bark flake)
 #: is drawn by the ``soot`` model only, ``"strip"`` (a long, twisted stringybark strip) by the
 #: ``ribbon`` model only (and the ``ribbon`` model draws only it), ``"quill"`` (a partly rolled
@@ -109,8 +119,10 @@ FLAME_MODELS = ("twin", "splat", "plume", "soot", "ribbon", "quill", "lifted", "
 #: rounded bark or wood chunk) by the ``lifted`` model only (and it draws only that), ``"tuft"`` (a
 #: porous clump of stringybark fibres) by the ``tuft`` model only (and it draws only that),
 #: ``"plate"`` (a flat, cupped, furrowed plate of box or ironbark bark) by the ``plate`` model
-#: only (and it draws only that).
-BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill", "chunk", "tuft", "plate")
+#: only (and it draws only that), ``"twig"`` (a charred, tapering wooden twig) by the ``twig``
+#: model only (and it draws only that).
+BODY_SHAPES = ("slab", "cylinder", "bark", "flake", "strip", "quill", "chunk", "tuft", "plate",
+               "twig")
 
 
 @dataclass(frozen=True)
@@ -147,6 +159,9 @@ class AppearanceSettings:
         0 for the other looks.
     jpeg_quality: per-frame JPEG quality (1-100, 4:2:0 chroma) of an MJPEG camera, encoded and
         decoded before the twin's writer (the ``plate`` camera); 0: none.
+    tnr_strength, sharpen_amount: the ``twig`` camera's temporal noise reduction (the share,
+        0..1, of its last output a still pixel keeps) and unsharp-mask sharpening amount; 0 for
+        the other looks.
     flame_model: how flame, smoke and sparks look (:data:`FLAME_MODELS`): ``"twin"`` (the
         twin's own plume of circles), ``"splat"`` or ``"plume"`` (:mod:`fbtrack.synth.flames`),
         ``"soot"`` (:mod:`fbtrack.synth.flames_soot`, with its own camera effects), ``"ribbon"``
@@ -189,6 +204,8 @@ class AppearanceSettings:
     sensor_noise: float = 0.0
     led_ripple: float = 0.0
     jpeg_quality: int = 0
+    tnr_strength: float = 0.0
+    sharpen_amount: float = 0.0
     flame_model: str = "twin"
     body_shape: str = "slab"
 
@@ -226,6 +243,13 @@ class AppearanceSettings:
             raise InputError("the 'plate' flame model draws the body shape 'plate' only (and "
                              f"only it draws that), not {self.flame_model!r} on "
                              f"{self.body_shape!r}")
+        if (self.body_shape == "twig") != (self.flame_model == "twig"):
+            raise InputError("the 'twig' flame model draws the body shape 'twig' only (and "
+                             f"only it draws that), not {self.flame_model!r} on "
+                             f"{self.body_shape!r}")
+        if self.tnr_strength >= 1.0:
+            raise InputError(f"appearance setting tnr_strength must be < 1, got "
+                             f"{self.tnr_strength!r}")
         if self.jpeg_quality > 100:
             raise InputError(f"appearance setting jpeg_quality must be 0 (none) or 1-100, got "
                              f"{self.jpeg_quality!r}")
@@ -304,6 +328,13 @@ APPEARANCES: dict[str, tuple[str, str]] = {
     # yellow-brown smoke, short-lived edge sparks; an MJPEG camera (veiling glare, 100 Hz
     # rolling-shutter bands, a green / magenta tint, read and column noise, JPEG 4:2:0).
     "plate": ("plate", "plate"),
+    # HELD OUT (never run through the detector, tracker or fit): a charred, tapering eucalypt
+    # twig tumbling; intermittent pyrolysis jets from its char's cracks and a wake flame
+    # anchored at its downstream end that blows off now and then; cherry-red char with
+    # white-yellow crack lines and an ash-grey cap at its thin end; dense grey-white smoke
+    # puffs; embers shed downstream; a camera whose image processor denoises in time (trails)
+    # and sharpens (halos), x264 medium with 0.5 s key-frame intervals.
+    "twig": ("twig", "twig"),
 }
 #: The look kept out of all tuning, or None where every look has been seen. None: ``plate``,
 #: written after ``tuft``'s report from physical descriptions only, was held out until its
@@ -312,8 +343,9 @@ APPEARANCES: dict[str, tuple[str, str]] = {
 #: path by 5x the centre sd its detector states is named and widens the positions,
 #: ``fitting.off_path_cameras``), so it is a tuning look now, as ``tuft`` is. A new look,
 #: written from physical descriptions and never run through the detector or the fit, is needed
-#: before the next held-out report.
-HELD_OUT_APPEARANCE: str | None = None
+#: before the next held-out report. That look is ``twig`` (fbtrack/synth/flames_twig.py), written
+#: after ``plate``'s report from physical descriptions only: HELD OUT until its report.
+HELD_OUT_APPEARANCE: str | None = "twig"
 
 
 def parse_appearance(name: str) -> tuple[str, str]:
@@ -347,6 +379,9 @@ def parse_appearance(name: str) -> tuple[str, str]:
     if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "plate") != (flame == "plate"):
         raise InputError(f"appearance {name!r}: the plate flame is drawn on the plate body only "
                          "(and the plate body by the plate flame only)")
+    if flame in FLAME_MODELS and body in BODY_SHAPES and (body == "twig") != (flame == "twig"):
+        raise InputError(f"appearance {name!r}: the twig flame is drawn on the twig body only "
+                         "(and the twig body by the twig flame only)")
     if flame not in FLAME_MODELS or body not in BODY_SHAPES:
         raise InputError(f"unknown appearance {name!r}: choose one of {', '.join(APPEARANCES)} "
                          f"or FLAME/BODY with FLAME in {', '.join(FLAME_MODELS)} and BODY in "
@@ -398,6 +433,14 @@ def appearance_for_preset(preset: str, appearance: str = "twin") -> AppearanceSe
         return replace(base, flame_model=flame, body_shape=body, crf=max(base.crf - 6, 0),
                        encoder_preset="ultrafast", noise_sigma=0.0, sensor_noise=base.noise_sigma,
                        led_flicker_amplitude=0.0, led_ripple=ripple, jpeg_quality=quality)
+    if flame == "twig":
+        # Its camera: its own read and photon noise before its image processor's temporal
+        # noise reduction and sharpening (TwigSensor); its recorder x264 ``medium`` at a CRF 1
+        # above the others' with a key frame every 0.5 s (I / P quality pulsing).
+        tnr, sharpen = TWIG_CAMERA[preset]
+        return replace(base, flame_model=flame, body_shape=body, crf=base.crf + 1,
+                       encoder_preset="medium", gop_seconds=0.5, noise_sigma=0.0,
+                       sensor_noise=base.noise_sigma, tnr_strength=tnr, sharpen_amount=sharpen)
     return replace(base, flame_model=flame, body_shape=body)
 
 
@@ -556,6 +599,8 @@ def silhouette_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray, sha
         return tuft_points(position, R, dims)
     if shape == "plate":
         return plate_points(position, R, dims)
+    if shape == "twig":
+        return twig_points(position, R, dims)
     if shape == "bark":
         c, rots, fd = bark_facets(dims)
         return np.concatenate([_densify(slab_corners(position + R @ c[j], R @ rots[j], fd))
@@ -877,7 +922,7 @@ class BodyRenderer:
         self.ribbon = (RibbonRenderer(self, settings, shape, seed)
                        if settings.flame_model == "ribbon" and shape != "sphere" else None)
         self.sensor: (RibbonSensor | QuillSensor | LiftedSensor | TuftSensor | PlateSensor
-                      | None) = (
+                      | TwigSensor | None) = (
             RibbonSensor(camera, seed) if settings.flame_model == "ribbon" else None)
         # The quill model draws the whole brand with its lens's glare, and its camera
         # processes every whole frame.
@@ -907,6 +952,12 @@ class BodyRenderer:
             self.sensor = plate_sensor
             if shape != "sphere":
                 self.plate = PlateRenderer(self, settings, shape, seed, plate_sensor)
+        # And the held-out twig model, whose camera denoises in time and sharpens.
+        self.twig = None
+        if settings.flame_model == "twig":
+            self.sensor = TwigSensor(camera, settings, seed)
+            if shape != "sphere":
+                self.twig = TwigRenderer(self, settings, shape, seed)
 
     # -- geometry per sub-frame ----------------------------------------------------------------
     def _led_dirs(self, p: np.ndarray) -> np.ndarray:
@@ -1128,6 +1179,9 @@ class BodyRenderer:
         if self.plate is not None:
             self.plate.draw(frame, states, times, light, ghosts)
             return
+        if self.twig is not None:
+            self.twig.draw(frame, states, times, light, ghosts)
+            return
         ss = self.s.supersample
         sigma = self.flame_sigma(states[len(states) // 2])
         if ghosts and self.s.ghost_gain > 0:
@@ -1165,6 +1219,9 @@ class BodyRenderer:
             return
         if self.plate is not None:
             self.plate.draw_embers(frame, embers, times)
+            return
+        if self.twig is not None:
+            self.twig.draw_embers(frame, embers, times)
             return
         if self.s.ember_gain <= 0:
             return

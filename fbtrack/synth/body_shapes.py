@@ -8,7 +8,8 @@ rounded bark or wood chunk of the ``lifted`` appearance (:func:`chunk_mesh`: a c
 filling the box), and the porous clump of stringybark fibres of the ``tuft`` appearance
 (:func:`tuft_fibres`: fibre centrelines filling the box), and the flat, cupped, furrowed plate
 of box or ironbark outer bark of the ``plate`` appearance (:func:`plate_mesh`: a closed mesh
-filling the box's L and W)."""
+filling the box's L and W), and the charred, tapering eucalypt twig of the held-out ``twig``
+appearance (:func:`twig_mesh`: a closed mesh filling the box, with its char's cracks)."""
 
 from __future__ import annotations
 
@@ -17,9 +18,10 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["ChunkMesh", "PlateMesh", "StripSurface", "TuftFibres", "bark_facets", "chunk_mesh",
-           "chunk_points", "plate_mesh", "plate_points", "quill_points", "quill_surface",
-           "strip_points", "strip_surface", "tuft_fibres", "tuft_points"]
+__all__ = ["ChunkMesh", "PlateMesh", "StripSurface", "TuftFibres", "TwigMesh", "bark_facets",
+           "chunk_mesh", "chunk_points", "plate_mesh", "plate_points", "quill_points",
+           "quill_surface", "strip_points", "strip_surface", "tuft_fibres", "tuft_points",
+           "twig_mesh", "twig_points"]
 
 
 def bark_facets(dims: np.ndarray, k: int = 6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -761,3 +763,172 @@ def plate_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.nd
     """3-D points (N, 3) in the tunnel frame of the plate's vertices: the convex hull of their
     projections is the hull of its silhouette."""
     return np.asarray(position, float) + plate_mesh(dims).points @ np.asarray(R, float).T
+
+
+# ---------------------------------------------------------------------------------------------
+# The charred eucalypt twig (the held-out ``twig`` appearance)
+# ---------------------------------------------------------------------------------------------
+#: The twig's side grid: rings along its length and points round each ring (the side has
+#: TWIG_N_LENGTH x TWIG_N_AROUND quads, each end cap TWIG_N_AROUND).
+TWIG_N_LENGTH, TWIG_N_AROUND = 28, 24
+#: Face codes of :attr:`TwigMesh.face`: the side (bark / char), the sawn butt end (-x), the
+#: broken tip end (+x).
+TWIG_SIDE, TWIG_BUTT, TWIG_TIP = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class TwigMesh:
+    """A short length of eucalypt twig (a solid, slightly oval wooden cylinder along body x) as a
+    closed quad mesh (body frame, m): tapering towards its broken tip end (+x), bowed, with
+    shallow longitudinal bark ridges and one or two knot bulges (old side-shoot bases), a flat
+    sawn butt (-x) and a ragged broken tip.
+
+    ``points`` (P, 3) vertices; ``quads`` (Q, 4) vertex indices wound so that
+    ``(p2 - p0) x (p3 - p1)`` points outwards; ``normals`` (Q, 3) outward unit normals;
+    ``centres`` (Q, 3); ``face`` (Q,) :data:`TWIG_SIDE`, :data:`TWIG_BUTT` or :data:`TWIG_TIP`;
+    ``s`` (Q,) 0..1 along the length (butt to tip; the caps 0 and 1); ``phi`` (Q,) rad round
+    it; ``knot`` (Q,) 0..1 how much of a knot's bulge the quad carries. The char's checking
+    cracks (:func:`twig_mesh`): ``crack_pts`` (C, 3) samples along them on the side,
+    ``crack_normals`` (C, 3) the side's normal there, ``crack_ring`` (C,) bool (a transverse
+    crack; else longitudinal), ``crack_step`` m the samples' spacing. The twig's volume
+    centroid (its centre of mass: uniform density) is the origin; its bounding box spans the
+    body's L x W x D exactly.
+    """
+
+    points: np.ndarray
+    quads: np.ndarray
+    normals: np.ndarray
+    centres: np.ndarray
+    face: np.ndarray
+    s: np.ndarray
+    phi: np.ndarray
+    knot: np.ndarray
+    crack_pts: np.ndarray
+    crack_normals: np.ndarray
+    crack_ring: np.ndarray
+    crack_step: float
+
+
+def _twig_seed(ratios: tuple[float, float]) -> int:
+    import zlib
+
+    return zlib.crc32(f"twig:{ratios[0]:.6f}:{ratios[1]:.6f}".encode())
+
+
+@lru_cache(maxsize=64)
+def _unit_twig(ratios: tuple[float, float]) -> TwigMesh:
+    """The twig of length 1 for box proportions (W / L, D / L), drawn from a seed of the
+    proportions (so that the renderer and the truth's silhouette build the same twig)."""
+    wr, dr = ratios
+    rng = np.random.default_rng([_twig_seed(ratios), 4409])
+    n_l, n_a = TWIG_N_LENGTH, TWIG_N_AROUND
+    s = np.linspace(0.0, 1.0, n_l + 1)
+    phi = 2 * np.pi * np.arange(n_a) / n_a
+    S, P = np.meshgrid(s, phi, indexing="ij")                          # (n_l + 1, n_a)
+    # Taper towards the tip (a twig thins away from its parent branch); shallow bark ridges
+    # along the grain; one or two knot bulges where side shoots grew.
+    taper = 1.0 - float(rng.uniform(0.15, 0.3)) * S
+    m_r = int(rng.integers(7, 12))
+    ridge = 1.0 + float(rng.uniform(0.015, 0.03)) * np.cos(m_r * P + rng.uniform(0, 6.3)
+                                                           + 0.8 * S)
+    knot = np.zeros_like(S)
+    for _ in range(int(rng.integers(1, 3))):
+        s0, p0 = rng.uniform(0.25, 0.75), rng.uniform(0, 2 * np.pi)
+        dp = np.angle(np.exp(1j * (P - p0)))
+        knot = np.maximum(knot, np.exp(-0.5 * (((S - s0) / 0.05) ** 2 + (dp / 0.45) ** 2)))
+    radius = taper * ridge * (1.0 + 0.12 * knot)
+    # A ragged broken tip: the last ring's end wanders back by up to 6 % of the length.
+    ragged = np.zeros_like(S)
+    ragged[-1] = -0.06 * np.abs(np.sin(0.5 * (P[-1] * rng.uniform(1.5, 3.5) + rng.uniform(0, 6.3))))
+    bow_dir = rng.uniform(0, 2 * np.pi)
+    bow = float(rng.uniform(0.02, 0.05)) * (1.0 - 4.0 * (S - 0.5) ** 2)
+    x = S - 0.5 + ragged
+    y = 0.5 * wr * radius * np.cos(P) + bow * np.cos(bow_dir)
+    z = 0.5 * dr * radius * np.sin(P) + bow * np.sin(bow_dir)
+    # The caps' centres: the butt flat, the tip a little in from its ragged rim.
+    side = np.stack([x, y, z], -1).reshape(-1, 3)
+    c_butt = side[:n_a].mean(axis=0)
+    c_tip = side[-n_a:].mean(axis=0) + [0.02, 0.0, 0.0]
+    points = np.concatenate([side, [c_butt, c_tip]])
+    # Fill L x W x D exactly.
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    points = (points - 0.5 * (lo + hi)) / (hi - lo) * np.array([1.0, wr, dr])
+    i_b, i_t = len(side), len(side) + 1
+
+    def vid(i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        return i * n_a + np.mod(j, n_a)
+
+    ii, jj = np.meshgrid(np.arange(n_l), np.arange(n_a), indexing="ij")
+    ii, jj = ii.ravel(), jj.ravel()
+    # (ring i, j) -> (i, j + 1) -> (i + 1, j + 1) -> (i + 1, j): outward for phi counter-
+    # clockwise about +x (checked below by the volume's sign).
+    q_side = np.stack([vid(ii, jj), vid(ii, jj + 1), vid(ii + 1, jj + 1), vid(ii + 1, jj)], 1)
+    j = np.arange(n_a)
+    q_butt = np.stack([np.full(n_a, i_b), vid(0, j + 1), vid(0, j), np.full(n_a, i_b)], 1)
+    q_tip = np.stack([np.full(n_a, i_t), vid(n_l, j), vid(n_l, j + 1), np.full(n_a, i_t)], 1)
+    quads = np.concatenate([q_side, q_butt, q_tip])
+    tri = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    a, b, c = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
+    if np.einsum("ij,ij->i", a, np.cross(b, c)).sum() < 0:
+        quads = quads[:, ::-1]
+    points = points - _mesh_volume_centroid(points, quads)
+    face = np.concatenate([np.full(len(q_side), TWIG_SIDE), np.full(n_a, TWIG_BUTT),
+                           np.full(n_a, TWIG_TIP)])
+    pq = points[quads]
+    cen = pq.mean(axis=1)
+    nrm = np.cross(pq[:, 2] - pq[:, 0], pq[:, 3] - pq[:, 1])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    s_q = np.concatenate([(ii + 0.5) / n_l, np.zeros(n_a), np.ones(n_a)])
+    phi_q = np.concatenate([(jj + 0.5) / n_a * 2 * np.pi, (j + 0.5) / n_a * 2 * np.pi,
+                            (j + 0.5) / n_a * 2 * np.pi])
+    knot_q = np.concatenate([knot[ii, jj], np.zeros(2 * n_a)])
+    # The char's checking (drying shrinkage of the char layer): transverse cracks across the
+    # grain every 0.07-0.12 of the length (each round 0.5-1 of the girth), and longitudinal
+    # ones along it at 5-8 places round the girth, each between two transverse cracks.
+    grid = points[:len(side)].reshape(n_l + 1, n_a, 3)
+    step = 0.012
+    cs, cp, ring = [], [], []
+    s_r = float(rng.uniform(0.03, 0.08))
+    rings = []
+    while s_r < 0.97:
+        rings.append(s_r)
+        span, start = rng.uniform(0.5, 1.0), rng.uniform(0, 2 * np.pi)
+        n = max(int(span * 2 * np.pi * 0.5 * max(wr, dr) / step), 2)
+        cs.append(np.full(n, s_r))
+        cp.append(start + np.linspace(0.0, span * 2 * np.pi, n))
+        ring.append(np.ones(n, bool))
+        s_r += float(rng.uniform(0.07, 0.12))
+    for _ in range(int(rng.integers(5, 9))):
+        k0 = int(rng.integers(0, max(len(rings) - 1, 1)))
+        k1 = min(k0 + int(rng.integers(1, 4)), len(rings) - 1)
+        a0, a1 = rings[k0], rings[k1] if k1 > k0 else min(rings[k0] + 0.1, 0.97)
+        n = max(int((a1 - a0) / step), 2)
+        cs.append(np.linspace(a0, a1, n))
+        cp.append(np.full(n, rng.uniform(0, 2 * np.pi)) + rng.normal(0.0, 0.04, n))
+        ring.append(np.zeros(n, bool))
+    cs_a, cp_a = np.concatenate(cs), np.mod(np.concatenate(cp), 2 * np.pi)
+    fi, fj = cs_a * n_l, cp_a / (2 * np.pi) * n_a
+    i0 = np.clip(np.floor(fi).astype(int), 0, n_l - 1)
+    j0 = np.floor(fj).astype(int) % n_a
+    u, v = (fi - i0)[:, None], (fj - np.floor(fj))[:, None]
+    j1 = (j0 + 1) % n_a
+    c_pts = ((1 - u) * (1 - v) * grid[i0, j0] + (1 - u) * v * grid[i0, j1]
+             + u * (1 - v) * grid[i0 + 1, j0] + u * v * grid[i0 + 1, j1])
+    c_nrm = nrm[i0 * n_a + j0]
+    return TwigMesh(points, quads, nrm, cen, face, s_q, phi_q, knot_q, c_pts, c_nrm,
+                    np.concatenate(ring), step)
+
+
+def twig_mesh(dims: np.ndarray) -> TwigMesh:
+    """The twig of the body of bounding box ``dims`` (L, W, D) (3,) m (see :class:`TwigMesh`):
+    built for the proportions (its checking cracks too) and scaled by L."""
+    L, W, D = (float(x) for x in dims)
+    u = _unit_twig((round(W / L, 6), round(D / L, 6)))
+    return TwigMesh(u.points * L, u.quads, u.normals, u.centres * L, u.face, u.s, u.phi, u.knot,
+                    u.crack_pts * L, u.crack_normals, u.crack_ring, u.crack_step * L)
+
+
+def twig_points(position: np.ndarray, R: np.ndarray, dims: np.ndarray) -> np.ndarray:
+    """3-D points (N, 3) in the tunnel frame of the twig's vertices: the convex hull of their
+    projections is the hull of its silhouette."""
+    return np.asarray(position, float) + twig_mesh(dims).points @ np.asarray(R, float).T

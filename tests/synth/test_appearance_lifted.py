@@ -60,7 +60,7 @@ def _draw(body: BodyRenderer, state: dict, t: float = 0.3) -> np.ndarray:
 
 
 def test_registered_as_the_held_out_appearance():
-    assert HELD_OUT_APPEARANCE is None  # lifted, then tuft and plate, reported on and tuned on
+    assert HELD_OUT_APPEARANCE == "twig"  # lifted, then tuft and plate, reported on and tuned on
     assert parse_appearance("lifted") == ("lifted", "chunk")
     for bad in ("lifted/slab", "twin/chunk", "quill/chunk"):
         with pytest.raises(InputError, match="chunk"):

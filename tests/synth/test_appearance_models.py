@@ -31,7 +31,7 @@ def _draw(setup, cam: str, appearance: str, state: dict, t: float = 0.3):
 
 
 def test_names_and_the_held_out_one():
-    assert HELD_OUT_APPEARANCE is None and "tuft" in APPEARANCES
+    assert HELD_OUT_APPEARANCE == "twig" and "tuft" in APPEARANCES
     assert parse_appearance("splat/bark") == ("splat", "bark")
     assert parse_appearance("twin") == ("twin", "slab")
     with pytest.raises(InputError):

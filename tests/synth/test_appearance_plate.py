@@ -65,7 +65,7 @@ def test_registered_held_out_and_paired():
     """plate was the held-out look (reported on, now tuning: no look is held out); its flame
     and body come only together; each preset gives
     its camera (JPEG quality, ripple, its own noise instead of the twin's; hard the strongest)."""
-    assert HELD_OUT_APPEARANCE is None and APPEARANCES["plate"] == ("plate", "plate")
+    assert HELD_OUT_APPEARANCE == "twig" and APPEARANCES["plate"] == ("plate", "plate")
     assert parse_appearance("plate") == ("plate", "plate")
     for bad in ("plate/slab", "twin/plate", "tuft/plate", "plate/tuft", "plate/chunk"):
         with pytest.raises(InputError, match="plate"):

@@ -44,7 +44,7 @@ def _grid(box):
 
 
 def test_registered_as_the_held_out_appearance():
-    assert HELD_OUT_APPEARANCE is None  # quill was reported on once: now tuning
+    assert HELD_OUT_APPEARANCE == "twig"  # quill was reported on once: now tuning
     assert parse_appearance("quill") == ("quill", "quill")
     with pytest.raises(InputError, match="quill"):
         parse_appearance("quill/slab")

@@ -44,7 +44,7 @@ def _grid(box):
 
 
 def test_registered_as_the_held_out_appearance():
-    assert HELD_OUT_APPEARANCE is None  # ribbon (then quill, lifted, tuft, plate) reported on
+    assert HELD_OUT_APPEARANCE == "twig"  # ribbon (then quill, lifted, tuft, plate) reported on
     assert parse_appearance("ribbon") == ("ribbon", "strip")
     with pytest.raises(InputError, match="strip"):
         parse_appearance("ribbon/slab")

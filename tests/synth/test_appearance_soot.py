@@ -40,7 +40,7 @@ def _draw(body: BodyRenderer, state: dict, light: float = 1.0, t: float = 0.3,
 
 
 def test_registered_as_the_held_out_appearance():
-    assert HELD_OUT_APPEARANCE is None  # soot, ribbon, quill, lifted, tuft, plate: tuning
+    assert HELD_OUT_APPEARANCE == "twig"  # soot, ribbon, quill, lifted, tuft, plate: tuning
     assert parse_appearance("soot") == ("soot", "flake")
     assert parse_appearance("soot/slab") == ("soot", "slab")
     with pytest.raises(InputError, match="flake"):

@@ -73,7 +73,7 @@ class _Shift:
 
 def test_registered_and_no_longer_held_out():
     # Reported on once (commit 4015845), then the estimator changed on seeing it: tuning.
-    assert HELD_OUT_APPEARANCE is None  # plate, the look written after it, reported on too
+    assert HELD_OUT_APPEARANCE == "twig"  # plate, the look written after it, reported on too
     assert parse_appearance("tuft") == ("tuft", "tuft")
     for bad in ("tuft/slab", "twin/tuft", "lifted/tuft"):
         with pytest.raises(InputError, match="tuft"):
