@@ -7,13 +7,16 @@ Ten seeded renders of the twin, each with the board slid and turned a little on 
 pixel phase, so a new detector bias), calibrated with the true intrinsics: the normalised errors
 of the camera centre under the stated covariance must have a chi-square within its bounds, and
 the pre-issue-13 least-squares pose with its linearised white-noise covariance must not (so this
-test can fail). On these seeds (2026-12-24): sum of the squared Mahalanobis distances 20.9 now
-(the pixel-locked covariance and the residuals' maximum-likelihood scale; 34.6 with the white
-per-corner model), 94.2 before, against chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~9 s.
+test can fail). On these seeds: sum of the squared Mahalanobis distances 29.9 now (2026-12-25:
+with the saddle-polarity term; 20.9 with the pixel-locked covariance and the residuals'
+maximum-likelihood scale alone, 34.6 with the white per-corner model), 94.2 before, against
+chi-square(30) bounds 11.6-59.7 at 0.1 % / 99.9 %; ~5 s.
 
 The pixel locking itself (:func:`fbtrack.calibrate.survey.pixel_lock_fraction`, the locked term
 of :func:`fbtrack.calibrate.survey.survey_corner_covariance`) against synthetic errors of a known
-locked fraction.
+locked fraction; the saddle-polarity term (:func:`fbtrack.calibrate.survey.polarity_fraction`)
+likewise, and the stated sd across the line of sight against the estimates' spread on corner
+errors of a known make (the flat board's conservatism, issue 13).
 """
 
 from __future__ import annotations
@@ -24,7 +27,11 @@ from scipy.stats import chi2
 
 from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import CORNER_ERROR, board_object_points, extrinsics_from_corners, find_board
-from fbtrack.calibrate.survey import pixel_lock_fraction, survey_corner_covariance
+from fbtrack.calibrate.survey import (
+    pixel_lock_fraction,
+    polarity_fraction,
+    survey_corner_covariance,
+)
 from fbtrack.geometry.rotation import rodrigues
 from fbtrack.models import load_rig, load_tunnel
 from fbtrack.synth import boards as B
@@ -232,3 +239,110 @@ def test_residual_scale_is_the_likelihoods_not_the_locked_patterns():
     assert 1.7 < np.mean(white) < 2.3, white
     assert np.mean(locked) < 1.2, locked
     assert np.mean(ratio) > 1.25, ratio    # what the unweighted residuals would have asked
+
+
+def _polarity_field(n: int, rng: np.random.Generator, exact: bool = False) -> np.ndarray:
+    """A saddle-polarity field (n, 2) of unit variance per corner on the 9-column grid:
+    ``s_k phi_k . (a, b, c) / |phi_k|`` per coordinate, ``s = (-1)^(i + j)``, ``phi = (1, x,
+    y)`` (x, y standardised), (a, b, c) ~ N(0, 1); ``exact``: each coordinate's field scaled to
+    a mean square of exactly 1 (a known share of the variance in every draw)."""
+    k = np.arange(n)
+    i, j = k % 9, k // 9
+    s = np.where((i + j) % 2 == 0, 1.0, -1.0)
+    phi = np.c_[np.ones(n), (i - i.mean()) / i.std(), (j - j.mean()) / j.std()]
+    u = s[:, None] * phi / np.linalg.norm(phi, axis=1, keepdims=True)
+    f = u @ rng.standard_normal((3, 2))
+    return f / np.sqrt(np.mean(f ** 2, axis=0)) if exact else f
+
+
+def test_polarity_fraction_recovers_a_known_fraction():
+    """Residuals with a known share of saddle-polarity error, beside a locked part of half the
+    variance: the mean estimate is within 0.04 of it; independent errors get ~0."""
+    rng = np.random.default_rng(11)
+    n, sd = 54, np.full(54, 0.05)
+    grid = np.c_[np.arange(n) % 9, np.arange(n) // 9]
+    for frac in (0.0, 0.15, 0.4):
+        est = []
+        for _ in range(200):
+            ph = _grid_phases(n, 10.7, rng)
+            locked = np.sqrt(2 * 0.5) * np.cos(2 * np.pi * ph + rng.uniform(0, 2 * np.pi, 2))
+            white = np.sqrt(0.5 - frac) * rng.standard_normal((n, 2))
+            res = 0.05 * (locked + np.sqrt(frac) * _polarity_field(n, rng, True) + white)
+            est.append(polarity_fraction(res, sd, grid, ph, np.zeros(n, int))[0])
+        mean = np.mean(est, axis=0)
+        assert np.all(np.abs(mean - frac) < 0.04), (frac, mean)
+    assert np.all(polarity_fraction(res[:8], sd[:8], grid[:8], ph[:8], np.zeros(8, int)) == 0)
+
+
+def test_polarity_term_keeps_each_corners_variance_and_stays_out_of_smooth_fields():
+    rng = np.random.default_rng(12)
+    n = 54
+    ph = _grid_phases(n, 10.7, rng)
+    model = CORNER_ERROR["chessboard"]
+    square, ids, zeros = np.full(n, 10.7), np.arange(n), np.zeros(n, int)
+    grid = np.c_[ids % 9, ids // 9]
+    lock = np.full((n, 2), 0.5)
+    plain = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph, lock=lock)
+    pol = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph, lock=lock,
+                                   grid=grid, polarity=np.full((n, 2), 0.3))
+    assert np.allclose(np.diag(pol), np.diag(plain))
+    assert np.all(np.linalg.eigvalsh(pol) > 0)
+    # It is the covariance of sampled polarity fields (plus the rest of the model).
+    sd = float(model.sd(10.7))
+    fields = np.array([_polarity_field(n, rng).reshape(-1) for _ in range(4000)])
+    emp = np.cov(fields.T) * 0.3 * sd ** 2
+    rest = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph, lock=lock,
+                                    grid=grid, polarity=np.zeros((n, 2)))
+    assert np.allclose(rest, plain)
+    assert np.abs(emp - (pol - plain + 0.3 * sd ** 2 * np.eye(2 * n))).max() < 0.1 * 0.3 * sd ** 2
+    # A smooth field (the keystone x^2 in u, x y in v) sees a tenth of what independent errors
+    # of the same size put there: the polarity part hardly reaches the pose.
+    k = np.arange(n)
+    x, y = (k % 9 - 4.0) / 4.0, (k // 9 - 2.5) / 2.5
+    f = np.zeros(2 * n)
+    f[0::2], f[1::2] = x ** 2 - np.mean(x ** 2), x * y
+    white = 0.3 * sd ** 2 * np.eye(2 * n)
+    assert (f @ (pol - plain + white) @ f) / (f @ white @ f) < 0.1
+    # However much the residuals claim, half the sensor noise stays independent: definite.
+    most = survey_corner_covariance(model, square, ids, zeros, zeros, phase=ph,
+                                    lock=np.ones((n, 2)), grid=grid, polarity=np.ones((n, 2)))
+    assert np.linalg.eigvalsh(most).min() > 0.4 * model.noise_fraction ** 2 * sd ** 2
+
+
+def test_flat_board_stated_sd_across_the_line_of_sight_matches_the_estimates_spread():
+    """Known truth: the top camera's face-on board at half resolution, its corners off by errors
+    of a known make (a third of the variance pixel-locked, 45 % saddle polarity, the rest
+    independent, at the corner model's sd); 20 draws fitted with the true intrinsics and board
+    pose. With the polarity term the stated 1-sigma of the centre across the line of sight is
+    within 0.75-1.33x the estimates' RMS error there; without it (the covariance before
+    2026-12-25) above 1.45x (seed 13: 1.08 and 1.89; ~2-4 s)."""
+    import fbtrack.calibrate.survey as S
+    board = BoardSpec(square=0.04)
+    R_tb, t_tb = B.surveyed_board_pose("top", load_tunnel(), board, placement="window")
+    obj = board_object_points(board)
+    n = len(obj)
+    R, t = B.survey_camera_board_pose(CAM, R_tb, t_tb)
+    truth = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, CAM.K, DIST)[0].reshape(-1, 2)
+    model = CORNER_ERROR["chessboard"]
+    sd = model.sd(10.7)
+    ph = np.mod(truth, 1.0)
+    rng = np.random.default_rng(13)
+    real = S.polarity_fraction
+    err, stated = {True: [], False: []}, {True: [], False: []}
+    for _ in range(20):
+        locked = np.sqrt(2 / 3) * np.cos(2 * np.pi * ph + rng.uniform(0, 2 * np.pi, 2))
+        e = sd * (locked + np.sqrt(0.45) * _polarity_field(n, rng)
+                  + np.sqrt(1 - 1 / 3 - 0.45) * rng.standard_normal((n, 2)))
+        for with_pol in (True, False):
+            S.polarity_fraction = real if with_pol else (lambda r, *a: np.zeros((len(r), 2)))
+            try:
+                r = extrinsics_from_corners(truth + e, CAM.K, DIST, board, R_tb, t_tb,
+                                            corner_error=model)
+            finally:
+                S.polarity_fraction = real
+            across = CAM.R_cam_tunnel[:2]
+            err[with_pol].append(across @ (r.centre - CAM.centre))
+            stated[with_pol].append(np.diag(across @ r.centre_cov @ across.T))
+    ratio = {k: float(np.sqrt(np.mean(stated[k]) / np.mean(np.square(err[k])))) for k in err}
+    assert 0.75 < ratio[True] < 1.33, ratio
+    assert ratio[False] > 1.45, ratio

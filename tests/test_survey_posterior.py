@@ -7,17 +7,22 @@ poses and covariances to 1e-10 (relative to each array's largest entry).
 (left camera, white corner noise), a nearly face-on top board with the detector's correlated
 corner covariance (the grid reaches past face-on), and a two-placement, non-planar target.
 Regenerate it only for an intended change of the numbers (``python
-tests/test_survey_posterior.py`` writes it).
+tests/test_survey_posterior.py`` writes it). The corner covariance's saddle-polarity term
+(2026-12-25, :func:`fbtrack.calibrate.survey.polarity_fraction`) came after the reference and
+changes the posterior's input, not the posterior: these cases are computed without it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+import fbtrack.calibrate.survey as S
 from fbtrack.board_spec import BoardSpec
 from fbtrack.calibrate import CORNER_ERROR, board_object_points, extrinsics_from_corners
 from fbtrack.calibrate.survey import (
@@ -52,8 +57,24 @@ def _mc_draws(n: int) -> list[tuple[np.ndarray, ...]]:
     return out
 
 
+@contextmanager
+def _without_polarity() -> Iterator[None]:
+    """The survey covariance without its saddle-polarity term (the reference predates it)."""
+    real = S.polarity_fraction
+    S.polarity_fraction = lambda res, *args: np.zeros((len(np.asarray(res).reshape(-1, 2)), 2))
+    try:
+        yield
+    finally:
+        S.polarity_fraction = real
+
+
 def _cases() -> dict[str, np.ndarray]:
-    """Every number the reference holds, by name."""
+    """Every number the reference holds, by name (without the polarity term)."""
+    with _without_polarity():
+        return _cases_now()
+
+
+def _cases_now() -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     board = BoardSpec()
     R_tb0, t_tb0 = B.surveyed_board_pose("left", load_tunnel(), board)

@@ -49,6 +49,13 @@ from fbtrack.models import load_rig, load_tunnel  # noqa: E402
 from fbtrack.synth import boards as B  # noqa: E402
 
 
+def without_polarity() -> None:
+    """``--variant nopolarity``: the survey covariance without its saddle-polarity term (the
+    model before 2026-12-25)."""
+    from fbtrack.calibrate import survey as S
+    S.polarity_fraction = lambda res, *a: np.zeros((len(np.asarray(res).reshape(-1, 2)), 2))
+
+
 def variant_corner_cov(mode: str):
     """A stand-in for :func:`fbtrack.calibrate.survey._corner_cov` for a what-if (``--variant``):
     ``lock`` puts the pixel-locked term into the covariance (the scale as shipped, from every
@@ -230,10 +237,14 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=2000)
     p.add_argument("--out", default=str(Path(__file__).parent / "output"))
     p.add_argument("--tag", default="")
-    p.add_argument("--variant", choices=("shipped", "lock", "lock_noscale"), default="shipped")
+    p.add_argument("--variant", choices=("shipped", "lock", "lock_noscale", "nopolarity"),
+                   default="shipped")
     args = p.parse_args()
     out = Path(args.out)
-    if args.variant != "shipped":
+    if args.variant == "nopolarity":
+        without_polarity()
+        args.tag = f"_{args.variant}{args.tag}"
+    elif args.variant != "shipped":
         variant_corner_cov(args.variant)
         args.tag = f"_{args.variant}{args.tag}"
     name, placement, square = CASES[args.case]

@@ -74,7 +74,10 @@ def one_draw(cam, intr, board: BoardSpec, R_nom: np.ndarray, t_nom: np.ndarray,
             "m2": float(err @ np.linalg.solve(C, err)),
             "nearly_singular": r.information["nearly_singular"],
             "square_px": r.information["corner_error"]["square_px"],
-            "scale": r.information["corner_error"]["scale"]}
+            "scale": r.information["corner_error"]["scale"],
+            "polarity": r.information["corner_error"]["polarity"],
+            "err_cam_m": (cam.R_cam_tunnel @ err).tolist(),
+            "centre_sd_cam_m": np.sqrt(np.diag(cam.R_cam_tunnel @ C @ cam.R_cam_tunnel.T)).tolist()}
 
 
 def coverage(rows: list[dict]) -> dict:
@@ -88,7 +91,17 @@ def coverage(rows: list[dict]) -> dict:
             "error_rms_m": float(np.sqrt(np.mean(err ** 2))),
             "stated_sd_rms_m": np.sqrt(np.mean(sd ** 2, axis=0)).tolist(),
             "square_px": float(np.median([r["square_px"] for r in rows])),
-            "nearly_singular": float(np.mean([r["nearly_singular"] for r in rows]))}
+            "nearly_singular": float(np.mean([r["nearly_singular"] for r in rows])),
+            # Per camera axis (x, y across the line of sight, z along it): the RMS error, the RMS
+            # stated sd, and the RMS of their ratio per draw.
+            "error_rms_cam_m": np.sqrt(np.mean(np.square([r["err_cam_m"] for r in rows]),
+                                               axis=0)).tolist(),
+            "stated_sd_rms_cam_m": np.sqrt(np.mean(np.square([r["centre_sd_cam_m"] for r in rows]),
+                                                   axis=0)).tolist(),
+            "z_rms_cam": np.sqrt(np.mean(np.square(np.divide(
+                [r["err_cam_m"] for r in rows], [r["centre_sd_cam_m"] for r in rows])),
+                axis=0)).tolist(),
+            "m2_q99": float(np.quantile([r["m2"] for r in rows], 0.99))}
 
 
 def run_coverage(args) -> dict:
@@ -114,8 +127,9 @@ def run_coverage(args) -> dict:
             results[key] = coverage(rows) | {"seconds": time.time() - t0, "draws": rows}
             s = results[key]
             print(f"{key}: coverage {s['coverage']:.3f} +- {s['coverage_sd']:.3f} (n={s['n']}), "
-                  f"square {s['square_px']:.1f} px, error rms {1e3 * s['error_rms_m']:.1f} mm, "
-                  f"{s['seconds']:.0f} s", flush=True)
+                  f"median m2 {s['median_m2']:.2f}, square {s['square_px']:.1f} px, error rms "
+                  f"{1e3 * s['error_rms_m']:.1f} mm, error / stated sd per camera axis "
+                  f"{np.round(s['z_rms_cam'], 2).tolist()}, {s['seconds']:.0f} s", flush=True)
     return results
 
 

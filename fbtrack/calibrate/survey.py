@@ -235,7 +235,8 @@ def local_square_px(corners: np.ndarray, ids: np.ndarray, board: BoardSpec) -> n
 def survey_corner_covariance(model: CornerErrorModel, square_px: np.ndarray, ids: np.ndarray,
                              photo: np.ndarray, pose_group: np.ndarray,
                              phase: np.ndarray | None = None,
-                             lock: np.ndarray | None = None) -> np.ndarray:
+                             lock: np.ndarray | None = None, grid: np.ndarray | None = None,
+                             polarity: np.ndarray | None = None) -> np.ndarray:
     """Covariance (2N, 2N) px^2 of N detected corners' errors, in the order of a flattened
     (N, 2) residual array (u0, v0, u1, v1, ...), by :class:`CornerErrorModel`.
 
@@ -251,6 +252,19 @@ def survey_corner_covariance(model: CornerErrorModel, square_px: np.ndarray, ids
     per coordinate c, so two corners' locked errors have the covariance
     ``lock sd_i sd_j cos(2 pi (phi_i - phi_j))``. It is taken out of the per-corner bias (at
     most all of it); without ``phase`` there is none.
+
+    ``grid`` (N, 2) each corner's column and row (i, j) on the board and ``polarity`` (N, 2) the
+    fraction of its variance per coordinate that follows the corner's **saddle polarity**
+    ``s = (-1)^(i + j)`` (:func:`polarity_fraction`): adjacent corners of a chessboard are mirror
+    images of each other, so a smooth change over the photo (its lighting gradient, its
+    exposure) moves them in opposite directions, ``s_k (a + b x_k + c y_k) / |phi_k|`` per
+    coordinate (``phi = (1, x, y)``, ``x, y`` the board position standardised; the division
+    keeps each corner's variance), new in every photo: the covariance
+    ``polarity sd_i sd_j s_i s_j phi_i . phi_j / (|phi_i| |phi_j|)``. Such a
+    field is nearly orthogonal to the smooth fields a pose moves, so it hardly reaches the pose
+    where independent errors of its size would. It is taken out of the sensor noise first (at
+    most half of it: the other half stays independent), then out of the per-corner bias (at
+    most all of what the locked term leaves); without ``grid`` there is none.
     """
     sd = model.sd(square_px)
     ids, photo, group = (np.asarray(a).reshape(-1) for a in (ids, photo, pose_group))
@@ -263,11 +277,29 @@ def survey_corner_covariance(model: CornerErrorModel, square_px: np.ndarray, ids
     nf2 = model.noise_fraction ** 2
     own = (1.0 - nf2) * (1.0 - rho)  # the per-corner bias's share of the variance
     out = np.zeros((2 * len(sd), 2 * len(sd)))
+    with_pol = grid is not None and polarity is not None
+    if with_pol:
+        ij = np.asarray(grid, float).reshape(-1, 2)
+        sign = np.where(np.sum(ij, axis=1) % 2 == 0, 1.0, -1.0)
+        phi = np.ones((len(sd), 3))
+        for g in np.unique(photo):
+            sel = photo == g
+            z = ij[sel] - ij[sel].mean(axis=0)
+            phi[sel, 1:] = z / np.maximum(z.std(axis=0), 1e-12)
+        u = sign[:, None] * phi / np.linalg.norm(phi, axis=1, keepdims=True)
+        kern = (u @ u.T) * (photo[:, None] == photo[None, :])
     for c in range(2):
         lam = (np.zeros(len(sd)) if phase is None or lock is None
                else np.clip(np.asarray(lock, float)[:, c], 0.0, own))
-        corr = (nf2 * same_photo_corner + (1.0 - nf2) * rho[:, None] * same_group
-                + (own - lam)[:, None] * same_corner)
+        # Half the sensor noise stays independent whatever the residuals say (it is, per pixel;
+        # on the twin 72 % of the photo-to-photo part was), so the covariance stays definite.
+        pol = (np.clip(np.asarray(polarity, float)[:, c], 0.0, 0.5 * nf2 + own - lam)
+               if with_pol else np.zeros(len(sd)))
+        pol_noise = np.minimum(pol, 0.5 * nf2)  # out of the noise first, then out of the bias
+        corr = ((nf2 - pol_noise) * same_photo_corner + (1.0 - nf2) * rho[:, None] * same_group
+                + (own - lam - (pol - pol_noise))[:, None] * same_corner)
+        if with_pol:
+            corr = corr + np.sqrt(pol[:, None] * pol[None, :]) * kern
         if phase is not None and lock is not None:
             ph = 2.0 * np.pi * np.asarray(phase, float)[:, c]
             corr = corr + (np.sqrt(lam[:, None] * lam[None, :]) * same_group
@@ -312,6 +344,52 @@ def pixel_lock_fraction(residuals: np.ndarray, sd: np.ndarray, phase: np.ndarray
                 continue
             locked = 0.5 * float(coef[1] ** 2 + coef[2] ** 2) - 2.0 * var / n
             out[sel, c] = float(np.clip(locked / var, 0.0, 1.0))
+    return out
+
+
+def polarity_fraction(residuals: np.ndarray, sd: np.ndarray, grid: np.ndarray,
+                      phase: np.ndarray, photo: np.ndarray, min_corners: int = 12) -> np.ndarray:
+    """Each corner's fraction of its error variance per coordinate (N, 2) that follows its saddle
+    polarity ``s = (-1)^(i + j)`` over the board, as the photo's residuals show it (the term of
+    :func:`survey_corner_covariance`).
+
+    On the twin's flat board (top camera, 10.7 px squares) the error's photo-to-photo part is
+    correlated -0.25 between a corner and its row or column neighbour and +0.2-0.3 with its
+    diagonal one: a chequer of signs over the board. Per photo and coordinate the normalised
+    residuals ``z = r / sd`` (``residuals`` (N, 2) px, ``sd`` (N,) px) are regressed on
+    ``(1, cos 2 pi phi, sin 2 pi phi, s (1, x, y) / |(1, x, y)|)`` (``phase`` (N, 2) px modulo
+    1, as :func:`pixel_lock_fraction`; ``grid`` (N, 2) the corners' (i, j), ``x, y``
+    standardised):
+    the fraction is the polarity terms' share of ``var(z)`` less what independent errors would
+    put there by chance (``3 v / n``, ``v`` the variance the regression leaves), in [0, 1];
+    a photo of fewer than ``min_corners`` corners gets 0.
+    """
+    res = np.asarray(residuals, float).reshape(-1, 2)
+    sd = np.asarray(sd, float).reshape(-1)
+    ij = np.asarray(grid, float).reshape(-1, 2)
+    ph = 2.0 * np.pi * np.asarray(phase, float).reshape(-1, 2)
+    photo = np.asarray(photo).reshape(-1)
+    sign = np.where(np.sum(ij, axis=1) % 2 == 0, 1.0, -1.0)
+    out = np.zeros((len(res), 2))
+    for g in np.unique(photo):
+        sel = photo == g
+        n = int(sel.sum())
+        if n < min_corners:
+            continue
+        xy = ij[sel] - ij[sel].mean(axis=0)
+        xy = xy / np.maximum(xy.std(axis=0), 1e-12)
+        S = np.c_[np.ones(n), xy]
+        S = sign[sel, None] * S / np.linalg.norm(S, axis=1, keepdims=True)
+        for c in range(2):
+            z = res[sel, c] / sd[sel]
+            X = np.c_[np.ones(n), np.cos(ph[sel, c]), np.sin(ph[sel, c]), S]
+            coef = np.linalg.lstsq(X, z, rcond=None)[0]
+            var = float(np.mean((z - z.mean()) ** 2))
+            if var <= 0:
+                continue
+            rest = float(np.sum((z - X @ coef) ** 2)) / max(n - X.shape[1], 1)
+            part = float(np.mean((S @ coef[3:]) ** 2)) - 3.0 * rest / n
+            out[sel, c] = float(np.clip(part / var, 0.0, 1.0))
     return out
 
 
@@ -563,7 +641,11 @@ def _corner_cov(corners: np.ndarray, ids: np.ndarray, board: BoardSpec,
     # white-weighted fit's error to 2 %, and weighting by it halved that error).
     phase = np.mod(np.asarray(corners, float), 1.0)
     lock = pixel_lock_fraction(res, model.sd(square), phase, group)
-    cov = survey_corner_covariance(model, square, ids, photo, group, phase=phase, lock=lock)
+    nx = board.inner_corners[0]
+    grid = np.c_[np.asarray(ids, int) % nx, np.asarray(ids, int) // nx]
+    pol = polarity_fraction(res, model.sd(square), grid, phase, photo)
+    cov = survey_corner_covariance(model, square, ids, photo, group, phase=phase, lock=lock,
+                                   grid=grid, polarity=pol)
     # The residuals scale the model up by its maximum-likelihood scale: the chi-square of the
     # generalised least-squares residuals per degree of freedom. The unweighted ratio
     # SSR / E[SSR] is decided by the largest-variance part of the error, the locked pattern,
@@ -583,7 +665,8 @@ def _corner_cov(corners: np.ndarray, ids: np.ndarray, board: BoardSpec,
                  "model_sd_px": sd_rms, "common_fraction": model.common(np.median(square)),
                  "scale": scale, "chi2_dof": chi2_dof, "sigma_px": scale * sd_rms,
                  "residual_sigma_px": sigma_res,
-                 "pixel_lock": np.round(lock.mean(axis=0), 4).tolist()}
+                 "pixel_lock": np.round(lock.mean(axis=0), 4).tolist(),
+                 "polarity": np.round(pol.mean(axis=0), 4).tolist()}
 
 
 #: A survey placement is called nearly singular when the posterior centre sd exceeds this
