@@ -22,6 +22,7 @@ import emcee
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 from fbtrack._jax import enable_x64
 from fbtrack.estimate.blocksolve import Blocks, apply_transpose, factorize, logdet, solve
@@ -286,13 +287,8 @@ def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walke
 
     sampler = emcee.EnsembleSampler(walkers, ndim, logp, vectorize=True)
     sampler.random_state = np.random.RandomState(int(rng.integers(2**31))).get_state()
-    try:
-        from tqdm import tqdm
-
-        bar = tqdm(total=max_steps, desc="emcee", file=sys.stderr, disable=not progress,
-                   leave=False)
-    except ImportError:  # pragma: no cover
-        bar = None
+    bar = tqdm(total=max_steps, desc="emcee", file=sys.stderr, disable=not progress,
+               leave=False)
     t0 = _time.perf_counter()
     state = p0
     message = ""
@@ -300,8 +296,7 @@ def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walke
     ess = 0.0
     while True:
         state = sampler.run_mcmc(state, chunk, progress=False)
-        if bar is not None:
-            bar.update(chunk)
+        bar.update(chunk)
         n = sampler.iteration
         chain = sampler.get_chain()
         tau = emcee.autocorr.integrated_time(chain, tol=0, quiet=True)
@@ -317,8 +312,7 @@ def run_emcee(inner: InnerModel, theta0: np.ndarray, theta_sd: np.ndarray, walke
         if _time.perf_counter() - t0 > max_seconds:
             message = f"stopped at the time limit ({max_seconds:.0f} s)"
             break
-    if bar is not None:
-        bar.close()
+    bar.close()
     seconds = _time.perf_counter() - t0
     chain = sampler.get_chain()
     lp = sampler.get_log_prob()
