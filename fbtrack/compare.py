@@ -279,11 +279,13 @@ class SearchSettings:
     scale there) to all of it, at most ``max_steps`` steps; RK4 at ``dt`` s. ``guess``: the
     coefficients' start by name (default the built-in ``bark_slab_6dof``'s). ``free_burning``:
     the burning phases (:data:`fbtrack.transport.fit6dof.BURN`) are fitted with the
-    coefficients, started at the 3-DOF fit's to the path (off by default for now; held at the
-    built-in bark phases, the rendered twin's true coefficients and state lay at chi^2 3e6
-    against 63: experiments/transport_6dof_twin, fourth pass). The schedule is
-    the one that recovered the rendered twin's coefficients from informed starts
-    (experiments/transport_6dof_twin)."""
+    coefficients, started at the 3-DOF fit's to the path (held at the built-in bark phases,
+    the rendered twin's true coefficients and state lay at chi^2 3e6 against 63:
+    experiments/transport_6dof_twin, fourth pass). ``guess_factors``: the coefficient starts
+    as factors on ``guess``; by default the built-in slab's and a stiffer moment with a decade
+    more damping (cm1 x 3, damping_cd x 10). With both (the defaults) the search ended in the
+    truth's valley on the three rendered twin seeds, converged, at chi^2 below the truth's
+    own (experiments/transport_6dof_twin, fifth pass)."""
 
     n_orientations: int = 12
     spin: float = 6.0
@@ -295,11 +297,13 @@ class SearchSettings:
     dt: float = 0.004
     seed: int = 0
     guess: tuple[tuple[str, float], ...] = ()
-    free_burning: bool = False
+    free_burning: bool = True
     #: The coefficient starts as factors on ``guess`` (the search tries each, keep - 1 kept
-    #: each where more than one), e.g. ``((), (("cm1", 3.0), ("damping_cd", 10.0)))``: the
-    #: built-in slab's and a stiffer moment with a decade more damping.
-    guess_factors: tuple[tuple[tuple[str, float], ...], ...] = ((),)
+    #: each where more than one): the built-in slab's and a stiffer moment with a decade more
+    #: damping (started from the built-in one alone, the fourth pass ended at cm1 0.13,
+    #: damping_cd 1.8 on seed 2).
+    guess_factors: tuple[tuple[tuple[str, float], ...], ...] = (
+        (), (("cm1", 3.0), ("damping_cd", 10.0)))
 
 
 def _detection_files(exp) -> tuple[Path | None, Path]:

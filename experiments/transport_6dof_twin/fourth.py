@@ -35,8 +35,9 @@ def truth_chi2(folder: Path, seed: int, pixels) -> tuple[float, dict]:
     res = truth["result"]
     ts, ys = np.asarray(res.ts), np.asarray(res.ys)
     k0 = int(np.argmin(np.abs(ts - pixels.times[0])))
+    # The truth's save time nearest the data's first may round a hair after it.
     pos = simulate(truth["model"], ys[k0], pixels.times, truth["air"], solver="rk4",
-                   dt=0.004, t0=float(ts[k0])).position
+                   dt=0.004, t0=min(float(ts[k0]), float(pixels.times[0]))).position
     z = pixels.whitened_residuals(np.asarray(pos))
     return float(np.sum(z * z)), burn_values(truth["model"])
 
@@ -45,7 +46,9 @@ def truth_chi2(folder: Path, seed: int, pixels) -> tuple[float, dict]:
 GUESS_FACTORS = ((), (("cm1", 3.0), ("damping_cd", 10.0)))
 
 
-def fourth(seed: int, work: Path, stride: int, n_orientations: int, n_guesses: int = 2) -> dict:
+def fourth(seed: int, work: Path, stride: int, n_orientations: int, n_guesses: int = 2,
+           out_name: str = "compare_6dof_burn", defaults: bool = False,
+           reuse: bool = False) -> dict:
     import pandas as pd
     from run import TRUE
 
@@ -56,12 +59,17 @@ def fourth(seed: int, work: Path, stride: int, n_orientations: int, n_guesses: i
     folder = work / f"s{seed}"
     exp = folder / "experiment.toml"
     t = time.perf_counter()
-    compare_transport_model(exp, "6dof", out_dir=folder / "compare_6dof_burn", stride=stride,
-                            search=SearchSettings(n_orientations=n_orientations,
-                                                  free_burning=True,
-                                                  guess_factors=GUESS_FACTORS[:n_guesses]))
-    wall = time.perf_counter() - t
-    rep = json.loads((folder / "compare_6dof_burn" / "transport_fit_6dof.json").read_text())
+    # defaults: compare's own SearchSettings (whatever they are now), else the ones named here.
+    search = (SearchSettings(n_orientations=n_orientations) if defaults else
+              SearchSettings(n_orientations=n_orientations, free_burning=True,
+                             guess_factors=GUESS_FACTORS[:n_guesses]))
+    wall = None     # reuse: compare's report already there (its time not recorded here)
+    if not (reuse and (folder / out_name / "transport_fit_6dof.json").is_file()):
+        compare_transport_model(exp, "6dof", out_dir=folder / out_name, stride=stride,
+                                search=search)
+        wall = time.perf_counter() - t
+    rep = json.loads((folder / out_name / "transport_fit_6dof.json").read_text())
+    verdict_file = folder / out_name / "model_comparison_verdict.txt"
     res = folder / "results"
     traj = pd.read_csv(res / "trajectory.csv")
     traj = traj[traj["time"] >= 0.0].reset_index(drop=True)
@@ -75,6 +83,8 @@ def fourth(seed: int, work: Path, stride: int, n_orientations: int, n_guesses: i
            "n_guesses": n_guesses, "fit_s": wall,
            "chi2": rep["chi2"], "n_data": rep["n_data"], "chi2_truth": chi2_truth,
            "converged": rep["converged"], "verdict_6dof": rep["verdict"],
+           "verdict_line": verdict_file.read_text().strip() if verdict_file.is_file() else None,
+           "kept_coefficients": [k["coefficients"] for k in rep["search"]["kept_starts"]],
            "kept_chi2": [k["chi2"] for k in rep["search"]["kept_starts"]],
            "warnings": rep["warnings"]}
     for name, c in rep["coefficients"].items():
@@ -104,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--orientations", type=int, default=12)
     p.add_argument("--guesses", type=int, default=2, help="coefficient starts (1 or 2)")
     p.add_argument("--work", type=Path, default=Path("/tmp/transport_6dof_twin3"))
+    p.add_argument("--out-name", default="compare_6dof_burn", help="compare's folder per seed")
+    p.add_argument("--defaults", action="store_true", help="compare's default SearchSettings")
+    p.add_argument("--reuse", action="store_true", help="score an existing report, no fit")
     p.add_argument("--table", default=None, help="fourth-pass JSONL -> markdown table, and stop")
     a = p.parse_args(argv)
     warnings.filterwarnings("ignore")
@@ -111,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
         print(table([json.loads(line) for line in open(a.table) if line.strip()]))
         return 0
     for seed in a.seeds:
-        print(json.dumps(fourth(seed, a.work, a.stride, a.orientations, a.guesses)), flush=True)
+        print(json.dumps(fourth(seed, a.work, a.stride, a.orientations, a.guesses, a.out_name,
+                                a.defaults, a.reuse)), flush=True)
     return 0
 
 

@@ -29,7 +29,8 @@ rad/s: 12 nuisance parameters.
 
 The whitened residuals ``L^-1 (p_model(t_k) - p_k)`` (``L L^T`` the data covariance, as
 :func:`fbtrack.transport.fit.fit_3dof`) are minimised with optimistix's Levenberg-Marquardt
-(forward-mode derivatives through diffrax, RK4 at a fixed step); the Laplace covariance is
+(forward-mode derivatives through diffrax, RK4 at a fixed step; the parameters scaled by
+the Jacobian's column norms at each solve's start, see :func:`_solve`); the Laplace covariance is
 ``(J^T J)^-1`` at the optimum. A tumbling body's path depends strongly on its initial
 orientation and spin, and the least-squares surface has many local minima:
 :func:`fit_6dof_restarts` runs several given starts and keeps the lowest chi^2;
@@ -375,15 +376,42 @@ def _laplace(theta: jax.Array, pb: _Problem) -> tuple[jax.Array, jax.Array, jax.
     return jnp.linalg.pinv(h, hermitian=True), jnp.sum(r * r), jnp.linalg.slogdet(h)[1]
 
 
+def _scaled_residuals(u: jax.Array, args: tuple[_Problem, jax.Array]) -> jax.Array:
+    """:func:`_residuals` of ``theta = u * scale`` (``args = (problem, scale (P,))``)."""
+    pb, scale = args
+    return _residuals(u * scale, pb)
+
+
+def _jacobi_scale(theta: jax.Array, pb: _Problem) -> jax.Array:
+    """(P,) ``1 / |J_j|``, the whitened residuals' Jacobian column norms at ``theta`` (floored
+    at 1e-6 of the largest; 1 where none is finite and positive)."""
+    col = jnp.linalg.norm(jax.jacfwd(_residuals)(theta, pb), axis=0)
+    col = jnp.where(jnp.isfinite(col), col, 0.0)
+    floor = jnp.maximum(col, 1e-6 * jnp.max(col))
+    return jnp.where(floor > 0.0, 1.0 / jnp.where(floor > 0.0, floor, 1.0), 1.0)
+
+
 @eqx.filter_jit
 def _solve(theta0: jax.Array, pb: _Problem, rtol: float, atol: float, max_steps: int):
     """LM from ``theta0``, and the Laplace approximation where it ended: one compilation for
-    both (the Jacobian at the end costs about one LM step; compiling it apart cost more)."""
+    both (the Jacobian at the end costs about one LM step; compiling it apart cost more).
+
+    LM runs on ``u = theta / s``, ``s`` the inverse Jacobian column norms at ``theta0``
+    (Marquardt's scaling, frozen at the start: every column of unit norm). Why: optimistix's
+    LM damps with ``lambda I``, and the parameters' whitened sensitivities span 23 (a body
+    rate, per rad/s) to 7600 (log ca0) on the rendered twin's 5 s flight; to hold the stiff
+    directions lambda rose to ~1e6, where the soft ones (the body rates, damping_cd, cm1)
+    moved ~1e-3 of their Gauss-Newton step per step: the whole-path fit crawled (chi^2 -0.01
+    per 25 steps, 400 steps not converged). Scaled, the same starts converge in 70-200 steps
+    (experiments/transport_6dof_twin, fifth pass). The convergence test (optimistix's Cauchy
+    test on ``u`` and the residuals) is unchanged by the scaling in its relative part."""
+    scale = _jacobi_scale(theta0, pb)
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    sol = optx.least_squares(_residuals, solver, theta0, args=pb, max_steps=max_steps,
-                             throw=False)
-    cov, chi2, logdet = _laplace(sol.value, pb)
-    return (sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"], chi2,
+    sol = optx.least_squares(_scaled_residuals, solver, theta0 / scale, args=(pb, scale),
+                             max_steps=max_steps, throw=False)
+    theta = sol.value * scale
+    cov, chi2, logdet = _laplace(theta, pb)
+    return (theta, sol.result == optx.RESULTS.successful, sol.stats["num_steps"], chi2,
             cov, logdet)
 
 
@@ -530,10 +558,11 @@ def _finish(current: list, free: tuple[str, ...], rtol: float, atol: float, max_
 def _solve_chunked(theta: jax.Array, pb: _Problem, rtol: float, atol: float, max_steps: int,
                    chunk: int) -> tuple:
     """:func:`_solve` run in pieces of ``chunk`` LM steps (each from where the last ended,
-    the damping started afresh) until it converges or ``max_steps`` are spent (rounded up to
-    whole pieces). Why: the step limit is static under jit, so the screening's short fits and
-    a whole-path fit with another limit compiled twice (~10 s of CPU each); in pieces of the
-    screening's length they share one compilation. ``num_steps`` is the total."""
+    the damping and the parameters' scaling started afresh there) until it converges or
+    ``max_steps`` are spent (rounded up to whole pieces). Why: the step limit is static under
+    jit, so the screening's short fits and a whole-path fit with another limit compiled twice
+    (~10 s of CPU each); in pieces of the screening's length they share one compilation.
+    ``num_steps`` is the total."""
     total = 0
     while True:
         out = _solve(theta, pb, rtol, atol, chunk)

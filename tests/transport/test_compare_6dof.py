@@ -1,12 +1,13 @@
-"""``fbtrack compare EXPERIMENT --model 6dof`` end to end on a tiny experiment: a 1 s flight of
-the sample's slab simulated by the 6-DOF model itself (the held mass, size, burning law and air
-density are the ones compare builds; the coefficients 7-25 % off its built-in start), tilted and
-spinning, in the tunnel air of test_compare's fan log. Its detections are made from the truth:
-the true centre through the built-in rig's cameras (pinhole, undistorted pixels) with 1 px
-noise, as ``results/detections.csv`` beside ``results/calibration.json``; the estimator's path
-is the truth plus 2 mm noise (``results/trajectory.csv``: the starts' position and the verdict's
-path rows). The command fits the detections through the cameras from starts that do not know
-the orientation, simulates, judges and writes; the test reads the files back."""
+"""``fbtrack compare EXPERIMENT --model 6dof`` end to end on a tiny experiment: a 1 s flight of the
+sample's slab simulated by the 6-DOF model itself (the mass, size and air density are the ones
+compare builds; the coefficients 7-25 % off its built-in start; a burning law that flames out
+and burns out inside the flight, unlike compare's start law), tilted and spinning, in the tunnel
+air of test_compare's fan log. Its detections are made from the truth: the true centre through
+the built-in rig's cameras (pinhole, undistorted pixels) with 1 px noise, as
+``results/detections.csv`` beside ``results/calibration.json``; the estimator's path is the
+truth plus 2 mm noise (``results/trajectory.csv``: the starts' position and the verdict's path
+rows). The command fits the detections through the cameras from starts that do not know the
+orientation, simulates, judges and writes; the test reads the files back."""
 
 from __future__ import annotations
 
@@ -34,6 +35,9 @@ from fbtrack.transport.integrate import enable_x64
 TIMES = np.arange(0.0, 1.0, 1.0 / 30.0)
 #: The flight's coefficients; compare starts from bark_slab_6dof's (1.17, 0.45, 0.10, 1.2).
 TRUE = {"ca0": 1.30, "cn90": 0.50, "cm1": 0.12, "damping_cd": 1.5}
+#: Its burning law: flame-out and burnout inside the flight.
+TRUE_BURN = {"t_flame_out": 0.45, "t_burnout": 0.85, "char_fraction": 0.35,
+             "ash_fraction": 0.20}
 PIXEL_SD = 1.0
 #: Starting orientations of the search (x 3 spin axes): few, to keep the test short.
 ORIENTATIONS = 3
@@ -44,9 +48,11 @@ def _flight() -> np.ndarray:
     start burning law for a flight of TIMES[-1] s; standard air) with TRUE."""
     enable_x64()
     m0, t_end = 0.015, float(TIMES[-1])
-    t_f = min(7.0, 0.4 * t_end)       # compare._start_model's phases for a short flight
-    burn = BurnLaw.from_phases(m0, 0.24 * m0, 0.05 * m0, t_f, max(min(28.0, 0.9 * t_end),
-                                                                  t_f + 1.0))
+    # Not compare's start law (flame-out 0.39 s, burnout 1.39 s, char 0.24, ash 0.05): compare
+    # fits the phases (SearchSettings.free_burning), started at the 3-DOF fit's to the path.
+    burn = BurnLaw.from_phases(m0, TRUE_BURN["char_fraction"] * m0,
+                               TRUE_BURN["ash_fraction"] * m0, TRUE_BURN["t_flame_out"],
+                               TRUE_BURN["t_burnout"])
     model = RigidBody6DOF(burn=burn, dims0=(0.10, 0.05, 0.03),
                           aero=CrossFlow(ca0=TRUE["ca0"], cn90=TRUE["cn90"], cm1=TRUE["cm1"]),
                           area_ref0=0.10 * 0.05, length_ref0=0.10,
@@ -110,7 +116,11 @@ def test_6dof_fitted_through_the_cameras_recovers_its_coefficients(experiment: P
     assert report["data"]["fitted"] == "pixels" and report["data"]["detections"] == n_det
     assert report["n_data"] == report["data"]["n_residuals"] == 2 * n_det
     assert report["converged"] and report["verdict"] == "agrees"
-    # The noise's chi^2: 180 pixel residuals, 16 parameters (5-95 % of chi^2_164: 135-195).
+    # The burning phases are fitted beside the coefficients (SearchSettings.free_burning; held
+    # at compare's start law, this flight's fit ends at chi^2 263 with ca0, cn90, cm1 and
+    # damping_cd all outside their intervals).
+    assert set(report["coefficients"]) == set(TRUE) | set(TRUE_BURN)
+    # The noise's chi^2: 180 pixel residuals, 20 parameters (5-95 % of chi^2_160: 131-190).
     assert 125.0 < report["chi2"] < 205.0, report["chi2"]
     for name, value in TRUE.items():
         c = report["coefficients"][name]
@@ -122,7 +132,9 @@ def test_6dof_fitted_through_the_cameras_recovers_its_coefficients(experiment: P
     assert not report["coefficients"]["cm1"]["lo90"] <= 0.10 <= report["coefficients"]["cm1"][
         "hi90"]
     search = report["search"]
-    assert search["starts_tried"] == 3 * ORIENTATIONS and search["kept"] == 3
+    # Two coefficient starts (the built-in slab's and the stiff one), each from every
+    # orientation x spin start, two kept of each.
+    assert search["starts_tried"] == 2 * 3 * ORIENTATIONS and search["kept"] == 4
     chis = [k["chi2"] for k in search["kept_starts"]]
     assert min(chis) == pytest.approx(report["chi2"])
     # The valley rule: the best start is in its own valley.
@@ -135,8 +147,8 @@ def test_6dof_fitted_through_the_cameras_recovers_its_coefficients(experiment: P
     pix = summary[summary["scored_on"] == "pixels"]
     assert set(pix.index) == {f"{a}_{c}" for a in "uv" for c in ("front", "left", "top")}
     assert (pix["n"] == len(TIMES)).all()
-    # The model's own flight through the cameras: residuals as the 1 px noise (16 parameters
-    # fitted to 180 data: sqrt(164/180) = 0.95 on average).
+    # The model's own flight through the cameras: residuals as the 1 px noise (20 parameters
+    # fitted to 180 data: sqrt(160/180) = 0.94 on average).
     assert np.all((pix["z_rms"] > 0.7) & (pix["z_rms"] < 1.25)), pix["z_rms"].to_dict()
     path = summary[summary["scored_on"] == "trajectory"]
     assert set(path.index) == {"x", "y", "z"} and np.all(path["z_rms"] < 1.5)

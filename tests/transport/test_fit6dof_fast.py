@@ -133,3 +133,27 @@ def test_pixel_data_projects_as_the_cameras_and_gates_gross_errors():
     pix = _Pixels(time_index=data.time_index, K=data.K[data.camera_index],
                   R=data.R[data.camera_index], t=data.t[data.camera_index])
     assert np.max(np.abs(np.asarray(pix.project(path)) - data.uv)) < 1e-6
+
+
+def test_lm_runs_on_the_parameters_scaled_by_their_jacobian_columns(case):
+    """Optimistix's LM damps with lambda I, so _solve fits theta / s with s the inverse column
+    norms of the whitened residuals' Jacobian at the start: here the raw columns span a factor
+    > 100 (log ca0 and the position against a body rate), the scaled ones are all of unit
+    norm; a problem that sees nothing (every residual masked, no pull) is left unscaled."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+
+    from fbtrack.transport.fit6dof import _jacobi_scale, _residuals, _starts
+
+    fit, data, air, y_start = case
+    thetas, problems = _starts(data, with_aero(fit.model, GUESS), air, [y_start], None, AERO,
+                               DT)
+    theta, pb = thetas[0], problems[0]
+    jac = np.asarray(jax.jacfwd(_residuals)(theta, pb))
+    col = np.linalg.norm(jac, axis=0)
+    assert col.max() / col.min() > 100.0
+    scale = np.asarray(_jacobi_scale(theta, pb))
+    assert np.allclose(np.linalg.norm(jac * scale, axis=0), 1.0, rtol=1e-10)
+    blind = eqx.tree_at(lambda p: p.mask, pb, jnp.zeros_like(pb.mask))
+    assert np.array_equal(np.asarray(_jacobi_scale(theta, blind)), np.ones(len(theta)))
