@@ -133,9 +133,10 @@ def whole(seed: int, work: Path, variant: str, max_steps: int, which: list[int])
               flush=True)
 
 
-def truth_start(seed: int, work: Path, max_steps: int) -> None:
-    """The whole-path fit (scaled LM) in compare's model and air from the truth: its state at
-    the data's first time, its coefficients and burning phases."""
+def truth_start(seed: int, work: Path, max_steps: int, true_air: bool = False) -> None:
+    """The whole-path fit (scaled LM) in compare's model and air (``true_air``: the truth's
+    air instead) from the truth: its state at the data's first time, its coefficients and
+    burning phases."""
     import equinox as eqx
     import jax.numpy as jnp
     from run import TRUE, render
@@ -155,6 +156,8 @@ def truth_start(seed: int, work: Path, max_steps: int) -> None:
     values = TRUE | fit6dof.burn_values(truth["model"])
     th0 = np.concatenate([fit6dof._to_scale(free, values), y[0:6], np.zeros(3), y[10:13]])
     pb = eqx.tree_at(lambda p: p.q_ref, pb, jnp.asarray(y[6:10] / np.linalg.norm(y[6:10])))
+    if true_air:
+        pb = eqx.tree_at(lambda p: p.air, pb, truth["air"])
     r0 = np.asarray(fit6dof._residuals(jnp.asarray(th0), pb))
     print(json.dumps({"seed": seed, "t_truth": float(ts[k0]), "t0": float(pb.t[0]),
                       "chi2_truth_in_compare_model": float(np.sum(r0[:-len(th0)] ** 2))}),
@@ -164,6 +167,7 @@ def truth_start(seed: int, work: Path, max_steps: int) -> None:
         out = solve_variant(jnp.asarray(th0), pb, 1e-8, 1e-8, max_steps, scaled, False)
         coef = fit6dof._natural_np(np.asarray(out[0])[:nf], free, np.asarray(pb.fixed))
         print(json.dumps({"seed": seed, "from": "truth", "scaled": scaled,
+                          "air": "true" if true_air else "compare's",
                           "chi2": float(out[3]), "steps": int(out[2]),
                           "converged": bool(out[1]), "s": time.perf_counter() - t,
                           **{n: float(c) for n, c in zip(free, coef, strict=True)}}),
@@ -177,13 +181,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variant", default="chunked")
     p.add_argument("--max-steps", type=int, default=400)
     p.add_argument("--which", type=int, nargs="*", default=[])
+    p.add_argument("--true-air", action="store_true", help="truth: fly in the true air")
     p.add_argument("--work", type=Path, default=Path("/tmp/transport_6dof_twin3"))
     a = p.parse_args(argv)
     warnings.filterwarnings("ignore")
     if a.what == "capture":
         capture(a.seed, a.work)
     elif a.what == "truth":
-        truth_start(a.seed, a.work, a.max_steps)
+        truth_start(a.seed, a.work, a.max_steps, a.true_air)
     else:
         whole(a.seed, a.work, a.variant, a.max_steps, a.which)
     return 0
