@@ -29,9 +29,9 @@ rad/s: 12 nuisance parameters.
 
 The whitened residuals ``L^-1 (p_model(t_k) - p_k)`` (``L L^T`` the data covariance, as
 :func:`fbtrack.transport.fit.fit_3dof`) are minimised with optimistix's Levenberg-Marquardt
-(forward-mode derivatives through diffrax, RK4 at a fixed step; the parameters scaled by
-the Jacobian's column norms at each solve's start, see :func:`_solve`); the Laplace covariance is
-``(J^T J)^-1`` at the optimum. A tumbling body's path depends strongly on its initial
+(forward-mode derivatives through diffrax, RK4 at a fixed step; in the search the parameters
+scaled by the Jacobian's column norms at each solve's start, see :func:`_solve`); the Laplace
+covariance is ``(J^T J)^-1`` at the optimum. A tumbling body's path depends strongly on its initial
 orientation and spin, and the least-squares surface has many local minima:
 :func:`fit_6dof_restarts` runs several given starts and keeps the lowest chi^2;
 :func:`fit_6dof_search` needs no knowledge of the orientation (starts uniform over SO(3) times
@@ -392,20 +392,24 @@ def _jacobi_scale(theta: jax.Array, pb: _Problem) -> jax.Array:
 
 
 @eqx.filter_jit
-def _solve(theta0: jax.Array, pb: _Problem, rtol: float, atol: float, max_steps: int):
+def _solve(theta0: jax.Array, pb: _Problem, rtol: float, atol: float, max_steps: int,
+           scaled: bool = False):
     """LM from ``theta0``, and the Laplace approximation where it ended: one compilation for
     both (the Jacobian at the end costs about one LM step; compiling it apart cost more).
 
-    LM runs on ``u = theta / s``, ``s`` the inverse Jacobian column norms at ``theta0``
-    (Marquardt's scaling, frozen at the start: every column of unit norm). Why: optimistix's
-    LM damps with ``lambda I``, and the parameters' whitened sensitivities span 23 (a body
-    rate, per rad/s) to 7600 (log ca0) on the rendered twin's 5 s flight; to hold the stiff
-    directions lambda rose to ~1e6, where the soft ones (the body rates, damping_cd, cm1)
-    moved ~1e-3 of their Gauss-Newton step per step: the whole-path fit crawled (chi^2 -0.01
-    per 25 steps, 400 steps not converged). Scaled, the same starts converge in 70-200 steps
-    (experiments/transport_6dof_twin, fifth pass). The convergence test (optimistix's Cauchy
-    test on ``u`` and the residuals) is unchanged by the scaling in its relative part."""
-    scale = _jacobi_scale(theta0, pb)
+    ``scaled``: LM runs on ``u = theta / s``, ``s`` the inverse Jacobian column norms at
+    ``theta0`` (Marquardt's scaling, frozen at the start: every column of unit norm). Why:
+    optimistix's LM damps with ``lambda I``, and the parameters' whitened sensitivities span
+    23 (a body rate, per rad/s) to 7600 (log ca0) on the rendered twin's 5 s pixel fit; to
+    hold the stiff directions lambda rose to ~1e6, where the soft ones (the body rates,
+    damping_cd, cm1) moved ~1e-3 of their Gauss-Newton step per step: the whole-path fit
+    crawled (chi^2 -0.02 per 25 steps, 400 steps not converged). Scaled, the same starts
+    converge in 170-200 steps (experiments/transport_6dof_twin, fifth pass). It is not
+    better everywhere: test_fit6dof.py's 2 s path from a near start converges in 82 steps
+    unscaled, 393 scaled (same optimum), so :func:`fit_6dof_search` scales and
+    :func:`fit_6dof` does not, by default. The convergence test (optimistix's Cauchy test on
+    ``u`` and the residuals) is unchanged by the scaling in its relative part."""
+    scale = _jacobi_scale(theta0, pb) if scaled else jnp.ones_like(theta0)
     solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     sol = optx.least_squares(_scaled_residuals, solver, theta0 / scale, args=(pb, scale),
                              max_steps=max_steps, throw=False)
@@ -488,7 +492,7 @@ class Fit6DOF(eqx.Module):
 def fit_6dof(data: FlightData, model: RigidBody6DOF, air: Any = None, *, y0: Any,
              free: tuple[str, ...] = AERO, guess: dict[str, float] | None = None,
              dt: float = 0.004, rtol: float = 1e-8, atol: float = 1e-8,
-             max_steps: int = 200) -> Fit6DOF:
+             max_steps: int = 200, scaled: bool = False) -> Fit6DOF:
     """Fit the free aerodynamic coefficients and the initial state (module docstring) of
     ``model`` to ``data`` from one start.
 
@@ -511,16 +515,18 @@ def fit_6dof(data: FlightData, model: RigidBody6DOF, air: Any = None, *, y0: Any
         RK4 step (s); take it below a tenth of the fastest rotation period.
     rtol, atol, max_steps:
         Levenberg-Marquardt tolerances and step limit.
+    scaled:
+        LM on the parameters scaled by the Jacobian's column norms at the start (:func:`_solve`).
     """
     return fit_6dof_restarts(data, model, air, starts=[y0], free=free, guesses=[guess or {}],
-                             dt=dt, rtol=rtol, atol=atol, max_steps=max_steps)
+                             dt=dt, rtol=rtol, atol=atol, max_steps=max_steps, scaled=scaled)
 
 
 def fit_6dof_restarts(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
                       starts: list[Any], free: tuple[str, ...] = AERO,
                       guesses: list[dict[str, float]] | None = None, dt: float = 0.004,
                       rtol: float = 1e-8, atol: float = 1e-8,
-                      max_steps: int = 200) -> Fit6DOF:
+                      max_steps: int = 200, scaled: bool = False) -> Fit6DOF:
     """:func:`fit_6dof` from several starts, keeping the lowest chi^2.
 
     ``starts``: initial states (13,) at ``data.times[0]``, one per start; ``guesses``: the
@@ -532,11 +538,11 @@ def fit_6dof_restarts(data: FlightData, model: RigidBody6DOF, air: Any = None, *
     free = _check_free(model, free)
     thetas, problems = _starts(data, model, air, starts, guesses, free, dt)
     return _finish(list(zip(thetas, problems, strict=True)), free, rtol, atol, max_steps,
-                   len(thetas))
+                   len(thetas), scaled=scaled)
 
 
 def _finish(current: list, free: tuple[str, ...], rtol: float, atol: float, max_steps: int,
-            n_starts: int, chunk: int | None = None) -> Fit6DOF:
+            n_starts: int, chunk: int | None = None, scaled: bool = False) -> Fit6DOF:
     """Fit every (theta, problem) of ``current`` to the whole data; the lowest chi^2 is the
     fit, each start's chi^2 and coefficients recorded on it. ``chunk``: run LM in pieces of
     that many steps (:func:`_solve_chunked`)."""
@@ -544,8 +550,8 @@ def _finish(current: list, free: tuple[str, ...], rtol: float, atol: float, max_
     chis, coefs = [], []
     nf = len(free)
     for theta0, pb in current:
-        out = (_solve(theta0, pb, rtol, atol, max_steps) if chunk is None
-               else _solve_chunked(theta0, pb, rtol, atol, max_steps, chunk))
+        out = (_solve(theta0, pb, rtol, atol, max_steps, scaled) if chunk is None
+               else _solve_chunked(theta0, pb, rtol, atol, max_steps, chunk, scaled))
         chis.append(float(out[3]))
         coefs.append(tuple(float(c) for c in
                            _natural_np(np.asarray(out[0])[:nf], free, np.asarray(pb.fixed))))
@@ -556,7 +562,7 @@ def _finish(current: list, free: tuple[str, ...], rtol: float, atol: float, max_
 
 
 def _solve_chunked(theta: jax.Array, pb: _Problem, rtol: float, atol: float, max_steps: int,
-                   chunk: int) -> tuple:
+                   chunk: int, scaled: bool = False) -> tuple:
     """:func:`_solve` run in pieces of ``chunk`` LM steps (each from where the last ended,
     the damping and the parameters' scaling started afresh there) until it converges or
     ``max_steps`` are spent (rounded up to whole pieces). Why: the step limit is static under
@@ -565,7 +571,7 @@ def _solve_chunked(theta: jax.Array, pb: _Problem, rtol: float, atol: float, max
     ``num_steps`` is the total."""
     total = 0
     while True:
-        out = _solve(theta, pb, rtol, atol, chunk)
+        out = _solve(theta, pb, rtol, atol, chunk, scaled)
         total += int(out[2])
         theta = out[0]
         if bool(out[1]) or total >= max_steps or int(out[2]) == 0:
@@ -612,7 +618,7 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
                     screen_steps: int = 40, keep: int = 3, screen_prior: float = 0.3,
                     dt: float = 0.004,
                     rtol: float = 1e-8, atol: float = 1e-8,
-                    max_steps: int = 200) -> Fit6DOF:
+                    max_steps: int = 200, scaled: bool = True) -> Fit6DOF:
     """A 6-DOF fit whose starts do not know the orientation: screened on a prefix of the path,
     the best few carried on to all of it, the lowest chi^2 kept.
 
@@ -639,7 +645,10 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
     In the prefix stages the coefficients are pulled to their start by a Gaussian of sd
     ``screen_prior`` on the log scale (0: none; a short prefix cannot hold them: left free they
     run off, e.g. damping_cd to 0.05); the whole-path fit and its Laplace covariance have no
-    pull.
+    pull. ``scaled`` (default on here): every LM solve on the parameters scaled by the
+    Jacobian's column norms at its start (:func:`_solve`; unscaled, the rendered twin's
+    whole-path fits stalled short of their minima, and the search ended at chi^2 109 where
+    scaled it ends at 56 on 264 with the truth's coefficients).
 
     Both stages share one compilation (the prefix is a mask on the whitened residuals; the
     whole-path fit runs in pieces of ``screen_steps`` LM steps, each from where the last
@@ -676,7 +685,7 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
         for theta0, pb in current:
             short = eqx.tree_at(lambda p: (p.mask, p.prior_weight, p.t_stop), pb,
                                 (prefix, pull, t_stop))
-            theta, _, _, chi2, _, _ = _solve(theta0, short, rtol, atol, screen_steps)
+            theta, _, _, chi2, _, _ = _solve(theta0, short, rtol, atol, screen_steps, scaled)
             screened.append((float(chi2) if np.isfinite(float(chi2)) else np.inf, theta, pb))
         # The first stage ranks every start (per coefficient guess); later ones carry the
         # kept ones on.
@@ -685,7 +694,7 @@ def fit_6dof_search(data: FlightData, model: RigidBody6DOF, air: Any = None, *,
             order = np.concatenate([[i for i in order if group[i] == g][:keep]
                                     for g in range(len(sets))]).astype(int)
         current = [screened[i][1:] for i in order]
-    return _finish(current, free, rtol, atol, max_steps, len(thetas),
+    return _finish(current, free, rtol, atol, max_steps, len(thetas), scaled=scaled,
                    chunk=screen_steps if screen_steps < max_steps else None)
 
 

@@ -136,8 +136,9 @@ def test_pixel_data_projects_as_the_cameras_and_gates_gross_errors():
 
 
 def test_lm_runs_on_the_parameters_scaled_by_their_jacobian_columns(case):
-    """Optimistix's LM damps with lambda I, so _solve fits theta / s with s the inverse column
-    norms of the whitened residuals' Jacobian at the start: here the raw columns span a factor
+    """Optimistix's LM damps with lambda I, so _solve (scaled, as the search runs it) fits
+    theta / s with s the inverse column norms of the whitened residuals' Jacobian at the
+    start: here the raw columns span a factor
     > 100 (log ca0 and the position against a body rate), the scaled ones are all of unit
     norm; a problem that sees nothing (every residual masked, no pull) is left unscaled."""
     import equinox as eqx
