@@ -59,6 +59,9 @@ def compare_model_file(fitted: str | Path, model_path: str | Path, out_dir: str 
 
 #: Transport models ``fbtrack compare --model`` fits itself (anything else is a trajectory file).
 TRANSPORT_MODELS = ("3dof", "6dof")
+#: The path's velocity rows, shown but not judged when a 6-DOF fit was fitted to the pixels
+#: (:func:`compare_transport_model`).
+_SMOOTHED_VELOCITIES = ("vx", "vy", "vz", "speed")
 
 
 @dataclass(frozen=True)
@@ -183,7 +186,10 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
     pixels the rows are the path's quantities *and* one per camera and image axis
     (``u_front``, ``v_front``, ...): ``z_rms`` the RMS of the pixel residuals over their sd
     (``sqrt(chi2 / n)`` of that camera's axis), ``inside90`` the fraction within
-    +-1.645 sd: the same rule on what was fitted and on the estimator's path.
+    +-1.645 sd: the same rule on what was fitted and on the estimator's path, except the
+    path's velocities (vx, vy, vz, speed): they are the smoother's, which cannot follow a
+    tumbling body's flutter, so for a fit to the pixels they are shown (``judged`` False in
+    the summary) and the evidence says so; velocity is in the pixels that are judged.
 
     Writes into ``out_dir`` (default ``results/``): ``model_comparison.csv`` (summary, with
     the verdict), ``model_comparison_frames.csv``, ``model_comparison.png``,
@@ -228,10 +234,8 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
         model_tab = tc.model_table(fit, times[times >= float(fit_start(trajectory))], air)
         params = tc.parameters_table(fit)
     cmp = compare_with_model(trajectory, model_tab, quantities)
-    scored = cmp.summary
-    if kind == "6dof":   # the pixel rows (fitted to pixels) are judged beside the path's
-        scored = pd.concat([scored.assign(scored_on="trajectory"), extra], ignore_index=True)
-    word, evidence = tc.verdict(scored)
+    scored, word, evidence = judge_comparison(cmp.summary, extra,
+                                              source if kind == "6dof" else "path")
     line = f"{kind} {word}: {evidence}"
     out = Path(out_dir) if out_dir is not None else exp.results_dir
     out.mkdir(parents=True, exist_ok=True)
@@ -257,6 +261,40 @@ def compare_transport_model(experiment: str | Path, kind: str = "3dof",
     s = atomic_write_text(out / "model_comparison.csv", summary.to_csv(index=False))
     return ComparisonFiles(s, line, (s, *written))
 
+
+
+def judge_comparison(path_rows: pd.DataFrame, pixel_rows: pd.DataFrame | None = None,
+                     source: str = "path") -> tuple[pd.DataFrame, str, str]:
+    """The verdict of a transport model against the measurement: ``(rows, word, evidence)``.
+
+    ``path_rows``: :func:`~fbtrack.analysis.model_comparison.compare_with_model`'s summary
+    (one row per path quantity); ``pixel_rows``: a 6-DOF pixel fit's :func:`pixel_summary`
+    (or None); ``source``: what the model was fitted to, ``"pixels"`` or ``"path"``. The rows
+    come back together with ``scored_on`` ("trajectory" / "pixels") and ``judged``; the word
+    and evidence are :func:`fbtrack.transport.compare.verdict`'s on the judged rows.
+
+    A model fitted to the pixels is judged on them and on the measured positions, and its
+    path velocities (:data:`_SMOOTHED_VELOCITIES`) are shown, not judged, saying so in the
+    evidence: the measured velocities are the smoother's posterior, whose random-acceleration
+    prior cannot follow a tumbling body's flutter (7 rad/s on the twin's slab), so a model
+    that flies the pixels to their noise still "misses" them (v_x z_rms 10-29 on three twin
+    flights). The velocity is in the pixels."""
+    from fbtrack.transport import compare as tc
+
+    rows = path_rows.assign(scored_on="trajectory", judged=True)
+    if pixel_rows is not None:
+        rows = pd.concat([rows, pixel_rows.assign(scored_on="pixels", judged=True)],
+                         ignore_index=True)
+    if source == "pixels":
+        rows.loc[rows["quantity"].isin(_SMOOTHED_VELOCITIES)
+                 & (rows["scored_on"] == "trajectory"), "judged"] = False
+    word, evidence = tc.verdict(rows[rows["judged"]])
+    shown = rows.loc[~rows["judged"], "quantity"].tolist()
+    if shown:
+        evidence += (f"; shown, not judged: {', '.join(shown)} (a fit to the pixels is judged "
+                     "on them and the measured positions: the measured velocities are a "
+                     "smoother's, which does not follow the model's tumbling flutter)")
+    return rows, word, evidence
 
 #: What a 6-DOF comparison fits (``fbtrack compare --data``; :func:`compare_transport_model`).
 DATA_CHOICES = ("auto", "pixels", "path")

@@ -83,6 +83,33 @@ def test_verdict_rule() -> None:
         verdict(s.assign(n=0))
 
 
+
+def test_a_pixel_fit_is_judged_on_its_pixels_and_positions_not_the_smoothed_velocities() -> None:
+    """A tumbling model that flies the pixels to their noise "misses" the smoother's velocities
+    (the twin's slab: v_x z_rms 10-29); fitted to the pixels it is judged on them and the
+    positions, the velocity rows shown and named; fitted to the path, the same rows count."""
+    from fbtrack.compare import judge_comparison
+
+    path = pd.DataFrame({"quantity": ["x", "y", "z", "vx", "vy", "vz", "speed"], "n": 50,
+                         "z_rms": [0.8, 0.3, 0.3, 12.0, 9.0, 3.0, 2.5],
+                         "inside90": [0.95, 1.0, 1.0, 0.1, 0.1, 0.4, 0.5]})
+    pixels = pd.DataFrame({"quantity": ["u_front", "v_front"], "n": 90, "z_rms": [0.95, 1.0],
+                           "inside90": [0.9, 0.88]})
+    rows, word, evidence = judge_comparison(path, pixels, "pixels")
+    assert word == "agrees", evidence
+    assert "shown, not judged: vx, vy, vz, speed" in evidence
+    assert rows.set_index("quantity")["judged"].to_dict() == {
+        "x": True, "y": True, "z": True, "vx": False, "vy": False, "vz": False, "speed": False,
+        "u_front": True, "v_front": True}
+    assert set(rows["scored_on"]) == {"trajectory", "pixels"}
+    # A position the model misses still fails a pixel fit.
+    bad = path.assign(z_rms=[0.8, 0.3, 2.6, 12.0, 9.0, 3.0, 2.5])
+    assert judge_comparison(bad, pixels, "pixels")[1] == "disagrees"
+    # Fitted to the path (its velocities came from the same smoother as the data), all count.
+    rows, word, evidence = judge_comparison(path, None, "path")
+    assert word == "disagrees" and evidence.endswith("fails on vx, vy, vz, speed)")
+    assert rows["judged"].all() and "not judged" not in evidence
+
 def test_3dof_fitted_to_its_own_flight_agrees(tmp_path: Path, capsys) -> None:
     exp = _experiment(tmp_path / "own")
     assert main(["compare", str(exp), "--model", "3dof"]) == 0
