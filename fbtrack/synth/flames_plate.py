@@ -46,7 +46,7 @@ from fbtrack.synth.body_shapes import PLATE_INNER, PLATE_OUTER, PLATE_RIM, plate
 from fbtrack.synth.flames_quill import _smoothstep
 from fbtrack.synth.flames_ribbon import CHEMILUMINESCENCE_LINES
 from fbtrack.synth.flames_soot import ember_samples, exposure_mid, window_weights
-from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat
+from fbtrack.synth.mesh_layers import MeshStyle, mesh_layers, splat, splat_points
 from fbtrack.synth.spectral import LAMBDA_NM, SpectralCamera, gaussian_filters
 
 __all__ = [
@@ -825,7 +825,6 @@ class PlateRenderer:
         ember's track moved there), small (0.4 of the ember's size), bright (1250-1500 K,
         cooling to 900 K) and short-lived: 0.08-0.25 s after it was shed; 12 samples over the
         exposure (a streak)."""
-        import cv2
 
         if self.s.ember_gain <= 0 or not embers or self._last is None:
             return
@@ -859,18 +858,7 @@ class PlateRenderer:
             size = 0.4 * float(ember.size)
             pw = (0.9 * plate_blackbody_rgb(T) * np.pi * (0.5 * size) ** 2 * self.s.ember_gain
                   / len(sub))
-            uv = cam.project(pts)
-            dep = cam.depth(pts)
-            ok = np.all(np.isfinite(uv), axis=1) & (dep > 0)
-            if not ok.any():
+            hit = splat_points(cam, pts, pw, (w, h), self.scene.aperture)
+            if hit is None:
                 continue
-            k_px = cam.pixels_per_metre(pts[ok].mean(axis=0))
-            uvk = uv[ok]
-            bx0, by0 = max(0, int(uvk[:, 0].min()) - 3), max(0, int(uvk[:, 1].min()) - 3)
-            bx1, by1 = min(w, int(uvk[:, 0].max()) + 4), min(h, int(uvk[:, 1].max()) + 4)
-            if bx1 <= bx0 or by1 <= by0:
-                continue
-            canvas = splat(uvk - [bx0, by0], pw[ok][:, ::-1] * k_px * k_px, bx1 - bx0, by1 - by0)
-            canvas = cv2.GaussianBlur(canvas, (0, 0), 0.6)
-            canvas *= self.scene.aperture[by0:by1, bx0:bx1, None]
-            self.sensor.add_emitted(frame, (bx0, by0, bx1, by1), canvas)
+            self.sensor.add_emitted(frame, *hit)

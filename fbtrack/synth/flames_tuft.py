@@ -47,7 +47,7 @@ import numpy as np
 from fbtrack.synth.body_shapes import TUFT_SEGMENTS, tuft_fibres
 from fbtrack.synth.flames_quill import _knots, _smoothstep
 from fbtrack.synth.flames_soot import ember_samples, exposure_mid, window_weights
-from fbtrack.synth.mesh_layers import motion_blur, padded_roi, splat
+from fbtrack.synth.mesh_layers import motion_blur, padded_roi, splat, splat_points
 from fbtrack.synth.spectral import LAMBDA_NM, SpectralCamera, gaussian_filters
 
 __all__ = [
@@ -799,7 +799,6 @@ class TuftRenderer:
         """Draw the embers alive during the exposure: glowing fibre fragments (3-4 x the
         ember's size long, 0.6 mm thick) tumbling end over end (40-120 rad/s), 950-1150 K
         cooling as they fade, 12 samples over the exposure."""
-        import cv2
 
         if self.s.ember_gain <= 0 or not embers:
             return
@@ -828,20 +827,8 @@ class TuftRenderer:
             T = 950.0 + 200.0 * np.clip(bright, 0, 1)
             pw = (0.9 * tuft_blackbody_rgb(T) * 0.0006 * length / len(along) * self.s.ember_gain
                   / len(sub))
-            uv = cam.project(samples)
-            dep = cam.depth(samples)
-            ok = np.all(np.isfinite(uv), axis=1) & (dep > 0)
-            if not ok.any():
+            hit = splat_points(cam, samples, pw, (w, h), self.scene.aperture)
+            if hit is None:
                 continue
-            k_px = cam.pixels_per_metre(samples[ok].mean(axis=0))
-            uvk = uv[ok]
-            bx0, by0 = max(0, int(uvk[:, 0].min()) - 3), max(0, int(uvk[:, 1].min()) - 3)
-            bx1, by1 = min(w, int(uvk[:, 0].max()) + 4), min(h, int(uvk[:, 1].max()) + 4)
-            if bx1 <= bx0 or by1 <= by0:
-                continue
-            canvas = splat(uvk - [bx0, by0], np.tile(pw[::-1] * k_px * k_px, (len(uvk), 1)),
-                           bx1 - bx0, by1 - by0)
-            canvas = cv2.GaussianBlur(canvas, (0, 0), 0.6)
-            canvas *= self.scene.aperture[by0:by1, bx0:bx1, None]
-            box = (bx0, by0, bx1, by1)
+            box, canvas = hit
             self.sensor.write(frame, box, self.sensor.linear(frame, box) + canvas)

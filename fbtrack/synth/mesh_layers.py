@@ -201,6 +201,36 @@ def splat(uv: np.ndarray, values: np.ndarray, w: int, h: int) -> np.ndarray:
     return out
 
 
+
+def splat_points(cam, pts: np.ndarray, power: np.ndarray, size: tuple[int, int],
+                 aperture: np.ndarray) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+    """Point emitters (embers, sparks, glowing fibres' samples) as the camera sees them: the
+    points ``pts`` (N, 3) m in the tunnel frame, each giving ``power`` (N, 3) or (3,) RGB at
+    1 px per m (scaled by the camera's px per m squared at their mean), are projected and
+    bilinearly splatted (:func:`splat`) into the pixel box that holds them (3 px margin), blurred
+    by 0.6 px and shaded by the lens ``aperture`` (H, W). Returns ``((x0, y0, x1, y1), canvas)``
+    (canvas (y1 - y0, x1 - x0, 3) float32, BGR) or None where no point lands in front of the
+    camera and inside the ``size`` (w, h) picture."""
+    import cv2
+
+    w, h = size
+    uv = cam.project(pts)
+    dep = cam.depth(pts)
+    ok = np.all(np.isfinite(uv), axis=1) & (dep > 0)
+    if not ok.any():
+        return None
+    k_px = cam.pixels_per_metre(pts[ok].mean(axis=0))
+    uvk = uv[ok]
+    bx0, by0 = max(0, int(uvk[:, 0].min()) - 3), max(0, int(uvk[:, 1].min()) - 3)
+    bx1, by1 = min(w, int(uvk[:, 0].max()) + 4), min(h, int(uvk[:, 1].max()) + 4)
+    if bx1 <= bx0 or by1 <= by0:
+        return None
+    rgb = np.broadcast_to(np.asarray(power), (len(pts), 3))[ok]
+    canvas = splat(uvk - [bx0, by0], rgb[:, ::-1] * k_px * k_px, bx1 - bx0, by1 - by0)
+    canvas = cv2.GaussianBlur(canvas, (0, 0), 0.6)
+    canvas *= aperture[by0:by1, bx0:bx1, None]
+    return (bx0, by0, bx1, by1), canvas
+
 def motion_blur(img: np.ndarray, motion: np.ndarray) -> np.ndarray:
     """Average of ``img`` (h, w, C) over a global-shutter exposure: a line kernel along the
     image motion (du, dv) px over the exposure."""
