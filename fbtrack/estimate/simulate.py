@@ -227,10 +227,10 @@ def pose_covariance(camera: Camera, rotation_sd: float, centre_sd: float) -> np.
     """Covariance (6, 6) of the estimator's pose refinement (d_omega rad, d_t m) for independent
     errors of a camera's rotation (``rotation_sd`` rad per axis, camera frame) and of its centre
     (``centre_sd`` m per axis, tunnel frame): ``d_t = [R c]_x d_omega - R d_c``."""
-    from fbtrack.estimate.camera_jax import hat
-
     R = camera.R_cam_tunnel
-    a = np.asarray(hat(np.asarray(R @ camera.centre)))
+    c = R @ camera.centre
+    # The skew matrix [R c]_x in numpy: this runs in float64 whether or not JAX's x64 is on.
+    a = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
     Sw = np.eye(3) * rotation_sd ** 2
     Sc = np.eye(3) * centre_sd ** 2
     cov = np.zeros((6, 6))
