@@ -242,17 +242,19 @@ def test_drag_characteristic_is_the_drag_balance():
 
 @pytest.mark.slow
 def test_a_worker_killed_mid_stage_loses_no_finished_stage(template, tmp_path):
-    """Two worker processes; the worker running a's detect dies in the middle of it (after the
-    runner took a's lock and marked detect started). Dask runs the task again on a new worker,
-    which breaks the dead worker's lock and redoes detect; nothing finished is redone and the
-    campaign completes. (The lock and the pending marker are tested fast in
+    """One worker process, which dies in the middle of a's detect (after the runner took a's
+    lock and marked detect started). Its nanny starts a new worker process, on which Dask runs
+    the task again; it breaks the dead worker's lock and redoes detect; nothing finished is
+    redone and the campaign completes. (One worker, not two: a new process is the one that
+    must break the lock either way, and each worker process costs ~3 CPU s to start: this test
+    11.7 -> 8.6 CPU s. The lock and the pending marker are tested fast in
     tests/test_pipeline_failures.py.)"""
     from distributed import Client, LocalCluster
 
     path = _campaign(template, tmp_path)
     log = tmp_path / "calls.log"
     plugin = stage_fakes.FakesPlugin(str(log), ("a", "detect"), str(tmp_path / "killed"))
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                       dashboard_address=":0") as cluster, Client(cluster) as c:
         c.register_plugin(plugin)
         s = Campaign.load(path).run(client=c, progress=False, report=False)

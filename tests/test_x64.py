@@ -7,6 +7,7 @@ earlier test made) has switched float64 on for the whole process already.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -50,8 +51,12 @@ _SCRIPT = textwrap.dedent("""
 @pytest.fixture(scope="module")
 def fresh() -> list[dict]:
     """The script's two JSON lines (after every import; after the fit)."""
+    # XLA's optimisation passes off in the fresh interpreter (as the suite's compile-bound
+    # files, tests/conftest.py): a dtype does not depend on them, and the fit's compilation,
+    # this file's whole cost, falls from ~20 to ~13 CPU s.
+    env = {**os.environ, "JAX_DISABLE_MOST_OPTIMIZATIONS": "1"}
     out = subprocess.run([sys.executable, "-c", _SCRIPT], capture_output=True, text=True,
-                         timeout=600)
+                         timeout=600, env=env)
     lines = [json.loads(x) for x in out.stdout.splitlines() if x.startswith("{")]
     assert lines, out.stderr[-3000:]
     return lines + [{"error": out.stderr[-3000:]}] * (2 - len(lines))

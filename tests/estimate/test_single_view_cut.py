@@ -26,6 +26,10 @@ from fbtrack.estimate.simulate import (
 
 from .conftest import assert_structured_matches
 
+# Small solves and one Jacobian probe, compile-bound (seed 11's two solves run in 0.2 s once
+# seed 3 compiled them): XLA's passes off (tests/conftest.py), cold CPU 26 -> 18 s.
+pytestmark = pytest.mark.xla_fast_compile
+
 SECONDS = 3.0
 ALONE = (1.0, 2.0)  # s: only the top camera sees the brand, its detections biased
 BIAS = 25.0  # px on u

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from fbtrack.cli import main
 from fbtrack.estimate.simulate import calibration_about_centres
@@ -16,6 +17,10 @@ from fbtrack.estimate.simulate_throw import (
     thrown_flight,
 )
 from fbtrack.io.calibration import write_calibration
+
+# Compile-bound (the still-air model's fit, its noise EM and emcee's inner model are compiled
+# by this file alone): XLA's passes off (tests/conftest.py), cold CPU 46 -> 36 s.
+pytestmark = pytest.mark.xla_fast_compile
 
 V_T = 12.0  # m/s: a light ball; at 5 m/s its drag is ~1.7 m/s^2
 
