@@ -11,6 +11,12 @@ from fbtrack.estimate.noise import ar1_m_step
 from fbtrack.estimate.simulate import calibration_about_centres
 from fbtrack.estimate.simulate_throw import detections_from_rig, random_rig, thrown_flight
 
+# Compile-bound (the second seed's two fits run in ~1 s): XLA's passes off (tests/conftest.py).
+# The white ballistic fit of three cameras (T padded to 128) is then the same programme as
+# test_gross_errors' ghost fit's first stages: cold CPU 47 -> 43 s alone, and the two files in
+# one process with one cache 81 -> 65 s.
+pytestmark = pytest.mark.xla_fast_compile
+
 
 def _ar1(n, rho, sd, rng):
     e = rng.normal(0, sd, (n, 2))
