@@ -96,7 +96,10 @@ def test_gravity_along_a_stated_direction(tmp_path):
     throw, cams = rotated_frame(throw, cams, seed=5)
     cal = calibration_about_centres(cams, np.deg2rad(0.05), 0.002, 5)
     det = detections_from_rig(throw, cams, pixel_sd=1.0, seed=5)
-    st = FitSettings(gravity=tuple(throw.down), target_ess=300, min_steps=100, max_seconds=10)
+    # At most 400 steps (16 walkers, g alone): a chain of the same length on a fast or a busy
+    # machine (the 10 s limit ran 800 steps on the busy 2-core one).
+    st = FitSettings(gravity=tuple(throw.down), target_ess=300, min_steps=100, max_seconds=10,
+                     max_steps_mcmc=400)
     res = fit(det, cal, None, model="ballistic", settings=st, progress=False)
     g = res.globals.set_index("name").loc["g"]
     assert g["q025"] <= throw.g <= g["q975"], g
@@ -140,10 +143,15 @@ def test_seven_detections_of_a_camera_give_an_assumed_sigma():
 def test_noise_scales_reach_one_optimum_from_far_starts():
     """The EM stopped where it started when a scale was weakly informed; with the probes, starts
     1000x apart reach the same process-noise density and marginal likelihood."""
-    throw = thrown_flight(seconds=1.0, fps=60.0, seed=8, v_T=6.0)  # drag: not ballistic
-    cams = random_rig(throw, 3, seed=8)
-    cal = calibration_about_centres(cams, np.deg2rad(0.05), 0.002, 8)
-    det = detections_from_rig(throw, cams, pixel_sd=1.0, seed=8)
+    # Four cameras, as the other ballistic fits of this file (one compilation for them all; it
+    # was 3 cameras, seed 8). Seed 10 is a case EM alone gets wrong: with the probes off
+    # (noise.PROBE_GAIN = 1e9) the two starts end 760 nats apart, q ratio 0.62; the 4-camera
+    # seeds 9, 11, 12 agree without them, so they would not guard the probes.
+    seed = 10
+    throw = thrown_flight(seconds=1.0, fps=60.0, seed=seed, v_T=6.0)  # drag: not ballistic
+    cams = random_rig(throw, 4, seed=seed)
+    cal = calibration_about_centres(cams, np.deg2rad(0.05), 0.002, seed)
+    det = detections_from_rig(throw, cams, pixel_sd=1.0, seed=seed)
     out = []
     for q0 in (1e-4, 1e-1):
         res = fit(det, cal, None, model="ballistic", mcmc=False, progress=False,
