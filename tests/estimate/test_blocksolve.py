@@ -142,9 +142,14 @@ def _real_problem(tunnel, rig, model, n_runs=1, seconds=1.0, pad=16, offset="aut
     return pb, y
 
 
+# Each variant is its own compilation (~7 s cold). The white pixel errors are checked on the
+# drag and kinematic models; the ballistic model's process Jacobians with AR(1) errors (its
+# process part does not depend on the error model); the centre offset with AR(1) errors, which
+# runs every offset branch of jacobian.py that white errors do (the chains' first frames keep
+# the white "obs" term, and 15 % dropped detections make many of them) plus the AR(1) ones.
 @pytest.mark.parametrize("model,n_runs,offset,ar1", [
-    ("drag", 2, "auto", False), ("kinematic", 1, "auto", False), ("ballistic", 1, "auto", False),
-    ("drag", 2, "on", False), ("drag", 2, "on", True), ("ballistic", 1, "auto", True)])
+    ("drag", 2, "auto", False), ("kinematic", 1, "auto", False), ("drag", 2, "on", True),
+    ("ballistic", 1, "auto", True)])
 def test_direct_jacobians_equal_the_probes(tunnel, rig, model, n_runs, offset, ar1):
     """The structured Jacobian (no probes) equals the generic probes, and its normal equations
     the generic blocks, to rounding: every model, two runs (per-run cameras), Cauchy loss, the
