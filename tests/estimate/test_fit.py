@@ -179,9 +179,11 @@ def test_gauge_cannot_drift(tunnel, rig, nominal_fits):
 
 def test_mcmc_intervals_and_diagnostics(nominal_fits, tunnel):
     flight, det, cal, lap = nominal_fits[0]
+    # At most 300 steps (the 8 s limit ran 300 on the busy 2-core machine): the same chain on a
+    # fast or a busy machine.
     res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
               settings=FitSettings(air_level="joint", noise_iterations=2, target_ess=150,
-                                   min_steps=100, max_seconds=8))
+                                   min_steps=100, max_seconds=8, max_steps_mcmc=300))
     d = res.diagnostics
     assert d["mcmc"] and 0.2 < d["acceptance"] < 0.9 and d["ess"] > 0
     assert res.chain.shape[1:] == (16, 4)

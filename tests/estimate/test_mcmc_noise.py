@@ -121,9 +121,11 @@ def test_fit_samples_the_noise_scales_on_request(tunnel, rig):
     flight = simulate_flight(tunnel, seconds=10.0, seed=seed, air=draw_air(tunnel.air, seed))
     det = detections_from_flight(flight, rig.cameras, seed=seed, tunnel=tunnel)
     cal = calibration_with_errors(rig.cameras, np.deg2rad(0.05), 0.001, seed)
+    # One chunk of 100 steps (what the 15 s limit ran on the busy 2-core machine; a fast one
+    # ran more, at ~0.2 CPU s a step): the same chain on any machine.
     res = fit(det, cal, tunnel, flight.fan_log, mcmc=True, progress=False,
               settings=FitSettings(air_level="joint", mcmc_noise=True, target_ess=50,
-                                   min_steps=60, max_seconds=15))
+                                   min_steps=60, max_seconds=15, max_steps_mcmc=100))
     g = res.globals.set_index("name")
     for cam in ("front", "left", "top"):
         # The twin's pixel noise is 1 px: the sampled sigma's 90 % interval is near it.

@@ -19,8 +19,11 @@ def test_dropped_sphere_gives_g(tunnel, rig, seed):
     det = detections_from_flight(flight, rig.cameras, seed=seed, gap_seconds=0.0,
                                  outlier_fraction=0.0)
     cal = Calibration.from_rig(rig, rotation_sd=np.deg2rad(0.02), translation_sd=5e-4)
+    # At most 300 steps (the 6 s limit ran 500-600 on the busy 2-core machine): the same chain
+    # on a fast or a busy machine.
     res = fit(det, cal, tunnel, None, model="ballistic", progress=False,
-              settings=FitSettings(target_ess=200, min_steps=100, max_seconds=6))
+              settings=FitSettings(target_ess=200, min_steps=100, max_seconds=6,
+                                   max_steps_mcmc=300))
     row = res.globals.set_index("name").loc["g"]
     assert row["q025"] <= 9.80665 <= row["q975"], row
     assert abs(row["median"] - 9.80665) < 0.15
