@@ -145,15 +145,19 @@ def test_walkthrough_fast_blocks(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_walkthrough_end_to_end(tmp_path, monkeypatch):
-    """Every block, on a 4 s render at the demo's scale (0.5): calibrate, sync, detect, fit,
-    truth comparison, report."""
+    """Every block, on a 2 s render at the demo's scale (0.5; at 0.35 a survey board is no
+    longer found) with 8 board photos per camera (the demo's 15 cost twice the rendering and
+    corner finding): calibrate, sync, detect, fit, truth comparison, report. Measured: x / y /
+    z RMS 1.6 / 0.5 / 1.6 mm over the 24 frames two cameras see, v_T's 90 % interval covering
+    the truth on all of them."""
     import matplotlib
 
     matplotlib.use("Agg")
-    from fbtrack.synth.experiment import synthesize
+    from fbtrack.synth import experiment
 
-    synthesize(tmp_path / "fbtrack-demo", preset="standard", seconds=4.0, scale=0.5, seed=1,
-               progress=False)
+    monkeypatch.setattr(experiment, "N_BOARD_IMAGES", 8)
+    experiment.synthesize(tmp_path / "fbtrack-demo", preset="standard", seconds=2.0, scale=0.5,
+                          seed=1, progress=False)
     monkeypatch.chdir(tmp_path)
     ns, printed = _run(_blocks(fast_only=False))
     import matplotlib.pyplot as plt
