@@ -41,12 +41,20 @@ def twin_errors(folder: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
+    """The run rendered with 8 board photos per camera (the twin's 15 cost twice the rendering
+    and corner finding; with 8 the centres are 1.3 / 2.1 / 1.0 mm off, the path 1.2 / 1.6 / 0.7
+    mm RMS), and ``fbtrack run`` up to the fit (the report is read by none of these tests).
+    The fit's shapes (128 frames, 3 cameras) are the walk-through's (tests/test_docs.py): the
+    compilation cache shares most of its programs."""
     from fbtrack.cli import main
+    from fbtrack.synth import experiment
 
     out = tmp_path_factory.mktemp("second") / "compact"
-    main(["synth", str(out), "--tunnel", str(TUNNEL), "--rig", str(RIG), "--preset",
-          "reference", "--seconds", "3", "--scale", "0.5", "--seed", "2"])
-    main(["run", str(out / "experiment.toml")])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(experiment, "N_BOARD_IMAGES", 8)
+        main(["synth", str(out), "--tunnel", str(TUNNEL), "--rig", str(RIG), "--preset",
+              "reference", "--seconds", "3", "--scale", "0.5", "--seed", "2"])
+    main(["run", str(out / "experiment.toml"), "--until", "fit"])
     return out
 
 
