@@ -52,9 +52,9 @@ def flight():
     return true, air, np.asarray(path.position)
 
 
-def _fit(flight, seed: int, start=None):
+def _fit(flight, seed: int, start=None, **tolerances):
     """The fit of seed ``seed``'s noisy path, from the far default start or from ``start`` (a
-    fit whose values and initial state it starts at)."""
+    fit whose values and initial state it starts at); ``tolerances``: fit_3dof's rtol, atol."""
     true, air, path = flight
     noisy = path + np.random.default_rng(seed).normal(0.0, 1.0, path.shape) * SD
     guess = {"cd": 1.0, "t_flame_out": 5.0, "t_burnout": 20.0, "char_fraction": 0.3,
@@ -63,7 +63,8 @@ def _fit(flight, seed: int, start=None):
     if start is not None:
         guess = {n: start.value(n) for n in PARAMETERS}
         y0 = np.asarray(start.y0)
-    return fit_3dof(FlightData.from_sd(TIMES, noisy, SD), _model(guess), air, y0=y0)
+    return fit_3dof(FlightData.from_sd(TIMES, noisy, SD), _model(guess), air, y0=y0,
+                    **tolerances)
 
 
 @pytest.fixture(scope="module")
@@ -101,10 +102,16 @@ def test_laplace_intervals_cover_the_truth_over_20_seeds(flight, fit0) -> None:
     85-95 % of 20 seeds x 5 parameters (independent noise; the model is the data's own).
 
     Each seed starts at seed 0's fit, not at the far guess: the same optimum (the far start's
-    convergence is the test above's), in a few Levenberg-Marquardt steps instead of many."""
+    convergence is the test above's), in a few Levenberg-Marquardt steps instead of many.
+    And to LM tolerances of 1e-4, not the default 1e-8: the optimum is the same (every
+    parameter of the 20 seeds within 2e-7 of its sd of the default's, the coverage 0.87 both
+    ways) in 93 LM steps instead of 234. From 1e-8 to 1e-5 most seeds end in a tail of
+    rejected steps at the optimum (the loss moves at rounding, 1e-12, and the tolerance is
+    tested on accepted steps only), 5-26 steps a seed at ~0.2 CPU s each; at 1e-4 they stop
+    in 4-6 (one 11). The price is one more compilation of the LM loop (~8 s)."""
     hits = []
     for seed in range(1, 21):
-        fit = _fit(flight, seed, start=fit0)
+        fit = _fit(flight, seed, start=fit0, rtol=1e-4, atol=1e-4)
         assert bool(fit.converged), seed
         for name in PARAMETERS:
             lo, hi = fit.interval(name, 0.90)
