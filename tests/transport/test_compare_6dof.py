@@ -11,6 +11,7 @@ orientation, simulates, judges and writes; the test reads the files back."""
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -19,9 +20,10 @@ import pandas as pd
 import pytest
 from test_compare import FAN, SAMPLE, SD
 
+import fbtrack.compare as compare_module
 from fbtrack.analysis.model_comparison import Z90
 from fbtrack.cli import main
-from fbtrack.compare import compare_experiment_model
+from fbtrack.compare import SearchSettings, compare_experiment_model
 from fbtrack.errors import InputError
 from fbtrack.io.calibration import Calibration, write_calibration
 from fbtrack.io.fanlog import FanLog, write_fan_log
@@ -41,6 +43,12 @@ TRUE_BURN = {"t_flame_out": 0.45, "t_burnout": 0.85, "char_fraction": 0.35,
 PIXEL_SD = 1.0
 #: Starting orientations of the search (x 3 spin axes): few, to keep the test short.
 ORIENTATIONS = 3
+#: The whole-path fits' LM step limit (SearchSettings.max_steps, 400 by default; the command
+#: line does not set it): the built-in guess's two kept starts converge in 48 and 58 steps
+#: (the first 60-step piece), the stiff guess's two end in another valley (chi^2 ~840) and
+#: spent the other 340 steps there: 20 of the test's 78 CPU s, nothing asserted on them but
+#: that they are kept and not the best (their chi^2 840.5 at 120 steps, 836.9 at 400).
+MAX_STEPS = 120
 
 
 def _flight() -> np.ndarray:
@@ -105,8 +113,12 @@ def experiment(tmp_path_factory) -> Path:
     return _experiment(tmp_path_factory.mktemp("slab"))
 
 
-def test_6dof_fitted_through_the_cameras_recovers_its_coefficients(experiment: Path,
-                                                                     capsys) -> None:
+def test_6dof_fitted_through_the_cameras_recovers_its_coefficients(experiment: Path, capsys,
+                                                                     monkeypatch) -> None:
+    # The command's search settings with MAX_STEPS (the command builds them from
+    # fbtrack.compare.SearchSettings when it runs).
+    monkeypatch.setattr(compare_module, "SearchSettings",
+                        functools.partial(SearchSettings, max_steps=MAX_STEPS))
     assert main(["compare", str(experiment), "--model", "6dof",
                  "--orientations", str(ORIENTATIONS)]) == 0
     assert "6dof agrees: " in capsys.readouterr().out
@@ -132,6 +144,7 @@ def test_6dof_fitted_through_the_cameras_recovers_its_coefficients(experiment: P
     assert not report["coefficients"]["cm1"]["lo90"] <= 0.10 <= report["coefficients"]["cm1"][
         "hi90"]
     search = report["search"]
+    assert search["max_steps"] == MAX_STEPS and search["orientations"] == ORIENTATIONS
     # Two coefficient starts (the built-in slab's and the stiff one), each from every
     # orientation x spin start, two kept of each.
     assert search["starts_tried"] == 2 * 3 * ORIENTATIONS and search["kept"] == 4
