@@ -26,6 +26,9 @@ TRUE = {"ca0": 1.17, "cn90": 0.45, "cm1": 0.30, "damping_cd": 10.0}
 GUESS = {"ca0": 1.05, "cn90": 0.5, "cm1": 0.27, "damping_cd": 8.0}   # 10-20 % off
 SD = 0.002        # m, position noise per axis
 DT = 0.005        # s, RK4 step of the truth and the fit (a tenth of the ~0.1 s flutter)
+# The file's time is compiling (two LM programmes of ~15 s against ~6 s of fitting): XLA's
+# passes off took it from 43 to ~30 CPU s cold (conftest.py, xla_fast_compile).
+pytestmark = pytest.mark.xla_fast_compile
 
 
 @pytest.fixture(scope="module")
@@ -84,12 +87,15 @@ def test_search_screens_the_starts_and_keeps_the_best(case):
     """fit_6dof_search on the same data from a start of random attitude spinning about body x
     and the fixture's start, keeping one: the start carried on from the prefix (0.4 s; both
     reach the same prefix optimum here, chi^2 18.27) must end at the fixture's optimum
-    (screen_steps = the fit's max_steps: the same compilation)."""
+    (screen_steps = the fit's max_steps, and unscaled as fit_6dof: the fixture's compilation;
+    scaled, the search's default, it ends at the same optimum, chi^2 equal to 1e-14, but
+    compiles its own ~15 s programme: the scaled search runs in test_compare_6dof.py, its
+    scaling in the test below)."""
     fit, data, air, y_start = case
     wrong = search_starts(data, n_orientations=1, seed=3)
     assert len(wrong) == 3 and np.allclose(wrong[1][10:13], [6.0, 0.0, 0.0])
     found = fit_6dof_search(data, with_aero(fit.model, GUESS), air, starts=[wrong[1], y_start],
-                            keep=1, screen=0.4, screen_steps=200, dt=DT)
+                            keep=1, screen=0.4, screen_steps=200, dt=DT, scaled=False)
     assert len(found.starts_chi2) == 1
     assert float(found.chi2) == pytest.approx(float(fit.chi2), rel=1e-6)
     assert found.value("cm1") == pytest.approx(fit.value("cm1"), rel=1e-4)
@@ -151,10 +157,15 @@ def test_lm_runs_on_the_parameters_scaled_by_their_jacobian_columns(case):
     thetas, problems = _starts(data, with_aero(fit.model, GUESS), air, [y_start], None, AERO,
                                DT)
     theta, pb = thetas[0], problems[0]
-    jac = np.asarray(jax.jacfwd(_residuals)(theta, pb))
+    blind = eqx.tree_at(lambda p: p.mask, pb, jnp.zeros_like(pb.mask))
+
+    @eqx.filter_jit   # one compilation for the three (op by op: ~90 small ones, 7 s)
+    def jacobian_and_scales(theta, pb, blind):
+        return (jax.jacfwd(_residuals)(theta, pb), _jacobi_scale(theta, pb),
+                _jacobi_scale(theta, blind))
+
+    jac, scale, blind_scale = map(np.asarray, jacobian_and_scales(theta, pb, blind))
     col = np.linalg.norm(jac, axis=0)
     assert col.max() / col.min() > 100.0
-    scale = np.asarray(_jacobi_scale(theta, pb))
     assert np.allclose(np.linalg.norm(jac * scale, axis=0), 1.0, rtol=1e-10)
-    blind = eqx.tree_at(lambda p: p.mask, pb, jnp.zeros_like(pb.mask))
-    assert np.array_equal(np.asarray(_jacobi_scale(theta, blind)), np.ones(len(theta)))
+    assert np.array_equal(blind_scale, np.ones(len(theta)))
