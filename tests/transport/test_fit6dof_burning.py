@@ -32,6 +32,9 @@ M0, DIMS = 0.0156, (0.10, 0.06, 0.025)
 SD = 0.002        # m, position noise per axis
 DT = 0.005        # s, RK4 step of the truth and the fit
 FREE = AERO + ("t_flame_out", "char_fraction")   # the prefix test's parameters
+# The file's time is compiling (the two fits' LM programmes, ~14 s each optimised, against
+# ~10 s of fitting): XLA's passes off took it from 39 to ~32 CPU s cold (conftest.py).
+pytestmark = pytest.mark.xla_fast_compile
 
 
 def slab(t_flame_out: float, char: float) -> RigidBody6DOF:
