@@ -32,6 +32,10 @@ from fbtrack.transport.air import (
 
 enable_x64()  # before the module's arrays are made
 
+# Compiling is most of the file's time (~12 of 16 CPU s cold, many small programmes): XLA's
+# passes off took it to ~9 (conftest.py, xla_fast_compile).
+pytestmark = pytest.mark.xla_fast_compile
+
 COEF = {"fan_gain": 0.21, "fan_offset": -0.3, "core_factor": 0.97, "core_slope": 0.004}
 
 

@@ -34,6 +34,9 @@ from fbtrack.transport.dynamics6dof import quaternion_from_rotvec
 from fbtrack.transport.integrate import enable_x64, solver_order
 
 MAX_STEPS = 10_001               # shared by every fixed-step solve: one compile per model kind
+# Compiling is most of the file's time (~21 of 31 CPU s cold): XLA's passes off took it to ~25
+# (conftest.py, xla_fast_compile; every tolerance here holds as it did).
+pytestmark = pytest.mark.xla_fast_compile
 DIMS = (0.10, 0.05, 0.03)        # L, W, D (m)
 RHO = 1.12
 CN90, CA0, CM1 = 1.1, 0.25, -0.06
