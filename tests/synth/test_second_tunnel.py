@@ -43,9 +43,9 @@ def twin_errors(folder: Path) -> dict:
 def run(tmp_path_factory):
     """The run rendered with 8 board photos per camera (the twin's 15 cost twice the rendering
     and corner finding; with 8 the centres are 1.3 / 2.1 / 1.0 mm off, the path 1.2 / 1.6 / 0.7
-    mm RMS), and ``fbtrack run`` up to the fit (the report is read by none of these tests).
-    The fit's shapes (128 frames, 3 cameras) are the walk-through's (tests/test_docs.py): the
-    compilation cache shares most of its programs."""
+    mm RMS), and the whole ``fbtrack run``, report included (a report that fails on another
+    tunnel's geometry fails here). The fit's shapes (128 frames, 3 cameras) are the
+    walk-through's (tests/test_docs.py): the compilation cache shares most of its programs."""
     from fbtrack.cli import main
     from fbtrack.synth import experiment
 
@@ -54,7 +54,7 @@ def run(tmp_path_factory):
         mp.setattr(experiment, "N_BOARD_IMAGES", 8)
         main(["synth", str(out), "--tunnel", str(TUNNEL), "--rig", str(RIG), "--preset",
               "reference", "--seconds", "3", "--scale", "0.5", "--seed", "2"])
-    main(["run", str(out / "experiment.toml"), "--until", "fit"])
+    main(["run", str(out / "experiment.toml")])
     return out
 
 
@@ -82,3 +82,4 @@ def test_second_tunnel_runs_end_to_end_as_accurately_as_the_csiro_twin(run):
     assert max(e["centre"].values()) < 0.005, e
     assert max(e["rms_axis"]) < 0.004, e
     assert e["n"] >= 60
+    assert (run / "results" / "report.html").stat().st_size > 10_000   # the report was written
