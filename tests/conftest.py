@@ -90,6 +90,7 @@ HEAVY = (
     "tests/transport/test_fit.py",
     "tests/transport/test_fit6dof.py",
     "tests/transport/test_fit6dof_fast.py",
+    "tests/transport/test_fit6dof_burning.py",
     "tests/transport/test_compare.py",
     "tests/transport/test_compare_6dof.py",
     "tests/transport/test_simulate.py",
@@ -139,7 +140,13 @@ HEAVY = (
 # collected last (tests/test_*.py come after the folders) ran alone while the other workers
 # idled: the longest files go first (longest processing time first), the rest keep their
 # order, and tests keep their order within a file. By summed --durations in a clean-clone run
-# on the 2-core machine, longest first; an order only, nothing is left out.
+# on the 2-core machine, longest first; an order only, nothing is left out. The order also
+# decides which file pays a shared programme's compilation: two files of one family (the
+# 384-frame drag fits of estimate/test_fit, test_models_and_inputs, test_campaign_cut,
+# test_mcmc_noise; test_pull_sd and test_centre_offset) started together on the two workers
+# both compile it cold. Listing such pairs side by side did exactly that (2026-12-25: those
+# files +12 to +28 CPU s each, the suite 727 s where this order gave 697 s before the files
+# themselves were made cheaper), so this order, measured, is kept.
 SLOWEST_FIRST = (
     "tests/estimate/test_blocksolve.py",
     "tests/estimate/test_any_rig.py",
@@ -180,8 +187,10 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001 (pytest's hook
 # 93 -> 70, test_campaign_experiments 38 -> 24, test_gross_errors 32 -> 24; where a fit runs
 # long (the 6-DOF fits, 20-seed coverage, the centre-offset state) the unoptimised programme
 # ran 1.3-2.6x longer, so the rest of the suite, like a user's fits, compiles optimised. The
-# same programme, scheduled less cleverly: numbers move at rounding only (the suite's
-# tolerances are far wider). jit's in-memory caches do not key on the flag, so they are
+# same programme, scheduled less cleverly: numbers move at rounding, far inside the suite's
+# tolerances -- except in a search over several valleys, where rounding can pick another
+# (test_compare_6dof's 6-DOF search ended elsewhere with the passes off, so that file compiles
+# optimised). jit's in-memory caches do not key on the flag, so they are
 # emptied where a file's setting differs from the last one's; the persistent cache does key
 # on it.
 _FAST_COMPILE = {"on": False}
