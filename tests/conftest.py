@@ -24,11 +24,12 @@ from fbtrack.batch import cpu_tag
 _CACHE = Path(__file__).resolve().parent.parent / ".pytest_cache" / "jax-compilation" / cpu_tag()
 _SETTINGS = {
     "JAX_COMPILATION_CACHE_DIR": str(_CACHE),
-    # Every compilation, however small: a fit makes hundreds of 10-100 ms ones (eager helpers,
-    # small jits), which each xdist worker and each subprocess would compile again; a load is a
-    # few milliseconds. (test_any_rig run twice in two processes: the second 24.1 CPU s with
-    # a 0.1 s threshold, 21.1 s with none; the cache 4 MB.)
-    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    # Every compilation worth a file (the default 1 s leaves out the many 0.1-1 s ones a fit
+    # makes); a load is a few milliseconds. No threshold at all (every 10-100 ms compilation
+    # too) saved 3 of 24 CPU s on test_any_rig run twice in two processes, but the clean-clone
+    # suite with it took 734 s against 673-697 s (2026-12-25): thousands of small entries
+    # under the size limit's file lock; not kept.
+    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.1",
     # A size limit turns on JAX's file lock, so a worker never reads an entry another worker
     # is still writing (the whole suite's cache is ~100 MB).
     "JAX_COMPILATION_CACHE_MAX_SIZE": str(4 << 30),
