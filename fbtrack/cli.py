@@ -29,7 +29,8 @@ def _cmd_synth(a: argparse.Namespace) -> None:
     out = synthesize(a.out_dir, preset=a.preset, seconds=a.seconds, scale=a.scale, seed=a.seed,
                      trajectory=a.trajectory, progress=not a.quiet, overwrite=a.overwrite,
                      tunnel_file=a.tunnel, rig_file=a.rig, repeated_frames=a.repeated_frames,
-                     air_seed=a.air_seed, appearance=a.appearance)
+                     air_seed=a.air_seed, appearance=a.appearance,
+                     **({} if a.board_images is None else {"board_images": a.board_images}))
     print(out / "experiment.toml")
 
 
@@ -266,6 +267,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "by the detector), twig (held out: never run through the detector or "
                         "the fit) or FLAME/BODY (e.g. splat/bark; the ribbon, quill, lifted, "
                         "tuft, plate and twig flames each draw their own body only)")
+    s.add_argument("--board-images", type=int, default=None, metavar="N",
+                   help="hand-held board photos per camera for the intrinsics (default: the "
+                        "twin's, fbtrack.synth.experiment.N_BOARD_IMAGES; fewer render faster "
+                        "and calibrate worse)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing OUT_DIR")
     s.set_defaults(func=_cmd_synth)
 

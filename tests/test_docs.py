@@ -155,9 +155,8 @@ def test_walkthrough_end_to_end(tmp_path, monkeypatch):
     matplotlib.use("Agg")
     from fbtrack.synth import experiment
 
-    monkeypatch.setattr(experiment, "N_BOARD_IMAGES", 8)
     experiment.synthesize(tmp_path / "fbtrack-demo", preset="standard", seconds=2.0, scale=0.5,
-                          seed=1, progress=False)
+                          seed=1, progress=False, board_images=8)
     monkeypatch.chdir(tmp_path)
     ns, printed = _run(_blocks(fast_only=False))
     import matplotlib.pyplot as plt

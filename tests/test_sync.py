@@ -390,10 +390,8 @@ def test_twin_videos(tmp_path: Path, seed: int = 0) -> None:
     from fbtrack.synth import experiment
 
     # One board photo per camera instead of 15 (sync reads none; the videos are as before).
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(experiment, "N_BOARD_IMAGES", 1)
-        out = experiment.synthesize(tmp_path / "twin", preset="standard", seconds=1.0,
-                                    scale=0.25, seed=seed, progress=False)
+    out = experiment.synthesize(tmp_path / "twin", preset="standard", seconds=1.0,
+                                scale=0.25, seed=seed, progress=False, board_images=1)
     truth = json.loads((out / "truth" / "sync.json").read_text())["cameras"]
     data = json.loads(sync_experiment(out / "experiment.toml", progress=False).read_text())
     ref = data["reference"]

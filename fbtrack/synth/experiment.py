@@ -409,7 +409,7 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
                progress: bool = True, overwrite: bool = False,
                tunnel_file: str | Path | None = None, rig_file: str | Path | None = None,
                repeated_frames: int | None = None, air_seed: int | None = None,
-               appearance: str = "twin") -> Path:
+               appearance: str = "twin", board_images: int = N_BOARD_IMAGES) -> Path:
     """Render a synthetic experiment into ``out_dir`` and return its path.
 
     Parameters
@@ -437,11 +437,18 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
         ``twin``, ``splat``, ``splat-cylinder``, ``plume``, ``soot``, ``ribbon`` (held out of
         all detector tuning), or ``FLAME/BODY``); the flight, the truth and every other file do
         not depend on it (``truth/<camera>.csv`` u, v stay the body's centre projected).
+    board_images: hand-held board photos per camera for the intrinsics (>= 1; default
+        :data:`N_BOARD_IMAGES`). Fewer render faster but calibrate worse (the coverage check
+        warns below ~12); the photos have their own random stream, so the videos, the survey
+        photos and the truth do not depend on the count.
     """
     from fbtrack.synth.appearance import parse_appearance
     parse_appearance(appearance)
     if preset not in PRESETS:
         raise InputError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    if isinstance(board_images, bool) or not isinstance(board_images, int | np.integer) \
+            or board_images < 1:
+        raise InputError(f"--board-images must be a whole number >= 1, got {board_images!r}")
     if not np.isfinite(seconds) or seconds <= 0:
         raise InputError(f"--seconds must be a positive duration, got {seconds}")
     if not (0.05 <= scale <= 1.0):
@@ -491,7 +498,7 @@ def synthesize(out_dir: str | Path, preset: str = "standard", seconds: float = 2
     with atomic_output_dir(out_dir, overwrite=overwrite) as tmp:
         _write_run(tmp, out_dir.name, preset, seed, seconds, scale, tunnel, sample, air_truth,
                    rig_truth, flight, timings, lights_off, progress, repeats, run.settings,
-                   appearance)
+                   appearance, board_images)
     return out_dir
 
 
@@ -499,9 +506,10 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
                tunnel: Tunnel, sample: Sample, air_truth: AirMapping, rig_truth: Rig, flight,
                timings: dict, lights_off: tuple[float, float], progress: bool,
                repeats: dict[str, list[int]] | None = None, settings=None,
-               appearance_name: str = "twin") -> None:
+               appearance_name: str = "twin", board_images: int = N_BOARD_IMAGES) -> None:
     """Write every file of a twin run into ``out``; ``settings``: the run's flight settings
-    (its air state goes into the environment log; default: the preset's)."""
+    (its air state goes into the environment log; default: the preset's); ``board_images``:
+    hand-held board photos per camera."""
     from fbtrack.io.annotations import write_cvat_video_xml
     from fbtrack.synth.presets import preset_settings
 
@@ -558,7 +566,7 @@ def _write_run(out: Path, name: str, preset: str, seed: int, seconds: float, sca
     for k, cam_name in enumerate(rig_truth.names):
         cam = rig_truth[cam_name]
         # The rig file's boards and survey jigs (fbtrack.synth.lab; default the twin's).
-        write_board_images(out / "calibration" / cam_name, cam, hand_board, N_BOARD_IMAGES,
+        write_board_images(out / "calibration" / cam_name, cam, hand_board, board_images,
                            seed=seed * 100 + k)
         survey_board, R_tb, t_tb = plan[cam_name]
         write_survey_image(out / "calibration" / "survey" / f"{cam_name}.png", cam,

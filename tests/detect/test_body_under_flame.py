@@ -121,16 +121,13 @@ def test_centre_of_a_flaming_splat_body(front, seed):
 @pytest.fixture(scope="module")
 def detected(tmp_path_factory):
     from fbtrack.detect import detect_experiment
-    from fbtrack.synth import experiment
     from fbtrack.synth.experiment import synthesize, write_oracle_inputs
 
     folder = tmp_path_factory.mktemp("splat") / "S"
     # The truth's calibration (write_oracle_inputs) stands in for the boards': one photo per
     # camera instead of 15 (the videos and every other file are drawn as before).
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(experiment, "N_BOARD_IMAGES", 1)
-        synthesize(folder, preset="standard", seconds=1.6, scale=0.25, seed=5, progress=False,
-                   appearance="splat")
+    synthesize(folder, preset="standard", seconds=1.6, scale=0.25, seed=5, progress=False,
+               appearance="splat", board_images=1)
     write_oracle_inputs(folder)
     det = pd.read_csv(detect_experiment(folder / "experiment.toml", progress=False))
     return folder, det

@@ -180,3 +180,12 @@ def test_oracle_poses_can_be_off_by_what_they_state(run, tmp_path):
     assert z.shape == (180, 6)
     assert 0.9 < float(z.std()) < 1.1 and abs(float(z.mean())) < 0.1
     assert np.array_equal(deviations(5), deviations(5))
+
+
+@pytest.mark.parametrize("count", [0, -3, 2.5, True])
+def test_a_board_photo_count_that_is_not_a_whole_positive_number_is_refused(tmp_path, count):
+    from fbtrack.errors import InputError
+
+    with pytest.raises(InputError, match="--board-images must be a whole number >= 1"):
+        synthesize(tmp_path / "x", seconds=1.0, scale=0.25, progress=False, board_images=count)
+    assert not (tmp_path / "x").exists()

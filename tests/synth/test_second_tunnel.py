@@ -47,13 +47,10 @@ def run(tmp_path_factory):
     tunnel's geometry fails here). The fit's shapes (128 frames, 3 cameras) are the
     walk-through's (tests/test_docs.py): the compilation cache shares most of its programs."""
     from fbtrack.cli import main
-    from fbtrack.synth import experiment
-
     out = tmp_path_factory.mktemp("second") / "compact"
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(experiment, "N_BOARD_IMAGES", 8)
-        main(["synth", str(out), "--tunnel", str(TUNNEL), "--rig", str(RIG), "--preset",
-              "reference", "--seconds", "3", "--scale", "0.5", "--seed", "2"])
+    main(["synth", str(out), "--tunnel", str(TUNNEL), "--rig", str(RIG), "--preset",
+          "reference", "--seconds", "3", "--scale", "0.5", "--seed", "2", "--board-images", "8"])
+    assert len(list((out / "calibration" / "front").glob("*.png"))) == 8
     main(["run", str(out / "experiment.toml")])
     return out
 
